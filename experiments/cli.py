@@ -1,0 +1,37 @@
+"""`tas reproduce case-a|case-b`: reproductions of the paper's case studies."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def add_parser(sub: Any) -> None:
+    p: argparse.ArgumentParser = sub.add_parser(
+        "reproduce",
+        help="reproduce the paper's case studies (tables, results.json, figures)",
+        description="Reproduce the paper's case study A (known MDP) or B (SUMO highway).",
+    )
+    p.add_argument("case", choices=["case-a", "case-b"], help="which case study")
+    p.add_argument("--runs", type=int, default=None, help="randomised runs per setting (default: the paper's 10)")
+    p.add_argument("--seed", type=int, default=0, help="seed of every random choice")
+    p.add_argument("--out", default=None, help="output directory (default: out/<case>)")
+    p.add_argument("--quick", action="store_true", help="a reduced run that takes a few minutes")
+    p.add_argument(
+        "--anomaly-profile",
+        choices=["cautious", "aggressive", "mixed", "all"],
+        default="all",
+        help="case-b only: which anomalous drivers to simulate (default: cautious and aggressive)",
+    )
+    p.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    p.set_defaults(func=_run)
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.case == "case-a":
+        from experiments import case_a
+
+        return case_a.main(args)
+    from experiments import case_b
+
+    return case_b.main(args)
