@@ -1,0 +1,112 @@
+"""Service settings from environment variables (prefix ``TAS_``, sections split by ``__``).
+
+Examples: ``TAS_WINDOW__LENGTH_S=600``, ``TAS_SOLVER__PERIOD_S=5``, ``TAS_THRESHOLD__EPS=0.2``,
+``TAS_SCENARIO__SEED=7``, ``TAS_API_TOKEN=secret``. Nothing is built at import time: call
+``Settings()`` where the settings are needed (``create_app`` and ``tas serve`` do).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class WindowSettings(BaseModel):
+    """The trajectory window the detector sees (times are simulation time)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    length_s: float = Field(300.0, gt=0.0, le=86_400.0, description="window length W [s]")
+    max_step_s: float = Field(
+        2.0, gt=0.0, le=60.0, description="a longer step between two samples splits a trajectory [s]"
+    )
+    min_samples: int = Field(
+        10, ge=2, le=100_000, description="samples an agent needs in the window to enter the program"
+    )
+    max_agents: int = Field(
+        20_000, ge=1, le=1_000_000, description="agents kept at most (oldest dropped first)"
+    )
+
+
+class SolverSettings(BaseModel):
+    """The background solve and the detector's parameters (see ``solver.JointIRLDetector``)."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    period_s: float = Field(5.0, ge=0.1, le=3600.0, description="wall-clock seconds between solves")
+    gamma: float = Field(0.9, gt=0.0, lt=1.0, description="discount factor")
+    lam: float = Field(10.0, gt=0.0, le=1e6, description="weight of the reward distances (lambda)")
+    beta: float | None = Field(
+        None, gt=0.0, le=1e3, description="optimality margin; null: the detector's default"
+    )
+    time_limit_s: float = Field(60.0, gt=0.0, le=3600.0, description="HiGHS time limit per solve [s]")
+    method: Literal["auto", "simplex", "ipm"] = Field("auto", description="HiGHS algorithm")
+    warm_start: bool = Field(True, description="keep the HiGHS basis between solves")
+    prior: Literal["uniform", "stay", "state-pooled"] = Field(
+        "state-pooled", description="transition rows of (state, action) pairs never seen"
+    )
+    alpha: float = Field(0.0, ge=0.0, le=1e3, description="additive (Laplace) smoothing of counts")
+
+
+class ThresholdSettings(BaseModel):
+    """How distances become flags; both null: the automatic rule."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    eps: float | None = Field(None, ge=0.0, description="fixed threshold on the distance")
+    contamination: float | None = Field(
+        None, gt=0.0, lt=1.0, description="expected share of anomalous agents"
+    )
+
+    @model_validator(mode="after")
+    def _one_rule(self) -> ThresholdSettings:
+        if self.eps is not None and self.contamination is not None:
+            raise ValueError("set at most one of eps and contamination")
+        return self
+
+
+class ScenarioSettings(BaseModel):
+    """The embedded SUMO scenario that ``tas serve`` streams into the store."""
+
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+    enabled: bool = Field(True, description="run the embedded scenario (false: external ingest only)")
+    seed: int = Field(0, ge=0, le=2**31 - 1, description="seed of the simulation")
+    anomaly_rate: float = Field(0.1, ge=0.0, le=1.0, description="share of anomalous drivers")
+    anomaly_profile: Literal["cautious", "aggressive", "mixed"] = Field(
+        "mixed", description="kind of anomalous drivers"
+    )
+    batch_seconds: float = Field(
+        5.0, gt=0.0, le=600.0, description="simulation seconds per batch sent to the store"
+    )
+    speedup: float = Field(
+        10.0, ge=0.0, le=1e4, description="simulation seconds per wall second; 0: as fast as possible"
+    )
+
+
+class Settings(BaseSettings):
+    """Everything the service reads from the environment."""
+
+    model_config = SettingsConfigDict(
+        env_prefix="TAS_", env_nested_delimiter="__", extra="ignore", frozen=True
+    )
+
+    window: WindowSettings = WindowSettings()
+    solver: SolverSettings = SolverSettings()
+    threshold: ThresholdSettings = ThresholdSettings()
+    scenario: ScenarioSettings = ScenarioSettings()
+    api_token: SecretStr | None = Field(
+        None, description="bearer token required by the POST endpoints; null: open"
+    )
+    max_body_bytes: int = Field(
+        8 * 1024 * 1024, ge=1024, le=1024**3, description="largest accepted request body [bytes]"
+    )
+    log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")
+
+    @model_validator(mode="after")
+    def _token_not_empty(self) -> Settings:
+        if self.api_token is not None and not self.api_token.get_secret_value():
+            raise ValueError("api_token must not be empty (unset it to disable authentication)")
+        return self

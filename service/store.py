@@ -1,0 +1,265 @@
+"""The windowed trajectory store: the last W seconds of every agent, with counts kept incrementally.
+
+Per agent the store keeps its time-ordered samples with ``t >= now - W``, where *now* is the
+newest sample time seen (simulation time). Each sample k remembers the transition it starts
+(s_k, a_k, s_{k+1}); that transition is counted when sample k+1 arrives (the lane part and, without
+``accel``, the acceleration of a_k need it) and uncounted when sample k leaves the window. So the
+transition counts ``D`` (n, m, n) and every agent's action counts ``Q_i`` (n, m) always equal a
+recount of the window from scratch (``solver.discretize``), and a solve never rescans history.
+
+A batch is validated entirely before anything is applied: a bad item raises ``BatchError`` naming
+its index and field and leaves the store untouched. One lock serialises writers and snapshots, so
+readers only ever see whole batches.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections import deque
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from solver.discretize import Discretization
+from sumo_scenarios.observations import Observation, ObservationError, observation_from_dict
+
+IntArray = NDArray[np.int64]
+
+
+class BatchError(ValueError):
+    """Item ``index`` of a batch is invalid in ``field``; nothing of the batch was stored."""
+
+    def __init__(self, index: int, field: str, message: str) -> None:
+        super().__init__(f"observations[{index}].{field}: {message}")
+        self.index = index
+        self.field = field
+        self.message = message
+
+
+def validate_batch(items: Sequence[Any]) -> list[Observation]:
+    """Parse every item with the contract's validation; raises ``BatchError`` at the first bad one."""
+    out: list[Observation] = []
+    for i, item in enumerate(items):
+        if not isinstance(item, Mapping):
+            raise BatchError(i, "observation", "must be a JSON object")
+        try:
+            out.append(observation_from_dict(item))
+        except ObservationError as e:
+            raise BatchError(i, e.field, e.message) from None
+    return out
+
+
+@dataclass(frozen=True)
+class StoreSnapshot:
+    """An immutable, consistent view of the window. Arrays are read-only copies."""
+
+    version: int  # increases with every applied batch
+    window_start: float | None  # [s] oldest sample time in the window; None when empty
+    window_end: float | None  # [s] newest sample time seen ("now")
+    D: IntArray  # (n, m, n) transition counts D[s, a, s2]
+    agent_ids: tuple[str, ...]  # (N,)
+    Q: IntArray  # (N, n, m) per-agent action counts Q_i[s, a]
+    samples: IntArray  # (N,) samples of each agent in the window
+    last_t: NDArray[np.float64]  # (N,) newest sample time of each agent [s]
+    n_samples: int
+    n_transitions: int
+    accepted_total: int  # samples accepted since start (monotone; for the ingest rate)
+
+    @property
+    def n_agents(self) -> int:
+        return len(self.agent_ids)
+
+
+@dataclass
+class _Track:
+    """One agent's window: parallel deques, one entry per sample."""
+
+    Q: IntArray  # (n, m)
+    t: deque[float] = field(default_factory=deque)
+    state: deque[int] = field(default_factory=deque)
+    lane: deque[int] = field(default_factory=deque)
+    speed: deque[float] = field(default_factory=deque)
+    accel: deque[float] = field(default_factory=deque)  # NaN where the sample had none
+    # flat index (s * m + a) * n + s2 of the transition this sample starts; -1 while unknown/none
+    trans: deque[int] = field(default_factory=deque)
+
+
+class TrajectoryStore:
+    """Windowed per-agent samples with incrementally maintained D and Q_i (thread-safe)."""
+
+    def __init__(
+        self,
+        discretization: Discretization,
+        window_s: float,
+        *,
+        max_agents: int = 1_000_000,
+    ) -> None:
+        if not window_s > 0:
+            raise ValueError("window_s must be > 0")
+        self.disc = discretization
+        self.window_s = float(window_s)
+        self.max_agents = int(max_agents)
+        self._n = discretization.n_states
+        self._m = discretization.n_actions
+        self._D = np.zeros(self._n * self._m * self._n, dtype=np.int64)  # flat (n, m, n)
+        self._tracks: dict[str, _Track] = {}
+        self._now: float | None = None
+        self._version = 0
+        self._n_samples = 0
+        self._n_transitions = 0
+        self._accepted_total = 0
+        self._lock = threading.Lock()
+
+    # ---- writing -------------------------------------------------------------------------------
+
+    def add_dicts(self, items: Sequence[Any]) -> int:
+        """Validate and store a batch of JSON objects; returns how many were accepted."""
+        return self.add(validate_batch(items))
+
+    def add(self, batch: Sequence[Observation]) -> int:
+        """Store a batch all-or-nothing; raises ``BatchError`` when a sample goes back in time."""
+        if not batch:
+            return 0
+        speed = np.array([o.speed for o in batch], dtype=np.float64)
+        lead = np.array([_nan(o.leader_speed) for o in batch], dtype=np.float64)
+        gap = np.array([_nan(o.gap) for o in batch], dtype=np.float64)
+        states = self.disc.states(speed, lead, gap)
+        with self._lock:
+            self._check_times(batch)
+            self._append(batch, states)
+            self._now = max(self._now if self._now is not None else -math.inf, max(o.t for o in batch))
+            self._evict()
+            self._version += 1
+            self._accepted_total += len(batch)
+        return len(batch)
+
+    def _check_times(self, batch: Sequence[Observation]) -> None:
+        last: dict[str, float] = {}
+        for i, o in enumerate(batch):
+            prev = last.get(o.agent_id)
+            if prev is None and o.agent_id in self._tracks:
+                prev = self._tracks[o.agent_id].t[-1]
+            if prev is not None and not o.t > prev:
+                raise BatchError(
+                    i, "t", f"{o.t:g} is not after the previous sample ({prev:g}) of {o.agent_id!r}"
+                )
+            last[o.agent_id] = o.t
+
+    def _append(self, batch: Sequence[Observation], states: IntArray) -> None:
+        """Append samples; count the transitions (k, k+1) that the new samples complete."""
+        # transitions completed by this batch: (track, index of sample k, s_k, accel_k, lane change, s_k+1)
+        # (indices are stable here: nothing is evicted before the batch is fully appended)
+        pend_track: list[_Track] = []
+        pend_idx: list[int] = []
+        pend_s: list[int] = []
+        pend_acc: list[float] = []
+        pend_change: list[bool] = []
+        pend_s2: list[int] = []
+        for o, s in zip(batch, states.tolist(), strict=True):
+            tr = self._tracks.get(o.agent_id)
+            if tr is None:
+                tr = _Track(Q=np.zeros((self._n, self._m), dtype=np.int64))
+                self._tracks[o.agent_id] = tr
+            elif o.t - tr.t[-1] <= self.disc.max_step_s:
+                dt = o.t - tr.t[-1]
+                acc = tr.accel[-1]
+                if math.isnan(acc):
+                    acc = (o.speed - tr.speed[-1]) / dt
+                pend_track.append(tr)
+                pend_idx.append(len(tr.t) - 1)
+                pend_s.append(tr.state[-1])
+                pend_acc.append(acc)
+                pend_change.append(o.lane != tr.lane[-1])
+                pend_s2.append(s)
+            tr.t.append(o.t)
+            tr.state.append(s)
+            tr.lane.append(o.lane)
+            tr.speed.append(o.speed)
+            tr.accel.append(_nan(o.accel))
+            tr.trans.append(-1)
+            self._n_samples += 1
+        if not pend_track:
+            return
+        a = self.disc.actions(np.array(pend_acc), np.array(pend_change, dtype=bool))
+        sa = np.array(pend_s, dtype=np.int64) * self._m + a  # flat (s, a) into Q_i
+        flat = sa * self._n + np.array(pend_s2, dtype=np.int64)  # flat (s, a, s2) into D
+        np.add.at(self._D, flat, 1)
+        self._n_transitions += len(pend_track)
+        for tr, idx, k_sa, k_flat in zip(pend_track, pend_idx, sa.tolist(), flat.tolist(), strict=True):
+            tr.trans[idx] = k_flat
+            tr.Q.reshape(-1)[k_sa] += 1
+
+    def _evict(self) -> None:
+        assert self._now is not None
+        cutoff = self._now - self.window_s
+        gone: list[str] = []
+        for agent, tr in self._tracks.items():
+            while tr.t and tr.t[0] < cutoff:
+                self._pop_oldest(tr)
+            if not tr.t:
+                gone.append(agent)
+        for agent in gone:
+            del self._tracks[agent]
+        if len(self._tracks) > self.max_agents:
+            by_age = sorted(self._tracks, key=lambda k: self._tracks[k].t[-1])
+            for agent in by_age[: len(self._tracks) - self.max_agents]:
+                tr = self._tracks.pop(agent)
+                while tr.t:
+                    self._pop_oldest(tr)
+
+    def _pop_oldest(self, tr: _Track) -> None:
+        tr.t.popleft()
+        tr.state.popleft()
+        tr.lane.popleft()
+        tr.speed.popleft()
+        tr.accel.popleft()
+        flat = tr.trans.popleft()
+        self._n_samples -= 1
+        if flat >= 0:
+            self._D[flat] -= 1
+            tr.Q.reshape(-1)[flat // self._n] -= 1
+            self._n_transitions -= 1
+
+    # ---- reading -------------------------------------------------------------------------------
+
+    def snapshot(self) -> StoreSnapshot:
+        """A consistent copy of the counts (O(N n m), no history scan)."""
+        with self._lock:
+            ids = tuple(self._tracks)
+            tracks = [self._tracks[k] for k in ids]
+            Q = np.stack([tr.Q for tr in tracks]) if tracks else np.zeros((0, self._n, self._m), np.int64)
+            samples = np.array([len(tr.t) for tr in tracks], dtype=np.int64)
+            last_t = np.array([tr.t[-1] for tr in tracks], dtype=np.float64)
+            start = min((tr.t[0] for tr in tracks), default=None)
+            snap = StoreSnapshot(
+                version=self._version,
+                window_start=start,
+                window_end=self._now,
+                D=self._D.reshape(self._n, self._m, self._n).copy(),
+                agent_ids=ids,
+                Q=Q,
+                samples=samples,
+                last_t=last_t,
+                n_samples=self._n_samples,
+                n_transitions=self._n_transitions,
+                accepted_total=self._accepted_total,
+            )
+        for arr in (snap.D, snap.Q, snap.samples, snap.last_t):
+            arr.setflags(write=False)
+        return snap
+
+    def agent_samples(self, agent_id: str) -> list[tuple[float, int, int, float, float]]:
+        """The window's samples (t, state, lane, speed, accel) of one agent, oldest first."""
+        with self._lock:
+            tr = self._tracks.get(agent_id)
+            if tr is None:
+                return []
+            return list(zip(tr.t, tr.state, tr.lane, tr.speed, tr.accel, strict=True))
+
+
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else float(x)
