@@ -1,0 +1,25 @@
+"""The project's default pipeline and detector settings, shared by `tas detect` and case study B.
+
+One configuration serves both anomaly profiles of case study B (see docs/case-b.md for the
+measurements behind each choice).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from solver.discretize import Discretization
+from tas.pipeline import PipelineConfig
+
+DEFAULT_PIPELINE = PipelineConfig(
+    disc=Discretization(),
+    sample_period_s=None,
+    min_transitions=1,
+    prior="uniform",
+    alpha=0.0,
+)
+
+# Keyword arguments of solver.JointIRLDetector; callers override single keys.
+DEFAULT_DETECTOR: dict[str, Any] = {
+    "threshold": "auto",
+}

@@ -1,0 +1,230 @@
+"""`tas detect` and `tas fit-model`: offline detection on a file of observations.
+
+``tas fit-model TRAIN.jsonl -o MODEL`` counts the training transitions into a model file
+(``tas.pipeline``). ``tas detect FILE.jsonl`` turns every agent's samples into a policy on its
+visited states (the paper's eq. (3)), solves the joint IRL program on the transition model
+(from ``--model`` or estimated from FILE itself) and flags agents whose distance to R_0 exceeds
+the threshold (default: the automatic rule; ``--eps`` / ``--contamination`` override it).
+``--json`` prints the contract's result object and nothing else on stdout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import os
+import sys
+import time
+from collections.abc import Iterator
+from typing import Any
+
+from solver.discretize import Discretization
+from tas.pipeline import PRIORS, ModelFileError, PipelineConfig
+
+DISC_OPTIONS = {
+    "speed_cuts": ("speed_cuts_mps", "ego speed cuts [m/s] (default 27,31)"),
+    "dv_cuts": ("dv_cuts_mps", "relative speed (leader - ego) cuts [m/s] (default -4,4)"),
+    "gap_cuts": ("gap_cuts_m", "gap cuts [m] (default 50,100)"),
+    "accel_cuts": ("accel_cuts_mps2", "acceleration cuts [m/s^2] (default -0.5,0.5)"),
+}
+
+
+def _cuts(text: str) -> tuple[float, ...]:
+    try:
+        return tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from None
+
+
+def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group(
+        "discretisation and sampling (ignored by detect when --model is given)"
+    )
+    for opt, (_, help_) in DISC_OPTIONS.items():
+        g.add_argument("--" + opt.replace("_", "-"), type=_cuts, default=None, help=help_)
+    g.add_argument(
+        "--max-step",
+        type=float,
+        default=None,
+        help="a longer time step [s] splits a trajectory (default 2.0)",
+    )
+    g.add_argument(
+        "--sample-period",
+        type=float,
+        default=None,
+        help="subsample every agent to this period [s] (default: every sample)",
+    )
+    g.add_argument(
+        "--prior",
+        choices=PRIORS,
+        default=None,
+        help="transition rows of (state, action) pairs never seen (default uniform)",
+    )
+    g.add_argument("--alpha", type=float, default=None, help="additive smoothing of counts")
+
+
+def add_parsers(sub: Any) -> None:
+    """Register `tas detect` and `tas fit-model`."""
+    d: argparse.ArgumentParser = sub.add_parser(
+        "detect",
+        help="offline detection on a .jsonl file of observations",
+        description="Learn R_0 and every agent's reward from FILE and flag anomalous agents.",
+    )
+    d.add_argument("file", metavar="FILE.jsonl", help="observations, one JSON object per line")
+    d.add_argument("--model", default=None, help="transition model from `tas fit-model`")
+    thr = d.add_mutually_exclusive_group()
+    thr.add_argument("--eps", type=float, default=None, help="flag distance > eps")
+    thr.add_argument(
+        "--contamination", type=float, default=None, help="flag this fraction of agents (0..0.5)"
+    )
+    d.add_argument("--milp", action="store_true", help="solve the exact MILP instead of the LP")
+    d.add_argument("--json", action="store_true", help="print the contract's JSON result only")
+    d.add_argument("--gamma", type=float, default=None, help="discount factor")
+    d.add_argument("--lam", type=float, default=None, help="weight of the distance term")
+    d.add_argument(
+        "--min-transitions",
+        type=int,
+        default=None,
+        help="agents with fewer transitions are not scored",
+    )
+    d.add_argument("--time-limit", type=float, default=60.0, help="solver time limit [s]")
+    _add_pipeline_options(d)
+    d.set_defaults(func=run_detect)
+
+    f: argparse.ArgumentParser = sub.add_parser(
+        "fit-model",
+        help="estimate the transition model from training observations",
+        description="Count (state, action, next state) transitions of FILE into a model file.",
+    )
+    f.add_argument("file", metavar="FILE.jsonl", help="training observations")
+    f.add_argument("-o", "--out", required=True, metavar="MODEL", help="model file to write")
+    _add_pipeline_options(f)
+    f.set_defaults(func=run_fit_model)
+
+
+def config_from_args(
+    args: argparse.Namespace, base: PipelineConfig | None = None
+) -> PipelineConfig:
+    """The pipeline configuration: ``base`` (default: project defaults) overridden by options."""
+    from tas.defaults import DEFAULT_PIPELINE
+
+    base = base or DEFAULT_PIPELINE
+    disc_kw: dict[str, Any] = {}
+    for opt, (fld, _) in DISC_OPTIONS.items():
+        if getattr(args, opt, None) is not None:
+            disc_kw[fld] = getattr(args, opt)
+    if getattr(args, "max_step", None) is not None:
+        disc_kw["max_step_s"] = args.max_step
+    d0 = base.disc
+    fields = ("speed_cuts_mps", "dv_cuts_mps", "gap_cuts_m", "accel_cuts_mps2", "max_step_s")
+    disc = Discretization(**{**{k: getattr(d0, k) for k in fields}, **disc_kw})
+
+    def pick(name: str, default: Any) -> Any:
+        v = getattr(args, name, None)
+        return default if v is None else v
+
+    return PipelineConfig(
+        disc,
+        pick("sample_period", base.sample_period_s),
+        pick("min_transitions", base.min_transitions),
+        pick("prior", base.prior),
+        pick("alpha", base.alpha),
+    )
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """Send file descriptor 1 to stderr meanwhile, so no library output can reach stdout."""
+    sys.stdout.flush()
+    saved = os.dup(1)
+    try:
+        os.dup2(2, 1)
+        yield
+    finally:
+        sys.stdout.flush()
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _fail(cmd: str, msg: str) -> int:
+    print(f"tas {cmd}: error: {msg}", file=sys.stderr)
+    return 2
+
+
+def run_fit_model(args: argparse.Namespace) -> int:
+    from tas.io import ObservationFileError, read_tracks
+    from tas.pipeline import fit_model, save_model
+
+    try:
+        cfg = config_from_args(args)
+        tracks = read_tracks(args.file)
+        model = fit_model(tracks, cfg)
+        save_model(model, args.out)
+    except FileNotFoundError as e:
+        return _fail("fit-model", f"{e.filename}: no such file")
+    except (ObservationFileError, ValueError, OSError) as e:
+        return _fail("fit-model", str(e))
+    print(
+        f"{args.out}: {model.n_transitions} transitions of {model.n_agents} agents "
+        f"({cfg.disc.n_states} states, {cfg.disc.n_actions} actions)",
+        file=sys.stderr,
+    )
+    return 0
+
+
+def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    kw: dict[str, Any] = {"time_limit_s": args.time_limit}
+    if args.milp:
+        kw["milp"] = True
+    if args.gamma is not None:
+        kw["gamma"] = args.gamma
+    if args.lam is not None:
+        kw["lam"] = args.lam
+    if args.eps is not None:
+        kw.update(threshold="eps", eps=args.eps)
+    if args.contamination is not None:
+        kw.update(threshold="contamination", contamination=args.contamination)
+    return kw
+
+
+def run_detect(args: argparse.Namespace) -> int:
+    from solver import SolveFailedError
+    from tas.io import ObservationFileError, read_tracks
+    from tas.pipeline import fit_model, load_model
+    from tas.result import detect_tracks, human_table, result_object
+
+    t0 = time.perf_counter()
+    try:
+        if args.model is not None:
+            model = load_model(args.model)
+            cfg = config_from_args(args, model.cfg)
+            if cfg.disc != model.cfg.disc or cfg.sample_period_s != model.cfg.sample_period_s:
+                return _fail(
+                    "detect",
+                    "discretisation/sampling options conflict with --model "
+                    f"{args.model}; they come from the model file",
+                )
+        else:
+            cfg = config_from_args(args)
+        tracks = read_tracks(args.file)
+        if args.model is None:
+            model = fit_model(tracks, cfg)
+        with _stdout_to_stderr() if args.json else contextlib.nullcontext():
+            det = detect_tracks(tracks, model, cfg, _detector_overrides(args))
+    except FileNotFoundError as e:
+        return _fail("detect", f"{e.filename}: no such file")
+    except (ObservationFileError, ModelFileError) as e:
+        return _fail("detect", str(e))
+    except SolveFailedError as e:
+        return _fail("detect", f"the solver returned no usable solution ({e.solve.status})")
+    except (ValueError, OSError) as e:
+        return _fail("detect", str(e))
+    if args.json:
+        print(json.dumps(result_object(det)))
+    else:
+        print(human_table(det))
+        print(f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
+    return 0

@@ -1,0 +1,200 @@
+"""From per-agent tracks to the MDP data: transitions, counts D and Q, policies, the model file.
+
+``PipelineConfig`` gathers every choice between raw samples and the solver's inputs: the
+discretisation thresholds (``solver.discretize.Discretization``), an optional coarser sampling
+period, the minimum number of transitions an agent needs to be scored, and the prior / smoothing
+of the transition-model estimate.
+
+Model file (``tas fit-model``): JSON ``{"format": "tas-transition-model", "version": 1,
+"discretization": {...}, "sample_period_s": float | null, "prior": str, "alpha": float,
+"n_agents": int, "n_transitions": int, "states": [...], "actions": [...], "counts": D}`` with
+``D`` nested as ``D[s][a][s2]`` (shape (n, m, n)). ``P`` is re-estimated from ``D`` on load,
+so the file holds data, not a derived matrix.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from solver.discretize import Discretization, count_actions, count_transitions
+from tas.io import AgentTrack
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+MODEL_FORMAT = "tas-transition-model"
+MODEL_VERSION = 1
+PRIORS = ("uniform", "stay", "state-pooled")
+
+
+@dataclass(frozen=True)
+class PipelineConfig:
+    """Choices from samples to the solver's inputs."""
+
+    disc: Discretization = field(default_factory=Discretization)
+    sample_period_s: float | None = None  # None: use every sample
+    min_transitions: int = 1  # agents with fewer transitions are not scored
+    prior: str = "uniform"  # rows of unseen (s, a); see solver.estimate_transition_model
+    alpha: float = 0.0  # additive smoothing of the counts
+
+    def __post_init__(self) -> None:
+        if self.prior not in PRIORS:
+            raise ValueError(f"prior must be one of {PRIORS}, got {self.prior!r}")
+        if self.sample_period_s is not None and not self.sample_period_s > 0:
+            raise ValueError("sample_period_s must be > 0")
+        if self.min_transitions < 1:
+            raise ValueError("min_transitions must be >= 1")
+        if self.alpha < 0:
+            raise ValueError("alpha must be >= 0")
+
+
+def track_transitions(
+    track: AgentTrack, cfg: PipelineConfig
+) -> tuple[IntArray, IntArray, IntArray]:
+    """Transitions (s, a, s2) of one agent, split at time holes; shapes (K,)."""
+    tr = track.subsample(cfg.sample_period_s) if cfg.sample_period_s else track
+    return cfg.disc.transitions(
+        tr.t_s, tr.speed_mps, tr.accel_mps2, tr.lane, tr.leader_speed_mps, tr.gap_m
+    )
+
+
+def transition_counts(
+    tracks: list[AgentTrack], cfg: PipelineConfig
+) -> tuple[NDArray[np.int64], int]:
+    """D[s, a, s2] over all tracks, shape (n, m, n), and the number of transitions."""
+    n, m = cfg.disc.n_states, cfg.disc.n_actions
+    D = np.zeros((n, m, n), dtype=np.int64)
+    for tr in tracks:
+        s, a, s2 = track_transitions(tr, cfg)
+        D += count_transitions(s, a, s2, n, m)
+    return D, int(D.sum())
+
+
+@dataclass(frozen=True)
+class AgentData:
+    """Per-agent action counts of the scored agents. Q has shape (N, n, m)."""
+
+    agent_ids: list[str]
+    Q: NDArray[np.int64]
+    n_transitions: IntArray  # (N,)
+    skipped: list[str]  # agents with fewer than min_transitions transitions
+
+
+def agent_counts(tracks: list[AgentTrack], cfg: PipelineConfig) -> AgentData:
+    """Q_s^(i)(a) of every agent with at least ``cfg.min_transitions`` transitions."""
+    n, m = cfg.disc.n_states, cfg.disc.n_actions
+    ids: list[str] = []
+    qs: list[NDArray[np.int64]] = []
+    ks: list[int] = []
+    skipped: list[str] = []
+    for tr in tracks:
+        s, a, _ = track_transitions(tr, cfg)
+        if s.size < cfg.min_transitions:
+            skipped.append(tr.agent_id)
+            continue
+        ids.append(tr.agent_id)
+        qs.append(count_actions(s, a, n, m))
+        ks.append(int(s.size))
+    Q = np.stack(qs) if qs else np.zeros((0, n, m), dtype=np.int64)
+    return AgentData(ids, Q, np.asarray(ks, dtype=np.int64), skipped)
+
+
+@dataclass(frozen=True)
+class TransitionModel:
+    """Training counts and how to turn them into P; ``D`` has shape (n, m, n)."""
+
+    cfg: PipelineConfig
+    D: NDArray[np.int64]
+    n_agents: int
+
+    @property
+    def n_transitions(self) -> int:
+        return int(self.D.sum())
+
+    def P(self) -> FloatArray:
+        """The estimated transition model, shape (m, n, n) with P[a, s, s2]."""
+        from solver import estimate_transition_model
+
+        return estimate_transition_model(self.D, prior=self.cfg.prior, alpha=self.cfg.alpha)
+
+
+def fit_model(tracks: list[AgentTrack], cfg: PipelineConfig) -> TransitionModel:
+    """Count the training transitions of all tracks."""
+    D, _ = transition_counts(tracks, cfg)
+    return TransitionModel(cfg, D, len(tracks))
+
+
+def model_to_dict(model: TransitionModel) -> dict[str, Any]:
+    """The JSON object of a model file."""
+    cfg = model.cfg
+    return {
+        "format": MODEL_FORMAT,
+        "version": MODEL_VERSION,
+        "discretization": {k: v for k, v in asdict(cfg.disc).items() if not k.startswith("_")},
+        "sample_period_s": cfg.sample_period_s,
+        "prior": cfg.prior,
+        "alpha": cfg.alpha,
+        "n_agents": model.n_agents,
+        "n_transitions": model.n_transitions,
+        "states": cfg.disc.state_labels(),
+        "actions": cfg.disc.action_labels(),
+        "counts": model.D.tolist(),
+    }
+
+
+def save_model(model: TransitionModel, path: str | Path) -> None:
+    Path(path).write_text(json.dumps(model_to_dict(model)) + "\n", encoding="utf-8")
+
+
+class ModelFileError(ValueError):
+    """A model file is unreadable or inconsistent; the message names the file and the field."""
+
+
+def model_from_dict(d: Any, name: str = "model") -> TransitionModel:
+    """Validate and rebuild a model; raises ModelFileError naming the field."""
+
+    def bad(fld: str, msg: str) -> ModelFileError:
+        return ModelFileError(f"{name}: {fld}: {msg}")
+
+    if not isinstance(d, dict) or d.get("format") != MODEL_FORMAT:
+        raise bad("format", f"not a {MODEL_FORMAT} file")
+    if d.get("version") != MODEL_VERSION:
+        raise bad("version", f"unsupported version {d.get('version')!r} (expected {MODEL_VERSION})")
+    try:
+        disc = Discretization(
+            **{k: tuple(v) if isinstance(v, list) else v for k, v in d["discretization"].items()}
+        )
+    except (KeyError, TypeError, ValueError) as e:
+        raise bad("discretization", str(e)) from None
+    try:
+        cfg = PipelineConfig(
+            disc, d.get("sample_period_s"), 1, d.get("prior", "uniform"), float(d.get("alpha", 0.0))
+        )
+    except (TypeError, ValueError) as e:
+        raise bad("prior", str(e)) from None
+    try:
+        D = np.asarray(d["counts"], dtype=np.int64)
+    except (KeyError, TypeError, ValueError) as e:
+        raise bad("counts", f"must be an integer array ({e})") from None
+    shape = (disc.n_states, disc.n_actions, disc.n_states)
+    if D.shape != shape:
+        raise bad("counts", f"shape {D.shape} does not match the discretisation {shape}")
+    if np.any(D < 0):
+        raise bad("counts", "must be >= 0")
+    return TransitionModel(cfg, D, int(d.get("n_agents", 0)))
+
+
+def load_model(path: str | Path) -> TransitionModel:
+    """Read a model file written by ``save_model``."""
+    name = str(path)
+    try:
+        d = json.loads(Path(path).read_text(encoding="utf-8"))
+    except json.JSONDecodeError as e:
+        raise ModelFileError(f"{name}: json: invalid JSON ({e.msg}, line {e.lineno})") from None
+    return model_from_dict(d, name)

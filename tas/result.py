@@ -1,0 +1,133 @@
+"""Detection on tracks, and the contract's result object of `tas detect --json`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from tas.io import AgentTrack
+from tas.pipeline import PipelineConfig, TransitionModel, agent_counts
+
+
+@dataclass(frozen=True)
+class Detection:
+    """A fitted detector and the agents it scored; ``visited`` has shape (N, n)."""
+
+    agent_ids: list[str]
+    visited: NDArray[np.bool_]
+    n_transitions: NDArray[np.int64]  # (N,)
+    state_labels: list[str]
+    detector: Any  # solver.JointIRLDetector, fitted
+    metric: str
+    skipped: list[str]  # agents with too few transitions, not scored
+
+
+def policies_of(Q: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Eq. (3) per agent: policies (N, n) with -1 at unvisited states, visited (N, n)."""
+    from solver import policy_from_counts
+
+    pis, vis = [], []
+    for q in Q:
+        pi, v = policy_from_counts(q)
+        pis.append(pi)
+        vis.append(v)
+    n = Q.shape[1]
+    if not pis:
+        return np.zeros((0, n), dtype=np.int64), np.zeros((0, n), dtype=bool)
+    return np.stack(pis).astype(np.int64), np.stack(vis).astype(bool)
+
+
+def metric_name(distance: str, visited: NDArray[np.bool_]) -> str:
+    """The contract's metric label for a distance choice ("auto", "l1", "linf")."""
+    full = bool(visited.all())
+    if distance == "auto":
+        return "l1" if full else "linf_visited"
+    return distance if full else f"{distance}_visited"
+
+
+def detect_tracks(
+    tracks: list[AgentTrack],
+    model: TransitionModel,
+    cfg: PipelineConfig,
+    overrides: dict[str, Any] | None = None,
+) -> Detection:
+    """Score every agent of ``tracks`` against ``model``; raises ValueError when none qualifies."""
+    from solver import JointIRLDetector
+    from tas.defaults import DEFAULT_DETECTOR
+
+    data = agent_counts(tracks, cfg)
+    if not data.agent_ids:
+        raise ValueError(
+            f"no agent has at least {cfg.min_transitions} transition(s); nothing to score"
+        )
+    policies, visited = policies_of(data.Q)
+    kw = {**DEFAULT_DETECTOR, **(overrides or {})}
+    det = JointIRLDetector(**kw).fit(model.P(), policies, visited)
+    return Detection(
+        data.agent_ids,
+        visited,
+        data.n_transitions,
+        cfg.disc.state_labels(),
+        det,
+        metric_name(str(kw.get("distance", "auto")), visited),
+        data.skipped,
+    )
+
+
+def _f(x: Any) -> float:
+    return float(np.round(float(x), 12))
+
+
+def agent_object(det: Detection, i: int, threshold: float | None = None) -> dict[str, Any]:
+    """The contract's agent object of agent ``i``."""
+    d = det.detector
+    thr = d.threshold_ if threshold is None else threshold
+    idx = np.flatnonzero(det.visited[i])
+    labels = det.state_labels
+    return {
+        "agent_id": det.agent_ids[i],
+        "distance": _f(d.scores_[i]),
+        "flagged": bool(d.scores_[i] > thr),
+        "visited_states": [labels[s] for s in idx],
+        "reward": {labels[s]: _f(d.rewards_[i, s]) for s in idx},
+        "transitions": int(det.n_transitions[i]),
+    }
+
+
+def result_object(det: Detection) -> dict[str, Any]:
+    """The JSON object `tas detect --json` prints."""
+    d = det.detector
+    return {
+        "threshold": _f(d.threshold_),
+        "metric": det.metric,
+        "states": list(det.state_labels),
+        "r0": [_f(x) for x in d.r0_],
+        "agents": [agent_object(det, i) for i in range(len(det.agent_ids))],
+        "skipped_agents": list(det.skipped),
+        "solve": d.solve_.to_dict(),
+    }
+
+
+def human_table(det: Detection) -> str:
+    """A plain-text summary: agents by decreasing distance, flagged ones marked."""
+    d = det.detector
+    order = np.argsort(-np.asarray(d.scores_), kind="stable")
+    width = max(8, *(len(a) for a in det.agent_ids))
+    lines = [f"{'agent_id':<{width}}  {'distance':>9}  {'visited':>7}  flagged"]
+    for i in order:
+        flag = "ANOMALOUS" if d.scores_[i] > d.threshold_ else ""
+        lines.append(
+            f"{det.agent_ids[i]:<{width}}  {float(d.scores_[i]):9.4f}  "
+            f"{int(det.visited[i].sum()):7d}  {flag}"
+        )
+    n_flag = int(np.sum(np.asarray(d.scores_) > d.threshold_))
+    s = d.solve_
+    lines.append(
+        f"{n_flag} of {len(det.agent_ids)} agents flagged (threshold {d.threshold_:.4g}, "
+        f"metric {det.metric}); solve {s.status} in {s.seconds:.2f} s"
+        + (f"; {len(det.skipped)} agents skipped (too few transitions)" if det.skipped else "")
+    )
+    return "\n".join(lines)
