@@ -7,9 +7,9 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from tas_synth import synth_lines
 
 from tas.io import ObservationFileError, read_tracks, tracks_from_observations, write_observations
-from tests.tas.synth import synth_lines
 
 OK = {
     "agent_id": "a",
