@@ -1,0 +1,82 @@
+"""Detection metrics and the naive baselines of the paper's Table I (section IV-A, "Discussion").
+
+Labels are 0/1 arrays with 1 = anomalous (the positive class). Accuracy is the fraction of agents
+classified correctly. F1 = 2 / (1/precision + 1/recall), precision = TP / predicted anomalies,
+recall = TP / actual anomalies; F1 is 0 when nothing is flagged (precision undefined) or when no
+flag is right (TP = 0), the usual convention and the one that gives NC1 its 0 in Table I.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+IntArray = NDArray[np.int64]
+
+
+def _as_labels(y: ArrayLike, name: str) -> NDArray[np.bool_]:
+    arr = np.asarray(y)
+    if arr.ndim != 1:
+        raise ValueError(f"{name}: expected a 1-d label array, got shape {arr.shape}")
+    if not np.isin(arr, (0, 1)).all():
+        raise ValueError(f"{name}: labels must be 0 (normal) or 1 (anomalous)")
+    return arr.astype(bool)
+
+
+def _pair(y_true: ArrayLike, y_pred: ArrayLike) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    t, p = _as_labels(y_true, "y_true"), _as_labels(y_pred, "y_pred")
+    if t.shape != p.shape:
+        raise ValueError(f"y_pred: shape {p.shape} differs from y_true's {t.shape}")
+    if t.size == 0:
+        raise ValueError("y_true: no agents")
+    return t, p
+
+
+def accuracy(y_true: ArrayLike, y_pred: ArrayLike) -> float:
+    """Fraction of agents whose predicted label equals the true one."""
+    t, p = _pair(y_true, y_pred)
+    return float(np.mean(t == p))
+
+
+def f1_score(y_true: ArrayLike, y_pred: ArrayLike) -> float:
+    """F1 of the anomalous class; 0 when nothing is flagged or no flag is correct."""
+    t, p = _pair(y_true, y_pred)
+    tp = int(np.sum(t & p))
+    if tp == 0:
+        return 0.0
+    precision = tp / int(p.sum())
+    recall = tp / int(t.sum())
+    return 2.0 / (1.0 / precision + 1.0 / recall)
+
+
+@dataclass(frozen=True)
+class Score:
+    """Accuracy and F1 of one method on one data set (or averaged)."""
+
+    accuracy: float
+    f1: float
+
+
+def score(y_true: ArrayLike, y_pred: ArrayLike) -> Score:
+    return Score(accuracy=accuracy(y_true, y_pred), f1=f1_score(y_true, y_pred))
+
+
+def nc1(n_agents: int) -> IntArray:
+    """Zero-rule detector NC1: everybody is normal."""
+    return np.zeros(n_agents, dtype=np.int64)
+
+
+def nc2(n_agents: int) -> IntArray:
+    """Zero-rule detector NC2: everybody is anomalous."""
+    return np.ones(n_agents, dtype=np.int64)
+
+
+def oracle_policy_labels(policies: NDArray[np.int64], y_true: ArrayLike) -> IntArray:
+    """The best any policy-based detector can do: flag an agent exactly when no normal agent has
+    its policy. Uses the ground truth, so it is a ceiling for comparison, not a method.
+    policies (N, n) -> labels (N,)."""
+    t = _as_labels(y_true, "y_true")
+    normal = {tuple(row) for row in np.asarray(policies)[~t]}
+    return np.array([tuple(row) not in normal for row in policies], dtype=np.int64)
