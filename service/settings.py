@@ -18,15 +18,21 @@ class WindowSettings(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    length_s: float = Field(300.0, gt=0.0, le=86_400.0, description="window length W [s]")
+    length_s: float = Field(default=300.0, gt=0.0, le=86_400.0, description="window length W [s]")
     max_step_s: float = Field(
-        2.0, gt=0.0, le=60.0, description="a longer step between two samples splits a trajectory [s]"
+        default=2.0,
+        gt=0.0,
+        le=60.0,
+        description="a longer step between two samples splits a trajectory [s]",
     )
     min_samples: int = Field(
-        10, ge=2, le=100_000, description="samples an agent needs in the window to enter the program"
+        default=10,
+        ge=2,
+        le=100_000,
+        description="samples an agent needs in the window to enter the program",
     )
     max_agents: int = Field(
-        20_000, ge=1, le=1_000_000, description="agents kept at most (oldest dropped first)"
+        default=20_000, ge=1, le=1_000_000, description="agents kept at most (oldest dropped first)"
     )
 
 
@@ -35,19 +41,27 @@ class SolverSettings(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    period_s: float = Field(5.0, ge=0.1, le=3600.0, description="wall-clock seconds between solves")
-    gamma: float = Field(0.9, gt=0.0, lt=1.0, description="discount factor")
-    lam: float = Field(10.0, gt=0.0, le=1e6, description="weight of the reward distances (lambda)")
+    period_s: float = Field(
+        default=5.0, ge=0.1, le=3600.0, description="wall-clock seconds between solves"
+    )
+    gamma: float = Field(default=0.9, gt=0.0, lt=1.0, description="discount factor")
+    lam: float = Field(
+        default=10.0, gt=0.0, le=1e6, description="weight of the reward distances (lambda)"
+    )
     beta: float | None = Field(
-        None, gt=0.0, le=1e3, description="optimality margin; null: the detector's default"
+        default=None, gt=0.0, le=1e3, description="optimality margin; null: the detector's default"
     )
-    time_limit_s: float = Field(60.0, gt=0.0, le=3600.0, description="HiGHS time limit per solve [s]")
-    method: Literal["auto", "simplex", "ipm"] = Field("auto", description="HiGHS algorithm")
-    warm_start: bool = Field(True, description="keep the HiGHS basis between solves")
+    time_limit_s: float = Field(
+        default=60.0, gt=0.0, le=3600.0, description="HiGHS time limit per solve [s]"
+    )
+    method: Literal["auto", "simplex", "ipm"] = Field(default="auto", description="HiGHS algorithm")
+    warm_start: bool = Field(default=True, description="keep the HiGHS basis between solves")
     prior: Literal["uniform", "stay", "state-pooled"] = Field(
-        "state-pooled", description="transition rows of (state, action) pairs never seen"
+        default="state-pooled", description="transition rows of (state, action) pairs never seen"
     )
-    alpha: float = Field(0.0, ge=0.0, le=1e3, description="additive (Laplace) smoothing of counts")
+    alpha: float = Field(
+        default=0.0, ge=0.0, le=1e3, description="additive (Laplace) smoothing of counts"
+    )
 
 
 class ThresholdSettings(BaseModel):
@@ -55,9 +69,9 @@ class ThresholdSettings(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    eps: float | None = Field(None, ge=0.0, description="fixed threshold on the distance")
+    eps: float | None = Field(default=None, ge=0.0, description="fixed threshold on the distance")
     contamination: float | None = Field(
-        None, gt=0.0, lt=1.0, description="expected share of anomalous agents"
+        default=None, gt=0.0, lt=1.0, description="expected share of anomalous agents"
     )
 
     @model_validator(mode="after")
@@ -72,17 +86,31 @@ class ScenarioSettings(BaseModel):
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    enabled: bool = Field(True, description="run the embedded scenario (false: external ingest only)")
-    seed: int = Field(0, ge=0, le=2**31 - 1, description="seed of the simulation")
-    anomaly_rate: float = Field(0.1, ge=0.0, le=1.0, description="share of anomalous drivers")
-    anomaly_profile: Literal["cautious", "aggressive", "mixed"] = Field(
-        "mixed", description="kind of anomalous drivers"
+    enabled: bool = Field(
+        default=True, description="run the embedded scenario (false: external ingest only)"
     )
+    seed: int = Field(default=0, ge=0, le=2**31 - 1, description="seed of the simulation")
+    anomaly_rate: float = Field(
+        default=0.1, ge=0.0, le=1.0, description="share of anomalous drivers"
+    )
+    anomaly_profile: Literal["cautious", "aggressive", "mixed"] = Field(
+        default="mixed", description="kind of anomalous drivers"
+    )
+    seconds: float = Field(
+        default=3600.0,
+        gt=0.0,
+        le=1e7,
+        description="simulated seconds of one run (then the next seed runs)",
+    )
+    n_vehicles: int = Field(default=105, ge=1, le=2000, description="vehicles on the ring")
     batch_seconds: float = Field(
-        5.0, gt=0.0, le=600.0, description="simulation seconds per batch sent to the store"
+        default=5.0, gt=0.0, le=600.0, description="simulation seconds per batch sent to the store"
     )
     speedup: float = Field(
-        10.0, ge=0.0, le=1e4, description="simulation seconds per wall second; 0: as fast as possible"
+        default=10.0,
+        ge=0.0,
+        le=1e4,
+        description="simulation seconds per wall second; 0: as fast as possible",
     )
 
 
@@ -93,17 +121,22 @@ class Settings(BaseSettings):
         env_prefix="TAS_", env_nested_delimiter="__", extra="ignore", frozen=True
     )
 
-    window: WindowSettings = WindowSettings()
-    solver: SolverSettings = SolverSettings()
-    threshold: ThresholdSettings = ThresholdSettings()
-    scenario: ScenarioSettings = ScenarioSettings()
+    window: WindowSettings = Field(default_factory=WindowSettings)
+    solver: SolverSettings = Field(default_factory=SolverSettings)
+    threshold: ThresholdSettings = Field(default_factory=ThresholdSettings)
+    scenario: ScenarioSettings = Field(default_factory=ScenarioSettings)
     api_token: SecretStr | None = Field(
-        None, description="bearer token required by the POST endpoints; null: open"
+        default=None, description="bearer token required by the POST endpoints; null: open"
     )
     max_body_bytes: int = Field(
-        8 * 1024 * 1024, ge=1024, le=1024**3, description="largest accepted request body [bytes]"
+        default=8 * 1024 * 1024,
+        ge=1024,
+        le=1024**3,
+        description="largest accepted request body [bytes]",
     )
-    log_level: Literal["debug", "info", "warning", "error"] = Field("info", description="log level")
+    log_level: Literal["debug", "info", "warning", "error"] = Field(
+        default="info", description="log level"
+    )
 
     @model_validator(mode="after")
     def _token_not_empty(self) -> Settings:

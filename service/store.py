@@ -131,7 +131,9 @@ class TrajectoryStore:
         with self._lock:
             self._check_times(batch)
             self._append(batch, states)
-            self._now = max(self._now if self._now is not None else -math.inf, max(o.t for o in batch))
+            self._now = max(
+                self._now if self._now is not None else -math.inf, max(o.t for o in batch)
+            )
             self._evict()
             self._version += 1
             self._accepted_total += len(batch)
@@ -189,7 +191,9 @@ class TrajectoryStore:
         flat = sa * self._n + np.array(pend_s2, dtype=np.int64)  # flat (s, a, s2) into D
         np.add.at(self._D, flat, 1)
         self._n_transitions += len(pend_track)
-        for tr, idx, k_sa, k_flat in zip(pend_track, pend_idx, sa.tolist(), flat.tolist(), strict=True):
+        for tr, idx, k_sa, k_flat in zip(
+            pend_track, pend_idx, sa.tolist(), flat.tolist(), strict=True
+        ):
             tr.trans[idx] = k_flat
             tr.Q.reshape(-1)[k_sa] += 1
 
@@ -231,7 +235,11 @@ class TrajectoryStore:
         with self._lock:
             ids = tuple(self._tracks)
             tracks = [self._tracks[k] for k in ids]
-            Q = np.stack([tr.Q for tr in tracks]) if tracks else np.zeros((0, self._n, self._m), np.int64)
+            Q = (
+                np.stack([tr.Q for tr in tracks])
+                if tracks
+                else np.zeros((0, self._n, self._m), np.int64)
+            )
             samples = np.array([len(tr.t) for tr in tracks], dtype=np.int64)
             last_t = np.array([tr.t[-1] for tr in tracks], dtype=np.float64)
             start = min((tr.t[0] for tr in tracks), default=None)

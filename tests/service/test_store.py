@@ -71,8 +71,9 @@ def test_incremental_counts_equal_recount_after_random_batches(rng: np.random.Ge
         assert snap.window_end is not None
         D, Q = _recount(disc, history, snap.window_end - store.window_s)
         np.testing.assert_array_equal(snap.D, D)
-        assert set(snap.agent_ids) == {k for k, v in history.items() if any(
-            o.t >= snap.window_end - store.window_s for o in v)}
+        assert set(snap.agent_ids) == {
+            k for k, v in history.items() if any(o.t >= snap.window_end - store.window_s for o in v)
+        }
         for i, agent in enumerate(snap.agent_ids):
             np.testing.assert_array_equal(snap.Q[i], Q[agent])
         assert snap.n_transitions == int(D.sum())

@@ -1,0 +1,255 @@
+"""The FastAPI app: ``create_app(settings)`` with a lifespan owning store, worker and scenario.
+
+Routes are thin: they read the worker's published ``WorkerState`` (an immutable value swapped
+atomically) or hand a validated batch to the store. The HTTP contract is ``shared/CONTRACT.md``
+section 3.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hmac
+import json
+import logging
+from collections.abc import AsyncIterator
+from typing import Annotated, Any
+
+from fastapi import Depends, FastAPI, HTTPException, Query, Request
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse, Response
+from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+
+from service.feeder import ScenarioFeeder
+from service.metrics import ServiceMetrics
+from service.results import DetectionResult, WorkerState
+from service.settings import Settings
+from service.store import BatchError, TrajectoryStore
+from service.worker import SolveWorker
+from solver.discretize import Discretization
+
+log = logging.getLogger("tas.service")
+
+_OBSERVATIONS_SCHEMA: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {
+                "schema": {
+                    "type": "object",
+                    "required": ["observations"],
+                    "properties": {
+                        "observations": {
+                            "type": "array",
+                            "items": {
+                                "type": "object",
+                                "description": "an observation (CONTRACT.md section 1)",
+                            },
+                        }
+                    },
+                }
+            }
+        },
+    }
+}
+
+
+def _error(status: int, loc: list[str | int], msg: str, kind: str) -> JSONResponse:
+    return JSONResponse(
+        status_code=status, content={"detail": [{"loc": loc, "msg": msg, "type": kind}]}
+    )
+
+
+def _result_or_503(request: Request) -> tuple[WorkerState, DetectionResult]:
+    st: WorkerState = request.app.state.worker.state
+    if st.result is None:
+        raise HTTPException(status_code=503, detail="no solve has completed yet")
+    return st, st.result
+
+
+def _require_token(request: Request) -> None:
+    token = request.app.state.settings.api_token
+    if token is None:
+        return
+    header = request.headers.get("authorization", "")
+    scheme, _, given = header.partition(" ")
+    ok = scheme.lower() == "bearer" and hmac.compare_digest(
+        given.strip().encode(), token.get_secret_value().encode()
+    )
+    if not ok:
+        request.app.state.metrics.rejected.labels(code="401").inc()
+        raise HTTPException(
+            status_code=401,
+            detail="missing or wrong bearer token",
+            headers={"WWW-Authenticate": "Bearer"},
+        )
+
+
+async def _read_body(request: Request, limit: int) -> bytes | None:
+    """The body, or None when it exceeds ``limit`` bytes (by Content-Length or while streaming)."""
+    declared = request.headers.get("content-length")
+    if declared is not None and declared.isdigit() and int(declared) > limit:
+        return None
+    chunks: list[bytes] = []
+    size = 0
+    async for chunk in request.stream():
+        size += len(chunk)
+        if size > limit:
+            return None
+        chunks.append(chunk)
+    return b"".join(chunks)
+
+
+def _stale_fields(st: WorkerState) -> dict[str, Any]:
+    return {"stale": st.stale, "stale_reason": st.reason}
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """Build the app; the lifespan starts the worker (and the scenario unless disabled)."""
+    cfg = settings if settings is not None else Settings()
+
+    @contextlib.asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        disc = Discretization(max_step_s=cfg.window.max_step_s)
+        metrics = ServiceMetrics()
+        store = TrajectoryStore(disc, cfg.window.length_s, max_agents=cfg.window.max_agents)
+        worker = SolveWorker(store, cfg, metrics)
+        feeder = ScenarioFeeder(store, cfg.scenario, metrics) if cfg.scenario.enabled else None
+        app.state.settings, app.state.metrics = cfg, metrics
+        app.state.store, app.state.worker, app.state.feeder = store, worker, feeder
+        try:
+            worker.start()
+            if feeder is not None:
+                feeder.start()
+            yield
+        finally:
+            if feeder is not None:
+                feeder.stop()
+            if not worker.stop():
+                log.warning("a solve was still running at shutdown")
+
+    app = FastAPI(
+        title="traffic-anomaly-service",
+        description="Reward-based detection of anomalous drivers (joint outlier-robust IRL).",
+        version="0.1.0",
+        lifespan=lifespan,
+    )
+    _add_routes(app)
+    return app
+
+
+def _add_routes(app: FastAPI) -> None:
+    @app.get("/healthz")
+    def healthz(request: Request) -> JSONResponse:
+        st: WorkerState = request.app.state.worker.state
+        reasons = []
+        feeder: ScenarioFeeder | None = request.app.state.feeder
+        if feeder is not None and feeder.failure is not None:
+            reasons.append(feeder.failure)
+        if st.stale and st.reason:
+            reasons.append(st.reason)
+        body: dict[str, Any] = {"status": "degraded" if reasons else "ok"}
+        if reasons:
+            body["reason"] = "; ".join(reasons)
+        body["solved"] = st.result is not None
+        return JSONResponse(body)
+
+    @app.get("/v1/reward")
+    def reward(request: Request) -> dict[str, Any]:
+        st, res = _result_or_503(request)
+        return {
+            "states": list(res.states),
+            "r0": list(res.r0),
+            "solved_at": res.solved_at.isoformat(),
+            "window": res.window.to_dict(),
+            "solve": res.solve.to_dict(),
+            "threshold": res.threshold,
+            "metric": res.metric,
+            **_stale_fields(st),
+        }
+
+    @app.get("/v1/agents")
+    def agents(
+        request: Request,
+        flagged: bool | None = None,
+        eps: Annotated[float | None, Query(ge=0.0)] = None,
+        limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
+        offset: Annotated[int, Query(ge=0)] = 0,
+    ) -> dict[str, Any]:
+        st, res = _result_or_503(request)
+        thr = res.threshold if eps is None else eps
+        items = [a.to_dict(res.states, eps) for a in res.agents]
+        if flagged is not None:
+            items = [a for a in items if a["flagged"] is flagged]
+        return {
+            "threshold": thr,
+            "total": len(items),
+            "agents": items[offset : offset + limit],
+            **_stale_fields(st),
+        }
+
+    @app.get("/v1/agents/{agent_id}")
+    def agent(
+        request: Request, agent_id: str, eps: Annotated[float | None, Query(ge=0.0)] = None
+    ) -> dict[str, Any]:
+        _, res = _result_or_503(request)
+        a = res.agent(agent_id)
+        if a is None:
+            raise HTTPException(
+                status_code=404, detail=f"agent {agent_id!r} is not in the last solve"
+            )
+        return a.to_dict(res.states, eps)
+
+    @app.get("/v1/anomalies")
+    def anomalies(
+        request: Request, eps: Annotated[float | None, Query(ge=0.0)] = None
+    ) -> dict[str, Any]:
+        st, res = _result_or_503(request)
+        thr = res.threshold if eps is None else eps
+        return {
+            "threshold": thr,
+            "agents": [a.to_dict(res.states, eps) for a in res.flagged(eps)],
+            **_stale_fields(st),
+        }
+
+    @app.post(
+        "/v1/observations",
+        status_code=202,
+        openapi_extra=_OBSERVATIONS_SCHEMA,
+        dependencies=[Depends(_require_token)],
+    )
+    async def observations(request: Request) -> Response:
+        metrics: ServiceMetrics = request.app.state.metrics
+        limit = request.app.state.settings.max_body_bytes
+        raw = await _read_body(request, limit)
+        if raw is None:
+            metrics.rejected.labels(code="413").inc()
+            return _error(413, ["body"], f"body larger than {limit} bytes", "too_large")
+        try:
+            body = json.loads(raw)
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            metrics.rejected.labels(code="422").inc()
+            return _error(422, ["body"], f"invalid JSON: {e}", "json_invalid")
+        if not isinstance(body, dict) or not isinstance(body.get("observations"), list):
+            metrics.rejected.labels(code="422").inc()
+            return _error(
+                422, ["body", "observations"], 'body must be {"observations": [...]}', "missing"
+            )
+        store: TrajectoryStore = request.app.state.store
+        try:
+            n = await run_in_threadpool(store.add_dicts, body["observations"])
+        except BatchError as e:
+            metrics.rejected.labels(code="422").inc()
+            return _error(422, ["body", "observations", e.index, e.field], e.message, "value_error")
+        metrics.observe_ingest(n, "http")
+        return JSONResponse(status_code=202, content={"accepted": n})
+
+    @app.post("/v1/solve", dependencies=[Depends(_require_token)])
+    async def solve(request: Request) -> dict[str, Any]:
+        worker: SolveWorker = request.app.state.worker
+        summary = await run_in_threadpool(worker.run_once)
+        return summary.to_dict()
+
+    @app.get("/metrics")
+    def metrics(request: Request) -> Response:
+        m: ServiceMetrics = request.app.state.metrics
+        return Response(generate_latest(m.registry), media_type=CONTENT_TYPE_LATEST)

@@ -1,0 +1,80 @@
+"""`tas serve`: the HTTP service, by default with the embedded SUMO scenario streaming into it."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+
+def add_parser(sub: Any) -> None:
+    p: argparse.ArgumentParser = sub.add_parser(
+        "serve",
+        help="run the HTTP service (embedded SUMO scenario unless --no-scenario)",
+        description=(
+            "Run the HTTP API (shared/CONTRACT.md section 3). Settings come from TAS_* environment "
+            "variables (docs/service.md); the options below override them."
+        ),
+    )
+    p.add_argument("--host", default="127.0.0.1", help="interface to listen on (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8000, help="TCP port (default 8000)")
+    p.add_argument(
+        "--no-scenario", action="store_true", help="no embedded scenario: external ingest only"
+    )
+    p.add_argument("--seed", type=int, default=None, help="seed of the embedded scenario")
+    p.add_argument(
+        "--speedup",
+        type=float,
+        default=None,
+        help="simulated seconds per wall second of the embedded scenario (0: unpaced)",
+    )
+    p.add_argument(
+        "--window", type=float, default=None, help="window length [s of simulation time]"
+    )
+    p.add_argument("--period", type=float, default=None, help="seconds between background solves")
+    p.add_argument("--log-level", choices=["debug", "info", "warning", "error"], default=None)
+    p.set_defaults(func=run)
+
+
+def _settings(args: argparse.Namespace) -> Any:
+    """The environment's settings with the command line's overrides (validated again)."""
+    from service.settings import Settings
+
+    base = Settings()
+    data = base.model_dump()
+    data["api_token"] = base.api_token
+    if args.no_scenario:
+        data["scenario"]["enabled"] = False
+    if args.seed is not None:
+        data["scenario"]["seed"] = args.seed
+    if args.speedup is not None:
+        data["scenario"]["speedup"] = args.speedup
+    if args.window is not None:
+        data["window"]["length_s"] = args.window
+    if args.period is not None:
+        data["solver"]["period_s"] = args.period
+    if args.log_level is not None:
+        data["log_level"] = args.log_level
+    return Settings.model_validate(data)
+
+
+def run(args: argparse.Namespace) -> int:
+    import logging
+    import sys
+
+    import uvicorn
+    from pydantic import ValidationError
+
+    from service.app import create_app
+
+    try:
+        settings = _settings(args)
+    except ValidationError as e:
+        print(f"tas serve: invalid settings:\n{e}", file=sys.stderr)
+        return 2
+    logging.basicConfig(
+        level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
+    )
+    # uvicorn turns SIGINT/SIGTERM into a graceful shutdown: the lifespan's finally stops the
+    # feeder (terminating the SUMO child) and the worker.
+    uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=settings.log_level)
+    return 0

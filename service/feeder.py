@@ -1,0 +1,157 @@
+"""The embedded scenario: a SUMO child process whose batches a thread moves into the store.
+
+libsumo is not thread-safe and holds the GIL, so the simulation runs in its own process
+(``sumo_scenarios.ScenarioProcess``); this thread only receives finished batches. Batches are
+paced to ``speedup`` simulated seconds per wall second (0: as fast as the simulation runs), so the
+window fills in ``length_s / speedup`` wall seconds and the solver is not starved of CPU.
+
+When a run ends the next one starts with the next seed; its agent ids get a run prefix and its
+times an offset, so agents of different runs never collide and time never goes back. A crashed
+run is reported through ``failure`` (the health endpoint shows it) and restarted after a pause.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from service.metrics import ServiceMetrics
+from service.settings import ScenarioSettings
+from service.store import BatchError, TrajectoryStore
+from sumo_scenarios.observations import Observation
+
+log = logging.getLogger("tas.service.feeder")
+
+_RESTART_PAUSE_S = 5.0
+_RUN_GAP_S = 10.0  # simulated seconds between two runs (longer than any max_step_s: a split)
+
+
+def _shift(batch: Sequence[Observation], offset_s: float, prefix: str) -> list[Observation]:
+    """The batch with times moved by ``offset_s`` and agent/leader ids prefixed."""
+    if offset_s == 0.0 and not prefix:
+        return list(batch)
+    return [
+        dataclasses.replace(
+            o,
+            t=o.t + offset_s,
+            agent_id=prefix + o.agent_id,
+            leader_id=None if o.leader_id is None else prefix + o.leader_id,
+        )
+        for o in batch
+    ]
+
+
+class ScenarioFeeder:
+    """Runs scenario after scenario in a child process and feeds the store until stopped."""
+
+    def __init__(
+        self,
+        store: TrajectoryStore,
+        settings: ScenarioSettings,
+        metrics: ServiceMetrics | None = None,
+    ) -> None:
+        self.store = store
+        self.settings = settings
+        self.metrics = metrics
+        self.failure: str | None = None  # last scenario failure, cleared by the next batch
+        self.runs = 0
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._proc: Any = None
+        self._proc_lock = threading.Lock()
+
+    def start(self) -> None:
+        if self._thread is not None:
+            raise RuntimeError("feeder already started")
+        self._thread = threading.Thread(target=self._loop, name="tas-scenario-feeder", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout_s: float = 15.0) -> None:
+        """Stop feeding and terminate the SUMO child process."""
+        self._stop.set()
+        self._close_proc()
+        th, self._thread = self._thread, None
+        if th is not None:
+            th.join(timeout_s)
+            if th.is_alive():
+                log.warning("scenario feeder did not stop within %.0f s", timeout_s)
+        self._close_proc()
+
+    def _close_proc(self) -> None:
+        with self._proc_lock:
+            proc = self._proc
+        if proc is not None:
+            proc.close()
+
+    def _loop(self) -> None:
+        offset_s = 0.0
+        while not self._stop.is_set():
+            try:
+                end_s = self._run_one(offset_s)
+            except Exception as e:  # ScenarioCrashed or a failure to start
+                if self._stop.is_set():
+                    break
+                self.failure = f"scenario failed: {type(e).__name__}: {e}"
+                log.error("%s; restarting in %.0f s", self.failure, _RESTART_PAUSE_S)
+                if self._stop.wait(_RESTART_PAUSE_S):
+                    break
+                end_s = None
+            self.runs += 1
+            last = self.store.snapshot().window_end
+            offset_s = max(offset_s, end_s or 0.0, last or 0.0) + _RUN_GAP_S
+
+    def _config(self) -> Any:
+        from sumo_scenarios.config import ScenarioConfig
+
+        s = self.settings
+        return ScenarioConfig(
+            seconds=s.seconds,
+            seed=s.seed + self.runs,
+            anomaly_rate=s.anomaly_rate,
+            anomaly_profile=s.anomaly_profile,
+            n_vehicles=s.n_vehicles,
+        )
+
+    def _run_one(self, offset_s: float) -> float | None:
+        """One simulation run into the store; returns the last (shifted) sample time."""
+        from sumo_scenarios import ScenarioProcess
+
+        prefix = f"r{self.runs}." if self.runs else ""
+        proc = ScenarioProcess(self._config(), self.settings.batch_seconds)
+        with self._proc_lock:
+            self._proc = proc
+        last_t: float | None = None
+        wall0 = time.monotonic()
+        t0: float | None = None
+        try:
+            for batch in proc:
+                if self._stop.is_set():
+                    break
+                if not batch:
+                    continue
+                shifted = _shift(batch, offset_s, prefix)
+                t_end = max(o.t for o in shifted)
+                t0 = min(o.t for o in shifted) if t0 is None else t0
+                if self.settings.speedup > 0:
+                    due = wall0 + (t_end - t0) / self.settings.speedup
+                    if self._stop.wait(max(0.0, due - time.monotonic())):
+                        break
+                try:
+                    n = self.store.add(shifted)
+                except BatchError as e:  # a scenario bug must not stop the service
+                    self.failure = f"scenario batch rejected: {e}"
+                    log.error(self.failure)
+                    continue
+                self.failure = None
+                last_t = t_end
+                if self.metrics is not None:
+                    self.metrics.observe_ingest(n, "scenario")
+        finally:
+            with self._proc_lock:
+                self._proc = None
+            proc.close()
+        return last_t

@@ -1,0 +1,97 @@
+"""Prometheus metrics of one app, on a registry of its own (never the process-global one)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+
+from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+
+from service.results import SolveSummary
+
+_SOLVE_BUCKETS = (0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0)
+_RATE_WINDOW_S = 10.0
+
+
+class ServiceMetrics:
+    """Solve seconds, iterations, warm/cold counts, agents, transitions, ingest rate, flagged."""
+
+    def __init__(self) -> None:
+        self.registry = CollectorRegistry(auto_describe=True)
+        r = self.registry
+        self.solve_seconds = Histogram(
+            "tas_solve_seconds",
+            "Wall time of a solve [s]",
+            ["start"],
+            buckets=_SOLVE_BUCKETS,
+            registry=r,
+        )
+        self.solve_iterations = Histogram(
+            "tas_solve_iterations",
+            "HiGHS iterations of a solve",
+            ["start"],
+            buckets=(0, 10, 100, 1_000, 10_000, 100_000, 1_000_000),
+            registry=r,
+        )
+        self.solves = Counter(
+            "tas_solves", "Solves by start (warm/cold) and status", ["start", "status"], registry=r
+        )
+        self.last_iterations = Gauge(
+            "tas_last_solve_iterations", "Iterations of the last solve", registry=r
+        )
+        self.agents = Gauge("tas_program_agents", "Agents in the last solved program", registry=r)
+        self.window_agents = Gauge(
+            "tas_window_agents", "Agents in the window at the last solve", registry=r
+        )
+        self.transitions = Gauge(
+            "tas_window_transitions", "Transitions in the window at the last solve", registry=r
+        )
+        self.flagged = Gauge(
+            "tas_flagged_agents", "Agents flagged by the last usable solve", registry=r
+        )
+        self.stale = Gauge("tas_result_stale", "1 when the published answer is stale", registry=r)
+        self.ingested = Counter("tas_observations", "Observations accepted", ["source"], registry=r)
+        self.rejected = Counter(
+            "tas_observation_batches_rejected",
+            "Batches rejected (422/413/401)",
+            ["code"],
+            registry=r,
+        )
+        self.ingest_rate = Gauge(
+            "tas_ingest_rate",
+            f"Observations accepted per second over the last {_RATE_WINDOW_S:g} s",
+            registry=r,
+        )
+        self._recent: deque[tuple[float, int]] = deque()
+        self._lock = threading.Lock()
+        self.ingest_rate.set_function(self._rate)
+
+    def observe_ingest(self, n: int, source: str) -> None:
+        self.ingested.labels(source=source).inc(n)
+        with self._lock:
+            self._recent.append((time.monotonic(), n))
+
+    def _rate(self) -> float:
+        now = time.monotonic()
+        with self._lock:
+            while self._recent and self._recent[0][0] < now - _RATE_WINDOW_S:
+                self._recent.popleft()
+            return sum(n for _, n in self._recent) / _RATE_WINDOW_S
+
+    def observe_solve(
+        self, summary: SolveSummary, *, window_agents: int, flagged: int | None, stale: bool
+    ) -> None:
+        start = "warm" if summary.warm_start else "cold"
+        self.solves.labels(start=start, status=summary.status).inc()
+        self.window_agents.set(window_agents)
+        self.transitions.set(summary.transitions)
+        self.stale.set(1.0 if stale else 0.0)
+        if summary.status == "no_data":
+            return
+        self.solve_seconds.labels(start=start).observe(summary.seconds)
+        self.solve_iterations.labels(start=start).observe(summary.iterations)
+        self.last_iterations.set(summary.iterations)
+        self.agents.set(summary.agents)
+        if flagged is not None:
+            self.flagged.set(flagged)

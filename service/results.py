@@ -1,0 +1,170 @@
+"""Immutable values the worker publishes and the routes read (no FastAPI, no HiGHS here)."""
+
+from __future__ import annotations
+
+import datetime as dt
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+
+@dataclass(frozen=True)
+class SolveSummary:
+    """What one solve did: the contract's ``solve`` object plus extras.
+
+    ``status`` is the detector's (``optimal``, ``time_limit``, ``infeasible``, ``error``, ...) or
+    ``no_data`` when no agent had enough samples to enter the program.
+    """
+
+    status: str
+    seconds: float  # wall time of the whole solve (model estimate + program + HiGHS) [s]
+    iterations: int
+    warm_start: bool
+    method: str  # "lp" or "milp"
+    agents: int  # agents in the program
+    solver_seconds: float | None = None  # HiGHS's own time when the detector reports it [s]
+    objective: float | None = None
+    transitions: int = 0  # transitions in the window that estimated P
+    message: str | None = None  # why a solve failed
+    solver: str = ""  # HiGHS algorithm the detector used ("simplex", "ipm", ...)
+    blocks: int = 0  # distinct agent blocks in the program after merging identical agents
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "status": self.status,
+            "seconds": round(self.seconds, 6),
+            "iterations": self.iterations,
+            "warm_start": self.warm_start,
+            "method": self.method,
+            "agents": self.agents,
+            "solver_seconds": None
+            if self.solver_seconds is None
+            else round(self.solver_seconds, 6),
+            "objective": self.objective,
+            "transitions": self.transitions,
+            "message": self.message,
+            "solver": self.solver,
+            "blocks": self.blocks,
+        }
+
+
+@dataclass(frozen=True)
+class WindowInfo:
+    """The window a result was computed on (simulation time [s])."""
+
+    start: float | None
+    end: float | None
+    agents: int  # agents in the program
+    transitions: int  # transitions that estimated P
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "start": self.start,
+            "end": self.end,
+            "agents": self.agents,
+            "transitions": self.transitions,
+        }
+
+
+@dataclass(frozen=True)
+class AgentResult:
+    """One agent's answer. ``reward`` is R_i over all n states (unvisited entries equal R_0)."""
+
+    agent_id: str
+    distance: float  # the detector's normalised d(R_0, R_i)
+    flagged: bool  # distance > threshold of the solve
+    visited: tuple[int, ...]  # state indices the agent visited in the window
+    reward: tuple[float, ...]  # (n,)
+    slack: float  # elastic margin slack; > 0: no bounded reward explains the behaviour
+    samples: int  # samples in the window
+    transitions: int  # transitions in the window
+    last_t: float  # newest sample time [s]
+
+    def to_dict(self, states: tuple[str, ...], threshold: float | None = None) -> dict[str, Any]:
+        """The contract's agent object; ``threshold`` re-thresholds the flag (``?eps=``)."""
+        flagged = self.flagged if threshold is None else self.distance > threshold
+        return {
+            "agent_id": self.agent_id,
+            "distance": self.distance,
+            "flagged": bool(flagged),
+            "visited_states": [states[s] for s in self.visited],
+            "reward": {states[s]: self.reward[s] for s in self.visited},
+            "slack": self.slack,
+            "samples": self.samples,
+            "transitions": self.transitions,
+            "last_t": self.last_t,
+        }
+
+
+@dataclass(frozen=True)
+class DetectionResult:
+    """A whole solve's answer; agents sorted by id, ``by_distance`` largest distance first."""
+
+    states: tuple[str, ...]  # (n,) state labels
+    r0: tuple[float, ...]  # (n,) R_0
+    threshold: float
+    metric: str
+    agents: tuple[AgentResult, ...]
+    solved_at: dt.datetime
+    window: WindowInfo
+    solve: SolveSummary
+    index: Mapping[str, int] = field(repr=False)
+    by_distance: tuple[int, ...] = field(repr=False)
+
+    def agent(self, agent_id: str) -> AgentResult | None:
+        i = self.index.get(agent_id)
+        return None if i is None else self.agents[i]
+
+    def flagged(self, threshold: float | None = None) -> list[AgentResult]:
+        """Flagged agents, largest distance first (re-thresholded when ``threshold`` is given)."""
+        out = [self.agents[i] for i in self.by_distance]
+        if threshold is None:
+            return [a for a in out if a.flagged]
+        return [a for a in out if a.distance > threshold]
+
+
+def make_result(
+    *,
+    states: tuple[str, ...],
+    r0: NDArray[np.float64],
+    threshold: float,
+    metric: str,
+    agents: list[AgentResult],
+    window: WindowInfo,
+    solve: SolveSummary,
+) -> DetectionResult:
+    """Build a ``DetectionResult`` with its lookup tables."""
+    ordered = tuple(sorted(agents, key=lambda a: a.agent_id))
+    by_distance = tuple(
+        sorted(range(len(ordered)), key=lambda i: (-ordered[i].distance, ordered[i].agent_id))
+    )
+    return DetectionResult(
+        states=states,
+        r0=tuple(float(x) for x in r0),
+        threshold=float(threshold),
+        metric=metric,
+        agents=ordered,
+        solved_at=dt.datetime.now(dt.UTC),
+        window=window,
+        solve=solve,
+        index={a.agent_id: i for i, a in enumerate(ordered)},
+        by_distance=by_distance,
+    )
+
+
+@dataclass(frozen=True)
+class WorkerState:
+    """What the routes read, swapped atomically by the worker.
+
+    ``result`` is the last usable answer; ``stale`` says the latest solve did not replace it
+    (failed or timed out), ``reason`` why.
+    """
+
+    result: DetectionResult | None = None
+    last_solve: SolveSummary | None = None
+    stale: bool = False
+    reason: str | None = None
+    solves: int = 0

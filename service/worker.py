@@ -1,0 +1,258 @@
+"""The background solve: store snapshot -> transition model P -> policies -> warm-started detector.
+
+Every ``period_s`` the worker takes a snapshot of the store, estimates ``P`` from the window's
+transition counts ``D`` (``solver.estimate_transition_model``), derives each agent's policy and
+visited states from its action counts ``Q_i`` (``solver.policy_from_counts``, the paper's eq. (3))
+and fits one ``JointIRLDetector(warm_start=True, problem="partial")`` that it keeps between
+solves: the detector holds the HiGHS session and carries the previous basis over to the agents
+still in the window. A failed or time-limited solve keeps the last good answer and marks it stale;
+nothing stops the loop but its Event. HiGHS releases the GIL, so the loop runs in a thread.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.metrics import ServiceMetrics
+from service.results import (
+    AgentResult,
+    DetectionResult,
+    SolveSummary,
+    WindowInfo,
+    WorkerState,
+    make_result,
+)
+from service.settings import Settings
+from service.store import StoreSnapshot, TrajectoryStore
+
+log = logging.getLogger("tas.service.worker")
+
+
+def detector_kwargs(settings: Settings) -> dict[str, Any]:
+    """Keyword arguments of ``JointIRLDetector`` from the settings (the partial program)."""
+    s, th = settings.solver, settings.threshold
+    kw: dict[str, Any] = {
+        "gamma": s.gamma,
+        "lam": s.lam,
+        "problem": "partial",
+        "time_limit_s": s.time_limit_s,
+        "warm_start": s.warm_start,
+        "solver": s.method,
+    }
+    if s.beta is not None:
+        kw["beta"] = s.beta
+    if th.eps is not None:
+        kw.update(threshold="eps", eps=th.eps)
+    elif th.contamination is not None:
+        kw.update(threshold="contamination", contamination=th.contamination)
+    else:
+        kw["threshold"] = "auto"
+    return kw
+
+
+class SolveWorker:
+    """Owns the detector; ``run_once()`` solves now, ``start()``/``stop()`` run the periodic loop."""
+
+    def __init__(
+        self,
+        store: TrajectoryStore,
+        settings: Settings,
+        metrics: ServiceMetrics | None = None,
+        detector: Any | None = None,
+    ) -> None:
+        from solver import JointIRLDetector
+
+        self.store = store
+        self.settings = settings
+        self.metrics = metrics
+        self.detector: Any = (
+            detector if detector is not None else JointIRLDetector(**detector_kwargs(settings))
+        )
+        self.states = tuple(store.disc.state_labels())
+        self._state = WorkerState()
+        self._solve_lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._solved_version: int | None = None
+
+    @property
+    def state(self) -> WorkerState:
+        """The published state (replaced as a whole, never mutated)."""
+        return self._state
+
+    # ---- one solve -----------------------------------------------------------------------------
+
+    def run_once(self, *, force: bool = True) -> SolveSummary:
+        """Solve on the current window and publish the answer; never raises for a failed solve.
+
+        With ``force=False`` a window unchanged since the last usable solve is not solved again.
+        """
+        with self._solve_lock:
+            snap = self.store.snapshot()
+            st = self._state
+            if not force and st.last_solve is not None and snap.version == self._solved_version:
+                return st.last_solve
+            keep = (snap.samples >= self.settings.window.min_samples) & (
+                snap.Q.sum(axis=(1, 2)) > 0
+            )
+            if not keep.any():
+                summary = SolveSummary(
+                    "no_data", 0.0, 0, False, "lp", 0, transitions=snap.n_transitions
+                )
+                self._publish(st.result, summary, st.stale, st.reason, snap)
+                return summary
+            return self._solve(snap, np.flatnonzero(keep))
+
+    def _solve(self, snap: StoreSnapshot, rows: NDArray[np.intp]) -> SolveSummary:
+        from solver import SolveFailedError, estimate_transition_model, policy_from_counts
+
+        t0 = time.perf_counter()
+        prev = self._state.result
+        try:
+            P = estimate_transition_model(
+                snap.D, prior=self.settings.solver.prior, alpha=self.settings.solver.alpha
+            )
+            pols = [policy_from_counts(snap.Q[i]) for i in rows]
+            policies = np.stack([p for p, _ in pols])  # (N, n)
+            visited = np.stack([v for _, v in pols])  # (N, n)
+            self.detector.fit(P, policies, visited)
+        except SolveFailedError as e:
+            summary = self._summary(e.solve, time.perf_counter() - t0, snap, message=str(e))
+            log.warning("solve failed (%s): keeping the last answer", summary.status)
+            self._publish(prev, summary, True, f"solve failed: {summary.status}: {e}", snap)
+            return summary
+        except Exception as e:  # a bug or bad numerics must not stop the service
+            log.exception("solve raised")
+            summary = SolveSummary(
+                "error",
+                time.perf_counter() - t0,
+                0,
+                False,
+                "lp",
+                len(rows),
+                transitions=snap.n_transitions,
+                message=f"{type(e).__name__}: {e}",
+            )
+            self._publish(prev, summary, True, f"solve error: {type(e).__name__}: {e}", snap)
+            return summary
+        summary = self._summary(self.detector.solve_, time.perf_counter() - t0, snap)
+        result = self._result(snap, rows, visited, summary)
+        if summary.status == "optimal":
+            self._solved_version = snap.version
+            self._publish(result, summary, False, None, snap)
+        elif prev is None:  # a usable time-limited answer beats none at all
+            self._publish(result, summary, True, f"solve stopped: {summary.status}", snap)
+        else:
+            self._publish(
+                prev,
+                summary,
+                True,
+                f"solve stopped: {summary.status}; answer of the previous solve",
+                snap,
+            )
+        return summary
+
+    def _summary(
+        self, info: Any, seconds: float, snap: StoreSnapshot, message: str | None = None
+    ) -> SolveSummary:
+        return SolveSummary(
+            status=str(info.status),
+            seconds=seconds,
+            iterations=int(info.iterations),
+            warm_start=bool(info.warm_start),
+            method=str(info.method),
+            agents=int(info.agents),
+            solver_seconds=float(info.seconds),
+            objective=None if info.objective is None else float(info.objective),
+            transitions=snap.n_transitions,
+            message=message,
+            solver=str(getattr(info, "solver", "")),
+            blocks=int(getattr(info, "blocks", 0)),
+        )
+
+    def _result(
+        self,
+        snap: StoreSnapshot,
+        rows: NDArray[np.intp],
+        visited: NDArray[np.bool_],
+        summary: SolveSummary,
+    ) -> DetectionResult:
+        det = self.detector
+        scores = np.asarray(det.scores_, dtype=np.float64)
+        labels = np.asarray(det.labels_)
+        rewards = np.asarray(det.rewards_, dtype=np.float64)
+        slack = np.asarray(getattr(det, "slack_", np.zeros(len(rows))), dtype=np.float64)
+        trans = snap.Q.sum(axis=(1, 2))
+        agents = [
+            AgentResult(
+                agent_id=snap.agent_ids[i],
+                distance=float(scores[k]),
+                flagged=bool(labels[k] == 1),
+                visited=tuple(int(s) for s in np.flatnonzero(visited[k])),
+                reward=tuple(float(x) for x in rewards[k]),
+                slack=float(slack[k]),
+                samples=int(snap.samples[i]),
+                transitions=int(trans[i]),
+                last_t=float(snap.last_t[i]),
+            )
+            for k, i in enumerate(rows.tolist())
+        ]
+        window = WindowInfo(snap.window_start, snap.window_end, len(rows), snap.n_transitions)
+        metric = str(getattr(det, "metric_", "linf_visited"))
+        return make_result(
+            states=self.states,
+            r0=np.asarray(det.r0_),
+            threshold=float(det.threshold_),
+            metric=metric,
+            agents=agents,
+            window=window,
+            solve=summary,
+        )
+
+    def _publish(
+        self,
+        result: DetectionResult | None,
+        summary: SolveSummary,
+        stale: bool,
+        reason: str | None,
+        snap: StoreSnapshot,
+    ) -> None:
+        st = self._state
+        self._state = WorkerState(result, summary, stale, reason, st.solves + 1)
+        if self.metrics is not None:
+            flagged = None if result is None else len(result.flagged())
+            self.metrics.observe_solve(
+                summary, window_agents=snap.n_agents, flagged=flagged, stale=stale
+            )
+
+    # ---- the loop ------------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Run the periodic loop in a daemon thread."""
+        if self._thread is not None:
+            raise RuntimeError("worker already started")
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._loop, name="tas-solve-worker", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.settings.solver.period_s):
+            try:
+                self.run_once(force=False)
+            except Exception:  # run_once already turns solve failures into values
+                log.exception("worker iteration failed")
+
+    def stop(self, timeout_s: float = 10.0) -> bool:
+        """Stop the loop; returns False when a solve in progress outlived ``timeout_s``."""
+        self._stop.set()
+        th, self._thread = self._thread, None
+        if th is None:
+            return True
+        th.join(timeout_s)
+        return not th.is_alive()
