@@ -1,0 +1,291 @@
+"""Case study A's outputs: the equivalence-class experiment, table.md, results.json, figures."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from experiments import case_a_report as rep
+from experiments.case_a_data import equivalence_classes, policy_label, reward_grid
+from experiments.case_a_runs import RunResult
+
+if TYPE_CHECKING:
+    from experiments.case_a import CaseAConfig
+
+MAIN_METHODS = ("eps=0.01", "eps=0.1", "eps=0.5", "auto", "contamination", "MILP")
+
+
+def equivalence_experiment(cfg: CaseAConfig) -> dict[str, Any]:
+    """Distinct optimal policies of grid and uniform rewards for each gamma; Fig. 3's data."""
+    grid = reward_grid(cfg.grid_points)
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 3]))
+    uniform = rng.uniform(0.0, 1.0, size=(cfg.grid_points**4, 4))
+    rows = []
+    fig3 = None
+    for g in cfg.equivalence_gammas:
+        eg, eu = equivalence_classes(grid, g), equivalence_classes(uniform, g)
+        rows.append(
+            {
+                "gamma": g,
+                "grid_rewards": int(grid.shape[0]),
+                "grid_pi": eg.n_classes,
+                "grid_untied": eg.n_classes_untied,
+                "grid_with_ties": eg.n_classes_with_ties,
+                "grid_tied_rewards": int(eg.tied.sum()),
+                "uniform_pi": eu.n_classes,
+            }
+        )
+        if g == cfg.gamma or fig3 is None:
+            fig3 = eg
+    return {"rows": rows, "fig3": fig3}
+
+
+def _fig3(eq: dict[str, Any], cfg: CaseAConfig, out: Path) -> Path:
+    from experiments.plotting import plot_equivalence_classes
+
+    e = eq["fig3"]
+    labels = {int(c): policy_label(int(c)) for c in np.unique(e.codes)}
+    return plot_equivalence_classes(
+        e.rewards,
+        e.codes,
+        labels,
+        out / "fig3_equivalence_classes.png",
+        title=f"Equivalence classes: {e.n_classes} optimal policies among "
+        f"{e.rewards.shape[0]} non-trivial grid rewards (gamma = {e.gamma:g})",
+    )
+
+
+def _fig4_and_hist(cfg: CaseAConfig, main: list[RunResult], out: Path) -> list[Path]:
+    from experiments.plotting import plot_learned_rewards, plot_score_histogram
+
+    paths = []
+    pick = [r for r in main if r.rewards is not None]
+    pick70 = [r for r in pick if r.task.n_normal == 70] or pick
+    if pick70:
+        r = pick70[0]
+        assert r.rewards is not None and r.r0 is not None and r.flagged_auto is not None
+        paths.append(
+            plot_learned_rewards(
+                r.rewards,
+                r.r0,
+                r.flagged_auto,
+                r.anomalous,
+                out / "fig4_learned_rewards.png",
+                title=f"Learned rewards, |M^c| = {r.task.n_normal}, lam = {cfg.lam:g}, automatic "
+                f"threshold (gamma = {cfg.gamma:g}, sigma = {cfg.sigma:g})",
+            )
+        )
+    raw = np.concatenate([r.raw_l1 for r in pick])
+    sc = np.concatenate([r.scores for r in pick])
+    truth = np.concatenate([r.anomalous for r in pick])
+    paths.append(
+        plot_score_histogram(
+            raw,
+            truth,
+            {f"eps={e:g}": e for e in cfg.eps},
+            out / "scores_l1.png",
+            xlabel="paper's distance ||R_0 - R_i||_1",
+            title="All main runs, LP relaxation",
+        )
+    )
+    autos = [r.thresholds["auto"] for r in pick]
+    paths.append(
+        plot_score_histogram(
+            sc,
+            truth,
+            {"auto (median over runs)": float(np.median(autos))},
+            out / "scores_normalised.png",
+            title="All main runs, LP relaxation",
+        )
+    )
+    return paths
+
+
+def _grid_table(cfg: CaseAConfig, results: list[RunResult], method: str) -> str:
+    rows = []
+    for g in cfg.sensitivity_gammas:
+        cells = []
+        for s in cfg.sensitivity_sigmas:
+            if (g, s) == (cfg.gamma, cfg.sigma):
+                sel = [r for r in results if r.task.kind == "main"]
+            else:
+                sel = [
+                    r
+                    for r in results
+                    if r.task.kind == "sensitivity" and r.task.gamma == g and r.task.sigma == s
+                ]
+            a = rep.average(sel, method)
+            cells.append(f"{rep.fmt(a.accuracy)} / {rep.fmt(a.f1)}")
+        rows.append([f"gamma = {g:g}", *cells])
+    return rep.markdown_table(
+        [f"{method}: accuracy / F1", *(f"sigma = {s:g}" for s in cfg.sensitivity_sigmas)], rows
+    )
+
+
+def _ablation(results: list[RunResult]) -> tuple[str, list[dict[str, Any]]]:
+    from experiments.case_a import ABLATIONS
+
+    rows, json_rows = [], []
+    for name, _ in ABLATIONS:
+        sel = (
+            [r for r in results if r.task.kind == "main"]
+            if name == ABLATIONS[0][0]
+            else [r for r in results if r.task.kind == "ablation" and r.task.config == name]
+        )
+        auto, e01 = rep.average(sel, "auto"), rep.average(sel, "eps=0.1")
+        solve = rep.solve_summary(sel, "lp")
+        failed = sum(1 for r in sel if "error" in r.solve.get("lp", {}))
+        rows.append(
+            [
+                name,
+                rep.fmt(auto.accuracy),
+                rep.fmt(auto.f1),
+                rep.fmt(e01.accuracy),
+                rep.fmt(e01.f1),
+                f"{failed}/{len(sel)}",
+                solve.get("positive_slack_agents", 0),
+                rep.fmt(solve["mean_seconds"]) if solve.get("mean_seconds") else "-",
+            ]
+        )
+        for a in (auto, e01):
+            json_rows += rep.result_rows([a], "ablation", config=name, failed_fits=failed)
+    header = [
+        "configuration",
+        "auto acc",
+        "auto F1",
+        "eps=0.1 acc",
+        "eps=0.1 F1",
+        "failed fits",
+        "agents with slack > 0",
+        "mean fit s",
+    ]
+    return rep.markdown_table(header, rows), json_rows
+
+
+def write_outputs(
+    cfg: CaseAConfig,
+    results: list[RunResult],
+    eq: dict[str, Any],
+    out: Path,
+    *,
+    elapsed_s: float,
+    jobs: int,
+) -> dict[str, Any]:
+    """Write table.md, results.json and the figures; return a short summary."""
+    main = [r for r in results if r.task.kind == "main"]
+    cols = rep.baselines(main) + [rep.average(main, m) for m in MAIN_METHODS]
+    best_raw_eps, best_raw = rep.sweep_threshold(
+        main, np.round(np.arange(0.0, 2.0001, 0.005), 3), use="raw"
+    )
+    best_norm_eps, best_norm = rep.sweep_threshold(
+        main, np.round(np.arange(0.0, 1.0001, 0.0025), 4), use="scores"
+    )
+    from dataclasses import replace
+
+    best_raw = replace(best_raw, method=f"best eps={best_raw_eps:g} (oracle)")
+    best_norm = replace(best_norm, method=f"best normalised eps={best_norm_eps:g} (oracle)")
+    ceiling = rep.average(main, "oracle ceiling")
+    normalised = [rep.average(main, f"normalised eps={e:g}") for e in cfg.eps]
+    ablation_md, ablation_json = _ablation(results)
+    lp, milp = rep.solve_summary(main, "lp"), rep.solve_summary(main, "milp")
+    target_best = max((c for c in cols if c.method.startswith("eps=")), key=lambda c: c.f1)
+    auto = next(c for c in cols if c.method == "auto")
+    md = _table_md(
+        cfg,
+        cols + [best_raw, ceiling],
+        normalised + [best_norm, auto],
+        eq,
+        ablation_md,
+        results,
+        lp,
+        milp,
+        elapsed_s,
+        jobs,
+        target_best,
+        auto,
+    )
+    (out / "table.md").write_text(md)
+    rows = (
+        rep.result_rows(cols + [best_raw, ceiling], "table_i", gamma=cfg.gamma, sigma=cfg.sigma)
+        + rep.result_rows(normalised + [best_norm], "normalised_eps")
+        + ablation_json
+    )
+    (out / "results.json").write_text(json.dumps(rows, indent=2) + "\n")
+    figs = [_fig3(eq, cfg, out), *_fig4_and_hist(cfg, main, out)]
+    return {
+        "out": str(out),
+        "figures": [p.name for p in figs],
+        "seconds": round(elapsed_s, 1),
+        "auto": {"accuracy": auto.accuracy, "f1": auto.f1},
+        "config": {k: v for k, v in asdict(cfg).items() if not isinstance(v, tuple)},
+    }
+
+
+def _table_md(
+    cfg: CaseAConfig,
+    table1: list[rep.Averaged],
+    normalised: list[rep.Averaged],
+    eq: dict[str, Any],
+    ablation_md: str,
+    results: list[RunResult],
+    lp: dict[str, Any],
+    milp: dict[str, Any],
+    elapsed_s: float,
+    jobs: int,
+    best: rep.Averaged,
+    auto: rep.Averaged,
+) -> str:
+    ta, tf = rep.TARGET
+    eq_rows = [
+        [
+            r["gamma"],
+            r["grid_pi"],
+            r["grid_untied"],
+            r["grid_with_ties"],
+            r["grid_tied_rewards"],
+            r["uniform_pi"],
+        ]
+        for r in eq["rows"]
+    ]
+    parts = [
+        "# Case study A: reproduction of the paper's Table I",
+        f"gamma = {cfg.gamma:g}, normal spread sigma = {cfg.sigma:g}, lam = {cfg.lam:g}, "
+        f"{cfg.runs} runs per |M^c| in {list(cfg.settings)}, seed {cfg.seed}, N = 100; "
+        f"LP relaxation unless stated; {elapsed_s:.0f} s with {jobs} processes.",
+        "## Table I (eps on the paper's distance ||R_0 - R_i||_1)",
+        rep.table_i(table1),
+        f"Target (the paper's eps = 0.1 row): accuracy >= {ta}, F1 >= {tf}. Best fixed eps "
+        f"here: {best.method} with {rep.fmt(best.accuracy)} / {rep.fmt(best.f1)}; automatic "
+        f"threshold: {rep.fmt(auto.accuracy)} / {rep.fmt(auto.f1)} "
+        f"({auto.accuracy - ta:+.3f} accuracy, {auto.f1 - tf:+.3f} F1 against the target).",
+        "## Per |M^c| setting",
+        rep.per_setting_table(table1),
+        "## Normalised eps (on the detector's scores_)",
+        rep.table_i(normalised, with_paper=False),
+        "## Sensitivity to gamma and sigma (automatic threshold)",
+        _grid_table(cfg, results, "auto"),
+        "## Sensitivity to gamma and sigma (eps = 0.1 on ||R_0 - R_i||_1)",
+        _grid_table(cfg, results, "eps=0.1"),
+        "## Ablation: what each of the solver's fixes buys",
+        ablation_md,
+        "## Solves",
+        f"LP: {json.dumps(lp)}  \n"
+        f"MILP (time limit {cfg.milp_time_limit_s:g} s): {json.dumps(milp)}",
+        "## Equivalence classes (Fig. 3; the paper reports 24 of 256)",
+        rep.markdown_table(
+            [
+                "gamma",
+                "grid: policy iteration",
+                "grid: untied rewards only",
+                "grid: every tied optimum",
+                "grid rewards with ties",
+                f"{cfg.grid_points}^4 uniform rewards",
+            ],
+            eq_rows,
+        ),
+    ]
+    return "\n\n".join(parts) + "\n"

@@ -1,0 +1,178 @@
+"""One randomised run of case study A: data, the joint IRL detector, every threshold rule.
+
+A run is a pure function of its ``RunTask`` (the seed is derived from the task's
+(seed, |M^c|, run) so results do not depend on ``--jobs`` or on the order of execution). Tasks
+run in worker processes, so they carry only plain values and return a ``RunResult``.
+
+Distances. The detector's ``scores_`` are normalised (see ``solver.detector``). The paper's
+eps values refer to its own distance ``d(R_0, R_i) = ||R_0 - R_i||_1`` over rewards in [0, 1],
+so every run also keeps that raw L1 distance, computed here from ``r0_`` and ``rewards_``; the
+paper's eps rows threshold the raw distance, and the "normalised eps" rows threshold ``scores_``.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from experiments.case_a_data import AgentData, generate_agents, paper_mdp
+from experiments.case_a_metrics import oracle_policy_labels, score
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class RunTask:
+    """What one worker computes. ``kind``: "main" (every rule, + MILP when milp_time_limit_s > 0),
+    "sensitivity" or "ablation" (LP, auto threshold and the paper's eps only)."""
+
+    kind: str
+    seed: int
+    n_normal: int
+    run: int
+    gamma: float
+    sigma: float
+    lam: float
+    eps: tuple[float, ...]
+    milp_time_limit_s: float = 0.0
+    config: str = "default"
+    detector_kwargs: tuple[tuple[str, Any], ...] = ()
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """Scores per method name (accuracy, F1) and what the report needs besides.
+
+    raw_l1, scores, anomalous: (N,) per agent (empty when the fit failed); solve: dict per fit.
+    """
+
+    task: RunTask
+    metrics: dict[str, tuple[float, float]]
+    raw_l1: FloatArray
+    scores: FloatArray
+    anomalous: BoolArray
+    thresholds: dict[str, float] = field(default_factory=dict)
+    solve: dict[str, dict[str, Any]] = field(default_factory=dict)
+    rewards: FloatArray | None = None
+    r0: FloatArray | None = None
+    flagged_auto: BoolArray | None = None
+
+
+def task_rng(task: RunTask) -> np.random.Generator:
+    """The task's generator: depends on (seed, |M^c|, run) only, not on gamma, sigma or method."""
+    return np.random.default_rng(np.random.SeedSequence([task.seed, task.n_normal, task.run]))
+
+
+def _fit(task: RunTask, data: AgentData, **overrides: Any) -> Any:
+    from solver import JointIRLDetector
+
+    kwargs: dict[str, Any] = {
+        "gamma": task.gamma,
+        "lam": task.lam,
+        "problem": "full",
+        "threshold": "auto",
+    }
+    kwargs.update(dict(task.detector_kwargs))
+    kwargs.update(overrides)
+    return JointIRLDetector(**kwargs).fit(paper_mdp(), data.policies)
+
+
+def raw_l1_distance(det: Any) -> FloatArray:
+    """The paper's d(R_0, R_i) = ||R_0 - R_i||_1 of a fitted detector. Shape (N,)."""
+    return np.abs(np.asarray(det.rewards_) - np.asarray(det.r0_)[None, :]).sum(axis=1)
+
+
+def _solve_dict(det: Any, started: float) -> dict[str, Any]:
+    info: dict[str, Any] = det.solve_.to_dict()
+    info["wall_seconds"] = time.perf_counter() - started
+    info["positive_slack"] = int(np.sum(np.asarray(det.slack_) > 1e-9))
+    return info
+
+
+def _failed(task: RunTask, data: AgentData, err: Exception) -> RunResult:
+    """A fit without a usable solution: recorded, and scored as "nobody flagged" (NC1)."""
+    solve = getattr(err, "solve", None)
+    info = solve.to_dict() if solve is not None else {"status": "error"}
+    info["error"] = f"{type(err).__name__}: {err}"
+    nobody = np.zeros(data.n_agents, dtype=np.int64)
+    s = score(data.anomalous.astype(np.int64), nobody)
+    names = ["auto"] + [f"eps={e:g}" for e in task.eps]
+    return RunResult(
+        task=task,
+        metrics={name: (s.accuracy, s.f1) for name in names},
+        raw_l1=np.empty(0),
+        scores=np.empty(0),
+        anomalous=data.anomalous,
+        solve={"lp": info},
+    )
+
+
+def run_task(task: RunTask) -> RunResult:
+    """Generate the task's data set, fit, and score every threshold rule of its kind."""
+    from solver import SolveFailedError
+    from solver.thresholds import threshold_contamination
+
+    data = generate_agents(task.n_normal, task_rng(task), gamma=task.gamma, sigma=task.sigma)
+    y = data.anomalous.astype(np.int64)
+    started = time.perf_counter()
+    try:
+        det = _fit(task, data)
+    except SolveFailedError as err:
+        return _failed(task, data, err)
+    solve = {"lp": _solve_dict(det, started)}
+    raw = raw_l1_distance(det)
+    scores = np.asarray(det.scores_, dtype=np.float64)
+    metrics: dict[str, tuple[float, float]] = {}
+
+    def put(name: str, labels: Any) -> None:
+        s = score(y, np.asarray(labels, dtype=np.int64))
+        metrics[name] = (s.accuracy, s.f1)
+
+    put("auto", det.labels_)
+    for e in task.eps:
+        put(f"eps={e:g}", raw > e)
+    thresholds = {"auto": float(det.threshold_)}
+    put("oracle ceiling", oracle_policy_labels(data.policies, y))
+    if task.kind == "main":
+        for e in task.eps:
+            put(f"normalised eps={e:g}", det.predict(e))
+        rate = float(data.anomalous.mean())
+        thresholds["contamination"] = float(threshold_contamination(scores, rate))
+        put("contamination", scores > thresholds["contamination"])
+        if task.milp_time_limit_s > 0:
+            _run_milp(task, data, put, solve)
+    return RunResult(
+        task=task,
+        metrics=metrics,
+        raw_l1=raw,
+        scores=scores,
+        anomalous=data.anomalous,
+        thresholds=thresholds,
+        solve=solve,
+        rewards=np.asarray(det.rewards_, dtype=np.float64),
+        r0=np.asarray(det.r0_, dtype=np.float64),
+        flagged_auto=np.asarray(det.labels_) == 1,
+    )
+
+
+def _run_milp(task: RunTask, data: AgentData, put: Any, solve: dict[str, Any]) -> None:
+    """The exact mixed-integer program (time-limited), thresholded by the automatic rule."""
+    from solver import SolveFailedError
+
+    started = time.perf_counter()
+    try:
+        det = _fit(task, data, milp=True, time_limit_s=task.milp_time_limit_s)
+    except SolveFailedError as err:
+        info = err.solve.to_dict()
+        info["error"] = str(err)
+        solve["milp"] = info
+        put("MILP", np.zeros(data.n_agents))
+        return
+    solve["milp"] = _solve_dict(det, started)
+    put("MILP", det.labels_)
+    put("MILP eps=0.1", raw_l1_distance(det) > 0.1)
