@@ -1,0 +1,75 @@
+"""Settings from TAS_ environment variables: nesting, ranges, and nothing built at import."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+from pydantic import ValidationError
+
+from service.settings import Settings
+
+
+def test_defaults_use_the_automatic_threshold() -> None:
+    s = Settings()
+    assert s.threshold.eps is None and s.threshold.contamination is None
+    assert s.api_token is None and s.scenario.enabled
+
+
+def test_nested_environment_variables(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TAS_WINDOW__LENGTH_S", "120")
+    monkeypatch.setenv("TAS_SOLVER__PERIOD_S", "2.5")
+    monkeypatch.setenv("TAS_SOLVER__PRIOR", "stay")
+    monkeypatch.setenv("TAS_THRESHOLD__EPS", "0.25")
+    monkeypatch.setenv("TAS_SCENARIO__ENABLED", "false")
+    monkeypatch.setenv("TAS_API_TOKEN", "s3cret")
+    monkeypatch.setenv("TAS_MAX_BODY_BYTES", "4096")
+    s = Settings()
+    assert s.window.length_s == 120.0 and s.solver.period_s == 2.5 and s.solver.prior == "stay"
+    assert s.threshold.eps == 0.25 and not s.scenario.enabled
+    assert s.api_token is not None and s.api_token.get_secret_value() == "s3cret"
+    assert "s3cret" not in repr(s)
+    assert s.max_body_bytes == 4096
+
+
+@pytest.mark.parametrize(
+    ("var", "value", "loc"),
+    [
+        ("TAS_WINDOW__LENGTH_S", "0", "window.length_s"),
+        ("TAS_SOLVER__GAMMA", "1.0", "solver.gamma"),
+        ("TAS_SOLVER__METHOD", "pdlp", "solver.method"),
+        ("TAS_THRESHOLD__CONTAMINATION", "1.5", "threshold.contamination"),
+        ("TAS_SCENARIO__ANOMALY_PROFILE", "reckless", "scenario.anomaly_profile"),
+        ("TAS_MAX_BODY_BYTES", "10", "max_body_bytes"),
+        ("TAS_WINDOW__MIN_SAMPLES", "1", "window.min_samples"),
+    ],
+)
+def test_out_of_range_values_name_the_setting(
+    monkeypatch: pytest.MonkeyPatch, var: str, value: str, loc: str
+) -> None:
+    monkeypatch.setenv(var, value)
+    with pytest.raises(ValidationError) as err:
+        Settings()
+    assert loc in str(err.value).replace("\n", ".")
+
+
+def test_eps_and_contamination_exclude_each_other(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TAS_THRESHOLD__EPS", "0.1")
+    monkeypatch.setenv("TAS_THRESHOLD__CONTAMINATION", "0.1")
+    with pytest.raises(ValidationError, match="at most one of eps and contamination"):
+        Settings()
+
+
+def test_empty_token_is_rejected(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setenv("TAS_API_TOKEN", "")
+    with pytest.raises(ValidationError, match="api_token"):
+        Settings()
+
+
+def test_importing_the_service_reads_no_settings() -> None:
+    env = dict(os.environ, TAS_WINDOW__LENGTH_S="-5")  # invalid: reading settings would raise
+    code = "import service.app, service.cli, service.worker, service.feeder; print('ok')"
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
