@@ -1,7 +1,11 @@
-"""solver: the joint outlier-robust inverse reinforcement learning program and its MDP tools."""
+"""solver: the joint outlier-robust inverse reinforcement learning program and its MDP tools.
+
+Importing this package does not import highspy; the first ``JointIRLDetector.fit`` does.
+"""
 
 from __future__ import annotations
 
+from solver.detector import JointIRLDetector
 from solver.mdp import (
     MDPModel,
     estimate_transition_model,
@@ -9,9 +13,13 @@ from solver.mdp import (
     policy_from_counts,
     policy_iteration,
 )
+from solver.result import SolveFailedError, SolveInfo
 
 __all__ = [
+    "JointIRLDetector",
     "MDPModel",
+    "SolveFailedError",
+    "SolveInfo",
     "estimate_transition_model",
     "policy_evaluation",
     "policy_from_counts",

@@ -1,0 +1,287 @@
+"""JointIRLDetector: learn R_0 and every agent's R_i jointly, flag agents far from R_0.
+
+Estimator shape (scikit-learn / PyOD): ``__init__`` stores hyperparameters; ``fit`` solves the
+joint program of ``solver.program`` and sets ``r0_``, ``rewards_``, ``scores_``, ``threshold_``,
+``labels_``, ``slack_``, ``solve_``; ``predict`` re-thresholds the stored scores.
+
+The formulation as printed fails on real data in four ways; each is handled here:
+
+1. Trivial reward with a variable margin. With beta a decision variable (beta >= 0) the
+   optimum can be beta = 0 with every R_i = R_0 constant: a constant reward makes every policy
+   optimal, costs nothing in the distance term, and flags nobody. Handling: in
+   ``beta_mode="variable"`` beta_s has the floor ``beta_floor`` (default: ``beta``) > 0, so
+   every reward must make its policy optimal by a positive margin, which a constant reward
+   cannot (``beta_floor=0`` restores the printed problem).
+2. One unexplainable agent makes everything infeasible. With a fixed beta > 0, an agent whose
+   empirical policy no bounded reward makes strictly optimal (the paper's Example III.1, or
+   noisy counts) has no feasible R_i, and the joint program, hence everybody's answer, is
+   infeasible. Handling (``elastic=True``): each agent's margin rows get a slack_i >= 0 with
+   the cost ``slack_penalty / N`` per unit; the penalty dominates the other terms, so slack
+   is used only where no reward meets the margin. ``slack_`` reports it: slack_i > 0 means no
+   reward in the bounds explains agent i's behaviour by the margin beta.
+3. Uninformative rows. Where another action has the same transition row as the policy's
+   action, the margin row reads 0 >= beta_s: with a fixed beta it is infeasible (or forces
+   slack on every agent visiting s), with a variable beta it forces beta_s = 0. Handling
+   (``drop_uninformative=True``): such rows are removed (``solve_.dropped_rows`` counts them);
+   an equal transition row gives no evidence either way.
+4. Scale of the distances. d(R_0, R_i) grows with beta (a larger margin needs a larger
+   reward range) and shrinks with lam, and rewards are defined only up to a positive affine
+   map, so a fixed eps means different things on different data. Handling (``normalize``):
+   ``scores_`` are divided by the range of R_0 on the states anyone visited
+   (max - min of R_0 over the union of visited states), and the L1 distance is averaged over
+   the compared states: score_i = ||H_i (R_0 - R_i)||_1 / (h_i * range) for "l1" and
+   ||H_i (R_0 - R_i)||_inf / range for "linf". Both are invariant to R -> a R + b (a > 0)
+   applied to all rewards and lie in [0, 1] when R_i stays within R_0's range.
+   ``normalize=False`` gives the paper's raw ||.||_1 or ||.||_inf.
+
+Agents that visited no state carry no information: they are left out of the program and get
+score 0, slack 0 and R_0 as reward.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from solver.highs import SOLVERS, HighsSession
+from solver.mdp import check_transition_model
+from solver.program import LinearProgram, ProgramOptions, build_program
+from solver.result import SolveFailedError, SolveInfo
+from solver.thresholds import threshold_auto, threshold_contamination, threshold_eps
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+DEFAULT_BETA = 0.01
+DEFAULT_SLACK_PENALTY = 1000.0
+
+
+def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise ValueError(f"{name}: must be one of {allowed}, got {value!r}")
+
+
+def validate_inputs(
+    P: FloatArray,
+    policies: IntArray,
+    visited: BoolArray | None,
+    sample_weight: FloatArray | None,
+) -> tuple[FloatArray, IntArray, FloatArray]:
+    """Checked (P (m, n, n), policies (N, n) with -1 off the visited states, weights (N,))."""
+    P = np.asarray(P, dtype=np.float64)
+    check_transition_model(P)
+    m, n, _ = P.shape
+    pi = np.asarray(policies)
+    if pi.ndim != 2 or pi.shape[1] != n:
+        raise ValueError(f"policies: expected shape (N, {n}), got {pi.shape}")
+    if pi.shape[0] == 0:
+        raise ValueError("policies: no agents")
+    if not np.issubdtype(pi.dtype, np.integer):
+        raise ValueError(f"policies: expected integer actions, got dtype {pi.dtype}")
+    pi = pi.astype(np.int64)
+    if np.any((pi < -1) | (pi >= m)):
+        i, s = np.argwhere((pi < -1) | (pi >= m))[0]
+        raise ValueError(f"policies: agent {i} state {s} has action {pi[i, s]} outside [-1, {m})")
+    vis = pi >= 0 if visited is None else np.asarray(visited, dtype=bool)
+    if vis.shape != pi.shape:
+        raise ValueError(f"visited: expected shape {pi.shape}, got {vis.shape}")
+    if np.any(vis & (pi < 0)):
+        i, s = np.argwhere(vis & (pi < 0))[0]
+        raise ValueError(f"policies: agent {i} visited state {s} but has no action there (-1)")
+    pi = np.where(vis, pi, -1)
+    w = np.ones(pi.shape[0]) if sample_weight is None else np.asarray(sample_weight, float)
+    if w.shape != (pi.shape[0],) or not np.all(np.isfinite(w)) or np.any(w <= 0):
+        raise ValueError(f"sample_weight: expected {pi.shape[0]} finite values > 0")
+    return P, pi, w
+
+
+class JointIRLDetector:
+    """Outlier-robust joint IRL (the paper's MILP / its LP relaxation) as an anomaly detector."""
+
+    def __init__(
+        self,
+        *,
+        gamma: float = 0.9,
+        lam: float = 10.0,
+        beta: float = DEFAULT_BETA,
+        beta_mode: str = "fixed",
+        beta_floor: float | None = None,
+        problem: str = "auto",
+        distance: str = "auto",
+        threshold: str = "auto",
+        eps: float | None = None,
+        contamination: float | None = None,
+        milp: bool = False,
+        time_limit_s: float = 60.0,
+        slack_penalty: float = DEFAULT_SLACK_PENALTY,
+        elastic: bool = True,
+        drop_uninformative: bool = True,
+        normalize: bool = True,
+        merge_identical: bool = True,
+        warm_start: bool = False,
+        solver: str = "auto",
+    ) -> None:
+        self.gamma = gamma
+        self.lam = lam
+        self.beta = beta
+        self.beta_mode = beta_mode
+        self.beta_floor = beta_floor
+        self.problem = problem
+        self.distance = distance
+        self.threshold = threshold
+        self.eps = eps
+        self.contamination = contamination
+        self.milp = milp
+        self.time_limit_s = time_limit_s
+        self.slack_penalty = slack_penalty
+        self.elastic = elastic
+        self.drop_uninformative = drop_uninformative
+        self.normalize = normalize
+        self.merge_identical = merge_identical
+        self.warm_start = warm_start
+        self.solver = solver
+        self._session: HighsSession | None = None
+
+    def _check_params(self) -> None:
+        if not 0.0 < self.gamma < 1.0:
+            raise ValueError(f"gamma: must lie in (0, 1), got {self.gamma}")
+        for name in ("lam", "time_limit_s", "slack_penalty"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be a finite number > 0, got {value}")
+        if not (np.isfinite(self.beta) and self.beta >= 0):
+            raise ValueError(f"beta: must be a finite number >= 0, got {self.beta}")
+        if self.beta_floor is not None and not (
+            np.isfinite(self.beta_floor) and self.beta_floor >= 0
+        ):
+            raise ValueError(f"beta_floor: must be a finite number >= 0, got {self.beta_floor}")
+        _choice("beta_mode", self.beta_mode, ("fixed", "variable"))
+        _choice("problem", self.problem, ("auto", "full", "partial"))
+        _choice("distance", self.distance, ("auto", "l1", "linf"))
+        _choice("threshold", self.threshold, ("auto", "eps", "contamination"))
+        _choice("solver", self.solver, SOLVERS)
+        if self.threshold == "eps" and self.eps is None:
+            raise ValueError("eps: required when threshold='eps'")
+        if self.threshold == "contamination" and self.contamination is None:
+            raise ValueError("contamination: required when threshold='contamination'")
+
+    def _options(self, form: str, distance: str) -> ProgramOptions:
+        floor = self.beta if self.beta_floor is None else self.beta_floor
+        return ProgramOptions(
+            gamma=float(self.gamma),
+            lam=float(self.lam),
+            beta=float(self.beta if self.beta_mode == "fixed" else floor),
+            beta_mode=self.beta_mode,
+            form=form,
+            distance=distance,
+            milp=bool(self.milp),
+            elastic=bool(self.elastic),
+            slack_penalty=float(self.slack_penalty),
+            drop_uninformative=bool(self.drop_uninformative),
+        )
+
+    def fit(
+        self,
+        P: FloatArray,
+        policies: IntArray,
+        visited: BoolArray | None = None,
+        sample_weight: FloatArray | None = None,
+    ) -> JointIRLDetector:
+        """Solve the joint program for N agents. P (m, n, n); policies (N, n) int, -1 where
+        unvisited; visited (N, n) bool (default policies >= 0); sample_weight (N,) > 0."""
+        self._check_params()
+        P, pi, w = validate_inputs(P, policies, visited, sample_weight)
+        N, n = pi.shape
+        vis = pi >= 0
+        active = vis.any(axis=1)
+        if not active.any():
+            raise ValueError("policies: no agent visited any state")
+        form = self.problem
+        if form == "auto":
+            form = "full" if vis.all() else "partial"
+        if form == "full" and not vis.all():
+            raise ValueError("problem: 'full' needs every agent to visit every state")
+        distance = self.distance
+        if distance == "auto":
+            distance = "l1" if form == "full" else "linf"
+        t0 = time.perf_counter()
+        act = np.flatnonzero(active)
+        if self.merge_identical:
+            blocks, inverse = np.unique(pi[act], axis=0, return_inverse=True)
+            inverse = inverse.reshape(-1)
+            weights = np.bincount(inverse, weights=w[act]).astype(np.float64)
+        else:
+            blocks, inverse, weights = pi[act], np.arange(act.size), w[act]
+        lp = build_program(P, blocks, weights, self._options(form, distance))
+        assembly = time.perf_counter() - t0
+        if self.warm_start:
+            if self._session is None:
+                self._session = HighsSession(warm=True)
+            session = self._session
+        else:
+            session = HighsSession(warm=False)
+        values, info = session.solve(
+            lp, solver=self.solver, time_limit_s=float(self.time_limit_s), agents=N
+        )
+        info = replace(info, assembly_seconds=assembly)
+        self.solve_: SolveInfo = info
+        if values is None:
+            raise SolveFailedError(f"HiGHS returned no usable solution ({info.status})", info)
+        block_of = np.full(N, -1, dtype=np.int64)
+        block_of[act] = inverse
+        self._extract(lp, values, block_of)
+        self.problem_, self.distance_ = form, distance
+        self.threshold_ = self._threshold(self.scores_)
+        self.labels_ = self.predict()
+        return self
+
+    def _extract(self, lp: LinearProgram, values: FloatArray, block_of: IntArray) -> None:
+        lay = lp.layout
+        ent = lay.entries
+        r0 = values[lay.slice("R0")].copy()
+        Rb = np.broadcast_to(r0, (lay.K, lay.n)).copy()  # (K, n), R_0 off the visited states
+        Rb[ent.block, ent.state] = values[lay.slice("R")]
+        diff = np.zeros((lay.K, lay.n))
+        diff[ent.block, ent.state] = np.abs(Rb[ent.block, ent.state] - r0[ent.state])
+        union = np.zeros(lay.n, dtype=bool)
+        union[ent.state] = True
+        scale = float(np.ptp(r0[union])) if self.normalize else 1.0
+        self.score_scale_ = scale if scale > 1e-12 else 1.0
+        if lp.options.distance == "l1":
+            raw = diff.sum(axis=1) / (ent.counts if self.normalize else 1.0)
+        else:
+            raw = diff.max(axis=1)
+        block_scores = raw / self.score_scale_
+        active = block_of >= 0
+        b = np.where(active, block_of, 0)
+        self.r0_ = r0
+        self.beta_ = values[lay.slice("beta")].copy()
+        self.rewards_ = np.where(active[:, None], Rb[b], r0[None, :])
+        self.scores_ = np.where(active, block_scores[b], 0.0)
+        self.slack_ = np.where(active, np.maximum(values[lay.slice("slack")], 0.0)[b], 0.0)
+        self.x_ = np.where(active, values[lay.slice("x")][b], 0.0)
+        self.values_ = np.where(
+            active[:, None],
+            values[lay.V_col(np.arange(lay.K)[:, None], np.arange(lay.n)[None, :])][b],
+            np.nan,
+        )
+        self.block_of_ = block_of
+
+    def _threshold(self, scores: FloatArray) -> float:
+        if self.threshold == "eps" or (self.threshold == "auto" and self.eps is not None):
+            return threshold_eps(scores, float(self.eps))  # type: ignore[arg-type]
+        if self.threshold == "contamination" or self.contamination is not None:
+            return threshold_contamination(scores, float(self.contamination))  # type: ignore[arg-type]
+        return threshold_auto(scores)
+
+    def predict(self, eps: float | None = None) -> IntArray:
+        """Labels (N,) int, 1 = anomalous: score > eps (default: the fitted ``threshold_``)."""
+        if not hasattr(self, "scores_"):
+            raise RuntimeError("predict: call fit first")
+        thr = self.threshold_ if eps is None else threshold_eps(self.scores_, eps)
+        labels: IntArray = (self.scores_ > thr).astype(np.int64)
+        return labels

@@ -1,0 +1,249 @@
+"""HiGHS backend: the only module that imports highspy (imported lazily, inside functions).
+
+``HighsSession.solve`` passes a ``LinearProgram`` with the raw-array ``passModel`` overload,
+runs it under a time budget and returns the primal values with a ``SolveInfo``. A session
+created with ``warm=True`` keeps its ``Highs`` object and the last basis; the next solve maps
+that basis onto the new program by agent-block key (carried-over blocks keep their column and
+row statuses, new columns are nonbasic at a bound, new rows basic; see ``map_basis``), puts it
+back with ``setBasis`` and runs dual simplex from it, falling back to a cold solve when the
+warm one does not reach a usable solution.
+
+Facts this relies on (``shared/notes/highs.md``): ``passModel`` discards any basis; a basis
+whose dimensions changed must be marked alien; interior point has no warm start, but leaves a
+basis after crossover; ``time_limit`` is cumulative per object; the ``threads`` option is
+process-global, so it is never touched here.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from solver.program import LinearProgram
+from solver.result import SolveInfo
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+
+SOLVERS: tuple[str, ...] = ("auto", "simplex", "ipm")
+_LOWER, _BASIC, _UPPER, _ZERO = 0, 1, 2, 3  # HighsBasisStatus values
+
+_STATUS = {
+    "kOptimal": "optimal",
+    "kTimeLimit": "time_limit",
+    "kIterationLimit": "iteration_limit",
+    "kInfeasible": "infeasible",
+    "kUnbounded": "unbounded",
+    "kUnboundedOrInfeasible": "infeasible_or_unbounded",
+}
+
+
+def _new_highs() -> Any:
+    """A silent Highs object. The raw ``_Highs`` core prints no banner on construction (the
+    ``highspy.Highs`` wrapper does, to stdout, before any option can be set)."""
+    import highspy
+
+    cls = getattr(highspy, "_Highs", highspy.Highs)
+    h = cls()
+    h.setOptionValue("output_flag", False)
+    return h
+
+
+def _pass_model(h: Any, lp: LinearProgram) -> None:
+    A = lp.A
+    n_row, n_col = A.shape
+    status = h.passModel(
+        n_col,
+        n_row,
+        int(A.nnz),
+        1,  # MatrixFormat.kColwise
+        1,  # ObjSense.kMinimize
+        0.0,
+        lp.c,
+        lp.col_lower,
+        lp.col_upper,
+        lp.row_lower,
+        lp.row_upper,
+        A.indptr.astype(np.int32),
+        A.indices.astype(np.int32),
+        A.data.astype(np.float64),
+        lp.integrality.astype(np.int32),  # never empty: zeros when continuous
+    )
+    if int(status) < 0:
+        raise ValueError(f"HiGHS rejected the model (passModel status {status})")
+
+
+def _set_algorithm(h: Any, lp: LinearProgram, solver: str, warm: bool) -> str:
+    if lp.is_mip:
+        h.setOptionValue("solver", "choose")
+        return "mip"
+    algo = solver
+    if solver == "auto":
+        # a carried-over basis only helps simplex; cold, interior point is the faster one on
+        # this program (shared/notes/highs.md timings)
+        algo = "simplex" if warm else "ipm"
+    h.setOptionValue("solver", algo)
+    if algo == "ipm":
+        h.setOptionValue("run_crossover", "on")  # a vertex solution, and a basis to warm from
+    return algo
+
+
+def _iterations(info: Any) -> int:
+    counts = (
+        info.simplex_iteration_count,
+        info.ipm_iteration_count,
+        info.crossover_iteration_count,
+    )
+    return int(sum(max(int(c), 0) for c in counts))
+
+
+def _run(h: Any, lp: LinearProgram, time_limit_s: float) -> tuple[str, FloatArray | None, Any]:
+    h.setOptionValue("time_limit", float(h.getRunTime()) + float(time_limit_s))
+    h.run()
+    name = str(h.getModelStatus()).rsplit(".", 1)[-1]
+    status = _STATUS.get(name, "error")
+    info = h.getInfo()
+    usable = status == "optimal" or int(info.primal_solution_status) == 2  # feasible point
+    values = np.asarray(h.getSolution().col_value, dtype=np.float64) if usable else None
+    if values is not None and values.size != lp.A.shape[1]:
+        values = None
+    return status, values, info
+
+
+class HighsSession:
+    """Solves joint programs; with ``warm=True`` successive solves reuse the last basis."""
+
+    def __init__(self, *, warm: bool = False) -> None:
+        self.warm = warm
+        self._h: Any = None
+        self._prev: LinearProgram | None = None
+        self._basis: tuple[IntArray, IntArray] | None = None
+
+    def solve(
+        self, lp: LinearProgram, *, solver: str = "auto", time_limit_s: float = 60.0, agents: int
+    ) -> tuple[FloatArray | None, SolveInfo]:
+        """Solve ``lp``; returns the column values (None when unusable) and the SolveInfo."""
+        if solver not in SOLVERS:
+            raise ValueError(f"solver: must be one of {SOLVERS}, got {solver!r}")
+        if self._h is None or not self.warm:
+            self._h = _new_highs()
+        h = self._h
+        t0 = time.perf_counter()
+        _pass_model(h, lp)
+        warm = False
+        if self.warm and self._prev is not None and self._basis is not None and not lp.is_mip:
+            warm = _set_mapped_basis(h, self._prev, self._basis, lp)
+        algo = _set_algorithm(h, lp, solver, warm)
+        status, values, info = _run(h, lp, time_limit_s)
+        if warm and status != "optimal":  # the warm start failed: solve cold
+            _pass_model(h, lp)
+            warm = False
+            algo = _set_algorithm(h, lp, solver, False)
+            status, values, info = _run(h, lp, time_limit_s)
+        seconds = time.perf_counter() - t0
+        if self.warm and not lp.is_mip and status == "optimal":
+            self._prev, self._basis = lp, _get_basis(h, lp)
+        mip_gap = float(info.mip_gap) if lp.is_mip and values is not None else None
+        objective = float(info.objective_function_value) if values is not None else None
+        result = SolveInfo(
+            status=status,
+            seconds=seconds,
+            iterations=_iterations(info),
+            warm_start=warm,
+            method="milp" if lp.is_mip else "lp",
+            agents=agents,
+            objective=objective,
+            mip_gap=mip_gap,
+            solver=algo,
+            blocks=lp.layout.K,
+            rows=int(lp.A.shape[0]),
+            cols=int(lp.A.shape[1]),
+            nonzeros=int(lp.A.nnz),
+            dropped_rows=lp.dropped_rows,
+        )
+        return values, result
+
+
+def _get_basis(h: Any, lp: LinearProgram) -> tuple[IntArray, IntArray] | None:
+    basis = h.getBasis()
+    if not basis.valid:
+        return None
+    cols = np.fromiter((int(s) for s in basis.col_status), dtype=np.int64)
+    rows = np.fromiter((int(s) for s in basis.row_status), dtype=np.int64)
+    if cols.size != lp.A.shape[1] or rows.size != lp.A.shape[0]:
+        return None
+    return cols, rows
+
+
+def _set_mapped_basis(
+    h: Any, old: LinearProgram, basis: tuple[IntArray, IntArray], new: LinearProgram
+) -> bool:
+    import highspy
+
+    cols, rows = map_basis(old, basis, new)
+    b = highspy.HighsBasis()
+    status = [highspy.HighsBasisStatus(k) for k in range(4)]
+    b.col_status = [status[k] for k in cols]
+    b.row_status = [status[k] for k in rows]
+    b.alien = True  # dimensions differ in general; HiGHS completes the basis
+    return int(h.setBasis(b)) >= 0
+
+
+def _nonbasic_at_bound(lower: FloatArray, upper: FloatArray) -> IntArray:
+    return np.where(np.isfinite(lower), _LOWER, np.where(np.isfinite(upper), _UPPER, _ZERO)).astype(
+        np.int64
+    )
+
+
+def _ranges(starts: IntArray, idx: IntArray) -> tuple[IntArray, IntArray]:
+    """Concatenated index ranges starts[idx]..starts[idx+1]: (positions, lengths)."""
+    lo, ln = starts[idx], starts[idx + 1] - starts[idx]
+    total = int(ln.sum())
+    pos = np.repeat(lo - np.concatenate([[0], np.cumsum(ln)[:-1]]), ln) + np.arange(total)
+    return pos.astype(np.int64), ln
+
+
+def map_basis(
+    old: LinearProgram, basis: tuple[IntArray, IntArray], new: LinearProgram
+) -> tuple[IntArray, IntArray]:
+    """Carry (col_status, row_status) of ``old`` onto ``new`` by block key.
+
+    Shared columns (R_0, beta) keep their statuses; a block present in both programs keeps
+    the statuses of every column and row family whose size is unchanged; everything else
+    starts as nonbasic at a bound (columns) or basic (rows).
+    """
+    old_cols, old_rows = basis
+    cols = _nonbasic_at_bound(new.col_lower, new.col_upper)
+    rows = np.full(new.A.shape[0], _BASIC, dtype=np.int64)
+    for fam in ("R0", "beta"):
+        cols[new.layout.slice(fam)] = old_cols[old.layout.slice(fam)]
+    index = {key: i for i, key in enumerate(old.block_keys)}
+    pairs = [(j, index[k]) for j, k in enumerate(new.block_keys) if k in index]
+    if not pairs:
+        return cols, rows
+    jn, io = (np.array(p, dtype=np.int64) for p in zip(*pairs, strict=True))
+    for fam in ("V", "R", "z", "x", "slack"):
+        _copy(cols, new.layout.starts(fam), jn, old_cols, old.layout.starts(fam), io)
+    for fam in new.rows.starts:
+        _copy(rows, new.rows.starts[fam], jn, old_rows, old.rows.starts[fam], io)
+    return cols, rows
+
+
+def _copy(
+    dst: IntArray,
+    dst_starts: IntArray,
+    jn: IntArray,
+    src: IntArray,
+    src_starts: IntArray,
+    io: IntArray,
+) -> None:
+    """dst[block jn's range] = src[block io's range] where the two ranges have equal length."""
+    same = (dst_starts[jn + 1] - dst_starts[jn]) == (src_starts[io + 1] - src_starts[io])
+    if not same.any():
+        return
+    d, _ = _ranges(dst_starts, jn[same])
+    s, _ = _ranges(src_starts, io[same])
+    dst[d] = src[s]

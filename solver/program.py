@@ -1,0 +1,302 @@
+"""The joint outlier-robust IRL program (the paper's MILP and P_relax) as one sparse LP/MILP.
+
+For agent blocks k = 1..K with policies pi_k, visited sets S_k (h_k states) and weights w_k
+(how many agents share the block; N = sum w_k), the program is
+
+    min  lam/N sum_k w_k x_k  -  c_beta^T beta  +  1/(nN) sum_k w_k ||R_k||_1
+         + 1/(nN) sum_{k, s not in S_k} w_k R_0(s)  +  rho/N sum_k w_k slack_k
+    s.t. R_k(s) = ((I - gamma P^pi_k) V_k)(s)                     s in S_k       (bellman_rows)
+         ((P^pi_k - P^a) V_k)(s) + slack_k >= beta_s               s in S_k, a != pi_k(s)
+                                                                   (optimality_rows)
+         |R_0(s) - R_k(s)| <= z_k(s),  sum_s z_k(s) <= h_k x_k     L1           (distance_rows)
+         |R_0(s) - R_k(s)| <= z_k,     z_k <= x_k                  L-infinity   (distance_rows)
+
+with x_k in {0, 1} (MILP) or [0, 1] (LP relaxation), slack_k >= 0, z >= 0, R_0 in [0, 1] and
+R_0(s) = 0 on states nobody visited. Full form (Problem 1, every block visits every state):
+0 <= R_k <= 1, V_k free, c_beta = 1/n. Partial form (P_relax): R_k >= 0, 0 <= V_k <= 1,
+c_beta = 1/h_0 on the h_0 states someone visited (the paper's -(1/h_0) 1^T H_0 beta).
+
+Changes from the paper, and why:
+- The paper's y (sum z_i <= y_i <= n x_i) is eliminated: y appears in no cost and in no other
+  row, so "sum z_i <= y_i <= n x_i" has a y exactly when "sum z_i <= n x_i"; one row and one
+  column fewer per agent, same solutions. We use h_k (= n in the full form) in place of n.
+- In the partial form R_k has columns only on S_k. The paper sets R_k = R_0 off S_k; its
+  ||R_k||_1 term then charges R_0(s) for every agent that did not visit s, which is the
+  R_0 cost above (exact, and it is what renders unvisited entries of R_0 to zero).
+- slack_k (elastic margin) makes the program feasible for any data; rho large makes it a last
+  resort (see solver.detector for the failure modes it handles).
+- Optimality rows whose two transition rows coincide (max |P^pi(s) - P^a(s)| <= tol) read
+  0 + slack_k >= beta_s and carry no information about V_k; they are dropped when asked.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import sparse
+
+from solver.layout import Entries, RowLayout, VariableLayout
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+
+@dataclass(frozen=True)
+class ProgramOptions:
+    """Hyperparameters of the program (see the module docstring for each symbol)."""
+
+    gamma: float = 0.9
+    lam: float = 10.0
+    beta: float = 0.01  # the fixed margin, or the floor of beta_s when variable
+    beta_mode: str = "fixed"  # "fixed" | "variable"
+    form: str = "full"  # "full" | "partial"
+    distance: str = "l1"  # "l1" | "linf"
+    milp: bool = False
+    elastic: bool = True
+    slack_penalty: float = 1000.0  # rho
+    drop_uninformative: bool = True
+    tol: float = 1e-9  # transition rows closer than this (max abs) count as equal
+
+    @property
+    def beta_max(self) -> float:
+        """Largest possible margin: the range of V (1 partial, 1/(1-gamma) full)."""
+        return 1.0 if self.form == "partial" else 1.0 / (1.0 - self.gamma)
+
+
+@dataclass(frozen=True)
+class RowBlock:
+    """One constraint family as COO triplets with local row numbers, bounds and block offsets."""
+
+    rows: IntArray
+    cols: IntArray
+    vals: FloatArray
+    lower: FloatArray
+    upper: FloatArray
+    block_starts: IntArray  # (K + 1,) local row offsets of each block
+
+    @property
+    def n_rows(self) -> int:
+        return int(self.lower.size)
+
+
+@dataclass(frozen=True)
+class LinearProgram:
+    """min c^T x s.t. row_lower <= A x <= row_upper, col_lower <= x <= col_upper."""
+
+    c: FloatArray
+    A: sparse.csc_array
+    row_lower: FloatArray
+    row_upper: FloatArray
+    col_lower: FloatArray
+    col_upper: FloatArray
+    integrality: NDArray[np.int32]  # 1 for integer columns
+    layout: VariableLayout
+    rows: RowLayout
+    block_keys: tuple[bytes, ...]
+    weights: FloatArray  # (K,) w_k
+    options: ProgramOptions
+    dropped_rows: int
+
+    @property
+    def is_mip(self) -> bool:
+        return bool(self.integrality.any())
+
+
+def _entry_policy(pi: IntArray, entries: Entries) -> IntArray:
+    return pi[entries.block, entries.state]
+
+
+def bellman_rows(P: FloatArray, pi: IntArray, layout: VariableLayout, gamma: float) -> RowBlock:
+    """R_k(s) - ((I - gamma P^pi_k) V_k)(s) = 0 for every entry (k, s).
+
+    The paper's H_k R_k = H_k (I - gamma P^pi_k) V_k (all states in the full form).
+    """
+    ent = layout.entries
+    E = ent.size
+    M = P[_entry_policy(pi, ent), ent.state, :]  # (E, n): row s of P^pi_k
+    coef = gamma * M
+    coef[np.arange(E), ent.state] -= 1.0  # -(I - gamma P^pi)
+    r, s2 = np.nonzero(coef)
+    rows = np.concatenate([np.arange(E), r])
+    cols = np.concatenate([layout.R_col(), layout.V_col(ent.block[r], s2)])
+    vals = np.concatenate([np.ones(E), coef[r, s2]])
+    zero = np.zeros(E)
+    return RowBlock(rows, cols, vals, zero, zero.copy(), ent.starts)
+
+
+def optimality_rows(
+    P: FloatArray,
+    pi: IntArray,
+    layout: VariableLayout,
+    *,
+    drop_uninformative: bool,
+    tol: float,
+) -> tuple[RowBlock, int]:
+    """((P^pi_k - P^a) V_k)(s) + slack_k - beta_s >= 0 for entries (k, s) and a != pi_k(s).
+
+    The paper's (P^pi - P^mu) V >= beta over one-step deviations mu. Returns the rows and how
+    many uninformative rows (equal transition rows) were dropped.
+    """
+    ent = layout.entries
+    m = P.shape[0]
+    # diff[s, p, a, :] = P[p, s] - P[a, s], only n * m * m rows whatever the number of agents
+    Ps = P.transpose(1, 0, 2)  # (n, m, n)
+    diff = Ps[:, :, None, :] - Ps[:, None, :, :]  # (n, m, m, n)
+    informative = np.abs(diff).max(axis=3) > tol  # (n, m, m)
+    pe = _entry_policy(pi, ent)
+    other = np.arange(m)[None, :] != pe[:, None]  # (E, m)
+    keep = other & informative[ent.state, pe, :] if drop_uninformative else other
+    dropped = int((other & ~informative[ent.state, pe, :]).sum()) if drop_uninformative else 0
+    e, a = np.nonzero(keep)  # row-major: rows ordered by entry, hence by block
+    n_rows = e.size
+    coef = diff[ent.state[e], pe[e], a, :]  # (rows, n)
+    r, s2 = np.nonzero(coef)
+    blk = ent.block[e]
+    rows = np.concatenate([r, np.arange(n_rows), np.arange(n_rows)])
+    cols = np.concatenate(
+        [
+            layout.V_col(blk[r], s2),
+            layout.block_col("slack")[blk],
+            layout.start("beta") + ent.state[e],
+        ]
+    )
+    vals = np.concatenate([coef[r, s2], np.ones(n_rows), -np.ones(n_rows)])
+    starts = np.concatenate([[0], np.cumsum(np.bincount(blk, minlength=layout.K))])
+    block = RowBlock(
+        rows, cols, vals, np.zeros(n_rows), np.full(n_rows, np.inf), starts.astype(np.int64)
+    )
+    return block, dropped
+
+
+def distance_rows(layout: VariableLayout) -> tuple[RowBlock, RowBlock]:
+    """|R_0(s) - R_k(s)| <= z (two rows per entry) and the rows tying z to x_k.
+
+    L1 (``layout.z_per_entry``): sum_s z_k(s) - h_k x_k <= 0; L-infinity: z_k - x_k <= 0
+    (|R_0 - R_k| <= 1 because both lie in [0, 1]).
+    """
+    ent = layout.entries
+    E, K = ent.size, layout.K
+    r0 = layout.start("R0") + ent.state
+    R, z = layout.R_col(), layout.z_col()
+    up, down = 2 * np.arange(E), 2 * np.arange(E) + 1
+    pair = RowBlock(
+        rows=np.concatenate([up, up, up, down, down, down]),
+        cols=np.concatenate([r0, R, z, r0, R, z]),
+        vals=np.concatenate(
+            [np.ones(E), -np.ones(E), -np.ones(E)] + [-np.ones(E), np.ones(E), -np.ones(E)]
+        ),
+        lower=np.full(2 * E, -np.inf),
+        upper=np.zeros(2 * E),
+        block_starts=2 * ent.starts,
+    )
+    x = layout.block_col("x")
+    if layout.z_per_entry:
+        rows = np.concatenate([ent.block, np.arange(K)])
+        cols = np.concatenate([z, x])
+        vals = np.concatenate([np.ones(E), -ent.counts.astype(np.float64)])
+    else:
+        rows = np.concatenate([np.arange(K), np.arange(K)])
+        cols = np.concatenate([layout.block_col("z"), x])
+        vals = np.concatenate([np.ones(K), -np.ones(K)])
+    total = RowBlock(
+        rows, cols, vals, np.full(K, -np.inf), np.zeros(K), np.arange(K + 1, dtype=np.int64)
+    )
+    return pair, total
+
+
+def objective(
+    layout: VariableLayout, visited: BoolArray, weights: FloatArray, opts: ProgramOptions
+) -> FloatArray:
+    """The cost vector c (n_cols,) of the module docstring's objective."""
+    n, N = layout.n, float(weights.sum())
+    c = np.zeros(layout.n_cols)
+    union = visited.any(axis=0)
+    if opts.form == "full":
+        c[layout.slice("beta")] = -1.0 / n
+    else:
+        c[layout.slice("beta")] = np.where(union, -1.0 / max(int(union.sum()), 1), 0.0)
+        # R_k = R_0 off S_k: the ||R_k||_1 term charges R_0(s) once per agent not visiting s
+        c[layout.slice("R0")] = ((~visited) * weights[:, None]).sum(axis=0) / (n * N)
+    ent = layout.entries
+    c[layout.R_col()] = weights[ent.block] / (n * N)
+    c[layout.block_col("x")] = opts.lam * weights / N
+    c[layout.block_col("slack")] = opts.slack_penalty * weights / N
+    return c
+
+
+def column_bounds(
+    layout: VariableLayout, visited: BoolArray, opts: ProgramOptions
+) -> tuple[FloatArray, FloatArray]:
+    """(lower, upper), each (n_cols,), for the full or partial form."""
+    lo = np.zeros(layout.n_cols)
+    hi = np.full(layout.n_cols, np.inf)
+    union = visited.any(axis=0)
+    r0, beta = layout.slice("R0"), layout.slice("beta")
+    hi[r0] = np.where(union, 1.0, 0.0)
+    if opts.beta_mode == "fixed":
+        lo[beta] = hi[beta] = np.where(union, opts.beta, 0.0)
+    else:
+        lo[beta] = np.where(union, opts.beta, 0.0)
+        hi[beta] = np.where(union, opts.beta_max, 0.0)
+    if opts.form == "full":
+        lo[layout.slice("V")] = -np.inf
+        hi[layout.slice("R")] = 1.0
+    else:
+        hi[layout.slice("V")] = 1.0
+    hi[layout.slice("x")] = 1.0
+    if not opts.elastic:
+        hi[layout.slice("slack")] = 0.0
+    return lo, hi
+
+
+def build_program(
+    P: FloatArray, pi: IntArray, weights: FloatArray, opts: ProgramOptions
+) -> LinearProgram:
+    """Assemble the joint program for blocks with policies ``pi`` (K, n) (-1 where unvisited).
+
+    P (m, n, n); weights (K,) > 0. In the full form every entry of ``pi`` must be >= 0.
+    """
+    visited = pi >= 0
+    K, n = pi.shape
+    if opts.form == "full" and not visited.all():
+        raise ValueError("policies: the full form needs every agent's action in every state")
+    entries = Entries.from_visited(visited)
+    layout = VariableLayout(n=n, K=K, entries=entries, z_per_entry=opts.distance == "l1")
+    bell = bellman_rows(P, pi, layout, opts.gamma)
+    opt, dropped = optimality_rows(
+        P, pi, layout, drop_uninformative=opts.drop_uninformative, tol=opts.tol
+    )
+    pair, total = distance_rows(layout)
+    families = {"bellman": bell, "optimality": opt, "distance_pair": pair, "distance_sum": total}
+    offset, starts, parts = 0, {}, []
+    for name, blk in families.items():
+        starts[name] = offset + blk.block_starts
+        parts.append((blk.rows + offset, blk))
+        offset += blk.n_rows
+    rows = np.concatenate([r for r, _ in parts])
+    cols = np.concatenate([b.cols for _, b in parts])
+    vals = np.concatenate([b.vals for _, b in parts])
+    A = sparse.coo_array((vals, (rows, cols)), shape=(offset, layout.n_cols)).tocsc()
+    A.sum_duplicates()
+    lo, hi = column_bounds(layout, visited, opts)
+    integrality = np.zeros(layout.n_cols, dtype=np.int32)
+    if opts.milp:
+        integrality[layout.slice("x")] = 1
+    return LinearProgram(
+        c=objective(layout, visited, weights, opts),
+        A=A,
+        row_lower=np.concatenate([b.lower for _, b in parts]),
+        row_upper=np.concatenate([b.upper for _, b in parts]),
+        col_lower=lo,
+        col_upper=hi,
+        integrality=integrality,
+        layout=layout,
+        rows=RowLayout(starts),
+        block_keys=tuple(row.tobytes() for row in pi),
+        weights=np.asarray(weights, dtype=np.float64),
+        options=opts,
+        dropped_rows=dropped,
+    )

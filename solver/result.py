@@ -1,0 +1,56 @@
+"""What a solve reports: ``SolveInfo`` and the error raised when no usable solution exists."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+STATUSES: tuple[str, ...] = (
+    "optimal",
+    "time_limit",
+    "iteration_limit",
+    "infeasible",
+    "unbounded",
+    "infeasible_or_unbounded",
+    "error",
+)
+
+
+@dataclass(frozen=True)
+class SolveInfo:
+    """Summary of one solve of the joint program.
+
+    ``status`` is one of ``STATUSES``; ``seconds`` is the HiGHS run time [s] (assembly excluded,
+    see ``assembly_seconds``); ``iterations`` counts simplex + interior-point + crossover
+    iterations; ``warm_start`` is True when the solve started from a carried-over basis;
+    ``method`` is "lp" (relaxation) or "milp"; ``agents`` the number of agents N.
+    """
+
+    status: str
+    seconds: float
+    iterations: int
+    warm_start: bool
+    method: str
+    agents: int
+    objective: float | None = None
+    mip_gap: float | None = None
+    solver: str = ""  # the HiGHS algorithm used: "simplex", "ipm", "mip"
+    blocks: int = 0  # distinct agent blocks in the program (after merging)
+    rows: int = 0
+    cols: int = 0
+    nonzeros: int = 0
+    assembly_seconds: float = 0.0
+    dropped_rows: int = 0  # uninformative optimality rows removed
+
+    def to_dict(self) -> dict[str, Any]:
+        """The contract's solve object (status, seconds, iterations, warm_start, method, agents)
+        followed by the extra fields."""
+        return asdict(self)
+
+
+class SolveFailedError(RuntimeError):
+    """HiGHS returned no usable primal solution; ``solve`` says what happened."""
+
+    def __init__(self, message: str, solve: SolveInfo) -> None:
+        super().__init__(message)
+        self.solve = solve
