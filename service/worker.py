@@ -204,7 +204,10 @@ class SolveWorker:
             for k, i in enumerate(rows.tolist())
         ]
         window = WindowInfo(snap.window_start, snap.window_end, len(rows), snap.n_transitions)
-        metric = str(getattr(det, "metric_", "linf_visited"))
+        distance = str(getattr(det, "distance_", "linf"))
+        metric = (
+            f"{distance}_visited" if getattr(det, "problem_", "partial") == "partial" else distance
+        )
         return make_result(
             states=self.states,
             r0=np.asarray(det.r0_),

@@ -34,7 +34,7 @@ def test_services_and_their_commands_are_real_tas_commands(compose: dict[str, An
     assert api.command == "serve" and api.no_scenario and api.host == "0.0.0.0"
     sim = _parse_tas(services["scenario"]["command"])
     assert sim.command == "simulate"
-    post = getattr(sim, "post")
+    post = sim.post
     assert post == f"http://api:{api.port}", "the scenario must post to the api service's port"
 
 

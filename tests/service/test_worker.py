@@ -1,0 +1,115 @@
+"""The solve worker with the real detector and HiGHS: warm re-solves, stale answers, the loop."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import pytest
+from service_synth import drive, fleet
+
+from service.metrics import ServiceMetrics
+from service.settings import Settings
+from service.store import TrajectoryStore
+from service.worker import SolveWorker
+from solver.discretize import Discretization
+
+
+def _settings(**solver: Any) -> Settings:
+    return Settings(scenario={"enabled": False}, solver=solver)
+
+
+@pytest.fixture
+def store(rng: np.random.Generator) -> TrajectoryStore:
+    st = TrajectoryStore(Discretization(), window_s=300.0)
+    obs, _ = fleet(30, 4, 100, rng)
+    st.add(obs)
+    return st
+
+
+@pytest.mark.parametrize("method", ["simplex", "auto"])
+def test_warm_resolve_matches_a_cold_solve_and_reuses_the_basis(
+    store: TrajectoryStore, rng: np.random.Generator, method: str
+) -> None:
+    worker = SolveWorker(store, _settings(method=method, warm_start=True))
+    first = worker.run_once()
+    assert first.status == "optimal" and not first.warm_start and first.iterations > 0
+    store.add(drive("late", "normal", 150.0, 30, rng))  # one agent more, nothing else changes
+    warm = worker.run_once()
+    cold = SolveWorker(store, _settings(method="simplex", warm_start=False)).run_once()
+    assert warm.status == cold.status == "optimal"
+    assert warm.warm_start and not cold.warm_start
+    assert warm.agents == cold.agents == first.agents + 1
+    assert warm.objective is not None and cold.objective is not None
+    assert warm.objective == pytest.approx(cold.objective, rel=1e-7, abs=1e-9)
+    # the carried-over basis: far fewer simplex iterations than a cold simplex solve
+    assert 0 < warm.iterations < cold.iterations / 3
+    res = worker.state.result
+    assert res is not None and res.solve == warm and res.agent("late") is not None
+
+
+def test_failed_solve_keeps_the_last_answer_and_marks_it_stale(
+    store: TrajectoryStore, rng: np.random.Generator
+) -> None:
+    metrics = ServiceMetrics()
+    worker = SolveWorker(store, _settings(), metrics)
+    good = worker.run_once()
+    answer = worker.state.result
+    assert good.status == "optimal" and answer is not None and not worker.state.stale
+    worker.detector.time_limit_s = 1e-6  # HiGHS stops before any usable point
+    store.add(drive("late", "normal", 150.0, 30, rng))
+    bad = worker.run_once()
+    assert bad.status == "time_limit" and bad.message
+    st = worker.state
+    assert st.result is answer and st.stale and st.reason and "time_limit" in st.reason
+    assert st.last_solve == bad
+    assert metrics.stale._value.get() == 1.0
+    worker.detector.time_limit_s = 60.0
+    again = worker.run_once()
+    assert again.status == "optimal" and not worker.state.stale
+    assert worker.state.result is not answer
+
+
+def test_no_agent_with_enough_samples_gives_no_data(rng: np.random.Generator) -> None:
+    st = TrajectoryStore(Discretization(), window_s=300.0)
+    st.add(drive("short", "normal", 0.0, 5, rng))  # fewer than min_samples (10)
+    worker = SolveWorker(st, _settings())
+    summary = worker.run_once()
+    assert summary.status == "no_data" and summary.agents == 0
+    assert worker.state.result is None and not worker.state.stale
+
+
+def test_results_follow_the_detector(store: TrajectoryStore) -> None:
+    worker = SolveWorker(store, _settings())
+    worker.run_once()
+    res = worker.state.result
+    det = worker.detector
+    assert res is not None
+    snap = store.snapshot()
+    assert res.window.agents == len(res.agents) == snap.n_agents
+    assert res.window.transitions == snap.n_transitions
+    assert res.metric == "linf_visited" and res.threshold == det.threshold_
+    np.testing.assert_allclose(res.r0, det.r0_)
+    flagged = res.flagged()
+    assert [a.distance for a in flagged] == sorted((a.distance for a in flagged), reverse=True)
+    assert {a.agent_id for a in flagged} == {
+        a.agent_id for a in res.agents if a.distance > res.threshold
+    }
+    lowest = min(a.distance for a in res.agents)
+    assert len(res.flagged(threshold=lowest - 1.0)) == len(res.agents)
+
+
+def test_loop_solves_periodically_and_stops_on_the_event(store: TrajectoryStore) -> None:
+    worker = SolveWorker(store, _settings(period_s=0.1))
+    worker.start()
+    try:
+        deadline = time.monotonic() + 30.0
+        while worker.state.result is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert worker.state.result is not None
+        solves = worker.state.solves
+        time.sleep(0.5)  # unchanged window: the loop does not solve again
+        assert worker.state.solves == solves
+    finally:
+        assert worker.stop(timeout_s=30.0)
