@@ -41,7 +41,7 @@ class BatchError(ValueError):
 
 
 def validate_batch(items: Sequence[Any]) -> list[Observation]:
-    """Parse every item with the contract's validation; raises ``BatchError`` at the first bad one."""
+    """Parse every item with the contract's validation; ``BatchError`` at the first bad one."""
     out: list[Observation] = []
     for i, item in enumerate(items):
         if not isinstance(item, Mapping):
@@ -153,7 +153,7 @@ class TrajectoryStore:
 
     def _append(self, batch: Sequence[Observation], states: IntArray) -> None:
         """Append samples; count the transitions (k, k+1) that the new samples complete."""
-        # transitions completed by this batch: (track, index of sample k, s_k, accel_k, lane change, s_k+1)
+        # transitions the batch completes: (track, index of k, s_k, accel_k, lane change, s_k+1)
         # (indices are stable here: nothing is evicted before the batch is fully appended)
         pend_track: list[_Track] = []
         pend_idx: list[int] = []

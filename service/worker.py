@@ -57,7 +57,7 @@ def detector_kwargs(settings: Settings) -> dict[str, Any]:
 
 
 class SolveWorker:
-    """Owns the detector; ``run_once()`` solves now, ``start()``/``stop()`` run the periodic loop."""
+    """Owns the detector; ``run_once()`` solves now; ``start()``/``stop()`` run the loop."""
 
     def __init__(
         self,
