@@ -1,0 +1,242 @@
+"""The scenario in a child process of its own, streaming batches of observations to the parent.
+
+libsumo runs one simulation per process, is not thread-safe and holds the GIL while it steps, so
+the service (and ``tas simulate``) run it in a child started with the ``spawn`` context. The
+child pushes messages on a queue::
+
+    ("batch", [observation tuples])   every ``batch_seconds`` of simulated time
+    ("done", SimulationStats)         at the normal end
+    ("error", "Type: message\\n<traceback>")  when the scenario raised
+
+The child is always shut down: ``close()`` (also on ``__exit__`` and at interpreter exit, the
+child being a daemon) asks it to stop, then terminates and finally kills it; the child ignores
+SIGINT (the parent decides), and it dies with its parent (PR_SET_PDEATHSIG on Linux, plus a
+watchdog thread that polls the parent). A child that dies without "done" raises
+``ScenarioCrashed`` in the parent, naming the exit code or the child's exception.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import queue
+import signal
+import sys
+import threading
+import time
+import traceback
+from collections.abc import Iterator
+from multiprocessing.process import BaseProcess
+from types import TracebackType
+from typing import Any
+
+from sumo_scenarios.config import ScenarioConfig
+from sumo_scenarios.drivers import labels, sample_drivers
+from sumo_scenarios.observations import Observation
+
+_POLL_S = 0.2  # how often a waiting parent checks that the child is alive [s]
+
+
+class ScenarioCrashed(RuntimeError):
+    """The scenario child process died or raised; the message names the cause."""
+
+
+def _die_with_parent() -> None:
+    """Make the kernel kill this process when its parent dies (Linux), and watch the parent."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+    parent = mp.parent_process()
+
+    def watch() -> None:
+        while parent is not None and parent.is_alive():
+            time.sleep(0.5)
+        os._exit(3)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _put(q: Any, item: tuple[str, Any], stop: Any) -> bool:
+    """Put on the bounded queue unless asked to stop; False when stopped."""
+    while not stop.is_set():
+        try:
+            q.put(item, timeout=0.5)
+            return True
+        except queue.Full:
+            continue
+    return False
+
+
+def _child_main(config: ScenarioConfig, batch_seconds: float, pace: float | None, q: Any,
+                stop: Any) -> None:  # fmt: skip
+    """Entry point of the child process."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent()
+    from sumo_scenarios.simulation import Simulation
+
+    try:
+        with Simulation(config) as sim:
+            batch: list[tuple[Any, ...]] = []
+            batch_start: float | None = None
+            wall0 = time.monotonic()
+            for obs in sim.steps():
+                if stop.is_set():
+                    return
+                if obs:
+                    t = obs[0].t
+                    batch_start = t if batch_start is None else batch_start
+                    batch.extend(_as_tuple(o) for o in obs)
+                    if t - batch_start >= batch_seconds - 1e-9:
+                        if pace is not None:  # simulated seconds per wall second
+                            time.sleep(max(0.0, wall0 + (t + config.sample_period_s) / pace
+                                           - time.monotonic()))  # fmt: skip
+                        if not _put(q, ("batch", batch), stop):
+                            return
+                        batch, batch_start = [], None
+            if batch and not _put(q, ("batch", batch), stop):
+                return
+            _put(q, ("done", sim.stats()), stop)
+    except BaseException as exc:  # reported to the parent, never swallowed
+        text = f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"
+        _put(q, ("error", text), stop)
+        raise SystemExit(1) from None
+
+
+def _as_tuple(o: Observation) -> tuple[Any, ...]:
+    return (o.agent_id, o.t, o.speed, o.lane, o.accel, o.leader_id, o.leader_speed, o.gap)
+
+
+class ScenarioProcess:
+    """A running scenario child. Iterate for batches ``list[Observation]``; context manager.
+
+    ``batch_seconds``: simulated seconds per batch. ``pace``: simulated seconds per wall-clock
+    second (e.g. 1.0 for real time); None runs as fast as possible. ``max_batches``: size of the
+    queue; a consumer that falls that far behind makes the child wait.
+    """
+
+    def __init__(self, config: ScenarioConfig, batch_seconds: float = 10.0, *,
+                 pace: float | None = None, max_batches: int = 256) -> None:  # fmt: skip
+        if not batch_seconds > 0:
+            raise ValueError(f"batch_seconds must be > 0, got {batch_seconds}")
+        if pace is not None and not pace > 0:
+            raise ValueError(f"pace must be None or > 0, got {pace}")
+        self.config = config
+        self._labels = labels(sample_drivers(config))
+        self._stats: Any = None
+        self._finished = False
+        self._closed = False
+        ctx = mp.get_context("spawn")
+        self._queue: Any = ctx.Queue(maxsize=max_batches)
+        self._stop = ctx.Event()
+        self._proc: BaseProcess = ctx.Process(
+            target=_child_main, args=(config, batch_seconds, pace, self._queue, self._stop),
+            name=f"tas-scenario-seed{config.seed}", daemon=True,
+        )  # fmt: skip
+        self._proc.start()
+
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
+    @property
+    def finished(self) -> bool:
+        """True once the child reported its normal end."""
+        return self._finished
+
+    def labels(self) -> dict[str, bool]:
+        """Ground truth agent_id -> anomalous (evaluation only; known from the start)."""
+        return dict(self._labels)
+
+    def stats(self) -> Any:
+        """The child's ``SimulationStats`` once finished, else None."""
+        return self._stats
+
+    def get(self, timeout: float | None = None) -> list[Observation] | None:
+        """The next batch; None when the run has finished. Raises TimeoutError after ``timeout``
+        seconds without a batch and ScenarioCrashed when the child died or raised."""
+        if self._finished:
+            return None
+        if self._closed:
+            raise ScenarioCrashed("scenario process was closed before the run finished")
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            wait = _POLL_S if deadline is None else min(_POLL_S, max(0.0, deadline - time.monotonic()))
+            try:
+                kind, payload = self._queue.get(timeout=wait)
+            except queue.Empty:
+                if not self._proc.is_alive():
+                    return self._handle(*self._late_message_or_crash())
+                if deadline is not None and time.monotonic() >= deadline:
+                    raise TimeoutError(f"no observations from the scenario within {timeout} s") from None
+                continue
+            return self._handle(kind, payload)
+
+    def _handle(self, kind: str, payload: Any) -> list[Observation] | None:
+        if kind == "batch":
+            return [Observation(*row) for row in payload]
+        if kind == "done":
+            self._stats, self._finished = payload, True
+            self._proc.join(timeout=5.0)
+            return None
+        self.close()
+        raise ScenarioCrashed(f"scenario process raised {payload}")
+
+    def _late_message_or_crash(self) -> tuple[str, Any]:
+        """After the child exited: a message still in the pipe, else raise ScenarioCrashed."""
+        try:
+            item: tuple[str, Any] = self._queue.get(timeout=0.5)
+            return item
+        except queue.Empty:
+            code = self._proc.exitcode
+            self.close()
+            raise ScenarioCrashed(
+                f"scenario process (pid {self._proc.pid}) died with exit code {code}"
+                + (f" (signal {-code})" if code is not None and code < 0 else "")
+                + " without reporting an error"
+            ) from None
+
+    def __iter__(self) -> Iterator[list[Observation]]:
+        while True:
+            batch = self.get()
+            if batch is None:
+                return
+            yield batch
+
+    def close(self, timeout: float = 5.0) -> None:
+        """Stop the child (politely, then terminate, then kill); safe to call more than once."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        deadline = time.monotonic() + timeout
+        while self._proc.is_alive() and time.monotonic() < deadline:
+            self._drain()
+            self._proc.join(timeout=0.1)
+        if self._proc.is_alive():
+            self._proc.terminate()
+            self._proc.join(timeout=2.0)
+        if self._proc.is_alive():
+            self._proc.kill()
+            self._proc.join(timeout=2.0)
+        self._drain()
+        self._queue.close()
+        self._queue.join_thread()
+
+    def _drain(self) -> None:
+        try:
+            while True:
+                self._queue.get_nowait()
+        except (queue.Empty, OSError, ValueError):
+            pass
+
+    def __enter__(self) -> ScenarioProcess:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:  # fmt: skip
+        self.close()

@@ -1,0 +1,110 @@
+"""The ring's geometry and the SUMO route file of one run (pure: XML reading and writing only)."""
+
+from __future__ import annotations
+
+import math
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from pathlib import Path
+
+from sumo_scenarios.config import ScenarioConfig
+from sumo_scenarios.drivers import Driver
+
+MAX_SPEED_BOUND_MPS = 60.0  # no vehicle is faster; sizes the number of laps in a route
+
+
+@dataclass(frozen=True)
+class Ring:
+    """A closed chain of edges; ``offsets_m[e]`` is where edge ``e`` starts on the ring."""
+
+    edges: tuple[str, ...]
+    lengths_m: tuple[float, ...]
+    n_lanes: int
+    speed_limit_mps: float
+
+    @property
+    def length_m(self) -> float:
+        return float(sum(self.lengths_m))
+
+    @property
+    def offsets_m(self) -> dict[str, float]:
+        out, acc = {}, 0.0
+        for e, length in zip(self.edges, self.lengths_m, strict=True):
+            out[e] = acc
+            acc += length
+        return out
+
+    def locate(self, x_m: float) -> tuple[int, float]:
+        """(edge index, position on the edge [m]) of ring coordinate ``x_m``."""
+        x = x_m % self.length_m
+        for k, length in enumerate(self.lengths_m):
+            if x < length:
+                return k, x
+            x -= length
+        return len(self.edges) - 1, self.lengths_m[-1]
+
+
+def read_ring(net_file: str | Path) -> Ring:
+    """The ring of a SUMO network whose normal edges form one closed chain."""
+    root = ET.parse(net_file).getroot()
+    edges = {}
+    for e in root.iter("edge"):
+        if e.get("function"):
+            continue  # internal edges
+        lanes = e.findall("lane")
+        edges[e.get("from")] = (e.get("id"), e.get("to"), lanes)
+    if not edges:
+        raise ValueError(f"{net_file}: no edges")
+    start = min(edges)
+    order, lengths, node = [], [], start
+    n_lanes, speed = None, None
+    while True:
+        if node not in edges:
+            raise ValueError(f"{net_file}: node {node} has no outgoing edge: not a ring")
+        eid, to, lanes = edges[node]
+        order.append(str(eid))
+        lengths.append(float(lanes[0].get("length", "nan")))
+        n_lanes = len(lanes) if n_lanes is None else min(n_lanes, len(lanes))
+        speed = float(lanes[0].get("speed", "nan"))
+        node = to
+        if node == start:
+            break
+        if len(order) > len(edges):
+            raise ValueError(f"{net_file}: edges do not close into a single ring")
+    if len(order) != len(edges):
+        raise ValueError(f"{net_file}: {len(edges) - len(order)} edges are not on the ring")
+    assert n_lanes is not None and speed is not None
+    return Ring(tuple(order), tuple(lengths), n_lanes, speed)
+
+
+def write_routes(path: Path, drivers: list[Driver], config: ScenarioConfig, ring: Ring) -> None:
+    """One vType per driver (SUMO's IDM), one route per starting edge, evenly spaced departures.
+
+    Vehicle k starts at ring position k L / N in lane k mod (lanes), all at t = 0.
+    """
+    horizon_s = config.warmup_s + config.seconds
+    laps = math.ceil(horizon_s * MAX_SPEED_BOUND_MPS / ring.length_m) + 2
+    root = ET.Element("routes")
+    for d in drivers:
+        ET.SubElement(root, "vType", {
+            "id": f"t_{d.vehicle_id}", "carFollowModel": "IDM", "laneChangeModel": "LC2013",
+            "accel": f"{d.idm.accel_mps2:g}", "decel": f"{d.idm.decel_mps2:g}",
+            "emergencyDecel": "9", "tau": f"{d.idm.tau_s:g}", "minGap": f"{d.idm.min_gap_m:g}",
+            "delta": f"{d.idm.delta:g}", "speedFactor": f"{d.speed_factor:g}", "speedDev": "0",
+            "length": f"{d.length_m:g}", "maxSpeed": f"{MAX_SPEED_BOUND_MPS:g}",
+        })  # fmt: skip
+    n_e = len(ring.edges)
+    for j in range(n_e):
+        lap = [ring.edges[(j + i) % n_e] for i in range(n_e)]
+        ET.SubElement(root, "route", {"id": f"r{j}", "edges": " ".join(lap), "repeat": str(laps)})
+    n = len(drivers)
+    for k, d in enumerate(drivers):
+        edge, pos = ring.locate(k * ring.length_m / n)
+        pos = min(max(pos, d.length_m + 0.1), ring.lengths_m[edge] - 0.1)
+        ET.SubElement(root, "vehicle", {
+            "id": d.vehicle_id, "type": f"t_{d.vehicle_id}", "route": f"r{edge}", "depart": "0",
+            "departPos": f"{pos:.2f}", "departLane": str(k % ring.n_lanes),
+            "departSpeed": f"{config.depart_speed_mps:g}",
+        })  # fmt: skip
+    ET.indent(root)
+    ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)

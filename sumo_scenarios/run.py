@@ -1,0 +1,142 @@
+"""Running whole scenarios: to memory, to files, or batch by batch to a callback.
+
+``in_process=False`` (the default) runs SUMO in a child process (``ScenarioProcess``);
+``in_process=True`` runs it in the calling process, for worker processes of a pool that run one
+simulation each (libsumo allows one open simulation per process, and daemonic pool workers
+cannot start children).
+"""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import IO, Any
+
+from sumo_scenarios.config import ScenarioConfig
+from sumo_scenarios.drivers import labels as driver_labels
+from sumo_scenarios.drivers import sample_drivers
+from sumo_scenarios.extract import to_json_line
+from sumo_scenarios.observations import Observation
+
+Batch = list[Observation]
+
+
+def _in_process_batches(config: ScenarioConfig, batch_seconds: float, out: list[Any]) -> Iterator[Batch]:
+    from sumo_scenarios.simulation import Simulation
+
+    with Simulation(config) as sim:
+        batch: Batch = []
+        start: float | None = None
+        for obs in sim.steps():
+            if not obs:
+                continue
+            start = obs[0].t if start is None else start
+            batch.extend(obs)
+            if obs[0].t - start >= batch_seconds - 1e-9:
+                yield batch
+                batch, start = [], None
+        if batch:
+            yield batch
+        out.append(sim.stats())
+
+
+def stream(
+    config: ScenarioConfig,
+    on_batch: Callable[[Batch], None],
+    *,
+    batch_seconds: float = 10.0,
+    in_process: bool = False,
+    progress: bool = False,
+) -> Any:
+    """Run the scenario, calling ``on_batch`` for each batch; returns the ``SimulationStats``."""
+    bar = _progress(config, progress)
+    stats: list[Any] = []
+    try:
+        if in_process:
+            for batch in _in_process_batches(config, batch_seconds, stats):
+                on_batch(batch)
+                bar(batch)
+        else:
+            from sumo_scenarios.process import ScenarioProcess
+
+            with ScenarioProcess(config, batch_seconds=batch_seconds) as proc:
+                for batch in proc:
+                    on_batch(batch)
+                    bar(batch)
+                stats.append(proc.stats())
+    finally:
+        bar(None)
+    return stats[0] if stats else None
+
+
+def _progress(config: ScenarioConfig, enabled: bool) -> Callable[[Batch | None], None]:
+    """A tqdm bar over simulated seconds on stderr (a no-op unless enabled)."""
+    if not enabled:
+        return lambda batch: None
+    from tqdm import tqdm
+
+    bar = tqdm(total=round(config.seconds), unit="sim s", file=sys.stderr, dynamic_ncols=True)
+    done = [0.0]
+
+    def update(batch: Batch | None) -> None:
+        if batch is None:
+            bar.close()
+            return
+        t_end = batch[-1].t + config.sample_period_s
+        bar.update(round(t_end) - round(done[0]))
+        done[0] = t_end
+
+    return update
+
+
+def simulate(config: ScenarioConfig, *, in_process: bool = False) -> tuple[list[Observation], dict[str, bool]]:
+    """All observations of one run (time-ordered) and its ground-truth labels."""
+    out: list[Observation] = []
+    stream(config, out.extend, in_process=in_process)
+    return out, driver_labels(sample_drivers(config))
+
+
+@contextmanager
+def _open_out(path: str | Path) -> Iterator[IO[str]]:
+    if str(path) == "-":
+        yield sys.stdout
+        sys.stdout.flush()
+    else:
+        with open(path, "w", encoding="utf-8") as f:
+            yield f
+
+
+def write_labels(config: ScenarioConfig, labels_path: str | Path) -> None:
+    """The ground truth as a JSON object agent_id -> true when anomalous."""
+    text = json.dumps(driver_labels(sample_drivers(config)), indent=1)
+    Path(labels_path).write_text(text + "\n", encoding="utf-8")
+
+
+def simulate_to_files(
+    config: ScenarioConfig,
+    out_path: str | Path,
+    labels_path: str | Path | None = None,
+    *,
+    in_process: bool = False,
+    progress: bool = False,
+    on_batch: Callable[[Batch], None] | None = None,
+    batch_seconds: float = 10.0,
+) -> Any:
+    """Write the run's observations as JSONL (``-``: stdout) and its labels as JSON.
+
+    Returns the ``SimulationStats``. ``on_batch`` is also called for every batch (e.g. to post).
+    """
+    if labels_path is not None:
+        write_labels(config, labels_path)
+    with _open_out(out_path) as f:
+
+        def write(batch: Batch) -> None:
+            f.write("".join(to_json_line(o) + "\n" for o in batch))
+            if on_batch is not None:
+                on_batch(batch)
+
+        return stream(config, write, batch_seconds=batch_seconds, in_process=in_process,
+                      progress=progress)

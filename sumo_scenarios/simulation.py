@@ -1,0 +1,229 @@
+"""The headless SUMO run (the only module that imports libsumo).
+
+libsumo runs one simulation per process, is not thread-safe and holds the GIL while stepping:
+use ``Simulation`` directly only in a process of its own (``sumo_scenarios.process`` does that
+for the service). SUMO's own lane-change decisions are switched off (lane-change mode 512:
+no autonomous changes, SUMO's safety checks kept); every lane change is commanded by MOBIL
+(``sumo_scenarios.mobil``).
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+from sumo_scenarios.config import ScenarioConfig
+from sumo_scenarios.drivers import Driver, labels, sample_drivers
+from sumo_scenarios.extract import VehicleRecord, observation_from_record
+from sumo_scenarios.mobil import Car, decide
+from sumo_scenarios.observations import Observation
+from sumo_scenarios.routes import read_ring, write_routes
+
+LANE_CHANGE_MODE = 512  # no autonomous lane changes; SUMO still refuses unsafe commanded ones
+_active: list[Simulation] = []  # libsumo allows one open simulation per process
+
+
+class ScenarioError(RuntimeError):
+    """The scenario could not be set up or ran into an impossible state."""
+
+
+@dataclass(frozen=True)
+class SimulationStats:
+    """Counters of one run so far."""
+
+    steps: int
+    sim_seconds: float  # simulated time, warm-up included [s]
+    wall_seconds: float  # wall-clock time spent in the run [s]
+    vehicle_steps: int  # sum over steps of the vehicles in the network
+    collisions: int  # vehicles involved in collisions (SUMO's count)
+    teleports: int  # SUMO teleports (jams or collisions)
+    lane_changes_commanded: int  # changeLane calls issued by MOBIL
+    lane_changes_executed: int  # lane index changes seen in SUMO
+
+    @property
+    def vehicles_per_step(self) -> float:
+        return self.vehicle_steps / self.steps if self.steps else 0.0
+
+    @property
+    def speedup(self) -> float:
+        """Simulated seconds per wall-clock second."""
+        return self.sim_seconds / self.wall_seconds if self.wall_seconds > 0 else float("inf")
+
+
+class Simulation:
+    """A running SUMO scenario; iterate ``steps()`` for observations. Context manager."""
+
+    def __init__(self, config: ScenarioConfig, *, lanechange_output: str | Path | None = None):
+        if _active:
+            raise ScenarioError("a SUMO simulation is already open in this process (libsumo)")
+        import libsumo
+
+        self.config = config
+        self.drivers: list[Driver] = sample_drivers(config)
+        self.labels: dict[str, bool] = labels(self.drivers)
+        self.ring = read_ring(config.net_file)
+        self._ls: Any = libsumo
+        self._tmp = tempfile.TemporaryDirectory(prefix="tas-sumo-")
+        routes = Path(self._tmp.name) / "scenario.rou.xml"
+        write_routes(routes, self.drivers, config, self.ring)
+        args = [
+            "sumo", "-n", str(config.net_file), "-r", str(routes),
+            "--step-length", f"{config.step_length_s:g}", "--seed", str(config.seed),
+            "--no-step-log", "true", "--no-warnings", "true",
+            "--error-log", str(Path(self._tmp.name) / "errors.log"),
+            "--collision.action", "warn", "--collision.mingap-factor", "0",
+        ]  # fmt: skip
+        if lanechange_output is not None:
+            args += ["--lanechange-output", str(lanechange_output)]
+        libsumo.start(args)
+        _active.append(self)
+        self._open = True
+        self._offsets = self.ring.offsets_m
+        self._by_id = {d.vehicle_id: d for d in self.drivers}
+        self._mobil = {d.vehicle_id: d.mobil for d in self.drivers}
+        self._lanes: dict[str, int] = {}
+        self._counts = dict(steps=0, vehicle_steps=0, collisions=0, teleports=0, commanded=0,
+                            executed=0)  # fmt: skip
+        self._wall_s = 0.0
+
+    def __enter__(self) -> Simulation:
+        return self
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop SUMO and remove the run's files; safe to call more than once."""
+        if not getattr(self, "_open", False):
+            return
+        self._open = False
+        try:
+            self._ls.close()
+        finally:
+            _active.remove(self)
+            self._tmp.cleanup()
+
+    def stats(self) -> SimulationStats:
+        c = self._counts
+        return SimulationStats(
+            steps=c["steps"], sim_seconds=c["steps"] * self.config.step_length_s,
+            wall_seconds=self._wall_s, vehicle_steps=c["vehicle_steps"], collisions=c["collisions"],
+            teleports=c["teleports"], lane_changes_commanded=c["commanded"],
+            lane_changes_executed=c["executed"],
+        )  # fmt: skip
+
+    def _step(self) -> list[str]:
+        ls = self._ls
+        ls.simulationStep()
+        c = self._counts
+        c["steps"] += 1
+        c["collisions"] += ls.simulation.getCollidingVehiclesNumber()
+        c["teleports"] += ls.simulation.getStartingTeleportNumber()
+        ids: list[str] = list(ls.vehicle.getIDList())
+        c["vehicle_steps"] += len(ids)
+        return ids
+
+    def _start(self) -> None:
+        ids = self._step()
+        missing = sorted(set(self._by_id) - set(ids))
+        if missing:
+            raise ScenarioError(
+                f"{len(missing)} of {len(self._by_id)} vehicles could not be inserted "
+                f"(first: {missing[0]}); lower n_vehicles or depart_speed_mps"
+            )
+        for v in ids:
+            self._ls.vehicle.setLaneChangeMode(v, LANE_CHANGE_MODE)
+
+    def _apply_slow_zone(self) -> None:
+        cfg = self.config
+        self._limits = {e: self.ring.speed_limit_mps for e in self.ring.edges}
+        if cfg.slow_zone_speed_mps is None:
+            return
+        if not 0 <= cfg.slow_zone_edge < len(self.ring.edges):
+            raise ScenarioError(f"slow_zone_edge {cfg.slow_zone_edge}: the ring has "
+                                f"{len(self.ring.edges)} edges")  # fmt: skip
+        edge = self.ring.edges[cfg.slow_zone_edge]
+        self._ls.edge.setMaxSpeed(edge, cfg.slow_zone_speed_mps)
+        self._limits[edge] = cfg.slow_zone_speed_mps
+
+    def _cars(self, ids: list[str]) -> list[Car]:
+        veh = self._ls.vehicle
+        cars = []
+        for v in ids:
+            road = veh.getRoadID(v)
+            if road not in self._offsets:
+                continue  # not on a normal edge of the ring (cannot happen without internal links)
+            d = self._by_id[v]
+            cars.append(Car(
+                vehicle_id=v, lane=veh.getLaneIndex(v),
+                x_m=self._offsets[road] + veh.getLanePosition(v), speed_mps=veh.getSpeed(v),
+                desired_speed_mps=d.speed_factor * self._limits[road], length_m=d.length_m,
+                idm=d.idm,
+            ))  # fmt: skip
+        return cars
+
+    def _change_lanes(self, ids: list[str]) -> None:
+        cars = self._cars(ids)
+        c = self._counts
+        for car in cars:
+            before = self._lanes.get(car.vehicle_id)
+            if before is not None and before != car.lane:
+                c["executed"] += 1
+            self._lanes[car.vehicle_id] = car.lane
+        for change in decide(cars, self._mobil, self.ring.n_lanes, self.ring.length_m):
+            # one step to act: SUMO executes it in the next step or drops it as unsafe
+            self._ls.vehicle.changeLane(change.vehicle_id, change.to_lane, self.config.step_length_s)
+            c["commanded"] += 1
+
+    def _records(self, ids: list[str], t_s: float) -> list[VehicleRecord]:
+        veh = self._ls.vehicle
+        out = []
+        for v in ids:
+            min_gap = self._by_id[v].idm.min_gap_m
+            leader = veh.getLeader(v, self.config.leader_range_m + min_gap)
+            lid, lgap, lspeed = None, None, None
+            if leader and leader[0] and leader[0] != v:
+                lid, lgap = str(leader[0]), float(leader[1])
+                lspeed = veh.getSpeed(lid)
+            out.append(VehicleRecord(
+                vehicle_id=v, t_s=t_s, speed_mps=veh.getSpeed(v), accel_mps2=veh.getAcceleration(v),
+                lane=veh.getLaneIndex(v), min_gap_m=min_gap, leader_id=lid, leader_gap_sumo_m=lgap,
+                leader_speed_mps=lspeed,
+            ))  # fmt: skip
+        return out
+
+    def steps(self) -> Iterator[list[Observation]]:
+        """Run the scenario; yield, every sample period after the warm-up, one observation per
+        vehicle (``t`` = simulated time minus warm-up [s]). Ends after ``config.seconds``."""
+        cfg = self.config
+        if not self._open:
+            raise ScenarioError("simulation is closed")
+        if self._counts["steps"]:
+            raise ScenarioError("steps() can be iterated only once per Simulation")
+        every_sample, every_lc = cfg.every(cfg.sample_period_s), cfg.every(cfg.lane_change_period_s)
+        warm_steps = cfg.every(cfg.warmup_s) if cfg.warmup_s else 0
+        total = warm_steps + int(round(cfg.seconds / cfg.step_length_s))
+        t0 = time.perf_counter()
+        self._apply_slow_zone()
+        self._start()
+        order = {v: k for k, v in enumerate(self._by_id)}
+        for i in range(1, total):
+            ids = self._step()
+            ids.sort(key=order.__getitem__)
+            if i % every_lc == 0:
+                self._change_lanes(ids)
+            k = i - warm_steps
+            if k >= 0 and k % every_sample == 0:
+                t_rel = k * cfg.step_length_s
+                obs = [observation_from_record(r, cfg.leader_range_m) for r in self._records(ids, t_rel)]
+                self._wall_s += time.perf_counter() - t0
+                yield obs
+                t0 = time.perf_counter()
+        self._wall_s += time.perf_counter() - t0
