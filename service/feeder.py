@@ -1,9 +1,9 @@
 """The embedded scenario: a SUMO child process whose batches a thread moves into the store.
 
 libsumo is not thread-safe and holds the GIL, so the simulation runs in its own process
-(``sumo_scenarios.ScenarioProcess``); this thread only receives finished batches. Batches are
-paced to ``speedup`` simulated seconds per wall second (0: as fast as the simulation runs), so the
-window fills in ``length_s / speedup`` wall seconds and the solver is not starved of CPU.
+(``sumo_scenarios.process.ScenarioProcess``); this thread only receives finished batches. The
+child paces itself to ``speedup`` simulated seconds per wall second (0: as fast as it runs), so
+the window fills in ``length_s / speedup`` wall seconds and the solver is not starved of CPU.
 
 When a run ends the next one starts with the next seed; its agent ids get a run prefix and its
 times an offset, so agents of different runs never collide and time never goes back. A crashed
@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import logging
 import threading
-import time
 from collections.abc import Sequence
 from typing import Any
 
@@ -118,15 +117,14 @@ class ScenarioFeeder:
 
     def _run_one(self, offset_s: float) -> float | None:
         """One simulation run into the store; returns the last (shifted) sample time."""
-        from sumo_scenarios import ScenarioProcess
+        from sumo_scenarios.process import ScenarioProcess
 
         prefix = f"r{self.runs}." if self.runs else ""
-        proc = ScenarioProcess(self._config(), self.settings.batch_seconds)
+        pace = self.settings.speedup if self.settings.speedup > 0 else None
+        proc = ScenarioProcess(self._config(), self.settings.batch_seconds, pace=pace)
         with self._proc_lock:
             self._proc = proc
         last_t: float | None = None
-        wall0 = time.monotonic()
-        t0: float | None = None
         try:
             for batch in proc:
                 if self._stop.is_set():
@@ -134,12 +132,6 @@ class ScenarioFeeder:
                 if not batch:
                     continue
                 shifted = _shift(batch, offset_s, prefix)
-                t_end = max(o.t for o in shifted)
-                t0 = min(o.t for o in shifted) if t0 is None else t0
-                if self.settings.speedup > 0:
-                    due = wall0 + (t_end - t0) / self.settings.speedup
-                    if self._stop.wait(max(0.0, due - time.monotonic())):
-                        break
                 try:
                     n = self.store.add(shifted)
                 except BatchError as e:  # a scenario bug must not stop the service
@@ -147,7 +139,7 @@ class ScenarioFeeder:
                     log.error(self.failure)
                     continue
                 self.failure = None
-                last_t = t_end
+                last_t = max(o.t for o in shifted)
                 if self.metrics is not None:
                     self.metrics.observe_ingest(n, "scenario")
         finally:
