@@ -99,6 +99,23 @@ def validate_inputs(
     return P, pi, w
 
 
+def extend_rewards(lp: LinearProgram, V: FloatArray) -> FloatArray:
+    """Full rewards (K, n) under which each block's pi_k is optimal on its visited states.
+
+    The partial form constrains R_k only on S_k. Off S_k take the greedy action
+    mu(s) = argmax_a (P^a V_k)(s) and R~_k = V_k - gamma P^mu~ V_k with mu~ = pi_k on S_k:
+    then V_k is the value of mu~ under R~_k, and mu~ satisfies the optimality conditions
+    everywhere (the margin rows on S_k, greediness off it), so policy iteration on R~_k
+    returns pi_k on S_k when the margin is positive and the slack zero. Equal to R_k on S_k.
+    """
+    P, gamma = lp.P, lp.options.gamma
+    q = np.einsum("asn,kn->ksa", P, V)  # (K, n, m)
+    pi = np.where(lp.policies >= 0, lp.policies, np.argmax(q, axis=2))
+    M = P[pi, np.arange(lp.layout.n)[None, :], :]  # (K, n, n)
+    ext: FloatArray = V - gamma * np.einsum("ksn,kn->ks", M, V)
+    return ext
+
+
 class JointIRLDetector:
     """Outlier-robust joint IRL (the paper's MILP / its LP relaxation) as an anomaly detector."""
 
@@ -264,11 +281,10 @@ class JointIRLDetector:
         self.scores_ = np.where(active, block_scores[b], 0.0)
         self.slack_ = np.where(active, np.maximum(values[lay.slice("slack")], 0.0)[b], 0.0)
         self.x_ = np.where(active, values[lay.slice("x")][b], 0.0)
-        self.values_ = np.where(
-            active[:, None],
-            values[lay.V_col(np.arange(lay.K)[:, None], np.arange(lay.n)[None, :])][b],
-            np.nan,
-        )
+        V = values[lay.slice("V")].reshape(lay.K, lay.n)
+        self.values_ = np.where(active[:, None], V[b], np.nan)
+        ext = extend_rewards(lp, V)
+        self.extended_rewards_ = np.where(active[:, None], ext[b], r0[None, :])
         self.block_of_ = block_of
 
     def _threshold(self, scores: FloatArray) -> float:

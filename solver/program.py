@@ -99,6 +99,8 @@ class LinearProgram:
     weights: FloatArray  # (K,) w_k
     options: ProgramOptions
     dropped_rows: int
+    P: FloatArray  # (m, n, n) the model the program was built from
+    policies: IntArray  # (K, n) the blocks' policies, -1 off the visited states
 
     @property
     def is_mip(self) -> bool:
@@ -299,4 +301,6 @@ def build_program(
         weights=np.asarray(weights, dtype=np.float64),
         options=opts,
         dropped_rows=dropped,
+        P=P,
+        policies=pi,
     )
