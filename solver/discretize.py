@@ -92,9 +92,11 @@ class Discretization:
 
     def action_labels(self) -> list[str]:
         """Label of every action, in action-index order."""
-        acc = ["decel", "keep", "accel"] if self.n_accel_bins == 3 else [
-            f"a{k}" for k in range(self.n_accel_bins)
-        ]
+        acc = (
+            ["decel", "keep", "accel"]
+            if self.n_accel_bins == 3
+            else [f"a{k}" for k in range(self.n_accel_bins)]
+        )
         return [f"{lane}/{a}" for lane in ("keep", "change") for a in acc]
 
     def states(
@@ -109,14 +111,18 @@ class Discretization:
         dv = np.where(no_leader, 0.0, lead - speed)
         i_dv = np.digitize(dv, self.dv_cuts_mps)
         i_dv = np.where(no_leader, np.digitize(0.0, self.dv_cuts_mps), i_dv)
-        i_gap = np.where(no_leader, len(self.gap_cuts_m), np.digitize(np.nan_to_num(gap), self.gap_cuts_m))
+        i_gap = np.where(
+            no_leader, len(self.gap_cuts_m), np.digitize(np.nan_to_num(gap), self.gap_cuts_m)
+        )
         _, n_dv, n_gap = self._shape
         return (i_v * (n_dv * n_gap) + i_dv * n_gap + i_gap).astype(np.int64)
 
     def actions(self, accel_mps2: FloatArray, lane_change: NDArray[np.bool_]) -> IntArray:
         """Action index of each sample. Shapes (T,)."""
         i_acc = np.digitize(np.asarray(accel_mps2, dtype=np.float64), self.accel_cuts_mps2)
-        return (np.asarray(lane_change, dtype=np.int64) * self.n_accel_bins + i_acc).astype(np.int64)
+        return (np.asarray(lane_change, dtype=np.int64) * self.n_accel_bins + i_acc).astype(
+            np.int64
+        )
 
     def transitions(
         self,
@@ -158,8 +164,10 @@ def count_transitions(
 
 
 def count_actions(s: IntArray, a: IntArray, n_states: int, n_actions: int) -> NDArray[np.int64]:
-    """Q[s, a]: how often the agent took action a in state s (the paper's Q_s^(i)(a)). Shape (n, m)."""
+    """Q[s, a]: times the agent took action a in state s (the paper's Q_s^(i)(a)). Shape (n, m)."""
     flat = np.asarray(s) * n_actions + np.asarray(a)
-    return np.bincount(flat, minlength=n_states * n_actions).reshape(n_states, n_actions).astype(
-        np.int64
+    return (
+        np.bincount(flat, minlength=n_states * n_actions)
+        .reshape(n_states, n_actions)
+        .astype(np.int64)
     )

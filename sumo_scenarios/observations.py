@@ -50,7 +50,9 @@ class Observation:
         }
 
 
-def _number(d: Mapping[str, Any], name: str, *, optional: bool, minimum: float | None) -> float | None:
+def _number(
+    d: Mapping[str, Any], name: str, *, optional: bool, minimum: float | None
+) -> float | None:
     if name not in d or d[name] is None:
         if optional:
             return None
