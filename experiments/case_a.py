@@ -30,11 +30,16 @@ ABLATIONS: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = (
     ("elastic=False", (("elastic", False),)),
     ("drop_uninformative=False", (("drop_uninformative", False),)),
     ("normalize=False", (("normalize", False),)),
-    ('beta_mode="variable"', (("beta_mode", "variable"),)),
+    ('beta_mode="variable" (floor = beta)', (("beta_mode", "variable"),)),
     (
-        "as printed (variable beta, no fixes)",
+        'beta_mode="variable", beta_floor=0 (as printed)',
+        (("beta_mode", "variable"), ("beta_floor", 0.0)),
+    ),
+    (
+        "as printed: variable beta >= 0, no fixes",
         (
             ("beta_mode", "variable"),
+            ("beta_floor", 0.0),
             ("elastic", False),
             ("drop_uninformative", False),
             ("normalize", False),
@@ -57,7 +62,7 @@ class CaseAConfig:
     milp_time_limit_s: float = 20.0
     grid_points: int = 21
     sensitivity_gammas: tuple[float, ...] = (0.5, 0.7, 0.9, 0.95)
-    sensitivity_sigmas: tuple[float, ...] = (0.02, 0.05, 0.1)
+    sensitivity_sigmas: tuple[float, ...] = (0.02, 0.05, 0.1, 0.2)
     sensitivity_runs: int = 10
     ablation_runs: int = 10
     equivalence_gammas: tuple[float, ...] = (0.5, 0.7, 0.9, 0.95, 0.99)

@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from experiments import case_a_report as rep
-from experiments.case_a_data import equivalence_classes, policy_label, reward_grid
+from experiments.case_a_data import NORMAL_MEAN, equivalence_classes, policy_label, reward_grid
 from experiments.case_a_runs import RunResult
 
 if TYPE_CHECKING:
@@ -75,11 +75,13 @@ def _fig4_and_hist(cfg: CaseAConfig, main: list[RunResult], out: Path) -> list[P
                 r.flagged_auto,
                 r.anomalous,
                 out / "fig4_learned_rewards.png",
+                true_rewards=r.rewards_true,
+                true_center=np.asarray(NORMAL_MEAN),
                 title=f"Learned rewards, |M^c| = {r.task.n_normal}, lam = {cfg.lam:g}, automatic "
                 f"threshold (gamma = {cfg.gamma:g}, sigma = {cfg.sigma:g})",
             )
         )
-    raw = np.concatenate([r.raw_l1 for r in pick])
+    raw = np.concatenate([r.d_paper for r in pick])
     sc = np.concatenate([r.scores for r in pick])
     truth = np.concatenate([r.anomalous for r in pick])
     paths.append(
@@ -88,7 +90,7 @@ def _fig4_and_hist(cfg: CaseAConfig, main: list[RunResult], out: Path) -> list[P
             truth,
             {f"eps={e:g}": e for e in cfg.eps},
             out / "scores_l1.png",
-            xlabel="paper's distance ||R_0 - R_i||_1",
+            xlabel="||R_0 - R_i||_1, rewards rescaled so that R_0 spans [0, 1]",
             title="All main runs, LP relaxation",
         )
     )
@@ -190,6 +192,8 @@ def write_outputs(
     best_norm = replace(best_norm, method=f"best normalised eps={best_norm_eps:g} (oracle)")
     ceiling = rep.average(main, "oracle ceiling")
     normalised = [rep.average(main, f"normalised eps={e:g}") for e in cfg.eps]
+    normalised += [rep.average(main, f"unscaled eps={e:g}") for e in cfg.eps]
+    normalised.append(rep.average(main, "MILP x"))
     ablation_md, ablation_json = _ablation(results)
     lp, milp = rep.solve_summary(main, "lp"), rep.solve_summary(main, "milp")
     target_best = max((c for c in cols if c.method.startswith("eps=")), key=lambda c: c.f1)
@@ -256,7 +260,7 @@ def _table_md(
         f"gamma = {cfg.gamma:g}, normal spread sigma = {cfg.sigma:g}, lam = {cfg.lam:g}, "
         f"{cfg.runs} runs per |M^c| in {list(cfg.settings)}, seed {cfg.seed}, N = 100; "
         f"LP relaxation unless stated; {elapsed_s:.0f} s with {jobs} processes.",
-        "## Table I (eps on the paper's distance ||R_0 - R_i||_1)",
+        "## Table I (eps on ||R_0 - R_i||_1, rewards rescaled so that R_0 spans [0, 1])",
         rep.table_i(table1),
         f"Target (the paper's eps = 0.1 row): accuracy >= {ta}, F1 >= {tf}. Best fixed eps "
         f"here: {best.method} with {rep.fmt(best.accuracy)} / {rep.fmt(best.f1)}; automatic "
@@ -264,7 +268,11 @@ def _table_md(
         f"({auto.accuracy - ta:+.3f} accuracy, {auto.f1 - tf:+.3f} F1 against the target).",
         "## Per |M^c| setting",
         rep.per_setting_table(table1),
-        "## Normalised eps (on the detector's scores_)",
+        "## Other distance scales, and the MILP's own indicator",
+        "normalised eps: the paper's eps values on the detector's `scores_` (= d / n, so "
+        "normalised eps e means paper eps 4e); unscaled eps: on ||R_0 - R_i||_1 of the "
+        "rewards as learned (their scale is set by beta); MILP x: flagged when x_i > 0.5 in the "
+        "exact MILP.",
         rep.table_i(normalised, with_paper=False),
         "## Sensitivity to gamma and sigma (automatic threshold)",
         _grid_table(cfg, results, "auto"),

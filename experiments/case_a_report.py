@@ -88,7 +88,7 @@ def sweep_threshold(
     for eps in values:
         scored = []
         for r in results:
-            d = r.raw_l1 if use == "raw" else r.scores
+            d = r.d_paper if use == "raw" else r.scores
             if d.size == 0:
                 continue
             s = score(r.anomalous.astype(np.int64), (d > eps).astype(np.int64))
@@ -180,5 +180,9 @@ def solve_summary(results: Sequence[RunResult], which: str) -> dict[str, Any]:
         "max_mip_gap": float(np.max(gaps)) if gaps else None,
         "mean_mip_gap": float(np.mean(gaps)) if gaps else None,
         "positive_slack_agents": int(sum(int(i.get("positive_slack", 0)) for i in infos)),
+        "positive_slack_normal_agents": int(
+            sum(int(i.get("positive_slack_normal", 0)) for i in infos)
+        ),
+        "auto_at_ceiling_runs": int(sum(bool(i.get("auto_at_ceiling", False)) for i in infos)),
         "mean_blocks": float(np.mean([float(i.get("blocks", 0)) for i in infos])),
     }

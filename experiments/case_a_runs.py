@@ -4,10 +4,15 @@ A run is a pure function of its ``RunTask`` (the seed is derived from the task's
 (seed, |M^c|, run) so results do not depend on ``--jobs`` or on the order of execution). Tasks
 run in worker processes, so they carry only plain values and return a ``RunResult``.
 
-Distances. The detector's ``scores_`` are normalised (see ``solver.detector``). The paper's
-eps values refer to its own distance ``d(R_0, R_i) = ||R_0 - R_i||_1`` over rewards in [0, 1],
-so every run also keeps that raw L1 distance, computed here from ``r0_`` and ``rewards_``; the
-paper's eps rows threshold the raw distance, and the "normalised eps" rows threshold ``scores_``.
+Distances. The paper fixes the scale of rewards "without loss of generality" to the unit
+interval and thresholds ``d(R_0, R_i) = ||R_0 - R_i||_1`` with eps in {0.01, 0.1, 0.5}. The learned
+rewards here come at the scale the margin beta sets (R_0 spans a few hundredths with beta =
+0.01), so the paper's eps is applied to the distance of the rewards rescaled so that R_0 spans
+exactly [0, 1]: ``d_paper = ||R_0 - R_i||_1 / (max R_0 - min R_0)`` ("eps=..." rows). That is
+n times the detector's normalised score (``scores_`` averages the L1 distance over the n
+states), so paper eps e equals normalised eps e / n. The rows "normalised eps=..." threshold
+``scores_`` with the paper's numbers as they stand, and "unscaled eps=..." the learned rewards'
+L1 distance without any rescaling, to show why a scale is needed.
 """
 
 from __future__ import annotations
@@ -48,17 +53,18 @@ class RunTask:
 class RunResult:
     """Scores per method name (accuracy, F1) and what the report needs besides.
 
-    raw_l1, scores, anomalous: (N,) per agent (empty when the fit failed); solve: dict per fit.
+    d_paper, scores, anomalous: (N,) per agent (empty when the fit failed); solve: dict per fit.
     """
 
     task: RunTask
     metrics: dict[str, tuple[float, float]]
-    raw_l1: FloatArray
+    d_paper: FloatArray
     scores: FloatArray
     anomalous: BoolArray
     thresholds: dict[str, float] = field(default_factory=dict)
     solve: dict[str, dict[str, Any]] = field(default_factory=dict)
     rewards: FloatArray | None = None
+    rewards_true: FloatArray | None = None
     r0: FloatArray | None = None
     flagged_auto: BoolArray | None = None
 
@@ -83,8 +89,18 @@ def _fit(task: RunTask, data: AgentData, **overrides: Any) -> Any:
 
 
 def raw_l1_distance(det: Any) -> FloatArray:
-    """The paper's d(R_0, R_i) = ||R_0 - R_i||_1 of a fitted detector. Shape (N,)."""
+    """||R_0 - R_i||_1 of a fitted detector's rewards as learned. Shape (N,)."""
     return np.abs(np.asarray(det.rewards_) - np.asarray(det.r0_)[None, :]).sum(axis=1)
+
+
+def paper_distance(det: Any) -> FloatArray:
+    """||R_0 - R_i||_1 after rescaling every reward so that R_0 spans [0, 1]. Shape (N,).
+
+    Independent of the detector's ``normalize`` flag; a constant R_0 (range 0) is not rescaled.
+    """
+    r0 = np.asarray(det.r0_)
+    scale = float(np.ptp(r0))
+    return raw_l1_distance(det) / (scale if scale > 1e-12 else 1.0)
 
 
 def _solve_dict(det: Any, started: float) -> dict[str, Any]:
@@ -105,7 +121,7 @@ def _failed(task: RunTask, data: AgentData, err: Exception) -> RunResult:
     return RunResult(
         task=task,
         metrics={name: (s.accuracy, s.f1) for name in names},
-        raw_l1=np.empty(0),
+        d_paper=np.empty(0),
         scores=np.empty(0),
         anomalous=data.anomalous,
         solve={"lp": info},
@@ -125,7 +141,11 @@ def run_task(task: RunTask) -> RunResult:
     except SolveFailedError as err:
         return _failed(task, data, err)
     solve = {"lp": _solve_dict(det, started)}
-    raw = raw_l1_distance(det)
+    slack = np.asarray(det.slack_) > 1e-9
+    solve["lp"]["positive_slack_normal"] = int(np.sum(slack & ~data.anomalous))
+    ceiling = oracle_policy_labels(data.policies, y)
+    solve["lp"]["auto_at_ceiling"] = bool(np.array_equal(np.asarray(det.labels_), ceiling))
+    raw = paper_distance(det)
     scores = np.asarray(det.scores_, dtype=np.float64)
     metrics: dict[str, tuple[float, float]] = {}
 
@@ -137,10 +157,12 @@ def run_task(task: RunTask) -> RunResult:
     for e in task.eps:
         put(f"eps={e:g}", raw > e)
     thresholds = {"auto": float(det.threshold_)}
-    put("oracle ceiling", oracle_policy_labels(data.policies, y))
+    put("oracle ceiling", ceiling)
     if task.kind == "main":
+        unscaled = raw_l1_distance(det)
         for e in task.eps:
             put(f"normalised eps={e:g}", det.predict(e))
+            put(f"unscaled eps={e:g}", unscaled > e)
         rate = float(data.anomalous.mean())
         thresholds["contamination"] = float(threshold_contamination(scores, rate))
         put("contamination", scores > thresholds["contamination"])
@@ -149,12 +171,13 @@ def run_task(task: RunTask) -> RunResult:
     return RunResult(
         task=task,
         metrics=metrics,
-        raw_l1=raw,
+        d_paper=raw,
         scores=scores,
         anomalous=data.anomalous,
         thresholds=thresholds,
         solve=solve,
         rewards=np.asarray(det.rewards_, dtype=np.float64),
+        rewards_true=data.rewards_true,
         r0=np.asarray(det.r0_, dtype=np.float64),
         flagged_auto=np.asarray(det.labels_) == 1,
     )
@@ -174,5 +197,8 @@ def _run_milp(task: RunTask, data: AgentData, put: Any, solve: dict[str, Any]) -
         put("MILP", np.zeros(data.n_agents))
         return
     solve["milp"] = _solve_dict(det, started)
+    x = np.asarray(det.x_) > 0.5
+    solve["milp"]["x_agrees_with_auto"] = bool(np.array_equal(x, np.asarray(det.labels_) == 1))
     put("MILP", det.labels_)
-    put("MILP eps=0.1", raw_l1_distance(det) > 0.1)
+    put("MILP x", x)
+    put("MILP eps=0.1", paper_distance(det) > 0.1)

@@ -73,6 +73,39 @@ def plot_equivalence_classes(
     return path
 
 
+def _projection_panel(
+    ax: Any,
+    rewards: FloatArray,
+    flagged: NDArray[np.bool_],
+    anomalous: NDArray[np.bool_],
+    axes: tuple[int, int, int],
+    star: FloatArray,
+    star_label: str,
+) -> None:
+    """One 3-d panel: points by detected label (colour) and truth (marker), a star."""
+    names = ("R(slow,slow)", "R(slow,fast)", "R(fast,slow)", "R(fast,fast)")
+    for det, color in ((False, "tab:blue"), (True, "tab:red")):
+        for truth, marker in ((False, "o"), (True, "^")):
+            sel = (flagged == det) & (anomalous == truth)
+            if not sel.any():
+                continue
+            pts, count = np.unique(np.round(rewards[sel], 6), axis=0, return_counts=True)
+            label = f"{'flagged' if det else 'normal'}, true {'anomalous' if truth else 'normal'}"
+            ax.scatter(
+                *(pts[:, j] for j in axes),
+                s=14 + 4 * count,
+                color=color,
+                marker=marker,
+                alpha=0.7,
+                depthshade=False,
+                label=label,
+            )
+    ax.scatter(*(star[j] for j in axes), s=260, color="black", marker="*", label=star_label)
+    ax.set_xlabel(names[axes[0]])
+    ax.set_ylabel(names[axes[1]])
+    ax.set_zlabel(names[axes[2]])
+
+
 def plot_learned_rewards(
     rewards: FloatArray,
     r0: FloatArray,
@@ -80,41 +113,32 @@ def plot_learned_rewards(
     anomalous: NDArray[np.bool_],
     path: Path,
     *,
+    true_rewards: FloatArray | None = None,
+    true_center: FloatArray | None = None,
     title: str = "",
 ) -> Path:
-    """Fig. 4: learned rewards (N, 4) projected on (s2, s3, s1) and (s1, s3, s4).
+    """Fig. 4: rewards (N, 4) projected on (s2, s3, s1) and (s1, s3, s4).
 
-    Colour: detected label (red flagged, blue normal); marker: ground truth (o normal,
-    ^ anomalous); marker area grows with the number of agents at the same point; R_0 a black star.
+    Bottom row (or the only row): the learned rewards with R_0 (black star); top row, when
+    ``true_rewards`` is given: the true rewards with ``true_center`` as the star (the paper's
+    Fig. 4 shows the true rewards). Colour: detected label (red flagged, blue normal); marker:
+    ground truth (o normal, ^ anomalous); marker area grows with the agents at the same point.
     """
     plt = _pyplot()
-    fig = plt.figure(figsize=(12, 5.5))
-    names = ("R(slow,slow)", "R(slow,fast)", "R(fast,slow)", "R(fast,fast)")
-    for k, axes in enumerate(((1, 2, 0), (0, 2, 3))):
-        ax = fig.add_subplot(1, 2, k + 1, projection="3d")
-        for det, color in ((False, "tab:blue"), (True, "tab:red")):
-            for truth, marker in ((False, "o"), (True, "^")):
-                sel = (flagged == det) & (anomalous == truth)
-                if not sel.any():
-                    continue
-                pts, count = np.unique(np.round(rewards[sel], 6), axis=0, return_counts=True)
-                ax.scatter(
-                    *(pts[:, j] for j in axes),
-                    s=18 + 6 * count,
-                    color=color,
-                    marker=marker,
-                    alpha=0.7,
-                    depthshade=False,
-                    label=f"{'flagged' if det else 'normal'}, true "
-                    f"{'anomalous' if truth else 'normal'}",
-                )
-        ax.scatter(*(r0[j] for j in axes), s=260, color="black", marker="*", label="R_0")
-        ax.set_xlabel(names[axes[0]])
-        ax.set_ylabel(names[axes[1]])
-        ax.set_zlabel(names[axes[2]])
-    fig.axes[0].legend(loc="upper left", fontsize=7)
+    rows = [] if true_rewards is None else [(true_rewards, true_center, "normal mean", "true")]
+    rows.append((rewards, r0, "R_0", "learned"))
+    fig = plt.figure(figsize=(12, 5.5 * len(rows)))
+    for i, (R, star, star_label, what) in enumerate(rows):
+        for k, axes in enumerate(((1, 2, 0), (0, 2, 3))):
+            ax = fig.add_subplot(len(rows), 2, 2 * i + k + 1, projection="3d")
+            centre = np.zeros(4) if star is None else np.asarray(star, dtype=np.float64)
+            _projection_panel(ax, R, flagged, anomalous, axes, centre, star_label)
+            ax.set_title(f"{what} rewards")
+            if k == 0:
+                ax.legend(loc="upper left", fontsize=7)
     fig.suptitle(title)
-    fig.savefig(path, dpi=110)
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
 
@@ -132,13 +156,16 @@ def plot_score_histogram(
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(7, 4))
     hi = float(max(scores.max(), max(thresholds.values(), default=0.0))) * 1.05 + 1e-12
-    bins = np.linspace(0.0, hi, 41)
+    lo = min(1e-3, 0.5 * hi)  # distances below this count as 0 (shared with R_0)
+    bins = np.concatenate([[0.0], np.geomspace(lo, hi, 40)])  # 0 gets its own bin
     ax.hist(scores[~anomalous], bins=bins, alpha=0.6, color="tab:blue", label="true normal")
     ax.hist(scores[anomalous], bins=bins, alpha=0.6, color="tab:red", label="true anomalous")
     for (name, value), style in zip(thresholds.items(), ("--", ":", "-.", "-"), strict=False):
         ax.axvline(value, color="black", linestyle=style, label=name)
     ax.set_yscale("log")
-    ax.set_xlabel(xlabel)
+    ax.set_xscale("symlog", linthresh=lo)
+    ax.set_xlim(0.0, hi)
+    ax.set_xlabel(xlabel + " (symlog)")
     ax.set_ylabel("agents")
     ax.legend(fontsize=8)
     ax.set_title(title)
