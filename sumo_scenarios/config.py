@@ -49,8 +49,8 @@ class DriverProfile:
     tau_s: float = 1.5  # IDM T
     min_gap_m: float = 2.0  # IDM s0
     delta: float = 4.0  # IDM exponent
-    speed_factor: float = 1.0  # desired speed / lane speed limit, centre
-    speed_factor_spread: float = 0.1  # half-width of the uniform distribution
+    speed_factor: float = 0.95  # desired speed / lane speed limit, centre
+    speed_factor_spread: float = 0.12  # half-width of the uniform distribution
     politeness: float = 0.25  # MOBIL p, centre
     politeness_spread: float = 0.10  # half-width of the uniform distribution
     threshold_mps2: float = 0.1  # MOBIL switching threshold
@@ -109,16 +109,21 @@ class ScenarioConfig:
     seed: int = 1
     anomaly_rate: float = 0.2  # fraction of anomalous drivers, [0, 1]
     anomaly_profile: AnomalyProfile = "cautious"
-    n_vehicles: int = 75  # vehicles on the ring (fixed population)
+    n_vehicles: int = 90  # vehicles on the ring (fixed population)
     step_length_s: float = 0.5  # SUMO step [s]
     sample_period_s: float = 1.0  # one observation per vehicle every this [s]
     lane_change_period_s: float = 1.0  # MOBIL decides every this [s]
     warmup_s: float = 60.0  # simulated before recording starts [s]
     leader_range_m: float = 200.0  # leaders farther than this are reported as none [m]
+    speed_limit_mps: float | None = None  # limit of every ring edge [m/s]; None: the net's (33)
     # a slower section (like road works) on ring edge ``slow_zone_edge``: it compresses and
     # releases the traffic, so speeds, relative speeds and gaps vary; None: no slow zone
-    slow_zone_speed_mps: float | None = 25.0
+    slow_zone_speed_mps: float | None = 20.0
     slow_zone_edge: int = 2  # index of the ring edge (750 m of the 3000 m) [-]
+    # the zone is active for the first ``slow_zone_duty`` of every ``slow_zone_period_s``
+    # (a variable speed limit); None: always active
+    slow_zone_period_s: float | None = 120.0
+    slow_zone_duty: float = 0.3
     depart_speed_mps: float = 20.0  # speed at insertion [m/s]
     id_prefix: str = "veh"  # agent ids are f"{id_prefix}{k}"
     net_file: str = str(DEFAULT_NET_FILE)
@@ -145,8 +150,13 @@ class ScenarioConfig:
                   "must be a positive multiple of step_length_s")  # fmt: skip
         check("warmup_s", math.isfinite(self.warmup_s) and self.warmup_s >= 0, "must be >= 0")
         check("leader_range_m", self.leader_range_m > 0, "must be > 0")
+        check("speed_limit_mps", self.speed_limit_mps is None
+              or 1.0 <= self.speed_limit_mps <= 60.0, "must be None or in [1, 60] m/s")
         check("slow_zone_speed_mps", self.slow_zone_speed_mps is None
               or 1.0 <= self.slow_zone_speed_mps <= 60.0, "must be None or in [1, 60] m/s")
+        check("slow_zone_period_s", self.slow_zone_period_s is None
+              or self.slow_zone_period_s > 0, "must be None or > 0")
+        check("slow_zone_duty", 0.0 < self.slow_zone_duty <= 1.0, "must be in (0, 1]")
         check("depart_speed_mps", self.depart_speed_mps >= 0, "must be >= 0")
         check("id_prefix", 1 <= len(self.id_prefix) <= 64, "must have 1-64 characters")
 
@@ -154,6 +164,25 @@ class ScenarioConfig:
     def n_anomalous(self) -> int:
         """Number of anomalous drivers (round half to even of rate x vehicles)."""
         return int(round(self.anomaly_rate * self.n_vehicles))
+
+    def edge_speed_limits(self, n_edges: int, net_limit_mps: float) -> list[float]:
+        """Speed limit of each ring edge [m/s]: the base limit, the slow zone on its edge."""
+        base = net_limit_mps if self.speed_limit_mps is None else self.speed_limit_mps
+        limits = [base] * n_edges
+        if self.slow_zone_speed_mps is not None:
+            if not 0 <= self.slow_zone_edge < n_edges:
+                raise ValueError(f"ScenarioConfig.slow_zone_edge {self.slow_zone_edge}: the ring "
+                                 f"has {n_edges} edges")  # fmt: skip
+            limits[self.slow_zone_edge] = self.slow_zone_speed_mps
+        return limits
+
+    def slow_zone_active(self, t_s: float) -> bool:
+        """Whether the slow zone's limit applies at simulated time ``t_s`` [s]."""
+        if self.slow_zone_speed_mps is None:
+            return False
+        if self.slow_zone_period_s is None:
+            return True
+        return (t_s % self.slow_zone_period_s) < self.slow_zone_duty * self.slow_zone_period_s
 
     def every(self, period_s: float) -> int:
         """A period expressed in simulation steps."""

@@ -73,14 +73,14 @@ def _put(q: Any, item: tuple[str, Any], stop: Any) -> bool:
 
 
 def _child_main(config: ScenarioConfig, batch_seconds: float, pace: float | None, q: Any,
-                stop: Any) -> None:  # fmt: skip
+                stop: Any, lanechange_output: str | None) -> None:  # fmt: skip
     """Entry point of the child process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
     from sumo_scenarios.simulation import Simulation
 
     try:
-        with Simulation(config) as sim:
+        with Simulation(config, lanechange_output=lanechange_output) as sim:
             batch: list[tuple[Any, ...]] = []
             batch_start: float | None = None
             wall0 = time.monotonic()
@@ -116,11 +116,13 @@ class ScenarioProcess:
 
     ``batch_seconds``: simulated seconds per batch. ``pace``: simulated seconds per wall-clock
     second (e.g. 1.0 for real time); None runs as fast as possible. ``max_batches``: size of the
-    queue; a consumer that falls that far behind makes the child wait.
+    queue; a consumer that falls that far behind makes the child wait. ``lanechange_output``:
+    a file for SUMO's own lane-change log (for verification).
     """
 
     def __init__(self, config: ScenarioConfig, batch_seconds: float = 10.0, *,
-                 pace: float | None = None, max_batches: int = 256) -> None:  # fmt: skip
+                 pace: float | None = None, max_batches: int = 256,
+                 lanechange_output: str | None = None) -> None:  # fmt: skip
         if not batch_seconds > 0:
             raise ValueError(f"batch_seconds must be > 0, got {batch_seconds}")
         if pace is not None and not pace > 0:
@@ -134,7 +136,8 @@ class ScenarioProcess:
         self._queue: Any = ctx.Queue(maxsize=max_batches)
         self._stop = ctx.Event()
         self._proc: BaseProcess = ctx.Process(
-            target=_child_main, args=(config, batch_seconds, pace, self._queue, self._stop),
+            target=_child_main,
+            args=(config, batch_seconds, pace, self._queue, self._stop, lanechange_output),
             name=f"tas-scenario-seed{config.seed}", daemon=True,
         )  # fmt: skip
         self._proc.start()

@@ -77,10 +77,14 @@ def read_ring(net_file: str | Path) -> Ring:
     return Ring(tuple(order), tuple(lengths), n_lanes, speed)
 
 
-def write_routes(path: Path, drivers: list[Driver], config: ScenarioConfig, ring: Ring) -> None:
+def write_routes(
+    path: Path, drivers: list[Driver], config: ScenarioConfig, ring: Ring, limits_mps: list[float]
+) -> None:
     """One vType per driver (SUMO's IDM), one route per starting edge, evenly spaced departures.
 
-    Vehicle k starts at ring position k L / N in lane k mod (lanes), all at t = 0.
+    Vehicle k starts at ring position k L / N in lane k mod (lanes), all at t = 0, at
+    ``depart_speed_mps`` or 80 % of its desired speed on the slowest edge (``limits_mps``),
+    the lower (so that nobody starts too fast to brake for the slow zone).
     """
     horizon_s = config.warmup_s + config.seconds
     laps = math.ceil(horizon_s * MAX_SPEED_BOUND_MPS / ring.length_m) + 2
@@ -104,7 +108,7 @@ def write_routes(path: Path, drivers: list[Driver], config: ScenarioConfig, ring
         ET.SubElement(root, "vehicle", {
             "id": d.vehicle_id, "type": f"t_{d.vehicle_id}", "route": f"r{edge}", "depart": "0",
             "departPos": f"{pos:.2f}", "departLane": str(k % ring.n_lanes),
-            "departSpeed": f"{config.depart_speed_mps:g}",
+            "departSpeed": f"{min(config.depart_speed_mps, 0.8 * d.speed_factor * min(limits_mps)):.2f}",
         })  # fmt: skip
     ET.indent(root)
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)

@@ -70,7 +70,15 @@ class Simulation:
         self._ls: Any = libsumo
         self._tmp = tempfile.TemporaryDirectory(prefix="tas-sumo-")
         routes = Path(self._tmp.name) / "scenario.rou.xml"
-        write_routes(routes, self.drivers, config, self.ring)
+        try:
+            self._edge_limits = config.edge_speed_limits(len(self.ring.edges),
+                                                         self.ring.speed_limit_mps)  # fmt: skip
+        except ValueError as exc:
+            raise ScenarioError(str(exc)) from None
+        self._base_limits = ScenarioConfig(slow_zone_speed_mps=None, speed_limit_mps=config.speed_limit_mps).edge_speed_limits(len(self.ring.edges), self.ring.speed_limit_mps)
+        self._limits = dict(zip(self.ring.edges, self._edge_limits, strict=True))
+        self._zone_active: bool | None = None
+        write_routes(routes, self.drivers, config, self.ring, self._edge_limits)
         args = [
             "sumo", "-n", str(config.net_file), "-r", str(routes),
             "--step-length", f"{config.step_length_s:g}", "--seed", str(config.seed),
@@ -141,17 +149,16 @@ class Simulation:
         for v in ids:
             self._ls.vehicle.setLaneChangeMode(v, LANE_CHANGE_MODE)
 
-    def _apply_slow_zone(self) -> None:
-        cfg = self.config
-        self._limits = {e: self.ring.speed_limit_mps for e in self.ring.edges}
-        if cfg.slow_zone_speed_mps is None:
+    def _apply_speed_limits(self, t_s: float) -> None:
+        """Set the edges' limits for time ``t_s`` (the slow zone may switch on or off)."""
+        active = self.config.slow_zone_active(t_s)
+        if active == self._zone_active:
             return
-        if not 0 <= cfg.slow_zone_edge < len(self.ring.edges):
-            raise ScenarioError(f"slow_zone_edge {cfg.slow_zone_edge}: the ring has "
-                                f"{len(self.ring.edges)} edges")  # fmt: skip
-        edge = self.ring.edges[cfg.slow_zone_edge]
-        self._ls.edge.setMaxSpeed(edge, cfg.slow_zone_speed_mps)
-        self._limits[edge] = cfg.slow_zone_speed_mps
+        self._zone_active = active
+        base = self._edge_limits if active else self._base_limits
+        for edge, limit in zip(self.ring.edges, base, strict=True):
+            self._ls.edge.setMaxSpeed(edge, limit)
+            self._limits[edge] = limit
 
     def _cars(self, ids: list[str]) -> list[Car]:
         veh = self._ls.vehicle
@@ -211,10 +218,11 @@ class Simulation:
         warm_steps = cfg.every(cfg.warmup_s) if cfg.warmup_s else 0
         total = warm_steps + int(round(cfg.seconds / cfg.step_length_s))
         t0 = time.perf_counter()
-        self._apply_slow_zone()
+        self._apply_speed_limits(0.0)
         self._start()
         order = {v: k for k, v in enumerate(self._by_id)}
         for i in range(1, total):
+            self._apply_speed_limits(i * cfg.step_length_s)
             ids = self._step()
             ids.sort(key=order.__getitem__)
             if i % every_lc == 0:

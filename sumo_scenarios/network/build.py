@@ -19,7 +19,7 @@ HERE = Path(__file__).resolve().parent
 RING_LENGTH_M = 3000.0  # circumference of the centre line [m]
 N_ARCS = 4  # edges around the ring
 N_LANES = 3
-SPEED_LIMIT_MPS = 33.0  # lane speed; drivers' desired speed = speedFactor * this [m/s]
+SPEED_LIMIT_MPS = 36.0  # lane speed; drivers' desired speed = speedFactor * this [m/s]
 POINTS_PER_ARC = 24  # shape points per edge
 
 

@@ -1,0 +1,55 @@
+"""Observation extraction from raw records (no SUMO)."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from sumo_scenarios.extract import VehicleRecord, observation_from_record, to_json_line
+from sumo_scenarios.observations import FIELDS, observation_from_dict
+
+
+def rec(**kw: object) -> VehicleRecord:
+    base: dict[str, object] = dict(vehicle_id="veh3", t_s=12.0, speed_mps=29.81234, accel_mps2=-0.31,
+                                   lane=1, min_gap_m=2.5, leader_id="veh9", leader_gap_sumo_m=39.5,
+                                   leader_speed_mps=27.1)  # fmt: skip
+    base.update(kw)
+    return VehicleRecord(**base)  # type: ignore[arg-type]
+
+
+def test_gap_is_bumper_to_bumper() -> None:
+    obs = observation_from_record(rec(), leader_range_m=200.0)
+    assert obs.gap == pytest.approx(42.0)  # getLeader's 39.5 plus the ego's minGap 2.5
+    assert obs.leader_id == "veh9" and obs.leader_speed == pytest.approx(27.1)
+    assert obs.speed == 29.812 and obs.lane == 1 and obs.accel == pytest.approx(-0.31)
+
+
+def test_leader_beyond_range_or_missing_is_none() -> None:
+    far = observation_from_record(rec(leader_gap_sumo_m=198.0), leader_range_m=200.0)
+    assert (far.leader_id, far.leader_speed, far.gap) == (None, None, None)
+    edge = observation_from_record(rec(leader_gap_sumo_m=197.5), leader_range_m=200.0)
+    assert edge.gap == pytest.approx(200.0)
+    for missing in (dict(leader_id=None), dict(leader_id="")):
+        obs = observation_from_record(rec(**missing), leader_range_m=200.0)
+        assert (obs.leader_id, obs.leader_speed, obs.gap) == (None, None, None)
+
+
+def test_leader_without_gap_is_an_error_naming_the_vehicle() -> None:
+    with pytest.raises(ValueError, match="veh3"):
+        observation_from_record(rec(leader_gap_sumo_m=None), leader_range_m=200.0)
+
+
+def test_clamps_and_signed_zero() -> None:
+    obs = observation_from_record(rec(speed_mps=-1e-12, accel_mps2=-1e-9, leader_gap_sumo_m=-2.6,
+                                      leader_speed_mps=-0.0), 200.0)  # fmt: skip
+    assert obs.speed == 0.0 and obs.gap == 0.0 and obs.leader_speed == 0.0
+    assert "-0.0" not in to_json_line(obs)
+
+
+def test_json_line_validates_and_keeps_field_order() -> None:
+    for r in (rec(), rec(leader_id=None)):
+        line = to_json_line(observation_from_record(r, 200.0))
+        d = json.loads(line)
+        assert tuple(d) == FIELDS
+        assert observation_from_dict(d) == observation_from_record(r, 200.0)
