@@ -1,0 +1,47 @@
+"""Thresholds: fixed eps, contamination quantile, the automatic rule."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from solver.thresholds import threshold_auto, threshold_contamination, threshold_eps
+
+
+def test_eps_is_returned_and_checked() -> None:
+    assert threshold_eps(np.array([0.1, 0.3]), 0.2) == 0.2
+    with pytest.raises(ValueError, match="eps"):
+        threshold_eps(np.array([0.1]), -1.0)
+    with pytest.raises(ValueError, match="scores"):
+        threshold_eps(np.array([np.nan]), 0.1)
+
+
+@pytest.mark.parametrize("contamination", [0.0, 0.1, 0.25, 0.5])
+def test_contamination_flags_that_fraction(rng: np.random.Generator, contamination: float) -> None:
+    scores = rng.random(40)
+    thr = threshold_contamination(scores, contamination)
+    assert int((scores > thr).sum()) == int(np.ceil(contamination * 40))
+
+
+def test_contamination_rejects_out_of_range() -> None:
+    with pytest.raises(ValueError, match="contamination"):
+        threshold_contamination(np.zeros(3), 0.7)
+
+
+def test_auto_flags_nobody_when_scores_are_equal_or_tiny(rng: np.random.Generator) -> None:
+    for scores in (np.zeros(50), np.full(50, 0.3), 1e-3 * rng.random(50)):
+        thr = threshold_auto(scores)
+        assert not np.any(scores > thr)
+
+
+def test_auto_separates_a_bimodal_set(rng: np.random.Generator) -> None:
+    normal = np.abs(0.02 * rng.standard_normal(80))
+    anomalous = 0.3 + 0.7 * rng.random(20)
+    scores = np.concatenate([normal, anomalous])
+    flagged = scores > threshold_auto(scores)
+    np.testing.assert_array_equal(flagged, np.r_[np.zeros(80, bool), np.ones(20, bool)])
+
+
+def test_auto_flags_few_of_a_unimodal_set(rng: np.random.Generator) -> None:
+    scores = np.abs(0.1 + 0.03 * rng.standard_normal(200))
+    assert (scores > threshold_auto(scores)).mean() <= 0.02

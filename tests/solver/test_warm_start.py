@@ -1,0 +1,78 @@
+"""Warm start: a second fit on a changed agent set reuses the previous basis."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from solver_cases import partial_agents, random_model
+
+from solver import JointIRLDetector
+from solver.highs import map_basis
+from solver.program import ProgramOptions, build_program
+
+
+@pytest.fixture
+def data(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    P = random_model(rng, m=4, n=12)
+    pis, _ = partial_agents(rng, P, 70, n_anomalous=14, visit_prob=0.6)
+    first = pis[:60]
+    second = np.vstack([pis[3:60], pis[60:63]])  # 3 agents left, 3 arrived
+    return P, first, second
+
+
+def test_warm_start_reaches_cold_objective_in_fewer_iterations(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    P, first, second = data
+    cold = JointIRLDetector(solver="simplex").fit(P, second)
+    det = JointIRLDetector(solver="simplex", warm_start=True)
+    det.fit(P, first)
+    assert det.solve_.warm_start is False  # nothing to start from yet
+    det.fit(P, second)
+    assert det.solve_.status == "optimal" and det.solve_.warm_start is True
+    assert det.solve_.objective == pytest.approx(cold.solve_.objective, rel=1e-6)
+    assert det.solve_.iterations < cold.solve_.iterations / 2
+    np.testing.assert_allclose(det.scores_, cold.scores_, atol=1e-5)
+
+
+def test_unchanged_program_needs_no_iterations(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    P, first, _ = data
+    det = JointIRLDetector(solver="simplex", warm_start=True).fit(P, first)
+    objective = det.solve_.objective
+    det.fit(P, first)
+    assert det.solve_.warm_start is True and det.solve_.iterations == 0
+    assert det.solve_.objective == pytest.approx(objective, rel=1e-9)
+
+
+def test_cold_detector_never_reports_warm(data: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    P, first, _ = data
+    det = JointIRLDetector(solver="simplex")
+    det.fit(P, first)
+    det.fit(P, first)
+    assert det.solve_.warm_start is False and det.solve_.iterations > 0
+
+
+def test_map_basis_carries_blocks_by_key(data: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
+    P, first, second = data
+    opts = ProgramOptions(form="partial", distance="linf")
+    old = build_program(P, first, np.ones(len(first)), opts)
+    new = build_program(P, second, np.ones(len(second)), opts)
+    cols = np.arange(old.A.shape[1]) % 4  # a recognisable (invalid) status pattern
+    rows = np.arange(old.A.shape[0]) % 4
+    new_cols, new_rows = map_basis(old, (cols, rows), new)
+    # block 0 of the new program is block 3 of the old one
+    for fam in ("V", "R", "x", "slack"):
+        a, b = new.layout.starts(fam)[:2]
+        c, d = old.layout.starts(fam)[3:5]
+        np.testing.assert_array_equal(new_cols[a:b], cols[c:d])
+    for fam, starts in new.rows.starts.items():
+        a, b = starts[:2]
+        c, d = old.rows.starts[fam][3:5]
+        np.testing.assert_array_equal(new_rows[a:b], rows[c:d])
+    # the arrivals (last three blocks) start basic in their rows, nonbasic in their columns
+    tail = new.rows.starts["bellman"][-4]
+    assert np.all(new_rows[tail : new.rows.starts["bellman"][-1]] == 1)
+    v0 = new.layout.starts("V")[-4]
+    assert np.all(new_cols[v0 : new.layout.starts("V")[-1]] == 0)  # at the lower bound 0
