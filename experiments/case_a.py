@@ -66,6 +66,7 @@ class CaseAConfig:
     sensitivity_runs: int = 10
     ablation_runs: int = 10
     equivalence_gammas: tuple[float, ...] = (0.5, 0.7, 0.9, 0.95, 0.99)
+    ceiling_samples: int = 50000
 
     @classmethod
     def quick(cls, seed: int = 0) -> CaseAConfig:
@@ -80,6 +81,7 @@ class CaseAConfig:
             sensitivity_runs=1,
             ablation_runs=1,
             equivalence_gammas=(0.9,),
+            ceiling_samples=2000,
         )
 
 
@@ -168,9 +170,7 @@ def main(args: argparse.Namespace) -> int:
     report = case_a_output.write_outputs(
         cfg, results, equivalence, out, elapsed_s=elapsed, jobs=jobs
     )
+    total = time.perf_counter() - started
     print(json.dumps(report), file=sys.stderr)
-    print(
-        f"case-a: wrote {out}/table.md, results.json and figures in {elapsed:.1f} s",
-        file=sys.stderr,
-    )
+    print(f"case-a: wrote {out}/table.md, results.json, figures; {total:.1f} s", file=sys.stderr)
     return 0

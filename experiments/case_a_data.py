@@ -239,3 +239,44 @@ def equivalence_classes(
     return EquivalenceClasses(
         rewards=rewards, codes=codes, tied=tied, optimal_any=optimal_any, gamma=gamma
     )
+
+
+@dataclass(frozen=True)
+class MajorityPolicyOdds:
+    """How separable the two reward distributions are by policy alone (no detector involved).
+
+    p_anomalous: probability that a uniform reward's optimal policy is the policy of NORMAL_MEAN;
+    q_normal: probability that a normal reward's optimal policy is that policy too.
+    """
+
+    gamma: float
+    sigma: float
+    p_anomalous: float
+    q_normal: float
+
+    def expected_score(self, n_normal: int, n_agents: int = N_AGENTS) -> tuple[float, float]:
+        """(accuracy, F1) in expectation of the rule "flag who does not follow NORMAL_MEAN's
+        policy"; with q_normal = 1 it is the ceiling of any detector that sees policies only."""
+        m = n_agents - n_normal
+        tp, fn = (1 - self.p_anomalous) * m, self.p_anomalous * m
+        fp = (1 - self.q_normal) * n_normal
+        acc = (n_agents - fn - fp) / n_agents
+        f1 = 2 * tp / (2 * tp + fp + fn) if tp > 0 else 0.0
+        return acc, f1
+
+
+def majority_policy_odds(
+    gamma: float, sigma: float, rng: np.random.Generator, *, samples: int = 50000
+) -> MajorityPolicyOdds:
+    """Monte Carlo estimate (``samples`` draws of each distribution) of MajorityPolicyOdds."""
+    P = paper_mdp()
+    target, _ = batched_policy_iteration(P, np.asarray([NORMAL_MEAN]), gamma)
+    uniform, _ = batched_policy_iteration(P, rng.uniform(0.0, 1.0, (samples, 4)), gamma)
+    normal_r = np.asarray(NORMAL_MEAN) + sigma * rng.standard_normal((samples, 4))
+    normal, _ = batched_policy_iteration(P, normal_r, gamma)
+    return MajorityPolicyOdds(
+        gamma=gamma,
+        sigma=sigma,
+        p_anomalous=float(np.mean((uniform == target[0]).all(axis=1))),
+        q_normal=float(np.mean((normal == target[0]).all(axis=1))),
+    )

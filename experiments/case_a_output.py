@@ -10,7 +10,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from experiments import case_a_report as rep
-from experiments.case_a_data import NORMAL_MEAN, equivalence_classes, policy_label, reward_grid
+from experiments.case_a_data import (
+    NORMAL_MEAN,
+    equivalence_classes,
+    majority_policy_odds,
+    policy_label,
+    reward_grid,
+)
 from experiments.case_a_runs import RunResult
 
 if TYPE_CHECKING:
@@ -126,6 +132,22 @@ def _grid_table(cfg: CaseAConfig, results: list[RunResult], method: str) -> str:
     return rep.markdown_table(
         [f"{method}: accuracy / F1", *(f"sigma = {s:g}" for s in cfg.sensitivity_sigmas)], rows
     )
+
+
+def _ceiling_table(cfg: CaseAConfig) -> str:
+    rows = []
+    for g in cfg.sensitivity_gammas:
+        cells = []
+        for s in cfg.sensitivity_sigmas:
+            rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 5]))
+            odds = majority_policy_odds(g, s, rng, samples=cfg.ceiling_samples)
+            acc, f1 = np.mean([odds.expected_score(k) for k in cfg.settings], axis=0)
+            cells.append(
+                f"{rep.fmt(acc)} / {rep.fmt(f1)} (p {odds.p_anomalous:.3f}, q {odds.q_normal:.3f})"
+            )
+        rows.append([f"gamma = {g:g}", *cells])
+    header = ["expected ceiling", *(f"sigma = {s:g}" for s in cfg.sensitivity_sigmas)]
+    return rep.markdown_table(header, rows)
 
 
 def _ablation(results: list[RunResult]) -> tuple[str, list[dict[str, Any]]]:
@@ -278,6 +300,14 @@ def _table_md(
         _grid_table(cfg, results, "auto"),
         "## Sensitivity to gamma and sigma (eps = 0.1 on ||R_0 - R_i||_1)",
         _grid_table(cfg, results, "eps=0.1"),
+        "## The ceiling set by the data (no detector involved)",
+        "Expected accuracy / F1 of the rule 'flag every agent whose policy differs from the "
+        f"policy of the normal mean (0.1, 0, 0.2, 1)', from {cfg.ceiling_samples} draws of each "
+        "reward "
+        "distribution (averaged over the four |M^c|); p = probability that a uniform "
+        "(anomalous) reward yields that policy, q = the same for a normal reward. No detector "
+        "that sees only policies can flag an anomaly whose policy is the normal one.",
+        _ceiling_table(cfg),
         "## Ablation: what each of the solver's fixes buys",
         ablation_md,
         "## Solves",
