@@ -61,12 +61,13 @@ class CaseAConfig:
     settings: tuple[int, ...] = N_NORMAL_SETTINGS
     milp_time_limit_s: float = 20.0
     grid_points: int = 21
-    sensitivity_gammas: tuple[float, ...] = (0.5, 0.7, 0.9, 0.95)
+    sensitivity_gammas: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9, 0.95)
     sensitivity_sigmas: tuple[float, ...] = (0.02, 0.05, 0.1, 0.2)
     sensitivity_runs: int = 10
     ablation_runs: int = 10
     equivalence_gammas: tuple[float, ...] = (0.5, 0.7, 0.9, 0.95, 0.99)
     ceiling_samples: int = 50000
+    ceiling_replications: int = 100
 
     @classmethod
     def quick(cls, seed: int = 0) -> CaseAConfig:
@@ -82,6 +83,7 @@ class CaseAConfig:
             ablation_runs=1,
             equivalence_gammas=(0.9,),
             ceiling_samples=2000,
+            ceiling_replications=2,
         )
 
 

@@ -280,3 +280,38 @@ def majority_policy_odds(
         p_anomalous=float(np.mean((uniform == target[0]).all(axis=1))),
         q_normal=float(np.mean((normal == target[0]).all(axis=1))),
     )
+
+
+def ceiling_replications(
+    gamma: float,
+    sigma: float,
+    rng: np.random.Generator,
+    *,
+    replications: int,
+    runs: int,
+    settings: tuple[int, ...] = N_NORMAL_SETTINGS,
+) -> FloatArray:
+    """Paper-style averages of the policy-only ceiling over many replications of the design.
+
+    Each replication draws ``runs`` data sets per |M^c| in ``settings`` and scores the oracle
+    that flags exactly the agents whose policy no normal agent has (the ceiling of any detector
+    that sees policies). Returns (replications, 2): averaged (accuracy, F1) per replication.
+    """
+    from experiments.case_a_metrics import oracle_policy_labels, score
+
+    P = paper_mdp()
+    out = np.empty((replications, 2))
+    for k in range(replications):
+        draws = [sample_rewards(n, rng, sigma=sigma) for n in settings for _ in range(runs)]
+        pi, _ = batched_policy_iteration(P, np.vstack([r for r, _ in draws]), gamma)
+        pi = pi.reshape(len(draws), N_AGENTS, -1)
+        scores = np.array(
+            [
+                (s.accuracy, s.f1)
+                for (_, mask), p in zip(draws, pi, strict=True)
+                for s in [score(mask.astype(np.int64), oracle_policy_labels(p, mask))]
+            ]
+        )
+        # equal runs per setting: the mean over runs then settings is the overall mean
+        out[k] = scores.mean(axis=0)
+    return out

@@ -12,6 +12,7 @@ import numpy as np
 from experiments import case_a_report as rep
 from experiments.case_a_data import (
     NORMAL_MEAN,
+    ceiling_replications,
     equivalence_classes,
     majority_policy_odds,
     policy_label,
@@ -148,6 +149,30 @@ def _ceiling_table(cfg: CaseAConfig) -> str:
         rows.append([f"gamma = {g:g}", *cells])
     header = ["expected ceiling", *(f"sigma = {s:g}" for s in cfg.sensitivity_sigmas)]
     return rep.markdown_table(header, rows)
+
+
+def _ceiling_spread(cfg: CaseAConfig) -> str:
+    """How far the paper's design (runs x 4 settings) moves the ceiling from seed to seed."""
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 7]))
+    reps = ceiling_replications(
+        cfg.gamma,
+        cfg.sigma,
+        rng,
+        replications=cfg.ceiling_replications,
+        runs=cfg.runs,
+        settings=cfg.settings,
+    )
+    ta, tf = rep.TARGET
+    lo, mid, hi = np.percentile(reps, [5, 50, 95], axis=0)
+    hit = float(np.mean((reps[:, 0] >= ta) & (reps[:, 1] >= tf)))
+    return (
+        f"Seed-to-seed spread of that ceiling (the oracle that flags exactly the agents whose "
+        f"policy no normal agent has) over {cfg.ceiling_replications} replications of the "
+        f"design ({cfg.runs} runs x {len(cfg.settings)} settings, gamma = {cfg.gamma:g}, "
+        f"sigma = {cfg.sigma:g}): accuracy median {mid[0]:.3f} [5 %: {lo[0]:.3f}, 95 %: "
+        f"{hi[0]:.3f}], F1 median {mid[1]:.3f} [{lo[1]:.3f}, {hi[1]:.3f}]; the ceiling "
+        f"meets the target (accuracy >= {ta}, F1 >= {tf}) in {100 * hit:.0f} % of them."
+    )
 
 
 def _ablation(results: list[RunResult]) -> tuple[str, list[dict[str, Any]]]:
@@ -308,6 +333,7 @@ def _table_md(
         "(anomalous) reward yields that policy, q = the same for a normal reward. No detector "
         "that sees only policies can flag an anomaly whose policy is the normal one.",
         _ceiling_table(cfg),
+        _ceiling_spread(cfg),
         "## Ablation: what each of the solver's fixes buys",
         ablation_md,
         "## Solves",
