@@ -17,6 +17,7 @@ watchdog thread that polls the parent). A child that dies without "done" raises
 
 from __future__ import annotations
 
+import itertools
 import multiprocessing as mp
 import os
 import queue
@@ -30,6 +31,7 @@ from multiprocessing.process import BaseProcess
 from types import TracebackType
 from typing import Any
 
+from sumo_scenarios.batching import batches
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.drivers import labels, sample_drivers
 from sumo_scenarios.observations import Observation
@@ -81,26 +83,17 @@ def _child_main(config: ScenarioConfig, batch_seconds: float, pace: float | None
 
     try:
         with Simulation(config, lanechange_output=lanechange_output) as sim:
-            batch: list[tuple[Any, ...]] = []
-            batch_start: float | None = None
             wall0 = time.monotonic()
-            for obs in sim.steps():
-                if stop.is_set():
+            samples = itertools.takewhile(lambda _: not stop.is_set(), sim.steps())
+            for batch in batches(samples, batch_seconds, config.sample_period_s):
+                if pace is not None:  # simulated seconds per wall-clock second
+                    t_end = batch[-1].t + config.sample_period_s
+                    if stop.wait(max(0.0, wall0 + t_end / pace - time.monotonic())):
+                        return
+                if not _put(q, ("batch", [_as_tuple(o) for o in batch]), stop):
                     return
-                if obs:
-                    t = obs[0].t
-                    batch_start = t if batch_start is None else batch_start
-                    batch.extend(_as_tuple(o) for o in obs)
-                    if t - batch_start >= batch_seconds - 1e-9:
-                        if pace is not None:  # simulated seconds per wall second
-                            time.sleep(max(0.0, wall0 + (t + config.sample_period_s) / pace
-                                           - time.monotonic()))  # fmt: skip
-                        if not _put(q, ("batch", batch), stop):
-                            return
-                        batch, batch_start = [], None
-            if batch and not _put(q, ("batch", batch), stop):
-                return
-            _put(q, ("done", sim.stats()), stop)
+            if not stop.is_set():
+                _put(q, ("done", sim.stats()), stop)
     except BaseException as exc:  # reported to the parent, never swallowed
         text = f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}"
         _put(q, ("error", text), stop)

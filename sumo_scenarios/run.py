@@ -15,6 +15,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
 
+from sumo_scenarios.batching import batches
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.drivers import labels as driver_labels
 from sumo_scenarios.drivers import sample_drivers
@@ -28,18 +29,7 @@ def _in_process_batches(config: ScenarioConfig, batch_seconds: float, out: list[
     from sumo_scenarios.simulation import Simulation
 
     with Simulation(config) as sim:
-        batch: Batch = []
-        start: float | None = None
-        for obs in sim.steps():
-            if not obs:
-                continue
-            start = obs[0].t if start is None else start
-            batch.extend(obs)
-            if obs[0].t - start >= batch_seconds - 1e-9:
-                yield batch
-                batch, start = [], None
-        if batch:
-            yield batch
+        yield from batches(sim.steps(), batch_seconds, config.sample_period_s)
         out.append(sim.stats())
 
 
