@@ -57,7 +57,7 @@ class SolverSettings(BaseModel):
     method: Literal["auto", "simplex", "ipm"] = Field(default="auto", description="HiGHS algorithm")
     warm_start: bool = Field(default=True, description="keep the HiGHS basis between solves")
     prior: Literal["uniform", "stay", "state-pooled"] = Field(
-        default="state-pooled", description="transition rows of (state, action) pairs never seen"
+        default="uniform", description="transition rows of (state, action) pairs never seen"
     )
     alpha: float = Field(
         default=0.0, ge=0.0, le=1e3, description="additive (Laplace) smoothing of counts"

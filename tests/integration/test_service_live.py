@@ -1,0 +1,221 @@
+"""The real service end to end: uvicorn on a loopback port, a real SUMO run posted over HTTP,
+and ``tas serve`` with its embedded scenario started and stopped like a user would."""
+
+from __future__ import annotations
+
+import datetime as dt
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from service.app import create_app
+from service.server import serve_in_thread
+from service.settings import Settings
+from solver.discretize import Discretization
+from sumo_scenarios.config import ScenarioConfig
+from sumo_scenarios.process import ScenarioProcess
+
+pytestmark = [pytest.mark.integration, pytest.mark.sumo]
+
+TOKEN = "integration-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+STATES = Discretization().state_labels()
+
+
+@pytest.fixture(scope="module")
+def sumo_batches() -> tuple[list[list[dict[str, Any]]], dict[str, bool]]:
+    """A short real SUMO run (90 s recorded, seed 3, mixed anomalies) as JSON batches."""
+    cfg = ScenarioConfig(
+        seconds=90.0, seed=3, anomaly_rate=0.2, anomaly_profile="mixed", warmup_s=30.0
+    )
+    with ScenarioProcess(cfg, batch_seconds=10.0) as proc:
+        truth = proc.labels()
+        batches = [[o.to_dict() for o in b] for b in proc]
+    assert batches and sum(map(len, batches)) > 1000
+    return batches, truth
+
+
+@pytest.fixture(scope="module")
+def live(
+    sumo_batches: tuple[list[list[dict[str, Any]]], dict[str, bool]],
+) -> Iterator[httpx.Client]:
+    settings = Settings(
+        scenario={"enabled": False},
+        solver={"period_s": 3600.0},
+        api_token=TOKEN,
+        max_body_bytes=1_000_000,
+    )
+    with (
+        serve_in_thread(create_app(settings)) as url,
+        httpx.Client(base_url=url, timeout=120.0) as c,
+    ):
+        assert c.get("/healthz").json()["status"] == "ok"
+        assert c.get("/v1/reward").status_code == 503
+        for batch in sumo_batches[0]:
+            r = c.post("/v1/observations", json={"observations": batch}, headers=AUTH)
+            assert r.status_code == 202, r.text
+            assert r.json() == {"accepted": len(batch)}
+        yield c
+
+
+def _check_agent(a: dict[str, Any], threshold: float) -> None:
+    assert isinstance(a["agent_id"], str) and isinstance(a["distance"], float)
+    assert a["flagged"] is (a["distance"] > threshold)
+    assert a["visited_states"] and set(a["visited_states"]) <= set(STATES)
+    assert set(a["reward"]) == set(a["visited_states"])
+    assert all(isinstance(v, float) for v in a["reward"].values())
+
+
+def test_solve_and_every_endpoint(
+    live: httpx.Client, sumo_batches: tuple[list[list[dict[str, Any]]], dict[str, bool]]
+) -> None:
+    batches, truth = sumo_batches
+    solve = live.post("/v1/solve", headers=AUTH).json()
+    assert set(solve) >= {"status", "seconds", "iterations", "warm_start", "method", "agents"}
+    assert solve["status"] == "optimal" and solve["method"] == "lp" and solve["iterations"] > 0
+    assert solve["agents"] == len(truth)
+
+    reward = live.get("/v1/reward").json()
+    assert reward["states"] == STATES and len(reward["r0"]) == len(STATES)
+    assert dt.datetime.fromisoformat(reward["solved_at"]).tzinfo is not None
+    times = [o["t"] for b in batches for o in b]
+    w = reward["window"]
+    assert (w["start"], w["end"], w["agents"]) == (min(times), max(times), len(truth))
+    assert 0 < w["transitions"] < len(times)
+    assert {k: reward["solve"][k] for k in solve if k != "seconds"} == {
+        k: v for k, v in solve.items() if k != "seconds"
+    }
+
+    agents = live.get("/v1/agents").json()
+    thr = agents["threshold"]
+    assert thr == reward["threshold"] and len(agents["agents"]) == len(truth)
+    for a in agents["agents"]:
+        _check_agent(a, thr)
+    assert {a["agent_id"] for a in agents["agents"]} == set(truth)
+    first = agents["agents"][0]
+    assert live.get(f"/v1/agents/{first['agent_id']}").json() == first
+    page = live.get("/v1/agents", params={"limit": 7, "offset": 3}).json()["agents"]
+    assert page == agents["agents"][3:10]
+
+    flagged = live.get("/v1/agents", params={"flagged": "true"}).json()["agents"]
+    anomalies = live.get("/v1/anomalies").json()
+    assert anomalies["threshold"] == thr
+    assert sorted(a["agent_id"] for a in anomalies["agents"]) == sorted(
+        a["agent_id"] for a in flagged
+    )
+    dists = [a["distance"] for a in anomalies["agents"]]
+    assert dists == sorted(dists, reverse=True)
+    everyone = live.get("/v1/anomalies", params={"eps": 0.0}).json()["agents"]
+    assert len(everyone) == sum(a["distance"] > 0 for a in agents["agents"])
+
+    metrics = live.get("/metrics")
+    assert metrics.headers["content-type"].startswith("text/plain")
+    assert f'tas_observations_total{{source="http"}} {float(len(times))}' in metrics.text
+    assert "tas_solve_seconds_count" in metrics.text
+    assert live.get("/openapi.json").json()["info"]["title"] == "traffic-anomaly-service"
+
+    # a second solve after more data starts warm
+    last = max(times)
+    more = [dict(o, t=o["t"] + (last + 1.0 - batches[-1][0]["t"])) for o in batches[-1]]
+    assert (
+        live.post("/v1/observations", json={"observations": more}, headers=AUTH).status_code == 202
+    )
+    again = live.post("/v1/solve", headers=AUTH).json()
+    assert again["status"] == "optimal" and again["warm_start"] is True
+
+
+def test_error_cases(live: httpx.Client) -> None:
+    ok = {"agent_id": "probe", "t": 1e6, "speed": 30.0, "lane": 1, "leader_id": "x",
+          "leader_speed": 29.0, "gap": 40.0}  # fmt: skip
+    assert live.post("/v1/observations", json={"observations": [ok]}).status_code == 401
+    bad_token = {"Authorization": "Bearer nope"}
+    assert (
+        live.post("/v1/observations", json={"observations": [ok]}, headers=bad_token).status_code
+        == 401
+    )
+    r = live.post(
+        "/v1/observations", json={"observations": [ok, dict(ok, t=1e6 + 1, gap=None)]}, headers=AUTH
+    )
+    assert r.status_code == 422
+    assert r.json()["detail"][0]["loc"] == ["body", "observations", 1, "gap"]
+    big = {"observations": [dict(ok, t=1e6 + k) for k in range(10_000)]}
+    assert len(json.dumps(big)) > 1_000_000
+    assert live.post("/v1/observations", json=big, headers=AUTH).status_code == 413
+    assert live.get("/v1/agents/probe").status_code == 404
+    assert live.get("/v1/agents/no-such-vehicle").status_code == 404
+
+
+def _children(pid: int) -> set[int]:
+    """All descendants of ``pid`` (from /proc)."""
+    kids: dict[int, list[int]] = {}
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            kids.setdefault(ppid, []).append(int(d.name))
+    out: set[int] = set()
+    todo = [pid]
+    while todo:
+        for c in kids.get(todo.pop(), []):
+            out.add(c)
+            todo.append(c)
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops() -> None:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = dict(
+        os.environ, TAS_SCENARIO__SPEEDUP="0", TAS_SOLVER__PERIOD_S="1", TAS_SCENARIO__SEED="2"
+    )
+    cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--log-level", "warning"]
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
+    try:
+        deadline = time.monotonic() + 120.0
+        reward = None
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:
+                r = httpx.get(f"http://127.0.0.1:{port}/v1/reward", timeout=5.0)
+                if r.status_code == 200:
+                    reward = r.json()
+                    break
+            except httpx.TransportError:
+                pass
+            time.sleep(0.5)
+        assert reward is not None, "no solved /v1/reward within 120 s"
+        assert reward["solve"]["status"] == "optimal" and reward["window"]["agents"] > 0
+        assert httpx.get(f"http://127.0.0.1:{port}/healthz").json()["status"] == "ok"
+        children = _children(proc.pid)
+        assert children, "the embedded scenario runs in a child process"
+        proc.send_signal(signal.SIGINT)
+        out, _ = proc.communicate(timeout=60.0)
+        assert proc.returncode == 0, out
+        time.sleep(0.5)
+        assert not [c for c in children if _alive(c)], "orphan scenario process after shutdown"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
