@@ -182,14 +182,15 @@ def _alive(pid: int) -> bool:
     return stat.rsplit(")", 1)[1].split()[0] != "Z"
 
 
-def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops() -> None:
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops(sig: signal.Signals) -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     env = dict(
         os.environ, TAS_SCENARIO__SPEEDUP="0", TAS_SOLVER__PERIOD_S="1", TAS_SCENARIO__SEED="2"
     )
-    cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--log-level", "warning"]
+    cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--log-level", "info"]
     proc = subprocess.Popen(
         cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
     )
@@ -210,9 +211,11 @@ def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops() -> None:
         assert httpx.get(f"http://127.0.0.1:{port}/healthz").json()["status"] == "ok"
         children = _children(proc.pid)
         assert children, "the embedded scenario runs in a child process"
-        proc.send_signal(signal.SIGINT)
+        proc.send_signal(sig)
         out, _ = proc.communicate(timeout=60.0)
-        assert proc.returncode == 0, out
+        # uvicorn shuts down gracefully, then re-raises SIGTERM (exit status -15) by design
+        assert proc.returncode in (0, -signal.SIGTERM), out
+        assert "Application shutdown complete" in out, out
         time.sleep(0.5)
         assert not [c for c in children if _alive(c)], "orphan scenario process after shutdown"
     finally:
