@@ -18,7 +18,9 @@ def add_parser(sub: Any) -> None:
         description="Runs the three-lane IDM/MOBIL ring-road scenario in a child process and "
         "writes one observation per vehicle per sample period.",
     )
-    p.add_argument("--seconds", type=float, default=d.seconds, help="recorded simulated seconds [s]")
+    p.add_argument(
+        "--seconds", type=float, default=d.seconds, help="recorded simulated seconds [s]"
+    )
     p.add_argument("--seed", type=int, default=d.seed, help="random seed (same seed, same output)")
     p.add_argument("--anomaly-rate", type=float, default=d.anomaly_rate,
                    help="fraction of anomalous drivers in [0, 1]")  # fmt: skip
@@ -72,8 +74,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         on_batch = poster.post if poster is not None else None
         if args.out:
-            stats = simulate_to_files(config, args.out, args.labels, progress=progress,
-                                      on_batch=on_batch, batch_seconds=args.batch_seconds)  # fmt: skip
+            stats = simulate_to_files(
+                config, args.out, args.labels, progress=progress, on_batch=on_batch,
+                batch_seconds=args.batch_seconds,
+            )  # fmt: skip
         else:
             if args.labels:
                 write_labels(config, args.labels)
@@ -93,7 +97,8 @@ def run(args: argparse.Namespace) -> int:
         print(
             f"tas simulate: {stats.sim_seconds:g} s simulated in {stats.wall_seconds:.2f} s "
             f"({stats.speedup:.0f}x real time), {stats.vehicles_per_step:.1f} vehicles/step, "
-            f"{stats.lane_changes_executed} lane changes ({stats.lane_changes_commanded} commanded), "
+            f"{stats.lane_changes_executed} lane changes "
+            f"({stats.lane_changes_commanded} commanded), "
             f"{stats.collisions} collisions, {stats.teleports} teleports{posted}",
             file=sys.stderr,
         )

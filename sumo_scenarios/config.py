@@ -150,12 +150,21 @@ class ScenarioConfig:
                   "must be a positive multiple of step_length_s")  # fmt: skip
         check("warmup_s", math.isfinite(self.warmup_s) and self.warmup_s >= 0, "must be >= 0")
         check("leader_range_m", self.leader_range_m > 0, "must be > 0")
-        check("speed_limit_mps", self.speed_limit_mps is None
-              or 1.0 <= self.speed_limit_mps <= 60.0, "must be None or in [1, 60] m/s")
-        check("slow_zone_speed_mps", self.slow_zone_speed_mps is None
-              or 1.0 <= self.slow_zone_speed_mps <= 60.0, "must be None or in [1, 60] m/s")
-        check("slow_zone_period_s", self.slow_zone_period_s is None
-              or self.slow_zone_period_s > 0, "must be None or > 0")
+        check(
+            "speed_limit_mps",
+            self.speed_limit_mps is None or 1.0 <= self.speed_limit_mps <= 60.0,
+            "must be None or in [1, 60] m/s",
+        )
+        check(
+            "slow_zone_speed_mps",
+            self.slow_zone_speed_mps is None or 1.0 <= self.slow_zone_speed_mps <= 60.0,
+            "must be None or in [1, 60] m/s",
+        )
+        check(
+            "slow_zone_period_s",
+            self.slow_zone_period_s is None or self.slow_zone_period_s > 0,
+            "must be None or > 0",
+        )
         check("slow_zone_duty", 0.0 < self.slow_zone_duty <= 1.0, "must be in (0, 1]")
         check("depart_speed_mps", self.depart_speed_mps >= 0, "must be >= 0")
         check("id_prefix", 1 <= len(self.id_prefix) <= 64, "must have 1-64 characters")

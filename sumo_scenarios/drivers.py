@@ -70,7 +70,9 @@ def sample_drivers(config: ScenarioConfig) -> list[Driver]:
                 vehicle_id=f"{config.id_prefix}{k}",
                 kind=kinds[k],
                 anomalous=kinds[k] != "normal",
-                speed_factor=round(float(prof.speed_factor + prof.speed_factor_spread * u_speed[k]), 4),
+                speed_factor=round(
+                    float(prof.speed_factor + prof.speed_factor_spread * u_speed[k]), 4
+                ),
                 idm=idm,
                 mobil=mobil,
                 length_m=prof.length_m,

@@ -73,18 +73,23 @@ class LaneChange:
 
 
 def idm_acceleration(
-    idm: IdmParams, speed_mps: float, desired_speed_mps: float, gap_m: float, leader_speed_mps: float
+    idm: IdmParams,
+    speed_mps: float,
+    desired_speed_mps: float,
+    gap_m: float,
+    leader_speed_mps: float,
 ) -> float:
     """IDM acceleration [m/s^2]; ``gap_m = NO_GAP`` (inf) means a free road."""
-    free = 1.0 - (speed_mps / desired_speed_mps) ** idm.delta
+    free = 1.0 - math.pow(speed_mps / desired_speed_mps, idm.delta)
     if math.isinf(gap_m):
         return idm.accel_mps2 * free
     dv = speed_mps - leader_speed_mps
     s_star = idm.min_gap_m + max(
-        0.0, speed_mps * idm.tau_s + speed_mps * dv / (2.0 * math.sqrt(idm.accel_mps2 * idm.decel_mps2))
+        0.0,
+        speed_mps * idm.tau_s + speed_mps * dv / (2.0 * math.sqrt(idm.accel_mps2 * idm.decel_mps2)),
     )
     s = max(gap_m, 1e-3)  # a touching gap means maximal braking, not a division by zero
-    return idm.accel_mps2 * (free - (s_star / s) ** 2)
+    return idm.accel_mps2 * (free - (s_star / s) * (s_star / s))
 
 
 def _accel_behind(follower: Car | None, leader: Car | None, ring_length_m: float) -> float:
@@ -137,15 +142,16 @@ class Lanes:
         return leader, follower
 
 
-def incentive(
-    ego: Car, target_lane: int, lanes: Lanes, mobil: MobilParams
-) -> float | None:
+def incentive(ego: Car, target_lane: int, lanes: Lanes, mobil: MobilParams) -> float | None:
     """MOBIL's incentive [m/s^2] for ``ego`` to move to ``target_lane``, minus the threshold and
     bias; ``None`` when the change is unsafe. Change when the result is > 0."""
     L = lanes.ring_length_m
     old_leader, old_follower = lanes.neighbours(ego.lane, ego.x_m, ego.vehicle_id)
     new_leader, new_follower = lanes.neighbours(target_lane, ego.x_m, ego.vehicle_id)
-    if new_leader is not None and ring_gap(ego, new_leader, L) > L - ego.length_m - new_leader.length_m:
+    if (
+        new_leader is not None
+        and ring_gap(ego, new_leader, L) > L - ego.length_m - new_leader.length_m
+    ):
         return None  # the new leader overlaps the ego (wrapped gap)
     if new_follower is not None:
         if ring_gap(new_follower, ego, L) > L - ego.length_m - new_follower.length_m:

@@ -58,7 +58,9 @@ class ObservationPoster:
             half = len(observations) // 2
             return self.post(observations[:half]) + self.post(observations[half:])
         if response.status_code != 202:
-            raise PostError(f"POST {self.endpoint}: HTTP {response.status_code}: {response.text[:500]}")
+            raise PostError(
+                f"POST {self.endpoint}: HTTP {response.status_code}: {response.text[:500]}"
+            )
         n = int(response.json().get("accepted", len(observations)))
         self.accepted += n
         return n
@@ -83,7 +85,9 @@ class ObservationPoster:
                     delay = max(delay, min(float(retry_after), 60.0))
                 continue
             return response
-        raise PostError(f"POST {self.endpoint} failed after {self.max_retries + 1} attempts: {last}")
+        raise PostError(
+            f"POST {self.endpoint} failed after {self.max_retries + 1} attempts: {last}"
+        )
 
     def close(self) -> None:
         self._client.close()

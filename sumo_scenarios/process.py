@@ -161,14 +161,18 @@ class ScenarioProcess:
             raise ScenarioCrashed("scenario process was closed before the run finished")
         deadline = None if timeout is None else time.monotonic() + timeout
         while True:
-            wait = _POLL_S if deadline is None else min(_POLL_S, max(0.0, deadline - time.monotonic()))
+            wait = (
+                _POLL_S if deadline is None else min(_POLL_S, max(0.0, deadline - time.monotonic()))
+            )
             try:
                 kind, payload = self._queue.get(timeout=wait)
             except queue.Empty:
                 if not self._proc.is_alive():
                     return self._handle(*self._late_message_or_crash())
                 if deadline is not None and time.monotonic() >= deadline:
-                    raise TimeoutError(f"no observations from the scenario within {timeout} s") from None
+                    raise TimeoutError(
+                        f"no observations from the scenario within {timeout} s"
+                    ) from None
                 continue
             return self._handle(kind, payload)
 

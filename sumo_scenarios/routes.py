@@ -47,16 +47,18 @@ class Ring:
 def read_ring(net_file: str | Path) -> Ring:
     """The ring of a SUMO network whose normal edges form one closed chain."""
     root = ET.parse(net_file).getroot()
-    edges = {}
+    edges: dict[str, tuple[str, str, list[ET.Element]]] = {}
     for e in root.iter("edge"):
         if e.get("function"):
             continue  # internal edges
         lanes = e.findall("lane")
-        edges[e.get("from")] = (e.get("id"), e.get("to"), lanes)
+        edges[e.get("from", "")] = (e.get("id", ""), e.get("to", ""), lanes)
     if not edges:
         raise ValueError(f"{net_file}: no edges")
     start = min(edges)
-    order, lengths, node = [], [], start
+    order: list[str] = []
+    lengths: list[float] = []
+    node = start
     n_lanes, speed = None, None
     while True:
         if node not in edges:
@@ -102,13 +104,14 @@ def write_routes(
         lap = [ring.edges[(j + i) % n_e] for i in range(n_e)]
         ET.SubElement(root, "route", {"id": f"r{j}", "edges": " ".join(lap), "repeat": str(laps)})
     n = len(drivers)
+    slowest = min(limits_mps)
     for k, d in enumerate(drivers):
         edge, pos = ring.locate(k * ring.length_m / n)
         pos = min(max(pos, d.length_m + 0.1), ring.lengths_m[edge] - 0.1)
         ET.SubElement(root, "vehicle", {
             "id": d.vehicle_id, "type": f"t_{d.vehicle_id}", "route": f"r{edge}", "depart": "0",
             "departPos": f"{pos:.2f}", "departLane": str(k % ring.n_lanes),
-            "departSpeed": f"{min(config.depart_speed_mps, 0.8 * d.speed_factor * min(limits_mps)):.2f}",
+            "departSpeed": f"{min(config.depart_speed_mps, 0.8 * d.speed_factor * slowest):.2f}",
         })  # fmt: skip
     ET.indent(root)
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import json
 import sys
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import IO, Any
@@ -23,9 +23,12 @@ from sumo_scenarios.extract import to_json_line
 from sumo_scenarios.observations import Observation
 
 Batch = list[Observation]
+BatchSink = Callable[[Sequence[Observation]], object]  # return value ignored
 
 
-def _in_process_batches(config: ScenarioConfig, batch_seconds: float, out: list[Any]) -> Iterator[Batch]:
+def _in_process_batches(
+    config: ScenarioConfig, batch_seconds: float, out: list[Any]
+) -> Iterator[Batch]:
     from sumo_scenarios.simulation import Simulation
 
     with Simulation(config) as sim:
@@ -35,7 +38,7 @@ def _in_process_batches(config: ScenarioConfig, batch_seconds: float, out: list[
 
 def stream(
     config: ScenarioConfig,
-    on_batch: Callable[[Batch], None],
+    on_batch: BatchSink,
     *,
     batch_seconds: float = 10.0,
     in_process: bool = False,
@@ -82,7 +85,9 @@ def _progress(config: ScenarioConfig, enabled: bool) -> Callable[[Batch | None],
     return update
 
 
-def simulate(config: ScenarioConfig, *, in_process: bool = False) -> tuple[list[Observation], dict[str, bool]]:
+def simulate(
+    config: ScenarioConfig, *, in_process: bool = False
+) -> tuple[list[Observation], dict[str, bool]]:
     """All observations of one run (time-ordered) and its ground-truth labels."""
     out: list[Observation] = []
     stream(config, out.extend, in_process=in_process)
@@ -112,7 +117,7 @@ def simulate_to_files(
     *,
     in_process: bool = False,
     progress: bool = False,
-    on_batch: Callable[[Batch], None] | None = None,
+    on_batch: BatchSink | None = None,
     batch_seconds: float = 10.0,
 ) -> Any:
     """Write the run's observations as JSONL (``-``: stdout) and its labels as JSON.
@@ -123,10 +128,11 @@ def simulate_to_files(
         write_labels(config, labels_path)
     with _open_out(out_path) as f:
 
-        def write(batch: Batch) -> None:
+        def write(batch: Sequence[Observation]) -> None:
             f.write("".join(to_json_line(o) + "\n" for o in batch))
             if on_batch is not None:
                 on_batch(batch)
 
-        return stream(config, write, batch_seconds=batch_seconds, in_process=in_process,
-                      progress=progress)
+        return stream(
+            config, write, batch_seconds=batch_seconds, in_process=in_process, progress=progress
+        )

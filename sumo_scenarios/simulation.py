@@ -75,7 +75,9 @@ class Simulation:
                                                          self.ring.speed_limit_mps)  # fmt: skip
         except ValueError as exc:
             raise ScenarioError(str(exc)) from None
-        self._base_limits = ScenarioConfig(slow_zone_speed_mps=None, speed_limit_mps=config.speed_limit_mps).edge_speed_limits(len(self.ring.edges), self.ring.speed_limit_mps)
+        self._base_limits = ScenarioConfig(
+            slow_zone_speed_mps=None, speed_limit_mps=config.speed_limit_mps
+        ).edge_speed_limits(len(self.ring.edges), self.ring.speed_limit_mps)
         self._limits = dict(zip(self.ring.edges, self._edge_limits, strict=True))
         self._zone_active: bool | None = None
         write_routes(routes, self.drivers, config, self.ring, self._edge_limits)
@@ -103,7 +105,10 @@ class Simulation:
         return self
 
     def __exit__(
-        self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
     ) -> None:
         self.close()
 
@@ -186,7 +191,9 @@ class Simulation:
             self._lanes[car.vehicle_id] = car.lane
         for change in decide(cars, self._mobil, self.ring.n_lanes, self.ring.length_m):
             # one step to act: SUMO executes it in the next step or drops it as unsafe
-            self._ls.vehicle.changeLane(change.vehicle_id, change.to_lane, self.config.step_length_s)
+            self._ls.vehicle.changeLane(
+                change.vehicle_id, change.to_lane, self.config.step_length_s
+            )
             c["commanded"] += 1
 
     def _records(self, ids: list[str], t_s: float) -> list[VehicleRecord]:
@@ -230,7 +237,10 @@ class Simulation:
             k = i - warm_steps
             if k >= 0 and k % every_sample == 0:
                 t_rel = k * cfg.step_length_s
-                obs = [observation_from_record(r, cfg.leader_range_m) for r in self._records(ids, t_rel)]
+                obs = [
+                    observation_from_record(r, cfg.leader_range_m)
+                    for r in self._records(ids, t_rel)
+                ]
                 self._wall_s += time.perf_counter() - t0
                 yield obs
                 t0 = time.perf_counter()

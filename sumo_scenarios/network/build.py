@@ -39,7 +39,9 @@ def write_sources() -> None:
     for k in range(N_ARCS):
         a0 = 2.0 * math.pi * k / N_ARCS
         a1 = 2.0 * math.pi * (k + 1) / N_ARCS
-        pts = [_point(a0 + (a1 - a0) * j / POINTS_PER_ARC, radius) for j in range(POINTS_PER_ARC + 1)]
+        pts = [
+            _point(a0 + (a1 - a0) * j / POINTS_PER_ARC, radius) for j in range(POINTS_PER_ARC + 1)
+        ]
         shape = " ".join(f"{x:.3f},{y:.3f}" for x, y in pts)
         edges.append(
             f'    <edge id="e{k}" from="n{k}" to="n{(k + 1) % N_ARCS}" numLanes="{N_LANES}" '
@@ -52,7 +54,7 @@ def write_sources() -> None:
 
 
 def netconvert_command() -> list[str]:
-    """The netconvert call (run in this directory) that turns the plain files into ``ring.net.xml``."""
+    """The netconvert call (run in this directory) that makes ``ring.net.xml``."""
     import sumo
 
     return [

@@ -11,7 +11,8 @@ from sumo_scenarios.observations import FIELDS, observation_from_dict
 
 
 def rec(**kw: object) -> VehicleRecord:
-    base: dict[str, object] = dict(vehicle_id="veh3", t_s=12.0, speed_mps=29.81234, accel_mps2=-0.31,
+    base: dict[str, object] = dict(vehicle_id="veh3", t_s=12.0, speed_mps=29.81234,
+                                   accel_mps2=-0.31,
                                    lane=1, min_gap_m=2.5, leader_id="veh9", leader_gap_sumo_m=39.5,
                                    leader_speed_mps=27.1)  # fmt: skip
     base.update(kw)

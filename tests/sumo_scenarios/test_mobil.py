@@ -37,7 +37,9 @@ def test_idm_free_road_and_equilibrium() -> None:
     s_star = IDM.min_gap_m + v * IDM.tau_s
     s_e = s_star / math.sqrt(1.0 - (v / v0) ** IDM.delta)  # equilibrium gap at equal speeds
     assert idm_acceleration(IDM, v, v0, s_e, v) == pytest.approx(0.0, abs=1e-9)
-    assert idm_acceleration(IDM, v, v0, 0.8 * s_e, v) < 0 < idm_acceleration(IDM, v, v0, 1.2 * s_e, v)
+    assert (
+        idm_acceleration(IDM, v, v0, 0.8 * s_e, v) < 0 < idm_acceleration(IDM, v, v0, 1.2 * s_e, v)
+    )
     # approaching a slower leader brakes harder than following one at the same speed
     assert idm_acceleration(IDM, v, v0, s_e, v - 5) < idm_acceleration(IDM, v, v0, s_e, v)
     # a touching gap gives a strong, finite braking

@@ -45,7 +45,9 @@ def test_anomaly_rate_is_exact(rate: float) -> None:
 
 
 def test_mixed_profile_has_both_kinds() -> None:
-    drivers = sample_drivers(ScenarioConfig(anomaly_rate=0.4, anomaly_profile="mixed", n_vehicles=50))
+    drivers = sample_drivers(
+        ScenarioConfig(anomaly_rate=0.4, anomaly_profile="mixed", n_vehicles=50)
+    )
     kinds = [d.kind for d in drivers]
     assert kinds.count("cautious") == 10 and kinds.count("aggressive") == 10
     assert all(d.anomalous == (d.kind != "normal") for d in drivers)

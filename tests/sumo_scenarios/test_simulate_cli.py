@@ -69,7 +69,8 @@ def test_out_labels_and_post(tmp_path: Path, service: dict[str, Any],
     out, labels = tmp_path / "obs.jsonl", tmp_path / "labels.json"
     code = tas_simulate("--seconds", "30", "--warmup", "10", "--vehicles", "30", "--seed", "4",
                         "--anomaly-rate", "0.2", "--out", str(out), "--labels", str(labels),
-                        "--post", service["url"], "--token", "tok", "--batch-seconds", "10")  # fmt: skip
+                        "--post", service["url"], "--token", "tok",
+                        "--batch-seconds", "10")  # fmt: skip
     assert code == 0
     lines = out.read_text().splitlines()
     assert len(lines) == 30 * 30
