@@ -64,6 +64,13 @@ class AgentTrack:
         bounds = [0, *cuts.tolist(), int(self.t_s.size)]
         return [slice(a, b) for a, b in zip(bounds[:-1], bounds[1:], strict=True)]
 
+    def piece(self, idx: slice) -> AgentTrack:
+        """The samples in ``idx``."""
+        return AgentTrack(
+            self.agent_id, self.t_s[idx], self.speed_mps[idx], self.accel_mps2[idx],
+            self.lane[idx], self.leader_speed_mps[idx], self.gap_m[idx],
+        )  # fmt: skip
+
     def subsample(self, period_s: float) -> AgentTrack:
         """Keep the samples that start a new period of ``period_s`` seconds (greedy, in time order).
 

@@ -15,7 +15,7 @@ so the file holds data, not a derived matrix.
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -57,11 +57,29 @@ class PipelineConfig:
 def track_transitions(
     track: AgentTrack, cfg: PipelineConfig
 ) -> tuple[IntArray, IntArray, IntArray]:
-    """Transitions (s, a, s2) of one agent, split at time holes; shapes (K,)."""
-    tr = track.subsample(cfg.sample_period_s) if cfg.sample_period_s else track
-    return cfg.disc.transitions(
-        tr.t_s, tr.speed_mps, tr.accel_mps2, tr.lane, tr.leader_speed_mps, tr.gap_m
-    )
+    """Transitions (s, a, s2) of one agent, split at time holes; shapes (K,).
+
+    With ``cfg.sample_period_s`` the holes are found on the original samples (steps longer than
+    ``disc.max_step_s``) and each piece between holes is subsampled on its own, so a coarser
+    period never reads as a hole.
+    """
+    disc = cfg.disc
+    if not cfg.sample_period_s:
+        return disc.transitions(
+            track.t_s, track.speed_mps, track.accel_mps2, track.lane, track.leader_speed_mps,
+            track.gap_m,
+        )  # fmt: skip
+    inner = replace(disc, max_step_s=float("inf"))
+    parts = []
+    for seg in track.segments(disc.max_step_s):
+        tr = track.piece(seg).subsample(cfg.sample_period_s)
+        parts.append(inner.transitions(
+            tr.t_s, tr.speed_mps, tr.accel_mps2, tr.lane, tr.leader_speed_mps, tr.gap_m))  # fmt: skip
+    if not parts:
+        empty = np.zeros(0, dtype=np.int64)
+        return empty, empty, empty
+    s, a, s2 = (np.concatenate(x) for x in zip(*parts, strict=True))
+    return s, a, s2
 
 
 def transition_counts(
