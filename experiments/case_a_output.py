@@ -227,23 +227,27 @@ def write_outputs(
     """Write table.md, results.json and the figures; return a short summary."""
     main = [r for r in results if r.task.kind == "main"]
     cols = rep.baselines(main) + [rep.average(main, m) for m in MAIN_METHODS]
-    best_raw_eps, best_raw = rep.sweep_threshold(
+    lo_raw, hi_raw, best_raw = rep.sweep_threshold(
         main, np.round(np.arange(0.0, 2.0001, 0.005), 3), use="raw"
     )
-    best_norm_eps, best_norm = rep.sweep_threshold(
+    lo_norm, hi_norm, best_norm = rep.sweep_threshold(
         main, np.round(np.arange(0.0, 1.0001, 0.0025), 4), use="scores"
     )
     from dataclasses import replace
 
-    best_raw = replace(best_raw, method=f"best eps={best_raw_eps:g} (oracle)")
-    best_norm = replace(best_norm, method=f"best normalised eps={best_norm_eps:g} (oracle)")
+    best_raw = replace(best_raw, method=f"best eps in [{lo_raw:g}, {hi_raw:g}] (oracle)")
+    best_norm = replace(
+        best_norm, method=f"best normalised eps in [{lo_norm:g}, {hi_norm:g}] (oracle)"
+    )
     ceiling = rep.average(main, "oracle ceiling")
     normalised = [rep.average(main, f"normalised eps={e:g}") for e in cfg.eps]
     normalised += [rep.average(main, f"unscaled eps={e:g}") for e in cfg.eps]
     normalised.append(rep.average(main, "MILP x"))
     ablation_md, ablation_json = _ablation(results)
     lp, milp = rep.solve_summary(main, "lp"), rep.solve_summary(main, "milp")
-    target_best = max((c for c in cols if c.method.startswith("eps=")), key=lambda c: c.f1)
+    fixed = [c for c in cols if c.method.startswith("eps=")]
+    top = max((c.f1, c.accuracy) for c in fixed)
+    target_best = [c for c in fixed if (c.f1, c.accuracy) == top]
     auto = next(c for c in cols if c.method == "auto")
     md = _table_md(
         cfg,
@@ -287,7 +291,7 @@ def _table_md(
     milp: dict[str, Any],
     elapsed_s: float,
     jobs: int,
-    best: rep.Averaged,
+    best: list[rep.Averaged],
     auto: rep.Averaged,
 ) -> str:
     ta, tf = rep.TARGET
@@ -310,9 +314,12 @@ def _table_md(
         "## Table I (eps on ||R_0 - R_i||_1, rewards rescaled so that R_0 spans [0, 1])",
         rep.table_i(table1),
         f"Target (the paper's eps = 0.1 row): accuracy >= {ta}, F1 >= {tf}. Best fixed eps "
-        f"here: {best.method} with {rep.fmt(best.accuracy)} / {rep.fmt(best.f1)}; automatic "
+        f"here: {', '.join(b.method for b in best)} with {rep.fmt(best[0].accuracy)} / "
+        f"{rep.fmt(best[0].f1)}; automatic "
         f"threshold: {rep.fmt(auto.accuracy)} / {rep.fmt(auto.f1)} "
-        f"({auto.accuracy - ta:+.3f} accuracy, {auto.f1 - tf:+.3f} F1 against the target).",
+        f"({auto.accuracy - ta:+.3f} accuracy, {auto.f1 - tf:+.3f} F1 against the target); "
+        f"the automatic threshold equals the policy-only ceiling in "
+        f"{lp.get('auto_at_ceiling_runs', 0)} of {lp.get('fits', 0)} runs.",
         "## Per |M^c| setting",
         rep.per_setting_table(table1),
         "## Other distance scales, and the MILP's own indicator",

@@ -79,12 +79,12 @@ def _with_metric(r: RunResult, name: str, value: tuple[float, float]) -> RunResu
 
 def sweep_threshold(
     results: Sequence[RunResult], values: np.ndarray, *, use: str
-) -> tuple[float, Averaged]:
-    """The one eps (over ``values``) with the best paper-average F1 (ties: accuracy, then the
-    smaller eps), applied to raw L1 distances (use="raw") or normalised scores (use="scores").
-    This looks at the ground truth: it is a ceiling for the fixed-eps rules, not a method."""
-    best: tuple[float, float, float] | None = None
-    chosen: Averaged | None = None
+) -> tuple[float, float, Averaged]:
+    """The eps values (over ``values``) with the best paper-average F1, ties broken by accuracy,
+    applied to d_paper (use="raw") or to the normalised scores (use="scores"): returns the
+    smallest and largest such eps and the score. This looks at the ground truth: it is a
+    ceiling for the fixed-eps rules, not a method."""
+    scored_by_eps: list[tuple[tuple[float, float], float, Averaged]] = []
     for eps in values:
         scored = []
         for r in results:
@@ -94,11 +94,10 @@ def sweep_threshold(
             s = score(r.anomalous.astype(np.int64), (d > eps).astype(np.int64))
             scored.append(_with_metric(r, "sweep", (s.accuracy, s.f1)))
         avg = average(scored, "sweep")
-        key = (avg.f1, avg.accuracy, -float(eps))
-        if best is None or key > best:
-            best, chosen = key, avg
-    assert chosen is not None and best is not None
-    return -best[2], chosen
+        scored_by_eps.append(((round(avg.f1, 12), round(avg.accuracy, 12)), float(eps), avg))
+    best_key = max(k for k, _, _ in scored_by_eps)
+    best = [(e, a) for k, e, a in scored_by_eps if k == best_key]
+    return best[0][0], best[-1][0], best[0][1]
 
 
 def fmt(x: float) -> str:

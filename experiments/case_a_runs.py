@@ -167,7 +167,7 @@ def run_task(task: RunTask) -> RunResult:
         thresholds["contamination"] = float(threshold_contamination(scores, rate))
         put("contamination", scores > thresholds["contamination"])
         if task.milp_time_limit_s > 0:
-            _run_milp(task, data, put, solve)
+            _run_milp(task, data, put, solve, ceiling)
     return RunResult(
         task=task,
         metrics=metrics,
@@ -183,7 +183,9 @@ def run_task(task: RunTask) -> RunResult:
     )
 
 
-def _run_milp(task: RunTask, data: AgentData, put: Any, solve: dict[str, Any]) -> None:
+def _run_milp(
+    task: RunTask, data: AgentData, put: Any, solve: dict[str, Any], ceiling: Any
+) -> None:
     """The exact mixed-integer program (time-limited), thresholded by the automatic rule."""
     from solver import SolveFailedError
 
@@ -199,6 +201,7 @@ def _run_milp(task: RunTask, data: AgentData, put: Any, solve: dict[str, Any]) -
     solve["milp"] = _solve_dict(det, started)
     x = np.asarray(det.x_) > 0.5
     solve["milp"]["x_agrees_with_auto"] = bool(np.array_equal(x, np.asarray(det.labels_) == 1))
+    solve["milp"]["auto_at_ceiling"] = bool(np.array_equal(np.asarray(det.labels_), ceiling))
     put("MILP", det.labels_)
     put("MILP x", x)
     put("MILP eps=0.1", paper_distance(det) > 0.1)

@@ -139,8 +139,8 @@ def test_average_is_over_runs_then_settings_and_sweep_finds_the_separating_eps()
     avg = average(results, "m")
     assert avg.per_setting == {90: (0.5, 0.5), 60: (1.0, 0.5)}
     assert (avg.accuracy, avg.f1) == (0.75, 0.5) and avg.runs == 3
-    eps, best = sweep_threshold(results, np.array([0.0, 0.1, 0.25, 0.6]), use="raw")
-    assert eps == 0.25 and best.f1 == 1.0 and best.accuracy == 1.0
+    lo, hi, best = sweep_threshold(results, np.array([0.0, 0.1, 0.25, 0.3, 0.6]), use="raw")
+    assert (lo, hi) == (0.25, 0.3) and best.f1 == 1.0 and best.accuracy == 1.0
 
 
 @pytest.mark.slow
