@@ -9,7 +9,7 @@ objective difference warm vs cold. Then the store's ingest rate and the HTTP ing
 (``POST /v1/observations`` through uvicorn on loopback).
 
     python benchmarks/bench_service.py                 # 105 vehicles, about 2 minutes
-    python benchmarks/bench_service.py --vehicles 300 --seconds 900
+    python benchmarks/bench_service.py --rings 4      # 420 agents
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import statistics
 import time
+from dataclasses import replace
 from typing import Any
 
 import httpx
@@ -34,17 +35,21 @@ from sumo_scenarios.process import ScenarioProcess
 
 
 def record(args: argparse.Namespace) -> list[list[Observation]]:
-    """One SUMO run, batched every ``--step`` simulated seconds."""
-    cfg = ScenarioConfig(
-        seconds=args.seconds, seed=args.seed, anomaly_rate=0.1, anomaly_profile="mixed",
-        n_vehicles=args.vehicles,
-    )  # fmt: skip
+    """``--rings`` SUMO runs (seeds seed, seed+1, ...) side by side, batched every ``--step``
+    simulated seconds; ring k's agent ids get the prefix ``k.`` so they are distinct agents."""
     t0 = time.perf_counter()
-    with ScenarioProcess(cfg, batch_seconds=args.step) as proc:
-        batches = list(proc)
+    runs: list[list[list[Observation]]] = []
+    for k in range(args.rings):
+        cfg = ScenarioConfig(
+            seconds=args.seconds, seed=args.seed + k, anomaly_rate=0.1, anomaly_profile="mixed",
+            n_vehicles=args.vehicles,
+        )  # fmt: skip
+        with ScenarioProcess(cfg, batch_seconds=args.step) as proc:
+            runs.append([[replace(o, agent_id=f"{k}.{o.agent_id}") for o in b] for b in proc])
+    batches = [[o for run in runs for o in run[i]] for i in range(min(map(len, runs)))]
     n = sum(map(len, batches))
-    print(f"recorded {n} observations of {args.vehicles} vehicles, {args.seconds:g} s simulated, "
-          f"in {time.perf_counter() - t0:.1f} s wall")  # fmt: skip
+    print(f"recorded {n} observations of {args.rings} x {args.vehicles} vehicles, "
+          f"{args.seconds:g} s simulated, in {time.perf_counter() - t0:.1f} s wall")  # fmt: skip
     return batches
 
 
@@ -124,7 +129,8 @@ def main() -> None:
     p = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    p.add_argument("--vehicles", type=int, default=105)
+    p.add_argument("--vehicles", type=int, default=105, help="vehicles per ring")
+    p.add_argument("--rings", type=int, default=1, help="independent rings in one window")
     p.add_argument("--seconds", type=float, default=600.0, help="simulated seconds recorded")
     p.add_argument("--window", type=float, default=300.0, help="window length [s]")
     p.add_argument("--step", type=float, default=10.0, help="simulated seconds between solves")

@@ -249,6 +249,20 @@ def _add_routes(app: FastAPI) -> None:
         summary = await run_in_threadpool(worker.run_once)
         return summary.to_dict()
 
+    @app.get("/v1/scenario")
+    def scenario(request: Request) -> dict[str, Any]:
+        """The embedded scenario: settings, runs, failure, and its ground truth (evaluation)."""
+        feeder: ScenarioFeeder | None = request.app.state.feeder
+        if feeder is None:
+            return {"enabled": False}
+        return {
+            "enabled": True,
+            "settings": feeder.settings.model_dump(),
+            "runs_started": feeder.runs + 1,
+            "failure": feeder.failure,
+            "labels": feeder.labels(),
+        }
+
     @app.get("/metrics")
     def metrics(request: Request) -> Response:
         m: ServiceMetrics = request.app.state.metrics

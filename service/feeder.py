@@ -58,10 +58,19 @@ class ScenarioFeeder:
         self.metrics = metrics
         self.failure: str | None = None  # last scenario failure, cleared by the next batch
         self.runs = 0
+        # ground truth per run (the current and the previous one): agent_id -> anomalous
+        self._run_labels: dict[int, dict[str, bool]] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._proc: Any = None
         self._proc_lock = threading.Lock()
+
+    def labels(self) -> dict[str, bool]:
+        """Ground truth of the recent runs, agent_id -> anomalous (for evaluation only)."""
+        out: dict[str, bool] = {}
+        for _, labels in sorted(list(self._run_labels.items())):  # list(): one atomic copy
+            out.update(labels)
+        return out
 
     def start(self) -> None:
         if self._thread is not None:
@@ -124,6 +133,8 @@ class ScenarioFeeder:
         proc = ScenarioProcess(self._config(), self.settings.batch_seconds, pace=pace)
         with self._proc_lock:
             self._proc = proc
+        self._run_labels[self.runs] = {prefix + k: v for k, v in proc.labels().items()}
+        self._run_labels.pop(self.runs - 2, None)
         last_t: float | None = None
         try:
             for batch in proc:
