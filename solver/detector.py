@@ -56,7 +56,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-DEFAULT_BETA = 0.01
+DEFAULT_BETA = 0.001  # see docs/solver.md: larger margins leave common case-A policies unexplained
 DEFAULT_SLACK_PENALTY = 1000.0
 
 

@@ -50,7 +50,7 @@ class ProgramOptions:
 
     gamma: float = 0.9
     lam: float = 10.0
-    beta: float = 0.01  # the fixed margin, or the floor of beta_s when variable
+    beta: float = 0.001  # the fixed margin, or the floor of beta_s when variable
     beta_mode: str = "fixed"  # "fixed" | "variable"
     form: str = "full"  # "full" | "partial"
     distance: str = "l1"  # "l1" | "linf"

@@ -13,7 +13,8 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 AUTO_FLOOR = 0.05  # normalised distance below which nobody is flagged by the automatic rule
-AUTO_K = 3.0  # robust z-score of the automatic rule
+AUTO_K = 3.0  # robust z-score of the automatic rule's fallback fence
+AUTO_SEPARATION = 3.0  # cluster separation [pooled standard deviations] the rule needs
 _MAD_SCALE = 1.4826  # MAD of a normal distribution times this is its standard deviation
 
 
@@ -52,20 +53,65 @@ def threshold_contamination(scores: FloatArray, contamination: float) -> float:
     return float(ordered[k]) if k < s.size else float(min(ordered[-1], 0.0) - 1e-12)
 
 
-def threshold_auto(scores: FloatArray, *, k: float = AUTO_K, floor: float = AUTO_FLOOR) -> float:
-    """max(floor, median + k * 1.4826 * MAD) of the scores.
+def two_cluster_split(y: FloatArray) -> tuple[float, float]:
+    """Otsu's split of a 1-D sample: (threshold, separation).
 
-    Rationale: normal agents are the majority (the paper's assumption |M^c| > |M|), so the
-    median and the median absolute deviation (MAD) describe them whatever the anomalies do;
-    1.4826 * MAD estimates their standard deviation, and k = 3 robust standard deviations is
-    the usual outlier fence. Normal agents often share R_0 exactly (score 0), which makes the
-    MAD 0; the floor (in the normalised units of ``JointIRLDetector.scores_``) then keeps
-    agents whose reward differs from R_0 by less than 5 % of R_0's range from being flagged,
-    and makes the rule flag nobody when all scores are equal or near zero.
+    The threshold maximises the between-cluster variance of {y <= t} and {y > t}; the
+    separation is the distance of the two cluster means in pooled within-cluster standard
+    deviations (0 when the sample cannot be split).
+    """
+    x = np.sort(y)
+    n = x.size
+    if n < 3 or x[-1] - x[0] < 1e-12:
+        return float(x[-1]) if n else 0.0, 0.0
+    c, c2 = np.cumsum(x), np.cumsum(x * x)
+    i = np.arange(1, n)
+    m1, m2 = c[:-1] / i, (c[-1] - c[:-1]) / (n - i)
+    k = int(np.argmax(i * (n - i) * (m1 - m2) ** 2))
+    j = k + 1
+    var = (c2[k] - j * m1[k] ** 2 + (c2[-1] - c2[k]) - (n - j) * m2[k] ** 2) / n
+    return float((x[k] + x[k + 1]) / 2), float((m2[k] - m1[k]) / np.sqrt(max(var, 1e-24)))
+
+
+def threshold_auto(
+    scores: FloatArray,
+    *,
+    separation: float = AUTO_SEPARATION,
+    k: float = AUTO_K,
+    floor: float = AUTO_FLOOR,
+) -> float:
+    """The automatic threshold: the upper edge of the majority's cluster of scores.
+
+    1. Work on y = log(score + floor): distances span orders of magnitude (an agent whose
+       policy needs a reward of a different shape scores 10 to 100 times one that is merely
+       noisy), and the log makes clusters comparable; ``floor`` keeps exact zeros finite.
+    2. Split y in two clusters (Otsu, ``two_cluster_split``). Keep the split when the means
+       are at least ``separation`` (3) pooled standard deviations apart and the lower cluster
+       still holds the majority of all agents (the paper's |M^c| > |M|); then split the lower
+       cluster again, and so on: agents outside the majority's cluster are anomalous however
+       many clusters they form. A unimodal sample is not split: a Gaussian's two halves lie
+       about 2.7 pooled standard deviations apart, and a uniform's (3.5) splits near the
+       median, which leaves no majority below.
+    3. Without an accepted split, fall back to median + k * 1.4826 * MAD (a robust 3-sigma
+       fence; 1.4826 * MAD estimates a normal standard deviation).
+    4. Never below ``floor`` (in the normalised units of ``JointIRLDetector.scores_``, 5 %
+       of R_0's range): with all scores equal or near zero nobody is flagged.
+
+    Chosen against the MAD fence alone, a single Otsu split (linear or log) and fixed eps
+    on the paper's case A and on synthetic 27-state data (docs/solver.md, "Thresholds").
     """
     s = _scores(scores)
     if s.size == 0:
         return float(floor)
-    med = float(np.median(s))
-    mad = float(np.median(np.abs(s - med)))
-    return float(max(floor, med + k * _MAD_SCALE * mad))
+    x, thr = s, None
+    while x.size >= 3:
+        y = np.log(x + floor)
+        t, sep = two_cluster_split(y)
+        lower = x[y <= t]
+        if sep < separation or lower.size <= s.size / 2:
+            break
+        thr, x = float(np.exp(t) - floor), lower
+    if thr is None:
+        med = float(np.median(s))
+        thr = med + k * _MAD_SCALE * float(np.median(np.abs(s - med)))
+    return float(max(floor, thr))

@@ -45,3 +45,17 @@ def test_auto_separates_a_bimodal_set(rng: np.random.Generator) -> None:
 def test_auto_flags_few_of_a_unimodal_set(rng: np.random.Generator) -> None:
     scores = np.abs(0.1 + 0.03 * rng.standard_normal(200))
     assert (scores > threshold_auto(scores)).mean() <= 0.02
+
+
+def test_auto_flags_every_cluster_outside_the_majority(rng: np.random.Generator) -> None:
+    # case-A-like: the majority shares R_0 exactly, anomalies form a near and a far cluster
+    scores = np.concatenate([np.zeros(70), 0.37 + 0.05 * rng.random(10), 16 + rng.random(20)])
+    flagged = scores > threshold_auto(scores)
+    np.testing.assert_array_equal(flagged, scores > 0)
+
+
+def test_auto_does_not_split_the_majority(rng: np.random.Generator) -> None:
+    normal = np.abs(0.05 + 0.02 * rng.standard_normal(60))
+    anomalous = 0.6 + 0.2 * rng.random(40)  # 40 %: still a minority
+    scores = np.concatenate([normal, anomalous])
+    assert (scores > threshold_auto(scores)).sum() == 40
