@@ -116,7 +116,8 @@ def generate_agents(
 def _action_values(P: FloatArray, V: FloatArray) -> FloatArray:
     """(P[a] V)(s) for every reward b: V (B, n) -> (B, m, n). R(s) and gamma are common to all
     actions of a state, so this is what decides the greedy action (the solver compares the same)."""
-    return np.einsum("asj,bj->bas", P, V)
+    Q: FloatArray = np.einsum("asj,bj->bas", P, V)
+    return Q
 
 
 def _greedy(P: FloatArray, V: FloatArray) -> IntArray:
@@ -124,7 +125,8 @@ def _greedy(P: FloatArray, V: FloatArray) -> IntArray:
     Q = _action_values(P, V)
     best = Q.max(axis=1, keepdims=True)
     tol = TIE_RTOL * np.maximum(1.0, np.abs(best))
-    return np.argmax(Q >= best - tol, axis=1).astype(np.int64)
+    pi: IntArray = np.argmax(Q >= best - tol, axis=1).astype(np.int64)
+    return pi
 
 
 def batched_policy_iteration(
@@ -142,7 +144,7 @@ def batched_policy_iteration(
     states = np.arange(n)
     for _ in range(max_iter):
         P_pi = P[pi, states[None, :], :]  # (B, n, n)
-        V = np.linalg.solve(eye - gamma * P_pi, R[:, :, None])[:, :, 0]
+        V = np.asarray(np.linalg.solve(eye - gamma * P_pi, R[:, :, None])[:, :, 0], np.float64)
         Q = _action_values(P, V)
         current = np.take_along_axis(Q, pi[:, None, :], axis=1)[:, 0, :]
         best = Q.max(axis=1)
@@ -157,7 +159,8 @@ def optimal_action_sets(P: FloatArray, V: FloatArray) -> BoolArray:
     """opt[b, a, s] (B, m, n): a is optimal in s (within TIE_RTOL) given optimal values V (B, n)."""
     Q = _action_values(P, V)
     best = Q.max(axis=1, keepdims=True)
-    return Q >= best - TIE_RTOL * np.maximum(1.0, np.abs(best))
+    opt: BoolArray = Q >= best - TIE_RTOL * np.maximum(1.0, np.abs(best))
+    return opt
 
 
 def all_policies(m: int, n: int) -> IntArray:
@@ -171,14 +174,16 @@ def reward_grid(points: int) -> FloatArray:
     axis = np.linspace(0.0, 1.0, points)
     grid = np.stack(np.meshgrid(axis, axis, axis, axis, indexing="ij"), axis=-1).reshape(-1, 4)
     trivial = np.all(grid == grid[:, :1], axis=1)  # a constant reward: every policy is optimal
-    return grid[~trivial]
+    kept: FloatArray = grid[~trivial]
+    return kept
 
 
 def policy_codes(policies: IntArray, m: int) -> IntArray:
     """Each policy (B, n) as one integer in [0, m^n): sum_s pi[s] m^(n-1-s). Shape (B,)."""
     n = policies.shape[1]
     weights = m ** np.arange(n - 1, -1, -1, dtype=np.int64)
-    return (policies * weights).sum(axis=1)
+    codes: IntArray = (policies * weights).sum(axis=1)
+    return codes
 
 
 def policy_label(code: int, m: int = 4, n: int = 4) -> str:

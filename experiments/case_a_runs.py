@@ -90,7 +90,8 @@ def _fit(task: RunTask, data: AgentData, **overrides: Any) -> Any:
 
 def raw_l1_distance(det: Any) -> FloatArray:
     """||R_0 - R_i||_1 of a fitted detector's rewards as learned. Shape (N,)."""
-    return np.abs(np.asarray(det.rewards_) - np.asarray(det.r0_)[None, :]).sum(axis=1)
+    d: FloatArray = np.abs(np.asarray(det.rewards_) - np.asarray(det.r0_)[None, :]).sum(axis=1)
+    return d
 
 
 def paper_distance(det: Any) -> FloatArray:
