@@ -220,8 +220,7 @@ def map_basis(
     rows = np.full(new.A.shape[0], _BASIC, dtype=np.int64)
     for fam in ("R0", "beta"):
         cols[new.layout.slice(fam)] = old_cols[old.layout.slice(fam)]
-    index = {key: i for i, key in enumerate(old.block_keys)}
-    pairs = [(j, index[k]) for j, k in enumerate(new.block_keys) if k in index]
+    pairs = _match_blocks(old.block_keys, new.block_keys)
     if not pairs:
         return cols, rows
     jn, io = (np.array(p, dtype=np.int64) for p in zip(*pairs, strict=True))
@@ -230,6 +229,17 @@ def map_basis(
     for fam in new.rows.starts:
         _copy(rows, new.rows.starts[fam], jn, old_rows, old.rows.starts[fam], io)
     return cols, rows
+
+
+def _match_blocks(old: tuple[bytes, ...], new: tuple[bytes, ...]) -> list[tuple[int, int]]:
+    """(new block, old block) pairs with equal keys; repeated keys (unmerged identical agents)
+    pair up in order of appearance, so no old block is used twice."""
+    free: dict[bytes, list[int]] = {}
+    for i, key in enumerate(old):
+        free.setdefault(key, []).append(i)
+    for stack in free.values():
+        stack.reverse()
+    return [(j, free[key].pop()) for j, key in enumerate(new) if free.get(key)]
 
 
 def _copy(

@@ -1,0 +1,154 @@
+"""Speed of the joint IRL program: assembly and HiGHS solve versus the number of agents.
+
+Usage (from the repository root)::
+
+    python3 benchmarks/bench_solver.py                       # default table, a few minutes
+    python3 benchmarks/bench_solver.py --agents 50 200 --time-limit 30
+    python3 benchmarks/bench_solver.py --agents 1000 2000 --no-unmerged
+
+Synthetic data shaped like case study B: 27 states, 6 actions, a random model P whose every
+(s, a) row reaches 4 next states; 80 % normal agents that share one reward's optimal policy and
+visit one of 20 state patterns (a discretised highway makes normal drivers coincide), 20 %
+anomalous agents with uniform random rewards and random visited sets (about 40 % of the
+states). Partial program (P_relax, L-infinity distance), LP relaxation.
+
+Rows: ``cold`` solves from scratch; ``warm`` re-solves after 1 % of the agents were replaced,
+starting from the previous basis (``JointIRLDetector(warm_start=True)``), and is compared with
+the cold solve of that same changed set (``cold*``). Every solve has the time limit given;
+a row that hit it says ``time_limit``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from solver import JointIRLDetector, SolveFailedError, policy_iteration
+
+IntArray = NDArray[np.int64]
+
+
+@dataclass(frozen=True)
+class Data:
+    P: NDArray[np.float64]
+    policies: IntArray  # (N, n), -1 at unvisited states
+    spare: IntArray  # extra agents used to replace 1 % for the warm start
+
+
+def random_model(
+    rng: np.random.Generator, m: int = 6, n: int = 27, k: int = 4
+) -> NDArray[np.float64]:
+    P = np.zeros((m, n, n))
+    for a in range(m):
+        for s in range(n):
+            P[a, s, rng.choice(n, size=k, replace=False)] = rng.random(k) + 0.1
+    out: NDArray[np.float64] = P / P.sum(axis=2, keepdims=True)
+    return out
+
+
+def make_agents(
+    rng: np.random.Generator,
+    P: NDArray[np.float64],
+    N: int,
+    *,
+    gamma: float = 0.9,
+    patterns: int = 20,
+    visit_prob: float = 0.4,
+) -> IntArray:
+    n = P.shape[1]
+    n_anom = N // 5
+    normal_pi, _ = policy_iteration(P, rng.random(n), gamma)
+    pattern_sets = rng.random((patterns, n)) < visit_prob
+    normal_vis = pattern_sets[rng.integers(0, patterns, N - n_anom)]
+    anom_pi = np.array([policy_iteration(P, rng.random(n), gamma)[0] for _ in range(n_anom)])
+    anom_vis = rng.random((n_anom, n)) < visit_prob
+    pis = np.vstack([np.broadcast_to(normal_pi, (N - n_anom, n)), anom_pi.reshape(-1, n)])
+    vis = np.vstack([normal_vis, anom_vis])
+    vis[np.arange(N), rng.integers(0, n, N)] = True
+    return np.where(vis, pis, -1).astype(np.int64)
+
+
+def make_data(seed: int, N: int) -> Data:
+    rng = np.random.default_rng(seed)
+    P = random_model(rng)
+    spare = max(1, N // 100)
+    allp = make_agents(rng, P, N + spare)
+    order = rng.permutation(N + spare)
+    return Data(P=P, policies=allp[order[:N]], spare=allp[order[N:]])
+
+
+def row(
+    N: int, label: str, merge: bool, det: JointIRLDetector | None, wall: float, err: str = ""
+) -> str:
+    if det is None:
+        m = "yes" if merge else "no"
+        return f"| {N} | {label} | {m} | - | - | - | - | - | {wall:.2f} | {err} |"
+    s = det.solve_
+    return (
+        f"| {N} | {label} | {'yes' if merge else 'no'} | {s.solver} | {s.blocks} | {s.rows} "
+        f"| {s.nonzeros} | {s.assembly_seconds:.2f} | {s.seconds:.2f} | {s.status}, "
+        f"{s.iterations} it{', warm' if s.warm_start else ''} |"
+    )
+
+
+def fit(
+    det: JointIRLDetector, data: Data, pis: IntArray
+) -> tuple[JointIRLDetector | None, float, str]:
+    t0 = time.perf_counter()
+    try:
+        det.fit(data.P, pis)
+    except SolveFailedError as e:
+        return None, time.perf_counter() - t0, e.solve.status
+    return det, time.perf_counter() - t0, ""
+
+
+def bench(N: int, seed: int, time_limit: float, merges: list[bool], solvers: list[str]) -> None:
+    data = make_data(seed, N)
+    k = data.spare.shape[0]
+    changed = np.vstack([data.policies[k:], data.spare])  # the first k agents left, k arrived
+    for merge in merges:
+        for solver in solvers:
+            kw = dict(merge_identical=merge, time_limit_s=time_limit, problem="partial")
+            det, wall, err = fit(JointIRLDetector(solver=solver, **kw), data, data.policies)
+            print(row(N, f"cold {solver}", merge, det, wall, err), flush=True)
+        # warm start: simplex from the previous basis vs a cold solve of the changed set
+        warm = JointIRLDetector(solver="simplex", warm_start=True, **kw)
+        first, wall, err = fit(warm, data, data.policies)
+        if first is None:
+            print(row(N, "warm (first fit)", merge, None, wall, err), flush=True)
+            continue
+        det, wall, err = fit(warm, data, changed)
+        print(row(N, f"warm, {k} replaced", merge, det, wall, err), flush=True)
+        for solver in solvers:
+            det, wall, err = fit(JointIRLDetector(solver=solver, **kw), data, changed)
+            print(row(N, f"cold* {solver}", merge, det, wall, err), flush=True)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--agents", type=int, nargs="+", default=[50, 200, 500, 1000])
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--time-limit", type=float, default=30.0, help="per solve [s]")
+    ap.add_argument(
+        "--unmerged-max",
+        type=int,
+        default=200,
+        help="largest N also solved without merging identical agents",
+    )
+    ap.add_argument("--no-unmerged", action="store_true")
+    ap.add_argument("--solvers", nargs="+", default=["simplex", "ipm"])
+    args = ap.parse_args()
+    print("| agents | run | merged | HiGHS | blocks | rows | nonzeros | assembly [s] "
+          "| solve [s] | status |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for N in args.agents:
+        merges = [True] if args.no_unmerged or N > args.unmerged_max else [True, False]
+        bench(N, args.seed, args.time_limit, merges, args.solvers)
+
+
+if __name__ == "__main__":
+    main()
