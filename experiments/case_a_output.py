@@ -18,12 +18,20 @@ from experiments.case_a_data import (
     policy_label,
     reward_grid,
 )
-from experiments.case_a_runs import RunResult
+from experiments.case_a_runs import RunResult, milp_slack_penalty
 
 if TYPE_CHECKING:
     from experiments.case_a import CaseAConfig
 
-MAIN_METHODS = ("eps=0.01", "eps=0.1", "eps=0.5", "auto", "contamination", "MILP")
+MAIN_METHODS = (
+    "eps=0.01",
+    "eps=0.1",
+    "eps=0.5",
+    "auto",
+    "contamination",
+    "MILP",
+    "MILP, strong slack",
+)
 
 
 def equivalence_experiment(cfg: CaseAConfig) -> dict[str, Any]:
@@ -243,8 +251,10 @@ def write_outputs(
     normalised = [rep.average(main, f"normalised eps={e:g}") for e in cfg.eps]
     normalised += [rep.average(main, f"unscaled eps={e:g}") for e in cfg.eps]
     normalised.append(rep.average(main, "MILP x"))
+    normalised.append(rep.average(main, "MILP, strong slack x"))
     ablation_md, ablation_json = _ablation(results)
     lp, milp = rep.solve_summary(main, "lp"), rep.solve_summary(main, "milp")
+    milp_strong = rep.solve_summary(main, "milp_strong")
     fixed = [c for c in cols if c.method.startswith("eps=")]
     top = max((c.f1, c.accuracy) for c in fixed)
     target_best = [c for c in fixed if (c.f1, c.accuracy) == top]
@@ -257,7 +267,7 @@ def write_outputs(
         ablation_md,
         results,
         lp,
-        milp,
+        {"MILP": milp, "MILP, strong slack": milp_strong},
         elapsed_s,
         jobs,
         target_best,
@@ -288,7 +298,7 @@ def _table_md(
     ablation_md: str,
     results: list[RunResult],
     lp: dict[str, Any],
-    milp: dict[str, Any],
+    milps: dict[str, dict[str, Any]],
     elapsed_s: float,
     jobs: int,
     best: list[rep.Averaged],
@@ -344,8 +354,15 @@ def _table_md(
         "## Ablation: what each of the solver's fixes buys",
         ablation_md,
         "## Solves",
-        f"LP: {json.dumps(lp)}  \n"
-        f"MILP (time limit {cfg.milp_time_limit_s:g} s): {json.dumps(milp)}",
+        f"LP: {json.dumps(lp)}",
+        *(
+            f"{name} (time limit {cfg.milp_time_limit_s:g} s): {json.dumps(info)}"
+            for name, info in milps.items()
+        ),
+        f"'MILP' uses the detector's default slack_penalty; 'MILP, strong slack' uses "
+        f"slack_penalty = 100 lam / beta = {milp_slack_penalty(cfg.lam):g}: explaining an "
+        "anomalous agent by R_0 needs a margin slack of the order of beta, so with a weaker "
+        "penalty the exact MILP prefers paying slack to flagging (x_i = 0 for everybody).",
         "## Equivalence classes (Fig. 3; the paper reports 24 of 256)",
         rep.markdown_table(
             [

@@ -184,25 +184,42 @@ def run_task(task: RunTask) -> RunResult:
     )
 
 
+def milp_slack_penalty(lam: float) -> float:
+    """The slack cost used by the "MILP, strong slack" row: 100 lam / beta (per unit, like the
+    detector's ``slack_penalty``). Explaining an anomalous agent by R_0 needs a slack of the
+    order of beta, so below about lam / beta the MILP prefers slack to flagging (x_i = 0)."""
+    from solver import JointIRLDetector
+
+    return 100.0 * lam / float(JointIRLDetector().beta)
+
+
 def _run_milp(
     task: RunTask, data: AgentData, put: Any, solve: dict[str, Any], ceiling: Any
 ) -> None:
-    """The exact mixed-integer program (time-limited), thresholded by the automatic rule."""
+    """The exact mixed-integer program (time-limited), thresholded by the automatic rule, with
+    the detector's default slack penalty ("MILP") and with ``milp_slack_penalty`` ("MILP,
+    strong slack")."""
     from solver import SolveFailedError
 
-    started = time.perf_counter()
-    try:
-        det = _fit(task, data, milp=True, time_limit_s=task.milp_time_limit_s)
-    except SolveFailedError as err:
-        info = err.solve.to_dict()
-        info["error"] = str(err)
-        solve["milp"] = info
-        put("MILP", np.zeros(data.n_agents))
-        return
-    solve["milp"] = _solve_dict(det, started)
-    x = np.asarray(det.x_) > 0.5
-    solve["milp"]["x_agrees_with_auto"] = bool(np.array_equal(x, np.asarray(det.labels_) == 1))
-    solve["milp"]["auto_at_ceiling"] = bool(np.array_equal(np.asarray(det.labels_), ceiling))
-    put("MILP", det.labels_)
-    put("MILP x", x)
-    put("MILP eps=0.1", paper_distance(det) > 0.1)
+    variants: tuple[tuple[str, str, dict[str, float]], ...] = (
+        ("milp", "MILP", {}),
+        ("milp_strong", "MILP, strong slack", {"slack_penalty": milp_slack_penalty(task.lam)}),
+    )
+    for key, name, extra in variants:
+        started = time.perf_counter()
+        try:
+            det = _fit(task, data, milp=True, time_limit_s=task.milp_time_limit_s, **extra)
+        except SolveFailedError as err:
+            info = err.solve.to_dict()
+            info["error"] = str(err)
+            solve[key] = info
+            put(name, np.zeros(data.n_agents))
+            put(f"{name} x", np.zeros(data.n_agents))
+            continue
+        solve[key] = _solve_dict(det, started)
+        x = np.asarray(det.x_) > 0.5
+        labels = np.asarray(det.labels_)
+        solve[key]["x_agrees_with_auto"] = bool(np.array_equal(x, labels == 1))
+        solve[key]["auto_at_ceiling"] = bool(np.array_equal(labels, ceiling))
+        put(name, labels)
+        put(f"{name} x", x)
