@@ -57,7 +57,7 @@ def run_simulation(spec: SimSpec) -> SimResult:
         n_vehicles=spec.n_vehicles,
         id_prefix=spec.id_prefix,
     )
-    observations, labels = simulate(cfg)
+    observations, labels = simulate(cfg, in_process=True)
     tracks = tracks_from_observations(observations)
     anomalous = np.array([bool(labels.get(t.agent_id, False)) for t in tracks], dtype=bool)
     return SimResult(spec, tracks, anomalous, time.perf_counter() - t0)

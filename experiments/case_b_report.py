@@ -1,4 +1,4 @@
-"""Case study B output: ``table.md`` (the paper's Table II layout), ``results.json``, Fig. 5-like PNGs."""
+"""Case study B output: table.md (the paper's Table II layout), results.json, Fig. 5-like PNGs."""
 
 from __future__ import annotations
 

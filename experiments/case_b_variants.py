@@ -6,7 +6,9 @@ change buys. The last rung is the project default (``tas.defaults``), used by `t
 
 from __future__ import annotations
 
-from experiments.case_b_eval import EPS, Variant, with_detector
+from dataclasses import replace
+
+from experiments.case_b_eval import EPS, Variant, with_detector, with_pipeline
 from tas.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
 from tas.pipeline import PipelineConfig
 
@@ -33,9 +35,21 @@ def variants() -> list[Variant]:
     v2 = with_detector(v1, "+ elastic margins", elastic=True)
     v3 = with_detector(v2, "+ drop uninformative rows", drop_uninformative=True)
     v4 = with_detector(v3, "+ normalised distance", normalize=True)
-    ladder = [v0, v1, v2, v3, v4]
-    default = Variant(DEFAULT_NAME, DEFAULT_PIPELINE, dict(DEFAULT_DETECTOR), eps=EPS)
-    return [*ladder, default]
+    v5 = with_detector(v4, "+ fixed margin", beta_mode="fixed", beta_floor=None)
+    v6 = with_pipeline(v5, DEFAULT_NAME, min_state_samples=DEFAULT_PIPELINE.min_state_samples)
+    # fixed thresholds are reported for the method as printed and for the default only
+    ladder = [v0, *(replace(v, eps=()) for v in (v1, v2, v3, v4, v5)), v6]
+    if v6.pipeline != DEFAULT_PIPELINE or _params(v6.detector) != _params(DEFAULT_DETECTOR):
+        raise AssertionError("the last rung must be the project default (tas.defaults)")
+    return ladder
 
 
-DEFAULT_NAME = "default"
+def _params(kw: dict[str, object]) -> dict[str, object]:
+    """Every hyperparameter of a detector built with ``kw`` (defaults filled in)."""
+    from solver import JointIRLDetector
+
+    d = JointIRLDetector(**kw)  # type: ignore[arg-type]
+    return {k: v for k, v in vars(d).items() if not k.startswith("_")}
+
+
+DEFAULT_NAME = "+ 5 samples per visited state (default)"

@@ -15,6 +15,7 @@ DEFAULT_PIPELINE = PipelineConfig(
     disc=Discretization(),
     sample_period_s=None,
     min_transitions=1,
+    min_state_samples=5,  # a state seen fewer times gives a policy by chance
     prior="uniform",
     alpha=0.0,
 )

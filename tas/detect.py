@@ -64,6 +64,12 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
         help="transition rows of (state, action) pairs never seen (default uniform)",
     )
     g.add_argument("--alpha", type=float, default=None, help="additive smoothing of counts")
+    g.add_argument(
+        "--min-state-samples",
+        type=int,
+        default=None,
+        help="an agent's state counts as visited from this many samples on",
+    )
 
 
 def add_parsers(sub: Any) -> None:
@@ -130,6 +136,7 @@ def config_from_args(
         disc,
         pick("sample_period", base.sample_period_s),
         pick("min_transitions", base.min_transitions),
+        pick("min_state_samples", base.min_state_samples),
         pick("prior", base.prior),
         pick("alpha", base.alpha),
     )

@@ -40,6 +40,7 @@ class PipelineConfig:
     disc: Discretization = field(default_factory=Discretization)
     sample_period_s: float | None = None  # None: use every sample
     min_transitions: int = 1  # agents with fewer transitions are not scored
+    min_state_samples: int = 1  # an agent's state counts as visited from this many samples on
     prior: str = "uniform"  # rows of unseen (s, a); see solver.estimate_transition_model
     alpha: float = 0.0  # additive smoothing of the counts
 
@@ -50,6 +51,8 @@ class PipelineConfig:
             raise ValueError("sample_period_s must be > 0")
         if self.min_transitions < 1:
             raise ValueError("min_transitions must be >= 1")
+        if self.min_state_samples < 1:
+            raise ValueError("min_state_samples must be >= 1")
         if self.alpha < 0:
             raise ValueError("alpha must be >= 0")
 
@@ -105,7 +108,10 @@ class AgentData:
 
 
 def agent_counts(tracks: list[AgentTrack], cfg: PipelineConfig) -> AgentData:
-    """Q_s^(i)(a) of every agent with at least ``cfg.min_transitions`` transitions."""
+    """Q_s^(i)(a) of every agent with at least ``cfg.min_transitions`` transitions.
+
+    Rows of states the agent visited fewer than ``cfg.min_state_samples`` times are zeroed.
+    """
     n, m = cfg.disc.n_states, cfg.disc.n_actions
     ids: list[str] = []
     qs: list[NDArray[np.int64]] = []
@@ -117,7 +123,10 @@ def agent_counts(tracks: list[AgentTrack], cfg: PipelineConfig) -> AgentData:
             skipped.append(tr.agent_id)
             continue
         ids.append(tr.agent_id)
-        qs.append(count_actions(s, a, n, m))
+        q = count_actions(s, a, n, m)
+        # states seen too rarely give a policy by chance: treat them as unvisited
+        q[q.sum(axis=1) < cfg.min_state_samples] = 0
+        qs.append(q)
         ks.append(int(s.size))
     Q = np.stack(qs) if qs else np.zeros((0, n, m), dtype=np.int64)
     return AgentData(ids, Q, np.asarray(ks, dtype=np.int64), skipped)
@@ -192,7 +201,10 @@ def model_from_dict(d: Any, name: str = "model") -> TransitionModel:
         raise bad("discretization", str(e)) from None
     try:
         cfg = PipelineConfig(
-            disc, d.get("sample_period_s"), 1, d.get("prior", "uniform"), float(d.get("alpha", 0.0))
+            disc,
+            d.get("sample_period_s"),
+            prior=d.get("prior", "uniform"),
+            alpha=float(d.get("alpha", 0.0)),
         )
     except (TypeError, ValueError) as e:
         raise bad("prior", str(e)) from None
