@@ -76,8 +76,8 @@ def track_transitions(
     parts = []
     for seg in track.segments(disc.max_step_s):
         tr = track.piece(seg).subsample(cfg.sample_period_s)
-        parts.append(inner.transitions(
-            tr.t_s, tr.speed_mps, tr.accel_mps2, tr.lane, tr.leader_speed_mps, tr.gap_m))  # fmt: skip
+        cols = (tr.t_s, tr.speed_mps, tr.accel_mps2, tr.lane, tr.leader_speed_mps, tr.gap_m)
+        parts.append(inner.transitions(*cols))
     if not parts:
         empty = np.zeros(0, dtype=np.int64)
         return empty, empty, empty
