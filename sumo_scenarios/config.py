@@ -11,11 +11,11 @@ decel             2.0     2.0       3.0         [m/s^2] IDM comfortable decelera
 tau               1.5     1.5       0.7         [s] IDM time headway T
 min_gap           2.0     20.0      1.0         [m] IDM jam distance s0 (SUMO ``minGap``)
 delta             4.0     4.0       4.0         [-] IDM acceleration exponent
-speed_factor      0.93    0.93      1.05        [-] centre: desired speed = factor x 33 m/s
-speed_spread      0.08    0.08      0.05        [-] half-width of the uniform speed factor
+speed_factor      1.0     1.0       1.1         [-] centre: desired speed = factor x limit
+speed_spread      0.12    0.12      0.05        [-] half-width of the uniform speed factor
 politeness        0.25    0.50      0.05        [-] MOBIL p, centre
 politeness_sprd   0.10    0.10      0.05        [-] half-width of the uniform p
-threshold         0.2     0.2       0.05        [m/s^2] MOBIL switching threshold
+threshold         0.1     0.1       0.05        [m/s^2] MOBIL switching threshold
 b_safe            3.0     3.0       5.0         [m/s^2] MOBIL safe braking of the new follower
 bias_right        0.1     0.1       0.0         [m/s^2] MOBIL keep-right bias
 length            5.0     5.0       5.0         [m] vehicle length
@@ -24,6 +24,12 @@ length            5.0     5.0       5.0         [m] vehicle length
 Cautious drivers are the paper's anomaly (case study B): s0 ten times the normal one and the
 politeness centre 0.25 higher, everything else equal. Aggressive drivers are a second kind of
 anomaly: short jam distance and headway, eager (low threshold, no keep-right bias), impolite.
+
+The road (``ScenarioConfig``): a 3000 m three-lane ring, limit 36 m/s, with 80 vehicles (27 per
+km over three lanes). A 750 m section (edge ``e2``) drops its limit to 18 m/s for 45 s of every
+180 s (a variable speed limit): traffic brakes, queues, and accelerates away, so speeds, relative
+speeds and gaps spread over their bins. Every driver's speed factor also wanders slowly
+(Ornstein-Uhlenbeck, standard deviation 0.06, correlation time 30 s), the same for all kinds.
 """
 
 from __future__ import annotations
@@ -49,7 +55,7 @@ class DriverProfile:
     tau_s: float = 1.5  # IDM T
     min_gap_m: float = 2.0  # IDM s0
     delta: float = 4.0  # IDM exponent
-    speed_factor: float = 0.95  # desired speed / lane speed limit, centre
+    speed_factor: float = 1.0  # desired speed / lane speed limit, centre
     speed_factor_spread: float = 0.12  # half-width of the uniform distribution
     politeness: float = 0.25  # MOBIL p, centre
     politeness_spread: float = 0.10  # half-width of the uniform distribution
@@ -84,7 +90,7 @@ AGGRESSIVE = DriverProfile(
     decel_mps2=3.0,
     tau_s=0.7,
     min_gap_m=1.0,
-    speed_factor=1.05,
+    speed_factor=1.1,
     speed_factor_spread=0.05,
     politeness=0.05,
     politeness_spread=0.05,
@@ -100,7 +106,7 @@ class ScenarioConfig:
 
     ``seconds`` of observations are recorded after ``warmup_s`` of settling; observation times
     ``t`` run from 0 (the end of the warm-up). ``n_vehicles`` drivers share the 3 km, three-lane
-    ring (105 vehicles = 35 veh/km over three lanes); exactly ``round(anomaly_rate * n_vehicles)``
+    ring (80 vehicles = 27 veh/km over three lanes); exactly ``round(anomaly_rate * n_vehicles)``
     of them are anomalous, of the kind ``anomaly_profile`` (``mixed``: alternately cautious and
     aggressive).
     """
@@ -109,21 +115,25 @@ class ScenarioConfig:
     seed: int = 1
     anomaly_rate: float = 0.2  # fraction of anomalous drivers, [0, 1]
     anomaly_profile: AnomalyProfile = "cautious"
-    n_vehicles: int = 90  # vehicles on the ring (fixed population)
+    n_vehicles: int = 80  # vehicles on the ring (fixed population)
     step_length_s: float = 0.5  # SUMO step [s]
     sample_period_s: float = 1.0  # one observation per vehicle every this [s]
     lane_change_period_s: float = 1.0  # MOBIL decides every this [s]
+    # every driver's speed factor wanders around its own value (Ornstein-Uhlenbeck, updated every
+    # lane_change_period_s): stationary standard deviation and correlation time; 0 disables
+    speed_noise: float = 0.06  # [-] (x 36 m/s: about 2.2 m/s)
+    speed_noise_tau_s: float = 30.0  # [s]
     warmup_s: float = 60.0  # simulated before recording starts [s]
     leader_range_m: float = 200.0  # leaders farther than this are reported as none [m]
     speed_limit_mps: float | None = None  # limit of every ring edge [m/s]; None: the net's (33)
     # a slower section (like road works) on ring edge ``slow_zone_edge``: it compresses and
     # releases the traffic, so speeds, relative speeds and gaps vary; None: no slow zone
-    slow_zone_speed_mps: float | None = 20.0
+    slow_zone_speed_mps: float | None = 18.0
     slow_zone_edge: int = 2  # index of the ring edge (750 m of the 3000 m) [-]
     # the zone is active for the first ``slow_zone_duty`` of every ``slow_zone_period_s``
     # (a variable speed limit); None: always active
-    slow_zone_period_s: float | None = 120.0
-    slow_zone_duty: float = 0.3
+    slow_zone_period_s: float | None = 180.0
+    slow_zone_duty: float = 0.25
     depart_speed_mps: float = 20.0  # speed at insertion [m/s]
     id_prefix: str = "veh"  # agent ids are f"{id_prefix}{k}"
     net_file: str = str(DEFAULT_NET_FILE)
@@ -148,6 +158,8 @@ class ScenarioConfig:
             ratio = getattr(self, name) / self.step_length_s
             check(name, ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6,
                   "must be a positive multiple of step_length_s")  # fmt: skip
+        check("speed_noise", 0.0 <= self.speed_noise <= 0.5, "must be in [0, 0.5]")
+        check("speed_noise_tau_s", self.speed_noise_tau_s > 0, "must be > 0")
         check("warmup_s", math.isfinite(self.warmup_s) and self.warmup_s >= 0, "must be >= 0")
         check("leader_range_m", self.leader_range_m > 0, "must be > 0")
         check(

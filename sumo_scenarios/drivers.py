@@ -81,6 +81,15 @@ def sample_drivers(config: ScenarioConfig) -> list[Driver]:
     return drivers
 
 
+def ou_step(
+    x: np.ndarray, mean: np.ndarray, std: float, tau_s: float, dt_s: float, z: np.ndarray
+) -> np.ndarray:
+    """One exact Ornstein-Uhlenbeck step of the speed factors ``x`` (shape (N,)) towards ``mean``
+    with stationary standard deviation ``std``; ``z`` are standard normal draws (N,)."""
+    decay = np.exp(-dt_s / tau_s)
+    return np.asarray(mean + (x - mean) * decay + std * np.sqrt(1.0 - decay * decay) * z)
+
+
 def labels(drivers: list[Driver]) -> dict[str, bool]:
     """Ground truth, agent_id -> anomalous (evaluation only)."""
     return {d.vehicle_id: d.anomalous for d in drivers}

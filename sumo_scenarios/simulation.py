@@ -17,8 +17,10 @@ from pathlib import Path
 from types import TracebackType
 from typing import Any
 
+import numpy as np
+
 from sumo_scenarios.config import ScenarioConfig
-from sumo_scenarios.drivers import Driver, labels, sample_drivers
+from sumo_scenarios.drivers import Driver, labels, ou_step, sample_drivers
 from sumo_scenarios.extract import VehicleRecord, observation_from_record
 from sumo_scenarios.mobil import Car, decide
 from sumo_scenarios.observations import Observation
@@ -95,7 +97,11 @@ class Simulation:
         self._open = True
         self._offsets = self.ring.offsets_m
         self._by_id = {d.vehicle_id: d for d in self.drivers}
+        self._index = {d.vehicle_id: k for k, d in enumerate(self.drivers)}
         self._mobil = {d.vehicle_id: d.mobil for d in self.drivers}
+        self._factor_mean = np.array([d.speed_factor for d in self.drivers])
+        self._factor = self._factor_mean.copy()
+        self._speed_rng = np.random.default_rng([config.seed, 0x5BEED])
         self._lanes: dict[str, int] = {}
         self._counts = dict(steps=0, vehicle_steps=0, collisions=0, teleports=0, commanded=0,
                             executed=0)  # fmt: skip
@@ -141,6 +147,11 @@ class Simulation:
         c["teleports"] += ls.simulation.getStartingTeleportNumber()
         ids: list[str] = list(ls.vehicle.getIDList())
         c["vehicle_steps"] += len(ids)
+        for v in ids:  # every step, so that no executed change goes uncounted
+            lane = ls.vehicle.getLaneIndex(v)
+            if self._lanes.get(v, lane) != lane:
+                c["executed"] += 1
+            self._lanes[v] = lane
         return ids
 
     def _start(self) -> None:
@@ -176,19 +187,28 @@ class Simulation:
             cars.append(Car(
                 vehicle_id=v, lane=veh.getLaneIndex(v),
                 x_m=self._offsets[road] + veh.getLanePosition(v), speed_mps=veh.getSpeed(v),
-                desired_speed_mps=d.speed_factor * self._limits[road], length_m=d.length_m,
+                desired_speed_mps=self._factor[self._index[v]] * self._limits[road],
+                length_m=d.length_m,
                 idm=d.idm,
             ))  # fmt: skip
         return cars
 
+    def _fluctuate_speeds(self) -> None:
+        """Let every driver's desired speed wander (all kinds alike; see ScenarioConfig)."""
+        cfg = self.config
+        if cfg.speed_noise == 0:
+            return
+        z = self._speed_rng.standard_normal(len(self.drivers))
+        self._factor = ou_step(self._factor, self._factor_mean, cfg.speed_noise,
+                               cfg.speed_noise_tau_s, cfg.lane_change_period_s, z)  # fmt: skip
+        present = set(self._ls.vehicle.getIDList())
+        for k, d in enumerate(self.drivers):
+            if d.vehicle_id in present:
+                self._ls.vehicle.setSpeedFactor(d.vehicle_id, float(self._factor[k]))
+
     def _change_lanes(self, ids: list[str]) -> None:
         cars = self._cars(ids)
         c = self._counts
-        for car in cars:
-            before = self._lanes.get(car.vehicle_id)
-            if before is not None and before != car.lane:
-                c["executed"] += 1
-            self._lanes[car.vehicle_id] = car.lane
         for change in decide(cars, self._mobil, self.ring.n_lanes, self.ring.length_m):
             # one step to act: SUMO executes it in the next step or drops it as unsafe
             self._ls.vehicle.changeLane(
@@ -233,6 +253,7 @@ class Simulation:
             ids = self._step()
             ids.sort(key=order.__getitem__)
             if i % every_lc == 0:
+                self._fluctuate_speeds()
                 self._change_lanes(ids)
             k = i - warm_steps
             if k >= 0 and k % every_sample == 0:

@@ -1,0 +1,115 @@
+"""Speed of the SUMO scenario and the coverage of the MDP's bins by its observations.
+
+Usage (from the repository root)::
+
+    python3 benchmarks/bench_simulate.py                 # speed table, default scenario sizes
+    python3 benchmarks/bench_simulate.py --coverage      # also bin histograms and state coverage
+    python3 benchmarks/bench_simulate.py --seconds 600 --vehicles 45 90 180 --coverage
+
+Each row is one run in a fresh child process (libsumo: one simulation per process). Speed-up is
+simulated seconds (warm-up included) per wall-clock second of the simulation loop, measured in
+the child; ``end-to-end`` also counts starting the child and moving the batches to the parent.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from collections import Counter
+
+import numpy as np
+
+from solver.discretize import Discretization
+from sumo_scenarios.config import ScenarioConfig
+from sumo_scenarios.observations import Observation
+from sumo_scenarios.process import ScenarioProcess
+from sumo_scenarios.simulation import SimulationStats
+
+
+def run_one(config: ScenarioConfig) -> tuple[list[Observation], SimulationStats, float]:
+    t0 = time.perf_counter()
+    obs: list[Observation] = []
+    with ScenarioProcess(config, batch_seconds=60.0) as proc:
+        for batch in proc:
+            obs.extend(batch)
+        stats: SimulationStats = proc.stats()
+    return obs, stats, time.perf_counter() - t0
+
+
+def speed_table(base: ScenarioConfig, vehicles: list[int], steps: list[float]) -> None:
+    print("| vehicles | step [s] | sim [s] | loop wall [s] | speed-up | end-to-end [s] "
+          "| vehicles/step | lane changes | collisions | teleports |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for n in vehicles:
+        for dt in steps:
+            cfg = dataclasses.replace(base, n_vehicles=n, step_length_s=dt)
+            _, s, wall = run_one(cfg)
+            print(
+                f"| {n} | {dt:g} | {s.sim_seconds:g} | {s.wall_seconds:.2f} | {s.speedup:.0f}x "
+                f"| {wall:.2f} | {s.vehicles_per_step:.1f} "
+                f"| {s.lane_changes_executed}/{s.lane_changes_commanded} "
+                f"| {s.collisions} | {s.teleports} |",
+                flush=True,
+            )
+
+
+def _hist(values: np.ndarray, cuts: tuple[float, ...], labels: list[str]) -> str:
+    counts = np.bincount(np.digitize(values, cuts), minlength=len(cuts) + 1)
+    share = counts / max(1, counts.sum())
+    parts = zip(labels, counts, share, strict=True)
+    return " | ".join(f"{lab}: {c} ({100 * p:.1f} %)" for lab, c, p in parts)
+
+
+def coverage(config: ScenarioConfig) -> None:
+    obs, _, _ = run_one(config)
+    disc = Discretization()
+    nan = float("nan")
+    speed = np.array([o.speed for o in obs])
+    lead = np.array([nan if o.leader_speed is None else o.leader_speed for o in obs])
+    gap = np.array([nan if o.gap is None else o.gap for o in obs])
+    accel = np.array([o.accel for o in obs], dtype=float)
+    has = ~np.isnan(gap)
+    n_agents = len({o.agent_id for o in obs})
+    print(f"\n{len(obs)} observations, {n_agents} agents, mean speed {speed.mean():.2f} m/s, "
+          f"leader within range {100 * has.mean():.1f} %")  # fmt: skip
+    print("speed  :", _hist(speed, disc.speed_cuts_mps, ["<27", "27..31", ">=31"]))
+    print("dv     :", _hist((lead - speed)[has], disc.dv_cuts_mps, ["<-4", "-4..4", ">=4"]),
+          "(samples with a leader)")  # fmt: skip
+    print("gap    :", _hist(gap[has], disc.gap_cuts_m, ["<50", "50..100", ">=100"]),
+          "(samples with a leader)")  # fmt: skip
+    print("accel  :", _hist(accel, disc.accel_cuts_mps2, ["decel", "keep", "accel"]))
+    states = disc.states(speed, lead, gap)
+    counts = Counter(states.tolist())
+    labels = disc.state_labels()
+    print(f"states visited: {len(counts)} of {disc.n_states}; with >= 0.1 % of samples: "
+          f"{sum(c >= 0.001 * len(obs) for c in counts.values())}")  # fmt: skip
+    print("| state | samples | share |")
+    print("|---|---|---|")
+    for s, c in sorted(counts.items(), key=lambda kv: -kv[1]):
+        print(f"| {labels[s]} | {c} | {100 * c / len(obs):.2f} % |")
+    by_agent: dict[str, set[int]] = {}
+    for o, s in zip(obs, states.tolist(), strict=True):
+        by_agent.setdefault(o.agent_id, set()).add(s)
+    sizes = np.array([len(v) for v in by_agent.values()])
+    print(f"states visited per agent: median {np.median(sizes):.0f}, min {sizes.min()}, "
+          f"max {sizes.max()}")  # fmt: skip
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=600.0)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--vehicles", type=int, nargs="+", default=[45, 90, 180])
+    ap.add_argument("--steps", type=float, nargs="+", default=[0.5])
+    ap.add_argument("--coverage", action="store_true", help="bin histograms of the default run")
+    args = ap.parse_args()
+    base = ScenarioConfig(seconds=args.seconds, seed=args.seed, anomaly_rate=0.2)
+    speed_table(base, args.vehicles, args.steps)
+    if args.coverage:
+        coverage(base)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
