@@ -118,6 +118,18 @@ class Lanes:
         for car in sorted(cars, key=lambda c: (c.lane, c.x_m, c.vehicle_id)):
             self._by_lane.setdefault(car.lane, []).append(car)
         self._xs = {lane: [c.x_m for c in cs] for lane, cs in self._by_lane.items()}
+        self._accel: dict[tuple[str, str], float] = {}
+
+    def accel(self, follower: Car | None, leader: Car | None) -> float:
+        """IDM acceleration of ``follower`` behind ``leader`` (memoised: one snapshot, and a car
+        moved to another lane keeps its position and speed, so the pair of ids decides)."""
+        if follower is None:
+            return 0.0
+        key = (follower.vehicle_id, "" if leader is None else leader.vehicle_id)
+        value = self._accel.get(key)
+        if value is None:
+            value = self._accel[key] = _accel_behind(follower, leader, self.ring_length_m)
+        return value
 
     def neighbours(self, lane: int, x_m: float, exclude: str) -> tuple[Car | None, Car | None]:
         """(leader, follower) in ``lane`` around position ``x_m``, ignoring car ``exclude``.
@@ -158,14 +170,14 @@ def incentive(ego: Car, target_lane: int, lanes: Lanes, mobil: MobilParams) -> f
             return None  # the new follower overlaps the ego
     moved = Car(ego.vehicle_id, target_lane, ego.x_m, ego.speed_mps, ego.desired_speed_mps,
                 ego.length_m, ego.idm)  # fmt: skip
-    a_n_new = _accel_behind(new_follower, moved, L)
+    a_n_new = lanes.accel(new_follower, moved)
     if new_follower is not None and a_n_new < -mobil.b_safe_mps2:
         return None
-    a_c = _accel_behind(ego, old_leader, L)
-    a_c_new = _accel_behind(moved, new_leader, L)
-    a_n = _accel_behind(new_follower, new_leader, L)
-    a_o = _accel_behind(old_follower, ego, L)
-    a_o_new = _accel_behind(old_follower, old_leader, L)
+    a_c = lanes.accel(ego, old_leader)
+    a_c_new = lanes.accel(moved, new_leader)
+    a_n = lanes.accel(new_follower, new_leader)
+    a_o = lanes.accel(old_follower, ego)
+    a_o_new = lanes.accel(old_follower, old_leader)
     gain = (a_c_new - a_c) + mobil.politeness * ((a_n_new - a_n) + (a_o_new - a_o))
     bias = mobil.bias_right_mps2 if target_lane > ego.lane else -mobil.bias_right_mps2
     return gain - mobil.threshold_mps2 - bias
