@@ -34,30 +34,58 @@ from sumo_scenarios.observations import Observation
 from sumo_scenarios.process import ScenarioProcess
 
 
-def record(args: argparse.Namespace) -> list[list[Observation]]:
+def record(args: argparse.Namespace) -> tuple[list[list[Observation]], dict[str, bool]]:
     """``--rings`` SUMO runs (seeds seed, seed+1, ...) side by side, batched every ``--step``
     simulated seconds; ring k's agent ids get the prefix ``k.`` so they are distinct agents."""
     t0 = time.perf_counter()
     runs: list[list[list[Observation]]] = []
+    truth: dict[str, bool] = {}
     for k in range(args.rings):
         cfg = ScenarioConfig(
             seconds=args.seconds, seed=args.seed + k, anomaly_rate=0.1, anomaly_profile="mixed",
             n_vehicles=args.vehicles,
         )  # fmt: skip
         with ScenarioProcess(cfg, batch_seconds=args.step) as proc:
+            truth.update({f"{k}.{a}": bad for a, bad in proc.labels().items()})
             runs.append([[replace(o, agent_id=f"{k}.{o.agent_id}") for o in b] for b in proc])
     batches = [[o for run in runs for o in run[i]] for i in range(min(map(len, runs)))]
     n = sum(map(len, batches))
     print(f"recorded {n} observations of {args.rings} x {args.vehicles} vehicles, "
           f"{args.seconds:g} s simulated, in {time.perf_counter() - t0:.1f} s wall")  # fmt: skip
-    return batches
+    return batches, truth
+
+
+def _auc(scores: list[float], positive: list[bool]) -> float:
+    """Probability that a random anomalous agent scores above a random normal one (ties 1/2)."""
+    pos = [s for s, p in zip(scores, positive, strict=True) if p]
+    neg = [s for s, p in zip(scores, positive, strict=True) if not p]
+    if not pos or not neg:
+        return float("nan")
+    wins = sum((p > q) + 0.5 * (p == q) for p in pos for q in neg)
+    return wins / (len(pos) * len(neg))
+
+
+def quality(worker: SolveWorker, truth: dict[str, bool]) -> None:
+    """How the last answer's flags and distances match the scenario's ground truth."""
+    res = worker.state.result
+    if res is None:
+        return
+    flagged = {a.agent_id for a in res.flagged()}
+    bad = {a.agent_id for a in res.agents if truth[a.agent_id]}
+    tp = len(flagged & bad)
+    auc = _auc([a.distance for a in res.agents], [truth[a.agent_id] for a in res.agents])
+    print(
+        f"\nflags of the last window vs ground truth: {len(flagged)} flagged, {tp} of {len(bad)}"
+        f" anomalous agents among them (precision {tp / max(1, len(flagged)):.2f}, recall"
+        f" {tp / max(1, len(bad)):.2f}); ROC AUC of the distances {auc:.2f}"
+    )
 
 
 def _settings(method: str, warm: bool) -> Settings:
     return Settings(scenario={"enabled": False}, solver={"method": method, "warm_start": warm})
 
 
-def sliding(args: argparse.Namespace, batches: list[list[Observation]]) -> None:
+def sliding(args: argparse.Namespace, batches: list[list[Observation]]) -> SolveWorker:
     store = TrajectoryStore(Discretization(), args.window)
     warm = SolveWorker(store, _settings("auto", True))
     rows: dict[str, list[SolveSummary]] = {
@@ -102,6 +130,7 @@ def sliding(args: argparse.Namespace, batches: list[list[Observation]]) -> None:
         print(f"| {name} | {statistics.median(secs):.3f} | {p90:.3f} | {its:.0f} |"
               f" {sum(s.warm_start for s in ss)}/{len(ss)} |")  # fmt: skip
     print(f"largest relative objective difference warm vs cold simplex: {worst:.1e}")
+    return warm
 
 
 def ingest(batches: list[list[Observation]]) -> None:
@@ -136,8 +165,8 @@ def main() -> None:
     p.add_argument("--step", type=float, default=10.0, help="simulated seconds between solves")
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args()
-    batches = record(args)
-    sliding(args, batches)
+    batches, truth = record(args)
+    quality(sliding(args, batches), truth)
     ingest(batches)
 
 
