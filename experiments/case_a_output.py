@@ -56,7 +56,8 @@ def equivalence_experiment(cfg: CaseAConfig) -> dict[str, Any]:
         )
         if g == cfg.gamma or fig3 is None:
             fig3 = eg
-    return {"rows": rows, "fig3": fig3}
+    # the data's ceiling needs no detector either: computed here, before the fits
+    return {"rows": rows, "fig3": fig3, "ceiling_md": [_ceiling_table(cfg), _ceiling_spread(cfg)]}
 
 
 def _fig3(eq: dict[str, Any], cfg: CaseAConfig, out: Path) -> Path:
@@ -320,7 +321,8 @@ def _table_md(
         "# Case study A: reproduction of the paper's Table I",
         f"gamma = {cfg.gamma:g}, normal spread sigma = {cfg.sigma:g}, lam = {cfg.lam:g}, "
         f"{cfg.runs} runs per |M^c| in {list(cfg.settings)}, seed {cfg.seed}, N = 100; "
-        f"LP relaxation unless stated; {elapsed_s:.0f} s with {jobs} processes.",
+        f"LP relaxation unless stated; {elapsed_s:.0f} s with {jobs} processes (everything but "
+        "writing this file and the figures).",
         "## Table I (eps on ||R_0 - R_i||_1, rewards rescaled so that R_0 spans [0, 1])",
         rep.table_i(table1),
         f"Target (the paper's eps = 0.1 row): accuracy >= {ta}, F1 >= {tf}. Best fixed eps "
@@ -349,8 +351,7 @@ def _table_md(
         "distribution (averaged over the four |M^c|); p = probability that a uniform "
         "(anomalous) reward yields that policy, q = the same for a normal reward. No detector "
         "that sees only policies can flag an anomaly whose policy is the normal one.",
-        _ceiling_table(cfg),
-        _ceiling_spread(cfg),
+        *eq["ceiling_md"],
         "## Ablation: what each of the solver's fixes buys",
         ablation_md,
         "## Solves",
