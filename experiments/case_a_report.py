@@ -183,5 +183,8 @@ def solve_summary(results: Sequence[RunResult], which: str) -> dict[str, Any]:
             sum(int(i.get("positive_slack_normal", 0)) for i in infos)
         ),
         "auto_at_ceiling_runs": int(sum(bool(i.get("auto_at_ceiling", False)) for i in infos)),
+        "x_agrees_with_auto_runs": int(
+            sum(bool(i.get("x_agrees_with_auto", False)) for i in infos)
+        ),
         "mean_blocks": float(np.mean([float(i.get("blocks", 0)) for i in infos])),
     }
