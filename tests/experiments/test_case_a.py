@@ -178,6 +178,10 @@ def test_quick_reproduction_writes_valid_outputs(tmp_path: Path) -> None:
     assert nc["NC2"]["f1"] == pytest.approx(
         np.mean([2 * r / (1 + r) for r in (0.1, 0.2, 0.3, 0.4)])
     )
+    # the detector must do far better than the baselines and never beat the policy-only oracle
+    auto, ceiling = nc["auto"], nc["oracle ceiling"]
+    assert auto["accuracy"] >= 0.9 and auto["f1"] >= 0.8
+    assert auto["accuracy"] <= ceiling["accuracy"] + 1e-9 and auto["f1"] <= ceiling["f1"] + 1e-9
     for name in (
         "fig3_equivalence_classes.png",
         "fig4_learned_rewards.png",
