@@ -4,7 +4,7 @@ Usage (from the repository root)::
 
     python3 benchmarks/bench_simulate.py                 # speed table, default scenario sizes
     python3 benchmarks/bench_simulate.py --coverage      # also bin histograms and state coverage
-    python3 benchmarks/bench_simulate.py --seconds 600 --vehicles 45 90 180 --coverage
+    python3 benchmarks/bench_simulate.py --seconds 600 --vehicles 40 80 160 --coverage
 
 Each row is one run in a fresh child process (libsumo: one simulation per process). Speed-up is
 simulated seconds (warm-up included) per wall-clock second of the simulation loop, measured in
@@ -100,7 +100,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seconds", type=float, default=600.0)
     ap.add_argument("--seed", type=int, default=1)
-    ap.add_argument("--vehicles", type=int, nargs="+", default=[45, 90, 180])
+    ap.add_argument("--vehicles", type=int, nargs="+", default=[40, 80, 160])
     ap.add_argument("--steps", type=float, nargs="+", default=[0.5])
     ap.add_argument("--coverage", action="store_true", help="bin histograms of the default run")
     args = ap.parse_args()

@@ -79,14 +79,29 @@ def read_ring(net_file: str | Path) -> Ring:
     return Ring(tuple(order), tuple(lengths), n_lanes, speed)
 
 
+def start_positions(n: int, ring: Ring) -> list[float]:
+    """Ring coordinate [m] of vehicle k = 0..n-1 at the start: lane k mod (lanes), the lane's
+    vehicles evenly spaced, lanes staggered by L / n."""
+    lanes = ring.n_lanes
+    out = []
+    for k in range(n):
+        lane, idx = k % lanes, k // lanes
+        in_lane = (n - lane + lanes - 1) // lanes  # vehicles whose index is lane mod lanes
+        out.append((idx / in_lane * ring.length_m + lane * ring.length_m / n) % ring.length_m)
+    return out
+
+
 def write_routes(
     path: Path, drivers: list[Driver], config: ScenarioConfig, ring: Ring, limits_mps: list[float]
 ) -> None:
     """One vType per driver (SUMO's IDM), one route per starting edge, evenly spaced departures.
 
-    Vehicle k starts at ring position k L / N in lane k mod (lanes), all at t = 0, at
-    ``depart_speed_mps`` or 80 % of its desired speed on the slowest edge (``limits_mps``),
-    the lower (so that nobody starts too fast to brake for the slow zone).
+    Vehicle k starts in lane k mod (lanes), evenly spaced with the other vehicles of its lane
+    (``start_positions``), all at t = 0, at
+    the lowest of ``depart_speed_mps``, 80 % of its desired speed on the slowest edge
+    (``limits_mps``: nobody starts too fast to brake for the slow zone) and the speed whose
+    IDM safe gap s0 + v T, for the most careful driver, fills 70 % of the lane's spacing
+    (dense rings start slowly instead of failing to insert).
     """
     horizon_s = config.warmup_s + config.seconds
     laps = math.ceil(horizon_s * MAX_SPEED_BOUND_MPS / ring.length_m) + 2
@@ -105,13 +120,17 @@ def write_routes(
         ET.SubElement(root, "route", {"id": f"r{j}", "edges": " ".join(lap), "repeat": str(laps)})
     n = len(drivers)
     slowest = min(limits_mps)
-    for k, d in enumerate(drivers):
-        edge, pos = ring.locate(k * ring.length_m / n)
+    lane_gap_m = ring.length_m * ring.n_lanes / n - max(d.length_m for d in drivers)
+    s0, tau = max(d.idm.min_gap_m for d in drivers), max(d.idm.tau_s for d in drivers)
+    spacing_speed = max(0.0, (0.7 * lane_gap_m - s0) / tau)
+    depart = config.depart_speed_mps
+    for k, (d, x) in enumerate(zip(drivers, start_positions(n, ring), strict=True)):
+        edge, pos = ring.locate(x)
         pos = min(max(pos, d.length_m + 0.1), ring.lengths_m[edge] - 0.1)
         ET.SubElement(root, "vehicle", {
             "id": d.vehicle_id, "type": f"t_{d.vehicle_id}", "route": f"r{edge}", "depart": "0",
             "departPos": f"{pos:.2f}", "departLane": str(k % ring.n_lanes),
-            "departSpeed": f"{min(config.depart_speed_mps, 0.8 * d.speed_factor * slowest):.2f}",
+            "departSpeed": f"{min(depart, 0.8 * d.speed_factor * slowest, spacing_speed):.2f}",
         })  # fmt: skip
     ET.indent(root)
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)

@@ -12,7 +12,7 @@ import pytest
 from sumo_scenarios.config import DEFAULT_NET_FILE, NETWORK_DIR, ScenarioConfig
 from sumo_scenarios.drivers import sample_drivers
 from sumo_scenarios.network import build
-from sumo_scenarios.routes import read_ring, write_routes
+from sumo_scenarios.routes import read_ring, start_positions, write_routes
 
 
 def test_ring_geometry() -> None:
@@ -56,3 +56,16 @@ def test_route_file(tmp_path: Path) -> None:
         assert float(t.get("tau", "nan")) == d.idm.tau_s
         assert float(v.get("departSpeed", "nan")) <= 0.8 * d.speed_factor * 20.0 + 0.01
     assert sorted({int(v.get("departLane", "-1")) for v in vehicles}) == [0, 1, 2]
+
+
+@pytest.mark.parametrize("n", [1, 2, 30, 80, 160, 161])
+def test_start_positions_space_each_lane_evenly(n: int) -> None:
+    ring = read_ring(DEFAULT_NET_FILE)
+    xs = start_positions(n, ring)
+    for lane in range(ring.n_lanes):
+        pos = sorted(xs[lane :: ring.n_lanes])
+        if len(pos) < 2:
+            continue
+        gaps = [(b - a) % ring.length_m for a, b in zip(pos, pos[1:] + pos[:1], strict=True)]
+        assert max(gaps) - min(gaps) < 1e-6
+        assert min(gaps) == pytest.approx(ring.length_m / len(pos))
