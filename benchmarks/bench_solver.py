@@ -4,7 +4,7 @@ Usage (from the repository root)::
 
     python3 benchmarks/bench_solver.py                       # default table, a few minutes
     python3 benchmarks/bench_solver.py --agents 50 200 --time-limit 30
-    python3 benchmarks/bench_solver.py --agents 1000 2000 --no-unmerged
+    python3 benchmarks/bench_solver.py --agents 1000 2000 --no-unmerged --time-limit 300
 
 Synthetic data shaped like case study B: 27 states, 6 actions, a random model P whose every
 (s, a) row reaches 4 next states; 80 % normal agents that share one reward's optimal policy and
@@ -130,9 +130,9 @@ def bench(N: int, seed: int, time_limit: float, merges: list[bool], solvers: lis
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--agents", type=int, nargs="+", default=[50, 200, 500, 1000])
+    ap.add_argument("--agents", type=int, nargs="+", default=[50, 200, 500])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--time-limit", type=float, default=30.0, help="per solve [s]")
+    ap.add_argument("--time-limit", type=float, default=60.0, help="per solve [s]")
     ap.add_argument(
         "--unmerged-max",
         type=int,

@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
-AUTO_FLOOR = 0.05  # normalised distance below which nobody is flagged by the automatic rule
+AUTO_FLOOR = 0.2  # normalised distance at or below which the automatic rule flags nobody
 AUTO_K = 3.0  # robust z-score of the automatic rule's fallback fence
 AUTO_SEPARATION = 3.0  # cluster separation [pooled standard deviations] the rule needs
 _MAD_SCALE = 1.4826  # MAD of a normal distribution times this is its standard deviation
@@ -94,8 +94,10 @@ def threshold_auto(
        median, which leaves no majority below.
     3. Without an accepted split, fall back to median + k * 1.4826 * MAD (a robust 3-sigma
        fence; 1.4826 * MAD estimates a normal standard deviation).
-    4. Never below ``floor`` (in the normalised units of ``JointIRLDetector.scores_``, 5 %
-       of R_0's range): with all scores equal or near zero nobody is flagged.
+    4. Never below ``floor`` (normalised units of ``JointIRLDetector.scores_``: 0.2 is a
+       fifth of R_0's range): a reward closer to R_0 than that is never flagged, and with
+       all scores equal or near zero nobody is. Partial observation leaves normal agents
+       with scores up to about 0.2 (measured), hence this value.
 
     Chosen against the MAD fence alone, a single Otsu split (linear or log) and fixed eps
     on the paper's case A and on synthetic 27-state data (docs/solver.md, "Thresholds").
