@@ -74,9 +74,12 @@ def nc2(n_agents: int) -> IntArray:
 
 
 def oracle_policy_labels(policies: NDArray[np.int64], y_true: ArrayLike) -> IntArray:
-    """The best any policy-based detector can do: flag an agent exactly when no normal agent has
-    its policy. Uses the ground truth, so it is a ceiling for comparison, not a method.
-    policies (N, n) -> labels (N,)."""
+    """Flag an agent exactly when no normal agent has its policy. policies (N, n) -> labels (N,).
+
+    A detector that sees only policies gives agents with equal policies equal labels, so it can
+    flag an anomaly that copies a normal policy only together with every normal agent of that
+    policy; when the normal agents share one policy (sigma <= 0.1 in case A) this oracle is the
+    best such a detector can do. Uses the ground truth: a ceiling, not a method."""
     t = _as_labels(y_true, "y_true")
     normal = {tuple(row) for row in np.asarray(policies)[~t]}
     return np.array([tuple(row) not in normal for row in policies], dtype=np.int64)
