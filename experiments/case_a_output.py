@@ -93,8 +93,8 @@ def _fig4_and_hist(cfg: CaseAConfig, main: list[RunResult], out: Path) -> list[P
                 out / "fig4_learned_rewards.png",
                 true_rewards=r.rewards_true,
                 true_center=np.asarray(NORMAL_MEAN),
-                title=f"Learned rewards, |M^c| = {r.task.n_normal}, lam = {cfg.lam:g}, automatic "
-                f"threshold (gamma = {cfg.gamma:g}, sigma = {cfg.sigma:g})",
+                title=f"True (top), learned (bottom) rewards, |M^c| = {r.task.n_normal}, automatic "
+                f"threshold (lam = {cfg.lam:g}, gamma = {cfg.gamma:g}, sigma = {cfg.sigma:g})",
             )
         )
     raw = np.concatenate([r.d_paper for r in pick])
