@@ -17,6 +17,7 @@ import os
 import sys
 import time
 from collections.abc import Iterator
+from dataclasses import replace
 from typing import Any
 
 from solver.discretize import Discretization
@@ -199,21 +200,27 @@ def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def run_detect(args: argparse.Namespace) -> int:
     from solver import SolveFailedError
+    from tas.defaults import DEFAULT_PIPELINE
     from tas.io import ObservationFileError, read_tracks
-    from tas.pipeline import fit_model, load_model
+    from tas.pipeline import TransitionModel, fit_model, load_model
     from tas.result import detect_tracks, human_table, result_object
 
     t0 = time.perf_counter()
     try:
         if args.model is not None:
             model = load_model(args.model)
-            cfg = config_from_args(args, model.cfg)
+            # the discretisation, sampling and prior come from the model file; the per-agent
+            # filters are detection-time choices with the project defaults
+            base = replace(model.cfg, min_transitions=DEFAULT_PIPELINE.min_transitions,
+                           min_state_samples=DEFAULT_PIPELINE.min_state_samples)  # fmt: skip
+            cfg = config_from_args(args, base)
             if cfg.disc != model.cfg.disc or cfg.sample_period_s != model.cfg.sample_period_s:
                 return _fail(
                     "detect",
                     "discretisation/sampling options conflict with --model "
                     f"{args.model}; they come from the model file",
                 )
+            model = TransitionModel(cfg, model.D, model.n_agents)  # --prior/--alpha may override
         else:
             cfg = config_from_args(args)
         tracks = read_tracks(args.file)
