@@ -5,6 +5,7 @@ Usage (from the repository root)::
     python3 benchmarks/bench_solver.py                       # default table, a few minutes
     python3 benchmarks/bench_solver.py --agents 50 200 --time-limit 30
     python3 benchmarks/bench_solver.py --agents 1000 2000 --no-unmerged --time-limit 300
+    python3 benchmarks/bench_solver.py --thresholds          # compare threshold rules instead
 
 Synthetic data shaped like case study B: 27 states, 6 actions, a random model P whose every
 (s, a) row reaches 4 next states; 80 % normal agents that share one reward's optimal policy and
@@ -22,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -128,6 +130,117 @@ def bench(N: int, seed: int, time_limit: float, merges: list[bool], solvers: lis
             print(row(N, f"cold* {solver}", merge, det, wall, err), flush=True)
 
 
+# the paper's case study A model, P[a, s, s2]
+CASE_A_P = np.array(
+    [
+        [[0.99, 0.01, 0, 0], [0.01, 0.98, 0, 0.01], [0.01, 0, 0.98, 0.01], [0, 0, 0.01, 0.99]],
+        [[0.5, 0.5, 0, 0], [0.01, 0.99, 0, 0], [0, 0, 0.5, 0.5], [0, 0, 0.5, 0.5]],
+        [
+            [0.01, 0, 0.98, 0.01],
+            [0, 0.01, 0.01, 0.98],
+            [0.98, 0.01, 0.01, 0],
+            [0.01, 0.98, 0, 0.01],
+        ],
+        [[0, 0, 0.5, 0.5], [0, 0, 0.5, 0.5], [0.5, 0.5, 0, 0], [0.01, 0.99, 0, 0]],
+    ]
+)
+
+
+def rewards(
+    rng: np.random.Generator, base: NDArray[np.float64], N: int, n_anom: int, spread: float
+) -> NDArray[np.float64]:
+    normal = np.clip(base + spread * rng.standard_normal((N - n_anom, base.size)), 0.0, 1.0)
+    return np.vstack([normal, rng.random((n_anom, base.size))])
+
+
+def trajectory_policies(
+    rng: np.random.Generator,
+    P: NDArray[np.float64],
+    R: NDArray[np.float64],
+    steps: int,
+    gamma: float = 0.9,
+) -> IntArray:
+    """Each agent's optimal policy on the states one trajectory of ``steps`` visits."""
+    n = P.shape[1]
+    out = np.full((R.shape[0], n), -1, dtype=np.int64)
+    for i, r in enumerate(R):
+        pi, _ = policy_iteration(P, r, gamma)
+        s = int(rng.integers(n))
+        for _ in range(steps):
+            out[i, s] = pi[s]
+            s = int(rng.choice(n, p=P[pi[s], s]))
+    return out
+
+
+def score_sets(seed: int) -> dict[str, list[tuple[NDArray[np.float64], IntArray]]]:
+    """(scores, labels) of fitted default detectors on three data families."""
+    rng = np.random.default_rng(seed)
+    out: dict[str, list[tuple[NDArray[np.float64], IntArray]]] = {
+        "case A": [],
+        "full": [],
+        "trajectory": [],
+    }
+    mean = np.array([0.1, 0.0, 0.2, 1.0])
+    for n_normal in (90, 80, 70, 60):
+        for _ in range(5):
+            R = rewards(rng, mean, 100, 100 - n_normal, 0.1)
+            pis = np.array([policy_iteration(CASE_A_P, r, 0.9)[0] for r in R])
+            y = (np.arange(100) >= n_normal).astype(np.int64)
+            out["case A"].append((JointIRLDetector().fit(CASE_A_P, pis).scores_, y))
+    for rate in (0.1, 0.2, 0.3, 0.4):
+        for _ in range(3):
+            n_anom = int(50 * rate)
+            y = (np.arange(50) >= 50 - n_anom).astype(np.int64)
+            P = random_model(rng)
+            R = rewards(rng, rng.random(27), 50, n_anom, 0.05)
+            pis = np.array([policy_iteration(P, r, 0.9)[0] for r in R])
+            out["full"].append((JointIRLDetector().fit(P, pis).scores_, y))
+            P = random_model(rng, k=3)
+            pis = trajectory_policies(rng, P, rewards(rng, rng.random(27), 50, n_anom, 0.05), 60)
+            out["trajectory"].append((JointIRLDetector().fit(P, pis).scores_, y))
+    return out
+
+
+def accuracy_f1(y: IntArray, flagged: IntArray) -> tuple[float, float]:
+    tp = int(np.sum((y == 1) & (flagged == 1)))
+    fp = int(np.sum((y == 0) & (flagged == 1)))
+    fn = int(np.sum((y == 1) & (flagged == 0)))
+    return float(np.mean(y == flagged)), (2 * tp / (2 * tp + fp + fn) if tp else 0.0)
+
+
+def threshold_table(seed: int) -> None:
+    """Accuracy / F1 of threshold rules on the scores of ``score_sets``."""
+    from solver.thresholds import threshold_auto, two_cluster_split
+
+    def mad_fence(s: NDArray[np.float64], floor: float) -> float:
+        med = float(np.median(s))
+        return max(floor, med + 3 * 1.4826 * float(np.median(np.abs(s - med))))
+
+    def one_split(s: NDArray[np.float64], floor: float) -> float:
+        t, sep = two_cluster_split(np.log(s + floor))
+        return max(floor, float(np.exp(t) - floor)) if sep >= 3 else mad_fence(s, floor)
+
+    rules: dict[str, Callable[[NDArray[np.float64]], float]] = {
+        "auto (default: recursive split, floor 0.2)": threshold_auto,
+        "recursive split, floor 0.1": lambda s: threshold_auto(s, floor=0.1),
+        "recursive split, floor 0.05": lambda s: threshold_auto(s, floor=0.05),
+        "one log split, floor 0.05": lambda s: one_split(s, 0.05),
+        "median + 3 MAD, floor 0.05": lambda s: mad_fence(s, 0.05),
+        "eps = 0.1": lambda s: 0.1,
+        "eps = 0.2": lambda s: 0.2,
+        "eps = 0.5": lambda s: 0.5,
+    }
+    sets = score_sets(seed)
+    print("| rule | " + " | ".join(f"{k} (acc / F1)" for k in sets) + " |")
+    print("|---" * (len(sets) + 1) + "|")
+    for name, rule in rules.items():
+        cells = []
+        for runs in sets.values():
+            m = np.array([accuracy_f1(y, (s > rule(s)).astype(np.int64)) for s, y in runs])
+            cells.append(f"{m[:, 0].mean():.3f} / {m[:, 1].mean():.3f}")
+        print(f"| {name} | " + " | ".join(cells) + " |", flush=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--agents", type=int, nargs="+", default=[50, 200, 500])
@@ -141,7 +254,15 @@ def main() -> None:
     )
     ap.add_argument("--no-unmerged", action="store_true")
     ap.add_argument("--solvers", nargs="+", default=["simplex", "ipm"])
+    ap.add_argument(
+        "--thresholds",
+        action="store_true",
+        help="print the threshold-rule comparison instead of the speed table",
+    )
     args = ap.parse_args()
+    if args.thresholds:
+        threshold_table(args.seed)
+        return
     print("| agents | run | merged | HiGHS | blocks | rows | nonzeros | assembly [s] "
           "| solve [s] | status |")  # fmt: skip
     print("|---|---|---|---|---|---|---|---|---|---|")
