@@ -186,15 +186,19 @@ class ScenarioConfig:
         """Number of anomalous drivers (round half to even of rate x vehicles)."""
         return int(round(self.anomaly_rate * self.n_vehicles))
 
-    def edge_speed_limits(self, n_edges: int, net_limit_mps: float) -> list[float]:
-        """Speed limit of each ring edge [m/s]: the base limit, the slow zone on its edge."""
+    def edge_speed_limits(
+        self, n_edges: int, net_limit_mps: float, *, zone_active: bool = True
+    ) -> list[float]:
+        """Speed limit of each ring edge [m/s]: the base limit, and the slow zone's on its edge
+        (when ``zone_active``)."""
         base = net_limit_mps if self.speed_limit_mps is None else self.speed_limit_mps
         limits = [base] * n_edges
         if self.slow_zone_speed_mps is not None:
             if not 0 <= self.slow_zone_edge < n_edges:
                 raise ValueError(f"ScenarioConfig.slow_zone_edge {self.slow_zone_edge}: the ring "
                                  f"has {n_edges} edges")  # fmt: skip
-            limits[self.slow_zone_edge] = self.slow_zone_speed_mps
+            if zone_active:
+                limits[self.slow_zone_edge] = self.slow_zone_speed_mps
         return limits
 
     def slow_zone_active(self, t_s: float) -> bool:

@@ -21,8 +21,10 @@ import itertools
 import multiprocessing as mp
 import os
 import queue
+import shutil
 import signal
 import sys
+import tempfile
 import threading
 import time
 import traceback
@@ -75,14 +77,14 @@ def _put(q: Any, item: tuple[str, Any], stop: Any) -> bool:
 
 
 def _child_main(config: ScenarioConfig, batch_seconds: float, pace: float | None, q: Any,
-                stop: Any, lanechange_output: str | None) -> None:  # fmt: skip
+                stop: Any, lanechange_output: str | None, work_dir: str) -> None:  # fmt: skip
     """Entry point of the child process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
     from sumo_scenarios.simulation import Simulation
 
     try:
-        with Simulation(config, lanechange_output=lanechange_output) as sim:
+        with Simulation(config, lanechange_output=lanechange_output, work_dir=work_dir) as sim:
             wall0 = time.monotonic()
             samples = itertools.takewhile(lambda _: not stop.is_set(), sim.steps())
             for batch in batches(samples, batch_seconds, config.sample_period_s):
@@ -125,15 +127,27 @@ class ScenarioProcess:
         self._stats: Any = None
         self._finished = False
         self._closed = False
+        # the child's files live here, and the parent removes them even when the child was killed
+        self._work_dir = tempfile.mkdtemp(prefix="tas-scenario-")
         ctx = mp.get_context("spawn")
         self._queue: Any = ctx.Queue(maxsize=max_batches)
         self._stop = ctx.Event()
         self._proc: BaseProcess = ctx.Process(
             target=_child_main,
-            args=(config, batch_seconds, pace, self._queue, self._stop, lanechange_output),
+            args=(config, batch_seconds, pace, self._queue, self._stop, lanechange_output,
+                  self._work_dir),
             name=f"tas-scenario-seed{config.seed}", daemon=True,
         )  # fmt: skip
-        self._proc.start()
+        try:
+            self._proc.start()
+        except BaseException:
+            shutil.rmtree(self._work_dir, ignore_errors=True)
+            raise
+
+    @property
+    def work_dir(self) -> str:
+        """The child's temporary directory (removed by ``close()``)."""
+        return self._work_dir
 
     @property
     def pid(self) -> int | None:
@@ -226,6 +240,7 @@ class ScenarioProcess:
         self._drain()
         self._queue.close()
         self._queue.join_thread()
+        shutil.rmtree(self._work_dir, ignore_errors=True)
 
     def _drain(self) -> None:
         try:

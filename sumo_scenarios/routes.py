@@ -46,7 +46,10 @@ class Ring:
 
 def read_ring(net_file: str | Path) -> Ring:
     """The ring of a SUMO network whose normal edges form one closed chain."""
-    root = ET.parse(net_file).getroot()
+    try:
+        root = ET.parse(net_file).getroot()
+    except ET.ParseError as exc:
+        raise ValueError(f"{net_file}: not a SUMO network: {exc}") from None
     edges: dict[str, tuple[str, str, list[ET.Element]]] = {}
     for e in root.iter("edge"):
         if e.get("function"):

@@ -60,7 +60,15 @@ class SimulationStats:
 class Simulation:
     """A running SUMO scenario; iterate ``steps()`` for observations. Context manager."""
 
-    def __init__(self, config: ScenarioConfig, *, lanechange_output: str | Path | None = None):
+    def __init__(
+        self,
+        config: ScenarioConfig,
+        *,
+        lanechange_output: str | Path | None = None,
+        work_dir: str | Path | None = None,
+    ):
+        """Start SUMO. ``work_dir``: where the run's temporary files go (default: the system's
+        temporary directory); ``lanechange_output``: a file for SUMO's lane-change log."""
         if _active:
             raise ScenarioError("a SUMO simulation is already open in this process (libsumo)")
         import libsumo
@@ -68,33 +76,53 @@ class Simulation:
         self.config = config
         self.drivers: list[Driver] = sample_drivers(config)
         self.labels: dict[str, bool] = labels(self.drivers)
-        self.ring = read_ring(config.net_file)
-        self._ls: Any = libsumo
-        self._tmp = tempfile.TemporaryDirectory(prefix="tas-sumo-")
-        routes = Path(self._tmp.name) / "scenario.rou.xml"
         try:
-            self._edge_limits = config.edge_speed_limits(len(self.ring.edges),
-                                                         self.ring.speed_limit_mps)  # fmt: skip
+            self.ring = read_ring(config.net_file)
+        except (OSError, ValueError) as exc:
+            raise ScenarioError(f"network: {exc}") from None
+        self._ls: Any = libsumo
+        n_edges, net_limit = len(self.ring.edges), self.ring.speed_limit_mps
+        try:
+            self._edge_limits = config.edge_speed_limits(n_edges, net_limit)
         except ValueError as exc:
             raise ScenarioError(str(exc)) from None
-        self._base_limits = ScenarioConfig(
-            slow_zone_speed_mps=None, speed_limit_mps=config.speed_limit_mps
-        ).edge_speed_limits(len(self.ring.edges), self.ring.speed_limit_mps)
+        self._base_limits = config.edge_speed_limits(n_edges, net_limit, zone_active=False)
         self._limits = dict(zip(self.ring.edges, self._edge_limits, strict=True))
         self._zone_active: bool | None = None
+        self._tmp = tempfile.TemporaryDirectory(prefix="tas-sumo-", dir=work_dir)
+        try:
+            self._start_sumo(lanechange_output)
+        except BaseException:
+            self._tmp.cleanup()
+            raise
+        _active.append(self)
+        self._open = True
+        self._init_state()
+
+    def _start_sumo(self, lanechange_output: str | Path | None) -> None:
+        config = self.config
+        routes = Path(self._tmp.name) / "scenario.rou.xml"
         write_routes(routes, self.drivers, config, self.ring, self._edge_limits)
+        errors = Path(self._tmp.name) / "errors.log"
         args = [
             "sumo", "-n", str(config.net_file), "-r", str(routes),
             "--step-length", f"{config.step_length_s:g}", "--seed", str(config.seed),
             "--no-step-log", "true", "--no-warnings", "true",
-            "--error-log", str(Path(self._tmp.name) / "errors.log"),
+            "--error-log", str(errors),
             "--collision.action", "warn", "--collision.mingap-factor", "0",
         ]  # fmt: skip
         if lanechange_output is not None:
             args += ["--lanechange-output", str(lanechange_output)]
-        libsumo.start(args)
-        _active.append(self)
-        self._open = True
+        try:
+            self._ls.start(args)
+        except Exception as exc:  # SUMO's own message is in its error log
+            log = errors.read_text(errors="replace").strip() if errors.exists() else ""
+            raise ScenarioError(
+                f"SUMO did not start: {exc}" + (f": {log}" if log else "")
+            ) from None
+
+    def _init_state(self) -> None:
+        config = self.config
         self._offsets = self.ring.offsets_m
         self._by_id = {d.vehicle_id: d for d in self.drivers}
         self._index = {d.vehicle_id: k for k, d in enumerate(self.drivers)}
@@ -171,8 +199,8 @@ class Simulation:
         if active == self._zone_active:
             return
         self._zone_active = active
-        base = self._edge_limits if active else self._base_limits
-        for edge, limit in zip(self.ring.edges, base, strict=True):
+        limits = self._edge_limits if active else self._base_limits
+        for edge, limit in zip(self.ring.edges, limits, strict=True):
             self._ls.edge.setMaxSpeed(edge, limit)
             self._limits[edge] = limit
 

@@ -69,3 +69,17 @@ def test_start_positions_space_each_lane_evenly(n: int) -> None:
         gaps = [(b - a) % ring.length_m for a, b in zip(pos, pos[1:] + pos[:1], strict=True)]
         assert max(gaps) - min(gaps) < 1e-6
         assert min(gaps) == pytest.approx(ring.length_m / len(pos))
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [("<net", "not a SUMO network"), ("<net/>", "no edges"),
+     ('<net><edge id="a" from="x" to="y"><lane id="a_0" length="9" speed="3"/></edge></net>',
+      "not a ring")],
+)  # fmt: skip
+def test_bad_network_is_named(tmp_path: Path, text: str, needle: str) -> None:
+    path = tmp_path / "bad.net.xml"
+    path.write_text(text)
+    with pytest.raises(ValueError, match=needle) as info:
+        read_ring(path)
+    assert str(path) in str(info.value)

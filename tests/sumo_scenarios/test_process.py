@@ -81,7 +81,7 @@ def test_error_in_child_is_reported_with_its_cause() -> None:
     with ScenarioProcess(bad) as proc:
         pid = proc.pid
         assert pid is not None
-        with pytest.raises(ScenarioCrashed, match="nonexistent"):
+        with pytest.raises(ScenarioCrashed, match="network: .*nonexistent"):
             list(proc)
     assert wait_gone(pid)
 
@@ -94,6 +94,7 @@ def test_killed_child_is_reported() -> None:
         with pytest.raises(ScenarioCrashed, match="signal 9"):
             while True:
                 proc.get(timeout=30.0)
+    assert not Path(proc.work_dir).exists()  # the killed child's files are gone too
 
 
 def test_timeout_when_no_batch_yet() -> None:
