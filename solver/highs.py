@@ -134,7 +134,8 @@ class HighsSession:
         t0 = time.perf_counter()
         _pass_model(h, lp)
         warm = False
-        if self.warm and self._prev is not None and self._basis is not None and not lp.is_mip:
+        if self.warm and self._basis is not None and _compatible(self._prev, lp):
+            assert self._prev is not None
             warm = _set_mapped_basis(h, self._prev, self._basis, lp)
         algo = _set_algorithm(h, lp, solver, warm)
         status, values, info = _run(h, lp, time_limit_s)
@@ -165,6 +166,19 @@ class HighsSession:
             dropped_rows=lp.dropped_rows,
         )
         return values, result
+
+
+def _compatible(old: LinearProgram | None, new: LinearProgram) -> bool:
+    """A basis carries over between two LPs of the same shape of model and the same form."""
+    if old is None or new.is_mip:
+        return False
+    a, b = old.options, new.options
+    return (
+        old.layout.n == new.layout.n
+        and old.P.shape == new.P.shape
+        and (a.form, a.distance, a.beta_mode, a.elastic)
+        == (b.form, b.distance, b.beta_mode, b.elastic)
+    )
 
 
 def _get_basis(h: Any, lp: LinearProgram) -> tuple[IntArray, IntArray] | None:

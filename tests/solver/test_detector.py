@@ -129,3 +129,15 @@ def test_threshold_options(rng: np.random.Generator) -> None:
     assert eps.threshold_ == 0.3
     cont = JointIRLDetector(threshold="contamination", contamination=0.1).fit(CASE_A_P, pis)
     assert cont.labels_.sum() <= 10
+
+
+def test_solving_prints_nothing_on_stdout(
+    rng: np.random.Generator, capfd: pytest.CaptureFixture[str]
+) -> None:
+    # `tas detect --json` must print only JSON: HiGHS' banner and log stay off stdout
+    pis, _ = case_a_agents(rng, n_normal=16, n_agents=20)
+    JointIRLDetector().fit(CASE_A_P, pis)
+    JointIRLDetector(milp=True, time_limit_s=2.0).fit(CASE_A_P, pis)
+    JointIRLDetector(warm_start=True, solver="simplex").fit(CASE_A_P, pis).fit(CASE_A_P, pis[2:])
+    out, _ = capfd.readouterr()
+    assert out == ""

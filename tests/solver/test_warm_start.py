@@ -76,3 +76,15 @@ def test_map_basis_carries_blocks_by_key(data: tuple[np.ndarray, np.ndarray, np.
     assert np.all(new_rows[tail : new.rows.starts["bellman"][-1]] == 1)
     v0 = new.layout.starts("V")[-4]
     assert np.all(new_cols[v0 : new.layout.starts("V")[-1]] == 0)  # at the lower bound 0
+
+
+def test_warm_session_survives_a_change_of_model(rng: np.random.Generator) -> None:
+    det = JointIRLDetector(solver="simplex", warm_start=True)
+    P1 = random_model(rng, m=3, n=6)
+    det.fit(P1, partial_agents(rng, P1, 12, n_anomalous=2)[0])
+    P2 = random_model(rng, m=4, n=9)  # other states and actions: the basis cannot carry over
+    pis, _ = partial_agents(rng, P2, 12, n_anomalous=2)
+    det.fit(P2, pis)
+    assert det.solve_.status == "optimal" and det.solve_.warm_start is False
+    cold = JointIRLDetector(solver="simplex").fit(P2, pis)
+    assert det.solve_.objective == pytest.approx(cold.solve_.objective, rel=1e-6)
