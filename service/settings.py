@@ -31,6 +31,12 @@ class WindowSettings(BaseModel):
         le=100_000,
         description="samples an agent needs in the window to enter the program",
     )
+    min_state_samples: int = Field(
+        default=5,
+        ge=1,
+        le=100_000,
+        description="samples of an agent in a state for the state to count as visited",
+    )
     max_agents: int = Field(
         default=20_000, ge=1, le=1_000_000, description="agents kept at most (oldest dropped first)"
     )

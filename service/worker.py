@@ -56,6 +56,16 @@ def detector_kwargs(settings: Settings) -> dict[str, Any]:
     return kw
 
 
+def _drop_rare_states(Q: NDArray[np.int64], min_state_samples: int) -> NDArray[np.int64]:
+    """Q (N, n, m) with the rows of states an agent visited fewer than ``min_state_samples``
+    times zeroed: a policy read off one or two samples is chance, not behaviour."""
+    if min_state_samples <= 1:
+        return Q
+    out = Q.copy()
+    out[Q.sum(axis=2) < min_state_samples] = 0
+    return out
+
+
 class SolveWorker:
     """Owns the detector; ``run_once()`` solves now; ``start()``/``stop()`` run the loop."""
 
@@ -98,18 +108,19 @@ class SolveWorker:
             st = self._state
             if not force and st.last_solve is not None and snap.version == self._solved_version:
                 return st.last_solve
-            keep = (snap.samples >= self.settings.window.min_samples) & (
-                snap.Q.sum(axis=(1, 2)) > 0
-            )
+            Q = _drop_rare_states(snap.Q, self.settings.window.min_state_samples)
+            keep = (snap.samples >= self.settings.window.min_samples) & (Q.sum(axis=(1, 2)) > 0)
             if not keep.any():
                 summary = SolveSummary(
                     "no_data", 0.0, 0, False, "lp", 0, transitions=snap.n_transitions
                 )
                 self._publish(st.result, summary, st.stale, st.reason, snap)
                 return summary
-            return self._solve(snap, np.flatnonzero(keep))
+            return self._solve(snap, Q, np.flatnonzero(keep))
 
-    def _solve(self, snap: StoreSnapshot, rows: NDArray[np.intp]) -> SolveSummary:
+    def _solve(
+        self, snap: StoreSnapshot, Q: NDArray[np.int64], rows: NDArray[np.intp]
+    ) -> SolveSummary:
         from solver import SolveFailedError, estimate_transition_model, policy_from_counts
 
         t0 = time.perf_counter()
@@ -118,7 +129,7 @@ class SolveWorker:
             P = estimate_transition_model(
                 snap.D, prior=self.settings.solver.prior, alpha=self.settings.solver.alpha
             )
-            pols = [policy_from_counts(snap.Q[i]) for i in rows]
+            pols = [policy_from_counts(Q[i]) for i in rows]
             policies = np.stack([p for p, _ in pols])  # (N, n)
             visited = np.stack([v for _, v in pols])  # (N, n)
             self.detector.fit(P, policies, visited)

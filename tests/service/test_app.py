@@ -176,7 +176,8 @@ def test_metrics_and_openapi(solved: ApiClient) -> None:
 
 def test_a_failing_solve_degrades_health_but_keeps_the_answer(solved: ApiClient) -> None:
     worker = solved.app.state.worker
-    worker.detector.time_limit_s = 1e-6
+    worker.detector.time_limit_s = 1e-6  # a cold solve that stops before any usable point
+    worker.detector.warm_start = False
     good = {"agent_id": "new", "t": 100.0, "speed": 30.0, "lane": 0, "leader_id": None}
     assert _post(solved, [dict(good, t=100.0 + k) for k in range(12)]).status_code == 202
     r = solved.post("/v1/solve", headers=AUTH).json()

@@ -57,7 +57,8 @@ def test_failed_solve_keeps_the_last_answer_and_marks_it_stale(
     good = worker.run_once()
     answer = worker.state.result
     assert good.status == "optimal" and answer is not None and not worker.state.stale
-    worker.detector.time_limit_s = 1e-6  # HiGHS stops before any usable point
+    worker.detector.time_limit_s = 1e-6  # a cold solve that stops before any usable point
+    worker.detector.warm_start = False
     store.add(drive("late", "normal", 150.0, 30, rng))
     bad = worker.run_once()
     assert bad.status == "time_limit" and bad.message
@@ -66,6 +67,7 @@ def test_failed_solve_keeps_the_last_answer_and_marks_it_stale(
     assert st.last_solve == bad
     assert metrics.stale._value.get() == 1.0
     worker.detector.time_limit_s = 60.0
+    worker.detector.warm_start = True
     again = worker.run_once()
     assert again.status == "optimal" and not worker.state.stale
     assert worker.state.result is not answer
@@ -96,6 +98,14 @@ def test_results_follow_the_detector(store: TrajectoryStore) -> None:
     assert {a.agent_id for a in flagged} == {
         a.agent_id for a in res.agents if a.distance > res.threshold
     }
+    k = worker.settings.window.min_state_samples
+    rare = 0
+    for i, aid in enumerate(snap.agent_ids):  # visited = states seen at least k times
+        seen = snap.Q[i].sum(axis=1)
+        a = res.agent(aid)
+        assert a is not None and set(a.visited) == set(np.flatnonzero(seen >= k).tolist())
+        rare += int(((seen > 0) & (seen < k)).sum())
+    assert rare > 0  # the filter had something to drop
     lowest = min(a.distance for a in res.agents)
     assert len(res.flagged(threshold=lowest - 1.0)) == len(res.agents)
 
