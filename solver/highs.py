@@ -241,7 +241,8 @@ def map_basis(
     for fam in ("V", "R", "z", "x", "slack"):
         _copy(cols, new.layout.starts(fam), jn, old_cols, old.layout.starts(fam), io)
     for fam in new.rows.starts:
-        _copy(rows, new.rows.starts[fam], jn, old_rows, old.rows.starts[fam], io)
+        if fam in old.rows.starts:
+            _copy(rows, new.rows.starts[fam], jn, old_rows, old.rows.starts[fam], io)
     return cols, rows
 
 

@@ -58,6 +58,7 @@ class ProgramOptions:
     elastic: bool = True
     slack_penalty: float = 1000.0  # rho
     drop_uninformative: bool = True
+    unvisited_bellman: bool = True  # partial form: V_k >= R_0 + gamma P^a V_k off S_k
     tol: float = 1e-9  # transition rows closer than this (max abs) count as equal
 
     @property
@@ -173,6 +174,33 @@ def optimality_rows(
     return block, dropped
 
 
+def unvisited_rows(P: FloatArray, pi: IntArray, layout: VariableLayout, gamma: float) -> RowBlock:
+    """V_k(s) - gamma (P^a V_k)(s) - R_0(s) >= 0 for every state s block k did not visit and
+    every action a (an addition to P_relax, ``unvisited_bellman=True``).
+
+    The paper sets R_k = R_0 off S_k but leaves V_k there free in [0, 1], so a block can
+    make any action look optimal by claiming that the alternatives lead to worthless
+    unvisited states. The Bellman inequality V >= R + gamma P^a V, which the optimal value
+    of R_k = R_0 satisfies off S_k (with equality at its best action), bounds V_k there from
+    below: alternatives are worth at least what R_0 gives. Normal agents stay feasible.
+    """
+    m = P.shape[0]
+    k, s = np.nonzero(pi < 0)  # unvisited (block, state) pairs, block-major
+    u = k.size
+    kk, ss, aa = np.repeat(k, m), np.repeat(s, m), np.tile(np.arange(m), u)
+    coef = -gamma * P[aa, ss, :]  # (u * m, n)
+    coef[np.arange(u * m), ss] += 1.0
+    r, s2 = np.nonzero(coef)
+    n_rows = u * m
+    rows = np.concatenate([r, np.arange(n_rows)])
+    cols = np.concatenate([layout.V_col(kk[r], s2), layout.start("R0") + ss])
+    vals = np.concatenate([coef[r, s2], -np.ones(n_rows)])
+    starts = np.concatenate([[0], np.cumsum(np.bincount(kk, minlength=layout.K))])
+    return RowBlock(
+        rows, cols, vals, np.zeros(n_rows), np.full(n_rows, np.inf), starts.astype(np.int64)
+    )
+
+
 def distance_rows(layout: VariableLayout) -> tuple[RowBlock, RowBlock]:
     """|R_0(s) - R_k(s)| <= z (two rows per entry) and the rows tying z to x_k.
 
@@ -273,6 +301,8 @@ def build_program(
     )
     pair, total = distance_rows(layout)
     families = {"bellman": bell, "optimality": opt, "distance_pair": pair, "distance_sum": total}
+    if opts.unvisited_bellman and opts.form == "partial":
+        families["unvisited"] = unvisited_rows(P, pi, layout, opts.gamma)
     offset, starts, parts = 0, {}, []
     for name, blk in families.items():
         starts[name] = offset + blk.block_starts
