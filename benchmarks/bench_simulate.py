@@ -22,6 +22,7 @@ import numpy as np
 
 from solver.discretize import Discretization
 from sumo_scenarios.config import ScenarioConfig
+from sumo_scenarios.drivers import sample_drivers
 from sumo_scenarios.observations import Observation
 from sumo_scenarios.process import ScenarioProcess
 from sumo_scenarios.simulation import SimulationStats
@@ -96,6 +97,35 @@ def coverage(config: ScenarioConfig) -> None:
           f"max {sizes.max()}")  # fmt: skip
 
 
+def by_kind(config: ScenarioConfig) -> None:
+    """Per driver kind: gaps, speeds, lane changes (a mixed run, so all three kinds meet)."""
+    cfg = dataclasses.replace(config, anomaly_profile="mixed", anomaly_rate=0.4)
+    obs, _, _ = run_one(cfg)
+    kind = {d.vehicle_id: d.kind for d in sample_drivers(cfg)}
+    rows: dict[str, dict[str, list[float]]] = {}
+    last_lane: dict[str, int] = {}
+    changes: Counter[str] = Counter()
+    for o in obs:
+        r = rows.setdefault(kind[o.agent_id], {"gap": [], "speed": [], "n": []})
+        r["speed"].append(o.speed)
+        if o.gap is not None:
+            r["gap"].append(o.gap)
+        if o.agent_id in last_lane and last_lane[o.agent_id] != o.lane:
+            changes[kind[o.agent_id]] += 1
+        last_lane[o.agent_id] = o.lane
+    hours = cfg.seconds / 3600.0
+    print(f"\nmixed run, anomaly rate 0.4, {cfg.seconds:g} s, seed {cfg.seed}")
+    print("| kind | agents | median gap [m] | gap p10..p90 [m] | mean speed [m/s] "
+          "| lane changes per agent-hour |")  # fmt: skip
+    print("|---|---|---|---|---|---|")
+    for k in ("normal", "cautious", "aggressive"):
+        agents = sum(1 for v in kind.values() if v == k)
+        g, v = np.array(rows[k]["gap"]), np.array(rows[k]["speed"])
+        p10, p50, p90 = np.percentile(g, [10, 50, 90])
+        print(f"| {k} | {agents} | {p50:.1f} | {p10:.1f}..{p90:.1f} | {v.mean():.2f} "
+              f"| {changes[k] / agents / hours:.1f} |")  # fmt: skip
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seconds", type=float, default=600.0)
@@ -108,6 +138,7 @@ def main() -> int:
     speed_table(base, args.vehicles, args.steps)
     if args.coverage:
         coverage(base)
+        by_kind(base)
     return 0
 
 
