@@ -10,8 +10,8 @@ child pushes messages on a queue::
 
 The child is always shut down: ``close()`` (also on ``__exit__`` and at interpreter exit, the
 child being a daemon) asks it to stop, then terminates and finally kills it; the child ignores
-SIGINT (the parent decides), and it dies with its parent (PR_SET_PDEATHSIG on Linux, plus a
-watchdog thread that polls the parent). A child that dies without "done" raises
+SIGINT (the parent decides), and it exits as soon as its parent process is gone (a watchdog
+thread blocks on the parent's sentinel pipe). A child that dies without "done" raises
 ``ScenarioCrashed`` in the parent, naming the exit code or the child's exception.
 """
 
@@ -23,7 +23,6 @@ import os
 import queue
 import shutil
 import signal
-import sys
 import tempfile
 import threading
 import time
@@ -46,20 +45,18 @@ class ScenarioCrashed(RuntimeError):
 
 
 def _die_with_parent() -> None:
-    """Make the kernel kill this process when its parent dies (Linux), and watch the parent."""
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
+    """Exit as soon as the parent process is gone, however it ended.
 
-            libc = ctypes.CDLL(None, use_errno=True)
-            libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
-        except (OSError, AttributeError):
-            pass
+    A watchdog thread blocks on the parent's sentinel pipe, which closes when the parent
+    process dies (even by SIGKILL). Not PR_SET_PDEATHSIG: that fires when the parent *thread*
+    that started the child exits, which would kill a scenario started from a short-lived thread.
+    """
     parent = mp.parent_process()
+    if parent is None:
+        return
 
     def watch() -> None:
-        while parent is not None and parent.is_alive():
-            time.sleep(0.5)
+        parent.join()
         os._exit(3)
 
     threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()

@@ -7,6 +7,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
@@ -95,6 +96,15 @@ def test_killed_child_is_reported() -> None:
             while True:
                 proc.get(timeout=30.0)
     assert not Path(proc.work_dir).exists()  # the killed child's files are gone too
+
+
+def test_started_from_a_thread_that_ends() -> None:
+    holder: list[ScenarioProcess] = []
+    t = threading.Thread(target=lambda: holder.append(ScenarioProcess(SHORT, batch_seconds=5.0)))
+    t.start()
+    t.join()
+    with holder[0] as proc:  # the starting thread is gone; the child must not be
+        assert sum(len(b) for b in proc) == 30 * 20
 
 
 def test_timeout_when_no_batch_yet() -> None:
