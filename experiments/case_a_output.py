@@ -28,6 +28,7 @@ MAIN_METHODS = (
     "eps=0.1",
     "eps=0.5",
     "auto",
+    "auto or slack",
     "contamination",
     "MILP",
     "MILP, strong slack",

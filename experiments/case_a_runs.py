@@ -155,6 +155,8 @@ def run_task(task: RunTask) -> RunResult:
         metrics[name] = (s.accuracy, s.f1)
 
     put("auto", det.labels_)
+    # an agent that needs margin slack is one no bounded reward explains: flag it as well
+    put("auto or slack", (np.asarray(det.labels_) == 1) | slack)
     for e in task.eps:
         put(f"eps={e:g}", raw > e)
     thresholds = {"auto": float(det.threshold_)}
