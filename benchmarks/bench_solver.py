@@ -6,6 +6,7 @@ Usage (from the repository root)::
     python3 benchmarks/bench_solver.py --agents 50 200 --time-limit 30
     python3 benchmarks/bench_solver.py --agents 1000 2000 --no-unmerged --time-limit 300
     python3 benchmarks/bench_solver.py --thresholds          # compare threshold rules instead
+    python3 benchmarks/bench_solver.py --coupling            # unvisited_bellman on vs off
 
 Synthetic data shaped like case study B: 27 states, 6 actions, a random model P whose every
 (s, a) row reaches 4 next states; 80 % normal agents that share one reward's optimal policy and
@@ -241,6 +242,47 @@ def threshold_table(seed: int) -> None:
         print(f"| {name} | " + " | ".join(cells) + " |", flush=True)
 
 
+def coupling_table(seed: int, runs: int = 3) -> None:
+    """Detection with and without the Bellman rows off the visited states (partial form)."""
+    rng = np.random.default_rng(seed)
+    rows: dict[tuple[str, bool], list[list[float]]] = {}
+    for family in ("trajectory", "random visits"):
+        for rate in (0.1, 0.2, 0.3, 0.4):
+            for _ in range(runs):
+                n_anom = int(50 * rate)
+                y = (np.arange(50) >= 50 - n_anom).astype(np.int64)
+                if family == "trajectory":
+                    P = random_model(rng, k=3)
+                    R = rewards(rng, rng.random(27), 50, n_anom, 0.05)
+                    pis = trajectory_policies(rng, P, R, 60)
+                else:
+                    P = random_model(rng)
+                    R = rewards(rng, rng.random(27), 50, n_anom, 0.05)
+                    pis = np.array([policy_iteration(P, r, 0.9)[0] for r in R])
+                    pis[rng.random(pis.shape) >= 0.4] = -1  # each state visited w.p. 0.4
+                for on in (False, True):
+                    det = JointIRLDetector(unvisited_bellman=on).fit(P, pis)
+                    best = max(
+                        (
+                            accuracy_f1(y, (det.scores_ > t).astype(np.int64))
+                            for t in np.r_[0.0, np.unique(det.scores_)]
+                        ),
+                        key=lambda a: a[1],
+                    )
+                    rows.setdefault((family, on), []).append(
+                        [*accuracy_f1(y, det.labels_), *best, det.solve_.seconds, det.solve_.rows]
+                    )
+    print("| data | unvisited_bellman | auto acc / F1 | best-eps acc / F1 | solve [s] | rows |")
+    print("|---|---|---|---|---|---|")
+    for (family, on), v in rows.items():
+        m = np.array(v).mean(axis=0)
+        print(
+            f"| {family} | {on} | {m[0]:.3f} / {m[1]:.3f} | {m[2]:.3f} / {m[3]:.3f} "
+            f"| {m[4]:.2f} | {m[5]:.0f} |",
+            flush=True,
+        )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--agents", type=int, nargs="+", default=[50, 200, 500])
@@ -259,9 +301,17 @@ def main() -> None:
         action="store_true",
         help="print the threshold-rule comparison instead of the speed table",
     )
+    ap.add_argument(
+        "--coupling",
+        action="store_true",
+        help="print detection with unvisited_bellman off and on instead of the speed table",
+    )
     args = ap.parse_args()
     if args.thresholds:
         threshold_table(args.seed)
+        return
+    if args.coupling:
+        coupling_table(args.seed)
         return
     print("| agents | run | merged | HiGHS | blocks | rows | nonzeros | assembly [s] "
           "| solve [s] | status |")  # fmt: skip
