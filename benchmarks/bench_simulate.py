@@ -34,7 +34,8 @@ def run_one(config: ScenarioConfig) -> tuple[list[Observation], SimulationStats,
     with ScenarioProcess(config, batch_seconds=60.0) as proc:
         for batch in proc:
             obs.extend(batch)
-        stats: SimulationStats = proc.stats()
+        stats = proc.stats()
+    assert stats is not None  # the run finished (a crash raises ScenarioCrashed)
     return obs, stats, time.perf_counter() - t0
 
 

@@ -36,6 +36,7 @@ from sumo_scenarios.batching import batches
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.drivers import labels, sample_drivers
 from sumo_scenarios.observations import Observation
+from sumo_scenarios.simulation import SimulationStats  # libsumo is imported only when running
 
 _POLL_S = 0.2  # how often a waiting parent checks that the child is alive [s]
 
@@ -121,7 +122,7 @@ class ScenarioProcess:
             raise ValueError(f"pace must be None or > 0, got {pace}")
         self.config = config
         self._labels = labels(sample_drivers(config))
-        self._stats: Any = None
+        self._stats: SimulationStats | None = None
         self._finished = False
         self._closed = False
         # the child's files live here, and the parent removes them even when the child was killed
@@ -159,8 +160,8 @@ class ScenarioProcess:
         """Ground truth agent_id -> anomalous (evaluation only; known from the start)."""
         return dict(self._labels)
 
-    def stats(self) -> Any:
-        """The child's ``SimulationStats`` once finished, else None."""
+    def stats(self) -> SimulationStats | None:
+        """The child's counters once finished, else None."""
         return self._stats
 
     def get(self, timeout: float | None = None) -> list[Observation] | None:

@@ -13,7 +13,7 @@ import sys
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
-from typing import IO, Any
+from typing import IO
 
 from sumo_scenarios.batching import batches
 from sumo_scenarios.config import ScenarioConfig
@@ -21,13 +21,14 @@ from sumo_scenarios.drivers import labels as driver_labels
 from sumo_scenarios.drivers import sample_drivers
 from sumo_scenarios.extract import to_json_line
 from sumo_scenarios.observations import Observation
+from sumo_scenarios.simulation import SimulationStats  # no libsumo import until a run starts
 
 Batch = list[Observation]
 BatchSink = Callable[[Sequence[Observation]], object]  # return value ignored
 
 
 def _in_process_batches(
-    config: ScenarioConfig, batch_seconds: float, out: list[Any]
+    config: ScenarioConfig, batch_seconds: float, out: list[SimulationStats | None]
 ) -> Iterator[Batch]:
     from sumo_scenarios.simulation import Simulation
 
@@ -43,10 +44,10 @@ def stream(
     batch_seconds: float = 10.0,
     in_process: bool = False,
     progress: bool = False,
-) -> Any:
-    """Run the scenario, calling ``on_batch`` for each batch; returns the ``SimulationStats``."""
+) -> SimulationStats | None:
+    """Run the scenario, calling ``on_batch`` for each batch; returns the run's counters."""
     bar = _progress(config, progress)
-    stats: list[Any] = []
+    stats: list[SimulationStats | None] = []
     try:
         if in_process:
             for batch in _in_process_batches(config, batch_seconds, stats):
@@ -119,7 +120,7 @@ def simulate_to_files(
     progress: bool = False,
     on_batch: BatchSink | None = None,
     batch_seconds: float = 10.0,
-) -> Any:
+) -> SimulationStats | None:
     """Write the run's observations as JSONL (``-``: stdout) and its labels as JSON.
 
     Returns the ``SimulationStats``. ``on_batch`` is also called for every batch (e.g. to post).
