@@ -171,7 +171,7 @@ def solve_summary(results: Sequence[RunResult], which: str) -> dict[str, Any]:
         statuses[str(i.get("status"))] += 1
     seconds = [float(i["wall_seconds"]) for i in infos if "wall_seconds" in i]
     gaps = [float(i["mip_gap"]) for i in infos if i.get("mip_gap") is not None]
-    return {
+    summary: dict[str, Any] = {
         "fits": len(infos),
         "statuses": dict(statuses),
         "mean_seconds": float(np.mean(seconds)) if seconds else None,
@@ -183,8 +183,9 @@ def solve_summary(results: Sequence[RunResult], which: str) -> dict[str, Any]:
             sum(int(i.get("positive_slack_normal", 0)) for i in infos)
         ),
         "auto_at_ceiling_runs": int(sum(bool(i.get("auto_at_ceiling", False)) for i in infos)),
-        "x_agrees_with_auto_runs": int(
-            sum(bool(i.get("x_agrees_with_auto", False)) for i in infos)
-        ),
         "mean_blocks": float(np.mean([float(i.get("blocks", 0)) for i in infos])),
     }
+    if any("x_agrees_with_auto" in i for i in infos):  # MILP fits only
+        agree = sum(bool(i.get("x_agrees_with_auto", False)) for i in infos)
+        summary["x_agrees_with_auto_runs"] = int(agree)
+    return summary
