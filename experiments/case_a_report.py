@@ -135,7 +135,7 @@ def per_setting_table(columns: Sequence[Averaged]) -> str:
     for k in settings:
         rows.append(
             [
-                f"|M^c| = {k}",
+                f"\\|M^c\\| = {k}",
                 *(f"{fmt(c.per_setting[k][0])} / {fmt(c.per_setting[k][1])}" for c in columns),
             ]
         )
