@@ -51,12 +51,14 @@ def test_time_limited_lp_without_a_point_raises(rng: np.random.Generator) -> Non
 
 
 def test_time_limited_milp_with_a_point_is_usable(rng: np.random.Generator) -> None:
-    P = random_model(rng, m=6, n=27, k=4)
-    pis, _ = partial_agents(rng, P, 100, n_anomalous=20)
-    det = JointIRLDetector(milp=True, time_limit_s=1.0).fit(P, pis)
+    # 100 unmerged case-A agents: HiGHS finds a point in well under a second, but does not
+    # close the gap in minutes (measured)
+    pis, _ = case_a_agents(rng, n_normal=60)
+    det = JointIRLDetector(milp=True, time_limit_s=1.0, merge_identical=False).fit(CASE_A_P, pis)
     assert det.solve_.status == "time_limit" and det.solve_.method == "milp"
     assert det.solve_.mip_gap is not None and det.solve_.mip_gap > 0
     assert det.labels_.shape == (100,) and np.all(np.isfinite(det.scores_))
+    assert np.all(np.isclose(det.x_, 0.0) | np.isclose(det.x_, 1.0))
 
 
 @pytest.mark.parametrize(
