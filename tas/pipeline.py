@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
@@ -147,8 +147,10 @@ class TransitionModel:
     def P(self) -> FloatArray:
         """The estimated transition model, shape (m, n, n) with P[a, s, s2]."""
         from solver import estimate_transition_model
+        from solver.mdp import Prior
 
-        return estimate_transition_model(self.D, prior=self.cfg.prior, alpha=self.cfg.alpha)
+        prior = cast(Prior, self.cfg.prior)  # validated in PipelineConfig
+        return estimate_transition_model(self.D, prior=prior, alpha=self.cfg.alpha)
 
 
 def fit_model(tracks: list[AgentTrack], cfg: PipelineConfig) -> TransitionModel:
@@ -194,9 +196,10 @@ def model_from_dict(d: Any, name: str = "model") -> TransitionModel:
     if d.get("version") != MODEL_VERSION:
         raise bad("version", f"unsupported version {d.get('version')!r} (expected {MODEL_VERSION})")
     try:
-        disc = Discretization(
-            **{k: tuple(v) if isinstance(v, list) else v for k, v in d["discretization"].items()}
-        )
+        kw: dict[str, Any] = {
+            k: tuple(v) if isinstance(v, list) else v for k, v in d["discretization"].items()
+        }
+        disc = Discretization(**kw)
     except (KeyError, TypeError, ValueError) as e:
         raise bad("discretization", str(e)) from None
     try:

@@ -1,0 +1,94 @@
+"""Why the policy-based detector is weak on the SUMO ring: where the evidence is.
+
+``python -m experiments.case_b_diagnose [--seed S] [--seconds T]`` runs one test simulation per
+anomaly profile (rate 0.4, the case-B test setting) and prints, for the paper's discretisation:
+
+- the states both groups visit at least 50 times, and on how many of them the pooled argmax
+  action (eq. (3) over the whole group) of the normal drivers differs from the anomalous ones';
+- the ROC AUC of a policy-only signal: per agent, the number of its visited states where its
+  argmax action differs from the majority of the agents visiting that state;
+- the ROC AUC of the agent's state occupancy: its median gap and its share of samples in the
+  state the normal drivers occupy most.
+
+An AUC of 0.5 is chance. The joint IRL program sees only the policies (argmax actions on visited
+states), so where the policy-only AUC is near 0.5 no choice of eps can give a high F1.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+from numpy.typing import NDArray
+
+from experiments.case_b_data import SimSpec, run_simulations
+from tas.pipeline import PipelineConfig, agent_counts
+
+
+def auc(y: NDArray[np.bool_], score: NDArray[np.float64]) -> float:
+    """ROC AUC of ``score`` for the positive class ``y`` (ties count one half)."""
+    pos, neg = score[y], score[~y]
+    if pos.size == 0 or neg.size == 0:
+        return float("nan")
+    greater = (pos[:, None] > neg[None, :]).mean()
+    ties = (pos[:, None] == neg[None, :]).mean()
+    return float(greater + 0.5 * ties)
+
+
+def policy_disagreement(Q: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Per agent: visited states where its argmax action differs from the visitors' majority."""
+    vis = Q.sum(axis=2) > 0  # (N, n)
+    pi = np.where(vis, Q.argmax(axis=2), -1)
+    out = np.zeros(Q.shape[0])
+    for s in range(Q.shape[1]):
+        acts = pi[vis[:, s], s]
+        if acts.size:
+            out += vis[:, s] & (pi[:, s] != np.bincount(acts).argmax())
+    return out
+
+
+def diagnose(tracks: list, anomalous: NDArray[np.bool_], cfg: PipelineConfig) -> dict[str, float]:
+    data = agent_counts(tracks, cfg)
+    keep = np.array([t.agent_id in set(data.agent_ids) for t in tracks])
+    y = anomalous[keep]
+    Q = data.Q
+    qn, qa = Q[~y].sum(axis=0), Q[y].sum(axis=0)  # (n, m) pooled counts per group
+    shared = (qn.sum(axis=1) >= 50) & (qa.sum(axis=1) >= 50)
+    differ = shared & (qn.argmax(axis=1) != qa.argmax(axis=1))
+    gaps = np.array([np.nanmedian(np.where(np.isnan(t.gap_m), 150.0, t.gap_m))
+                     for t, k in zip(tracks, keep, strict=True) if k])  # fmt: skip
+    top = int(qn.sum(axis=1).argmax())
+    share_top = Q[:, top].sum(axis=1) / np.maximum(Q.sum(axis=(1, 2)), 1)
+    return {
+        "shared_states": float(shared.sum()),
+        "shared_states_with_different_action": float(differ.sum()),
+        "auc_policy_disagreement": auc(y, policy_disagreement(Q)),
+        "auc_median_gap": auc(y, gaps),
+        "auc_share_of_normal_top_state": auc(y, -share_top),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seed", type=int, default=11)
+    p.add_argument("--seconds", type=float, default=600.0)
+    a = p.parse_args(argv)
+    specs = [SimSpec(a.seed + off, a.seconds, 0.4, prof, 105, f"{prof[0]}x")
+             for prof, off in (("cautious", 0), ("aggressive", 500))]  # fmt: skip
+    sims = run_simulations(specs, jobs=2)
+    cfg = PipelineConfig()
+    print("| profile | shared states | with a different group action | AUC policy disagreement "
+          "| AUC median gap | AUC share of the normal drivers' top state |")  # fmt: skip
+    print("|---|---|---|---|---|---|")
+    for r in sims:
+        d = diagnose(r.tracks, r.anomalous, cfg)
+        print(f"| {r.spec.anomaly_profile} (seed {r.spec.seed}) | {d['shared_states']:.0f} | "
+              f"{d['shared_states_with_different_action']:.0f} | "
+              f"{d['auc_policy_disagreement']:.2f} | {d['auc_median_gap']:.2f} | "
+              f"{d['auc_share_of_normal_top_state']:.2f} |")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
