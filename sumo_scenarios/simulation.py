@@ -204,6 +204,10 @@ class Simulation:
             self._ls.edge.setMaxSpeed(edge, limit)
             self._limits[edge] = limit
 
+    def cars(self) -> list[Car]:
+        """The vehicles now, as MOBIL sees them (ring positions, speeds, desired speeds)."""
+        return self._cars(list(self._ls.vehicle.getIDList()))
+
     def _cars(self, ids: list[str]) -> list[Car]:
         veh = self._ls.vehicle
         cars = []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import re
 import statistics
 from collections import defaultdict
@@ -13,9 +14,11 @@ import pytest
 
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.extract import to_json_line
+from sumo_scenarios.mobil import Lanes, ring_gap
 from sumo_scenarios.observations import Observation, observation_from_dict
 from sumo_scenarios.process import ScenarioProcess
 from sumo_scenarios.run import simulate, simulate_to_files
+from sumo_scenarios.simulation import Simulation
 
 pytestmark = pytest.mark.sumo
 
@@ -103,3 +106,33 @@ def test_aggressive_drivers_keep_shorter_gaps_in_process() -> None:
         if o.gap is not None:
             gaps[labels[o.agent_id]].append(o.gap)
     assert statistics.median(gaps[True]) < statistics.median(gaps[False])
+
+
+def test_observed_gaps_match_the_ring_geometry_in_process() -> None:
+    """SUMO's getLeader gap plus the ego's minGap is the bumper gap MOBIL computes on the ring."""
+    cfg = ScenarioConfig(seconds=30.0, warmup_s=20.0, seed=9, n_vehicles=60)
+    checked = 0
+    with Simulation(cfg) as sim:
+        for obs in sim.steps():
+            snapshot = sim.cars()
+            cars = {c.vehicle_id: c for c in snapshot}
+            lanes = Lanes(snapshot, sim.ring.length_m)
+            for o in obs:
+                ahead, _ = lanes.neighbours(o.lane, cars[o.agent_id].x_m, exclude=o.agent_id)
+                g = (
+                    math.inf
+                    if ahead is None
+                    else ring_gap(cars[o.agent_id], ahead, sim.ring.length_m)
+                )
+                if abs(g - cfg.leader_range_m) < 0.05:
+                    continue  # at the range's edge either answer is right
+                near = ahead is not None and g < cfg.leader_range_m
+                assert o.leader_id == (ahead.vehicle_id if near and ahead else None)
+                if o.leader_id is None:
+                    continue
+                ego, lead = cars[o.agent_id], cars[o.leader_id]
+                assert lead.lane == ego.lane == o.lane
+                assert o.gap == pytest.approx(ring_gap(ego, lead, sim.ring.length_m), abs=0.01)
+                assert o.gap is not None and o.gap <= cfg.leader_range_m
+                checked += 1
+    assert checked > 1000
