@@ -13,7 +13,12 @@ def add_parser(sub: Any) -> None:
         description="Reproduce the paper's case study A (known MDP) or B (SUMO highway).",
     )
     p.add_argument("case", choices=["case-a", "case-b"], help="which case study")
-    p.add_argument("--runs", type=int, default=None, help="randomised runs per setting (default: the paper's 10)")
+    p.add_argument(
+        "--runs",
+        type=int,
+        default=None,
+        help="randomised runs per setting (default: the paper's 10)",
+    )
     p.add_argument("--seed", type=int, default=0, help="seed of every random choice")
     p.add_argument("--out", default=None, help="output directory (default: out/<case>)")
     p.add_argument("--quick", action="store_true", help="a reduced run that takes a few minutes")
