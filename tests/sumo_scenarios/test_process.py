@@ -107,6 +107,16 @@ def test_started_from_a_thread_that_ends() -> None:
         assert sum(len(b) for b in proc) == 30 * 20
 
 
+def test_pace_holds_the_simulation_to_wall_time() -> None:
+    arrivals = []
+    with ScenarioProcess(SHORT, batch_seconds=5.0, pace=20.0) as proc:  # 20 simulated s per s
+        for batch in proc:
+            arrivals.append((time.monotonic(), batch[-1].t))
+    assert len(arrivals) == 4
+    (w0, t0), (w1, t1) = arrivals[0], arrivals[-1]
+    assert w1 - w0 >= (t1 - t0) / 20.0 - 0.05  # unpaced, this run takes about 0.1 s in all
+
+
 def test_timeout_when_no_batch_yet() -> None:
     with ScenarioProcess(LONG, batch_seconds=3000.0) as proc:
         with pytest.raises(TimeoutError):
