@@ -1,0 +1,87 @@
+"""The embedded scenario feeder with real SUMO child processes: runs in sequence, crash, stop."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from service.feeder import ScenarioFeeder, _shift
+from service.settings import ScenarioSettings
+from service.store import TrajectoryStore
+from solver.discretize import Discretization
+from sumo_scenarios.observations import Observation
+
+pytestmark = pytest.mark.sumo
+
+
+def _wait(cond: object, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():  # type: ignore[operator]
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def test_shift_prefixes_ids_and_moves_times() -> None:
+    o = Observation("veh1", 3.0, 30.0, 1, None, "veh2", 29.0, 40.0)
+    (s,) = _shift([o], 100.0, "r2.")
+    assert (s.agent_id, s.leader_id, s.t) == ("r2.veh1", "r2.veh2", 103.0)
+    assert _shift([o], 0.0, "") == [o]
+
+
+def test_runs_follow_each_other_without_time_going_back() -> None:
+    store = TrajectoryStore(Discretization(), window_s=1000.0)
+    feeder = ScenarioFeeder(
+        store, ScenarioSettings(seconds=20.0, speedup=0.0, n_vehicles=30, seed=4)
+    )
+    feeder.start()
+    try:
+        assert _wait(lambda: any(a.startswith("r1.") for a in store.snapshot().agent_ids), 120.0)
+    finally:
+        feeder.stop()
+    snap = store.snapshot()
+    first = [i for i, a in enumerate(snap.agent_ids) if not a.startswith("r")]
+    second = [i for i, a in enumerate(snap.agent_ids) if a.startswith("r1.")]
+    assert len(first) == 30 and second
+    assert max(snap.last_t[i] for i in first) < min(
+        store.agent_samples(snap.agent_ids[i])[0][0] for i in second
+    )
+    labels = feeder.labels()
+    assert set(snap.agent_ids) <= set(labels) and feeder.failure is None
+    assert sum(labels[a] for a in snap.agent_ids if not a.startswith("r")) == 3  # 10 % of 30
+
+
+def test_a_crashing_scenario_is_reported_and_stop_ends_it() -> None:
+    store = TrajectoryStore(Discretization(), window_s=100.0)
+    feeder = ScenarioFeeder(store, ScenarioSettings(n_vehicles=2000, speedup=0.0))  # cannot insert
+    feeder.start()
+    try:
+        assert _wait(lambda: feeder.failure is not None, 120.0)
+        assert "ScenarioCrashed" in str(feeder.failure)
+    finally:
+        t0 = time.monotonic()
+        feeder.stop()
+        assert time.monotonic() - t0 < 20.0
+    assert store.snapshot().n_samples == 0
+
+
+def test_health_is_degraded_while_the_scenario_fails() -> None:
+    import httpx
+
+    from service.app import create_app
+    from service.server import serve_in_thread
+    from service.settings import Settings
+
+    settings = Settings(scenario={"n_vehicles": 2000, "speedup": 0.0})
+    with serve_in_thread(create_app(settings)) as url:
+        health: dict[str, object] = {}
+
+        def degraded() -> bool:
+            health.update(httpx.get(f"{url}/healthz").json())
+            return health.get("status") == "degraded"
+
+        assert _wait(degraded, 120.0), health
+        assert "scenario failed" in str(health["reason"])
+        assert httpx.get(f"{url}/v1/scenario").json()["failure"] == health["reason"]
