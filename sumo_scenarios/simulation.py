@@ -130,7 +130,9 @@ class Simulation:
         self._factor_mean = np.array([d.speed_factor for d in self.drivers])
         self._factor = self._factor_mean.copy()
         self._speed_rng = np.random.default_rng([config.seed, 0x5BEED])
-        self._lanes: dict[str, int] = {}
+        self._lanes: dict[str, int] = {}  # lane of every vehicle, read every step
+        self._state: dict[str, tuple[str, float, float]] = {}
+        self._state_step = -1
         self._counts = dict(steps=0, vehicle_steps=0, collisions=0, teleports=0, commanded=0,
                             executed=0)  # fmt: skip
         self._wall_s = 0.0
@@ -206,22 +208,30 @@ class Simulation:
 
     def cars(self) -> list[Car]:
         """The vehicles now, as MOBIL sees them (ring positions, speeds, desired speeds)."""
-        return self._cars(list(self._ls.vehicle.getIDList()))
+        return self._cars(sorted(self._lanes, key=self._index.__getitem__))
+
+    def _read(self, ids: list[str]) -> dict[str, tuple[str, float, float]]:
+        """(road, lane position [m], speed [m/s]) of every vehicle, read once per step."""
+        step = self._counts["steps"]
+        if self._state_step != step:
+            veh = self._ls.vehicle
+            self._state = {v: (veh.getRoadID(v), veh.getLanePosition(v), veh.getSpeed(v))
+                           for v in ids}  # fmt: skip
+            self._state_step = step
+        return self._state
 
     def _cars(self, ids: list[str]) -> list[Car]:
-        veh = self._ls.vehicle
+        state = self._read(ids)
         cars = []
         for v in ids:
-            road = veh.getRoadID(v)
+            road, pos, speed = state[v]
             if road not in self._offsets:
                 continue  # not on a normal edge of the ring (cannot happen without internal links)
             d = self._by_id[v]
             cars.append(Car(
-                vehicle_id=v, lane=veh.getLaneIndex(v),
-                x_m=self._offsets[road] + veh.getLanePosition(v), speed_mps=veh.getSpeed(v),
+                vehicle_id=v, lane=self._lanes[v], x_m=self._offsets[road] + pos, speed_mps=speed,
                 desired_speed_mps=self._factor[self._index[v]] * self._limits[road],
-                length_m=d.length_m,
-                idm=d.idm,
+                length_m=d.length_m, idm=d.idm,
             ))  # fmt: skip
         return cars
 
@@ -250,6 +260,7 @@ class Simulation:
 
     def _records(self, ids: list[str], t_s: float) -> list[VehicleRecord]:
         veh = self._ls.vehicle
+        state = self._read(ids)
         out = []
         for v in ids:
             min_gap = self._by_id[v].idm.min_gap_m
@@ -257,10 +268,10 @@ class Simulation:
             lid, lgap, lspeed = None, None, None
             if leader and leader[0] and leader[0] != v:
                 lid, lgap = str(leader[0]), float(leader[1])
-                lspeed = veh.getSpeed(lid)
+                lspeed = state[lid][2] if lid in state else veh.getSpeed(lid)
             out.append(VehicleRecord(
-                vehicle_id=v, t_s=t_s, speed_mps=veh.getSpeed(v), accel_mps2=veh.getAcceleration(v),
-                lane=veh.getLaneIndex(v), min_gap_m=min_gap, leader_id=lid, leader_gap_sumo_m=lgap,
+                vehicle_id=v, t_s=t_s, speed_mps=state[v][2], accel_mps2=veh.getAcceleration(v),
+                lane=self._lanes[v], min_gap_m=min_gap, leader_id=lid, leader_gap_sumo_m=lgap,
                 leader_speed_mps=lspeed,
             ))  # fmt: skip
         return out
