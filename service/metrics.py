@@ -69,14 +69,18 @@ class ServiceMetrics:
 
     def observe_ingest(self, n: int, source: str) -> None:
         self.ingested.labels(source=source).inc(n)
-        with self._lock:
-            self._recent.append((time.monotonic(), n))
-
-    def _rate(self) -> float:
         now = time.monotonic()
         with self._lock:
-            while self._recent and self._recent[0][0] < now - _RATE_WINDOW_S:
-                self._recent.popleft()
+            self._recent.append((now, n))
+            self._prune(now)
+
+    def _prune(self, now: float) -> None:
+        while self._recent and self._recent[0][0] < now - _RATE_WINDOW_S:
+            self._recent.popleft()
+
+    def _rate(self) -> float:
+        with self._lock:
+            self._prune(time.monotonic())
             return sum(n for _, n in self._recent) / _RATE_WINDOW_S
 
     def observe_solve(
