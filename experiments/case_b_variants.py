@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 from experiments.case_b_eval import EPS, Variant, with_detector, with_pipeline
+from solver.discretize import Discretization
 from tas.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
 from tas.pipeline import PipelineConfig
 
@@ -41,7 +42,22 @@ def variants() -> list[Variant]:
     ladder = [v0, *(replace(v, eps=()) for v in (v1, v2, v3, v4, v5)), v6]
     if v6.pipeline != DEFAULT_PIPELINE or _params(v6.detector) != _params(DEFAULT_DETECTOR):
         raise AssertionError("the last rung must be the project default (tas.defaults)")
-    return ladder
+    return [*ladder, *tried(v6)]
+
+
+def tried(default: Variant) -> list[Variant]:
+    """Changes measured on top of the default and not kept (they did not help)."""
+    finer = Discretization(
+        dv_cuts_mps=(-1.0, 1.0),
+        gap_cuts_m=tuple(float(g) for g in range(30, 140, 10)),
+        accel_cuts_mps2=(0.0,),
+    )
+    default = replace(default, eps=())
+    return [
+        with_pipeline(default, "tried: finer dv/gap bins, sign-only accel", disc=finer),
+        with_pipeline(default, "tried: 3 s sampling period", sample_period_s=3.0),
+        with_pipeline(default, "tried: state-pooled prior", prior="state-pooled"),
+    ]
 
 
 def _params(kw: dict[str, object]) -> dict[str, object]:
