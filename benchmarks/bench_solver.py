@@ -6,7 +6,7 @@ Usage (from the repository root)::
     python3 benchmarks/bench_solver.py --agents 50 200 --time-limit 30
     python3 benchmarks/bench_solver.py --agents 1000 2000 --no-unmerged --time-limit 300
     python3 benchmarks/bench_solver.py --thresholds          # compare threshold rules instead
-    python3 benchmarks/bench_solver.py --coupling            # unvisited_bellman on vs off
+    python3 benchmarks/bench_solver.py --coupling            # unvisited="free" / "mean" / "all"
 
 Synthetic data shaped like case study B: 27 states, 6 actions, a random model P whose every
 (s, a) row reaches 4 next states; 80 % normal agents that share one reward's optimal policy and
@@ -243,9 +243,9 @@ def threshold_table(seed: int) -> None:
 
 
 def coupling_table(seed: int, runs: int = 3) -> None:
-    """Detection with and without the Bellman rows off the visited states (partial form)."""
+    """Detection with each treatment of the unvisited states (partial form)."""
     rng = np.random.default_rng(seed)
-    rows: dict[tuple[str, bool], list[list[float]]] = {}
+    rows: dict[tuple[str, str], list[list[float]]] = {}
     for family in ("trajectory", "random visits"):
         for rate in (0.1, 0.2, 0.3, 0.4):
             for _ in range(runs):
@@ -260,8 +260,8 @@ def coupling_table(seed: int, runs: int = 3) -> None:
                     R = rewards(rng, rng.random(27), 50, n_anom, 0.05)
                     pis = np.array([policy_iteration(P, r, 0.9)[0] for r in R])
                     pis[rng.random(pis.shape) >= 0.4] = -1  # each state visited w.p. 0.4
-                for on in (False, True):
-                    det = JointIRLDetector(unvisited_bellman=on).fit(P, pis)
+                for on in ("free", "mean", "all"):
+                    det = JointIRLDetector(unvisited=on).fit(P, pis)
                     best = max(
                         (
                             accuracy_f1(y, (det.scores_ > t).astype(np.int64))
@@ -272,7 +272,7 @@ def coupling_table(seed: int, runs: int = 3) -> None:
                     rows.setdefault((family, on), []).append(
                         [*accuracy_f1(y, det.labels_), *best, det.solve_.seconds, det.solve_.rows]
                     )
-    print("| data | unvisited_bellman | auto acc / F1 | best-eps acc / F1 | solve [s] | rows |")
+    print("| data | unvisited | auto acc / F1 | best-eps acc / F1 | solve [s] | rows |")
     print("|---|---|---|---|---|---|")
     for (family, on), v in rows.items():
         m = np.array(v).mean(axis=0)
@@ -304,7 +304,7 @@ def main() -> None:
     ap.add_argument(
         "--coupling",
         action="store_true",
-        help="print detection with unvisited_bellman off and on instead of the speed table",
+        help="print detection for each unvisited= setting instead of the speed table",
     )
     args = ap.parse_args()
     if args.thresholds:

@@ -34,12 +34,13 @@ The formulation as printed fails on real data in four ways; each is handled here
    applied to all rewards and lie in [0, 1] when R_i stays within R_0's range.
    ``normalize=False`` gives the paper's raw ||.||_1 or ||.||_inf.
 
-Beyond the paper (``unvisited_bellman=True``, the default; False gives the printed P_relax):
+Beyond the paper (``unvisited="mean"``, the default; ``"free"`` gives the printed P_relax):
 in the partial form V_k is free off the visited states, so an agent can justify any action by
 claiming its alternatives lead to worthless unvisited states, and anomalies hide behind R_0.
 Rows V_k(s) >= R_0(s) + gamma (P^a V_k)(s) off S_k (the Bellman inequality that the optimal
-value of the paper's R_k = R_0 there satisfies) close that door; see
-``solver.program.unvisited_rows`` and docs/solver.md for the measured effect.
+value of the paper's R_k = R_0 there satisfies; "mean": once with the actions' average row,
+"all": for every action) close that door; see ``solver.program.unvisited_rows`` and
+docs/solver.md for the measured effect.
 
 Agents that visited no state carry no information: they are left out of the program and get
 score 0, slack 0 and R_0 as reward.
@@ -148,7 +149,7 @@ class JointIRLDetector:
         merge_identical: bool = True,
         warm_start: bool = False,
         solver: str = "auto",
-        unvisited_bellman: bool = True,
+        unvisited: str = "mean",
     ) -> None:
         self.gamma = gamma
         self.lam = lam
@@ -169,7 +170,7 @@ class JointIRLDetector:
         self.merge_identical = merge_identical
         self.warm_start = warm_start
         self.solver = solver
-        self.unvisited_bellman = unvisited_bellman
+        self.unvisited = unvisited
         self._session: HighsSession | None = None
 
     def _check_params(self) -> None:
@@ -190,6 +191,7 @@ class JointIRLDetector:
         _choice("distance", self.distance, ("auto", "l1", "linf"))
         _choice("threshold", self.threshold, ("auto", "eps", "contamination"))
         _choice("solver", self.solver, SOLVERS)
+        _choice("unvisited", self.unvisited, ("free", "mean", "all"))
         if self.threshold == "eps" and self.eps is None:
             raise ValueError("eps: required when threshold='eps'")
         if self.threshold == "contamination" and self.contamination is None:
@@ -208,7 +210,7 @@ class JointIRLDetector:
             elastic=bool(self.elastic),
             slack_penalty=float(self.slack_penalty),
             drop_uninformative=bool(self.drop_uninformative),
-            unvisited_bellman=bool(self.unvisited_bellman),
+            unvisited=self.unvisited,
         )
 
     def fit(

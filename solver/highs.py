@@ -76,18 +76,15 @@ def _pass_model(h: Any, lp: LinearProgram) -> None:
         raise ValueError(f"HiGHS rejected the model (passModel status {status})")
 
 
-def _set_algorithm(h: Any, lp: LinearProgram, solver: str, warm_session: bool) -> str:
+def _set_algorithm(h: Any, lp: LinearProgram, solver: str, warm: bool) -> str:
     if lp.is_mip:
         h.setOptionValue("solver", "choose")
         return "mip"
     algo = solver
     if solver == "auto":
-        # one-shot solves: interior point, the faster cold solver on this program
-        # (shared/notes/highs.md, benchmarks/bench_solver.py). A warm session uses simplex from
-        # its first solve on: a carried-over basis only helps simplex, and the basis a simplex
-        # solve leaves is the better start (measured on the service's test fleet: 54 warm
-        # iterations after a simplex solve, 454 after interior point + crossover, cold 1339)
-        algo = "simplex" if warm_session else "ipm"
+        # a carried-over basis only helps simplex; cold, interior point is far faster on this
+        # program (200 synthetic agents: 5.7 s vs 43.7 s for dual simplex, docs/solver.md)
+        algo = "simplex" if warm else "ipm"
     h.setOptionValue("solver", algo)
     if algo == "ipm":
         h.setOptionValue("run_crossover", "on")  # a vertex solution, and a basis to warm from
@@ -140,12 +137,12 @@ class HighsSession:
         if self.warm and self._basis is not None and _compatible(self._prev, lp):
             assert self._prev is not None
             warm = _set_mapped_basis(h, self._prev, self._basis, lp)
-        algo = _set_algorithm(h, lp, solver, self.warm)
+        algo = _set_algorithm(h, lp, solver, warm)
         status, values, info = _run(h, lp, time_limit_s)
         if warm and status != "optimal":  # the warm start failed: solve cold
             _pass_model(h, lp)
             warm = False
-            algo = _set_algorithm(h, lp, solver, self.warm)
+            algo = _set_algorithm(h, lp, solver, False)
             status, values, info = _run(h, lp, time_limit_s)
         seconds = time.perf_counter() - t0
         if self.warm and not lp.is_mip and status == "optimal":

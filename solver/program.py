@@ -58,7 +58,7 @@ class ProgramOptions:
     elastic: bool = True
     slack_penalty: float = 1000.0  # rho
     drop_uninformative: bool = True
-    unvisited_bellman: bool = True  # partial form: V_k >= R_0 + gamma P^a V_k off S_k
+    unvisited: str = "mean"  # partial form off S_k: "free" (the paper), "mean" or "all"
     tol: float = 1e-9  # transition rows closer than this (max abs) count as equal
 
     @property
@@ -174,9 +174,12 @@ def optimality_rows(
     return block, dropped
 
 
-def unvisited_rows(P: FloatArray, pi: IntArray, layout: VariableLayout, gamma: float) -> RowBlock:
-    """V_k(s) - gamma (P^a V_k)(s) - R_0(s) >= 0 for every state s block k did not visit and
-    every action a (an addition to P_relax, ``unvisited_bellman=True``).
+def unvisited_rows(
+    P: FloatArray, pi: IntArray, layout: VariableLayout, gamma: float, mode: str
+) -> RowBlock:
+    """V_k(s) - gamma (P^a V_k)(s) - R_0(s) >= 0 off the states block k visited (an addition
+    to P_relax): for every action a (``mode="all"``), or once with the actions' average
+    transition row (``mode="mean"``, implied by "all": one row per state instead of m).
 
     The paper sets R_k = R_0 off S_k but leaves V_k there free in [0, 1], so a block can
     make any action look optimal by claiming that the alternatives lead to worthless
@@ -184,9 +187,13 @@ def unvisited_rows(P: FloatArray, pi: IntArray, layout: VariableLayout, gamma: f
     of R_k = R_0 satisfies off S_k (with equality at its best action), bounds V_k there from
     below: alternatives are worth at least what R_0 gives. Normal agents stay feasible.
     """
-    m = P.shape[0]
+    if mode not in ("mean", "all"):
+        raise ValueError(f"unvisited: must be 'free', 'mean' or 'all', got {mode!r}")
     k, s = np.nonzero(pi < 0)  # unvisited (block, state) pairs, block-major
     u = k.size
+    if mode == "mean":
+        P = P.mean(axis=0, keepdims=True)  # one row per state: the actions' average
+    m = P.shape[0]
     kk, ss, aa = np.repeat(k, m), np.repeat(s, m), np.tile(np.arange(m), u)
     coef = -gamma * P[aa, ss, :]  # (u * m, n)
     coef[np.arange(u * m), ss] += 1.0
@@ -301,8 +308,8 @@ def build_program(
     )
     pair, total = distance_rows(layout)
     families = {"bellman": bell, "optimality": opt, "distance_pair": pair, "distance_sum": total}
-    if opts.unvisited_bellman and opts.form == "partial":
-        families["unvisited"] = unvisited_rows(P, pi, layout, opts.gamma)
+    if opts.unvisited != "free" and opts.form == "partial":
+        families["unvisited"] = unvisited_rows(P, pi, layout, opts.gamma, opts.unvisited)
     offset, starts, parts = 0, {}, []
     for name, blk in families.items():
         starts[name] = offset + blk.block_starts

@@ -66,14 +66,14 @@ def test_full_form_agrees_with_linprog(
         assert highs_objective(lp, solver) == pytest.approx(ref, rel=1e-6, abs=1e-9)
 
 
-@pytest.mark.parametrize("unvisited_bellman", [True, False])
+@pytest.mark.parametrize("unvisited", ["free", "mean", "all"])
 @pytest.mark.parametrize("distance", ["l1", "linf"])
 def test_partial_form_agrees_with_linprog(
-    rng: np.random.Generator, distance: str, unvisited_bellman: bool
+    rng: np.random.Generator, distance: str, unvisited: str
 ) -> None:
     P = random_model(rng, m=3, n=8)
     pis, _ = partial_agents(rng, P, 15, n_anomalous=4)
-    opts = ProgramOptions(form="partial", distance=distance, unvisited_bellman=unvisited_bellman)
+    opts = ProgramOptions(form="partial", distance=distance, unvisited=unvisited)
     lp = build_program(P, pis, np.ones(len(pis)), opts)
     assert highs_objective(lp) == pytest.approx(linprog_objective(lp), rel=1e-6, abs=1e-9)
 
