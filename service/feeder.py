@@ -116,13 +116,13 @@ class ScenarioFeeder:
         from sumo_scenarios.config import ScenarioConfig
 
         s = self.settings
-        return ScenarioConfig(
+        cfg = ScenarioConfig(
             seconds=s.seconds,
             seed=s.seed + self.runs,
             anomaly_rate=s.anomaly_rate,
             anomaly_profile=s.anomaly_profile,
-            n_vehicles=s.n_vehicles,
         )
+        return cfg if s.n_vehicles is None else dataclasses.replace(cfg, n_vehicles=s.n_vehicles)
 
     def _run_one(self, offset_s: float) -> float | None:
         """One simulation run into the store; returns the last (shifted) sample time."""

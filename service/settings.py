@@ -108,7 +108,12 @@ class ScenarioSettings(BaseModel):
         le=1e7,
         description="simulated seconds of one run (then the next seed runs)",
     )
-    n_vehicles: int = Field(default=105, ge=1, le=2000, description="vehicles on the ring")
+    n_vehicles: int | None = Field(
+        default=None,
+        ge=1,
+        le=2000,
+        description="vehicles on the ring; null: the scenario's default",
+    )
     batch_seconds: float = Field(
         default=5.0, gt=0.0, le=600.0, description="simulation seconds per batch sent to the store"
     )
