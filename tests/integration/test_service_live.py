@@ -227,3 +227,21 @@ def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops(sig: signa
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
+
+
+def test_tas_simulate_posts_into_the_service_like_docker_compose() -> None:
+    """The compose pair: `tas serve --no-scenario` fed by `tas simulate --post` with a token."""
+    settings = Settings(scenario={"enabled": False}, solver={"period_s": 3600.0}, api_token=TOKEN)
+    with serve_in_thread(create_app(settings)) as url:
+        cmd = [sys.executable, "-m", "tas.cli", "simulate", "--seconds", "40", "--seed", "5",
+               "--vehicles", "30", "--quiet", "--post", url]  # fmt: skip
+        out = subprocess.run(cmd, env=dict(os.environ, TAS_API_TOKEN=TOKEN), capture_output=True,
+                             text=True, timeout=300)  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        solve = httpx.post(f"{url}/v1/solve", headers=AUTH, timeout=120.0).json()
+        assert solve["status"] == "optimal" and solve["agents"] == 30
+        window = httpx.get(f"{url}/v1/reward").json()["window"]
+        assert window["agents"] == 30 and window["end"] == 39.0
+        denied = subprocess.run(cmd, env=dict(os.environ, TAS_API_TOKEN="wrong"),
+                                capture_output=True, text=True, timeout=300)  # fmt: skip
+        assert denied.returncode != 0 and "401" in denied.stderr
