@@ -22,7 +22,8 @@ import numpy as np
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.drivers import Driver, labels, ou_step, sample_drivers
 from sumo_scenarios.extract import VehicleRecord, observation_from_record
-from sumo_scenarios.mobil import Car, decide
+from sumo_scenarios.mobil import Car
+from sumo_scenarios.mobil_vec import decide_vec
 from sumo_scenarios.observations import Observation
 from sumo_scenarios.routes import read_ring, write_routes
 
@@ -251,7 +252,7 @@ class Simulation:
     def _change_lanes(self, ids: list[str]) -> None:
         cars = self._cars(ids)
         c = self._counts
-        for change in decide(cars, self._mobil, self.ring.n_lanes, self.ring.length_m):
+        for change in decide_vec(cars, self._mobil, self.ring.n_lanes, self.ring.length_m):
             # one step to act: SUMO executes it in the next step or drops it as unsafe
             self._ls.vehicle.changeLane(
                 change.vehicle_id, change.to_lane, self.config.step_length_s
