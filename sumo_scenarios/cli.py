@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Any
 
@@ -83,6 +84,9 @@ def run(args: argparse.Namespace) -> int:
                 write_labels(config, args.labels)
             assert on_batch is not None
             stats = stream(config, on_batch, batch_seconds=args.batch_seconds, progress=progress)
+    except BrokenPipeError:  # the reader of stdout went away (`| head`): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except (ScenarioCrashed, PostError, OSError) as exc:
         print(f"tas simulate: {exc}", file=sys.stderr)
         return 1
