@@ -148,7 +148,10 @@ def main(args: argparse.Namespace) -> int:
                   and t.variant is not None and t.variant.name == DEFAULT_NAME]  # fmt: skip
         if traces:
             figure(traces, out / f"fig5_{p}.png", f"case B, {p} anomalies: {DEFAULT_NAME}")
-    failed = sum(1 for r in results if r.solve_status not in (None, "optimal", "time_limit"))
+    failed: dict[str, int] = {}
+    for t, r in zip(tasks, results, strict=True):
+        if t.variant is not None and r.solve_status not in ("optimal", "time_limit"):
+            failed[t.variant.name] = failed.get(t.variant.name, 0) + 1
     wall = time.perf_counter() - t0
     header = _header(args, st, jobs, banks, wall, failed)
     write_outputs(out, rows, tables, header)
@@ -163,7 +166,7 @@ def main(args: argparse.Namespace) -> int:
 
 
 def _header(args: argparse.Namespace, st: Settings, jobs: int, banks: dict[str, Bank],
-            wall: float, failed: int) -> str:  # fmt: skip
+            wall: float, failed: dict[str, int]) -> str:  # fmt: skip
     cmd = (
         "tas reproduce case-b"
         + (" --quick" if args.quick else "")
@@ -179,5 +182,7 @@ def _header(args: argparse.Namespace, st: Settings, jobs: int, banks: dict[str, 
         f"Pools of {st.pool} agents, {st.runs} randomised selections per rate; "
         f"{st.seconds:g} s recorded per run; model from {st.train_trajectories} training "
         f"trajectories; test bank ({st.test_runs} runs): {bank}. "
-        f"Solves without a usable solution: {failed} (counted as all normal).\n"
+        "Pools without a usable solution (counted as all normal): "
+        + (", ".join(f"{k}: {v}" for k, v in failed.items()) or "none")
+        + ".\n"
     )
