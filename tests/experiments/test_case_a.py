@@ -181,6 +181,8 @@ def test_quick_reproduction_writes_valid_outputs(tmp_path: Path) -> None:
     # the detector must do far better than the baselines and never beat the policy-only oracle
     auto, ceiling = nc["auto"], nc["oracle ceiling"]
     assert auto["accuracy"] >= 0.9 and auto["f1"] >= 0.8
+    strong = nc["MILP, strong slack"]
+    assert strong["accuracy"] >= 0.9 and strong["f1"] >= 0.8
     assert auto["accuracy"] <= ceiling["accuracy"] + 1e-9 and auto["f1"] <= ceiling["f1"] + 1e-9
     for name in (
         "fig3_equivalence_classes.png",
@@ -189,3 +191,13 @@ def test_quick_reproduction_writes_valid_outputs(tmp_path: Path) -> None:
         "scores_normalised.png",
     ):
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_reproduce_rejects_a_non_positive_run_count(tmp_path: Path) -> None:
+    from experiments import case_a
+
+    args = argparse.Namespace(
+        runs=0, seed=0, out=str(tmp_path), quick=True, anomaly_profile="all", jobs=1
+    )
+    assert case_a.main(args) == 2
+    assert not (tmp_path / "table.md").exists()
