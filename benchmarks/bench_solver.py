@@ -15,8 +15,9 @@ anomalous agents with uniform random rewards and random visited sets (about 40 %
 states). Partial program (P_relax, L-infinity distance), LP relaxation.
 
 Rows: ``cold`` solves from scratch; ``warm`` re-solves after 1 % of the agents were replaced,
-starting from the previous basis (``JointIRLDetector(warm_start=True)``), and is compared with
-the cold solve of that same changed set (``cold*``). Every solve has the time limit given;
+starting from the previous basis (``JointIRLDetector(warm_start=True)``, solver "auto": the
+first fit by interior point, the re-solve by dual simplex), and is compared with the cold
+solve of that same changed set (``cold*``). Every solve has the time limit given;
 a row that hit it says ``time_limit``.
 """
 
@@ -118,17 +119,17 @@ def bench(N: int, seed: int, time_limit: float, merges: list[bool], solvers: lis
             kw = dict(merge_identical=merge, time_limit_s=time_limit, problem="partial")
             det, wall, err = fit(JointIRLDetector(solver=solver, **kw), data, data.policies)
             print(row(N, f"cold {solver}", merge, det, wall, err), flush=True)
-        # warm start: simplex from the previous basis vs a cold solve of the changed set
-        warm = JointIRLDetector(solver="simplex", warm_start=True, **kw)
+        # warm start as the service runs it (solver="auto": interior point + crossover cold,
+        # then dual simplex from the carried basis) vs a cold solve of the changed set
+        warm = JointIRLDetector(solver="auto", warm_start=True, **kw)
         first, wall, err = fit(warm, data, data.policies)
         if first is None:
             print(row(N, "warm (first fit)", merge, None, wall, err), flush=True)
             continue
         det, wall, err = fit(warm, data, changed)
         print(row(N, f"warm, {k} replaced", merge, det, wall, err), flush=True)
-        for solver in solvers:
-            det, wall, err = fit(JointIRLDetector(solver=solver, **kw), data, changed)
-            print(row(N, f"cold* {solver}", merge, det, wall, err), flush=True)
+        det, wall, err = fit(JointIRLDetector(solver="ipm", **kw), data, changed)
+        print(row(N, "cold* ipm", merge, det, wall, err), flush=True)
 
 
 # the paper's case study A model, P[a, s, s2]
@@ -287,7 +288,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--agents", type=int, nargs="+", default=[50, 200, 500])
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--time-limit", type=float, default=60.0, help="per solve [s]")
+    ap.add_argument("--time-limit", type=float, default=30.0, help="per solve [s]")
     ap.add_argument(
         "--unmerged-max",
         type=int,

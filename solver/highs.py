@@ -121,6 +121,7 @@ class HighsSession:
         self._h: Any = None
         self._prev: LinearProgram | None = None
         self._basis: tuple[IntArray, IntArray] | None = None
+        self._cold_seconds: float | None = None  # run time of the last cold solve
 
     def solve(
         self, lp: LinearProgram, *, solver: str = "auto", time_limit_s: float = 60.0, agents: int
@@ -138,13 +139,25 @@ class HighsSession:
             assert self._prev is not None
             warm = _set_mapped_basis(h, self._prev, self._basis, lp)
         algo = _set_algorithm(h, lp, solver, warm)
-        status, values, info = _run(h, lp, time_limit_s)
+        budget = time_limit_s
+        if warm and self._cold_seconds is not None:
+            # a warm start that takes longer than a cold solve did has lost: stop it there
+            budget = min(time_limit_s, max(1.0, self._cold_seconds))
+        status, values, info = _run(h, lp, budget)
+        spent = _iterations(info)
         if warm and status != "optimal":  # the warm start failed: solve cold
             _pass_model(h, lp)
             warm = False
             algo = _set_algorithm(h, lp, solver, False)
-            status, values, info = _run(h, lp, time_limit_s)
+            t_cold = time.perf_counter()
+            remaining = max(time_limit_s - (t_cold - t0), 0.1 * time_limit_s)
+            status, values, info = _run(h, lp, remaining)
+            cold_seconds = time.perf_counter() - t_cold
+        else:
+            spent, cold_seconds = 0, time.perf_counter() - t0
         seconds = time.perf_counter() - t0
+        if not warm and not lp.is_mip and status == "optimal":
+            self._cold_seconds = cold_seconds
         if self.warm and not lp.is_mip and status == "optimal":
             self._prev, self._basis = lp, _get_basis(h, lp)
         mip_gap = float(info.mip_gap) if lp.is_mip and values is not None else None
@@ -152,7 +165,7 @@ class HighsSession:
         result = SolveInfo(
             status=status,
             seconds=seconds,
-            iterations=_iterations(info),
+            iterations=_iterations(info) + spent,
             warm_start=warm,
             method="milp" if lp.is_mip else "lp",
             agents=agents,

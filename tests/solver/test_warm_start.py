@@ -88,3 +88,27 @@ def test_warm_session_survives_a_change_of_model(rng: np.random.Generator) -> No
     assert det.solve_.status == "optimal" and det.solve_.warm_start is False
     cold = JointIRLDetector(solver="simplex").fit(P2, pis)
     assert det.solve_.objective == pytest.approx(cold.solve_.objective, rel=1e-6)
+
+
+def test_failed_warm_start_falls_back_to_cold(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import solver.highs as highs
+
+    P, first, second = data
+    det = JointIRLDetector(warm_start=True).fit(P, first)
+    real_run = highs._run
+    budgets: list[float] = []
+
+    def flaky_run(h: object, lp: object, time_limit_s: float) -> object:
+        budgets.append(time_limit_s)
+        status, values, info = real_run(h, lp, time_limit_s)  # type: ignore[arg-type]
+        # the warm attempt (first call) "hits its time cap"
+        return ("time_limit", None, info) if len(budgets) == 1 else (status, values, info)
+
+    monkeypatch.setattr(highs, "_run", flaky_run)
+    det.fit(P, second)
+    assert len(budgets) == 2 and budgets[0] <= budgets[1]  # the warm try was capped
+    assert det.solve_.status == "optimal" and det.solve_.warm_start is False
+    cold = JointIRLDetector().fit(P, second)
+    assert det.solve_.objective == pytest.approx(cold.solve_.objective, rel=1e-6)
