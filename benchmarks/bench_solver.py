@@ -12,13 +12,15 @@ Synthetic data shaped like case study B: 27 states, 6 actions, a random model P 
 (s, a) row reaches 4 next states; 80 % normal agents that share one reward's optimal policy and
 visit one of 20 state patterns (a discretised highway makes normal drivers coincide), 20 %
 anomalous agents with uniform random rewards and random visited sets (about 40 % of the
-states). Partial program (P_relax, L-infinity distance), LP relaxation.
+states). Partial program (P_relax with the default unvisited="mean" rows, L-infinity distance), LP
+relaxation.
 
 Rows: ``cold`` solves from scratch; ``warm`` re-solves after 1 % of the agents were replaced,
 starting from the previous basis (``JointIRLDetector(warm_start=True)``, solver "auto": the
 first fit by interior point, the re-solve by dual simplex), and is compared with the cold
-solve of that same changed set (``cold*``). Every solve has the time limit given;
-a row that hit it says ``time_limit``.
+interior-point solve of that same changed set (``cold*``). A warm re-solve is capped at the
+time the last cold solve took, then falls back to a cold solve (its row then lacks "warm").
+Every solve has the time limit given; a row that hit it says ``time_limit``.
 """
 
 from __future__ import annotations
