@@ -7,6 +7,7 @@ Usage (from the repository root)::
     python3 benchmarks/bench_solver.py --agents 1000 2000 --no-unmerged --time-limit 300
     python3 benchmarks/bench_solver.py --thresholds          # compare threshold rules instead
     python3 benchmarks/bench_solver.py --coupling            # unvisited="free" / "mean" / "all"
+    python3 benchmarks/bench_solver.py --margins             # case A: which margins beta fit
 
 Synthetic data shaped like case study B: 27 states, 6 actions, a random model P whose every
 (s, a) row reaches 4 next states; 80 % normal agents that share one reward's optimal policy and
@@ -286,6 +287,25 @@ def coupling_table(seed: int, runs: int = 3) -> None:
         )
 
 
+def margin_table(seed: int, samples: int = 3000) -> None:
+    """Case A: the distinct optimal policies of random rewards, and the slack a single-agent
+    fit needs at each margin beta (slack = beta minus the largest margin a reward in [0, 1]
+    achieves for that policy; 0 = explainable)."""
+    rng = np.random.default_rng(seed)
+    pis = np.array([policy_iteration(CASE_A_P, r, 0.9)[0] for r in rng.random((samples, 4))])
+    policies, counts = np.unique(pis, axis=0, return_counts=True)
+    betas = (0.001, 0.01, 0.05)
+    print(
+        f"| policy | rewards (of {samples}) | "
+        + " | ".join(f"slack at beta={b:g}" for b in betas)
+        + " |"
+    )
+    print("|---" * (2 + len(betas)) + "|")
+    for pi, c in zip(policies, counts, strict=True):
+        slack = [JointIRLDetector(beta=b).fit(CASE_A_P, pi[None, :]).slack_[0] for b in betas]
+        print(f"| {pi.tolist()} | {c} | " + " | ".join(f"{x:.4f}" for x in slack) + " |")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--agents", type=int, nargs="+", default=[50, 200, 500])
@@ -309,7 +329,11 @@ def main() -> None:
         action="store_true",
         help="print detection for each unvisited= setting instead of the speed table",
     )
+    ap.add_argument("--margins", action="store_true", help="print the case-A margin table instead")
     args = ap.parse_args()
+    if args.margins:
+        margin_table(args.seed)
+        return
     if args.thresholds:
         threshold_table(args.seed)
         return
