@@ -125,7 +125,17 @@ def extend_rewards(lp: LinearProgram, V: FloatArray) -> FloatArray:
 
 
 class JointIRLDetector:
-    """Outlier-robust joint IRL (the paper's MILP / its LP relaxation) as an anomaly detector."""
+    """Outlier-robust joint IRL (the paper's MILP / its LP relaxation) as an anomaly detector.
+
+    Fitted attributes (N agents, n states): ``r0_`` (n,) R_0; ``rewards_`` (N, n) R_i on the
+    visited states, R_0 elsewhere; ``extended_rewards_`` (N, n) R_i completed off the visited
+    states so that policy iteration returns pi_i on them; ``values_`` (N, n) V_i (NaN for
+    agents without visits); ``beta_`` (n,) the margins; ``x_`` (N,) the outlier indicators;
+    ``scores_`` (N,) the (normalised) distances, ``score_scale_`` their divisor;
+    ``threshold_``; ``labels_`` (N,) 1 = anomalous; ``slack_`` (N,) elastic margin slack;
+    ``solve_`` SolveInfo; ``problem_`` and ``distance_`` as resolved from "auto";
+    ``block_of_`` (N,) each agent's block in the program (-1: no visits).
+    """
 
     def __init__(
         self,
