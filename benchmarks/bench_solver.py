@@ -19,8 +19,9 @@ relaxation.
 Rows: ``cold`` solves from scratch; ``warm`` re-solves after 1 % of the agents were replaced,
 starting from the previous basis (``JointIRLDetector(warm_start=True)``, solver "auto": the
 first fit by interior point, the re-solve by dual simplex), and is compared with the cold
-interior-point solve of that same changed set (``cold*``). A warm re-solve is capped at the
-time the last cold solve took, then falls back to a cold solve (its row then lacks "warm").
+interior-point solve of that same changed set (``cold*``). A warm re-solve is capped at 3x
+the time the last cold solve took, then falls back to a cold solve (its row then lacks
+"warm"). ``--steady`` instead re-solves 5 times, replacing 1 % of the agents each time.
 Every solve has the time limit given; a row that hit it says ``time_limit``.
 """
 
@@ -306,6 +307,29 @@ def margin_table(seed: int, samples: int = 3000) -> None:
         print(f"| {pi.tolist()} | {c} | " + " | ".join(f"{x:.4f}" for x in slack) + " |")
 
 
+def steady_table(seed: int, agents: list[int], steps: int = 5) -> None:
+    """A service-like sequence: re-solve ``steps`` times, 1 % of the agents replaced each time,
+    with a warm session (solver "auto") and with cold interior-point solves."""
+    print("| agents | step | warm session [s] | iterations | warm | cold ipm [s] | iterations |")
+    print("|---|---|---|---|---|---|---|")
+    for N in agents:
+        data = make_data(seed, N)
+        extra = make_agents(np.random.default_rng(seed + 1), data.P, steps * max(1, N // 100))
+        pis = data.policies
+        warm = JointIRLDetector(warm_start=True, problem="partial")
+        for step in range(steps):
+            cold = JointIRLDetector(problem="partial").fit(data.P, pis)
+            warm.fit(data.P, pis)
+            w, c = warm.solve_, cold.solve_
+            print(
+                f"| {N} | {step} | {w.seconds:.2f} | {w.iterations} | {w.warm_start} "
+                f"| {c.seconds:.2f} | {c.iterations} |",
+                flush=True,
+            )
+            k = max(1, N // 100)
+            pis = np.vstack([pis[k:], extra[step * k : (step + 1) * k]])
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--agents", type=int, nargs="+", default=[50, 200, 500])
@@ -330,9 +354,17 @@ def main() -> None:
         help="print detection for each unvisited= setting instead of the speed table",
     )
     ap.add_argument("--margins", action="store_true", help="print the case-A margin table instead")
+    ap.add_argument(
+        "--steady",
+        action="store_true",
+        help="print repeated warm re-solves (1 %% replaced each) vs cold instead",
+    )
     args = ap.parse_args()
     if args.margins:
         margin_table(args.seed)
+        return
+    if args.steady:
+        steady_table(args.seed, args.agents)
         return
     if args.thresholds:
         threshold_table(args.seed)

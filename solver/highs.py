@@ -29,6 +29,7 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 SOLVERS: tuple[str, ...] = ("auto", "simplex", "ipm")
+WARM_CAP = 3.0  # a warm re-solve may take this many times the last cold solve
 _LOWER, _BASIC, _UPPER, _ZERO = 0, 1, 2, 3  # HighsBasisStatus values
 
 _STATUS = {
@@ -141,8 +142,11 @@ class HighsSession:
         algo = _set_algorithm(h, lp, solver, warm)
         budget = time_limit_s
         if warm and self._cold_seconds is not None:
-            # a warm start that takes longer than a cold solve did has lost: stop it there
-            budget = min(time_limit_s, max(1.0, self._cold_seconds))
+            # a pathological warm start is stopped at WARM_CAP times the last cold solve. Not
+            # at 1x: the first re-solve from an interior-point basis is often slower than cold,
+            # but the simplex basis it leaves makes the later ones faster (measured at 500
+            # agents, 1 % replaced per step: 17, 11, 11, 7 s warm vs about 10 s cold each)
+            budget = min(time_limit_s, max(1.0, WARM_CAP * self._cold_seconds))
         status, values, info = _run(h, lp, budget)
         spent = _iterations(info)
         if warm and status != "optimal":  # the warm start failed: solve cold
