@@ -120,6 +120,8 @@ def main(args: argparse.Namespace) -> int:
     )
     out = Path(args.out or "out/case-b")
     vs = variants()
+    if args.quick:  # the reduced run leaves out the measured-and-not-kept variants
+        vs = [v for v in vs if not v.name.startswith("tried:")]
     specs = [s for p in profiles for s in _specs(p, int(args.seed), st)]
     print(
         f"case-b: {len(specs)} SUMO runs of {st.seconds:g} s on {jobs} processes", file=sys.stderr
