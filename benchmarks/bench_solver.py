@@ -8,6 +8,7 @@ Usage (from the repository root)::
     python3 benchmarks/bench_solver.py --thresholds          # compare threshold rules instead
     python3 benchmarks/bench_solver.py --coupling            # unvisited="free" / "mean" / "all"
     python3 benchmarks/bench_solver.py --margins             # case A: which margins beta fit
+    python3 benchmarks/bench_solver.py --sumo 1 2 3          # unvisited= on SUMO runs
 
 Synthetic data shaped like case study B: 27 states, 6 actions, a random model P whose every
 (s, a) row reaches 4 next states; 80 % normal agents that share one reward's optimal policy and
@@ -330,6 +331,46 @@ def steady_table(seed: int, agents: list[int], steps: int = 5) -> None:
             pis = np.vstack([pis[k:], extra[step * k : (step + 1) * k]])
 
 
+def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> None:
+    """Detection on real SUMO runs (``tas simulate``, default scenario) for each ``unvisited``
+    setting, through the same pipeline as ``tas detect`` (model estimated from the run)."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+    from pathlib import Path
+
+    from tas.defaults import DEFAULT_PIPELINE
+    from tas.io import read_tracks
+    from tas.pipeline import fit_model
+    from tas.result import detect_tracks
+
+    print("| seed | agents | unvisited | auto acc / F1 | best-eps F1 | solve [s] |")
+    print("|---|---|---|---|---|---|")
+    for seed in seeds:
+        with tempfile.TemporaryDirectory() as tmp:
+            obs, lab = Path(tmp) / "obs.jsonl", Path(tmp) / "labels.json"
+            cmd = [sys.executable, "-m", "tas.cli", "simulate", "--seconds", f"{seconds:g}",
+                   "--seed", str(seed), "--anomaly-rate", f"{rate:g}", "--out", str(obs),
+                   "--labels", str(lab), "--quiet"]  # fmt: skip
+            subprocess.run(cmd, check=True, capture_output=True)
+            labels = json.loads(lab.read_text())
+            tracks = read_tracks(obs)
+        model = fit_model(tracks, DEFAULT_PIPELINE)
+        for mode in ("free", "mean", "all"):
+            det = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"unvisited": mode})
+            d = det.detector
+            y = np.array([int(labels[a]) for a in det.agent_ids], dtype=np.int64)
+            acc, f1 = accuracy_f1(y, d.labels_)
+            best = max(accuracy_f1(y, (d.scores_ > t).astype(np.int64))[1]
+                       for t in np.r_[0.0, np.unique(d.scores_)])  # fmt: skip
+            print(
+                f"| {seed} | {y.size} | {mode} | {acc:.3f} / {f1:.3f} | {best:.3f} "
+                f"| {d.solve_.seconds:.2f} |",
+                flush=True,
+            )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--agents", type=int, nargs="+", default=[50, 200, 500])
@@ -359,7 +400,18 @@ def main() -> None:
         action="store_true",
         help="print repeated warm re-solves (1 %% replaced each) vs cold instead",
     )
+    ap.add_argument(
+        "--sumo",
+        type=int,
+        nargs="*",
+        default=None,
+        metavar="SEED",
+        help="print detection on SUMO runs with these seeds instead",
+    )
     args = ap.parse_args()
+    if args.sumo is not None:
+        sumo_table(args.sumo or [1, 2, 3])
+        return
     if args.margins:
         margin_table(args.seed)
         return
