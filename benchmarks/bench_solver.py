@@ -32,6 +32,7 @@ import argparse
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -331,6 +332,25 @@ def steady_table(seed: int, agents: list[int], steps: int = 5) -> None:
             pis = np.vstack([pis[k:], extra[step * k : (step + 1) * k]])
 
 
+def disagreement(tracks: Any, labels: dict[str, bool]) -> str:
+    """How often an agent's policy (eq. 3) differs from the normal agents' most common action,
+    over the states it visited; mean over normal and over anomalous agents."""
+    from tas.defaults import DEFAULT_PIPELINE
+    from tas.pipeline import agent_counts
+    from tas.result import policies_of
+
+    data = agent_counts(tracks, DEFAULT_PIPELINE)
+    pis, vis = policies_of(data.Q)
+    y = np.array([bool(labels[a]) for a in data.agent_ids])
+    m = int(pis.max()) + 1
+    counts = np.stack([((pis == a) & vis & ~y[:, None]).sum(axis=0) for a in range(m)])
+    majority = counts.argmax(axis=0)  # (n,) the normal agents' most common action per state
+    differs = np.where(vis, pis != majority[None, :], False).sum(axis=1) / np.maximum(
+        vis.sum(axis=1), 1
+    )
+    return f"{differs[~y].mean():.3f} / {differs[y].mean():.3f}"
+
+
 def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> None:
     """Detection on real SUMO runs (``tas simulate``, default scenario) for each ``unvisited``
     setting, through the same pipeline as ``tas detect`` (model estimated from the run)."""
@@ -345,8 +365,9 @@ def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> N
     from tas.pipeline import fit_model
     from tas.result import detect_tracks
 
-    print("| seed | agents | unvisited | auto acc / F1 | best-eps F1 | solve [s] |")
-    print("|---|---|---|---|---|---|")
+    print("| seed | agents | unvisited | auto acc / F1 | best-eps F1 | solve [s] "
+          "| disagreement normal / anomalous |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
     for seed in seeds:
         with tempfile.TemporaryDirectory() as tmp:
             obs, lab = Path(tmp) / "obs.jsonl", Path(tmp) / "labels.json"
@@ -366,7 +387,7 @@ def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> N
                        for t in np.r_[0.0, np.unique(d.scores_)])  # fmt: skip
             print(
                 f"| {seed} | {y.size} | {mode} | {acc:.3f} / {f1:.3f} | {best:.3f} "
-                f"| {d.solve_.seconds:.2f} |",
+                f"| {d.solve_.seconds:.2f} | {disagreement(tracks, labels)} |",
                 flush=True,
             )
 
