@@ -31,7 +31,7 @@ MAIN_METHODS = (
     "auto or slack",
     "contamination",
     "MILP",
-    "MILP, strong slack",
+    "MILP, slack per absolute unit",
 )
 
 
@@ -253,7 +253,7 @@ def write_outputs(
     normalised = [rep.average(main, f"normalised eps={e:g}") for e in cfg.eps]
     normalised += [rep.average(main, f"unscaled eps={e:g}") for e in cfg.eps]
     normalised.append(rep.average(main, "MILP x"))
-    normalised.append(rep.average(main, "MILP, strong slack x"))
+    normalised.append(rep.average(main, "MILP, slack per absolute unit x"))
     ablation_md, ablation_json = _ablation(results)
     lp, milp = rep.solve_summary(main, "lp"), rep.solve_summary(main, "milp")
     milp_strong = rep.solve_summary(main, "milp_strong")
@@ -269,7 +269,7 @@ def write_outputs(
         ablation_md,
         results,
         lp,
-        {"MILP": milp, "MILP, strong slack": milp_strong},
+        {"MILP": milp, "MILP, slack per absolute unit": milp_strong},
         elapsed_s,
         jobs,
         target_best,
@@ -361,10 +361,11 @@ def _table_md(
             f"{name} (time limit {cfg.milp_time_limit_s:g} s): {json.dumps(info)}"
             for name, info in milps.items()
         ),
-        f"'MILP' uses the detector's default slack_penalty; 'MILP, strong slack' uses "
-        f"slack_penalty = 100 lam / beta = {milp_slack_penalty(cfg.lam):g}: explaining an "
-        "anomalous agent by R_0 needs a margin slack of the order of beta, so with a weaker "
-        "penalty the exact MILP prefers paying slack to flagging (x_i = 0 for everybody).",
+        "'MILP' uses the detector's default slack_penalty (slack in units of beta, priced at "
+        "100 times the cost of flagging); 'MILP, slack per absolute unit' uses the earlier "
+        f"price, 1000 per absolute unit (slack_penalty = {milp_slack_penalty(cfg.lam):g} in "
+        "today's units): explaining an anomalous agent by R_0 needs a margin slack of the "
+        "order of beta, so at that price the exact MILP prefers paying slack to flagging.",
         "## Equivalence classes (Fig. 3; the paper reports 24 of 256)",
         rep.markdown_table(
             [

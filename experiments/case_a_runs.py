@@ -187,7 +187,7 @@ def run_task(task: RunTask) -> RunResult:
 
 
 def milp_slack_penalty(lam: float) -> float:
-    """The slack cost used by the "MILP, strong slack" row: 100 lam / beta (per unit, like the
+    """The slack cost used by the "MILP, slack per absolute unit" row: 100 lam / beta (per unit, like the
     detector's ``slack_penalty``). Explaining an anomalous agent by R_0 needs a slack of the
     order of beta, so below about lam / beta the MILP prefers slack to flagging (x_i = 0)."""
     from solver import JointIRLDetector
@@ -205,7 +205,7 @@ def _run_milp(
 
     variants: tuple[tuple[str, str, dict[str, float]], ...] = (
         ("milp", "MILP", {}),
-        ("milp_strong", "MILP, strong slack", {"slack_penalty": milp_slack_penalty(task.lam)}),
+        ("milp_strong", "MILP, slack per absolute unit", {"slack_penalty": milp_slack_penalty(task.lam)}),
     )
     for key, name, extra in variants:
         started = time.perf_counter()

@@ -15,9 +15,12 @@ The formulation as printed fails on real data in four ways; each is handled here
 2. One unexplainable agent makes everything infeasible. With a fixed beta > 0, an agent whose
    empirical policy no bounded reward makes strictly optimal (the paper's Example III.1, or
    noisy counts) has no feasible R_i, and the joint program, hence everybody's answer, is
-   infeasible. Handling (``elastic=True``): each agent's margin rows get a slack_i >= 0 with
-   the cost ``slack_penalty / N`` per unit; the penalty dominates the other terms, so slack
-   is used only where no reward meets the margin. ``slack_`` reports it: slack_i > 0 means no
+   infeasible. Handling (``elastic=True``): each agent's margin rows get a slack_i >= 0,
+   measured in units of beta, that costs ``slack_penalty`` (default 100) times the cost lam/N
+   of flagging the agent per margin's worth; slack is thus dearer than flagging in the LP and
+   in the MILP, and is used only where no reward meets the margin. ``slack_`` reports it in
+   the units of the margin rows (beta * slack, so slack_i = beta: no margin at all):
+   slack_i > 0 means no
    reward in the bounds explains agent i's behaviour by the margin beta.
 3. Uninformative rows. Where another action has the same transition row as the policy's
    action, the margin row reads 0 >= beta_s: with a fixed beta it is infeasible (or forces
@@ -65,7 +68,7 @@ IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
 DEFAULT_BETA = 0.001  # see docs/solver.md: larger margins leave common case-A policies unexplained
-DEFAULT_SLACK_PENALTY = 1000.0
+DEFAULT_SLACK_PENALTY = 100.0
 
 
 def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -301,7 +304,8 @@ class JointIRLDetector:
         self.beta_ = values[lay.slice("beta")].copy()
         self.rewards_ = np.where(active[:, None], Rb[b], r0[None, :])
         self.scores_ = np.where(active, block_scores[b], 0.0)
-        self.slack_ = np.where(active, np.maximum(values[lay.slice("slack")], 0.0)[b], 0.0)
+        slack_abs = lp.options.beta * np.maximum(values[lay.slice("slack")], 0.0)  # margin units
+        self.slack_ = np.where(active, slack_abs[b], 0.0)
         self.x_ = np.where(active, values[lay.slice("x")][b], 0.0)
         V = values[lay.slice("V")].reshape(lay.K, lay.n)
         self.values_ = np.where(active[:, None], V[b], np.nan)

@@ -4,9 +4,9 @@ For agent blocks k = 1..K with policies pi_k, visited sets S_k (h_k states) and 
 (how many agents share the block; N = sum w_k), the program is
 
     min  lam/N sum_k w_k x_k  -  c_beta^T beta  +  1/(nN) sum_k w_k ||R_k||_1
-         + 1/(nN) sum_{k, s not in S_k} w_k R_0(s)  +  rho/N sum_k w_k slack_k
+         + 1/(nN) sum_{k, s not in S_k} w_k R_0(s)  +  rho lam/N sum_k w_k slack_k
     s.t. R_k(s) = ((I - gamma P^pi_k) V_k)(s)                     s in S_k       (bellman_rows)
-         ((P^pi_k - P^a) V_k)(s) + slack_k >= beta_s               s in S_k, a != pi_k(s)
+         ((P^pi_k - P^a) V_k)(s) + beta slack_k >= beta_s          s in S_k, a != pi_k(s)
                                                                    (optimality_rows)
          |R_0(s) - R_k(s)| <= z_k(s),  sum_s z_k(s) <= h_k x_k     L1           (distance_rows)
          |R_0(s) - R_k(s)| <= z_k,     z_k <= x_k                  L-infinity   (distance_rows)
@@ -23,8 +23,12 @@ Changes from the paper, and why:
 - In the partial form R_k has columns only on S_k. The paper sets R_k = R_0 off S_k; its
   ||R_k||_1 term then charges R_0(s) for every agent that did not visit s, which is the
   R_0 cost above (exact, and it is what renders unvisited entries of R_0 to zero).
-- slack_k (elastic margin) makes the program feasible for any data; rho large makes it a last
-  resort (see solver.detector for the failure modes it handles).
+- slack_k (elastic margin) makes the program feasible for any data. It is measured in units of
+  the margin beta (slack_k = 1: the agent's policy is only weakly optimal) and costs rho times
+  the cost lam/N of flagging the agent, so with rho > 1 explaining an agent by slack is always
+  dearer than flagging it, in the LP and in the exact MILP alike. (A penalty per absolute unit
+  of slack does not scale with beta: with beta = 0.001 a whole margin of slack cost less than
+  flagging, and the MILP then "explained" every anomaly by slack instead of flagging it.)
 - Optimality rows whose two transition rows coincide (max |P^pi(s) - P^a(s)| <= tol) read
   0 + slack_k >= beta_s and carry no information about V_k; they are dropped when asked.
 """
@@ -56,7 +60,7 @@ class ProgramOptions:
     distance: str = "l1"  # "l1" | "linf"
     milp: bool = False
     elastic: bool = True
-    slack_penalty: float = 1000.0  # rho
+    slack_penalty: float = 100.0  # rho: cost of one margin's worth of slack, in units of lam/N
     drop_uninformative: bool = True
     unvisited: str = "mean"  # partial form off S_k: "free" (the paper), "mean" or "all"
     tol: float = 1e-9  # transition rows closer than this (max abs) count as equal
@@ -137,8 +141,9 @@ def optimality_rows(
     *,
     drop_uninformative: bool,
     tol: float,
+    slack_unit: float = 1.0,
 ) -> tuple[RowBlock, int]:
-    """((P^pi_k - P^a) V_k)(s) + slack_k - beta_s >= 0 for entries (k, s) and a != pi_k(s).
+    """((P^pi_k - P^a) V_k)(s) + unit slack_k - beta_s >= 0 for entries (k, s), a != pi_k(s).
 
     The paper's (P^pi - P^mu) V >= beta over one-step deviations mu. Returns the rows and how
     many uninformative rows (equal transition rows) were dropped.
@@ -166,7 +171,7 @@ def optimality_rows(
             layout.start("beta") + ent.state[e],
         ]
     )
-    vals = np.concatenate([coef[r, s2], np.ones(n_rows), -np.ones(n_rows)])
+    vals = np.concatenate([coef[r, s2], np.full(n_rows, slack_unit), -np.ones(n_rows)])
     starts = np.concatenate([[0], np.cumsum(np.bincount(blk, minlength=layout.K))])
     block = RowBlock(
         rows, cols, vals, np.zeros(n_rows), np.full(n_rows, np.inf), starts.astype(np.int64)
@@ -260,7 +265,7 @@ def objective(
     ent = layout.entries
     c[layout.R_col()] = weights[ent.block] / (n * N)
     c[layout.block_col("x")] = opts.lam * weights / N
-    c[layout.block_col("slack")] = opts.slack_penalty * weights / N
+    c[layout.block_col("slack")] = opts.slack_penalty * opts.lam * weights / N
     return c
 
 
@@ -304,7 +309,12 @@ def build_program(
     layout = VariableLayout(n=n, K=K, entries=entries, z_per_entry=opts.distance == "l1")
     bell = bellman_rows(P, pi, layout, opts.gamma)
     opt, dropped = optimality_rows(
-        P, pi, layout, drop_uninformative=opts.drop_uninformative, tol=opts.tol
+        P,
+        pi,
+        layout,
+        drop_uninformative=opts.drop_uninformative,
+        tol=opts.tol,
+        slack_unit=opts.beta,
     )
     pair, total = distance_rows(layout)
     families = {"bellman": bell, "optimality": opt, "distance_pair": pair, "distance_sum": total}

@@ -181,8 +181,8 @@ def test_quick_reproduction_writes_valid_outputs(tmp_path: Path) -> None:
     # the detector must do far better than the baselines and never beat the policy-only oracle
     auto, ceiling = nc["auto"], nc["oracle ceiling"]
     assert auto["accuracy"] >= 0.9 and auto["f1"] >= 0.8
-    strong = nc["MILP, strong slack"]
-    assert strong["accuracy"] >= 0.9 and strong["f1"] >= 0.8
+    milp = nc["MILP"]  # slack priced per margin: the exact MILP flags instead of paying slack
+    assert milp["accuracy"] >= 0.9 and milp["f1"] >= 0.8
     assert auto["accuracy"] <= ceiling["accuracy"] + 1e-9 and auto["f1"] <= ceiling["f1"] + 1e-9
     for name in (
         "fig3_equivalence_classes.png",

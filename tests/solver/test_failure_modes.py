@@ -41,7 +41,11 @@ def test_one_unexplainable_agent_does_not_take_the_answer_away(rng: np.random.Ge
         JointIRLDetector(elastic=False).fit(CASE_A_P, with_bad)
     assert err.value.solve.status in ("infeasible", "infeasible_or_unbounded")
     det = JointIRLDetector().fit(CASE_A_P, with_bad)
-    assert det.slack_[-1] == pytest.approx(det.beta, rel=1e-5)  # no margin at all is possible
+    # no bounded reward gives it the margin beta: the slack is what the best reward misses by,
+    # the same as when it is fitted alone
+    alone_bad = JointIRLDetector().fit(CASE_A_P, np.atleast_2d(UNEXPLAINABLE))
+    assert det.slack_[-1] > 0.5 * det.beta
+    assert det.slack_[-1] == pytest.approx(alone_bad.slack_[0], rel=1e-4)
     np.testing.assert_allclose(det.slack_[:-1], 0.0, atol=1e-12)
     # everybody else gets the answer they get without the unexplainable agent
     alone = JointIRLDetector().fit(CASE_A_P, pis)
@@ -90,3 +94,16 @@ def test_normalised_distances_do_not_move_with_beta(rng: np.random.Generator) ->
     # the raw distance scales with the margin, so one eps flags different agents
     np.testing.assert_allclose(raw[1].scores_, 4 * raw[0].scores_, rtol=1e-5, atol=1e-9)
     assert raw[0].predict(0.01).sum() != raw[1].predict(0.01).sum()
+
+
+@pytest.mark.parametrize("beta", [0.001, 0.01])
+def test_milp_flags_rather_than_explains_by_slack(rng: np.random.Generator, beta: float) -> None:
+    # Slack is priced in units of the margin: a penalty per absolute unit let the exact MILP
+    # set x_i = 0 for every anomaly and pay a margin's worth of slack instead (flagging nobody).
+    pis, _ = case_a_agents(rng, n_normal=24, n_agents=30)
+    mip = JointIRLDetector(milp=True, beta=beta, time_limit_s=30.0).fit(CASE_A_P, pis)
+    values, counts = np.unique(pis, axis=0, return_counts=True)
+    majority = np.all(pis == values[np.argmax(counts)], axis=1)
+    assert np.all(mip.x_[~majority] > 0.5)  # every agent off the normal policy is flagged
+    assert np.all(mip.x_[majority] < 0.5)
+    assert np.all(mip.slack_[majority] == 0.0)
