@@ -187,12 +187,14 @@ def run_task(task: RunTask) -> RunResult:
 
 
 def milp_slack_penalty(lam: float) -> float:
-    """The slack cost used by the "MILP, slack per absolute unit" row: 100 lam / beta (per unit, like the
-    detector's ``slack_penalty``). Explaining an anomalous agent by R_0 needs a slack of the
-    order of beta, so below about lam / beta the MILP prefers slack to flagging (x_i = 0)."""
+    """The slack price of the solver before slack was measured in units of beta: 1000 per
+    absolute unit, i.e. ``slack_penalty = 1000 beta / lam`` in today's units (cost rho lam / N
+    per margin's worth). Explaining an anomalous agent by R_0 needs a slack of the order of
+    beta, so at that price the exact MILP prefers slack to flagging (x_i = 0): the row
+    "MILP, slack per absolute unit" shows what pricing slack per margin bought."""
     from solver import JointIRLDetector
 
-    return 100.0 * lam / float(JointIRLDetector().beta)
+    return 1000.0 * float(JointIRLDetector().beta) / lam
 
 
 def _run_milp(
@@ -205,7 +207,11 @@ def _run_milp(
 
     variants: tuple[tuple[str, str, dict[str, float]], ...] = (
         ("milp", "MILP", {}),
-        ("milp_strong", "MILP, slack per absolute unit", {"slack_penalty": milp_slack_penalty(task.lam)}),
+        (
+            "milp_strong",
+            "MILP, slack per absolute unit",
+            {"slack_penalty": milp_slack_penalty(task.lam)},
+        ),
     )
     for key, name, extra in variants:
         started = time.perf_counter()
