@@ -10,6 +10,10 @@ anomaly profile (rate 0.4, the case-B test setting) and prints, for the paper's 
 - the ROC AUC of the agent's state occupancy: its median gap and its share of samples in the
   state the normal drivers occupy most.
 
+``--candidates`` also prints, for each candidate state/action design (``CANDIDATES``), the
+policy-only AUC and the shared states with a different group action, to screen a design in
+seconds before a ``tas reproduce case-b --quick`` run.
+
 An AUC of 0.5 is chance. The joint IRL program sees only the policies (argmax actions on visited
 states), so where the policy-only AUC is near 0.5 no choice of eps can give a high F1.
 """
@@ -23,7 +27,41 @@ import numpy as np
 from numpy.typing import NDArray
 
 from experiments.case_b_data import SimSpec, run_simulations
+from solver.discretize import Discretization
 from tas.pipeline import PipelineConfig, agent_counts
+
+# Headway cuts from the driver profiles (sumo_scenarios/config.py), not from any evaluation pool:
+# IDM's desired time headway s0/v + T at 15..30 m/s is 0.73..0.77 s (aggressive), 1.57..1.63 s
+# (normal), 2.17..2.83 s (cautious); the cuts 1.1 s and 1.9 s lie between the groups.
+HEADWAY = Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9))
+CANDIDATES: dict[str, PipelineConfig] = {
+    "paper (27 states, 6 actions), 1 sample": PipelineConfig(),
+    "paper, 5 samples (default)": PipelineConfig(min_state_samples=5),
+    "headway 1.1/1.9 s, 5 samples": PipelineConfig(disc=HEADWAY, min_state_samples=5),
+    "headway 1.1/1.9 s, 1 sample": PipelineConfig(disc=HEADWAY),
+    "headway + accel +-0.2, dv +-1, 5 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9),
+                            dv_cuts_mps=(-1.0, 1.0), accel_cuts_mps2=(-0.2, 0.2)),
+        min_state_samples=5),
+    "headway + accel +-0.2, 5 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9),
+                            accel_cuts_mps2=(-0.2, 0.2)),
+        min_state_samples=5),
+    "headway 1.1/1.9/3 s, 5 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 3.0)),
+        min_state_samples=5),
+    "headway 1.1/1.9/3 s + accel +-0.2, 5 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 3.0),
+                            accel_cuts_mps2=(-0.2, 0.2)),
+        min_state_samples=5),
+    "headway 1.1/1.9/3 s + accel +-0.2, 2 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 3.0),
+                            accel_cuts_mps2=(-0.2, 0.2)),
+        min_state_samples=2),
+    "paper + accel +-0.2, dv +-1, 5 samples": PipelineConfig(
+        disc=Discretization(dv_cuts_mps=(-1.0, 1.0), accel_cuts_mps2=(-0.2, 0.2)),
+        min_state_samples=5),
+}  # fmt: skip
 
 
 def auc(y: NDArray[np.bool_], score: NDArray[np.float64]) -> float:
@@ -73,6 +111,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--seconds", type=float, default=600.0)
+    p.add_argument("--candidates", action="store_true", help="also screen CANDIDATES")
     a = p.parse_args(argv)
     specs = [SimSpec(a.seed + off, a.seconds, 0.4, prof, 105, f"{prof[0]}x")
              for prof, off in (("cautious", 0), ("aggressive", 500))]  # fmt: skip
@@ -87,6 +126,18 @@ def main(argv: list[str] | None = None) -> int:
               f"{d['shared_states_with_different_action']:.0f} | "
               f"{d['auc_policy_disagreement']:.2f} | {d['auc_median_gap']:.2f} | "
               f"{d['auc_share_of_normal_top_state']:.2f} |")  # fmt: skip
+    if a.candidates:
+        print()
+        print("| candidate | profile | states | shared states | with a different group action "
+              "| AUC policy disagreement |")  # fmt: skip
+        print("|---|---|---|---|---|---|")
+        for name, c in CANDIDATES.items():
+            for r in sims:
+                d = diagnose(r.tracks, r.anomalous, c)
+                print(f"| {name} | {r.spec.anomaly_profile} | {c.disc.n_states} | "
+                      f"{d['shared_states']:.0f} | "
+                      f"{d['shared_states_with_different_action']:.0f} | "
+                      f"{d['auc_policy_disagreement']:.2f} |")  # fmt: skip
     return 0
 
 

@@ -16,6 +16,11 @@ State labels read ``v<27|dv-4..4|gap50..100``: one part per dimension joined by 
 ``<lo`` (below the first cut), ``lo..hi`` (between two cuts, left-closed) or ``>=hi``.
 Action labels read ``keep/decel``, ``change/accel``.
 
+Gap mode (optional, ``gap_mode="headway"``): the third dimension is the time headway
+gap / speed [s] cut at ``headway_cuts_s`` instead of the distance gap cut at ``gap_cuts_m``
+(speed floored at 0.1 m/s); labels then read ``thw<1``. No leader: top bin, as for the gap.
+The default ``gap_mode="distance"`` is the paper's design and ignores ``headway_cuts_s``.
+
 Transitions: consecutive samples (k, k+1) of one agent with ``0 < t[k+1] - t[k] <= max_step_s``
 give one transition (s_k, a_k, s_{k+1}). The lane part of a_k is "change" when lane[k+1] differs
 from lane[k]; the acceleration part uses accel[k], or, when accel is missing (NaN), the forward
@@ -55,18 +60,27 @@ class Discretization:
     gap_cuts_m: tuple[float, ...] = (50.0, 100.0)
     accel_cuts_mps2: tuple[float, ...] = (-0.5, 0.5)
     max_step_s: float = 2.0  # a longer time step between samples splits the trajectory
+    gap_mode: str = "distance"  # "distance": gap [m] by gap_cuts_m; "headway": gap/speed [s]
+    headway_cuts_s: tuple[float, ...] = (1.0, 2.0)  # used only with gap_mode="headway"
     _shape: tuple[int, int, int] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("speed_cuts_mps", "dv_cuts_mps", "gap_cuts_m", "accel_cuts_mps2"):
+        if self.gap_mode not in ("distance", "headway"):
+            raise ValueError('gap_mode must be "distance" or "headway"')
+        names = ("speed_cuts_mps", "dv_cuts_mps", "gap_cuts_m", "accel_cuts_mps2", "headway_cuts_s")
+        for name in names:
             cuts = tuple(float(c) for c in getattr(self, name))
             if len(cuts) < 1 or any(b <= a for a, b in zip(cuts[:-1], cuts[1:], strict=True)):
                 raise ValueError(f"{name} must be a non-empty strictly increasing tuple")
             object.__setattr__(self, name, cuts)
         if not self.max_step_s > 0:
             raise ValueError("max_step_s must be > 0")
-        shape = (len(self.speed_cuts_mps) + 1, len(self.dv_cuts_mps) + 1, len(self.gap_cuts_m) + 1)
+        shape = (len(self.speed_cuts_mps) + 1, len(self.dv_cuts_mps) + 1, len(self._gap_cuts) + 1)
         object.__setattr__(self, "_shape", shape)
+
+    @property
+    def _gap_cuts(self) -> tuple[float, ...]:
+        return self.headway_cuts_s if self.gap_mode == "headway" else self.gap_cuts_m
 
     @property
     def n_states(self) -> int:
@@ -87,7 +101,7 @@ class Discretization:
         """Human-readable label of every state, in state-index order."""
         lv = _bin_labels("v", self.speed_cuts_mps)
         ldv = _bin_labels("dv", self.dv_cuts_mps)
-        lg = _bin_labels("gap", self.gap_cuts_m)
+        lg = _bin_labels("thw" if self.gap_mode == "headway" else "gap", self._gap_cuts)
         return [f"{a}|{b}|{c}" for a in lv for b in ldv for c in lg]
 
     def action_labels(self) -> list[str]:
@@ -111,9 +125,11 @@ class Discretization:
         dv = np.where(no_leader, 0.0, lead - speed)
         i_dv = np.digitize(dv, self.dv_cuts_mps)
         i_dv = np.where(no_leader, np.digitize(0.0, self.dv_cuts_mps), i_dv)
-        i_gap = np.where(
-            no_leader, len(self.gap_cuts_m), np.digitize(np.nan_to_num(gap), self.gap_cuts_m)
-        )
+        g = np.nan_to_num(gap)
+        if self.gap_mode == "headway":
+            g = g / np.maximum(np.nan_to_num(speed), 0.1)
+        cuts = self._gap_cuts
+        i_gap = np.where(no_leader, len(cuts), np.digitize(g, cuts))
         _, n_dv, n_gap = self._shape
         return (i_v * (n_dv * n_gap) + i_dv * n_gap + i_gap).astype(np.int64)
 

@@ -121,3 +121,29 @@ def test_counts_match_a_direct_tally(rng: np.random.Generator) -> None:
     k = 17
     assert D[s[k], a[k], s2[k]] == np.sum((s == s[k]) & (a == a[k]) & (s2 == s2[k]))
     np.testing.assert_array_equal(Q, D.sum(axis=2))
+
+
+@pytest.mark.parametrize(
+    ("gap", "speed", "i_thw"), [(10.0, 20.0, 0), (21.9, 20.0, 0), (22.0, 20.0, 1), (38.0, 20.0, 2)]
+)
+def test_headway_mode_bins_gap_over_speed(gap: float, speed: float, i_thw: int) -> None:
+    d = Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9))
+    s = d.states(np.array([speed]), np.array([speed]), np.array([gap]))
+    assert state_parts(d, int(s[0])) == (0, 1, i_thw)
+    assert d.n_states == 27
+    assert d.state_labels()[int(s[0])].endswith(["thw<1.1", "thw1.1..1.9", "thw>=1.9"][i_thw])
+
+
+def test_headway_mode_no_leader_and_standstill() -> None:
+    d = Discretization(gap_mode="headway", headway_cuts_s=(1.0, 2.0, 3.0))
+    s = d.states(np.array([0.0, 20.0]), np.array([0.0, np.nan]), np.array([5.0, np.nan]))
+    assert d.n_states == 36
+    assert [int(x) % 4 for x in s] == [3, 3]  # 5 m at 0 m/s: floored speed, top bin; no leader
+
+
+def test_default_gap_mode_is_the_papers_distance() -> None:
+    d = Discretization()
+    assert d.gap_mode == "distance" and d.n_states == 27
+    assert d.state_labels()[0] == "v<27|dv<-4|gap<50"
+    with pytest.raises(ValueError):
+        Discretization(gap_mode="time")
