@@ -58,6 +58,18 @@ CANDIDATES: dict[str, PipelineConfig] = {
         disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 3.0),
                             accel_cuts_mps2=(-0.2, 0.2)),
         min_state_samples=2),
+    "paper, first 3 s of each stay, 5 samples": PipelineConfig(min_state_samples=5,
+                                                                entry_window=3),
+    "paper, first 3 s of each stay, 2 samples": PipelineConfig(min_state_samples=2,
+                                                                entry_window=3),
+    "headway, first 3 s of each stay, 5 samples": PipelineConfig(
+        disc=HEADWAY, min_state_samples=5, entry_window=3),
+    "headway, first 3 s of each stay, 2 samples": PipelineConfig(
+        disc=HEADWAY, min_state_samples=2, entry_window=3),
+    "headway + accel +-0.2, first 3 s, 2 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9),
+                            accel_cuts_mps2=(-0.2, 0.2)),
+        min_state_samples=2, entry_window=3),
     "paper + accel +-0.2, dv +-1, 5 samples": PipelineConfig(
         disc=Discretization(dv_cuts_mps=(-1.0, 1.0), accel_cuts_mps2=(-0.2, 0.2)),
         min_state_samples=5),

@@ -43,6 +43,9 @@ class PipelineConfig:
     min_state_samples: int = 1  # an agent's state counts as visited from this many samples on
     prior: str = "uniform"  # rows of unseen (s, a); see solver.estimate_transition_model
     alpha: float = 0.0  # additive smoothing of the counts
+    # policy (eq. 3) from the first k samples of every stay in a state (None: every sample);
+    # the transition model always uses every transition
+    entry_window: int | None = None
 
     def __post_init__(self) -> None:
         if self.prior not in PRIORS:
@@ -55,6 +58,8 @@ class PipelineConfig:
             raise ValueError("min_state_samples must be >= 1")
         if self.alpha < 0:
             raise ValueError("alpha must be >= 0")
+        if self.entry_window is not None and self.entry_window < 1:
+            raise ValueError("entry_window must be None or >= 1")
 
 
 def track_transitions(
@@ -107,6 +112,21 @@ class AgentData:
     skipped: list[str]  # agents with fewer than min_transitions transitions
 
 
+def stay_position(s: IntArray, s2: IntArray) -> IntArray:
+    """Per transition: how many transitions of the same stay in state s precede it (0 on entry).
+
+    A stay ends when the state changes or at a time hole (s[k] != s2[k-1]). Shapes (K,).
+    """
+    s, s2 = np.asarray(s), np.asarray(s2)
+    if s.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    cont = np.zeros(s.size, dtype=bool)
+    cont[1:] = (s[1:] == s[:-1]) & (s2[:-1] == s[1:])
+    idx = np.arange(s.size)
+    start = np.maximum.accumulate(np.where(cont, 0, idx))
+    return (idx - start).astype(np.int64)
+
+
 def agent_counts(tracks: list[AgentTrack], cfg: PipelineConfig) -> AgentData:
     """Q_s^(i)(a) of every agent with at least ``cfg.min_transitions`` transitions.
 
@@ -118,11 +138,14 @@ def agent_counts(tracks: list[AgentTrack], cfg: PipelineConfig) -> AgentData:
     ks: list[int] = []
     skipped: list[str] = []
     for tr in tracks:
-        s, a, _ = track_transitions(tr, cfg)
+        s, a, s2 = track_transitions(tr, cfg)
         if s.size < cfg.min_transitions:
             skipped.append(tr.agent_id)
             continue
         ids.append(tr.agent_id)
+        if cfg.entry_window is not None:
+            keep = stay_position(s, s2) < cfg.entry_window
+            s, a = s[keep], a[keep]
         q = count_actions(s, a, n, m)
         # states seen too rarely give a policy by chance: treat them as unvisited
         q[q.sum(axis=1) < cfg.min_state_samples] = 0
