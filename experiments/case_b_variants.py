@@ -42,7 +42,29 @@ def variants() -> list[Variant]:
     ladder = [v0, *(replace(v, eps=()) for v in (v1, v2, v3, v4, v5)), v6]
     if v6.pipeline != DEFAULT_PIPELINE or _params(v6.detector) != _params(DEFAULT_DETECTOR):
         raise AssertionError("the last rung must be the project default (tas.defaults)")
-    return [*ladder, *tried(v6)]
+    return [*ladder, *candidates(v6), *tried(v6)]
+
+
+# Time-headway cuts from the driver profiles (sumo_scenarios/config.py), not from any pool: IDM's
+# desired headway s0/v + T at 15..30 m/s is 0.73..0.77 s (aggressive), 1.57..1.63 s (normal),
+# 2.17..2.83 s (cautious); 1.1 s and 1.9 s lie between the groups, 3 s above the cautious one.
+HEADWAY_CUTS_S = (1.1, 1.9)
+
+
+def candidates(default: Variant) -> list[Variant]:
+    """State design and policy extraction measured on top of the default (not adopted as default).
+
+    Time headway: the gap dimension is gap / speed [s] cut at ``HEADWAY_CUTS_S`` (27 states, as
+    the paper's), labels ``v<27|dv-4..4|thw1.1..1.9``. Entry window: each agent's policy (eq. 3)
+    from the first 3 samples (3 s) of every stay in a state, i.e. its reaction on entering the
+    state rather than the equilibrium dwell, where every driver keeps its speed; the transition
+    model P still uses every transition.
+    """
+    thw = replace(default.pipeline.disc, gap_mode="headway", headway_cuts_s=HEADWAY_CUTS_S)
+    default = replace(default, eps=())
+    v1 = with_pipeline(default, "+ time headway gap/speed (cuts 1.1, 1.9 s)", disc=thw)
+    v2 = with_pipeline(v1, "+ policy from the first 3 s of each stay", entry_window=3)
+    return [v1, v2]
 
 
 def tried(default: Variant) -> list[Variant]:
