@@ -70,6 +70,27 @@ CANDIDATES: dict[str, PipelineConfig] = {
         disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9),
                             accel_cuts_mps2=(-0.2, 0.2)),
         min_state_samples=2, entry_window=3),
+    "headway 1.1/1.9/2.6 s, first 3 s, 5 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 2.6)),
+        min_state_samples=5, entry_window=3),
+    "headway 1.1/1.9/2.6/3.5 s, first 3 s, 5 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 2.6, 3.5)),
+        min_state_samples=5, entry_window=3),
+    "headway 1.1/1.9 s, first 2 s, 3 samples": PipelineConfig(
+        disc=HEADWAY, min_state_samples=3, entry_window=2),
+    "headway 1.1/1.9 s, first 5 s, 5 samples": PipelineConfig(
+        disc=HEADWAY, min_state_samples=5, entry_window=5),
+    "headway + dv +-1, first 3 s, 5 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9), dv_cuts_mps=(-1.0, 1.0)),
+        min_state_samples=5, entry_window=3),
+    "headway + dv +-1 + accel +-0.2, first 3 s, 5 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9), dv_cuts_mps=(-1.0, 1.0),
+                            accel_cuts_mps2=(-0.2, 0.2)),
+        min_state_samples=5, entry_window=3),
+    "headway + dv +-1 + accel +-0.2, 5 samples": PipelineConfig(
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9), dv_cuts_mps=(-1.0, 1.0),
+                            accel_cuts_mps2=(-0.2, 0.2)),
+        min_state_samples=5),
     "paper + accel +-0.2, dv +-1, 5 samples": PipelineConfig(
         disc=Discretization(dv_cuts_mps=(-1.0, 1.0), accel_cuts_mps2=(-0.2, 0.2)),
         min_state_samples=5),
