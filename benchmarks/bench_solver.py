@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from experiments.case_a_data import paper_mdp
 from solver import JointIRLDetector, SolveFailedError, policy_iteration
 
 IntArray = NDArray[np.int64]
@@ -139,19 +140,7 @@ def bench(N: int, seed: int, time_limit: float, merges: list[bool], solvers: lis
 
 
 # the paper's case study A model, P[a, s, s2]
-CASE_A_P = np.array(
-    [
-        [[0.99, 0.01, 0, 0], [0.01, 0.98, 0, 0.01], [0.01, 0, 0.98, 0.01], [0, 0, 0.01, 0.99]],
-        [[0.5, 0.5, 0, 0], [0.01, 0.99, 0, 0], [0, 0, 0.5, 0.5], [0, 0, 0.5, 0.5]],
-        [
-            [0.01, 0, 0.98, 0.01],
-            [0, 0.01, 0.01, 0.98],
-            [0.98, 0.01, 0.01, 0],
-            [0.01, 0.98, 0, 0.01],
-        ],
-        [[0, 0, 0.5, 0.5], [0, 0, 0.5, 0.5], [0.5, 0.5, 0, 0], [0.01, 0.99, 0, 0]],
-    ]
-)
+CASE_A_P = paper_mdp()
 
 
 def rewards(

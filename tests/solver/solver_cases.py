@@ -4,22 +4,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from experiments.case_a_data import paper_mdp
 from solver import policy_iteration
 
 # P[a, s, s2], states (slow,slow), (slow,fast), (fast,slow), (fast,fast); the paper's four matrices
-CASE_A_P = np.array(
-    [
-        [[0.99, 0.01, 0, 0], [0.01, 0.98, 0, 0.01], [0.01, 0, 0.98, 0.01], [0, 0, 0.01, 0.99]],
-        [[0.5, 0.5, 0, 0], [0.01, 0.99, 0, 0], [0, 0, 0.5, 0.5], [0, 0, 0.5, 0.5]],
-        [
-            [0.01, 0, 0.98, 0.01],
-            [0, 0.01, 0.01, 0.98],
-            [0.98, 0.01, 0.01, 0],
-            [0.01, 0.98, 0, 0.01],
-        ],
-        [[0, 0, 0.5, 0.5], [0, 0, 0.5, 0.5], [0.5, 0.5, 0, 0], [0.01, 0.99, 0, 0]],
-    ]
-)
+CASE_A_P = paper_mdp()
 NORMAL_MEAN = np.array([0.1, 0.0, 0.2, 1.0])
 
 
