@@ -58,13 +58,16 @@ def candidates(default: Variant) -> list[Variant]:
     the paper's), labels ``v<27|dv-4..4|thw1.1..1.9``. Entry window: each agent's policy (eq. 3)
     from the first 3 samples (3 s) of every stay in a state, i.e. its reaction on entering the
     state rather than the equilibrium dwell, where every driver keeps its speed; the transition
-    model P still uses every transition.
+    model P still uses every transition. The third rung is the time headway (without the entry
+    window) with one sample every 3 s, the sampling that helped on the cautious profile in the
+    main run of 16:19 (docs/case-b.md).
     """
     thw = replace(default.pipeline.disc, gap_mode="headway", headway_cuts_s=HEADWAY_CUTS_S)
     default = replace(default, eps=())
     v1 = with_pipeline(default, "+ time headway gap/speed (cuts 1.1, 1.9 s)", disc=thw)
     v2 = with_pipeline(v1, "+ policy from the first 3 s of each stay", entry_window=3)
-    return [v1, v2]
+    v3 = with_pipeline(v1, "+ time headway and 3 s sampling period", sample_period_s=3.0)
+    return [v1, v2, v3]
 
 
 def tried(default: Variant) -> list[Variant]:
