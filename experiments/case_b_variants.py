@@ -60,7 +60,7 @@ def candidates(default: Variant) -> list[Variant]:
     state rather than the equilibrium dwell, where every driver keeps its speed; the transition
     model P still uses every transition. The third rung is the time headway (without the entry
     window) with one sample every 3 s, the sampling that helped on the cautious profile in the
-    main run of 16:19 (docs/case-b.md).
+    first --runs 3 run after the slack re-pricing (docs/case-b.md).
     """
     thw = replace(default.pipeline.disc, gap_mode="headway", headway_cuts_s=HEADWAY_CUTS_S)
     default = replace(default, eps=())
