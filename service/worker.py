@@ -30,6 +30,7 @@ from service.results import (
 )
 from service.settings import Settings
 from service.store import StoreSnapshot, TrajectoryStore
+from solver.thresholds import threshold_params
 
 log = logging.getLogger("tas.service.worker")
 
@@ -47,12 +48,7 @@ def detector_kwargs(settings: Settings) -> dict[str, Any]:
     }
     if s.beta is not None:
         kw["beta"] = s.beta
-    if th.eps is not None:
-        kw.update(threshold="eps", eps=th.eps)
-    elif th.contamination is not None:
-        kw.update(threshold="contamination", contamination=th.contamination)
-    else:
-        kw["threshold"] = "auto"
+    kw.update(threshold_params(th.eps, th.contamination))
     return kw
 
 

@@ -7,6 +7,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -117,3 +119,15 @@ def threshold_auto(
         med = float(np.median(s))
         thr = med + k * _MAD_SCALE * float(np.median(np.abs(s - med)))
     return float(max(floor, thr))
+
+
+def threshold_params(eps: float | None, contamination: float | None) -> dict[str, Any]:
+    """JointIRLDetector keyword arguments of a threshold choice: a fixed eps, a contamination
+    quantile, or (both None) the automatic rule. Setting both is an error."""
+    if eps is not None and contamination is not None:
+        raise ValueError("set at most one of eps and contamination")
+    if eps is not None:
+        return {"threshold": "eps", "eps": eps}
+    if contamination is not None:
+        return {"threshold": "contamination", "contamination": contamination}
+    return {"threshold": "auto"}

@@ -21,6 +21,7 @@ from dataclasses import replace
 from typing import Any
 
 from solver.discretize import Discretization
+from solver.thresholds import threshold_params
 from tas.pipeline import PRIORS, ModelFileError, PipelineConfig
 
 DISC_OPTIONS = {
@@ -191,10 +192,8 @@ def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
         kw["gamma"] = args.gamma
     if args.lam is not None:
         kw["lam"] = args.lam
-    if args.eps is not None:
-        kw.update(threshold="eps", eps=args.eps)
-    if args.contamination is not None:
-        kw.update(threshold="contamination", contamination=args.contamination)
+    if args.eps is not None or args.contamination is not None:
+        kw.update(threshold_params(args.eps, args.contamination))
     return kw
 
 

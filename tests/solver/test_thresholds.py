@@ -59,3 +59,13 @@ def test_auto_does_not_split_the_majority(rng: np.random.Generator) -> None:
     anomalous = 0.6 + 0.2 * rng.random(40)  # 40 %: still a minority
     scores = np.concatenate([normal, anomalous])
     assert (scores > threshold_auto(scores)).sum() == 40
+
+
+def test_threshold_params_name_one_rule() -> None:
+    from solver.thresholds import threshold_params
+
+    assert threshold_params(None, None) == {"threshold": "auto"}
+    assert threshold_params(0.1, None) == {"threshold": "eps", "eps": 0.1}
+    assert threshold_params(None, 0.2) == {"threshold": "contamination", "contamination": 0.2}
+    with pytest.raises(ValueError, match="at most one"):
+        threshold_params(0.1, 0.2)
