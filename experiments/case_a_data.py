@@ -24,6 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from solver.mdp import TIE_RTOL, greedy_policy
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
@@ -33,7 +35,6 @@ ACTION_LABELS: tuple[str, ...] = ("keep,keep", "keep,change", "change,keep", "ch
 NORMAL_MEAN: tuple[float, ...] = (0.1, 0.0, 0.2, 1.0)
 N_AGENTS = 100
 N_NORMAL_SETTINGS: tuple[int, ...] = (90, 80, 70, 60)  # |M^c|
-TIE_RTOL = 1e-12  # the solver's tie rule: lowest action index within this relative tolerance
 
 # The paper's four matrices, in the order P^{a1}, ..., P^{a4}; rows and columns s1..s4.
 _PAPER_MATRICES: tuple[tuple[tuple[float, ...], ...], ...] = (
@@ -120,15 +121,6 @@ def _action_values(P: FloatArray, V: FloatArray) -> FloatArray:
     return Q
 
 
-def _greedy(P: FloatArray, V: FloatArray) -> IntArray:
-    """Lowest-index greedy action per (reward, state) within TIE_RTOL. V (B, n) -> (B, n)."""
-    Q = _action_values(P, V)
-    best = Q.max(axis=1, keepdims=True)
-    tol = TIE_RTOL * np.maximum(1.0, np.abs(best))
-    pi: IntArray = np.argmax(Q >= best - tol, axis=1).astype(np.int64)
-    return pi
-
-
 def batched_policy_iteration(
     P: FloatArray, R: FloatArray, gamma: float, *, max_iter: int = 1000
 ) -> tuple[IntArray, FloatArray]:
@@ -150,7 +142,7 @@ def batched_policy_iteration(
         best = Q.max(axis=1)
         improve = best > current + TIE_RTOL * np.maximum(1.0, np.abs(current))
         if not improve.any():
-            return _greedy(P, V), V
+            return greedy_policy(P, V), V
         pi = np.where(improve, np.argmax(Q, axis=1), pi)
     raise RuntimeError(f"policy iteration did not converge in {max_iter} iterations")
 

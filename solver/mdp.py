@@ -23,7 +23,7 @@ BoolArray = NDArray[np.bool_]
 Prior = Literal["uniform", "stay", "state-pooled"]
 PRIORS: tuple[str, ...] = ("uniform", "stay", "state-pooled")
 
-_TIE_RTOL = 1e-12
+TIE_RTOL = 1e-12
 
 
 @dataclass(frozen=True)
@@ -98,16 +98,16 @@ def policy_evaluation(P: FloatArray, pi: IntArray, R: FloatArray, gamma: float) 
     return np.asarray(np.linalg.solve(A, R), dtype=np.float64)
 
 
-def greedy_policy(P: FloatArray, V: FloatArray, *, rtol: float = _TIE_RTOL) -> IntArray:
+def greedy_policy(P: FloatArray, V: FloatArray, *, rtol: float = TIE_RTOL) -> IntArray:
     """argmax_a (P[a] V)(s) per state; ties within ``rtol`` (relative) go to the lowest index.
 
-    The reward term R(s) is the same for every action in state s, so it does not change the
-    argmax and is left out.
+    V (n,) -> pi (n,), or a batch V (B, n) -> pi (B, n). The reward term R(s) is the same for
+    every action in state s, so it does not change the argmax and is left out.
     """
-    q = np.einsum("asn,n->sa", P, V)  # (n, m)
-    best = q.max(axis=1, keepdims=True)
+    q = np.einsum("asj,...j->...sa", P, V)  # (..., n, m)
+    best = q.max(axis=-1, keepdims=True)
     tol = rtol * np.maximum(1.0, np.abs(best))
-    pi: IntArray = np.argmax(q >= best - tol, axis=1).astype(np.int64)
+    pi: IntArray = np.argmax(q >= best - tol, axis=-1).astype(np.int64)
     return pi
 
 
@@ -137,7 +137,7 @@ def policy_iteration(
         q = np.einsum("asn,n->sa", P, V)
         best = q[np.arange(n), new]
         cur = q[np.arange(n), pi]
-        keep = cur >= best - _TIE_RTOL * np.maximum(1.0, np.abs(best))
+        keep = cur >= best - TIE_RTOL * np.maximum(1.0, np.abs(best))
         new = np.where(keep, pi, new)
         if np.array_equal(new, pi):
             # canonical answer: the lowest tied action everywhere; switching between actions tied
