@@ -58,7 +58,7 @@ class ScenarioFeeder:
         self.metrics = metrics
         self.failure: str | None = None  # last scenario failure, cleared by the next batch
         self.runs = 0
-        # ground truth per run (the current and the previous one): agent_id -> anomalous
+        # ground truth per run still in the store's window: agent_id -> anomalous
         self._run_labels: dict[int, dict[str, bool]] = {}
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -71,6 +71,14 @@ class ScenarioFeeder:
         for _, labels in sorted(list(self._run_labels.items())):  # list(): one atomic copy
             out.update(labels)
         return out
+
+    def _forget_runs_that_left_the_store(self) -> None:
+        """Drop the labels of earlier runs none of whose agents is still in the store (bounded
+        memory), and keep those of every run the window still holds."""
+        present = set(self.store.snapshot().agent_ids)
+        for run, labels in list(self._run_labels.items()):
+            if present.isdisjoint(labels):
+                del self._run_labels[run]
 
     def start(self) -> None:
         if self._thread is not None:
@@ -133,8 +141,8 @@ class ScenarioFeeder:
         proc = ScenarioProcess(self._config(), self.settings.batch_seconds, pace=pace)
         with self._proc_lock:
             self._proc = proc
+        self._forget_runs_that_left_the_store()
         self._run_labels[self.runs] = {prefix + k: v for k, v in proc.labels().items()}
-        self._run_labels.pop(self.runs - 2, None)
         last_t: float | None = None
         try:
             for batch in proc:

@@ -53,6 +53,23 @@ def test_runs_follow_each_other_without_time_going_back() -> None:
     assert sum(labels[a] for a in snap.agent_ids if not a.startswith("r")) == 3  # 10 % of 30
 
 
+def test_labels_cover_every_run_the_window_still_holds() -> None:
+    # three short runs inside one long window: the first run's agents are still in the store
+    # when the third starts, so their ground truth must still be there
+    store = TrajectoryStore(Discretization(), window_s=1000.0)
+    feeder = ScenarioFeeder(
+        store, ScenarioSettings(seconds=10.0, speedup=0.0, n_vehicles=20, seed=5)
+    )
+    feeder.start()
+    try:
+        assert _wait(lambda: any(a.startswith("r2.") for a in store.snapshot().agent_ids), 180.0)
+    finally:
+        feeder.stop()
+    ids = set(store.snapshot().agent_ids)
+    assert any(not a.startswith("r") for a in ids)  # run 0 is still in the window
+    assert ids <= set(feeder.labels()) and feeder.failure is None
+
+
 def test_a_crashing_scenario_is_reported_and_stop_ends_it() -> None:
     store = TrajectoryStore(Discretization(), window_s=100.0)
     feeder = ScenarioFeeder(store, ScenarioSettings(n_vehicles=2000, speedup=0.0))  # cannot insert
