@@ -45,6 +45,21 @@ value of the paper's R_k = R_0 there satisfies; "mean": once with the actions' a
 "all": for every action) close that door; see ``solver.program.unvisited_rows`` and
 docs/solver.md for the measured effect.
 
+Beyond the paper, two options for data whose drivers "keep" nearly everywhere (case study B):
+
+- ``action_cost=True``: shared action costs c_a >= 0 (c of ``null_action`` = 0) in the
+  reward, R(s) - c_a; without them a policy that keeps speed and lane in every visited state
+  is explained by no state reward, so every agent needs margin slack (measured: 50 of 50 in
+  a SUMO pool) and the rewards say nothing. See ``solver.program``.
+- ``score="regret"``: the detection measure is the dwelling regret under R_0
+  (``solver.mdp.dwelling_regret``), the reward per step that agent i forgoes, by the
+  majority's reward, in the states it spends its time in, divided by R_0's range; it needs
+  ``fit(..., occupancy=...)`` (samples per state and agent). Where two kinds of drivers take
+  the same actions in the states they share but settle in different states (the distance
+  cannot see that: both are explained by the same reward), the regret does. The automatic
+  threshold is then ``solver.thresholds.threshold_regret``. ``distances_`` keeps
+  d(R_0, R_i) and ``regret_`` the signed regret (whenever an occupancy is given).
+
 Agents that visited no state carry no information: they are left out of the program and get
 score 0, slack 0 and R_0 as reward.
 """
@@ -58,10 +73,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from solver.highs import SOLVERS, HighsSession
-from solver.mdp import check_transition_model
+from solver.mdp import check_transition_model, dwelling_regret
 from solver.program import LinearProgram, ProgramOptions, build_program
 from solver.result import SolveFailedError, SolveInfo
-from solver.thresholds import threshold_auto, threshold_contamination, threshold_eps
+from solver.thresholds import (
+    threshold_auto,
+    threshold_contamination,
+    threshold_eps,
+    threshold_regret,
+)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -110,7 +130,7 @@ def validate_inputs(
     return P, pi, w
 
 
-def extend_rewards(lp: LinearProgram, V: FloatArray) -> FloatArray:
+def extend_rewards(lp: LinearProgram, V: FloatArray, costs: FloatArray | None = None) -> FloatArray:
     """Full rewards (K, n) under which each block's pi_k is optimal on its visited states.
 
     The partial form constrains R_k only on S_k. Off S_k take the greedy action
@@ -118,12 +138,15 @@ def extend_rewards(lp: LinearProgram, V: FloatArray) -> FloatArray:
     then V_k is the value of mu~ under R~_k, and mu~ satisfies the optimality conditions
     everywhere (the margin rows on S_k, greediness off it), so policy iteration on R~_k
     returns pi_k on S_k when the margin is positive and the slack zero. Equal to R_k on S_k.
+    With action costs (m,), R~_k = V_k - gamma P^mu~ V_k + c_mu~ and mu maximises
+    gamma P^a V_k - c_a.
     """
     P, gamma = lp.P, lp.options.gamma
-    q = np.einsum("asn,kn->ksa", P, V)  # (K, n, m)
+    c = np.zeros(P.shape[0]) if costs is None else costs
+    q = np.einsum("asn,kn->ksa", P, V) - c[None, None, :] / gamma  # (K, n, m), Q - R(s)
     pi = np.where(lp.policies >= 0, lp.policies, np.argmax(q, axis=2))
     M = P[pi, np.arange(lp.layout.n)[None, :], :]  # (K, n, n)
-    ext: FloatArray = V - gamma * np.einsum("ksn,kn->ks", M, V)
+    ext: FloatArray = V - gamma * np.einsum("ksn,kn->ks", M, V) + c[pi]
     return ext
 
 
@@ -134,7 +157,11 @@ class JointIRLDetector:
     visited states, R_0 elsewhere; ``extended_rewards_`` (N, n) R_i completed off the visited
     states so that policy iteration returns pi_i on them; ``values_`` (N, n) V_i (NaN for
     agents without visits); ``beta_`` (n,) the margins; ``x_`` (N,) the outlier indicators;
-    ``scores_`` (N,) the (normalised) distances, ``score_scale_`` their divisor;
+    ``scores_`` (N,) the detection measure (``score``: the normalised distances, or the
+    dwelling regret clipped at 0), ``score_scale_`` their divisor; ``distances_`` (N,) the
+    normalised distances; ``regret_`` (N,) the signed dwelling regret (only when ``fit`` got
+    an occupancy); ``action_costs_`` (m,) the shared action costs (zeros without
+    ``action_cost``);
     ``threshold_``; ``labels_`` (N,) 1 = anomalous; ``slack_`` (N,) elastic margin slack;
     ``solve_`` SolveInfo; ``problem_`` and ``distance_`` as resolved from "auto";
     ``block_of_`` (N,) each agent's block in the program (-1: no visits).
@@ -163,6 +190,10 @@ class JointIRLDetector:
         warm_start: bool = False,
         solver: str = "auto",
         unvisited: str = "mean",
+        action_cost: bool = False,
+        null_action: int | None = None,
+        score: str = "distance",
+        cost_max: float = 10.0,
     ) -> None:
         self.gamma = gamma
         self.lam = lam
@@ -184,6 +215,10 @@ class JointIRLDetector:
         self.warm_start = warm_start
         self.solver = solver
         self.unvisited = unvisited
+        self.action_cost = action_cost
+        self.null_action = null_action
+        self.score = score
+        self.cost_max = cost_max
         self._session: HighsSession | None = None
 
     def _check_params(self) -> None:
@@ -205,12 +240,13 @@ class JointIRLDetector:
         _choice("threshold", self.threshold, ("auto", "eps", "contamination"))
         _choice("solver", self.solver, SOLVERS)
         _choice("unvisited", self.unvisited, ("free", "mean", "all"))
+        _choice("score", self.score, ("distance", "regret"))
         if self.threshold == "eps" and self.eps is None:
             raise ValueError("eps: required when threshold='eps'")
         if self.threshold == "contamination" and self.contamination is None:
             raise ValueError("contamination: required when threshold='contamination'")
 
-    def _options(self, form: str, distance: str) -> ProgramOptions:
+    def _options(self, form: str, distance: str, null_action: int) -> ProgramOptions:
         floor = self.beta if self.beta_floor is None else self.beta_floor
         return ProgramOptions(
             gamma=float(self.gamma),
@@ -224,6 +260,9 @@ class JointIRLDetector:
             slack_penalty=float(self.slack_penalty),
             drop_uninformative=bool(self.drop_uninformative),
             unvisited=self.unvisited,
+            action_cost=bool(self.action_cost),
+            null_action=null_action,
+            cost_max=float(self.cost_max),
         )
 
     def fit(
@@ -232,12 +271,21 @@ class JointIRLDetector:
         policies: IntArray,
         visited: BoolArray | None = None,
         sample_weight: FloatArray | None = None,
+        occupancy: FloatArray | None = None,
     ) -> JointIRLDetector:
         """Solve the joint program for N agents. P (m, n, n); policies (N, n) int, -1 where
-        unvisited; visited (N, n) bool (default policies >= 0); sample_weight (N,) > 0."""
+        unvisited; visited (N, n) bool (default policies >= 0); sample_weight (N,) > 0;
+        occupancy (N, n) >= 0, samples per agent and state (needed by score="regret")."""
         self._check_params()
         P, pi, w = validate_inputs(P, policies, visited, sample_weight)
         N, n = pi.shape
+        occ = None
+        if occupancy is not None:
+            occ = np.asarray(occupancy, dtype=np.float64)
+            if occ.shape != (N, n) or not np.all(np.isfinite(occ)) or np.any(occ < 0):
+                raise ValueError(f"occupancy: expected shape ({N}, {n}) with finite values >= 0")
+        elif self.score == "regret":
+            raise ValueError('occupancy: required when score="regret"')
         vis = pi >= 0
         active = vis.any(axis=1)
         if not active.any():
@@ -258,7 +306,12 @@ class JointIRLDetector:
             weights = np.bincount(inverse, weights=w[act]).astype(np.float64)
         else:
             blocks, inverse, weights = pi[act], np.arange(act.size), w[act]
-        lp = build_program(P, blocks, weights, self._options(form, distance))
+        null = self.null_action
+        if null is None:  # the action the agents' policies choose most often
+            null = int(np.bincount(pi[vis], minlength=P.shape[0]).argmax())
+        if not 0 <= null < P.shape[0]:
+            raise ValueError(f"null_action: must lie in [0, {P.shape[0]}), got {null}")
+        lp = build_program(P, blocks, weights, self._options(form, distance, null))
         assembly = time.perf_counter() - t0
         if self.warm_start:
             if self._session is None:
@@ -276,6 +329,13 @@ class JointIRLDetector:
         block_of = np.full(N, -1, dtype=np.int64)
         block_of[act] = inverse
         self._extract(lp, values, block_of)
+        scores = self.distances_.copy()
+        if occ is not None:
+            reg = dwelling_regret(P, self.r0_, float(self.gamma), occ, self.action_costs_)
+            self.regret_: FloatArray = np.where(active, reg / self.score_scale_, 0.0)
+            if self.score == "regret":
+                scores = np.maximum(self.regret_, 0.0)
+        self.scores_: FloatArray = scores
         self.problem_, self.distance_ = form, distance
         self.threshold_ = self._threshold(self.scores_)
         self.labels_ = self.predict()
@@ -303,13 +363,17 @@ class JointIRLDetector:
         self.r0_ = r0
         self.beta_ = values[lay.slice("beta")].copy()
         self.rewards_ = np.where(active[:, None], Rb[b], r0[None, :])
-        self.scores_ = np.where(active, block_scores[b], 0.0)
+        self.distances_: FloatArray = np.where(active, block_scores[b], 0.0)
         slack_abs = lp.options.beta * np.maximum(values[lay.slice("slack")], 0.0)  # margin units
         self.slack_ = np.where(active, slack_abs[b], 0.0)
         self.x_ = np.where(active, values[lay.slice("x")][b], 0.0)
         V = values[lay.slice("V")].reshape(lay.K, lay.n)
         self.values_ = np.where(active[:, None], V[b], np.nan)
-        ext = extend_rewards(lp, V)
+        m = lp.P.shape[0]
+        self.action_costs_: FloatArray = (
+            values[lay.slice("c")].copy() if lay.n_costs else np.zeros(m)
+        )
+        ext = extend_rewards(lp, V, self.action_costs_ if lay.n_costs else None)
         self.extended_rewards_ = np.where(active[:, None], ext[b], r0[None, :])
         self.block_of_ = block_of
 
@@ -318,6 +382,9 @@ class JointIRLDetector:
             return threshold_eps(scores, float(self.eps))  # type: ignore[arg-type]
         if self.threshold == "contamination" or self.contamination is not None:
             return threshold_contamination(scores, float(self.contamination))  # type: ignore[arg-type]
+        if self.score == "regret":
+            active = self.block_of_ >= 0  # agents without visits carry no regret
+            return threshold_regret(self.regret_[active] if active.any() else self.regret_)
         return threshold_auto(scores)
 
     def predict(self, eps: float | None = None) -> IntArray:

@@ -193,8 +193,8 @@ def _compatible(old: LinearProgram | None, new: LinearProgram) -> bool:
     return (
         old.layout.n == new.layout.n
         and old.P.shape == new.P.shape
-        and (a.form, a.distance, a.beta_mode, a.elastic)
-        == (b.form, b.distance, b.beta_mode, b.elastic)
+        and (a.form, a.distance, a.beta_mode, a.elastic, a.action_cost)
+        == (b.form, b.distance, b.beta_mode, b.elastic, b.action_cost)
     )
 
 
@@ -242,14 +242,14 @@ def map_basis(
 ) -> tuple[IntArray, IntArray]:
     """Carry (col_status, row_status) of ``old`` onto ``new`` by block key.
 
-    Shared columns (R_0, beta) keep their statuses; a block present in both programs keeps
-    the statuses of every column and row family whose size is unchanged; everything else
-    starts as nonbasic at a bound (columns) or basic (rows).
+    Shared columns (R_0, beta, action costs) keep their statuses; a block present in both
+    programs keeps the statuses of every column and row family whose size is unchanged;
+    everything else starts as nonbasic at a bound (columns) or basic (rows).
     """
     old_cols, old_rows = basis
     cols = _nonbasic_at_bound(new.col_lower, new.col_upper)
     rows = np.full(new.A.shape[0], _BASIC, dtype=np.int64)
-    for fam in ("R0", "beta"):
+    for fam in ("R0", "beta", "c"):
         cols[new.layout.slice(fam)] = old_cols[old.layout.slice(fam)]
     pairs = _match_blocks(old.block_keys, new.block_keys)
     if not pairs:

@@ -14,6 +14,7 @@ R      E            R_k on the states block k visited (all n states in the full 
 z      E or K       distance bounds |R_0 - R_k| <= z: one per entry (L1) or per block (L-inf)
 x      K            the outlier indicator x_k (binary in the MILP, [0, 1] in the relaxation)
 slack  K            the elastic margin slack of block k (fixed to 0 when not elastic)
+c      m or 0       shared action costs c_a (only with ``action_cost``; c of the null action 0)
 ====== ============ =====================================================================
 
 Every family is a contiguous slice; ``starts(family)`` gives, per block, where the block's
@@ -30,9 +31,9 @@ from numpy.typing import NDArray
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-COLUMN_FAMILIES: tuple[str, ...] = ("R0", "beta", "V", "R", "z", "x", "slack")
+COLUMN_FAMILIES: tuple[str, ...] = ("R0", "beta", "V", "R", "z", "x", "slack", "c")
 ROW_FAMILIES: tuple[str, ...] = ("bellman", "optimality", "distance_pair", "distance_sum")
-SHARED_FAMILIES: frozenset[str] = frozenset({"R0", "beta"})
+SHARED_FAMILIES: frozenset[str] = frozenset({"R0", "beta", "c"})
 
 
 @dataclass(frozen=True)
@@ -68,6 +69,7 @@ class VariableLayout:
     K: int
     entries: Entries
     z_per_entry: bool  # True for the L1 distance, False for L-infinity
+    n_costs: int = 0  # m with action costs, else 0
 
     def _sizes(self) -> dict[str, int]:
         E = self.entries.size
@@ -79,6 +81,7 @@ class VariableLayout:
             "z": E if self.z_per_entry else self.K,
             "x": self.K,
             "slack": self.K,
+            "c": self.n_costs,
         }
 
     def slice(self, family: str) -> slice:

@@ -147,6 +147,69 @@ def policy_iteration(
     raise RuntimeError(f"policy_iteration: no convergence in {max_iter} iterations")
 
 
+def optimal_value(
+    P: FloatArray,
+    R: FloatArray,
+    gamma: float,
+    action_costs: FloatArray | None = None,
+    *,
+    max_iter: int = 1000,
+) -> FloatArray:
+    """V* (n,) of the reward R(s) - c_a (c = ``action_costs`` (m,), default 0), by policy
+    iteration: V* = max_a R - c_a + gamma P^a V*."""
+    _check_gamma(gamma)
+    P = np.asarray(P, dtype=np.float64)
+    check_transition_model(P)
+    m, n, _ = P.shape
+    R = np.asarray(R, dtype=np.float64)
+    c = np.zeros(m) if action_costs is None else np.asarray(action_costs, dtype=np.float64)
+    if R.shape != (n,) or c.shape != (m,):
+        raise ValueError(
+            f"R, action_costs: expected shapes ({n},), ({m},); got {R.shape}, {c.shape}"
+        )
+    pi = np.zeros(n, dtype=np.int64)
+    idx = np.arange(n)
+    for _ in range(max_iter):
+        V = np.linalg.solve(np.eye(n) - gamma * P[pi, idx, :], R - c[pi])
+        q = R[:, None] - c[None, :] + gamma * np.einsum("asn,n->sa", P, V)  # (n, m)
+        best = q.max(axis=1)
+        keep = q[idx, pi] >= best - TIE_RTOL * np.maximum(1.0, np.abs(best))
+        new = np.where(keep, pi, q.argmax(axis=1))
+        if np.array_equal(new, pi):
+            return np.asarray(V, dtype=np.float64)
+        pi = new
+    raise RuntimeError(f"optimal_value: no convergence in {max_iter} iterations")
+
+
+def dwelling_regret(
+    P: FloatArray,
+    R: FloatArray,
+    gamma: float,
+    occupancy: FloatArray,
+    action_costs: FloatArray | None = None,
+) -> FloatArray:
+    """Per agent, the reward per step it forgoes, under R, by dwelling where it dwells.
+
+    regret_i = sum_s d_i(s) ((1 - gamma) V*(s) - R(s)) with d_i = occupancy_i / sum(occupancy_i)
+    (the share of agent i's samples in each state) and V* the optimal value of R (minus the
+    action costs). (1 - gamma) V*(s) is the best discounted average reward reachable from s,
+    R(s) what staying in s earns: a state where R peaks among the reachable ones costs
+    nothing, a state the reward says to leave costs the difference. It can be negative where
+    P says a state cannot be held that the agent holds. occupancy (N, n) >= 0 -> (N,);
+    agents without samples get 0.
+    """
+    V = optimal_value(P, R, gamma, action_costs)
+    gap = (1.0 - gamma) * V - np.asarray(R, dtype=np.float64)  # (n,)
+    occ = np.asarray(occupancy, dtype=np.float64)
+    if occ.ndim != 2 or occ.shape[1] != gap.size:
+        raise ValueError(f"occupancy: expected shape (N, {gap.size}), got {occ.shape}")
+    if not np.all(np.isfinite(occ)) or np.any(occ < 0):
+        raise ValueError("occupancy: must be finite and >= 0")
+    tot = occ.sum(axis=1)
+    out: FloatArray = np.where(tot > 0, occ @ gap / np.maximum(tot, 1e-300), 0.0)
+    return out
+
+
 def estimate_transition_model(
     D: NDArray[np.integer] | FloatArray, *, prior: Prior = "uniform", alpha: float = 0.0
 ) -> FloatArray:

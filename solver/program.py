@@ -29,6 +29,17 @@ Changes from the paper, and why:
   dearer than flagging it, in the LP and in the exact MILP alike. (A penalty per absolute unit
   of slack does not scale with beta: with beta = 0.001 a whole margin of slack cost less than
   flagging, and the MILP then "explained" every anomaly by slack instead of flagging it.)
+- Action costs (``action_cost=True``, an addition): the reward of taking a in s is
+  R(s) - c_a with shared costs c >= 0 (one per action, c of ``null_action`` = 0, the same for
+  every agent: the effort of braking, accelerating or changing lanes). A state-only reward
+  cannot explain a driver who keeps its speed and lane in every state it visits (the common
+  case on a highway): "keep" being strictly best in s1, where accelerating leads to s2, and
+  in s2, where braking leads back to s1, asks for V(s1) > V(s2) > V(s1). The paper's
+  program then explains nobody without slack (measured: every agent of a SUMO pool); with
+  costs, "changing nothing" is worth its saved effort and the margin rows hold. The
+  rows become R_k = (I - gamma P^pi) V_k + c_pi (bellman), (P^pi - P^a) V_k + (c_a - c_pi)
+  / gamma >= beta_s (optimality: Q(pi) - Q(a) = c_a - c_pi + gamma (P^pi - P^a) V) and
+  V_k >= R_0 - c_a + gamma P^a V_k off S_k (unvisited).
 - Optimality rows whose two transition rows coincide (max |P^pi(s) - P^a(s)| <= tol) read
   0 + slack_k >= beta_s and carry no information about V_k; they are dropped when asked.
 """
@@ -64,6 +75,9 @@ class ProgramOptions:
     drop_uninformative: bool = True
     unvisited: str = "mean"  # partial form off S_k: "free" (the paper), "mean" or "all"
     tol: float = 1e-9  # transition rows closer than this (max abs) count as equal
+    action_cost: bool = False  # shared action costs c_a in the reward (see the module docstring)
+    null_action: int = 0  # the action whose cost is 0 when action_cost
+    cost_max: float = 10.0  # upper bound of the action costs
 
     @property
     def beta_max(self) -> float:
@@ -117,9 +131,10 @@ def _entry_policy(pi: IntArray, entries: Entries) -> IntArray:
 
 
 def bellman_rows(P: FloatArray, pi: IntArray, layout: VariableLayout, gamma: float) -> RowBlock:
-    """R_k(s) - ((I - gamma P^pi_k) V_k)(s) = 0 for every entry (k, s).
+    """R_k(s) - ((I - gamma P^pi_k) V_k)(s) [- c_pi(s)] = 0 for every entry (k, s).
 
-    The paper's H_k R_k = H_k (I - gamma P^pi_k) V_k (all states in the full form).
+    The paper's H_k R_k = H_k (I - gamma P^pi_k) V_k (all states in the full form); the cost
+    term only with action costs (``layout.n_costs > 0``).
     """
     ent = layout.entries
     E = ent.size
@@ -130,6 +145,10 @@ def bellman_rows(P: FloatArray, pi: IntArray, layout: VariableLayout, gamma: flo
     rows = np.concatenate([np.arange(E), r])
     cols = np.concatenate([layout.R_col(), layout.V_col(ent.block[r], s2)])
     vals = np.concatenate([np.ones(E), coef[r, s2]])
+    if layout.n_costs:
+        rows = np.concatenate([rows, np.arange(E)])
+        cols = np.concatenate([cols, layout.start("c") + _entry_policy(pi, ent)])
+        vals = np.concatenate([vals, -np.ones(E)])
     zero = np.zeros(E)
     return RowBlock(rows, cols, vals, zero, zero.copy(), ent.starts)
 
@@ -142,11 +161,16 @@ def optimality_rows(
     drop_uninformative: bool,
     tol: float,
     slack_unit: float = 1.0,
+    gamma: float = 0.9,
 ) -> tuple[RowBlock, int]:
-    """((P^pi_k - P^a) V_k)(s) + unit slack_k - beta_s >= 0 for entries (k, s), a != pi_k(s).
+    """((P^pi_k - P^a) V_k)(s) [+ (c_a - c_pi) / gamma] + unit slack_k - beta_s >= 0 for
+    entries (k, s), a != pi_k(s).
 
-    The paper's (P^pi - P^mu) V >= beta over one-step deviations mu. Returns the rows and how
-    many uninformative rows (equal transition rows) were dropped.
+    The paper's (P^pi - P^mu) V >= beta over one-step deviations mu; the cost term only with
+    action costs (``layout.n_costs > 0``; gamma is used only there). Returns the rows and how
+    many uninformative rows (equal transition rows) were dropped: with action costs a row
+    is uninformative only when the transition rows and the costs' roles coincide, which
+    cannot be told before the solve, so no row is dropped then.
     """
     ent = layout.entries
     m = P.shape[0]
@@ -156,8 +180,9 @@ def optimality_rows(
     informative = np.abs(diff).max(axis=3) > tol  # (n, m, m)
     pe = _entry_policy(pi, ent)
     other = np.arange(m)[None, :] != pe[:, None]  # (E, m)
-    keep = other & informative[ent.state, pe, :] if drop_uninformative else other
-    dropped = int((other & ~informative[ent.state, pe, :]).sum()) if drop_uninformative else 0
+    drop = drop_uninformative and not layout.n_costs
+    keep = other & informative[ent.state, pe, :] if drop else other
+    dropped = int((other & ~informative[ent.state, pe, :]).sum()) if drop else 0
     e, a = np.nonzero(keep)  # row-major: rows ordered by entry, hence by block
     n_rows = e.size
     coef = diff[ent.state[e], pe[e], a, :]  # (rows, n)
@@ -172,6 +197,11 @@ def optimality_rows(
         ]
     )
     vals = np.concatenate([coef[r, s2], np.full(n_rows, slack_unit), -np.ones(n_rows)])
+    if layout.n_costs:
+        c0 = layout.start("c")
+        rows = np.concatenate([rows, np.arange(n_rows), np.arange(n_rows)])
+        cols = np.concatenate([cols, c0 + a, c0 + pe[e]])
+        vals = np.concatenate([vals, np.full(n_rows, 1.0 / gamma), np.full(n_rows, -1.0 / gamma)])
     starts = np.concatenate([[0], np.cumsum(np.bincount(blk, minlength=layout.K))])
     block = RowBlock(
         rows, cols, vals, np.zeros(n_rows), np.full(n_rows, np.inf), starts.astype(np.int64)
@@ -207,6 +237,16 @@ def unvisited_rows(
     rows = np.concatenate([r, np.arange(n_rows)])
     cols = np.concatenate([layout.V_col(kk[r], s2), layout.start("R0") + ss])
     vals = np.concatenate([coef[r, s2], -np.ones(n_rows)])
+    if layout.n_costs:  # + c_a, or + the mean cost with the actions' average row
+        mc = layout.n_costs
+        if mode == "mean":
+            rr, ca = np.repeat(np.arange(n_rows), mc), np.tile(np.arange(mc), n_rows)
+            cv = np.full(rr.size, 1.0 / mc)
+        else:
+            rr, ca, cv = np.arange(n_rows), aa, np.ones(n_rows)
+        rows = np.concatenate([rows, rr])
+        cols = np.concatenate([cols, layout.start("c") + ca])
+        vals = np.concatenate([vals, cv])
     starts = np.concatenate([[0], np.cumsum(np.bincount(kk, minlength=layout.K))])
     return RowBlock(
         rows, cols, vals, np.zeros(n_rows), np.full(n_rows, np.inf), starts.astype(np.int64)
@@ -266,6 +306,8 @@ def objective(
     c[layout.R_col()] = weights[ent.block] / (n * N)
     c[layout.block_col("x")] = opts.lam * weights / N
     c[layout.block_col("slack")] = opts.slack_penalty * opts.lam * weights / N
+    if layout.n_costs:  # a tie-break towards small costs, at the scale of the reward terms
+        c[layout.slice("c")] = 1.0 / (n * layout.n_costs)
     return c
 
 
@@ -289,13 +331,20 @@ def column_bounds(
     else:
         hi[layout.slice("V")] = 1.0
     hi[layout.slice("x")] = 1.0
+    if layout.n_costs:
+        cs = layout.slice("c")
+        hi[cs] = opts.cost_max
+        hi[cs.start + opts.null_action] = 0.0
     if not opts.elastic:
         hi[layout.slice("slack")] = 0.0
     return lo, hi
 
 
 def build_program(
-    P: FloatArray, pi: IntArray, weights: FloatArray, opts: ProgramOptions
+    P: FloatArray,
+    pi: IntArray,
+    weights: FloatArray,
+    opts: ProgramOptions,
 ) -> LinearProgram:
     """Assemble the joint program for blocks with policies ``pi`` (K, n) (-1 where unvisited).
 
@@ -306,7 +355,16 @@ def build_program(
     if opts.form == "full" and not visited.all():
         raise ValueError("policies: the full form needs every agent's action in every state")
     entries = Entries.from_visited(visited)
-    layout = VariableLayout(n=n, K=K, entries=entries, z_per_entry=opts.distance == "l1")
+    m = P.shape[0]
+    if opts.action_cost and not 0 <= opts.null_action < m:
+        raise ValueError(f"null_action: must lie in [0, {m}), got {opts.null_action}")
+    layout = VariableLayout(
+        n=n,
+        K=K,
+        entries=entries,
+        z_per_entry=opts.distance == "l1",
+        n_costs=m if opts.action_cost else 0,
+    )
     bell = bellman_rows(P, pi, layout, opts.gamma)
     opt, dropped = optimality_rows(
         P,
@@ -315,6 +373,7 @@ def build_program(
         drop_uninformative=opts.drop_uninformative,
         tol=opts.tol,
         slack_unit=opts.beta,
+        gamma=opts.gamma,
     )
     pair, total = distance_rows(layout)
     families = {"bellman": bell, "optimality": opt, "distance_pair": pair, "distance_sum": total}

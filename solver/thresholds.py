@@ -3,6 +3,7 @@
 - ``threshold_eps``: a fixed eps (the paper's rule).
 - ``threshold_contamination``: flag the fraction ``contamination`` with the largest scores.
 - ``threshold_auto``: no tuning; see its docstring for the rule and why.
+- ``threshold_regret``: the automatic rule of the dwelling-regret score (``score="regret"``).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ FloatArray = NDArray[np.float64]
 AUTO_FLOOR = 0.2  # normalised distance at or below which the automatic rule flags nobody
 AUTO_K = 3.0  # robust z-score of the automatic rule's fallback fence
 AUTO_SEPARATION = 3.0  # cluster separation [pooled standard deviations] the rule needs
+REGRET_FLOOR = 0.01  # regret [fraction of R_0's range per step] at or below which nobody is flagged
 _MAD_SCALE = 1.4826  # MAD of a normal distribution times this is its standard deviation
 
 
@@ -119,6 +121,25 @@ def threshold_auto(
         med = float(np.median(s))
         thr = med + k * _MAD_SCALE * float(np.median(np.abs(s - med)))
     return float(max(floor, thr))
+
+
+def threshold_regret(regret: FloatArray, *, floor: float = REGRET_FLOOR) -> float:
+    """The automatic threshold of the dwelling regret: max(floor, Otsu split of the regrets).
+
+    The regret is signed and normal agents scatter around 0 (an agent where the majority's
+    reward says it should be forgoes nothing), so the split works on the regrets themselves,
+    not on their log as ``threshold_auto`` does for distances, and is kept without a
+    separation test: at anomaly rates of 10 to 40 % the two groups overlap too much for a
+    test of 3 pooled standard deviations (measured on case-B pools, docs/case-b.md), and the
+    floor (1 % of R_0's range per step) keeps pools whose regrets are all small unflagged.
+    The price: a pool without anomalies but with regrets above the floor has its upper
+    cluster flagged.
+    """
+    s = _scores(regret)
+    if s.size < 3:
+        return float(floor)
+    t, _ = two_cluster_split(s)
+    return float(max(floor, t))
 
 
 def threshold_params(eps: float | None, contamination: float | None) -> dict[str, Any]:

@@ -69,3 +69,18 @@ def test_threshold_params_name_one_rule() -> None:
     assert threshold_params(None, 0.2) == {"threshold": "contamination", "contamination": 0.2}
     with pytest.raises(ValueError, match="at most one"):
         threshold_params(0.1, 0.2)
+
+
+def test_threshold_regret_splits_the_regrets_and_keeps_small_ones_unflagged(
+    rng: np.random.Generator,
+) -> None:
+    from solver.thresholds import REGRET_FLOOR, threshold_regret
+
+    normal = rng.normal(0.0, 0.01, 35)
+    odd = rng.normal(0.08, 0.01, 15)
+    t = threshold_regret(np.r_[normal, odd])
+    assert normal.max() < t < odd.min()
+    assert threshold_regret(rng.normal(0.0, 0.002, 50)) == REGRET_FLOOR  # nothing above 1 %
+    assert threshold_regret(np.array([0.5, 0.6])) == REGRET_FLOOR  # too few to split
+    with pytest.raises(ValueError, match="scores"):
+        threshold_regret(np.array([0.1, np.nan, 0.2]))
