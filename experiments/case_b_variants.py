@@ -42,7 +42,7 @@ def variants() -> list[Variant]:
     ladder = [v0, *(replace(v, eps=()) for v in (v1, v2, v3, v4, v5)), v6]
     if v6.pipeline != DEFAULT_PIPELINE or _params(v6.detector) != _params(DEFAULT_DETECTOR):
         raise AssertionError("the last rung must be the project default (tas.defaults)")
-    return [*ladder, *candidates(v6), *tried(v6)]
+    return [*ladder, *candidates(v6), *beyond_policy(v6), *tried(v6)]
 
 
 # Time-headway cuts from the driver profiles (sumo_scenarios/config.py), not from any pool: IDM's
@@ -68,6 +68,27 @@ def candidates(default: Variant) -> list[Variant]:
     v2 = with_pipeline(v1, "+ policy from the first 3 s of each stay", entry_window=3)
     v3 = with_pipeline(v1, "+ time headway and 3 s sampling period", sample_period_s=3.0)
     return [v1, v2, v3]
+
+
+def beyond_policy(default: Variant) -> list[Variant]:
+    """Model and detection-measure changes on top of the default (options, not the default).
+
+    Action costs: shared costs c_a of braking, accelerating and changing lanes in the reward
+    (``JointIRLDetector(action_cost=True)``); without them no state reward explains a driver
+    who keeps speed and lane in every state, and every agent needs margin slack. Dwelling
+    regret: the detection measure is the reward per step an agent forgoes, under R_0, in the
+    states it spends its time in (``score="regret"``), which sees *where* drivers settle, the
+    difference the distance cannot see (docs/case-b.md). The last two rungs change the margin
+    to 0.01 and the unvisited-state rows to every action: R_0 (hence the regret) moved with
+    both in the screen.
+    """
+    default = replace(default, eps=())
+    v1 = with_detector(default, "+ action costs", action_cost=True)
+    v2 = with_detector(v1, "+ dwelling regret score", score="regret")
+    v3 = with_detector(v2, "+ dwelling regret, margin 0.01", beta=0.01)
+    v4 = with_detector(v3, "+ dwelling regret, margin 0.01, every-action unvisited rows",
+                       unvisited="all")  # fmt: skip
+    return [v1, v2, v3, v4]
 
 
 def tried(default: Variant) -> list[Variant]:

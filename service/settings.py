@@ -68,6 +68,12 @@ class SolverSettings(BaseModel):
     alpha: float = Field(
         default=0.0, ge=0.0, le=1e3, description="additive (Laplace) smoothing of counts"
     )
+    action_cost: bool = Field(
+        default=False, description="shared action costs in the reward (solver.program)"
+    )
+    score: Literal["distance", "regret"] = Field(
+        default="distance", description="detection measure: d(R_0, R_i) or the dwelling regret"
+    )
 
 
 class ThresholdSettings(BaseModel):

@@ -45,6 +45,8 @@ def detector_kwargs(settings: Settings) -> dict[str, Any]:
         "time_limit_s": s.time_limit_s,
         "warm_start": s.warm_start,
         "solver": s.method,
+        "action_cost": s.action_cost,
+        "score": s.score,
     }
     if s.beta is not None:
         kw["beta"] = s.beta
@@ -128,7 +130,8 @@ class SolveWorker:
             pols = [policy_from_counts(Q[i]) for i in rows]
             policies = np.stack([p for p, _ in pols])  # (N, n)
             visited = np.stack([v for _, v in pols])  # (N, n)
-            self.detector.fit(P, policies, visited)
+            occupancy = Q[rows].sum(axis=2)  # samples per agent and visited state
+            self.detector.fit(P, policies, visited, occupancy=occupancy)
         except SolveFailedError as e:
             summary = self._summary(e.solve, time.perf_counter() - t0, snap, message=str(e))
             log.warning("solve failed (%s): keeping the last answer", summary.status)
@@ -215,6 +218,8 @@ class SolveWorker:
         metric = (
             f"{distance}_visited" if getattr(det, "problem_", "partial") == "partial" else distance
         )
+        if getattr(det, "score", "distance") == "regret":
+            metric = "dwelling_regret"  # agents' "distance" fields carry the regret then
         return make_result(
             states=self.states,
             r0=np.asarray(det.r0_),

@@ -40,8 +40,12 @@ def policies_of(Q: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.boo
     return np.stack(pis).astype(np.int64), np.stack(vis).astype(bool)
 
 
-def metric_name(distance: str, visited: NDArray[np.bool_]) -> str:
-    """The contract's metric label for a distance choice ("auto", "l1", "linf")."""
+def metric_name(distance: str, visited: NDArray[np.bool_], score: str = "distance") -> str:
+    """The contract's metric label for a distance choice ("auto", "l1", "linf"), or
+    "dwelling_regret" when the detection measure is the regret (the agents' "distance"
+    fields then carry it)."""
+    if score == "regret":
+        return "dwelling_regret"
     full = bool(visited.all())
     if distance == "auto":
         return "l1" if full else "linf_visited"
@@ -65,14 +69,15 @@ def detect_tracks(
         )
     policies, visited = policies_of(data.Q)
     kw = {**DEFAULT_DETECTOR, **(overrides or {})}
-    det = JointIRLDetector(**kw).fit(model.P(), policies, visited)
+    occupancy = data.Q.sum(axis=2)  # samples per agent and visited state
+    det = JointIRLDetector(**kw).fit(model.P(), policies, visited, occupancy=occupancy)
     return Detection(
         data.agent_ids,
         visited,
         data.n_transitions,
         cfg.disc.state_labels(),
         det,
-        metric_name(str(kw.get("distance", "auto")), visited),
+        metric_name(str(kw.get("distance", "auto")), visited, str(kw.get("score", "distance"))),
         data.skipped,
     )
 
