@@ -10,6 +10,12 @@ anomaly profile (rate 0.4, the case-B test setting) and prints, for the paper's 
 - the ROC AUC of the agent's state occupancy: its median gap and its share of samples in the
   state the normal drivers occupy most.
 
+``--regret`` screens the detection measures on pools like the protocol's (50 agents, 10 to
+40 % anomalous, two test runs, the transition model from 100 training trajectories): per
+detector configuration (``REGRET_SCREEN``) the mean ROC AUC of its scores, the mean F1 at the
+best threshold (an oracle) and at its automatic threshold. ``--family S`` uses the SUMO runs of
+``tas reproduce case-b --seed S`` (training run and the first two test runs); about 3 minutes.
+
 ``--candidates`` also prints, for each candidate state/action design (``CANDIDATES``), the
 policy-only AUC and the shared states with a different group action, to screen a design in
 seconds before a ``tas reproduce case-b --quick`` run.
@@ -97,6 +103,70 @@ CANDIDATES: dict[str, PipelineConfig] = {
 }  # fmt: skip
 
 
+REGRET_SCREEN: dict[str, dict[str, object]] = {
+    "default (distance)": {},
+    "+ action costs (distance)": {"action_cost": True},
+    "+ action costs, regret": {"action_cost": True, "score": "regret"},
+    "+ action costs, regret, margin 0.01": {"action_cost": True, "score": "regret", "beta": 0.01},
+    "+ action costs, regret, margin 0.01, unvisited all": {
+        "action_cost": True, "score": "regret", "beta": 0.01, "unvisited": "all"},
+}  # fmt: skip
+
+
+def f1_score(y: NDArray[np.bool_], flagged: NDArray[np.bool_]) -> float:
+    tp = float(np.sum(y & flagged))
+    return 2 * tp / max(2 * tp + float(np.sum(~y & flagged)) + float(np.sum(y & ~flagged)), 1.0)
+
+
+def best_f1(y: NDArray[np.bool_], score: NDArray[np.float64]) -> float:
+    """F1 at the best threshold (chosen with the labels: an upper bound for any rule)."""
+    return max([f1_score(y, score > t) for t in np.unique(score)] + [f1_score(y, score >= -np.inf)])
+
+
+def regret_screen(seed: int, jobs: int) -> None:
+    """Print the ``--regret`` table (see the module docstring)."""
+    from tas.pipeline import fit_model
+    from tas.result import detect_tracks
+
+    cfg = PipelineConfig(min_state_samples=5)
+    print("| configuration | profile | AUC | best-threshold F1 | automatic-threshold F1 |")
+    print("|---|---|---|---|---|")
+    for prof in ("cautious", "aggressive"):
+        base = seed * 1000 + (0 if prof == "cautious" else 500)
+        specs = [SimSpec(base + 1, 600.0, 0.2, prof, 105, f"{prof[0]}t")]
+        specs += [SimSpec(base + 11 + k, 600.0, 0.4, prof, 105, f"{prof[0]}{k}v") for k in (0, 1)]
+        sims = run_simulations(specs, jobs=jobs)
+        rng = np.random.default_rng([seed, 17])
+        train = [sims[0].tracks[k] for k in rng.choice(len(sims[0].tracks), 100, replace=False)]
+        model = fit_model(train, cfg)
+        pools = []
+        for sim in sims[1:]:
+            y = sim.anomalous
+            for rate in (0.1, 0.2, 0.3, 0.4):
+                na = int(round(50 * rate))
+                sel = np.concatenate(
+                    [
+                        rng.choice(np.flatnonzero(y), na, replace=False),
+                        rng.choice(np.flatnonzero(~y), 50 - na, replace=False),
+                    ]
+                )
+                pools.append(([sim.tracks[j] for j in sel], y[sel]))  # fmt: skip
+        for name, kw in REGRET_SCREEN.items():
+            aucs, best, auto = [], [], []
+            for tracks, y in pools:
+                det = detect_tracks(tracks, model, cfg, dict(kw))
+                lab = dict(zip([t.agent_id for t in tracks], y.tolist(), strict=True))
+                yy = np.array([lab[a] for a in det.agent_ids], dtype=bool)
+                sc = np.asarray(det.detector.scores_, dtype=np.float64)
+                if kw.get("score") == "regret":
+                    sc = np.asarray(det.detector.regret_, dtype=np.float64)
+                aucs.append(auc(yy, sc))
+                best.append(best_f1(yy, sc))
+                auto.append(f1_score(yy, det.detector.labels_ == 1))
+            print(f"| {name} | {prof} | {np.mean(aucs):.2f} | {np.mean(best):.2f} | "
+                  f"{np.mean(auto):.2f} |")  # fmt: skip
+
+
 def auc(y: NDArray[np.bool_], score: NDArray[np.float64]) -> float:
     """ROC AUC of ``score`` for the positive class ``y`` (ties count one half)."""
     pos, neg = score[y], score[~y]
@@ -145,7 +215,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=11)
     p.add_argument("--seconds", type=float, default=600.0)
     p.add_argument("--candidates", action="store_true", help="also screen CANDIDATES")
+    p.add_argument(
+        "--regret",
+        action="store_true",
+        help="only the detection-measure screen (REGRET_SCREEN) on the runs of --family",
+    )
+    p.add_argument(
+        "--family",
+        type=int,
+        default=0,
+        help="--regret: the SUMO runs of `tas reproduce case-b --seed FAMILY`",
+    )
+    p.add_argument("--jobs", type=int, default=2)
     a = p.parse_args(argv)
+    if a.regret:
+        regret_screen(a.family, a.jobs)
+        return 0
     specs = [SimSpec(a.seed + off, a.seconds, 0.4, prof, 105, f"{prof[0]}x")
              for prof, off in (("cautious", 0), ("aggressive", 500))]  # fmt: skip
     sims = run_simulations(specs, jobs=2)

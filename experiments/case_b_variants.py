@@ -1,7 +1,8 @@
 """The ladder of case study B: the method as printed, then one change at a time.
 
 Each rung keeps everything of the previous one and adds one change, so the table shows what each
-change buys. The last rung is the project default (``tas.defaults``), used by `tas detect`.
+change buys. The last rung is the project default (``tas.defaults``), used by `tas detect`; the
+state-design candidates and the tried variants branch off the last distance rung.
 """
 
 from __future__ import annotations
@@ -37,12 +38,15 @@ def variants() -> list[Variant]:
     v3 = with_detector(v2, "+ drop uninformative rows", drop_uninformative=True)
     v4 = with_detector(v3, "+ normalised distance", normalize=True)
     v5 = with_detector(v4, "+ fixed margin", beta_mode="fixed", beta_floor=None)
-    v6 = with_pipeline(v5, DEFAULT_NAME, min_state_samples=DEFAULT_PIPELINE.min_state_samples)
-    # fixed thresholds are reported for the method as printed and for the default only
-    ladder = [v0, *(replace(v, eps=()) for v in (v1, v2, v3, v4, v5)), v6]
-    if v6.pipeline != DEFAULT_PIPELINE or _params(v6.detector) != _params(DEFAULT_DETECTOR):
+    v6 = with_pipeline(v5, DISTANCE_NAME, min_state_samples=DEFAULT_PIPELINE.min_state_samples)
+    v7, v8, v9, v10 = beyond_policy(v6)
+    # fixed thresholds are reported for the method as printed, the last distance rung (the
+    # default until the regret rungs) and the default only
+    quiet = [replace(v, eps=()) for v in (v1, v2, v3, v4, v5, v7, v8, v9)]
+    ladder = [v0, *quiet[:5], v6, *quiet[5:], v10]
+    if v10.pipeline != DEFAULT_PIPELINE or _params(v10.detector) != _params(DEFAULT_DETECTOR):
         raise AssertionError("the last rung must be the project default (tas.defaults)")
-    return [*ladder, *candidates(v6), *beyond_policy(v6), *tried(v6)]
+    return [*ladder, *candidates(v6), *tried(v6)]
 
 
 # Time-headway cuts from the driver profiles (sumo_scenarios/config.py), not from any pool: IDM's
@@ -52,7 +56,8 @@ HEADWAY_CUTS_S = (1.1, 1.9)
 
 
 def candidates(default: Variant) -> list[Variant]:
-    """State design and policy extraction measured on top of the default (not adopted as default).
+    """State design and policy extraction measured on top of the last distance rung (not
+    adopted).
 
     Time headway: the gap dimension is gap / speed [s] cut at ``HEADWAY_CUTS_S`` (27 states, as
     the paper's), labels ``v<27|dv-4..4|thw1.1..1.9``. Entry window: each agent's policy (eq. 3)
@@ -70,29 +75,28 @@ def candidates(default: Variant) -> list[Variant]:
     return [v1, v2, v3]
 
 
-def beyond_policy(default: Variant) -> list[Variant]:
-    """Model and detection-measure changes on top of the default (options, not the default).
+def beyond_policy(v: Variant) -> list[Variant]:
+    """The rungs after the last distance rung; the last one is the default.
 
     Action costs: shared costs c_a of braking, accelerating and changing lanes in the reward
     (``JointIRLDetector(action_cost=True)``); without them no state reward explains a driver
     who keeps speed and lane in every state, and every agent needs margin slack. Dwelling
     regret: the detection measure is the reward per step an agent forgoes, under R_0, in the
     states it spends its time in (``score="regret"``), which sees *where* drivers settle, the
-    difference the distance cannot see (docs/case-b.md). The last two rungs change the margin
-    to 0.01 and the unvisited-state rows to every action: R_0 (hence the regret) moved with
-    both in the screen.
+    difference the distance cannot see (docs/case-b.md). Then the margin 0.01 (rewards at a
+    scale where the regret's floor of 1 % of R_0's range is not dominated by the tie-break
+    terms) and the unvisited-state rows for every action (the minority can no longer set R_0
+    on the states only it visits).
     """
-    default = replace(default, eps=())
-    v1 = with_detector(default, "+ action costs", action_cost=True)
+    v1 = with_detector(v, "+ action costs", action_cost=True)
     v2 = with_detector(v1, "+ dwelling regret score", score="regret")
-    v3 = with_detector(v2, "+ dwelling regret, margin 0.01", beta=0.01)
-    v4 = with_detector(v3, "+ dwelling regret, margin 0.01, every-action unvisited rows",
-                       unvisited="all")  # fmt: skip
+    v3 = with_detector(v2, "+ margin 0.01", beta=0.01)
+    v4 = with_detector(v3, DEFAULT_NAME, unvisited="all")
     return [v1, v2, v3, v4]
 
 
 def tried(default: Variant) -> list[Variant]:
-    """Changes measured on top of the default and not kept (they did not help)."""
+    """Changes measured on top of the last distance rung and not kept (they did not help)."""
     finer = Discretization(
         dv_cuts_mps=(-1.0, 1.0),
         gap_cuts_m=tuple(float(g) for g in range(30, 140, 10)),
@@ -114,4 +118,5 @@ def _params(kw: dict[str, object]) -> dict[str, object]:
     return {k: v for k, v in vars(d).items() if not k.startswith("_")}
 
 
-DEFAULT_NAME = "+ 5 samples per visited state (default)"
+DISTANCE_NAME = "+ 5 samples per visited state"
+DEFAULT_NAME = "+ every-action unvisited rows (default)"

@@ -19,6 +19,7 @@ AUTO_FLOOR = 0.2  # normalised distance at or below which the automatic rule fla
 AUTO_K = 3.0  # robust z-score of the automatic rule's fallback fence
 AUTO_SEPARATION = 3.0  # cluster separation [pooled standard deviations] the rule needs
 REGRET_FLOOR = 0.01  # regret [fraction of R_0's range per step] at or below which nobody is flagged
+REGRET_SEPARATION = 2.5  # cluster separation the regret's rule needs (see threshold_regret)
 _MAD_SCALE = 1.4826  # MAD of a normal distribution times this is its standard deviation
 
 
@@ -123,23 +124,42 @@ def threshold_auto(
     return float(max(floor, thr))
 
 
-def threshold_regret(regret: FloatArray, *, floor: float = REGRET_FLOOR) -> float:
-    """The automatic threshold of the dwelling regret: max(floor, Otsu split of the regrets).
+def threshold_regret(
+    regret: FloatArray,
+    *,
+    separation: float = REGRET_SEPARATION,
+    k: float = AUTO_K,
+    floor: float = REGRET_FLOOR,
+) -> float:
+    """The automatic threshold of the dwelling regret (``score="regret"``).
 
-    The regret is signed and normal agents scatter around 0 (an agent where the majority's
-    reward says it should be forgoes nothing), so the split works on the regrets themselves,
-    not on their log as ``threshold_auto`` does for distances, and is kept without a
-    separation test: at anomaly rates of 10 to 40 % the two groups overlap too much for a
-    test of 3 pooled standard deviations (measured on case-B pools, docs/case-b.md), and the
-    floor (1 % of R_0's range per step) keeps pools whose regrets are all small unflagged.
-    The price: a pool without anomalies but with regrets above the floor has its upper
-    cluster flagged.
+    ``threshold_auto``'s rule on the signed regrets themselves (not their log: normal agents
+    scatter around 0 in both directions, an agent where the majority's reward says it should
+    be forgoes nothing): split in two clusters (Otsu), keep the split when the means lie at
+    least ``separation`` (2.5) pooled standard deviations apart and the lower cluster holds the
+    majority, split the lower cluster again, and so on; without an accepted split, median +
+    k * 1.4826 * MAD; never below ``floor`` (1 % of R_0's range per step).
+
+    The separation is 2.5 rather than the distances' 3: at anomaly rates of 10 to 40 % the
+    two groups of regrets overlap more than the distances' do (docs/case-b.md has the screen:
+    a plain Otsu split with no test scores higher on the pools, but flags the upper half of a
+    pool in which nobody stands out, e.g. 57 of 80 agents of a low-density run with AUC 0.54;
+    this rule flags none of them).
     """
     s = _scores(regret)
-    if s.size < 3:
+    if s.size == 0:
         return float(floor)
-    t, _ = two_cluster_split(s)
-    return float(max(floor, t))
+    x, thr = s, None
+    while x.size >= 3:
+        t, sep = two_cluster_split(x)
+        lower = x[x <= t]
+        if sep < separation or lower.size <= s.size / 2:
+            break
+        thr, x = t, lower
+    if thr is None:
+        med = float(np.median(s))
+        thr = med + k * _MAD_SCALE * float(np.median(np.abs(s - med)))
+    return float(max(floor, thr))
 
 
 def threshold_params(eps: float | None, contamination: float | None) -> dict[str, Any]:

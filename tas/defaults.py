@@ -20,7 +20,14 @@ DEFAULT_PIPELINE = PipelineConfig(
     alpha=0.0,
 )
 
-# Keyword arguments of solver.JointIRLDetector; callers override single keys.
+# Keyword arguments of solver.JointIRLDetector; callers override single keys. Beyond the
+# solver's defaults (docs/case-b.md, "The ladder"): shared action costs in the reward, the
+# dwelling regret under R_0 as the detection measure, a margin of 0.01 and the unvisited-state
+# rows for every action.
 DEFAULT_DETECTOR: dict[str, Any] = {
     "threshold": "auto",
+    "action_cost": True,
+    "score": "regret",
+    "beta": 0.01,
+    "unvisited": "all",
 }

@@ -81,6 +81,9 @@ def test_threshold_regret_splits_the_regrets_and_keeps_small_ones_unflagged(
     t = threshold_regret(np.r_[normal, odd])
     assert normal.max() < t < odd.min()
     assert threshold_regret(rng.normal(0.0, 0.002, 50)) == REGRET_FLOOR  # nothing above 1 %
-    assert threshold_regret(np.array([0.5, 0.6])) == REGRET_FLOOR  # too few to split
+    # one spread-out group: no accepted split, the robust fence flags only the far tail
+    spread = rng.normal(0.05, 0.04, 200)
+    assert (spread > threshold_regret(spread)).mean() < 0.02
+    assert threshold_regret(np.array([0.5, 0.6])) > 0.5  # too few to split: the fence
     with pytest.raises(ValueError, match="scores"):
         threshold_regret(np.array([0.1, np.nan, 0.2]))

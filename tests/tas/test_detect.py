@@ -42,7 +42,7 @@ def test_json_output_is_the_contract_object_and_nothing_else(obs_file: Path) -> 
     labels = Discretization().state_labels()
     assert d["states"] == labels
     assert len(d["r0"]) == 27 and all(isinstance(x, float) for x in d["r0"])
-    assert isinstance(d["threshold"], float) and d["metric"] == "linf_visited"
+    assert isinstance(d["threshold"], float) and d["metric"] == "dwelling_regret"  # the default
     assert {a["agent_id"] for a in d["agents"]} == {f"veh{i}" for i in range(12)}
     for a in d["agents"]:
         assert set(a) >= {"agent_id", "distance", "flagged", "visited_states", "reward"}
