@@ -74,6 +74,9 @@ class SolverSettings(BaseModel):
     score: Literal["distance", "regret"] = Field(
         default="distance", description="detection measure: d(R_0, R_i) or the dwelling regret"
     )
+    unvisited: Literal["free", "mean", "all"] = Field(
+        default="mean", description="rows bounding V_i off agent i's visited states"
+    )
 
 
 class ThresholdSettings(BaseModel):

@@ -47,6 +47,7 @@ def detector_kwargs(settings: Settings) -> dict[str, Any]:
         "solver": s.method,
         "action_cost": s.action_cost,
         "score": s.score,
+        "unvisited": s.unvisited,
     }
     if s.beta is not None:
         kw["beta"] = s.beta

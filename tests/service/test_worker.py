@@ -126,11 +126,13 @@ def test_loop_solves_periodically_and_stops_on_the_event(store: TrajectoryStore)
 
 
 def test_regret_score_and_action_costs_reach_the_detector(store: TrajectoryStore) -> None:
-    worker = SolveWorker(store, _settings(action_cost=True, score="regret"))
+    worker = SolveWorker(
+        store, _settings(action_cost=True, score="regret", beta=0.01, unvisited="all")
+    )
     summary = worker.run_once()
     det, res = worker.detector, worker.state.result
     assert summary.status == "optimal" and res is not None
-    assert det.action_cost and det.score == "regret"
+    assert det.action_cost and det.score == "regret" and det.unvisited == "all"
     assert res.metric == "dwelling_regret"
     np.testing.assert_allclose(det.scores_, np.maximum(det.regret_, 0.0))
     by_id = {a.agent_id: a.distance for a in res.agents}
