@@ -78,6 +78,25 @@ def two_cluster_split(y: FloatArray) -> tuple[float, float]:
     return float((x[k] + x[k + 1]) / 2), float((m2[k] - m1[k]) / np.sqrt(max(var, 1e-24)))
 
 
+def _majority_split(y: FloatArray, separation: float) -> float | None:
+    """Upper edge of the majority's cluster of y (step 2 of ``threshold_auto``); None when
+    no split is accepted."""
+    x, thr = y, None
+    while x.size >= 3:
+        t, sep = two_cluster_split(x)
+        lower = x[x <= t]
+        if sep < separation or lower.size <= y.size / 2:
+            break
+        thr, x = t, lower
+    return thr
+
+
+def _mad_fence(s: FloatArray, k: float) -> float:
+    """median + k * 1.4826 * MAD (step 3 of ``threshold_auto``)."""
+    med = float(np.median(s))
+    return med + k * _MAD_SCALE * float(np.median(np.abs(s - med)))
+
+
 def threshold_auto(
     scores: FloatArray,
     *,
@@ -110,17 +129,8 @@ def threshold_auto(
     s = _scores(scores)
     if s.size == 0:
         return float(floor)
-    x, thr = s, None
-    while x.size >= 3:
-        y = np.log(x + floor)
-        t, sep = two_cluster_split(y)
-        lower = x[y <= t]
-        if sep < separation or lower.size <= s.size / 2:
-            break
-        thr, x = float(np.exp(t) - floor), lower
-    if thr is None:
-        med = float(np.median(s))
-        thr = med + k * _MAD_SCALE * float(np.median(np.abs(s - med)))
+    t = _majority_split(np.log(s + floor), separation)
+    thr = _mad_fence(s, k) if t is None else float(np.exp(t) - floor)
     return float(max(floor, thr))
 
 
@@ -149,17 +159,8 @@ def threshold_regret(
     s = _scores(regret)
     if s.size == 0:
         return float(floor)
-    x, thr = s, None
-    while x.size >= 3:
-        t, sep = two_cluster_split(x)
-        lower = x[x <= t]
-        if sep < separation or lower.size <= s.size / 2:
-            break
-        thr, x = t, lower
-    if thr is None:
-        med = float(np.median(s))
-        thr = med + k * _MAD_SCALE * float(np.median(np.abs(s - med)))
-    return float(max(floor, thr))
+    t = _majority_split(s, separation)
+    return float(max(floor, _mad_fence(s, k) if t is None else t))
 
 
 def threshold_params(eps: float | None, contamination: float | None) -> dict[str, Any]:
