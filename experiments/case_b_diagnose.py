@@ -154,7 +154,7 @@ def regret_screen(seed: int, jobs: int) -> None:
         for name, kw in REGRET_SCREEN.items():
             aucs, best, auto = [], [], []
             for tracks, y in pools:
-                det = detect_tracks(tracks, model, cfg, dict(kw))
+                det = detect_tracks(tracks, model, cfg, dict(kw), base={})
                 lab = dict(zip([t.agent_id for t in tracks], y.tolist(), strict=True))
                 yy = np.array([lab[a] for a in det.agent_ids], dtype=bool)
                 sc = np.asarray(det.detector.scores_, dtype=np.float64)

@@ -79,7 +79,7 @@ def run_variant(t: Task) -> TaskResult:
     v = t.variant
     sel = t.selection
     try:
-        det = detect_tracks(t.tracks, t.model, v.pipeline, dict(v.detector))
+        det = detect_tracks(t.tracks, t.model, v.pipeline, dict(v.detector), base={})
     except SolveFailedError as e:
         zeros = np.zeros(sel.y.size, dtype=np.int64)
         out = [_outcome(t, f"{v.name}, eps={e_:g}", zeros) for e_ in v.eps]

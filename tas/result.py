@@ -57,8 +57,15 @@ def detect_tracks(
     model: TransitionModel,
     cfg: PipelineConfig,
     overrides: dict[str, Any] | None = None,
+    *,
+    base: dict[str, Any] | None = None,
 ) -> Detection:
-    """Score every agent of ``tracks`` against ``model``; raises ValueError when none qualifies."""
+    """Score every agent of ``tracks`` against ``model``; raises ValueError when none qualifies.
+
+    The detector's keyword arguments are ``base`` (default: ``tas.defaults.DEFAULT_DETECTOR``)
+    updated by ``overrides``; ``base={}`` starts from the solver's own defaults, which is what
+    an experiment that spells out every setting of a variant wants.
+    """
     from solver import JointIRLDetector
     from tas.defaults import DEFAULT_DETECTOR
 
@@ -68,7 +75,7 @@ def detect_tracks(
             f"no agent has at least {cfg.min_transitions} transition(s); nothing to score"
         )
     policies, visited = policies_of(data.Q)
-    kw = {**DEFAULT_DETECTOR, **(overrides or {})}
+    kw = {**(DEFAULT_DETECTOR if base is None else base), **(overrides or {})}
     occupancy = data.Q.sum(axis=2)  # samples per agent and visited state
     det = JointIRLDetector(**kw).fit(model.P(), policies, visited, occupancy=occupancy)
     return Detection(
