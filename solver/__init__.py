@@ -8,7 +8,9 @@ from __future__ import annotations
 from solver.detector import JointIRLDetector
 from solver.mdp import (
     MDPModel,
+    dwelling_regret,
     estimate_transition_model,
+    optimal_value,
     policy_evaluation,
     policy_from_counts,
     policy_iteration,
@@ -20,7 +22,9 @@ __all__ = [
     "MDPModel",
     "SolveFailedError",
     "SolveInfo",
+    "dwelling_regret",
     "estimate_transition_model",
+    "optimal_value",
     "policy_evaluation",
     "policy_from_counts",
     "policy_iteration",
