@@ -19,7 +19,6 @@ AUTO_FLOOR = 0.2  # normalised distance at or below which the automatic rule fla
 AUTO_K = 3.0  # robust z-score of the automatic rule's fallback fence
 AUTO_SEPARATION = 3.0  # cluster separation [pooled standard deviations] the rule needs
 REGRET_FLOOR = 0.01  # regret [fraction of R_0's range per step] at or below which nobody is flagged
-REGRET_SEPARATION = 2.5  # cluster separation the regret's rule needs (see threshold_regret)
 _MAD_SCALE = 1.4826  # MAD of a normal distribution times this is its standard deviation
 
 
@@ -135,32 +134,33 @@ def threshold_auto(
 
 
 def threshold_regret(
-    regret: FloatArray,
-    *,
-    separation: float = REGRET_SEPARATION,
-    k: float = AUTO_K,
-    floor: float = REGRET_FLOOR,
+    regret: FloatArray, *, k: float = AUTO_K, floor: float = REGRET_FLOOR
 ) -> float:
     """The automatic threshold of the dwelling regret (``score="regret"``).
 
-    ``threshold_auto``'s rule on the signed regrets themselves (not their log: normal agents
-    scatter around 0 in both directions, an agent where the majority's reward says it should
-    be forgoes nothing): split in two clusters (Otsu), keep the split when the means lie at
-    least ``separation`` (2.5) pooled standard deviations apart and the lower cluster holds the
-    majority, split the lower cluster again, and so on; without an accepted split, median +
-    k * 1.4826 * MAD; never below ``floor`` (1 % of R_0's range per step).
+    1. Work on the regrets clipped at 0 (a negative regret means as little as 0: the agent
+       forgoes nothing) and on their values, not their log (normal agents' regrets sit near 0
+       rather than spanning orders of magnitude like the distances).
+    2. Split them in two clusters (Otsu, ``two_cluster_split``) and keep the split when the
+       lower cluster holds the majority (the paper's |M^c| > |M|); otherwise median +
+       k * 1.4826 * MAD of the signed regrets.
+    3. Never below ``floor`` (1 % of R_0's range per step).
 
-    The separation is 2.5 rather than the distances' 3: at anomaly rates of 10 to 40 % the
-    two groups of regrets overlap more than the distances' do (docs/case-b.md has the screen:
-    a plain Otsu split with no test scores higher on the pools, but flags the upper half of a
-    pool in which nobody stands out, e.g. 57 of 80 agents of a low-density run with AUC 0.54;
-    this rule flags none of them).
+    No separation test, unlike ``threshold_auto``: at anomaly rates of 10 to 40 % the two
+    groups of regrets overlap (screen and measurements in docs/case-b.md), and a test of 2.5
+    pooled standard deviations halved the aggressive profile's F1 (0.61 to 0.37). The price:
+    where the regret carries no signal but spreads widely, the upper cluster is flagged
+    anyway (30 of 80 agents of the low-density example in docs/detect.md, ROC AUC 0.53);
+    ``eps`` or ``contamination`` are the way out there.
     """
     s = _scores(regret)
-    if s.size == 0:
-        return float(floor)
-    t = _majority_split(s, separation)
-    return float(max(floor, _mad_fence(s, k) if t is None else t))
+    if s.size < 3:
+        return float(max(floor, _mad_fence(s, k))) if s.size else float(floor)
+    c = np.maximum(s, 0.0)
+    t, _ = two_cluster_split(c)
+    if np.count_nonzero(c <= t) <= s.size / 2:
+        t = _mad_fence(s, k)
+    return float(max(floor, t))
 
 
 def threshold_params(eps: float | None, contamination: float | None) -> dict[str, Any]:

@@ -81,9 +81,9 @@ def test_threshold_regret_splits_the_regrets_and_keeps_small_ones_unflagged(
     t = threshold_regret(np.r_[normal, odd])
     assert normal.max() < t < odd.min()
     assert threshold_regret(rng.normal(0.0, 0.002, 50)) == REGRET_FLOOR  # nothing above 1 %
-    # one spread-out group: no accepted split, the robust fence flags only the far tail
-    spread = rng.normal(0.05, 0.04, 200)
-    assert (spread > threshold_regret(spread)).mean() < 0.02
-    assert threshold_regret(np.array([0.5, 0.6])) > 0.5  # too few to split: the fence
+    # a split whose lower side is no majority is refused: the robust fence instead
+    skewed = np.r_[np.zeros(20), np.full(30, 0.05) + rng.normal(0, 0.001, 30)]
+    assert threshold_regret(skewed) > 0.05 - 0.01
+    assert threshold_regret(np.array([0.5, 0.6])) >= 0.5  # too few to split: the fence
     with pytest.raises(ValueError, match="scores"):
         threshold_regret(np.array([0.1, np.nan, 0.2]))
