@@ -104,7 +104,7 @@ CANDIDATES: dict[str, PipelineConfig] = {
 
 
 REGRET_SCREEN: dict[str, dict[str, object]] = {
-    "default (distance)": {},
+    "solver defaults (the paper's distance)": {},
     "+ action costs (distance)": {"action_cost": True},
     "+ action costs, regret": {"action_cost": True, "score": "regret"},
     "+ action costs, regret, margin 0.01": {"action_cost": True, "score": "regret", "beta": 0.01},
