@@ -84,7 +84,9 @@ def add_parsers(sub: Any) -> None:
     d.add_argument("file", metavar="FILE.jsonl", help="observations, one JSON object per line")
     d.add_argument("--model", default=None, help="transition model from `tas fit-model`")
     thr = d.add_mutually_exclusive_group()
-    thr.add_argument("--eps", type=float, default=None, help="flag distance > eps")
+    thr.add_argument(
+        "--eps", type=float, default=None, help="flag agents whose measure (regret) > eps"
+    )
     thr.add_argument(
         "--contamination", type=float, default=None, help="flag this fraction of agents (0..0.5)"
     )
@@ -99,6 +101,17 @@ def add_parsers(sub: Any) -> None:
         help="agents with fewer transitions are not scored",
     )
     d.add_argument("--time-limit", type=float, default=60.0, help="solver time limit [s]")
+    d.add_argument(
+        "--score",
+        choices=("regret", "distance"),
+        default=None,
+        help="detection measure: the dwelling regret (default) or the paper's d(R_0, R_i)",
+    )
+    d.add_argument(
+        "--paper",
+        action="store_true",
+        help="the paper's model and measure: no action costs, distance, the solver's defaults",
+    )
     _add_pipeline_options(d)
     d.set_defaults(func=run_detect)
 
@@ -185,7 +198,15 @@ def run_fit_model(args: argparse.Namespace) -> int:
 
 
 def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    from solver import JointIRLDetector
+    from tas.defaults import DEFAULT_DETECTOR
+
     kw: dict[str, Any] = {"time_limit_s": args.time_limit}
+    if args.paper:  # the solver's own defaults for every key the project default sets
+        solver_defaults = JointIRLDetector()
+        kw.update({k: getattr(solver_defaults, k) for k in DEFAULT_DETECTOR})
+    if args.score is not None:
+        kw["score"] = args.score
     if args.milp:
         kw["milp"] = True
     if args.gamma is not None:

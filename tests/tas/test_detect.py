@@ -53,6 +53,15 @@ def test_json_output_is_the_contract_object_and_nothing_else(obs_file: Path) -> 
     assert d["solve"]["status"] == "optimal" and d["solve"]["agents"] == 12
 
 
+def test_paper_and_score_switch_the_measure(obs_file: Path) -> None:
+    paper = json.loads(tas("detect", str(obs_file), "--json", "--paper").stdout)
+    assert paper["metric"] == "linf_visited"
+    dist = json.loads(tas("detect", str(obs_file), "--json", "--score", "distance").stdout)
+    assert dist["metric"] == "linf_visited"
+    # --score distance keeps the action costs and the other project defaults: another model
+    assert [a["distance"] for a in dist["agents"]] != [a["distance"] for a in paper["agents"]]
+
+
 def test_eps_and_contamination_override_the_threshold(obs_file: Path) -> None:
     d = json.loads(tas("detect", str(obs_file), "--json", "--eps", "0.25").stdout)
     assert d["threshold"] == 0.25
