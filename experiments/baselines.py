@@ -84,14 +84,16 @@ def raw_series(tracks: list[AgentTrack], length: int = SERIES_LENGTH) -> FloatAr
 def _larger_is_normal(assign: IntArray) -> IntArray:
     counts = np.bincount(assign, minlength=2)
     normal = int(np.argmax(counts))  # ties: cluster 0 is normal
-    return (assign != normal).astype(np.int64)
+    out: IntArray = (assign != normal).astype(np.int64)
+    return out
 
 
 def _standardise(X: FloatArray) -> FloatArray:
     """Per-feature z-score over all agents and times (keeps differences in level between agents)."""
     mu = X.mean(axis=(0, 1), keepdims=True)
     sd = X.std(axis=(0, 1), keepdims=True)
-    return (X - mu) / np.where(sd > 0, sd, 1.0)
+    z: FloatArray = (X - mu) / np.where(sd > 0, sd, 1.0)
+    return z
 
 
 def kshape(tracks: list[AgentTrack], seed: int) -> IntArray:
@@ -143,7 +145,8 @@ def isolation_forest(tracks: list[AgentTrack], seed: int) -> IntArray:
 
     X = summary_statistics(tracks)
     pred = IsolationForest(random_state=seed).fit_predict(X)
-    return (np.asarray(pred) == -1).astype(np.int64)
+    out: IntArray = (np.asarray(pred) == -1).astype(np.int64)
+    return out
 
 
 CLUSTERING: dict[str, Callable[[list[AgentTrack], int], IntArray]] = {
