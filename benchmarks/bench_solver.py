@@ -368,7 +368,9 @@ def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> N
             tracks = read_tracks(obs)
         model = fit_model(tracks, DEFAULT_PIPELINE)
         for mode in ("free", "mean", "all"):
-            det = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"unvisited": mode})
+            # the solver's own detector (the distance), as docs/solver.md measured it; the
+            # project default of tas.defaults would measure the regret instead
+            det = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"unvisited": mode}, base={})
             d = det.detector
             y = np.array([int(labels[a]) for a in det.agent_ids], dtype=np.int64)
             acc, f1 = accuracy_f1(y, d.labels_)
