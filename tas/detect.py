@@ -198,13 +198,7 @@ def run_fit_model(args: argparse.Namespace) -> int:
 
 
 def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    from solver import JointIRLDetector
-    from tas.defaults import DEFAULT_DETECTOR
-
     kw: dict[str, Any] = {"time_limit_s": args.time_limit}
-    if args.paper:  # the solver's own defaults for every key the project default sets
-        solver_defaults = JointIRLDetector()
-        kw.update({k: getattr(solver_defaults, k) for k in DEFAULT_DETECTOR})
     if args.score is not None:
         kw["score"] = args.score
     if args.milp:
@@ -247,7 +241,9 @@ def run_detect(args: argparse.Namespace) -> int:
         if args.model is None:
             model = fit_model(tracks, cfg)
         with _stdout_to_stderr() if args.json else contextlib.nullcontext():
-            det = detect_tracks(tracks, model, cfg, _detector_overrides(args))
+            # --paper: start from the solver's own defaults instead of tas.defaults
+            det_base: dict[str, Any] | None = {} if args.paper else None
+            det = detect_tracks(tracks, model, cfg, _detector_overrides(args), base=det_base)
     except FileNotFoundError as e:
         return _fail("detect", f"{e.filename}: no such file")
     except (ObservationFileError, ModelFileError) as e:
