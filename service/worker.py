@@ -215,17 +215,11 @@ class SolveWorker:
             for k, i in enumerate(rows.tolist())
         ]
         window = WindowInfo(snap.window_start, snap.window_end, len(rows), snap.n_transitions)
-        distance = str(getattr(det, "distance_", "linf"))
-        metric = (
-            f"{distance}_visited" if getattr(det, "problem_", "partial") == "partial" else distance
-        )
-        if getattr(det, "score", "distance") == "regret":
-            metric = "dwelling_regret"  # agents' "distance" fields carry the regret then
         return make_result(
             states=self.states,
             r0=np.asarray(det.r0_),
             threshold=float(det.threshold_),
-            metric=metric,
+            metric=str(det.metric_),  # the agents' "distance" fields carry these scores
             agents=agents,
             window=window,
             solve=summary,

@@ -164,6 +164,7 @@ class JointIRLDetector:
     ``action_cost``);
     ``threshold_``; ``labels_`` (N,) 1 = anomalous; ``slack_`` (N,) elastic margin slack;
     ``solve_`` SolveInfo; ``problem_`` and ``distance_`` as resolved from "auto";
+    ``metric_`` the contract's name of what ``scores_`` measure;
     ``block_of_`` (N,) each agent's block in the program (-1: no visits).
     """
 
@@ -386,6 +387,14 @@ class JointIRLDetector:
             active = self.block_of_ >= 0  # agents without visits carry no regret
             return threshold_regret(self.regret_[active] if active.any() else self.regret_)
         return threshold_auto(scores)
+
+    @property
+    def metric_(self) -> str:
+        """What ``scores_`` measure, by the contract's name: "dwelling_regret", or the
+        distance ("l1", "linf") with "_visited" in the partial form (e.g. "linf_visited")."""
+        if self.score == "regret":
+            return "dwelling_regret"
+        return f"{self.distance_}_visited" if self.problem_ == "partial" else str(self.distance_)
 
     def predict(self, eps: float | None = None) -> IntArray:
         """Labels (N,) int, 1 = anomalous: score > eps (default: the fitted ``threshold_``)."""

@@ -40,18 +40,6 @@ def policies_of(Q: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.boo
     return np.stack(pis).astype(np.int64), np.stack(vis).astype(bool)
 
 
-def metric_name(distance: str, visited: NDArray[np.bool_], score: str = "distance") -> str:
-    """The contract's metric label for a distance choice ("auto", "l1", "linf"), or
-    "dwelling_regret" when the detection measure is the regret (the agents' "distance"
-    fields then carry it)."""
-    if score == "regret":
-        return "dwelling_regret"
-    full = bool(visited.all())
-    if distance == "auto":
-        return "l1" if full else "linf_visited"
-    return distance if full else f"{distance}_visited"
-
-
 def detect_tracks(
     tracks: list[AgentTrack],
     model: TransitionModel,
@@ -84,7 +72,7 @@ def detect_tracks(
         data.n_transitions,
         cfg.disc.state_labels(),
         det,
-        metric_name(str(kw.get("distance", "auto")), visited, str(kw.get("score", "distance"))),
+        det.metric_,
         data.skipped,
     )
 
