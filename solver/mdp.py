@@ -98,13 +98,32 @@ def policy_evaluation(P: FloatArray, pi: IntArray, R: FloatArray, gamma: float) 
     return np.asarray(np.linalg.solve(A, R), dtype=np.float64)
 
 
-def greedy_policy(P: FloatArray, V: FloatArray, *, rtol: float = TIE_RTOL) -> IntArray:
-    """argmax_a (P[a] V)(s) per state; ties within ``rtol`` (relative) go to the lowest index.
+def _action_values(
+    P: FloatArray, V: FloatArray, costs: FloatArray | None, gamma: float
+) -> FloatArray:
+    """Q(s, a) - R(s) up to a positive factor: (P^a V)(s), or gamma (P^a V)(s) - c_a with
+    action costs. V (..., n) -> (..., n, m)."""
+    q: FloatArray = np.einsum("asj,...j->...sa", P, V)
+    if costs is not None:
+        q = gamma * q - costs
+    return q
+
+
+def greedy_policy(
+    P: FloatArray,
+    V: FloatArray,
+    *,
+    rtol: float = TIE_RTOL,
+    action_costs: FloatArray | None = None,
+    gamma: float = 1.0,
+) -> IntArray:
+    """argmax_a Q(s, a) per state; ties within ``rtol`` (relative) go to the lowest index.
 
     V (n,) -> pi (n,), or a batch V (B, n) -> pi (B, n). The reward term R(s) is the same for
-    every action in state s, so it does not change the argmax and is left out.
+    every action in state s, so it does not change the argmax and is left out; with
+    ``action_costs`` (m,) the argmax is of gamma (P^a V)(s) - c_a.
     """
-    q = np.einsum("asj,...j->...sa", P, V)  # (..., n, m)
+    q = _action_values(P, V, action_costs, gamma)
     best = q.max(axis=-1, keepdims=True)
     tol = rtol * np.maximum(1.0, np.abs(best))
     pi: IntArray = np.argmax(q >= best - tol, axis=-1).astype(np.int64)
@@ -112,29 +131,38 @@ def greedy_policy(P: FloatArray, V: FloatArray, *, rtol: float = TIE_RTOL) -> In
 
 
 def policy_iteration(
-    P: FloatArray, R: FloatArray, gamma: float, *, max_iter: int = 1000
+    P: FloatArray,
+    R: FloatArray,
+    gamma: float,
+    *,
+    action_costs: FloatArray | None = None,
+    max_iter: int = 1000,
 ) -> tuple[IntArray, FloatArray]:
     """An optimal deterministic policy and its value: (pi (n,) int64, V (n,)).
 
-    Howard's policy iteration from pi = 0. Ties between actions (equal Q-values within 1e-12
-    relative) go to the lowest action index, and the current action is kept only when it is that
-    lowest tied action, so the result is a deterministic function of (P, R, gamma).
+    Howard's policy iteration from pi = 0, for the reward R(s) - c_a (``action_costs`` (m,),
+    default none). Ties between actions (equal Q-values within 1e-12 relative) go to the
+    lowest action index, and the current action is kept only when it is that lowest tied
+    action, so the result is a deterministic function of (P, R, gamma, costs).
     Raises RuntimeError when ``max_iter`` improvement steps do not converge.
     """
     _check_gamma(gamma)
     P = np.asarray(P, dtype=np.float64)
     check_transition_model(P)
-    n = P.shape[1]
+    m, n, _ = P.shape
     R = np.asarray(R, dtype=np.float64)
     if R.shape != (n,):
         raise ValueError(f"R: expected shape ({n},), got {R.shape}")
+    c = None if action_costs is None else np.asarray(action_costs, dtype=np.float64)
+    if c is not None and c.shape != (m,):
+        raise ValueError(f"action_costs: expected shape ({m},), got {c.shape}")
     pi = np.zeros(n, dtype=np.int64)
     for _ in range(max_iter):
-        V = policy_evaluation(P, pi, R, gamma)
-        new = greedy_policy(P, V)
+        V = policy_evaluation(P, pi, R if c is None else R - c[pi], gamma)
+        new = greedy_policy(P, V, action_costs=c, gamma=gamma)
         # keep the current action when it is (within tolerance) as good as the best one, so
         # round-off cannot make the iteration cycle between tied actions
-        q = np.einsum("asn,n->sa", P, V)
+        q = _action_values(P, V, c, gamma)
         best = q[np.arange(n), new]
         cur = q[np.arange(n), pi]
         keep = cur >= best - TIE_RTOL * np.maximum(1.0, np.abs(best))
@@ -142,7 +170,7 @@ def policy_iteration(
         if np.array_equal(new, pi):
             # canonical answer: the lowest tied action everywhere; switching between actions tied
             # at the optimum keeps V optimal, so V is also the value of this policy
-            return greedy_policy(P, V), V
+            return greedy_policy(P, V, action_costs=c, gamma=gamma), V
         pi = new
     raise RuntimeError(f"policy_iteration: no convergence in {max_iter} iterations")
 
@@ -155,30 +183,9 @@ def optimal_value(
     *,
     max_iter: int = 1000,
 ) -> FloatArray:
-    """V* (n,) of the reward R(s) - c_a (c = ``action_costs`` (m,), default 0), by policy
-    iteration: V* = max_a R - c_a + gamma P^a V*."""
-    _check_gamma(gamma)
-    P = np.asarray(P, dtype=np.float64)
-    check_transition_model(P)
-    m, n, _ = P.shape
-    R = np.asarray(R, dtype=np.float64)
-    c = np.zeros(m) if action_costs is None else np.asarray(action_costs, dtype=np.float64)
-    if R.shape != (n,) or c.shape != (m,):
-        raise ValueError(
-            f"R, action_costs: expected shapes ({n},), ({m},); got {R.shape}, {c.shape}"
-        )
-    pi = np.zeros(n, dtype=np.int64)
-    idx = np.arange(n)
-    for _ in range(max_iter):
-        V = np.linalg.solve(np.eye(n) - gamma * P[pi, idx, :], R - c[pi])
-        q = R[:, None] - c[None, :] + gamma * np.einsum("asn,n->sa", P, V)  # (n, m)
-        best = q.max(axis=1)
-        keep = q[idx, pi] >= best - TIE_RTOL * np.maximum(1.0, np.abs(best))
-        new = np.where(keep, pi, q.argmax(axis=1))
-        if np.array_equal(new, pi):
-            return np.asarray(V, dtype=np.float64)
-        pi = new
-    raise RuntimeError(f"optimal_value: no convergence in {max_iter} iterations")
+    """V* (n,) of the reward R(s) - c_a (c = ``action_costs`` (m,), default 0):
+    ``policy_iteration``'s value, V* = max_a R - c_a + gamma P^a V*."""
+    return policy_iteration(P, R, gamma, action_costs=action_costs, max_iter=max_iter)[1]
 
 
 def dwelling_regret(
