@@ -374,7 +374,7 @@ class JointIRLDetector:
         self.action_costs_: FloatArray = (
             values[lay.slice("c")].copy() if lay.n_costs else np.zeros(m)
         )
-        ext = extend_rewards(lp, V, self.action_costs_ if lay.n_costs else None)
+        ext = extend_rewards(lp, V, self.action_costs_)
         self.extended_rewards_ = np.where(active[:, None], ext[b], r0[None, :])
         self.block_of_ = block_of
 
@@ -383,9 +383,8 @@ class JointIRLDetector:
             return threshold_eps(scores, float(self.eps))  # type: ignore[arg-type]
         if self.threshold == "contamination" or self.contamination is not None:
             return threshold_contamination(scores, float(self.contamination))  # type: ignore[arg-type]
-        if self.score == "regret":
-            active = self.block_of_ >= 0  # agents without visits carry no regret
-            return threshold_regret(self.regret_[active] if active.any() else self.regret_)
+        if self.score == "regret":  # agents without visits carry no regret (fit needs one)
+            return threshold_regret(self.regret_[self.block_of_ >= 0])
         return threshold_auto(scores)
 
     @property
