@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import pytest
 
@@ -24,6 +25,24 @@ def _wait(cond: object, timeout_s: float) -> bool:
     return False
 
 
+def _feed_until_run(
+    run: int, timeout_s: float, **scenario: Any
+) -> tuple[TrajectoryStore, ScenarioFeeder]:
+    """Feed a store with a 1000 s window until agents of run ``run`` (prefix "r<run>.")
+    arrive, then stop the feeder; asserts that they did within ``timeout_s``."""
+    store = TrajectoryStore(Discretization(), window_s=1000.0)
+    feeder = ScenarioFeeder(store, ScenarioSettings(speedup=0.0, **scenario))
+    feeder.start()
+    try:
+        prefix = f"r{run}."
+        assert _wait(
+            lambda: any(a.startswith(prefix) for a in store.snapshot().agent_ids), timeout_s
+        )
+    finally:
+        feeder.stop()
+    return store, feeder
+
+
 def test_shift_prefixes_ids_and_moves_times() -> None:
     o = Observation("veh1", 3.0, 30.0, 1, None, "veh2", 29.0, 40.0)
     (s,) = _shift([o], 100.0, "r2.")
@@ -32,15 +51,7 @@ def test_shift_prefixes_ids_and_moves_times() -> None:
 
 
 def test_runs_follow_each_other_without_time_going_back() -> None:
-    store = TrajectoryStore(Discretization(), window_s=1000.0)
-    feeder = ScenarioFeeder(
-        store, ScenarioSettings(seconds=20.0, speedup=0.0, n_vehicles=30, seed=4)
-    )
-    feeder.start()
-    try:
-        assert _wait(lambda: any(a.startswith("r1.") for a in store.snapshot().agent_ids), 120.0)
-    finally:
-        feeder.stop()
+    store, feeder = _feed_until_run(1, 120.0, seconds=20.0, n_vehicles=30, seed=4)
     snap = store.snapshot()
     first = [i for i, a in enumerate(snap.agent_ids) if not a.startswith("r")]
     second = [i for i, a in enumerate(snap.agent_ids) if a.startswith("r1.")]
@@ -56,15 +67,7 @@ def test_runs_follow_each_other_without_time_going_back() -> None:
 def test_labels_cover_every_run_the_window_still_holds() -> None:
     # three short runs inside one long window: the first run's agents are still in the store
     # when the third starts, so their ground truth must still be there
-    store = TrajectoryStore(Discretization(), window_s=1000.0)
-    feeder = ScenarioFeeder(
-        store, ScenarioSettings(seconds=10.0, speedup=0.0, n_vehicles=20, seed=5)
-    )
-    feeder.start()
-    try:
-        assert _wait(lambda: any(a.startswith("r2.") for a in store.snapshot().agent_ids), 180.0)
-    finally:
-        feeder.stop()
+    store, feeder = _feed_until_run(2, 180.0, seconds=10.0, n_vehicles=20, seed=5)
     ids = set(store.snapshot().agent_ids)
     assert any(not a.startswith("r") for a in ids)  # run 0 is still in the window
     assert ids <= set(feeder.labels()) and feeder.failure is None
