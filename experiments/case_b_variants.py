@@ -39,12 +39,12 @@ def variants() -> list[Variant]:
     v4 = with_detector(v3, "+ normalised distance", normalize=True)
     v5 = with_detector(v4, "+ fixed margin", beta_mode="fixed", beta_floor=None)
     v6 = with_pipeline(v5, DISTANCE_NAME, min_state_samples=DEFAULT_PIPELINE.min_state_samples)
-    v7, v8, v9, v10 = beyond_policy(v6)
+    *beyond, last = beyond_policy(v6)
     # fixed thresholds are reported for the method as printed, the last distance rung (the
     # default until the regret rungs) and the default only
-    quiet = [replace(v, eps=()) for v in (v1, v2, v3, v4, v5, v7, v8, v9)]
-    ladder = [v0, *quiet[:5], v6, *quiet[5:], v10]
-    if v10.pipeline != DEFAULT_PIPELINE or _params(v10.detector) != _params(DEFAULT_DETECTOR):
+    quiet = [replace(v, eps=()) for v in (v1, v2, v3, v4, v5, *beyond)]
+    ladder = [v0, *quiet[:5], v6, *quiet[5:], last]
+    if last.pipeline != DEFAULT_PIPELINE or _params(last.detector) != _params(DEFAULT_DETECTOR):
         raise AssertionError("the last rung must be the project default (tas.defaults)")
     return [*ladder, *candidates(v6), *tried(v6)]
 
@@ -86,13 +86,17 @@ def beyond_policy(v: Variant) -> list[Variant]:
     difference the distance cannot see (docs/case-b.md). Then the margin 0.01 (rewards at a
     scale where the regret's floor of 1 % of R_0's range is not dominated by the tie-break
     terms) and the unvisited-state rows for every action (the minority can no longer set R_0
-    on the states only it visits).
+    on the states only it visits). Last, the majority-dwelling term: R_0 must also make the
+    states where the majority (the median agent) spends its time the best reachable ones
+    (``dwell_weight``), so that which group R_0 follows on the shared states is no longer left
+    to the policies, which both groups share there.
     """
     v1 = with_detector(v, "+ action costs", action_cost=True)
     v2 = with_detector(v1, "+ dwelling regret score", score="regret")
     v3 = with_detector(v2, "+ margin 0.01", beta=0.01)
-    v4 = with_detector(v3, DEFAULT_NAME, unvisited="all")
-    return [v1, v2, v3, v4]
+    v4 = with_detector(v3, "+ every-action unvisited rows", unvisited="all")
+    v5 = with_detector(v4, DEFAULT_NAME, dwell_weight=DEFAULT_DETECTOR["dwell_weight"])
+    return [v1, v2, v3, v4, v5]
 
 
 def tried(default: Variant) -> list[Variant]:
@@ -119,4 +123,4 @@ def _params(kw: dict[str, object]) -> dict[str, object]:
 
 
 DISTANCE_NAME = "+ 5 samples per visited state"
-DEFAULT_NAME = "+ every-action unvisited rows (default)"
+DEFAULT_NAME = "+ majority dwelling term (default)"

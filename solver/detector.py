@@ -150,6 +150,25 @@ def extend_rewards(lp: LinearProgram, V: FloatArray, costs: FloatArray | None = 
     return ext
 
 
+def majority_dwelling(occupancy: FloatArray) -> FloatArray:
+    """The majority's share of time per state: per state the median over agents of each
+    agent's share of its samples there, renormalised to sum 1 (n,).
+
+    A state where fewer than half of the agents spend a share of their time gets the share of
+    the median agent, so a minority that settles elsewhere does not move it.
+    """
+    occ = np.asarray(occupancy, dtype=np.float64)
+    tot = occ.sum(axis=1, keepdims=True)
+    share = occ[tot[:, 0] > 0] / tot[tot[:, 0] > 0]
+    if share.shape[0] == 0:
+        return np.full(occ.shape[1], 1.0 / occ.shape[1])
+    med = np.median(share, axis=0)
+    if med.sum() <= 0:  # nobody shares a state with half of the others: the mean share
+        med = share.mean(axis=0)
+    out: FloatArray = med / med.sum()
+    return out
+
+
 class JointIRLDetector:
     """Outlier-robust joint IRL (the paper's MILP / its LP relaxation) as an anomaly detector.
 
@@ -195,6 +214,7 @@ class JointIRLDetector:
         null_action: int | None = None,
         score: str = "distance",
         cost_max: float = 10.0,
+        dwell_weight: float = 0.0,
     ) -> None:
         self.gamma = gamma
         self.lam = lam
@@ -220,6 +240,7 @@ class JointIRLDetector:
         self.null_action = null_action
         self.score = score
         self.cost_max = cost_max
+        self.dwell_weight = dwell_weight
         self._session: HighsSession | None = None
 
     def _check_params(self) -> None:
@@ -231,6 +252,8 @@ class JointIRLDetector:
                 raise ValueError(f"{name}: must be a finite number > 0, got {value}")
         if not (np.isfinite(self.beta) and self.beta >= 0):
             raise ValueError(f"beta: must be a finite number >= 0, got {self.beta}")
+        if not (np.isfinite(self.dwell_weight) and self.dwell_weight >= 0):
+            raise ValueError(f"dwell_weight: must be a finite number >= 0, got {self.dwell_weight}")
         if self.beta_floor is not None and not (
             np.isfinite(self.beta_floor) and self.beta_floor >= 0
         ):
@@ -264,6 +287,7 @@ class JointIRLDetector:
             action_cost=bool(self.action_cost),
             null_action=null_action,
             cost_max=float(self.cost_max),
+            dwell_weight=float(self.dwell_weight),
         )
 
     def fit(
@@ -285,8 +309,8 @@ class JointIRLDetector:
             occ = np.asarray(occupancy, dtype=np.float64)
             if occ.shape != (N, n) or not np.all(np.isfinite(occ)) or np.any(occ < 0):
                 raise ValueError(f"occupancy: expected shape ({N}, {n}) with finite values >= 0")
-        elif self.score == "regret":
-            raise ValueError('occupancy: required when score="regret"')
+        elif self.score == "regret" or self.dwell_weight > 0:
+            raise ValueError('occupancy: required when score="regret" or dwell_weight > 0')
         vis = pi >= 0
         active = vis.any(axis=1)
         if not active.any():
@@ -312,7 +336,10 @@ class JointIRLDetector:
             null = int(np.bincount(pi[vis], minlength=P.shape[0]).argmax())
         if not 0 <= null < P.shape[0]:
             raise ValueError(f"null_action: must lie in [0, {P.shape[0]}), got {null}")
-        lp = build_program(P, blocks, weights, self._options(form, distance, null))
+        dwelling = None
+        if occ is not None and self.dwell_weight > 0:
+            dwelling = majority_dwelling(occ[act])
+        lp = build_program(P, blocks, weights, self._options(form, distance, null), dwelling)
         assembly = time.perf_counter() - t0
         if self.warm_start:
             if self._session is None:

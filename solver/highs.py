@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from solver.layout import SHARED_ROW_FAMILIES
 from solver.program import LinearProgram
 from solver.result import SolveInfo
 
@@ -249,8 +250,14 @@ def map_basis(
     old_cols, old_rows = basis
     cols = _nonbasic_at_bound(new.col_lower, new.col_upper)
     rows = np.full(new.A.shape[0], _BASIC, dtype=np.int64)
-    for fam in ("R0", "beta", "c"):
-        cols[new.layout.slice(fam)] = old_cols[old.layout.slice(fam)]
+    for fam in ("R0", "beta", "c", "W"):
+        dst, src = new.layout.slice(fam), old.layout.slice(fam)
+        if dst.stop - dst.start == src.stop - src.start:
+            cols[dst] = old_cols[src]
+    for fam in SHARED_ROW_FAMILIES & new.rows.starts.keys() & old.rows.starts.keys():
+        dst, src = new.rows.slice(fam), old.rows.slice(fam)
+        if dst.stop - dst.start == src.stop - src.start:
+            rows[dst] = old_rows[src]
     pairs = _match_blocks(old.block_keys, new.block_keys)
     if not pairs:
         return cols, rows
@@ -258,7 +265,7 @@ def map_basis(
     for fam in ("V", "R", "z", "x", "slack"):
         _copy(cols, new.layout.starts(fam), jn, old_cols, old.layout.starts(fam), io)
     for fam in new.rows.starts:
-        if fam in old.rows.starts:
+        if fam in old.rows.starts and fam not in SHARED_ROW_FAMILIES:
             _copy(rows, new.rows.starts[fam], jn, old_rows, old.rows.starts[fam], io)
     return cols, rows
 

@@ -15,6 +15,7 @@ z      E or K       distance bounds |R_0 - R_k| <= z: one per entry (L1) or per 
 x      K            the outlier indicator x_k (binary in the MILP, [0, 1] in the relaxation)
 slack  K            the elastic margin slack of block k (fixed to 0 when not elastic)
 c      m or 0       shared action costs c_a (only with ``action_cost``; c of the null action 0)
+W      n or 0       an upper bound of R_0's optimal value (only with ``dwell_weight``)
 ====== ============ =====================================================================
 
 Every family is a contiguous slice; ``starts(family)`` gives, per block, where the block's
@@ -31,9 +32,10 @@ from numpy.typing import NDArray
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-COLUMN_FAMILIES: tuple[str, ...] = ("R0", "beta", "V", "R", "z", "x", "slack", "c")
+COLUMN_FAMILIES: tuple[str, ...] = ("R0", "beta", "V", "R", "z", "x", "slack", "c", "W")
 ROW_FAMILIES: tuple[str, ...] = ("bellman", "optimality", "distance_pair", "distance_sum")
-SHARED_FAMILIES: frozenset[str] = frozenset({"R0", "beta", "c"})
+SHARED_FAMILIES: frozenset[str] = frozenset({"R0", "beta", "c", "W"})
+SHARED_ROW_FAMILIES: frozenset[str] = frozenset({"dwelling"})  # rows of no block
 
 
 @dataclass(frozen=True)
@@ -70,6 +72,7 @@ class VariableLayout:
     entries: Entries
     z_per_entry: bool  # True for the L1 distance, False for L-infinity
     n_costs: int = 0  # m with action costs, else 0
+    n_dwell: int = 0  # n with the majority-dwelling term, else 0
 
     def _sizes(self) -> dict[str, int]:
         E = self.entries.size
@@ -82,6 +85,7 @@ class VariableLayout:
             "x": self.K,
             "slack": self.K,
             "c": self.n_costs,
+            "W": self.n_dwell,
         }
 
     def slice(self, family: str) -> slice:

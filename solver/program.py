@@ -78,6 +78,7 @@ class ProgramOptions:
     action_cost: bool = False  # shared action costs c_a in the reward (see the module docstring)
     null_action: int = 0  # the action whose cost is 0 when action_cost
     cost_max: float = 10.0  # upper bound of the action costs
+    dwell_weight: float = 0.0  # weight of the majority-dwelling term (needs build_program(dwelling=))
 
     @property
     def beta_max(self) -> float:
@@ -253,6 +254,33 @@ def unvisited_rows(
     )
 
 
+def dwelling_rows(P: FloatArray, layout: VariableLayout, gamma: float) -> RowBlock:
+    """W(s) - gamma (P^a W)(s) - R_0(s) [+ c_a] >= 0 for every state s and action a.
+
+    W is then an upper bound of R_0's optimal value V*_0 (the least such W is V*_0), so
+    (1 - gamma) W(s) - R_0(s) bounds from above the reward per step forgone by dwelling in s
+    (``solver.mdp.dwelling_regret``); the objective's majority-dwelling term prices it. One
+    shared family of n m rows, independent of the number of blocks.
+    """
+    m, n, _ = P.shape
+    ss, aa = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
+    coef = -gamma * P[aa, ss, :]  # (n m, n)
+    coef[np.arange(n * m), ss] += 1.0
+    r, s2 = np.nonzero(coef)
+    n_rows = n * m
+    rows = np.concatenate([r, np.arange(n_rows)])
+    cols = np.concatenate([layout.start("W") + s2, layout.start("R0") + ss])
+    vals = np.concatenate([coef[r, s2], -np.ones(n_rows)])
+    if layout.n_costs:
+        rows = np.concatenate([rows, np.arange(n_rows)])
+        cols = np.concatenate([cols, layout.start("c") + aa])
+        vals = np.concatenate([vals, np.ones(n_rows)])
+    return RowBlock(
+        rows, cols, vals, np.zeros(n_rows), np.full(n_rows, np.inf),
+        np.array([0, n_rows], dtype=np.int64),
+    )  # fmt: skip
+
+
 def distance_rows(layout: VariableLayout) -> tuple[RowBlock, RowBlock]:
     """|R_0(s) - R_k(s)| <= z (two rows per entry) and the rows tying z to x_k.
 
@@ -290,7 +318,11 @@ def distance_rows(layout: VariableLayout) -> tuple[RowBlock, RowBlock]:
 
 
 def objective(
-    layout: VariableLayout, visited: BoolArray, weights: FloatArray, opts: ProgramOptions
+    layout: VariableLayout,
+    visited: BoolArray,
+    weights: FloatArray,
+    opts: ProgramOptions,
+    dwelling: FloatArray | None = None,
 ) -> FloatArray:
     """The cost vector c (n_cols,) of the module docstring's objective."""
     n, N = layout.n, float(weights.sum())
@@ -308,6 +340,9 @@ def objective(
     c[layout.block_col("slack")] = opts.slack_penalty * opts.lam * weights / N
     if layout.n_costs:  # a tie-break towards small costs, at the scale of the reward terms
         c[layout.slice("c")] = 1.0 / (n * layout.n_costs)
+    if layout.n_dwell and dwelling is not None:
+        c[layout.slice("W")] = opts.dwell_weight * (1.0 - opts.gamma) * dwelling
+        c[layout.slice("R0")] -= opts.dwell_weight * dwelling
     return c
 
 
@@ -335,6 +370,8 @@ def column_bounds(
         cs = layout.slice("c")
         hi[cs] = opts.cost_max
         hi[cs.start + opts.null_action] = 0.0
+    if layout.n_dwell:  # 0 <= V*_0 <= max R_0 / (1 - gamma) (the null action costs nothing)
+        hi[layout.slice("W")] = 1.0 / (1.0 - opts.gamma)
     if not opts.elastic:
         hi[layout.slice("slack")] = 0.0
     return lo, hi
@@ -345,10 +382,13 @@ def build_program(
     pi: IntArray,
     weights: FloatArray,
     opts: ProgramOptions,
+    dwelling: FloatArray | None = None,
 ) -> LinearProgram:
     """Assemble the joint program for blocks with policies ``pi`` (K, n) (-1 where unvisited).
 
     P (m, n, n); weights (K,) > 0. In the full form every entry of ``pi`` must be >= 0.
+    ``dwelling`` (n,) >= 0: the majority's share of time per state (used, and required, when
+    ``opts.dwell_weight > 0``: the W columns, the dwelling rows and their objective term).
     """
     visited = pi >= 0
     K, n = pi.shape
@@ -358,12 +398,20 @@ def build_program(
     m = P.shape[0]
     if opts.action_cost and not 0 <= opts.null_action < m:
         raise ValueError(f"null_action: must lie in [0, {m}), got {opts.null_action}")
+    dwell = opts.dwell_weight > 0
+    if dwell:
+        if dwelling is None:
+            raise ValueError("dwelling: required when dwell_weight > 0")
+        dwelling = np.asarray(dwelling, dtype=np.float64)
+        if dwelling.shape != (n,) or not np.all(np.isfinite(dwelling)) or np.any(dwelling < 0):
+            raise ValueError(f"dwelling: expected shape ({n},) with finite values >= 0")
     layout = VariableLayout(
         n=n,
         K=K,
         entries=entries,
         z_per_entry=opts.distance == "l1",
         n_costs=m if opts.action_cost else 0,
+        n_dwell=n if dwell else 0,
     )
     bell = bellman_rows(P, pi, layout, opts.gamma)
     opt, dropped = optimality_rows(
@@ -379,6 +427,8 @@ def build_program(
     families = {"bellman": bell, "optimality": opt, "distance_pair": pair, "distance_sum": total}
     if opts.unvisited != "free" and opts.form == "partial":
         families["unvisited"] = unvisited_rows(P, pi, layout, opts.gamma, opts.unvisited)
+    if dwell:
+        families["dwelling"] = dwelling_rows(P, layout, opts.gamma)
     offset, starts, parts = 0, {}, []
     for name, blk in families.items():
         starts[name] = offset + blk.block_starts
@@ -394,7 +444,7 @@ def build_program(
     if opts.milp:
         integrality[layout.slice("x")] = 1
     return LinearProgram(
-        c=objective(layout, visited, weights, opts),
+        c=objective(layout, visited, weights, opts, dwelling if dwell else None),
         A=A,
         row_lower=np.concatenate([b.lower for _, b in parts]),
         row_upper=np.concatenate([b.upper for _, b in parts]),

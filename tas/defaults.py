@@ -30,4 +30,5 @@ DEFAULT_DETECTOR: dict[str, Any] = {
     "score": "regret",
     "beta": 0.01,
     "unvisited": "all",
+    "dwell_weight": 300.0,  # R_0 makes the majority's dwelling states its peaks (docs/case-b.md)
 }
