@@ -78,7 +78,7 @@ class ProgramOptions:
     action_cost: bool = False  # shared action costs c_a in the reward (see the module docstring)
     null_action: int = 0  # the action whose cost is 0 when action_cost
     cost_max: float = 10.0  # upper bound of the action costs
-    dwell_weight: float = 0.0  # weight of the majority-dwelling term (needs build_program(dwelling=))
+    dwell_weight: float = 0.0  # weight of the majority-dwelling term (build_program(dwelling=))
 
     @property
     def beta_max(self) -> float:
