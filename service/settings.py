@@ -77,6 +77,12 @@ class SolverSettings(BaseModel):
     unvisited: Literal["free", "mean", "all"] = Field(
         default="mean", description="rows bounding V_i off agent i's visited states"
     )
+    dwell_weight: float = Field(
+        default=0.0,
+        ge=0.0,
+        le=1e6,
+        description="weight of the majority-dwelling term (R_0 peaks where the majority dwells)",
+    )
 
 
 class ThresholdSettings(BaseModel):

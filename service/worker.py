@@ -48,6 +48,7 @@ def detector_kwargs(settings: Settings) -> dict[str, Any]:
         "action_cost": s.action_cost,
         "score": s.score,
         "unvisited": s.unvisited,
+        "dwell_weight": s.dwell_weight,
     }
     if s.beta is not None:
         kw["beta"] = s.beta

@@ -127,12 +127,14 @@ def test_loop_solves_periodically_and_stops_on_the_event(store: TrajectoryStore)
 
 def test_regret_score_and_action_costs_reach_the_detector(store: TrajectoryStore) -> None:
     worker = SolveWorker(
-        store, _settings(action_cost=True, score="regret", beta=0.01, unvisited="all")
+        store,
+        _settings(action_cost=True, score="regret", beta=0.01, unvisited="all", dwell_weight=300),
     )
     summary = worker.run_once()
     det, res = worker.detector, worker.state.result
     assert summary.status == "optimal" and res is not None
     assert det.action_cost and det.score == "regret" and det.unvisited == "all"
+    assert det.dwell_weight == 300.0
     assert res.metric == "dwelling_regret"
     np.testing.assert_allclose(det.scores_, np.maximum(det.regret_, 0.0))
     by_id = {a.agent_id: a.distance for a in res.agents}
@@ -140,3 +142,5 @@ def test_regret_score_and_action_costs_reach_the_detector(store: TrajectoryStore
     assert by_id[ids[0]] == pytest.approx(float(det.scores_[0]))
     with pytest.raises(ValueError):
         _settings(score="nearest")
+    with pytest.raises(ValueError):
+        _settings(dwell_weight=-1.0)
