@@ -150,23 +150,45 @@ def extend_rewards(lp: LinearProgram, V: FloatArray, costs: FloatArray | None = 
     return ext
 
 
-def majority_dwelling(occupancy: FloatArray) -> FloatArray:
-    """The majority's share of time per state: per state the median over agents of each
-    agent's share of its samples there, renormalised to sum 1 (n,).
+def majority_dwelling(occupancy: FloatArray, max_iter: int = 50) -> FloatArray:
+    """The majority's share of time per state (n,), summing to 1.
 
-    A state where fewer than half of the agents spend a share of their time gets the share of
-    the median agent, so a minority that settles elsewhere does not move it.
+    Each agent's occupancy becomes its share of samples per state; the shares are split into
+    two clusters by 2-medians under the L1 distance (Lloyd iterations from the coordinate-wise
+    median and the agent farthest from it; centres are coordinate-wise medians), and the
+    centre of the larger cluster is the answer. Agents without samples are ignored.
+
+    Why not the coordinate-wise median alone: with 40 % of the agents settling in one state
+    and the majority spread over several, the median of each state's shares lies at the top of
+    the majority's spread, and the minority's state gets as much weight as the majority's
+    (measured on case B, docs/case-b.md). Two clusters keep the groups apart; when there is no
+    minority the larger part of the one group is still where most agents dwell.
     """
     occ = np.asarray(occupancy, dtype=np.float64)
-    tot = occ.sum(axis=1, keepdims=True)
-    share = occ[tot[:, 0] > 0] / tot[tot[:, 0] > 0]
+    tot = occ.sum(axis=1)
+    share = occ[tot > 0] / tot[tot > 0, None]
+    n = occ.shape[1]
     if share.shape[0] == 0:
-        return np.full(occ.shape[1], 1.0 / occ.shape[1])
+        return np.full(n, 1.0 / n)
     med = np.median(share, axis=0)
-    if med.sum() <= 0:  # nobody shares a state with half of the others: the mean share
-        med = share.mean(axis=0)
-    out: FloatArray = med / med.sum()
-    return out
+    far = share[int(np.argmax(np.abs(share - med).sum(axis=1)))]
+    centres = np.stack([med, far])
+    labels = np.full(share.shape[0], -1)
+    for _ in range(max_iter):
+        dist = np.abs(share[:, None, :] - centres[None, :, :]).sum(axis=2)  # (N, 2)
+        new = np.argmin(dist, axis=1)  # ties go to the first centre
+        if np.array_equal(new, labels):
+            break
+        labels = new
+        for j in (0, 1):
+            if np.any(labels == j):
+                centres[j] = np.median(share[labels == j], axis=0)
+    big = int(np.bincount(labels, minlength=2).argmax())
+    out = centres[big]
+    if out.sum() <= 0:  # the cluster shares no state with half of its agents: its mean share
+        out = share[labels == big].mean(axis=0)
+    result: FloatArray = out / out.sum()
+    return result
 
 
 class JointIRLDetector:

@@ -43,7 +43,7 @@ def test_the_term_decides_which_group_r0_follows_where_policies_cannot() -> None
     assert det.regret_[truth == 1].min() > det.regret_[truth == 0].max()
 
 
-def test_majority_dwelling_is_the_median_agents_share() -> None:
+def test_majority_dwelling_is_the_larger_clusters_median_share() -> None:
     occ = np.zeros((9, 4))
     occ[:5, 0] = 10.0  # five agents settle in state 0 ...
     occ[5:8, 2] = 50.0  # ... three, with many more samples, in state 2
@@ -51,8 +51,19 @@ def test_majority_dwelling_is_the_median_agents_share() -> None:
     assert d == pytest.approx([1.0, 0.0, 0.0, 0.0])
     occ[:5, 1] = 10.0  # the majority splits its time between states 0 and 1
     assert majority_dwelling(occ) == pytest.approx([0.5, 0.5, 0.0, 0.0])
-    spread = np.eye(4) * 7.0  # nobody shares a state with half of the others: the mean share
-    assert majority_dwelling(spread) == pytest.approx(np.full(4, 0.25))
+    assert majority_dwelling(np.zeros((3, 4))) == pytest.approx(np.full(4, 0.25))
+
+
+def test_majority_dwelling_resists_a_tight_minority_the_coordinate_median_follows() -> None:
+    # six agents spread over states 0-2, four settled in state 1 (40 %, as in case B)
+    spread = [[0.5, 0.1, 0.4], [0.45, 0.25, 0.3], [0.2, 0.3, 0.5], [0.4, 0.35, 0.25],
+              [0.3, 0.15, 0.55], [0.25, 0.3, 0.45]]  # fmt: skip
+    tight = [[0.05, 0.7, 0.25], [0.05, 0.75, 0.2], [0.1, 0.7, 0.2], [0.05, 0.72, 0.23]]
+    occ = 100.0 * np.array(spread + tight)
+    assert int(np.argmax(np.median(occ, axis=0))) == 1  # the median weighs the minority's most
+    d = majority_dwelling(occ)
+    assert int(np.argmax(d)) == 2 and d[1] < d[0]
+    assert d == pytest.approx(np.median(np.array(spread), axis=0) / np.median(spread, 0).sum())
 
 
 def test_w_bounds_the_optimal_value_of_r0_and_meets_it_where_the_majority_dwells() -> None:
