@@ -14,7 +14,8 @@ anomaly profile (rate 0.4, the case-B test setting) and prints, for the paper's 
 40 % anomalous, two test runs, the transition model from 100 training trajectories): per
 detector configuration (``REGRET_SCREEN``) the mean ROC AUC of its scores, the mean F1 at the
 best threshold (an oracle) and at its automatic threshold. ``--family S`` uses the SUMO runs of
-``tas reproduce case-b --seed S`` (training run and the first two test runs); about 3 minutes.
+``tas reproduce case-b --seed S`` (training run and the first two test runs); about 3 minutes;
+``--match TEXT`` keeps the configurations whose name contains TEXT.
 
 ``--candidates`` also prints, for each candidate state/action design (``CANDIDATES``), the
 policy-only AUC and the shared states with a different group action, to screen a design in
@@ -126,8 +127,9 @@ def best_f1(y: NDArray[np.bool_], score: NDArray[np.float64]) -> float:
     return max([f1_score(y, score > t) for t in np.unique(score)] + [f1_score(y, score >= -np.inf)])
 
 
-def regret_screen(seed: int, jobs: int) -> None:
-    """Print the ``--regret`` table (see the module docstring)."""
+def regret_screen(seed: int, jobs: int, match: str = "") -> None:
+    """Print the ``--regret`` table (see the module docstring) for the configurations whose
+    name contains ``match``."""
     from tas.pipeline import fit_model
     from tas.result import detect_tracks
 
@@ -155,6 +157,8 @@ def regret_screen(seed: int, jobs: int) -> None:
                 )
                 pools.append(([sim.tracks[j] for j in sel], y[sel]))  # fmt: skip
         for name, kw in REGRET_SCREEN.items():
+            if match not in name:
+                continue
             aucs, best, auto = [], [], []
             for tracks, y in pools:
                 det = detect_tracks(tracks, model, cfg, dict(kw), base={})
@@ -229,10 +233,13 @@ def main(argv: list[str] | None = None) -> int:
         default=0,
         help="--regret: the SUMO runs of `tas reproduce case-b --seed FAMILY`",
     )
+    p.add_argument(
+        "--match", default="", help="--regret: only the configurations whose name contains this"
+    )
     p.add_argument("--jobs", type=int, default=2)
     a = p.parse_args(argv)
     if a.regret:
-        regret_screen(a.family, a.jobs)
+        regret_screen(a.family, a.jobs, a.match)
         return 0
     specs = [SimSpec(a.seed + off, a.seconds, 0.4, prof, 105, f"{prof[0]}x")
              for prof, off in (("cautious", 0), ("aggressive", 500))]  # fmt: skip
