@@ -111,7 +111,7 @@ REGRET_SCREEN: dict[str, dict[str, object]] = {
     "+ action costs, regret, margin 0.01": {"action_cost": True, "score": "regret", "beta": 0.01},
     "+ action costs, regret, margin 0.01, unvisited all": {
         "action_cost": True, "score": "regret", "beta": 0.01, "unvisited": "all"},
-    **{f"+ ..., majority dwelling term {w:g}{' (default)' if w == 300 else ''}": {
+    **{f"+ ..., unvisited all, majority dwelling term {w:g}{' (default)' if w == 300 else ''}": {
         "action_cost": True, "score": "regret", "beta": 0.01, "unvisited": "all",
         "dwell_weight": w} for w in (100.0, 300.0, 1000.0)},
 }  # fmt: skip
