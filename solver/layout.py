@@ -138,7 +138,8 @@ class VariableLayout:
 
 @dataclass(frozen=True)
 class RowLayout:
-    """Row slices of the joint program: each family's per-block offsets, (K + 1,) each."""
+    """Row slices of the joint program: each family's per-block offsets, (K + 1,) each, or
+    (start, stop) for a family of no block (``SHARED_ROW_FAMILIES``)."""
 
     starts: dict[str, IntArray]
 

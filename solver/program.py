@@ -40,6 +40,12 @@ Changes from the paper, and why:
   rows become R_k = (I - gamma P^pi) V_k + c_pi (bellman), (P^pi - P^a) V_k + (c_a - c_pi)
   / gamma >= beta_s (optimality: Q(pi) - Q(a) = c_a - c_pi + gamma (P^pi - P^a) V) and
   V_k >= R_0 - c_a + gamma P^a V_k off S_k (unvisited).
+- Majority-dwelling term (``dwell_weight`` mu > 0, an addition): shared columns W >= V*_0
+  (rows W >= R_0 - c_a + gamma P^a W for every state and action) and the cost
+  mu sum_s d(s) ((1 - gamma) W(s) - R_0(s)) with d the majority's share of time per state:
+  R_0 must make the states where the majority dwells the best reachable ones, so that which
+  group R_0 follows where the policies agree is decided by where most agents settle
+  (``dwelling_rows``; docs/solver.md).
 - Optimality rows whose two transition rows coincide (max |P^pi(s) - P^a(s)| <= tol) read
   0 + slack_k >= beta_s and carry no information about V_k; they are dropped when asked.
 """
