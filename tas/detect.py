@@ -108,6 +108,13 @@ def add_parsers(sub: Any) -> None:
         help="detection measure: the dwelling regret (default) or the paper's d(R_0, R_i)",
     )
     d.add_argument(
+        "--dwell-weight",
+        type=float,
+        default=None,
+        metavar="W",
+        help="weight of the majority-dwelling term (default 300; 0 turns it off)",
+    )
+    d.add_argument(
         "--paper",
         action="store_true",
         help="the paper's model and measure: no action costs, distance, the solver's defaults",
@@ -207,6 +214,8 @@ def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
         kw["gamma"] = args.gamma
     if args.lam is not None:
         kw["lam"] = args.lam
+    if args.dwell_weight is not None:
+        kw["dwell_weight"] = args.dwell_weight
     if args.eps is not None or args.contamination is not None:
         kw.update(threshold_params(args.eps, args.contamination))
     return kw

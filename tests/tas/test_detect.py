@@ -62,6 +62,15 @@ def test_paper_and_score_switch_the_measure(obs_file: Path) -> None:
     assert [a["distance"] for a in dist["agents"]] != [a["distance"] for a in paper["agents"]]
 
 
+def test_dwell_weight_switches_the_majority_dwelling_term(obs_file: Path) -> None:
+    default = json.loads(tas("detect", str(obs_file), "--json").stdout)
+    off = json.loads(tas("detect", str(obs_file), "--json", "--dwell-weight", "0").stdout)
+    assert off["metric"] == default["metric"] == "dwelling_regret"
+    assert off["r0"] != default["r0"]  # the term moves R_0's peaks
+    bad = tas("detect", str(obs_file), "--dwell-weight", "-1")
+    assert bad.returncode == 2 and "dwell_weight" in bad.stderr and "Traceback" not in bad.stderr
+
+
 def test_eps_and_contamination_override_the_threshold(obs_file: Path) -> None:
     d = json.loads(tas("detect", str(obs_file), "--json", "--eps", "0.25").stdout)
     assert d["threshold"] == 0.25
