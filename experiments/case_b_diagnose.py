@@ -14,7 +14,7 @@ anomaly profile (rate 0.4, the case-B test setting) and prints, for the paper's 
 40 % anomalous, two test runs, the transition model from 100 training trajectories): per
 detector configuration (``REGRET_SCREEN``) the mean ROC AUC of its scores, the mean F1 at the
 best threshold (an oracle) and at its automatic threshold. ``--family S`` uses the SUMO runs of
-``tas reproduce case-b --seed S`` (training run and the first two test runs); about 3 minutes;
+``tas reproduce case-b --seed S`` (training run and the first two test runs); a few minutes;
 ``--match TEXT`` keeps the configurations whose name contains TEXT.
 
 ``--candidates`` also prints, for each candidate state/action design (``CANDIDATES``), the
