@@ -84,8 +84,8 @@ def _majority_split(y: FloatArray, separation: float) -> float | None:
     while x.size >= 3:
         t, sep = two_cluster_split(x)
         lower = x[x <= t]
-        if sep < separation or lower.size <= y.size / 2:
-            break
+        if sep < separation or lower.size <= y.size / 2 or lower.size == x.size:
+            break  # (the last: no split, e.g. equal values; with separation 0 it looped)
         thr, x = t, lower
     return thr
 

@@ -87,3 +87,19 @@ def test_threshold_regret_splits_the_regrets_and_keeps_small_ones_unflagged(
     assert threshold_regret(np.array([0.5, 0.6])) >= 0.5  # too few to split: the fence
     with pytest.raises(ValueError, match="scores"):
         threshold_regret(np.array([0.1, np.nan, 0.2]))
+
+
+def test_auto_without_a_separation_test_stops_when_nothing_splits() -> None:
+    import signal
+
+    def _hang(*_: object) -> None:
+        raise TimeoutError("threshold_auto did not return")
+
+    old = signal.signal(signal.SIGALRM, _hang)
+    signal.alarm(10)
+    try:  # equal lower values: Otsu returns the whole sample as its lower cluster
+        thr = threshold_auto(np.r_[np.zeros(40), np.full(10, 1.0)], separation=0.0)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert 0.0 < thr < 1.0
