@@ -52,6 +52,7 @@ Changes from the paper, and why:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -216,6 +217,41 @@ def optimality_rows(
     return block, dropped
 
 
+def _bellman_bound(
+    P: FloatArray,
+    states: IntArray,
+    actions: IntArray,
+    value_col: Callable[[IntArray, IntArray], IntArray],
+    layout: VariableLayout,
+    gamma: float,
+    *,
+    mean_cost: bool = False,
+) -> tuple[IntArray, IntArray, FloatArray]:
+    """COO triplets (local rows, columns, values) of V(s) - gamma (P^a V)(s) - R_0(s) [+ c_a],
+    one row per pair (states[i], actions[i]); ``value_col(rows, s2)`` gives the column of V(s2)
+    in those rows. With action costs the row carries c_a, or with ``mean_cost`` the mean of
+    the costs (for a P of one averaged action). The Bellman inequality of ``unvisited_rows``
+    (per block's V) and ``dwelling_rows`` (the shared W)."""
+    n_rows = states.size
+    coef = -gamma * P[actions, states, :]  # (rows, n)
+    coef[np.arange(n_rows), states] += 1.0
+    r, s2 = np.nonzero(coef)
+    rows = [r, np.arange(n_rows)]
+    cols = [value_col(r, s2), layout.start("R0") + states]
+    vals = [coef[r, s2], -np.ones(n_rows)]
+    if layout.n_costs:
+        mc = layout.n_costs
+        if mean_cost:
+            rows.append(np.repeat(np.arange(n_rows), mc))
+            cols.append(layout.start("c") + np.tile(np.arange(mc), n_rows))
+            vals.append(np.full(n_rows * mc, 1.0 / mc))
+        else:
+            rows.append(np.arange(n_rows))
+            cols.append(layout.start("c") + actions)
+            vals.append(np.ones(n_rows))
+    return np.concatenate(rows), np.concatenate(cols), np.concatenate(vals)
+
+
 def unvisited_rows(
     P: FloatArray, pi: IntArray, layout: VariableLayout, gamma: float, mode: str
 ) -> RowBlock:
@@ -237,23 +273,10 @@ def unvisited_rows(
         P = P.mean(axis=0, keepdims=True)  # one row per state: the actions' average
     m = P.shape[0]
     kk, ss, aa = np.repeat(k, m), np.repeat(s, m), np.tile(np.arange(m), u)
-    coef = -gamma * P[aa, ss, :]  # (u * m, n)
-    coef[np.arange(u * m), ss] += 1.0
-    r, s2 = np.nonzero(coef)
     n_rows = u * m
-    rows = np.concatenate([r, np.arange(n_rows)])
-    cols = np.concatenate([layout.V_col(kk[r], s2), layout.start("R0") + ss])
-    vals = np.concatenate([coef[r, s2], -np.ones(n_rows)])
-    if layout.n_costs:  # + c_a, or + the mean cost with the actions' average row
-        mc = layout.n_costs
-        if mode == "mean":
-            rr, ca = np.repeat(np.arange(n_rows), mc), np.tile(np.arange(mc), n_rows)
-            cv = np.full(rr.size, 1.0 / mc)
-        else:
-            rr, ca, cv = np.arange(n_rows), aa, np.ones(n_rows)
-        rows = np.concatenate([rows, rr])
-        cols = np.concatenate([cols, layout.start("c") + ca])
-        vals = np.concatenate([vals, cv])
+    rows, cols, vals = _bellman_bound(
+        P, ss, aa, lambda r, s2: layout.V_col(kk[r], s2), layout, gamma, mean_cost=mode == "mean"
+    )
     starts = np.concatenate([[0], np.cumsum(np.bincount(kk, minlength=layout.K))])
     return RowBlock(
         rows, cols, vals, np.zeros(n_rows), np.full(n_rows, np.inf), starts.astype(np.int64)
@@ -270,17 +293,9 @@ def dwelling_rows(P: FloatArray, layout: VariableLayout, gamma: float) -> RowBlo
     """
     m, n, _ = P.shape
     ss, aa = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
-    coef = -gamma * P[aa, ss, :]  # (n m, n)
-    coef[np.arange(n * m), ss] += 1.0
-    r, s2 = np.nonzero(coef)
     n_rows = n * m
-    rows = np.concatenate([r, np.arange(n_rows)])
-    cols = np.concatenate([layout.start("W") + s2, layout.start("R0") + ss])
-    vals = np.concatenate([coef[r, s2], -np.ones(n_rows)])
-    if layout.n_costs:
-        rows = np.concatenate([rows, np.arange(n_rows)])
-        cols = np.concatenate([cols, layout.start("c") + aa])
-        vals = np.concatenate([vals, np.ones(n_rows)])
+    W = layout.start("W")
+    rows, cols, vals = _bellman_bound(P, ss, aa, lambda r, s2: W + s2, layout, gamma)
     return RowBlock(
         rows, cols, vals, np.zeros(n_rows), np.full(n_rows, np.inf),
         np.array([0, n_rows], dtype=np.int64),
