@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from solver.layout import SHARED_ROW_FAMILIES
+from solver.layout import COLUMN_FAMILIES, SHARED_FAMILIES, SHARED_ROW_FAMILIES
 from solver.program import LinearProgram
 from solver.result import SolveInfo
 
@@ -250,7 +250,7 @@ def map_basis(
     old_cols, old_rows = basis
     cols = _nonbasic_at_bound(new.col_lower, new.col_upper)
     rows = np.full(new.A.shape[0], _BASIC, dtype=np.int64)
-    for fam in ("R0", "beta", "c", "W"):
+    for fam in SHARED_FAMILIES:
         dst, src = new.layout.slice(fam), old.layout.slice(fam)
         if dst.stop - dst.start == src.stop - src.start:
             cols[dst] = old_cols[src]
@@ -262,7 +262,7 @@ def map_basis(
     if not pairs:
         return cols, rows
     jn, io = (np.array(p, dtype=np.int64) for p in zip(*pairs, strict=True))
-    for fam in ("V", "R", "z", "x", "slack"):
+    for fam in (f for f in COLUMN_FAMILIES if f not in SHARED_FAMILIES):
         _copy(cols, new.layout.starts(fam), jn, old_cols, old.layout.starts(fam), io)
     for fam in new.rows.starts:
         if fam in old.rows.starts and fam not in SHARED_ROW_FAMILIES:
