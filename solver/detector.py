@@ -272,10 +272,10 @@ class JointIRLDetector:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: must be a finite number > 0, got {value}")
-        if not (np.isfinite(self.beta) and self.beta >= 0):
-            raise ValueError(f"beta: must be a finite number >= 0, got {self.beta}")
-        if not (np.isfinite(self.dwell_weight) and self.dwell_weight >= 0):
-            raise ValueError(f"dwell_weight: must be a finite number >= 0, got {self.dwell_weight}")
+        for name in ("beta", "dwell_weight"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"{name}: must be a finite number >= 0, got {value}")
         if self.beta_floor is not None and not (
             np.isfinite(self.beta_floor) and self.beta_floor >= 0
         ):
