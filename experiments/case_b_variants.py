@@ -87,7 +87,7 @@ def beyond_policy(v: Variant) -> list[Variant]:
     scale where the regret's floor of 1 % of R_0's range is not dominated by the tie-break
     terms) and the unvisited-state rows for every action (the minority can no longer set R_0
     on the states only it visits). Last, the majority-dwelling term: R_0 must also make the
-    states where the majority (the median agent) spends its time the best reachable ones
+    states where the majority (the larger occupancy cluster) spends its time the best reachable ones
     (``dwell_weight``), so that which group R_0 follows on the shared states is no longer left
     to the policies, which both groups share there.
     """
