@@ -22,13 +22,16 @@ EPS = (0.05, 0.1, 0.15)
 @dataclass(frozen=True)
 class Variant:
     """One configuration of the pipeline and detector; ``eps`` lists fixed thresholds to report
-    besides the automatic one (``auto=False``: only the fixed ones)."""
+    besides the automatic one (``auto=False``: only the fixed ones); ``reference=False`` drops
+    the training data's dwelling from the model (``TransitionModel.dwelling``), so that the
+    detector picks the majority's occupancy cluster from the pool alone."""
 
     name: str
     pipeline: PipelineConfig
     detector: dict[str, Any] = field(default_factory=dict)
     eps: tuple[float, ...] = ()
     auto: bool = True
+    reference: bool = True
 
 
 @dataclass(frozen=True)
@@ -53,7 +56,9 @@ class TaskResult:
 
 def models_for(variants: list[Variant], train: list[AgentTrack]) -> dict[str, TransitionModel]:
     """The transition model of each variant from the training trajectories."""
-    return {v.name: fit_model(train, v.pipeline) for v in variants}
+    models = {v.name: fit_model(train, v.pipeline) for v in variants}
+    return {k: m if v.reference else replace(m, dwelling=None)
+            for (k, m), v in zip(models.items(), variants, strict=True)}  # fmt: skip
 
 
 def _outcome(t: Task, method: str, pred: NDArray[np.int64]) -> Outcome:

@@ -89,14 +89,20 @@ def beyond_policy(v: Variant) -> list[Variant]:
     on the states only it visits). Last, the majority-dwelling term: R_0 must also make the
     states where the majority (the larger occupancy cluster) spends its time the best reachable ones
     (``dwell_weight``), so that which group R_0 follows on the shared states is no longer left
-    to the policies, which both groups share there.
+    to the policies, which both groups share there. That rung estimates the majority's
+    dwelling from the pool alone (``reference=False``); the default takes it from the training
+    trajectories instead (``TransitionModel.dwelling``, their larger occupancy cluster): at 40 %
+    anomalous the pool's larger cluster can be the anomalous one, the training traffic's (20 %)
+    is the ordinary one.
     """
     v1 = with_detector(v, "+ action costs", action_cost=True)
     v2 = with_detector(v1, "+ dwelling regret score", score="regret")
     v3 = with_detector(v2, "+ margin 0.01", beta=0.01)
     v4 = with_detector(v3, "+ every-action unvisited rows", unvisited="all")
-    v5 = with_detector(v4, DEFAULT_NAME, dwell_weight=DEFAULT_DETECTOR["dwell_weight"])
-    return [v1, v2, v3, v4, v5]
+    v5 = replace(with_detector(v4, TERM_NAME, dwell_weight=DEFAULT_DETECTOR["dwell_weight"]),
+                 reference=False)  # fmt: skip
+    v6 = replace(v5, name=DEFAULT_NAME, reference=True)
+    return [v1, v2, v3, v4, v5, v6]
 
 
 def tried(default: Variant) -> list[Variant]:
@@ -123,4 +129,5 @@ def _params(kw: dict[str, object]) -> dict[str, object]:
 
 
 DISTANCE_NAME = "+ 5 samples per visited state"
-DEFAULT_NAME = "+ majority dwelling term (default)"
+TERM_NAME = "+ majority dwelling term"
+DEFAULT_NAME = "+ dwelling of the training traffic (default)"

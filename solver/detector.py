@@ -206,7 +206,8 @@ class JointIRLDetector:
     ``threshold_``; ``labels_`` (N,) 1 = anomalous; ``slack_`` (N,) elastic margin slack;
     ``solve_`` SolveInfo; ``problem_`` and ``distance_`` as resolved from "auto";
     ``metric_`` the contract's name of what ``scores_`` measure;
-    ``block_of_`` (N,) each agent's block in the program (-1: no visits).
+    ``block_of_`` (N,) each agent's block in the program (-1: no visits); ``dwelling_`` (n,)
+    the majority's dwelling the term used (given to ``fit`` or estimated), None without it.
     """
 
     def __init__(
@@ -319,10 +320,15 @@ class JointIRLDetector:
         visited: BoolArray | None = None,
         sample_weight: FloatArray | None = None,
         occupancy: FloatArray | None = None,
+        dwelling: FloatArray | None = None,
     ) -> JointIRLDetector:
         """Solve the joint program for N agents. P (m, n, n); policies (N, n) int, -1 where
         unvisited; visited (N, n) bool (default policies >= 0); sample_weight (N,) > 0;
-        occupancy (N, n) >= 0, samples per agent and state (needed by score="regret")."""
+        occupancy (N, n) >= 0, samples per agent and state (needed by score="regret");
+        dwelling (n,) >= 0, where ordinary traffic spends its time, for the majority-dwelling
+        term (``dwell_weight`` > 0; e.g. ``TransitionModel.dwelling`` of the training data,
+        normalised here); default: ``majority_dwelling(occupancy)``, estimated from the
+        agents themselves."""
         self._check_params()
         P, pi, w = validate_inputs(P, policies, visited, sample_weight)
         N, n = pi.shape
@@ -331,8 +337,17 @@ class JointIRLDetector:
             occ = np.asarray(occupancy, dtype=np.float64)
             if occ.shape != (N, n) or not np.all(np.isfinite(occ)) or np.any(occ < 0):
                 raise ValueError(f"occupancy: expected shape ({N}, {n}) with finite values >= 0")
-        elif self.score == "regret" or self.dwell_weight > 0:
-            raise ValueError('occupancy: required when score="regret" or dwell_weight > 0')
+        elif self.score == "regret" or (self.dwell_weight > 0 and dwelling is None):
+            raise ValueError(
+                'occupancy: required when score="regret", or dwell_weight > 0 without dwelling'
+            )
+        ref = None
+        if dwelling is not None:
+            ref = np.asarray(dwelling, dtype=np.float64)
+            ok = ref.shape == (n,) and bool(np.all(np.isfinite(ref)) and np.all(ref >= 0))
+            if not ok or ref.sum() <= 0:
+                raise ValueError(f"dwelling: expected {n} finite shares >= 0 with a positive sum")
+            ref = ref / ref.sum()
         vis = pi >= 0
         active = vis.any(axis=1)
         if not active.any():
@@ -358,10 +373,15 @@ class JointIRLDetector:
             null = int(np.bincount(pi[vis], minlength=P.shape[0]).argmax())
         if not 0 <= null < P.shape[0]:
             raise ValueError(f"null_action: must lie in [0, {P.shape[0]}), got {null}")
-        dwelling = None
-        if occ is not None and self.dwell_weight > 0:
-            dwelling = majority_dwelling(occ[act])
-        lp = build_program(P, blocks, weights, self._options(form, distance, null), dwelling)
+        target = None
+        if self.dwell_weight > 0:
+            if ref is not None:
+                target = ref
+            else:
+                assert occ is not None  # checked above
+                target = majority_dwelling(occ[act])
+        self.dwelling_: FloatArray | None = target
+        lp = build_program(P, blocks, weights, self._options(form, distance, null), target)
         assembly = time.perf_counter() - t0
         if self.warm_start:
             if self._session is None:

@@ -243,7 +243,8 @@ def run_detect(args: argparse.Namespace) -> int:
                     "discretisation/sampling options conflict with --model "
                     f"{args.model}; they come from the model file",
                 )
-            model = TransitionModel(cfg, model.D, model.n_agents)  # --prior/--alpha may override
+            # --prior/--alpha may override the file's
+            model = TransitionModel(cfg, model.D, model.n_agents, model.dwelling)
         else:
             cfg = config_from_args(args)
         tracks = read_tracks(args.file)

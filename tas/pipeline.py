@@ -157,11 +157,18 @@ def agent_counts(tracks: list[AgentTrack], cfg: PipelineConfig) -> AgentData:
 
 @dataclass(frozen=True)
 class TransitionModel:
-    """Training counts and how to turn them into P; ``D`` has shape (n, m, n)."""
+    """Training counts and how to turn them into P; ``D`` has shape (n, m, n).
+
+    ``dwelling`` (n,), when known: where the training traffic's majority spends its time
+    (share of samples per state, ``solver.detector.majority_dwelling`` of the training agents).
+    Detection passes it to the solver as the reference that says which of a pool's occupancy
+    clusters is ordinary traffic (docs/case-b.md); None for models without it.
+    """
 
     cfg: PipelineConfig
     D: NDArray[np.int64]
     n_agents: int
+    dwelling: FloatArray | None = None
 
     @property
     def n_transitions(self) -> int:
@@ -177,9 +184,14 @@ class TransitionModel:
 
 
 def fit_model(tracks: list[AgentTrack], cfg: PipelineConfig) -> TransitionModel:
-    """Count the training transitions of all tracks."""
+    """Count the training transitions of all tracks; the majority's dwelling of the agents with
+    at least ``cfg.min_transitions`` transitions (None when none has)."""
+    from solver.detector import majority_dwelling
+
     D, _ = transition_counts(tracks, cfg)
-    return TransitionModel(cfg, D, len(tracks))
+    occ = agent_counts(tracks, cfg).Q.sum(axis=2).astype(np.float64)
+    dwelling = majority_dwelling(occ) if occ.sum() > 0 else None
+    return TransitionModel(cfg, D, len(tracks), dwelling)
 
 
 def model_to_dict(model: TransitionModel) -> dict[str, Any]:
@@ -197,6 +209,7 @@ def model_to_dict(model: TransitionModel) -> dict[str, Any]:
         "states": cfg.disc.state_labels(),
         "actions": cfg.disc.action_labels(),
         "counts": model.D.tolist(),
+        **({} if model.dwelling is None else {"dwelling": model.dwelling.tolist()}),
     }
 
 
@@ -243,7 +256,17 @@ def model_from_dict(d: Any, name: str = "model") -> TransitionModel:
         raise bad("counts", f"shape {D.shape} does not match the discretisation {shape}")
     if np.any(D < 0):
         raise bad("counts", "must be >= 0")
-    return TransitionModel(cfg, D, int(d.get("n_agents", 0)))
+    dwelling = None
+    if d.get("dwelling") is not None:  # optional: models written before it existed lack it
+        try:
+            dwelling = np.asarray(d["dwelling"], dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise bad("dwelling", f"must be an array of numbers ({e})") from None
+        if dwelling.shape != (disc.n_states,):
+            raise bad("dwelling", f"shape {dwelling.shape}, expected ({disc.n_states},)")
+        if not np.all(np.isfinite(dwelling)) or np.any(dwelling < 0) or dwelling.sum() <= 0:
+            raise bad("dwelling", "must be finite shares >= 0 with a positive sum")
+    return TransitionModel(cfg, D, int(d.get("n_agents", 0)), dwelling)
 
 
 def load_model(path: str | Path) -> TransitionModel:

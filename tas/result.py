@@ -65,7 +65,9 @@ def detect_tracks(
     policies, visited = policies_of(data.Q)
     kw = {**(DEFAULT_DETECTOR if base is None else base), **(overrides or {})}
     occupancy = data.Q.sum(axis=2)  # samples per agent and visited state
-    det = JointIRLDetector(**kw).fit(model.P(), policies, visited, occupancy=occupancy)
+    det = JointIRLDetector(**kw).fit(
+        model.P(), policies, visited, occupancy=occupancy, dwelling=model.dwelling
+    )
     return Detection(
         data.agent_ids,
         visited,

@@ -63,6 +63,25 @@ def test_aggregate_average_is_the_mean_of_rate_means() -> None:
     )
 
 
+def test_models_carry_the_training_dwelling_unless_the_variant_opts_out(
+    rng: np.random.Generator,
+) -> None:
+    from dataclasses import replace
+
+    from experiments.case_b_eval import models_for
+    from experiments.case_b_variants import DEFAULT_NAME, TERM_NAME, variants
+
+    train = [track(f"t{k}", 40.0 if k < 6 else 80.0, 60, rng) for k in range(8)]
+    by_name = {v.name: v for v in variants()}
+    term, default = by_name[TERM_NAME], by_name[DEFAULT_NAME]
+    assert term.detector == default.detector and not term.reference and default.reference
+    models = models_for([term, default, replace(default, name="x", reference=False)], train)
+    assert models[TERM_NAME].dwelling is None and models["x"].dwelling is None
+    d = models[DEFAULT_NAME].dwelling
+    assert d is not None and d.sum() == pytest.approx(1.0)
+    np.testing.assert_array_equal(models[TERM_NAME].D, models[DEFAULT_NAME].D)
+
+
 def test_larger_cluster_is_normal() -> None:
     assert _larger_is_normal(np.array([1, 1, 0, 1])).tolist() == [0, 0, 1, 0]
     assert _larger_is_normal(np.array([0, 1, 0])).tolist() == [0, 1, 0]

@@ -43,6 +43,30 @@ def test_the_term_decides_which_group_r0_follows_where_policies_cannot() -> None
     assert det.regret_[truth == 1].min() > det.regret_[truth == 0].max()
 
 
+def test_a_given_dwelling_decides_who_is_ordinary_even_against_the_pools_majority() -> None:
+    # the pool of the test above with the groups' sizes swapped: 6 settle in state 3, 14 in 1
+    P, pis, occ, _ = same_policy_two_places()
+    occ = occ[:, ::-1].copy()  # mirror the chain: the 14 now settle in state 1, the 6 in 3
+    truth = np.r_[np.zeros(14), np.ones(6)].astype(int)  # by the pool alone the 6 stand out
+    kw = {**REGRET, "dwell_weight": 300.0}
+    own = JointIRLDetector(**kw).fit(P, pis, occupancy=occ)
+    assert int(np.argmax(own.r0_)) == 1  # estimated from the pool: the larger group's place
+    ref = np.array([0.0, 0.0, 1.0, 8.0, 1.0])  # ordinary traffic dwells in state 3 (not normalised)
+    det = JointIRLDetector(**kw).fit(P, pis, occupancy=occ, dwelling=ref)
+    assert det.dwelling_ == pytest.approx(ref / ref.sum())
+    assert int(np.argmax(det.r0_)) == 3
+    # the 14 settled away from it forgo reward (labels: the automatic threshold still takes the
+    # anomalous to be a minority of the pool, so it flags nobody here)
+    assert det.regret_[truth == 0].min() > det.regret_[truth == 1].max() + 0.1
+    # without an occupancy the term needs the dwelling; the regret still needs the occupancy
+    JointIRLDetector(**{**kw, "score": "distance"}).fit(P, pis, dwelling=ref)
+    with pytest.raises(ValueError, match="occupancy: required"):
+        JointIRLDetector(**kw).fit(P, pis, dwelling=ref)
+    for bad in (ref[:4], -ref, np.zeros(5), np.r_[ref[:4], np.nan]):
+        with pytest.raises(ValueError, match="dwelling: expected 5"):
+            JointIRLDetector(**kw).fit(P, pis, occupancy=occ, dwelling=bad)
+
+
 def test_majority_dwelling_is_the_larger_clusters_median_share() -> None:
     occ = np.zeros((9, 4))
     occ[:5, 0] = 10.0  # five agents settle in state 0 ...

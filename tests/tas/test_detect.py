@@ -145,3 +145,31 @@ def test_model_file_round_trip_and_validation(rng: np.random.Generator, tmp_path
     path.write_text(json.dumps({**d, "version": 99}))
     with pytest.raises(ModelFileError, match="version"):
         load_model(path)
+
+
+def test_model_keeps_where_the_training_traffic_dwells(
+    rng: np.random.Generator, tmp_path: Path
+) -> None:
+    from solver.detector import majority_dwelling
+    from sumo_scenarios.observations import observation_from_dict
+    from tas.io import tracks_from_observations
+    from tas.pipeline import agent_counts
+
+    obs = [observation_from_dict(r) for r in synth_lines(rng, 8, 40, anomalous={3})]
+    tracks = tracks_from_observations(obs)
+    cfg = PipelineConfig()
+    model = fit_model(tracks, cfg)
+    assert model.dwelling is not None
+    expected = majority_dwelling(agent_counts(tracks, cfg).Q.sum(axis=2).astype(float))
+    np.testing.assert_allclose(model.dwelling, expected)
+    path = tmp_path / "m.json"
+    save_model(model, path)
+    np.testing.assert_allclose(load_model(path).dwelling, model.dwelling)  # type: ignore[arg-type]
+    d = json.loads(path.read_text())
+    path.write_text(json.dumps({k: v for k, v in d.items() if k != "dwelling"}))
+    assert load_model(path).dwelling is None  # a model written before the field still loads
+    for bad, msg in (([1.0, 2.0], "dwelling: shape"), ([-1.0] * 27, "dwelling: must be finite"),
+                     ("x", "dwelling: must be an array")):  # fmt: skip
+        path.write_text(json.dumps({**d, "dwelling": bad}))
+        with pytest.raises(ModelFileError, match=msg):
+            load_model(path)
