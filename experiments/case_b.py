@@ -100,6 +100,15 @@ def _run_tasks(tasks: list[Task], jobs: int) -> list[TaskResult]:
     return [r for r in results if r is not None]
 
 
+def select_variants(vs: list[Variant], only: str | None) -> list[Variant]:
+    """The rungs whose name contains one of the comma-separated texts of ``only`` (all when
+    None or empty), always with the default rung; order kept."""
+    keep = [t for t in (x.strip() for x in (only or "").split(",")) if t]
+    if not keep:
+        return vs
+    return [v for v in vs if v.name == DEFAULT_NAME or any(t in v.name for t in keep)]
+
+
 def _methods(vs: list[Variant]) -> tuple[list[str], list[str]]:
     """Columns of the two tables: baselines + fixed thresholds, then the automatic ladder."""
     first = list(BASELINES)
@@ -122,6 +131,7 @@ def main(args: argparse.Namespace) -> int:
     vs = variants()
     if args.quick:  # the reduced run leaves out the measured-and-not-kept variants
         vs = [v for v in vs if not v.name.startswith("tried:")]
+    vs = select_variants(vs, getattr(args, "only", None))
     specs = [s for p in profiles for s in _specs(p, int(args.seed), st)]
     print(
         f"case-b: {len(specs)} SUMO runs of {st.seconds:g} s on {jobs} processes", file=sys.stderr

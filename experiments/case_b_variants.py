@@ -93,16 +93,17 @@ def beyond_policy(v: Variant) -> list[Variant]:
     dwelling from the pool alone (``reference=False``); the default takes it from the training
     trajectories instead (``TransitionModel.dwelling``, their larger occupancy cluster): at 40 %
     anomalous the pool's larger cluster can be the anomalous one, the training traffic's (20 %)
-    is the ordinary one.
+    is the ordinary one. Last, the term's weight 1000 instead of 300 (screened with the
+    training dwelling, docs/case-b.md).
     """
     v1 = with_detector(v, "+ action costs", action_cost=True)
     v2 = with_detector(v1, "+ dwelling regret score", score="regret")
     v3 = with_detector(v2, "+ margin 0.01", beta=0.01)
     v4 = with_detector(v3, "+ every-action unvisited rows", unvisited="all")
-    v5 = replace(with_detector(v4, TERM_NAME, dwell_weight=DEFAULT_DETECTOR["dwell_weight"]),
-                 reference=False)  # fmt: skip
-    v6 = replace(v5, name=DEFAULT_NAME, reference=True)
-    return [v1, v2, v3, v4, v5, v6]
+    v5 = replace(with_detector(v4, TERM_NAME, dwell_weight=300.0), reference=False)
+    v6 = replace(v5, name=REFERENCE_NAME, reference=True)
+    v7 = with_detector(v6, DEFAULT_NAME, dwell_weight=DEFAULT_DETECTOR["dwell_weight"])
+    return [v1, v2, v3, v4, v5, v6, v7]
 
 
 def tried(default: Variant) -> list[Variant]:
@@ -130,4 +131,5 @@ def _params(kw: dict[str, object]) -> dict[str, object]:
 
 DISTANCE_NAME = "+ 5 samples per visited state"
 TERM_NAME = "+ majority dwelling term"
-DEFAULT_NAME = "+ dwelling of the training traffic (default)"
+REFERENCE_NAME = "+ dwelling of the training traffic"
+DEFAULT_NAME = "+ dwelling weight 1000 (default)"

@@ -29,6 +29,14 @@ def add_parser(sub: Any) -> None:
         help="case-b only: which anomalous drivers to simulate (default: cautious and aggressive)",
     )
     p.add_argument("--jobs", type=int, default=None, help="parallel processes (default: all cores)")
+    p.add_argument(
+        "--only",
+        default=None,
+        metavar="TEXT[,TEXT...]",
+        help="case-b only: score only the ladder rungs whose name contains one of these texts "
+        "(the default rung and the baselines always run), e.g. --only 'dwell' for a faster "
+        "replication on another seed",
+    )
     p.set_defaults(func=_run)
 
 

@@ -22,13 +22,14 @@ DEFAULT_PIPELINE = PipelineConfig(
 
 # Keyword arguments of solver.JointIRLDetector; callers override single keys. Beyond the
 # solver's defaults (docs/case-b.md, "The ladder"): shared action costs in the reward, the
-# dwelling regret under R_0 as the detection measure, a margin of 0.01 and the unvisited-state
-# rows for every action.
+# dwelling regret under R_0 as the detection measure, a margin of 0.01, the unvisited-state
+# rows for every action and the majority-dwelling term (with the model's training dwelling
+# when the model has one, tas.pipeline.TransitionModel.dwelling).
 DEFAULT_DETECTOR: dict[str, Any] = {
     "threshold": "auto",
     "action_cost": True,
     "score": "regret",
     "beta": 0.01,
     "unvisited": "all",
-    "dwell_weight": 300.0,  # R_0 makes the majority's dwelling states its peaks (docs/case-b.md)
+    "dwell_weight": 1000.0,  # R_0 makes the majority's dwelling states its peaks (docs/case-b.md)
 }

@@ -69,17 +69,29 @@ def test_models_carry_the_training_dwelling_unless_the_variant_opts_out(
     from dataclasses import replace
 
     from experiments.case_b_eval import models_for
-    from experiments.case_b_variants import DEFAULT_NAME, TERM_NAME, variants
+    from experiments.case_b_variants import REFERENCE_NAME, TERM_NAME, variants
 
     train = [track(f"t{k}", 40.0 if k < 6 else 80.0, 60, rng) for k in range(8)]
     by_name = {v.name: v for v in variants()}
-    term, default = by_name[TERM_NAME], by_name[DEFAULT_NAME]
-    assert term.detector == default.detector and not term.reference and default.reference
-    models = models_for([term, default, replace(default, name="x", reference=False)], train)
+    term, ref = by_name[TERM_NAME], by_name[REFERENCE_NAME]
+    assert term.detector == ref.detector and not term.reference and ref.reference
+    models = models_for([term, ref, replace(ref, name="x", reference=False)], train)
     assert models[TERM_NAME].dwelling is None and models["x"].dwelling is None
-    d = models[DEFAULT_NAME].dwelling
+    d = models[REFERENCE_NAME].dwelling
     assert d is not None and d.sum() == pytest.approx(1.0)
-    np.testing.assert_array_equal(models[TERM_NAME].D, models[DEFAULT_NAME].D)
+    np.testing.assert_array_equal(models[TERM_NAME].D, models[REFERENCE_NAME].D)
+
+
+def test_only_keeps_the_matching_rungs_and_the_default() -> None:
+    from experiments.case_b import select_variants
+    from experiments.case_b_variants import DEFAULT_NAME, REFERENCE_NAME, TERM_NAME, variants
+
+    vs = variants()
+    assert select_variants(vs, None) == vs and select_variants(vs, " , ") == vs
+    names = [v.name for v in select_variants(vs, "dwelling, as printed")]
+    assert names == ["as printed", "+ dwelling regret score", TERM_NAME, REFERENCE_NAME,
+                     DEFAULT_NAME]  # fmt: skip
+    assert [v.name for v in select_variants(vs, "no such rung")] == [DEFAULT_NAME]
 
 
 def test_larger_cluster_is_normal() -> None:
