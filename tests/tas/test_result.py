@@ -26,3 +26,25 @@ def test_defaults_apply_unless_the_caller_starts_from_the_solver_defaults(
     plain = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"lam": 5.0}, base={}).detector
     assert plain.score == "distance" and not plain.action_cost and plain.unvisited == "mean"
     assert plain.lam == 5.0 and plain.beta == 0.001
+
+
+def test_the_models_training_dwelling_reaches_the_dwelling_term(rng: np.random.Generator) -> None:
+    from dataclasses import replace
+
+    from solver.detector import majority_dwelling
+    from tas.pipeline import agent_counts
+
+    train = tracks_from_observations(
+        [observation_from_dict(r) for r in synth_lines(rng, 10, 60, anomalous=set())]
+    )
+    test = tracks_from_observations(
+        [observation_from_dict(r) for r in synth_lines(rng, 10, 60, anomalous={1, 4, 6, 8})]
+    )
+    model = fit_model(train, DEFAULT_PIPELINE)
+    assert model.dwelling is not None
+    det = detect_tracks(test, model, DEFAULT_PIPELINE).detector
+    np.testing.assert_allclose(det.dwelling_, model.dwelling)  # type: ignore[arg-type]
+    own = detect_tracks(test, replace(model, dwelling=None), DEFAULT_PIPELINE).detector
+    occ = agent_counts(test, DEFAULT_PIPELINE).Q.sum(axis=2).astype(float)
+    np.testing.assert_allclose(own.dwelling_, majority_dwelling(occ))  # type: ignore[arg-type]
+    assert np.abs(model.dwelling - majority_dwelling(occ)).sum() > 0.01  # the two differ
