@@ -184,6 +184,8 @@ def _header(args: argparse.Namespace, st: Settings, jobs: int, banks: dict[str, 
         + (" --quick" if args.quick else "")
         + (f" --runs {args.runs}" if args.runs is not None else "")
         + f" --seed {args.seed}"
+        + (f" --anomaly-profile {args.anomaly_profile}" if args.anomaly_profile != "all" else "")
+        + (f" --only '{args.only}'" if getattr(args, "only", None) else "")
     )
     bank = "; ".join(
         f"{p}: {b.n_normal} normal + {b.n_anomalous} anomalous" for p, b in banks.items()
