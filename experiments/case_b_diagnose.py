@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -111,10 +112,15 @@ REGRET_SCREEN: dict[str, dict[str, object]] = {
     "+ action costs, regret, margin 0.01": {"action_cost": True, "score": "regret", "beta": 0.01},
     "+ action costs, regret, margin 0.01, unvisited all": {
         "action_cost": True, "score": "regret", "beta": 0.01, "unvisited": "all"},
-    **{f"+ ..., unvisited all, majority dwelling term {w:g}{' (default)' if w == 300 else ''}": {
+    **{f"+ ..., unvisited all, majority dwelling term {w:g}": {
         "action_cost": True, "score": "regret", "beta": 0.01, "unvisited": "all",
-        "dwell_weight": w} for w in (100.0, 300.0, 1000.0)},
+        "dwell_weight": w, "reference": False} for w in (100.0, 300.0, 1000.0)},
+    **{f"+ ..., unvisited all, training dwelling, term {w:g}{' (default)' if w == 1000 else ''}": {
+        "action_cost": True, "score": "regret", "beta": 0.01, "unvisited": "all",
+        "dwell_weight": w} for w in (300.0, 1000.0)},
 }  # fmt: skip
+"""Detector settings per screened configuration; ``"reference": False`` drops the training
+dwelling from the model (the majority's dwelling is then estimated from the pool)."""
 
 
 def f1_score(y: NDArray[np.bool_], flagged: NDArray[np.bool_]) -> float:
@@ -160,8 +166,10 @@ def regret_screen(seed: int, jobs: int, match: str = "") -> None:
             if match not in name:
                 continue
             aucs, best, auto = [], [], []
+            kw = dict(kw)
+            used = model if kw.pop("reference", True) else replace(model, dwelling=None)
             for tracks, y in pools:
-                det = detect_tracks(tracks, model, cfg, dict(kw), base={})
+                det = detect_tracks(tracks, used, cfg, dict(kw), base={})
                 lab = dict(zip([t.agent_id for t in tracks], y.tolist(), strict=True))
                 yy = np.array([lab[a] for a in det.agent_ids], dtype=bool)
                 sc = np.asarray(det.detector.scores_, dtype=np.float64)
