@@ -71,6 +71,16 @@ def run(args: argparse.Namespace) -> int:
     except ValidationError as e:
         print(f"tas serve: invalid settings:\n{e}", file=sys.stderr)
         return 2
+    if settings.solver.dwelling_model is not None:  # fail here, not in the app's startup
+        from service.worker import reference_dwelling
+        from solver.discretize import Discretization
+
+        states = tuple(Discretization(max_step_s=settings.window.max_step_s).state_labels())
+        try:
+            reference_dwelling(settings.solver.dwelling_model, states)
+        except ValueError as e:
+            print(f"tas serve: {e}", file=sys.stderr)
+            return 2
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )

@@ -83,6 +83,11 @@ class SolverSettings(BaseModel):
         le=1e6,
         description="weight of the majority-dwelling term (R_0 peaks where the majority dwells)",
     )
+    dwelling_model: str | None = Field(
+        default=None,
+        description="a `tas fit-model` file: the majority-dwelling term uses where its training "
+        "traffic dwells (its states must be the service's); null: estimated from the window",
+    )
 
 
 class ThresholdSettings(BaseModel):

@@ -66,6 +66,28 @@ def _drop_rare_states(Q: NDArray[np.int64], min_state_samples: int) -> NDArray[n
     return out
 
 
+def reference_dwelling(path: str | None, states: tuple[str, ...]) -> NDArray[np.float64] | None:
+    """The training dwelling of the model file ``path`` (``TAS_SOLVER__DWELLING_MODEL``), None
+    without a path; raises ValueError naming the setting when the file is unreadable, has no
+    dwelling or other states than the service's."""
+    if path is None:
+        return None
+    from tas.pipeline import ModelFileError, load_model
+
+    where = f"TAS_SOLVER__DWELLING_MODEL: {path}"
+    try:
+        model = load_model(path)
+    except FileNotFoundError:
+        raise ValueError(f"{where}: no such file") from None
+    except (ModelFileError, OSError) as e:
+        raise ValueError(f"{where}: {e}") from None
+    if tuple(model.cfg.disc.state_labels()) != states:
+        raise ValueError(f"{where}: its states are not the service's ({len(states)} states)")
+    if model.dwelling is None:
+        raise ValueError(f"{where}: the file has no dwelling (refit it with `tas fit-model`)")
+    return model.dwelling
+
+
 class SolveWorker:
     """Owns the detector; ``run_once()`` solves now; ``start()``/``stop()`` run the loop."""
 
@@ -85,6 +107,7 @@ class SolveWorker:
             detector if detector is not None else JointIRLDetector(**detector_kwargs(settings))
         )
         self.states = tuple(store.disc.state_labels())
+        self.dwelling = reference_dwelling(settings.solver.dwelling_model, self.states)
         self._state = WorkerState()
         self._solve_lock = threading.Lock()
         self._stop = threading.Event()
@@ -133,7 +156,8 @@ class SolveWorker:
             policies = np.stack([p for p, _ in pols])  # (N, n)
             visited = np.stack([v for _, v in pols])  # (N, n)
             occupancy = Q[rows].sum(axis=2)  # samples per agent and visited state
-            self.detector.fit(P, policies, visited, occupancy=occupancy)
+            extra = {} if self.dwelling is None else {"dwelling": self.dwelling}
+            self.detector.fit(P, policies, visited, occupancy=occupancy, **extra)
         except SolveFailedError as e:
             summary = self._summary(e.solve, time.perf_counter() - t0, snap, message=str(e))
             log.warning("solve failed (%s): keeping the last answer", summary.status)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -144,3 +145,51 @@ def test_regret_score_and_action_costs_reach_the_detector(store: TrajectoryStore
         _settings(score="nearest")
     with pytest.raises(ValueError):
         _settings(dwell_weight=-1.0)
+
+
+def test_a_dwelling_model_file_reaches_the_dwelling_term(
+    store: TrajectoryStore, tmp_path: Path
+) -> None:
+    from dataclasses import replace
+
+    from tas.pipeline import PipelineConfig, TransitionModel, save_model
+
+    disc = Discretization()
+    d = np.zeros(disc.n_states)
+    d[[4, 13]] = [3.0, 1.0]
+    counts = np.zeros((disc.n_states, disc.n_actions, disc.n_states), dtype=np.int64)
+    model = TransitionModel(PipelineConfig(disc), counts, 10, d / d.sum())
+    path = tmp_path / "model.json"
+    save_model(model, path)
+    kw = {"action_cost": True, "score": "regret", "beta": 0.01, "dwell_weight": 300.0}
+    worker = SolveWorker(store, _settings(**kw, dwelling_model=str(path)))
+    assert worker.run_once().status == "optimal"
+    np.testing.assert_allclose(worker.detector.dwelling_, [0.75 if s == 4 else 0.25 if s == 13
+                                                          else 0.0 for s in range(27)])  # fmt: skip
+    plain = SolveWorker(store, _settings(**kw))
+    assert plain.dwelling is None and plain.run_once().status == "optimal"
+    assert not np.allclose(plain.detector.dwelling_, worker.detector.dwelling_)
+    # bad files are refused at construction, naming the setting
+    save_model(replace(model, dwelling=None), tmp_path / "old.json")
+    other = TransitionModel(PipelineConfig(Discretization(gap_cuts_m=(40.0, 90.0))),
+                            counts, 10, d / d.sum())  # fmt: skip
+    save_model(other, tmp_path / "other.json")
+    (tmp_path / "bad.json").write_text("{")
+    for name, msg in (("old.json", "has no dwelling"), ("other.json", "not the service's"),
+                      ("bad.json", "invalid JSON"), ("none.json", "no such file")):  # fmt: skip
+        with pytest.raises(ValueError, match=f"TAS_SOLVER__DWELLING_MODEL: .*{name}: .*{msg}"):
+            SolveWorker(store, _settings(**kw, dwelling_model=str(tmp_path / name)))
+
+
+def test_serve_refuses_a_bad_dwelling_model_before_starting(tmp_path: Path) -> None:
+    import os
+    import subprocess
+    import sys
+
+    env = {**os.environ, "TAS_SOLVER__DWELLING_MODEL": str(tmp_path / "none.json")}
+    code = "import sys; from tas.cli import main; sys.exit(main())"
+    r = subprocess.run([sys.executable, "-c", code, "serve", "--no-scenario", "--port", "0"],
+                       capture_output=True, text=True, timeout=60, env=env)  # fmt: skip
+    assert r.returncode == 2
+    assert "TAS_SOLVER__DWELLING_MODEL" in r.stderr and "no such file" in r.stderr
+    assert "Traceback" not in r.stderr
