@@ -166,10 +166,10 @@ def regret_screen(seed: int, jobs: int, match: str = "") -> None:
             if match not in name:
                 continue
             aucs, best, auto = [], [], []
-            kw = dict(kw)
-            used = model if kw.pop("reference", True) else replace(model, dwelling=None)
+            settings = {k: v for k, v in kw.items() if k != "reference"}
+            used = model if kw.get("reference", True) else replace(model, dwelling=None)
             for tracks, y in pools:
-                det = detect_tracks(tracks, used, cfg, dict(kw), base={})
+                det = detect_tracks(tracks, used, cfg, settings, base={})
                 lab = dict(zip([t.agent_id for t in tracks], y.tolist(), strict=True))
                 yy = np.array([lab[a] for a in det.agent_ids], dtype=bool)
                 sc = np.asarray(det.detector.scores_, dtype=np.float64)

@@ -56,9 +56,11 @@ class TaskResult:
 
 def models_for(variants: list[Variant], train: list[AgentTrack]) -> dict[str, TransitionModel]:
     """The transition model of each variant from the training trajectories."""
-    models = {v.name: fit_model(train, v.pipeline) for v in variants}
-    return {k: m if v.reference else replace(m, dwelling=None)
-            for (k, m), v in zip(models.items(), variants, strict=True)}  # fmt: skip
+    models = {}
+    for v in variants:
+        m = fit_model(train, v.pipeline)
+        models[v.name] = m if v.reference else replace(m, dwelling=None)
+    return models
 
 
 def _outcome(t: Task, method: str, pred: NDArray[np.int64]) -> Outcome:

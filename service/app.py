@@ -25,7 +25,6 @@ from service.results import DetectionResult, WorkerState
 from service.settings import Settings
 from service.store import BatchError, TrajectoryStore
 from service.worker import SolveWorker
-from solver.discretize import Discretization
 
 log = logging.getLogger("tas.service")
 
@@ -109,7 +108,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
     @contextlib.asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        disc = Discretization(max_step_s=cfg.window.max_step_s)
+        disc = cfg.window.discretization()
         metrics = ServiceMetrics()
         store = TrajectoryStore(disc, cfg.window.length_s, max_agents=cfg.window.max_agents)
         worker = SolveWorker(store, cfg, metrics)

@@ -73,9 +73,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     if settings.solver.dwelling_model is not None:  # fail here, not in the app's startup
         from service.worker import reference_dwelling
-        from solver.discretize import Discretization
 
-        states = tuple(Discretization(max_step_s=settings.window.max_step_s).state_labels())
+        states = tuple(settings.window.discretization().state_labels())
         try:
             reference_dwelling(settings.solver.dwelling_model, states)
         except ValueError as e:

@@ -7,10 +7,13 @@ Examples: ``TAS_WINDOW__LENGTH_S=600``, ``TAS_SOLVER__PERIOD_S=5``, ``TAS_THRESH
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+if TYPE_CHECKING:
+    from solver.discretize import Discretization
 
 
 class WindowSettings(BaseModel):
@@ -40,6 +43,12 @@ class WindowSettings(BaseModel):
     max_agents: int = Field(
         default=20_000, ge=1, le=1_000_000, description="agents kept at most (oldest dropped first)"
     )
+
+    def discretization(self) -> Discretization:
+        """The states and actions of the window: the paper's, split at ``max_step_s``."""
+        from solver.discretize import Discretization
+
+        return Discretization(max_step_s=self.max_step_s)
 
 
 class SolverSettings(BaseModel):

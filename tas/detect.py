@@ -76,6 +76,8 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
 
 def add_parsers(sub: Any) -> None:
     """Register `tas detect` and `tas fit-model`."""
+    from tas.defaults import DEFAULT_DETECTOR
+
     d: argparse.ArgumentParser = sub.add_parser(
         "detect",
         help="offline detection on a .jsonl file of observations",
@@ -112,7 +114,8 @@ def add_parsers(sub: Any) -> None:
         type=float,
         default=None,
         metavar="W",
-        help="weight of the majority-dwelling term (default 300; 0 turns it off)",
+        help="weight of the majority-dwelling term "
+        f"(default {DEFAULT_DETECTOR['dwell_weight']:g}; 0 turns it off)",
     )
     d.add_argument(
         "--paper",
@@ -225,7 +228,7 @@ def run_detect(args: argparse.Namespace) -> int:
     from solver import SolveFailedError
     from tas.defaults import DEFAULT_PIPELINE
     from tas.io import ObservationFileError, read_tracks
-    from tas.pipeline import TransitionModel, fit_model, load_model
+    from tas.pipeline import fit_model, load_model
     from tas.result import detect_tracks, human_table, result_object
 
     t0 = time.perf_counter()
@@ -243,8 +246,7 @@ def run_detect(args: argparse.Namespace) -> int:
                     "discretisation/sampling options conflict with --model "
                     f"{args.model}; they come from the model file",
                 )
-            # --prior/--alpha may override the file's
-            model = TransitionModel(cfg, model.D, model.n_agents, model.dwelling)
+            model = replace(model, cfg=cfg)  # --prior/--alpha may override the file's
         else:
             cfg = config_from_args(args)
         tracks = read_tracks(args.file)

@@ -161,8 +161,8 @@ class TransitionModel:
 
     ``dwelling`` (n,), when known: where the training traffic's majority spends its time
     (share of samples per state, ``solver.detector.majority_dwelling`` of the training agents).
-    Detection passes it to the solver as the reference that says which of a pool's occupancy
-    clusters is ordinary traffic (docs/case-b.md); None for models without it.
+    Detection gives it to the majority-dwelling term as where ordinary traffic dwells, instead
+    of estimating that from the agents under test (docs/case-b.md); None for models without it.
     """
 
     cfg: PipelineConfig
