@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from sumo_scenarios.config import ANOMALY_PROFILES
+
 
 def add_parser(sub: Any) -> None:
     p: argparse.ArgumentParser = sub.add_parser(
@@ -24,7 +26,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--quick", action="store_true", help="a reduced run that takes a few minutes")
     p.add_argument(
         "--anomaly-profile",
-        choices=["cautious", "aggressive", "mixed", "all"],
+        choices=[*ANOMALY_PROFILES, "all"],
         default="all",
         help="case-b only: which anomalous drivers to simulate (default: cautious and aggressive)",
     )

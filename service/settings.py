@@ -12,6 +12,8 @@ from typing import TYPE_CHECKING, Literal
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from sumo_scenarios.config import AnomalyProfile
+
 if TYPE_CHECKING:
     from solver.discretize import Discretization
 
@@ -128,7 +130,7 @@ class ScenarioSettings(BaseModel):
     anomaly_rate: float = Field(
         default=0.1, ge=0.0, le=1.0, description="share of anomalous drivers"
     )
-    anomaly_profile: Literal["cautious", "aggressive", "mixed"] = Field(
+    anomaly_profile: AnomalyProfile = Field(
         default="mixed", description="kind of anomalous drivers"
     )
     seconds: float = Field(

@@ -1,35 +1,42 @@
 """Scenario and driver parameters: every default of the SUMO scenario, with units, in one place.
 
 Drivers follow IDM (car following, SUMO's ``carFollowModel="IDM"``) and MOBIL (lane changing,
-``sumo_scenarios.mobil``). Three driver kinds:
+``sumo_scenarios.mobil``). Four driver kinds:
 
-================  ======  ========  ==========  =====================================
-parameter         normal  cautious  aggressive  unit / meaning
-================  ======  ========  ==========  =====================================
-accel             1.5     1.5       2.5         [m/s^2] IDM maximum acceleration a
-decel             2.0     2.0       3.0         [m/s^2] IDM comfortable deceleration b
-tau               1.5     1.5       0.7         [s] IDM time headway T
-min_gap           2.0     20.0      1.0         [m] IDM jam distance s0 (SUMO ``minGap``)
-delta             4.0     4.0       4.0         [-] IDM acceleration exponent
-speed_factor      1.0     1.0       1.1         [-] centre: desired speed = factor x limit
-speed_spread      0.12    0.12      0.05        [-] half-width of the uniform speed factor
-politeness        0.25    0.50      0.05        [-] MOBIL p, centre
-politeness_sprd   0.10    0.10      0.05        [-] half-width of the uniform p
-threshold         0.1     0.1       0.05        [m/s^2] MOBIL switching threshold
-b_safe            3.0     3.0       5.0         [m/s^2] MOBIL safe braking of the new follower
-bias_right        0.1     0.1       0.0         [m/s^2] MOBIL keep-right bias
-length            5.0     5.0       5.0         [m] vehicle length
-================  ======  ========  ==========  =====================================
+================  ======  ========  ==========  =======  ================================
+parameter         normal  cautious  aggressive  erratic  unit / meaning
+================  ======  ========  ==========  =======  ================================
+accel             1.5     1.5       2.5         1.5      [m/s^2] IDM maximum acceleration a
+decel             2.0     2.0       3.0         2.0      [m/s^2] IDM comfortable deceleration b
+tau               1.5     1.5       0.7         1.5      [s] IDM time headway T
+min_gap           2.0     20.0      1.0         2.0      [m] IDM jam distance s0 (``minGap``)
+delta             4.0     4.0       4.0         4.0      [-] IDM acceleration exponent
+speed_factor      1.0     1.0       1.1         1.0      [-] centre: desired speed / limit
+speed_spread      0.12    0.12      0.05        0.12     [-] half-width of the uniform factor
+speed_noise       (0.06)  (0.06)    (0.06)      0.15     [-] std of the factor's wander
+speed_noise_tau   (30)    (30)      (30)        8.0      [s] its correlation time
+politeness        0.25    0.50      0.05        0.25     [-] MOBIL p, centre
+politeness_sprd   0.10    0.10      0.05        0.10     [-] half-width of the uniform p
+threshold         0.1     0.1       0.05        0.02     [m/s^2] MOBIL switching threshold
+b_safe            3.0     3.0       5.0         3.0      [m/s^2] MOBIL safe braking (new foll.)
+bias_right        0.1     0.1       0.0         0.1      [m/s^2] MOBIL keep-right bias
+length            5.0     5.0       5.0         5.0      [m] vehicle length
+================  ======  ========  ==========  =======  ================================
 
 Cautious drivers are the paper's anomaly (case study B): s0 ten times the normal one and the
 politeness centre 0.25 higher, everything else equal. Aggressive drivers are a second kind of
 anomaly: short jam distance and headway, eager (low threshold, no keep-right bias), impolite.
+Erratic drivers are neither: normal gaps and politeness, but a desired speed that wanders
+2.5 times as far and about four times as fast as everyone else's, and eager lane changes (a
+fifth of the normal threshold). Values in parentheses are the scenario's (``ScenarioConfig``),
+not the profile's: a profile without its own ``speed_noise`` wanders like the road's drivers.
 
 The road (``ScenarioConfig``): a 3000 m three-lane ring, limit 36 m/s, with 80 vehicles (27 per
 km over three lanes). A 750 m section (edge ``e2``) drops its limit to 18 m/s for 45 s of every
 180 s (a variable speed limit): traffic brakes, queues, and accelerates away, so speeds, relative
 speeds and gaps spread over their bins. Every driver's speed factor also wanders slowly
-(Ornstein-Uhlenbeck, standard deviation 0.06, correlation time 30 s), the same for all kinds.
+(Ornstein-Uhlenbeck, standard deviation 0.06, correlation time 30 s), the same for all kinds
+but the erratic one.
 """
 
 from __future__ import annotations
@@ -39,8 +46,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-AnomalyProfile = Literal["cautious", "aggressive", "mixed"]
-ANOMALY_PROFILES: tuple[str, ...] = ("cautious", "aggressive", "mixed")
+AnomalyProfile = Literal["cautious", "aggressive", "erratic", "mixed"]
+ANOMALY_PROFILES: tuple[str, ...] = ("cautious", "aggressive", "erratic", "mixed")
 NETWORK_DIR = Path(__file__).resolve().parent / "network"
 DEFAULT_NET_FILE = NETWORK_DIR / "ring.net.xml"
 
@@ -63,6 +70,10 @@ class DriverProfile:
     b_safe_mps2: float = 3.0  # MOBIL: new follower must not brake harder than this
     bias_right_mps2: float = 0.1  # MOBIL keep-right bias
     length_m: float = 5.0
+    # the speed factor's Ornstein-Uhlenbeck wander (stationary standard deviation [-] and
+    # correlation time [s]); None: the scenario's (ScenarioConfig.speed_noise, speed_noise_tau_s)
+    speed_noise: float | None = None
+    speed_noise_tau_s: float | None = None
 
     def __post_init__(self) -> None:
         positive = ("accel_mps2", "decel_mps2", "tau_s", "min_gap_m", "delta", "speed_factor",
@@ -80,6 +91,12 @@ class DriverProfile:
             raise ValueError("DriverProfile.speed_factor_spread must be < speed_factor")
         if not math.isfinite(self.politeness):
             raise ValueError("DriverProfile.politeness must be finite")
+        if self.speed_noise is not None and not 0.0 <= self.speed_noise <= 0.5:
+            raise ValueError(f"DriverProfile.speed_noise must be None or in [0, 0.5], got "
+                             f"{self.speed_noise}")  # fmt: skip
+        tau = self.speed_noise_tau_s
+        if tau is not None and not (math.isfinite(tau) and tau > 0):
+            raise ValueError(f"DriverProfile.speed_noise_tau_s must be None or > 0, got {tau}")
 
 
 NORMAL = DriverProfile(name="normal")
@@ -98,6 +115,8 @@ AGGRESSIVE = DriverProfile(
     b_safe_mps2=5.0,
     bias_right_mps2=0.0,
 )
+ERRATIC = DriverProfile(name="erratic", threshold_mps2=0.02, speed_noise=0.15,
+                        speed_noise_tau_s=8.0)  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -120,7 +139,8 @@ class ScenarioConfig:
     sample_period_s: float = 1.0  # one observation per vehicle every this [s]
     lane_change_period_s: float = 1.0  # MOBIL decides every this [s]
     # every driver's speed factor wanders around its own value (Ornstein-Uhlenbeck, updated every
-    # lane_change_period_s): stationary standard deviation and correlation time; 0 disables
+    # lane_change_period_s): stationary standard deviation and correlation time; 0 disables;
+    # a profile with its own (DriverProfile.speed_noise, the erratic one) uses its own
     speed_noise: float = 0.06  # [-] (x 36 m/s: about 2.2 m/s)
     speed_noise_tau_s: float = 30.0  # [s]
     warmup_s: float = 60.0  # simulated before recording starts [s]
@@ -140,6 +160,7 @@ class ScenarioConfig:
     normal: DriverProfile = field(default=NORMAL)
     cautious: DriverProfile = field(default=CAUTIOUS)
     aggressive: DriverProfile = field(default=AGGRESSIVE)
+    erratic: DriverProfile = field(default=ERRATIC)
 
     def __post_init__(self) -> None:
         def check(name: str, ok: bool, what: str) -> None:

@@ -15,12 +15,15 @@ class Driver:
     """One vehicle's driver: its kind, label and the parameters drawn for it."""
 
     vehicle_id: str
-    kind: str  # "normal", "cautious" or "aggressive"
+    kind: str  # "normal", "cautious", "aggressive" or "erratic"
     anomalous: bool
     speed_factor: float  # desired speed = speed_factor x lane speed limit
     idm: IdmParams
     mobil: MobilParams
     length_m: float
+    # the speed factor's wander: the profile's own, else the scenario's
+    speed_noise: float  # [-] stationary standard deviation
+    speed_noise_tau_s: float  # [s] correlation time
 
 
 def _anomaly_kinds(config: ScenarioConfig) -> list[str]:
@@ -32,7 +35,7 @@ def _anomaly_kinds(config: ScenarioConfig) -> list[str]:
 
 def _profile(config: ScenarioConfig, kind: str) -> DriverProfile:
     profiles = {"normal": config.normal, "cautious": config.cautious,
-                "aggressive": config.aggressive}  # fmt: skip
+                "aggressive": config.aggressive, "erratic": config.erratic}  # fmt: skip
     return profiles[kind]
 
 
@@ -40,7 +43,7 @@ def sample_drivers(config: ScenarioConfig) -> list[Driver]:
     """The run's drivers, ``veh0 .. veh{N-1}``; which ones are anomalous is random (seeded).
 
     Per driver, the speed factor and the politeness are drawn uniformly around the profile's
-    centre; the other parameters are the profile's.
+    centre; the other parameters are the profile's (its speed noise, if it has its own).
     """
     rng = np.random.default_rng([config.seed, 0x5EED])
     n = config.n_vehicles
@@ -76,16 +79,28 @@ def sample_drivers(config: ScenarioConfig) -> list[Driver]:
                 idm=idm,
                 mobil=mobil,
                 length_m=prof.length_m,
+                speed_noise=config.speed_noise if prof.speed_noise is None else prof.speed_noise,
+                speed_noise_tau_s=(
+                    config.speed_noise_tau_s
+                    if prof.speed_noise_tau_s is None
+                    else prof.speed_noise_tau_s
+                ),
             )
         )
     return drivers
 
 
 def ou_step(
-    x: np.ndarray, mean: np.ndarray, std: float, tau_s: float, dt_s: float, z: np.ndarray
+    x: np.ndarray,
+    mean: np.ndarray,
+    std: float | np.ndarray,
+    tau_s: float | np.ndarray,
+    dt_s: float,
+    z: np.ndarray,
 ) -> np.ndarray:
     """One exact Ornstein-Uhlenbeck step of the speed factors ``x`` (shape (N,)) towards ``mean``
-    with stationary standard deviation ``std``; ``z`` are standard normal draws (N,)."""
+    with stationary standard deviation ``std`` and correlation time ``tau_s`` [s] (scalars or
+    (N,)); ``z`` are standard normal draws (N,)."""
     decay = np.exp(-dt_s / tau_s)
     return np.asarray(mean + (x - mean) * decay + std * np.sqrt(1.0 - decay * decay) * z)
 

@@ -28,6 +28,7 @@ from sumo_scenarios.observations import Observation
 from sumo_scenarios.routes import read_ring, write_routes
 
 LANE_CHANGE_MODE = 512  # no autonomous lane changes; SUMO still refuses unsafe commanded ones
+_MIN_SPEED_FACTOR = 0.2  # floor of a wandering speed factor with its own, larger noise [-]
 _active: list[Simulation] = []  # libsumo allows one open simulation per process
 
 
@@ -130,6 +131,11 @@ class Simulation:
         self._mobil = {d.vehicle_id: d.mobil for d in self.drivers}
         self._factor_mean = np.array([d.speed_factor for d in self.drivers])
         self._factor = self._factor_mean.copy()
+        # drivers whose profile wanders differently from the scenario's (the erratic kind)
+        noise = np.array([d.speed_noise for d in self.drivers])
+        tau_s = np.array([d.speed_noise_tau_s for d in self.drivers])
+        self._own = (noise != config.speed_noise) | (tau_s != config.speed_noise_tau_s)  # (N,)
+        self._own_noise, self._own_tau_s = noise[self._own], tau_s[self._own]
         self._speed_rng = np.random.default_rng([config.seed, 0x5BEED])
         self._lanes: dict[str, int] = {}  # lane of every vehicle, read every step
         self._state: dict[str, tuple[str, float, float]] = {}
@@ -237,13 +243,24 @@ class Simulation:
         return cars
 
     def _fluctuate_speeds(self) -> None:
-        """Let every driver's desired speed wander (all kinds alike; see ScenarioConfig)."""
+        """Let every driver's desired speed wander (the scenario's noise; a profile's own, if it
+        has one: see ScenarioConfig)."""
         cfg = self.config
-        if cfg.speed_noise == 0:
+        own = self._own
+        if cfg.speed_noise == 0 and not own.any():
             return
         z = self._speed_rng.standard_normal(len(self.drivers))
-        self._factor = ou_step(self._factor, self._factor_mean, cfg.speed_noise,
-                               cfg.speed_noise_tau_s, cfg.lane_change_period_s, z)  # fmt: skip
+        dt_s = cfg.lane_change_period_s
+        # the whole vector with the scenario's noise first: runs without own-noise drivers draw
+        # and compute exactly as before the profiles had their own
+        factor = ou_step(self._factor, self._factor_mean, cfg.speed_noise, cfg.speed_noise_tau_s,
+                         dt_s, z)  # fmt: skip
+        if own.any():
+            wander = ou_step(self._factor[own], self._factor_mean[own], self._own_noise,
+                             self._own_tau_s, dt_s, z[own])  # fmt: skip
+            # a factor near 0 would stop the car (and SUMO refuses negative ones)
+            factor[own] = np.maximum(wander, _MIN_SPEED_FACTOR)
+        self._factor = factor
         present = set(self._ls.vehicle.getIDList())
         for k, d in enumerate(self.drivers):
             if d.vehicle_id in present:

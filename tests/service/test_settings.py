@@ -10,6 +10,7 @@ import pytest
 from pydantic import ValidationError
 
 from service.settings import Settings
+from sumo_scenarios.config import ANOMALY_PROFILES
 
 
 def test_defaults_use_the_automatic_threshold() -> None:
@@ -32,6 +33,12 @@ def test_nested_environment_variables(monkeypatch: pytest.MonkeyPatch) -> None:
     assert s.api_token is not None and s.api_token.get_secret_value() == "s3cret"
     assert "s3cret" not in repr(s)
     assert s.max_body_bytes == 4096
+
+
+def test_every_anomaly_profile_is_a_setting(monkeypatch: pytest.MonkeyPatch) -> None:
+    for profile in ANOMALY_PROFILES:
+        monkeypatch.setenv("TAS_SCENARIO__ANOMALY_PROFILE", profile)
+        assert Settings().scenario.anomaly_profile == profile
 
 
 @pytest.mark.parametrize(

@@ -7,7 +7,15 @@ import dataclasses
 import numpy as np
 import pytest
 
-from sumo_scenarios.config import AGGRESSIVE, CAUTIOUS, NORMAL, DriverProfile, ScenarioConfig
+from sumo_scenarios.config import (
+    AGGRESSIVE,
+    ANOMALY_PROFILES,
+    CAUTIOUS,
+    ERRATIC,
+    NORMAL,
+    DriverProfile,
+    ScenarioConfig,
+)
 from sumo_scenarios.drivers import labels, sample_drivers
 
 
@@ -22,9 +30,14 @@ def test_bad_config_names_the_field(field: str, value: object) -> None:
         ScenarioConfig(**{field: value})  # type: ignore[arg-type]
 
 
-def test_bad_profile_names_the_field() -> None:
-    with pytest.raises(ValueError, match="min_gap_m"):
-        DriverProfile(name="x", min_gap_m=0.0)
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [("min_gap_m", 0.0), ("speed_noise", -0.1), ("speed_noise", 0.6),
+     ("speed_noise_tau_s", 0.0), ("speed_noise_tau_s", float("nan"))],
+)  # fmt: skip
+def test_bad_profile_names_the_field(field: str, value: float) -> None:
+    with pytest.raises(ValueError, match=field):
+        DriverProfile(name="x", **{field: value})  # type: ignore[arg-type]
 
 
 def test_paper_anomaly_shape() -> None:
@@ -35,6 +48,31 @@ def test_paper_anomaly_shape() -> None:
     assert AGGRESSIVE.min_gap_m < NORMAL.min_gap_m and AGGRESSIVE.tau_s < NORMAL.tau_s
     assert AGGRESSIVE.politeness < NORMAL.politeness
     assert AGGRESSIVE.threshold_mps2 < NORMAL.threshold_mps2
+
+
+def test_erratic_shape_normal_gaps_wandering_speed_eager_changes() -> None:
+    own = {"name", "threshold_mps2", "speed_noise", "speed_noise_tau_s"}
+    same = {f.name for f in dataclasses.fields(DriverProfile)} - own
+    assert all(getattr(ERRATIC, f) == getattr(NORMAL, f) for f in same)
+    cfg = ScenarioConfig()
+    assert NORMAL.speed_noise is None and NORMAL.speed_noise_tau_s is None  # the scenario's
+    assert ERRATIC.speed_noise is not None and ERRATIC.speed_noise > 2 * cfg.speed_noise
+    assert ERRATIC.speed_noise_tau_s is not None
+    assert ERRATIC.speed_noise_tau_s < cfg.speed_noise_tau_s / 3
+    assert ERRATIC.threshold_mps2 < NORMAL.threshold_mps2
+    assert "erratic" in ANOMALY_PROFILES
+
+
+def test_erratic_drivers_carry_their_own_speed_noise() -> None:
+    cfg = ScenarioConfig(anomaly_rate=0.25, anomaly_profile="erratic", n_vehicles=40)
+    drivers = sample_drivers(cfg)
+    assert sum(d.kind == "erratic" for d in drivers) == 10
+    for d in drivers:
+        assert d.anomalous == (d.kind == "erratic")
+        prof = ERRATIC if d.anomalous else NORMAL
+        noise = cfg.speed_noise if prof.speed_noise is None else prof.speed_noise
+        assert (d.speed_noise, d.mobil.threshold_mps2) == (noise, prof.threshold_mps2)
+        assert d.idm.min_gap_m == NORMAL.min_gap_m and d.idm.tau_s == NORMAL.tau_s
 
 
 @pytest.mark.parametrize("rate", [0.0, 0.1, 0.2, 0.4, 1.0])
@@ -50,6 +88,7 @@ def test_mixed_profile_has_both_kinds() -> None:
     )
     kinds = [d.kind for d in drivers]
     assert kinds.count("cautious") == 10 and kinds.count("aggressive") == 10
+    assert "erratic" not in kinds  # mixed stays cautious and aggressive
     assert all(d.anomalous == (d.kind != "normal") for d in drivers)
 
 

@@ -94,6 +94,16 @@ def test_wrong_token_fails_with_the_status(tmp_path: Path, service: dict[str, An
     assert "HTTP 401" in capsys.readouterr().err
 
 
+@pytest.mark.sumo
+def test_erratic_profile_is_a_choice(tmp_path: Path) -> None:
+    out, labels = tmp_path / "obs.jsonl", tmp_path / "labels.json"
+    assert tas_simulate("--anomaly-profile", "erratic", "--seconds", "10", "--warmup", "5",
+                        "--vehicles", "30", "--out", str(out), "--labels", str(labels),
+                        "--quiet") == 0  # fmt: skip
+    assert sum(json.loads(labels.read_text()).values()) == 6  # default rate 0.2
+    assert len(out.read_text().splitlines()) == 30 * 10
+
+
 @pytest.mark.parametrize(
     ("argv", "needle"),
     [(["--anomaly-rate", "1.5", "--out", "-"], "anomaly_rate"),

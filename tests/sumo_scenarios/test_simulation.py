@@ -108,6 +108,30 @@ def test_aggressive_drivers_keep_shorter_gaps_in_process() -> None:
     assert statistics.median(gaps[True]) < statistics.median(gaps[False])
 
 
+def test_erratic_drivers_spread_their_speed_keep_normal_gaps_in_process() -> None:
+    """Without the slow zone (whose braking waves dominate everyone's speed spread) erratic
+    drivers' speeds spread wider than normal ones' (1.25-2.2x on seeds 1-8; docs/scenario.md),
+    at a mean gap within 15 %."""
+    cfg = ScenarioConfig(seconds=150.0, warmup_s=30.0, seed=2, anomaly_rate=0.2,
+                         anomaly_profile="erratic", slow_zone_speed_mps=None)  # fmt: skip
+    obs, labels = simulate(cfg, in_process=True)
+    speeds: dict[str, list[float]] = defaultdict(list)
+    gaps: dict[str, list[float]] = defaultdict(list)
+    for o in obs:
+        speeds[o.agent_id].append(o.speed)
+        if o.gap is not None:
+            gaps[o.agent_id].append(o.gap)
+
+    def median_over(kind: bool, of: dict[str, list[float]], stat: Any) -> float:
+        return statistics.median(stat(v) for a, v in of.items() if labels[a] == kind and v)
+
+    spread = {k: median_over(k, speeds, statistics.pstdev) for k in (False, True)}
+    gap = {k: median_over(k, gaps, statistics.fmean) for k in (False, True)}
+    assert sum(labels.values()) == 16
+    assert spread[True] > 1.3 * spread[False], spread
+    assert 0.85 < gap[True] / gap[False] < 1.15, gap
+
+
 def test_observed_gaps_match_the_ring_geometry_in_process() -> None:
     """SUMO's getLeader gap plus the ego's minGap is the bumper gap MOBIL computes on the ring."""
     cfg = ScenarioConfig(seconds=30.0, warmup_s=20.0, seed=9, n_vehicles=60)
