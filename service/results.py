@@ -74,22 +74,29 @@ class AgentResult:
     """One agent's answer. ``reward`` is R_i over all n states (unvisited entries equal R_0)."""
 
     agent_id: str
-    distance: float  # the detector's normalised d(R_0, R_i)
-    flagged: bool  # distance > threshold of the solve
+    distance: float  # this solve's detection measure (the metric's raw score)
+    flagged: bool  # the stable flag (service.flags): averaged score against averaged threshold
     visited: tuple[int, ...]  # state indices the agent visited in the window
     reward: tuple[float, ...]  # (n,)
     slack: float  # elastic margin slack; > 0: no bounded reward explains the behaviour
     samples: int  # samples in the window
     transitions: int  # transitions in the window
     last_t: float  # newest sample time [s]
+    score: float = 0.0  # the score averaged over recent solves, which the flag compares
+    flagged_since: float | None = None  # [s] window end of the solve that raised the flag
+    history: tuple[tuple[float, float], ...] = ()  # (window end [s], raw score), oldest first
 
     def to_dict(self, states: tuple[str, ...], threshold: float | None = None) -> dict[str, Any]:
-        """The contract's agent object; ``threshold`` re-thresholds the flag (``?eps=``)."""
-        flagged = self.flagged if threshold is None else self.distance > threshold
+        """The contract's agent object; ``threshold`` re-thresholds the flag (``?eps=``) on the
+        averaged score."""
+        flagged = self.flagged if threshold is None else self.score > threshold
         return {
             "agent_id": self.agent_id,
             "distance": self.distance,
+            "score": self.score,
             "flagged": bool(flagged),
+            "flagged_since": self.flagged_since,
+            "history": [{"t": t, "score": x} for t, x in self.history],
             "visited_states": [states[s] for s in self.visited],
             "reward": {states[s]: self.reward[s] for s in self.visited},
             "slack": self.slack,
@@ -101,7 +108,8 @@ class AgentResult:
 
 @dataclass(frozen=True)
 class DetectionResult:
-    """A whole solve's answer; agents sorted by id, ``by_distance`` largest distance first."""
+    """A whole solve's answer; agents sorted by id, ``by_distance`` largest averaged score first;
+    ``threshold`` is the averaged threshold the flags compare with (service.flags)."""
 
     states: tuple[str, ...]  # (n,) state labels
     r0: tuple[float, ...]  # (n,) R_0
@@ -119,11 +127,11 @@ class DetectionResult:
         return None if i is None else self.agents[i]
 
     def flagged(self, threshold: float | None = None) -> list[AgentResult]:
-        """Flagged agents, largest distance first (re-thresholded when ``threshold`` is given)."""
+        """Flagged agents, largest score first (re-thresholded when ``threshold`` is given)."""
         out = [self.agents[i] for i in self.by_distance]
         if threshold is None:
             return [a for a in out if a.flagged]
-        return [a for a in out if a.distance > threshold]
+        return [a for a in out if a.score > threshold]
 
 
 def make_result(
@@ -139,7 +147,7 @@ def make_result(
     """Build a ``DetectionResult`` with its lookup tables."""
     ordered = tuple(sorted(agents, key=lambda a: a.agent_id))
     by_distance = tuple(
-        sorted(range(len(ordered)), key=lambda i: (-ordered[i].distance, ordered[i].agent_id))
+        sorted(range(len(ordered)), key=lambda i: (-ordered[i].score, ordered[i].agent_id))
     )
     return DetectionResult(
         states=states,

@@ -65,6 +65,7 @@ class StoreSnapshot:
     Q: IntArray  # (N, n, m) per-agent action counts Q_i[s, a]
     samples: IntArray  # (N,) samples of each agent in the window
     last_t: NDArray[np.float64]  # (N,) newest sample time of each agent [s]
+    first_t: NDArray[np.float64]  # (N,) oldest sample time of each agent in the window [s]
     n_samples: int
     n_transitions: int
     accepted_total: int  # samples accepted since start (monotone; for the ingest rate)
@@ -242,6 +243,7 @@ class TrajectoryStore:
             )
             samples = np.array([len(tr.t) for tr in tracks], dtype=np.int64)
             last_t = np.array([tr.t[-1] for tr in tracks], dtype=np.float64)
+            first_t = np.array([tr.t[0] for tr in tracks], dtype=np.float64)
             start = min((tr.t[0] for tr in tracks), default=None)
             snap = StoreSnapshot(
                 version=self._version,
@@ -252,11 +254,12 @@ class TrajectoryStore:
                 Q=Q,
                 samples=samples,
                 last_t=last_t,
+                first_t=first_t,
                 n_samples=self._n_samples,
                 n_transitions=self._n_transitions,
                 accepted_total=self._accepted_total,
             )
-        for arr in (snap.D, snap.Q, snap.samples, snap.last_t):
+        for arr in (snap.D, snap.Q, snap.samples, snap.last_t, snap.first_t):
             arr.setflags(write=False)
         return snap
 

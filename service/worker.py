@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from service.flags import FlagTracker
 from service.metrics import ServiceMetrics
 from service.results import (
     AgentResult,
@@ -108,6 +109,7 @@ class SolveWorker:
         )
         self.states = tuple(store.disc.state_labels())
         self.dwelling = reference_dwelling(settings.solver.dwelling_model, self.states)
+        self.flags = FlagTracker()
         self._state = WorkerState()
         self._solve_lock = threading.Lock()
         self._stop = threading.Event()
@@ -221,21 +223,26 @@ class SolveWorker:
     ) -> DetectionResult:
         det = self.detector
         scores = np.asarray(det.scores_, dtype=np.float64)
-        labels = np.asarray(det.labels_)
         rewards = np.asarray(det.rewards_, dtype=np.float64)
         slack = np.asarray(getattr(det, "slack_", np.zeros(len(rows))), dtype=np.float64)
         trans = snap.Q.sum(axis=(1, 2))
+        ids = [snap.agent_ids[i] for i in rows.tolist()]
+        t_end = float(snap.window_end) if snap.window_end is not None else 0.0
+        fl = self.flags.update(ids, scores, float(det.threshold_), t_end, snap.first_t[rows])
         agents = [
             AgentResult(
-                agent_id=snap.agent_ids[i],
+                agent_id=ids[k],
                 distance=float(scores[k]),
-                flagged=bool(labels[k] == 1),
+                flagged=bool(fl.flagged[k]),
                 visited=tuple(int(s) for s in np.flatnonzero(visited[k])),
                 reward=tuple(float(x) for x in rewards[k]),
                 slack=float(slack[k]),
                 samples=int(snap.samples[i]),
                 transitions=int(trans[i]),
                 last_t=float(snap.last_t[i]),
+                score=float(fl.scores[k]),
+                flagged_since=fl.flagged_since[k],
+                history=fl.history[k],
             )
             for k, i in enumerate(rows.tolist())
         ]
@@ -243,7 +250,7 @@ class SolveWorker:
         return make_result(
             states=self.states,
             r0=np.asarray(det.r0_),
-            threshold=float(det.threshold_),
+            threshold=fl.threshold,
             metric=str(det.metric_),  # the agents' "distance" fields carry these scores
             agents=agents,
             window=window,
