@@ -18,6 +18,7 @@ WORKDIR /app
 COPY pyproject.toml README.md ./
 COPY solver ./solver
 COPY sumo_scenarios ./sumo_scenarios
+COPY detection ./detection
 COPY service ./service
 COPY experiments ./experiments
 COPY tas ./tas

@@ -324,9 +324,9 @@ def steady_table(seed: int, agents: list[int], steps: int = 5) -> None:
 def disagreement(tracks: Any, labels: dict[str, bool]) -> str:
     """How often an agent's policy (eq. 3) differs from the normal agents' most common action,
     over the states it visited; mean over normal and over anomalous agents."""
-    from tas.defaults import DEFAULT_PIPELINE
-    from tas.pipeline import agent_counts
-    from tas.result import policies_of
+    from detection.defaults import DEFAULT_PIPELINE
+    from detection.pipeline import agent_counts
+    from detection.result import policies_of
 
     data = agent_counts(tracks, DEFAULT_PIPELINE)
     pis, vis = policies_of(data.Q)
@@ -349,10 +349,10 @@ def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> N
     import tempfile
     from pathlib import Path
 
-    from tas.defaults import DEFAULT_PIPELINE
-    from tas.io import read_tracks
-    from tas.pipeline import fit_model
-    from tas.result import detect_tracks
+    from detection.defaults import DEFAULT_PIPELINE
+    from detection.pipeline import fit_model
+    from detection.result import detect_tracks
+    from detection.tracks import read_tracks
 
     print("| seed | agents | unvisited | auto acc / F1 | best-eps F1 | solve [s] "
           "| disagreement normal / anomalous |")  # fmt: skip
@@ -369,7 +369,7 @@ def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> N
         model = fit_model(tracks, DEFAULT_PIPELINE)
         for mode in ("free", "mean", "all"):
             # the solver's own detector (the distance), as docs/solver.md measured it; the
-            # project default of tas.defaults would measure the regret instead
+            # project default of detection.defaults would measure the regret instead
             det = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"unvisited": mode}, base={})
             d = det.detector
             y = np.array([int(labels[a]) for a in det.agent_ids], dtype=np.int64)

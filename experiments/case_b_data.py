@@ -18,7 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from tas.io import AgentTrack, tracks_from_observations
+from detection.tracks import AgentTrack, tracks_from_observations
 
 
 @dataclass(frozen=True)

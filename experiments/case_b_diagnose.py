@@ -34,9 +34,9 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
+from detection.pipeline import PipelineConfig, agent_counts
 from experiments.case_b_data import SimSpec, run_simulations
 from solver.discretize import Discretization
-from tas.pipeline import PipelineConfig, agent_counts
 
 # Headway cuts from the driver profiles (sumo_scenarios/config.py), not from any evaluation pool:
 # IDM's desired time headway s0/v + T at 15..30 m/s is 0.73..0.77 s (aggressive), 1.57..1.63 s
@@ -136,8 +136,8 @@ def best_f1(y: NDArray[np.bool_], score: NDArray[np.float64]) -> float:
 def regret_screen(seed: int, jobs: int, match: str = "") -> None:
     """Print the ``--regret`` table (see the module docstring) for the configurations whose
     name contains ``match``."""
-    from tas.pipeline import fit_model
-    from tas.result import detect_tracks
+    from detection.pipeline import fit_model
+    from detection.result import detect_tracks
 
     cfg = PipelineConfig(min_state_samples=5)
     print("| configuration | profile | AUC | best-threshold F1 | automatic-threshold F1 |")

@@ -10,11 +10,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from detection.pipeline import PipelineConfig, TransitionModel, fit_model
+from detection.tracks import AgentTrack
 from experiments.baselines import CLUSTERING, NAIVE, accuracy_f1
 from experiments.case_b_data import Selection
 from experiments.case_b_report import Outcome, ScoreTrace
-from tas.io import AgentTrack
-from tas.pipeline import PipelineConfig, TransitionModel, fit_model
 
 EPS = (0.05, 0.1, 0.15)
 
@@ -79,8 +79,8 @@ def run_baselines(t: Task) -> TaskResult:
 
 def run_variant(t: Task) -> TaskResult:
     """Fit the detector on the pool; agents it could not score count as normal (score NaN)."""
+    from detection.result import detect_tracks
     from solver import SolveFailedError
-    from tas.result import detect_tracks
 
     assert t.variant is not None and t.model is not None
     v = t.variant

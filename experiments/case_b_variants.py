@@ -1,18 +1,18 @@
 """The ladder of case study B: the method as printed, then one change at a time.
 
 Each rung keeps everything of the previous one and adds one change, so the table shows what each
-change buys. The last rung is the project default (``tas.defaults``), used by `tas detect`; the
-state-design candidates and the tried variants branch off the last distance rung.
+change buys. The last rung is the project default (``detection.defaults``), used by
+`tas detect`; the state-design candidates and the tried variants branch off the last distance rung.
 """
 
 from __future__ import annotations
 
 from dataclasses import replace
 
+from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
+from detection.pipeline import PipelineConfig
 from experiments.case_b_eval import EPS, Variant, with_detector, with_pipeline
 from solver.discretize import Discretization
-from tas.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
-from tas.pipeline import PipelineConfig
 
 AS_PRINTED = Variant(
     name="as printed",
@@ -45,7 +45,7 @@ def variants() -> list[Variant]:
     quiet = [replace(v, eps=()) for v in (v1, v2, v3, v4, v5, *beyond)]
     ladder = [v0, *quiet[:5], v6, *quiet[5:], last]
     if last.pipeline != DEFAULT_PIPELINE or _params(last.detector) != _params(DEFAULT_DETECTOR):
-        raise AssertionError("the last rung must be the project default (tas.defaults)")
+        raise AssertionError("the last rung must be the project default (detection.defaults)")
     return [*ladder, *candidates(v6), *tried(v6)]
 
 

@@ -14,7 +14,11 @@ def add_parser(sub: Any) -> None:
         help="reproduce the paper's case studies (tables, results.json, figures)",
         description="Reproduce the paper's case study A (known MDP) or B (SUMO highway).",
     )
-    p.add_argument("case", choices=["case-a", "case-b"], help="which case study")
+    p.add_argument(
+        "case",
+        choices=["case-a", "case-b", "families"],
+        help="which case study, or the detection benchmark over traffic families",
+    )
     p.add_argument(
         "--runs",
         type=int,
@@ -47,6 +51,10 @@ def _run(args: argparse.Namespace) -> int:
         from experiments import case_a
 
         return case_a.main(args)
+    if args.case == "families":
+        from experiments import families
+
+        return families.main(args)
     from experiments import case_b
 
     return case_b.main(args)

@@ -36,12 +36,6 @@ class WindowSettings(BaseModel):
         le=100_000,
         description="samples an agent needs in the window to enter the program",
     )
-    min_state_samples: int = Field(
-        default=5,
-        ge=1,
-        le=100_000,
-        description="samples of an agent in a state for the state to count as visited",
-    )
     max_agents: int = Field(
         default=20_000, ge=1, le=1_000_000, description="agents kept at most (oldest dropped first)"
     )
@@ -54,7 +48,9 @@ class WindowSettings(BaseModel):
 
 
 class SolverSettings(BaseModel):
-    """The background solve and the detector's parameters (see ``solver.JointIRLDetector``)."""
+    """The background solve. The detector is the project's one default
+    (``detection.defaults``, as ``tas detect``); only the paper's gamma and lambda, HiGHS and the
+    majority's dwelling are settings here."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -65,35 +61,11 @@ class SolverSettings(BaseModel):
     lam: float = Field(
         default=10.0, gt=0.0, le=1e6, description="weight of the reward distances (lambda)"
     )
-    beta: float | None = Field(
-        default=None, gt=0.0, le=1e3, description="optimality margin; null: the detector's default"
-    )
     time_limit_s: float = Field(
         default=60.0, gt=0.0, le=3600.0, description="HiGHS time limit per solve [s]"
     )
     method: Literal["auto", "simplex", "ipm"] = Field(default="auto", description="HiGHS algorithm")
     warm_start: bool = Field(default=True, description="keep the HiGHS basis between solves")
-    prior: Literal["uniform", "stay", "state-pooled"] = Field(
-        default="uniform", description="transition rows of (state, action) pairs never seen"
-    )
-    alpha: float = Field(
-        default=0.0, ge=0.0, le=1e3, description="additive (Laplace) smoothing of counts"
-    )
-    action_cost: bool = Field(
-        default=False, description="shared action costs in the reward (solver.program)"
-    )
-    score: Literal["distance", "regret"] = Field(
-        default="distance", description="detection measure: d(R_0, R_i) or the dwelling regret"
-    )
-    unvisited: Literal["free", "mean", "all"] = Field(
-        default="mean", description="rows bounding V_i off agent i's visited states"
-    )
-    dwell_weight: float = Field(
-        default=0.0,
-        ge=0.0,
-        le=1e6,
-        description="weight of the majority-dwelling term (R_0 peaks where the majority dwells)",
-    )
     dwelling_model: str | None = Field(
         default=None,
         description="a `tas fit-model` file: the majority-dwelling term uses where its training "

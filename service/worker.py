@@ -1,8 +1,9 @@
 """The background solve: store snapshot -> transition model P -> policies -> warm-started detector.
 
 Every ``period_s`` the worker takes a snapshot of the store, estimates ``P`` from the window's
-transition counts ``D`` (``solver.estimate_transition_model``), derives each agent's policy and
-visited states from its action counts ``Q_i`` (``solver.policy_from_counts``, the paper's eq. (3))
+transition counts ``D`` and derives each agent's policy and visited states from its action counts
+``Q_i`` (the paper's eq. (3)) with the same functions and defaults as ``tas detect``
+(``detection.pipeline``, ``detection.defaults``)
 and fits one ``JointIRLDetector(warm_start=True, problem="partial")`` that it keeps between
 solves: the detector holds the HiGHS session and carries the previous basis over to the agents
 still in the window. A failed or time-limited solve keeps the last good answer and marks it stale;
@@ -19,6 +20,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from detection.defaults import DEFAULT_PIPELINE
+from detection.pipeline import TransitionModel, drop_rare_states, policies_of
 from service.flags import FlagTracker
 from service.metrics import ServiceMetrics
 from service.results import (
@@ -37,34 +40,23 @@ log = logging.getLogger("tas.service.worker")
 
 
 def detector_kwargs(settings: Settings) -> dict[str, Any]:
-    """Keyword arguments of ``JointIRLDetector`` from the settings (the partial program)."""
+    """Keyword arguments of ``JointIRLDetector``: the project's one default
+    (``detection.defaults.DEFAULT_DETECTOR``, as ``tas detect``) on the partial program, with the
+    service's HiGHS settings and threshold rule."""
+    from detection.defaults import DEFAULT_DETECTOR
+
     s, th = settings.solver, settings.threshold
     kw: dict[str, Any] = {
+        **DEFAULT_DETECTOR,
         "gamma": s.gamma,
         "lam": s.lam,
         "problem": "partial",
         "time_limit_s": s.time_limit_s,
         "warm_start": s.warm_start,
         "solver": s.method,
-        "action_cost": s.action_cost,
-        "score": s.score,
-        "unvisited": s.unvisited,
-        "dwell_weight": s.dwell_weight,
     }
-    if s.beta is not None:
-        kw["beta"] = s.beta
     kw.update(threshold_params(th.eps, th.contamination))
     return kw
-
-
-def _drop_rare_states(Q: NDArray[np.int64], min_state_samples: int) -> NDArray[np.int64]:
-    """Q (N, n, m) with the rows of states an agent visited fewer than ``min_state_samples``
-    times zeroed: a policy read off one or two samples is chance, not behaviour."""
-    if min_state_samples <= 1:
-        return Q
-    out = Q.copy()
-    out[Q.sum(axis=2) < min_state_samples] = 0
-    return out
 
 
 def reference_dwelling(path: str | None, states: tuple[str, ...]) -> NDArray[np.float64] | None:
@@ -73,7 +65,7 @@ def reference_dwelling(path: str | None, states: tuple[str, ...]) -> NDArray[np.
     dwelling or other states than the service's."""
     if path is None:
         return None
-    from tas.pipeline import ModelFileError, load_model
+    from detection.pipeline import ModelFileError, load_model
 
     where = f"TAS_SOLVER__DWELLING_MODEL: {path}"
     try:
@@ -133,7 +125,7 @@ class SolveWorker:
             st = self._state
             if not force and st.last_solve is not None and snap.version == self._solved_version:
                 return st.last_solve
-            Q = _drop_rare_states(snap.Q, self.settings.window.min_state_samples)
+            Q = drop_rare_states(snap.Q, DEFAULT_PIPELINE.min_state_samples)
             keep = (snap.samples >= self.settings.window.min_samples) & (Q.sum(axis=(1, 2)) > 0)
             if not keep.any():
                 summary = SolveSummary(
@@ -146,17 +138,13 @@ class SolveWorker:
     def _solve(
         self, snap: StoreSnapshot, Q: NDArray[np.int64], rows: NDArray[np.intp]
     ) -> SolveSummary:
-        from solver import SolveFailedError, estimate_transition_model, policy_from_counts
+        from solver import SolveFailedError
 
         t0 = time.perf_counter()
         prev = self._state.result
         try:
-            P = estimate_transition_model(
-                snap.D, prior=self.settings.solver.prior, alpha=self.settings.solver.alpha
-            )
-            pols = [policy_from_counts(Q[i]) for i in rows]
-            policies = np.stack([p for p, _ in pols])  # (N, n)
-            visited = np.stack([v for _, v in pols])  # (N, n)
+            P = TransitionModel(DEFAULT_PIPELINE, snap.D, len(rows)).P()  # as tas detect does
+            policies, visited = policies_of(Q[rows])  # (N, n) each
             occupancy = Q[rows].sum(axis=2)  # samples per agent and visited state
             extra = {} if self.dwelling is None else {"dwelling": self.dwelling}
             self.detector.fit(P, policies, visited, occupancy=occupancy, **extra)

@@ -1,1 +1,1 @@
-"""The `tas` command line and the offline detection pipeline (reads files; imports all packages)."""
+"""The `tas` command line (argument parsing and output); the detection itself is in `detection`."""

@@ -1,7 +1,7 @@
 """`tas detect` and `tas fit-model`: offline detection on a file of observations.
 
 ``tas fit-model TRAIN.jsonl -o MODEL`` counts the training transitions into a model file
-(``tas.pipeline``). ``tas detect FILE.jsonl`` turns every agent's samples into a policy on its
+(``detection.pipeline``). ``tas detect FILE.jsonl`` turns every agent's samples into a policy on its
 visited states (the paper's eq. (3)), solves the joint IRL program on the transition model
 (from ``--model`` or estimated from FILE itself) and flags agents whose distance to R_0 exceeds
 the threshold (default: the automatic rule; ``--eps`` / ``--contamination`` override it).
@@ -20,9 +20,9 @@ from collections.abc import Iterator
 from dataclasses import replace
 from typing import Any
 
+from detection.pipeline import PRIORS, ModelFileError, PipelineConfig
 from solver.discretize import Discretization
 from solver.thresholds import threshold_params
-from tas.pipeline import PRIORS, ModelFileError, PipelineConfig
 
 DISC_OPTIONS = {
     "speed_cuts": ("speed_cuts_mps", "ego speed cuts [m/s] (default 27,31)"),
@@ -76,7 +76,7 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
 
 def add_parsers(sub: Any) -> None:
     """Register `tas detect` and `tas fit-model`."""
-    from tas.defaults import DEFAULT_DETECTOR
+    from detection.defaults import DEFAULT_DETECTOR
 
     d: argparse.ArgumentParser = sub.add_parser(
         "detect",
@@ -140,7 +140,7 @@ def config_from_args(
     args: argparse.Namespace, base: PipelineConfig | None = None
 ) -> PipelineConfig:
     """The pipeline configuration: ``base`` (default: project defaults) overridden by options."""
-    from tas.defaults import DEFAULT_PIPELINE
+    from detection.defaults import DEFAULT_PIPELINE
 
     base = base or DEFAULT_PIPELINE
     disc_kw: dict[str, Any] = {}
@@ -187,8 +187,8 @@ def _fail(cmd: str, msg: str) -> int:
 
 
 def run_fit_model(args: argparse.Namespace) -> int:
-    from tas.io import ObservationFileError, read_tracks
-    from tas.pipeline import fit_model, save_model
+    from detection.pipeline import fit_model, save_model
+    from detection.tracks import ObservationFileError, read_tracks
 
     try:
         cfg = config_from_args(args)
@@ -225,11 +225,11 @@ def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_detect(args: argparse.Namespace) -> int:
+    from detection.defaults import DEFAULT_PIPELINE
+    from detection.pipeline import fit_model, load_model
+    from detection.result import detect_tracks, human_table, result_object
+    from detection.tracks import ObservationFileError, read_tracks
     from solver import SolveFailedError
-    from tas.defaults import DEFAULT_PIPELINE
-    from tas.io import ObservationFileError, read_tracks
-    from tas.pipeline import fit_model, load_model
-    from tas.result import detect_tracks, human_table, result_object
 
     t0 = time.perf_counter()
     try:
@@ -253,7 +253,7 @@ def run_detect(args: argparse.Namespace) -> int:
         if args.model is None:
             model = fit_model(tracks, cfg)
         with _stdout_to_stderr() if args.json else contextlib.nullcontext():
-            # --paper: start from the solver's own defaults instead of tas.defaults
+            # --paper: start from the solver's own defaults instead of detection.defaults
             det_base: dict[str, Any] | None = {} if args.paper else None
             det = detect_tracks(tracks, model, cfg, _detector_overrides(args), base=det_base)
     except FileNotFoundError as e:

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from detection.tracks import AgentTrack
 from experiments.baselines import (
     _larger_is_normal,
     accuracy_f1,
@@ -18,7 +19,6 @@ from experiments.baselines import (
 )
 from experiments.case_b_data import Bank, draw_selection
 from experiments.case_b_report import Outcome, aggregate, markdown_table
-from tas.io import AgentTrack
 
 
 def track(

@@ -22,13 +22,13 @@ def test_defaults_use_the_automatic_threshold() -> None:
 def test_nested_environment_variables(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("TAS_WINDOW__LENGTH_S", "120")
     monkeypatch.setenv("TAS_SOLVER__PERIOD_S", "2.5")
-    monkeypatch.setenv("TAS_SOLVER__PRIOR", "stay")
+    monkeypatch.setenv("TAS_SOLVER__LAM", "5")
     monkeypatch.setenv("TAS_THRESHOLD__EPS", "0.25")
     monkeypatch.setenv("TAS_SCENARIO__ENABLED", "false")
     monkeypatch.setenv("TAS_API_TOKEN", "s3cret")
     monkeypatch.setenv("TAS_MAX_BODY_BYTES", "4096")
     s = Settings()
-    assert s.window.length_s == 120.0 and s.solver.period_s == 2.5 and s.solver.prior == "stay"
+    assert s.window.length_s == 120.0 and s.solver.period_s == 2.5 and s.solver.lam == 5.0
     assert s.threshold.eps == 0.25 and not s.scenario.enabled
     assert s.api_token is not None and s.api_token.get_secret_value() == "s3cret"
     assert "s3cret" not in repr(s)
@@ -51,6 +51,9 @@ def test_every_anomaly_profile_is_a_setting(monkeypatch: pytest.MonkeyPatch) -> 
         ("TAS_SCENARIO__ANOMALY_PROFILE", "reckless", "scenario.anomaly_profile"),
         ("TAS_MAX_BODY_BYTES", "10", "max_body_bytes"),
         ("TAS_WINDOW__MIN_SAMPLES", "1", "window.min_samples"),
+        # the detector is the one default (detection.defaults): its switches are no settings
+        ("TAS_SOLVER__SCORE", "distance", "solver.score"),
+        ("TAS_SOLVER__DWELL_WEIGHT", "0", "solver.dwell_weight"),
     ],
 )
 def test_out_of_range_values_name_the_setting(

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from service_synth import drive, fleet
 
+from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
 from service.metrics import ServiceMetrics
 from service.settings import Settings
 from service.store import TrajectoryStore
@@ -44,8 +45,9 @@ def test_warm_resolve_matches_a_cold_solve_and_reuses_the_basis(
     assert warm.agents == cold.agents == first.agents + 1
     assert warm.objective is not None and cold.objective is not None
     assert warm.objective == pytest.approx(cold.objective, rel=1e-7, abs=1e-9)
-    # the carried-over basis: far fewer simplex iterations than a cold simplex solve
-    assert 0 < warm.iterations < cold.iterations / 3
+    # the carried-over basis: far fewer simplex iterations than a cold simplex solve (measured
+    # on this fleet with the default detector: 790-840 warm against 2209 cold)
+    assert 0 < warm.iterations < cold.iterations / 2
     res = worker.state.result
     assert res is not None and res.solve == warm and res.agent("late") is not None
 
@@ -92,14 +94,14 @@ def test_results_follow_the_detector(store: TrajectoryStore) -> None:
     snap = store.snapshot()
     assert res.window.agents == len(res.agents) == snap.n_agents
     assert res.window.transitions == snap.n_transitions
-    assert res.metric == "linf_visited" and res.threshold == det.threshold_
+    assert res.metric == "dwelling_regret" and res.threshold == det.threshold_
     np.testing.assert_allclose(res.r0, det.r0_)
     flagged = res.flagged()
     assert [a.distance for a in flagged] == sorted((a.distance for a in flagged), reverse=True)
     assert {a.agent_id for a in flagged} == {
         a.agent_id for a in res.agents if a.distance > res.threshold
     }
-    k = worker.settings.window.min_state_samples
+    k = DEFAULT_PIPELINE.min_state_samples
     rare = 0
     for i, aid in enumerate(snap.agent_ids):  # visited = states seen at least k times
         seen = snap.Q[i].sum(axis=1)
@@ -126,25 +128,18 @@ def test_loop_solves_periodically_and_stops_on_the_event(store: TrajectoryStore)
         assert worker.stop(timeout_s=30.0)
 
 
-def test_regret_score_and_action_costs_reach_the_detector(store: TrajectoryStore) -> None:
-    worker = SolveWorker(
-        store,
-        _settings(action_cost=True, score="regret", beta=0.01, unvisited="all", dwell_weight=300),
-    )
+def test_the_service_runs_the_one_default_detector(store: TrajectoryStore) -> None:
+    worker = SolveWorker(store, _settings())
     summary = worker.run_once()
     det, res = worker.detector, worker.state.result
     assert summary.status == "optimal" and res is not None
-    assert det.action_cost and det.score == "regret" and det.unvisited == "all"
-    assert det.dwell_weight == 300.0
+    for key, value in DEFAULT_DETECTOR.items():  # the same configuration as tas detect
+        assert getattr(det, key) == value, key
     assert res.metric == "dwelling_regret"
     np.testing.assert_allclose(det.scores_, np.maximum(det.regret_, 0.0))
     by_id = {a.agent_id: a.distance for a in res.agents}
     ids = store.snapshot().agent_ids
     assert by_id[ids[0]] == pytest.approx(float(det.scores_[0]))
-    with pytest.raises(ValueError):
-        _settings(score="nearest")
-    with pytest.raises(ValueError):
-        _settings(dwell_weight=-1.0)
 
 
 def test_a_dwelling_model_file_reaches_the_dwelling_term(
@@ -152,7 +147,7 @@ def test_a_dwelling_model_file_reaches_the_dwelling_term(
 ) -> None:
     from dataclasses import replace
 
-    from tas.pipeline import PipelineConfig, TransitionModel, save_model
+    from detection.pipeline import PipelineConfig, TransitionModel, save_model
 
     disc = Discretization()
     d = np.zeros(disc.n_states)
@@ -161,7 +156,7 @@ def test_a_dwelling_model_file_reaches_the_dwelling_term(
     model = TransitionModel(PipelineConfig(disc), counts, 10, d / d.sum())
     path = tmp_path / "model.json"
     save_model(model, path)
-    kw = {"action_cost": True, "score": "regret", "beta": 0.01, "dwell_weight": 300.0}
+    kw: dict[str, Any] = {}
     worker = SolveWorker(store, _settings(**kw, dwelling_model=str(path)))
     assert worker.run_once().status == "optimal"
     np.testing.assert_allclose(worker.detector.dwelling_, [0.75 if s == 4 else 0.25 if s == 13

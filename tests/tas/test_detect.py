@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 from tas_synth import synth_lines
 
+from detection.pipeline import ModelFileError, PipelineConfig, fit_model, load_model, save_model
 from solver.discretize import Discretization
-from tas.pipeline import ModelFileError, PipelineConfig, fit_model, load_model, save_model
 
 # Only the two commands of this package, so the test does not depend on the other subcommands.
 RUNNER = (
@@ -123,8 +123,8 @@ def test_fit_model_then_detect_with_model(
 
 
 def test_model_file_round_trip_and_validation(rng: np.random.Generator, tmp_path: Path) -> None:
+    from detection.tracks import tracks_from_observations
     from sumo_scenarios.observations import observation_from_dict
-    from tas.io import tracks_from_observations
 
     obs = [observation_from_dict(r) for r in synth_lines(rng, 5, 30, anomalous={1})]
     cfg = PipelineConfig(prior="stay", alpha=0.5)
@@ -150,10 +150,10 @@ def test_model_file_round_trip_and_validation(rng: np.random.Generator, tmp_path
 def test_model_keeps_where_the_training_traffic_dwells(
     rng: np.random.Generator, tmp_path: Path
 ) -> None:
+    from detection.pipeline import agent_counts
+    from detection.tracks import tracks_from_observations
     from solver.detector import majority_dwelling
     from sumo_scenarios.observations import observation_from_dict
-    from tas.io import tracks_from_observations
-    from tas.pipeline import agent_counts
 
     obs = [observation_from_dict(r) for r in synth_lines(rng, 8, 40, anomalous={3})]
     tracks = tracks_from_observations(obs)

@@ -9,7 +9,12 @@ import numpy as np
 import pytest
 from tas_synth import synth_lines
 
-from tas.io import ObservationFileError, read_tracks, tracks_from_observations, write_observations
+from detection.tracks import (
+    ObservationFileError,
+    read_tracks,
+    tracks_from_observations,
+    write_observations,
+)
 
 OK = {
     "agent_id": "a",

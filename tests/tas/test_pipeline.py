@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from detection.pipeline import PipelineConfig, agent_counts, stay_position, transition_counts
+from detection.tracks import AgentTrack
 from solver.discretize import Discretization
-from tas.io import AgentTrack
-from tas.pipeline import PipelineConfig, agent_counts, stay_position, transition_counts
 
 
 def test_stay_position_restarts_on_state_change_and_holes() -> None:

@@ -1,14 +1,14 @@
-"""tas.result.detect_tracks: which detector settings it uses."""
+"""detection.result.detect_tracks: which detector settings it uses."""
 
 from __future__ import annotations
 
 import numpy as np
 from tas_synth import synth_lines
 
-from tas.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
-from tas.io import observation_from_dict, tracks_from_observations
-from tas.pipeline import fit_model
-from tas.result import detect_tracks
+from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
+from detection.pipeline import fit_model
+from detection.result import detect_tracks
+from detection.tracks import observation_from_dict, tracks_from_observations
 
 
 def test_defaults_apply_unless_the_caller_starts_from_the_solver_defaults(
@@ -22,7 +22,7 @@ def test_defaults_apply_unless_the_caller_starts_from_the_solver_defaults(
         assert getattr(det, key) == value
     assert det.score == "regret" and det.regret_.shape == (len(tracks),)
     # an experiment's variant spells out its settings against the solver's defaults: nothing
-    # of tas.defaults may leak into it (the case-B ladder's earlier rungs depend on this)
+    # of detection.defaults may leak into it (the case-B ladder's earlier rungs depend on this)
     plain = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"lam": 5.0}, base={}).detector
     assert plain.score == "distance" and not plain.action_cost and plain.unvisited == "mean"
     assert plain.lam == 5.0 and plain.beta == 0.001
@@ -31,8 +31,8 @@ def test_defaults_apply_unless_the_caller_starts_from_the_solver_defaults(
 def test_the_models_training_dwelling_reaches_the_dwelling_term(rng: np.random.Generator) -> None:
     from dataclasses import replace
 
+    from detection.pipeline import agent_counts
     from solver.detector import majority_dwelling
-    from tas.pipeline import agent_counts
 
     train = tracks_from_observations(
         [observation_from_dict(r) for r in synth_lines(rng, 10, 60, anomalous=set())]

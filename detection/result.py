@@ -8,8 +8,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from tas.io import AgentTrack
-from tas.pipeline import PipelineConfig, TransitionModel, agent_counts
+from detection.pipeline import PipelineConfig, TransitionModel, agent_counts, policies_of
+from detection.tracks import AgentTrack
 
 
 @dataclass(frozen=True)
@@ -25,21 +25,6 @@ class Detection:
     skipped: list[str]  # agents with too few transitions, not scored
 
 
-def policies_of(Q: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
-    """Eq. (3) per agent: policies (N, n) with -1 at unvisited states, visited (N, n)."""
-    from solver import policy_from_counts
-
-    pis, vis = [], []
-    for q in Q:
-        pi, v = policy_from_counts(q)
-        pis.append(pi)
-        vis.append(v)
-    n = Q.shape[1]
-    if not pis:
-        return np.zeros((0, n), dtype=np.int64), np.zeros((0, n), dtype=bool)
-    return np.stack(pis).astype(np.int64), np.stack(vis).astype(bool)
-
-
 def detect_tracks(
     tracks: list[AgentTrack],
     model: TransitionModel,
@@ -50,12 +35,12 @@ def detect_tracks(
 ) -> Detection:
     """Score every agent of ``tracks`` against ``model``; raises ValueError when none qualifies.
 
-    The detector's keyword arguments are ``base`` (default: ``tas.defaults.DEFAULT_DETECTOR``)
+    The detector's keyword arguments are ``base`` (default: ``detection.defaults.DEFAULT_DETECTOR``)
     updated by ``overrides``; ``base={}`` starts from the solver's own defaults, which is what
     an experiment that spells out every setting of a variant wants.
     """
+    from detection.defaults import DEFAULT_DETECTOR
     from solver import JointIRLDetector
-    from tas.defaults import DEFAULT_DETECTOR
 
     data = agent_counts(tracks, cfg)
     if not data.agent_ids:

@@ -22,8 +22,8 @@ from typing import Any, cast
 import numpy as np
 from numpy.typing import NDArray
 
+from detection.tracks import AgentTrack
 from solver.discretize import Discretization, count_actions, count_transitions
-from tas.io import AgentTrack
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -146,13 +146,35 @@ def agent_counts(tracks: list[AgentTrack], cfg: PipelineConfig) -> AgentData:
         if cfg.entry_window is not None:
             keep = stay_position(s, s2) < cfg.entry_window
             s, a = s[keep], a[keep]
-        q = count_actions(s, a, n, m)
-        # states seen too rarely give a policy by chance: treat them as unvisited
-        q[q.sum(axis=1) < cfg.min_state_samples] = 0
-        qs.append(q)
+        qs.append(drop_rare_states(count_actions(s, a, n, m), cfg.min_state_samples))
         ks.append(int(s.size))
     Q = np.stack(qs) if qs else np.zeros((0, n, m), dtype=np.int64)
     return AgentData(ids, Q, np.asarray(ks, dtype=np.int64), skipped)
+
+
+def drop_rare_states(Q: NDArray[np.int64], min_state_samples: int) -> NDArray[np.int64]:
+    """Q (..., n, m) with the rows of states visited fewer than ``min_state_samples`` times
+    zeroed: a policy read off one or two samples is chance, not behaviour."""
+    if min_state_samples <= 1:
+        return Q
+    out = np.array(Q, copy=True)
+    out[Q.sum(axis=-1) < min_state_samples] = 0
+    return out
+
+
+def policies_of(Q: NDArray[np.int64]) -> tuple[NDArray[np.int64], NDArray[np.bool_]]:
+    """Eq. (3) per agent: policies (N, n) with -1 at unvisited states, visited (N, n)."""
+    from solver import policy_from_counts
+
+    pis, vis = [], []
+    for q in Q:
+        pi, v = policy_from_counts(q)
+        pis.append(pi)
+        vis.append(v)
+    n = Q.shape[1]
+    if not pis:
+        return np.zeros((0, n), dtype=np.int64), np.zeros((0, n), dtype=bool)
+    return np.stack(pis).astype(np.int64), np.stack(vis).astype(bool)
 
 
 @dataclass(frozen=True)

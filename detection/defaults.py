@@ -8,8 +8,8 @@ from __future__ import annotations
 
 from typing import Any
 
+from detection.pipeline import PipelineConfig
 from solver.discretize import Discretization
-from tas.pipeline import PipelineConfig
 
 DEFAULT_PIPELINE = PipelineConfig(
     disc=Discretization(),
@@ -24,7 +24,7 @@ DEFAULT_PIPELINE = PipelineConfig(
 # solver's defaults (docs/case-b.md, "The ladder"): shared action costs in the reward, the
 # dwelling regret under R_0 as the detection measure, a margin of 0.01, the unvisited-state
 # rows for every action and the majority-dwelling term (with the model's training dwelling
-# when the model has one, tas.pipeline.TransitionModel.dwelling).
+# when the model has one, detection.pipeline.TransitionModel.dwelling).
 DEFAULT_DETECTOR: dict[str, Any] = {
     "threshold": "auto",
     "action_cost": True,

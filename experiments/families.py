@@ -1,0 +1,174 @@
+"""`tas reproduce families`: the detection benchmark over traffic families.
+
+Every cell is one recording (family, seed, anomaly rate; ``experiments.families_data``) scored by
+the detector variants and the baselines on the same drivers: those with at least
+``MIN_SAMPLES`` samples (a driver seen for less than that is scored by nobody). The detector runs
+exactly as ``tas detect FILE`` does (transition model and majority dwelling from the recording
+itself, ``detection.result.detect_tracks``). Baselines: IsolationForest on summary features (its own
+``contamination="auto"`` labels), the L1 distance of each driver's occupancy histogram to the
+median driver's and a streaming Half-Space-Trees detector (PySAD) on per-sample features (both
+thresholded by the label-free ``solver.thresholds.threshold_auto``).
+
+Writes ``cells.jsonl`` (one line per cell, appended as cells finish: a rerun with the same
+``--out`` resumes), ``results.json`` (rows ``{family, source, kind, method, anomaly_rate, auc,
+accuracy, f1, ...}``), ``table.md`` and ``families.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import json
+import multiprocessing as mp
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from experiments.families_data import RATES, Family, all_families, quick_families
+
+MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
+DEFAULT = "IRL default"
+PAPER = "paper's distance"
+BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
+
+
+@dataclass(frozen=True)
+class Cell:
+    family: Family
+    seed: int
+    rate: float
+
+    @property
+    def key(self) -> str:
+        return f"{self.family.name}|{self.seed}|{self.rate:g}"
+
+
+def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
+    """Detector variants scored on every cell: name -> (pipeline config, detector kwargs or None
+    for ``detection.defaults.DEFAULT_DETECTOR``)."""
+    from detection.defaults import DEFAULT_PIPELINE
+
+    return {DEFAULT: (DEFAULT_PIPELINE, None), PAPER: (DEFAULT_PIPELINE, {})}
+
+
+def auc_score(y: NDArray[np.int64], s: NDArray[np.float64]) -> float:
+    """Area under the ROC curve (ties count half); NaN when one class is absent."""
+    from scipy.stats import rankdata
+
+    pos, neg = int(y.sum()), int(y.size - y.sum())
+    if pos == 0 or neg == 0:
+        return float("nan")
+    r = rankdata(s)
+    return float((r[y == 1].sum() - pos * (pos + 1) / 2) / (pos * neg))
+
+
+def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
+         pred: NDArray[np.int64], **extra: Any) -> dict[str, Any]:  # fmt: skip
+    from experiments.baselines import accuracy_f1
+
+    acc, f1 = accuracy_f1(y, pred)
+    return {
+        "family": cell.family.name, "source": cell.family.source, "kind": cell.family.kind,
+        "seconds": cell.family.seconds, "seed": cell.seed, "method": method,
+        "anomaly_rate": cell.rate, "auc": auc_score(y, s), "accuracy": acc, "f1": f1,
+        "agents": int(y.size), "anomalous": int(y.sum()), **extra,
+    }  # fmt: skip
+
+
+def score_cell(cell: Cell) -> list[dict[str, Any]]:
+    """Record one cell and score it with every variant and baseline (a worker's entry point)."""
+    from experiments import baselines as bl
+    from experiments.families_data import record
+    from solver import SolveFailedError
+    from solver.thresholds import threshold_auto
+    from detection.tracks import tracks_from_observations
+    from detection.pipeline import fit_model
+    from detection.result import detect_tracks
+
+    t0 = time.perf_counter()
+    obs, labels = record(cell.family, cell.seed, cell.rate)
+    tracks = [tr for tr in tracks_from_observations(obs) if len(tr) >= MIN_SAMPLES]
+    y = np.array([int(labels.get(tr.agent_id, False)) for tr in tracks], dtype=np.int64)
+    sim_s = time.perf_counter() - t0
+    rows: list[dict[str, Any]] = []
+    for name, (pipe, kw) in variants().items():
+        t1 = time.perf_counter()
+        try:
+            det = detect_tracks(tracks, fit_model(tracks, pipe), pipe, base=kw)
+        except SolveFailedError:
+            zero = np.zeros(y.size)
+            rows.append(_row(cell, name, y, zero, zero.astype(np.int64), status="failed"))
+            continue
+        pos = {a: k for k, a in enumerate(det.agent_ids)}
+        idx = np.array([pos.get(tr.agent_id, -1) for tr in tracks])
+        d = det.detector
+        s = np.where(idx >= 0, np.asarray(d.scores_)[np.maximum(idx, 0)], -np.inf)
+        pred = np.where(idx >= 0, np.asarray(d.labels_)[np.maximum(idx, 0)], 0)
+        rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
+                         solve_s=time.perf_counter() - t1, sim_s=sim_s))  # fmt: skip
+    seed = cell.seed * 7919 + int(round(cell.rate * 100))
+    s_if = bl.isolation_forest_scores(tracks, seed)
+    rows.append(_row(cell, "IsolationForest", y, s_if, bl.isolation_forest(tracks, seed)))
+    for name, f in (("occupancy distance", bl.occupancy_distance_scores),
+                    ("PySAD HST", bl.streaming_scores)):  # fmt: skip
+        s = np.asarray(f(tracks, seed), dtype=np.float64)
+        rows.append(_row(cell, name, y, s, (s > threshold_auto(s)).astype(np.int64)))
+    return rows
+
+
+def run_cells(cells: list[Cell], out: Path, jobs: int) -> list[dict[str, Any]]:
+    """Score the cells not yet in ``out/cells.jsonl``, ``jobs`` at a time (fresh processes)."""
+    from tqdm import tqdm
+
+    path = out / "cells.jsonl"
+    done: dict[str, list[dict[str, Any]]] = {}
+    if path.exists():
+        for line in path.read_text(encoding="utf-8").splitlines():
+            rec = json.loads(line)
+            done[rec["key"]] = rec["rows"]
+    todo = [c for c in cells if c.key not in done]
+    ctx = mp.get_context("spawn")
+    with (
+        path.open("a", encoding="utf-8") as f,
+        cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, max_tasks_per_child=1) as ex,
+        tqdm(total=len(todo), desc="cells", file=sys.stderr, disable=not todo) as bar,
+    ):
+        futs = {ex.submit(score_cell, c): c for c in todo}
+        for fut in cf.as_completed(futs):
+            c = futs[fut]
+            done[c.key] = fut.result()
+            f.write(json.dumps({"key": c.key, "rows": done[c.key]}) + "\n")
+            f.flush()
+            bar.set_postfix_str(c.family.name)
+            bar.update()
+    return [r for c in cells for r in done[c.key]]
+
+
+def main(args: argparse.Namespace) -> int:
+    from experiments.families_report import write_outputs
+
+    fams = quick_families() if args.quick else all_families()
+    runs = args.runs if args.runs is not None else (1 if args.quick else 2)
+    seeds = [args.seed * 100 + k for k in range(runs)]
+    cells = [Cell(f, s, r) for f in fams for s in seeds for r in RATES]
+    out = Path(args.out or "out/families")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    rows = run_cells(cells, out, args.jobs or mp.cpu_count())
+    write_outputs(rows, out, command=_command(args), seconds=time.perf_counter() - t0)
+    print((out / "table.md").read_text(encoding="utf-8"))
+    return 0
+
+
+def _command(args: argparse.Namespace) -> str:
+    parts = ["tas reproduce families", f"--seed {args.seed}"]
+    if args.quick:
+        parts.append("--quick")
+    if args.runs is not None:
+        parts.append(f"--runs {args.runs}")
+    return " ".join(parts)

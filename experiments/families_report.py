@@ -1,0 +1,139 @@
+"""Output of the families benchmark: results.json, table.md (per family, per source, overall,
+leave-one-source-out) and families.png."""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+METRICS = ("auc", "accuracy", "f1")
+
+
+def _mean(xs: list[float]) -> float:
+    a = np.asarray([x for x in xs if x == x], dtype=np.float64)  # AUC is NaN without both classes
+    return float(a.mean()) if a.size else float("nan")
+
+
+def per_rate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean over seeds of each (family, method, rate): the results.json rows."""
+    groups: dict[tuple[str, str, float], list[dict[str, Any]]] = defaultdict(list)
+    for r in rows:
+        groups[(r["family"], r["method"], r["anomaly_rate"])].append(r)
+    out = []
+    for (family, method, rate), rs in sorted(groups.items()):
+        out.append({
+            "family": family, "source": rs[0]["source"], "kind": rs[0]["kind"], "method": method,
+            "anomaly_rate": rate, **{k: round(_mean([r[k] for r in rs]), 4) for k in METRICS},
+            "seeds": len(rs), "agents": round(_mean([r["agents"] for r in rs]), 1),
+        })  # fmt: skip
+    return out
+
+
+def per_family(rate_rows: list[dict[str, Any]]) -> dict[tuple[str, str], dict[str, float]]:
+    """(family, method) -> metrics averaged over the rates."""
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = defaultdict(list)
+    for r in rate_rows:
+        groups[(r["family"], r["method"])].append(r)
+    return {k: {m: _mean([r[m] for r in rs]) for m in METRICS} for k, rs in groups.items()}
+
+
+def lofo(rate_rows: list[dict[str, Any]], candidates: list[str]) -> list[dict[str, Any]]:
+    """Leave one source out: choose the candidate with the best mean F1 on the families of the
+    other sources, report its F1 and AUC on the left-out source's families."""
+    fam = per_family(rate_rows)
+    source = {r["family"]: r["source"] for r in rate_rows}
+    out = []
+    for held in sorted(set(source.values())):
+
+        def score(c: str, inside: bool, metric: str, held: str = held) -> float:
+            return _mean([v[metric] for (f, m), v in fam.items()
+                          if m == c and (source[f] == held) == inside])  # fmt: skip
+
+        chosen = max(candidates, key=lambda c: score(c, False, "f1"))
+        out.append({
+            "held_out": held, "chosen": chosen, "f1_chosen_on": score(chosen, False, "f1"),
+            "f1": score(chosen, True, "f1"), "auc": score(chosen, True, "auc"),
+        })  # fmt: skip
+    return out
+
+
+def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> str:
+    fam = per_family(rate_rows)
+    families = sorted({f for f, _ in fam}, key=lambda f: (f.split("/")[0], f))
+    methods = sorted({m for _, m in fam}, key=_method_order)
+    lines = [f"Command: `{command}` ({seconds:.0f} s). Cells: F1 (AUC), averaged over the anomaly "
+             "rates 10-40 % and the seeds; F1 at each method's own label-free threshold.", "",
+             "| family | " + " | ".join(methods) + " |",
+             "|---" * (len(methods) + 1) + "|"]  # fmt: skip
+    for f in families:
+        cells = [_fmt(fam.get((f, m))) for m in methods]
+        lines.append(f"| {f} | " + " | ".join(cells) + " |")
+    source = {r["family"]: r["source"] for r in rate_rows}
+    for label, pick in (("source", source.__getitem__), ("kind", _kind)):
+        groups: dict[str, list[str]] = defaultdict(list)
+        for f in families:
+            groups[pick(f)].append(f)
+        for g, fs in sorted(groups.items()):
+            cells = [_fmt(_avg([fam[(f, m)] for f in fs if (f, m) in fam])) for m in methods]
+            lines.append(f"| **{label} {g}** | " + " | ".join(cells) + " |")
+    cells = [_fmt(_avg([fam[(f, m)] for f in families if (f, m) in fam])) for m in methods]
+    lines.append("| **all families** | " + " | ".join(cells) + " |")
+    irl = [m for m in methods if m.startswith("IRL")]
+    if len(irl) > 1:
+        lines += ["", "Leave one source out (choose among the IRL variants on the other sources):",
+                  "", "| held out | chosen | F1 where chosen | F1 held out | AUC held out |",
+                  "|---|---|---|---|---|"]  # fmt: skip
+        for r in lofo(rate_rows, irl):
+            lines.append(f"| {r['held_out']} | {r['chosen']} | {r['f1_chosen_on']:.2f} | "
+                         f"{r['f1']:.2f} | {r['auc']:.2f} |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
+def _kind(f: str) -> str:
+    return f.split("/")[1]
+
+
+def _method_order(m: str) -> tuple[int, str]:
+    return (0 if m.startswith("IRL") else 1 if m.startswith("paper") else 2, m)
+
+
+def _avg(vs: list[dict[str, float]]) -> dict[str, float] | None:
+    return {k: _mean([v[k] for v in vs]) for k in METRICS} if vs else None
+
+
+def _fmt(v: dict[str, float] | None) -> str:
+    return "-" if v is None else f"{v['f1']:.2f} ({v['auc']:.2f})"
+
+
+def figure(rate_rows: list[dict[str, Any]], path: Path) -> Path:
+    """Mean F1 per family (bars) for every method."""
+    from experiments.plotting import _pyplot
+
+    plt = _pyplot()
+    fam = per_family(rate_rows)
+    families = sorted({f for f, _ in fam}, key=lambda f: (f.split("/")[0], f))
+    methods = sorted({m for _, m in fam}, key=_method_order)
+    fig, ax = plt.subplots(figsize=(max(8.0, 0.45 * len(families) * len(methods) / 3), 4.5))
+    w = 0.8 / max(len(methods), 1)
+    x = np.arange(len(families))
+    for k, m in enumerate(methods):
+        ax.bar(x + k * w, [fam.get((f, m), {"f1": 0.0})["f1"] for f in families], w, label=m)
+    ax.set_xticks(x + 0.4 - w / 2, families, rotation=70, ha="right", fontsize=7)
+    ax.set_ylabel("F1 (mean over rates 10-40 %)")
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=7, ncol=3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def write_outputs(rows: list[dict[str, Any]], out: Path, *, command: str, seconds: float) -> None:
+    rate_rows = per_rate(rows)
+    (out / "results.json").write_text(json.dumps(rate_rows, indent=1) + "\n", encoding="utf-8")
+    (out / "table.md").write_text(markdown(rate_rows, command, seconds), encoding="utf-8")
+    figure(rate_rows, out / "families.png")
