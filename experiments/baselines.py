@@ -1,6 +1,8 @@
 """Baseline detectors of case study B: the paper's NC1-NC4, k-Shape, kernel k-means, and the
-IsolationForest a practitioner would try first. Every one returns labels (N,) int, 1 = anomalous,
-and is seeded.
+detectors a practitioner would try first. Every one is seeded. Label functions return (N,) int,
+1 = anomalous; score functions ``(tracks, seed) -> (N,) float`` return larger = more anomalous.
+
+Labels:
 
 - NC1 all normal, NC2 all anomalous, NC3 a fair coin, NC4 anomalous with probability r_a.
 - k-Shape and kernel k-means (tslearn) cluster the raw trajectories (speed, acceleration, gap,
@@ -8,17 +10,28 @@ and is seeded.
   the larger is normal.
 - IsolationForest (scikit-learn, default contamination "auto") on per-agent summary statistics:
   median gap, mean speed, lane changes per minute, acceleration spread (standard deviation).
+
+Scores:
+
+- ``isolation_forest_scores``: the same forest's -score_samples (its labels are the scores above
+  0.5, the "auto" offset).
+- ``occupancy_distance_scores``: L1 distance of the driver's share of samples per MDP state to
+  the element-wise median of all drivers' shares.
+- ``streaming_scores``: Half-Space Trees (PySAD) on per-sample features streamed in time order
+  across all vehicles, as a live feed arrives; a vehicle's mean sample score.
 """
 
 from __future__ import annotations
 
 import warnings
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from tas.io import AgentTrack
+from detection.tracks import AgentTrack
+from solver.discretize import Discretization
 
 IntArray = NDArray[np.int64]
 FloatArray = NDArray[np.float64]
@@ -139,13 +152,122 @@ def summary_statistics(tracks: list[AgentTrack]) -> FloatArray:
     return out
 
 
-def isolation_forest(tracks: list[AgentTrack], seed: int) -> IntArray:
-    """IsolationForest (default settings, contamination "auto") on the summary statistics."""
+def _isolation_forest_fit(tracks: list[AgentTrack], seed: int) -> tuple[Any, FloatArray]:
+    """The fitted IsolationForest (default settings, contamination "auto") and its input (N, 4)."""
     from sklearn.ensemble import IsolationForest
 
     X = summary_statistics(tracks)
-    pred = IsolationForest(random_state=seed).fit_predict(X)
-    out: IntArray = (np.asarray(pred) == -1).astype(np.int64)
+    return IsolationForest(random_state=seed).fit(X), X
+
+
+def isolation_forest(tracks: list[AgentTrack], seed: int) -> IntArray:
+    """IsolationForest (default settings, contamination "auto") on the summary statistics."""
+    forest, X = _isolation_forest_fit(tracks, seed)
+    out: IntArray = (np.asarray(forest.predict(X)) == -1).astype(np.int64)
+    return out
+
+
+def isolation_forest_scores(tracks: list[AgentTrack], seed: int) -> FloatArray:
+    """The forest of ``isolation_forest``: -score_samples (N,), in (0, 1]; larger = more isolated.
+
+    ``isolation_forest`` labels exactly the agents scoring above 0.5 (the "auto" offset).
+    """
+    if not tracks:
+        return np.zeros(0)
+    forest, X = _isolation_forest_fit(tracks, seed)
+    out: FloatArray = -np.asarray(forest.score_samples(X), dtype=np.float64)
+    return out
+
+
+def occupancy(tracks: list[AgentTrack], disc: Discretization | None = None) -> FloatArray:
+    """Each agent's share of samples per MDP state (N, n_states); rows of empty tracks are 0.
+
+    States as the pipeline reads them (``Discretization.states`` on speed, leader speed, gap).
+    """
+    disc = disc or Discretization()
+    out = np.zeros((len(tracks), disc.n_states))
+    for i, tr in enumerate(tracks):
+        if len(tr):
+            s = disc.states(tr.speed_mps, tr.leader_speed_mps, tr.gap_m)
+            out[i] = np.bincount(s, minlength=disc.n_states) / s.size
+    return out
+
+
+def occupancy_distance_scores(
+    tracks: list[AgentTrack], seed: int, disc: Discretization | None = None
+) -> FloatArray:
+    """L1 distance (N,), in [0, 2], of each agent's occupancy to the element-wise median of the
+    occupancies of the agents with samples (``disc``: the paper's 27 states by default).
+
+    Agents without samples score 0. Deterministic: ``seed`` is unused (the common signature).
+    """
+    H = occupancy(tracks, disc)  # (N, n)
+    seen = np.array([len(tr) > 0 for tr in tracks], dtype=bool)
+    if not seen.any():
+        return np.zeros(len(tracks))
+    median = np.median(H[seen], axis=0)  # (n,)
+    out: FloatArray = np.where(seen, np.abs(H - median).sum(axis=1), 0.0)
+    return out
+
+
+STREAM_GAP_CAP_M = 200.0  # gaps are clipped here; "no leader" reads as this gap plus a flag
+STREAM_WINDOW = 1000  # Half-Space Trees window: 20 s of a 50-vehicle feed at 1 Hz [samples]
+_BINARY = np.array([False, False, False, True, False, True])  # the 0/1 features
+
+
+def sample_features(tr: AgentTrack) -> FloatArray:
+    """Per sample (T, 6): speed [m/s], acceleration [m/s^2] (recorded, else the backward speed
+    difference), gap clipped at ``STREAM_GAP_CAP_M`` [m], no-leader flag, leader - ego speed
+    [m/s] (0 without a leader), lane change since the previous sample (0/1)."""
+    if not len(tr):
+        return np.zeros((0, 6))
+    no_leader = np.isnan(tr.gap_m) | np.isnan(tr.leader_speed_mps)
+    gap = np.where(no_leader, STREAM_GAP_CAP_M, np.minimum(tr.gap_m, STREAM_GAP_CAP_M))
+    dv = np.where(no_leader, 0.0, tr.leader_speed_mps - tr.speed_mps)
+    change = np.zeros(len(tr))
+    change[1:] = tr.lane[1:] != tr.lane[:-1]
+    return np.stack([tr.speed_mps, _accel(tr), gap, no_leader, dv, change], axis=1)
+
+
+def _feed(tracks: list[AgentTrack]) -> tuple[FloatArray, IntArray]:
+    """Every sample as a live feed delivers it: in time order, ties in track order. The features
+    (K, 6) and each row's track index (K,)."""
+    X = np.concatenate([np.zeros((0, 6))] + [sample_features(tr) for tr in tracks])
+    owner = np.repeat(np.arange(len(tracks), dtype=np.int64), [len(tr) for tr in tracks])
+    t = np.concatenate([np.zeros(0)] + [tr.t_s for tr in tracks])
+    order = np.lexsort((owner, t))
+    return X[order], owner[order]
+
+
+def streaming_scores(tracks: list[AgentTrack], seed: int, every: int = 1) -> FloatArray:
+    """Half-Space Trees (PySAD; 25 trees of depth 15, window ``STREAM_WINDOW``) on the samples'
+    ``sample_features`` streamed in time order across all vehicles, test-then-train; a vehicle's
+    score (N,) is the mean of its samples' scores (larger = more anomalous).
+
+    The trees' feature ranges come from the stream's first window, as a live detector would
+    calibrate (the 0/1 features span [0, 1]); PySAD's own scalers normalise each instance across
+    its features, which would mix metres with m/s. ``every`` > 1 streams only every every-th
+    sample of the feed; not needed at the case-B size (50 vehicles x 600 samples: 3-5 s on
+    one core). Vehicles without a streamed sample score the lowest of the others.
+    """
+    from pysad.models import HalfSpaceTrees
+    from pysad.utils import get_minmax_array
+
+    if every < 1:
+        raise ValueError(f"every must be >= 1, got {every}")
+    X, owner = _feed(tracks)
+    X, owner = X[::every], owner[::every]
+    if X.shape[0] == 0:
+        return np.zeros(len(tracks))
+    lo, hi = get_minmax_array(X[:STREAM_WINDOW])
+    lo, hi = np.where(_BINARY, 0.0, lo), np.where(_BINARY, 1.0, hi)
+    hst = HalfSpaceTrees(  # type: ignore[no-untyped-call]
+        lo, hi, window_size=STREAM_WINDOW, random_state=seed
+    )
+    s = np.array([hst.fit_score_partial(x) for x in X])  # type: ignore[no-untyped-call]
+    count = np.bincount(owner, minlength=len(tracks))
+    mean = np.bincount(owner, weights=s, minlength=len(tracks)) / np.maximum(count, 1)
+    out: FloatArray = np.where(count > 0, mean, mean[count > 0].min())
     return out
 
 
