@@ -265,4 +265,7 @@ def _add_routes(app: FastAPI) -> None:
     @app.get("/metrics")
     def metrics(request: Request) -> Response:
         m: ServiceMetrics = request.app.state.metrics
+        feeder: ScenarioFeeder | None = request.app.state.feeder
+        if feeder is not None:  # labels known: how long anomalous drivers went unflagged
+            m.observe_delays(request.app.state.worker.flags.delays(feeder.labels()))
         return Response(generate_latest(m.registry), media_type=CONTENT_TYPE_LATEST)

@@ -6,6 +6,7 @@ import threading
 import time
 from collections import deque
 
+import numpy as np
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 
 from service.results import SolveSummary
@@ -63,6 +64,18 @@ class ServiceMetrics:
             f"Observations accepted per second over the last {_RATE_WINDOW_S:g} s",
             registry=r,
         )
+        self.delay = Gauge(
+            "tas_detection_delay_seconds",
+            "Simulated seconds from an anomalous agent's first sample to its first flag, over the "
+            "flagged anomalous agents in the window (only when the scenario's labels are known)",
+            ["quantile"],
+            registry=r,
+        )
+        self.delayed = Gauge(
+            "tas_detected_anomalous_agents",
+            "Anomalous agents in the window that have been flagged (scenario labels known)",
+            registry=r,
+        )
         self._recent: deque[tuple[float, int]] = deque()
         self._lock = threading.Lock()
         self.ingest_rate.set_function(self._rate)
@@ -82,6 +95,13 @@ class ServiceMetrics:
         with self._lock:
             self._prune(time.monotonic())
             return sum(n for _, n in self._recent) / _RATE_WINDOW_S
+
+    def observe_delays(self, delays_s: list[float]) -> None:
+        """The detection delays [s] of the flagged anomalous agents (service.flags)."""
+        self.delayed.set(len(delays_s))
+        for q, key in ((0.5, "p50"), (0.9, "p90")):
+            value = float(np.quantile(delays_s, q)) if delays_s else float("nan")
+            self.delay.labels(quantile=key).set(value)
 
     def observe_solve(
         self, summary: SolveSummary, *, window_agents: int, flagged: int | None, stale: bool

@@ -34,10 +34,12 @@ STATES = Discretization().state_labels()
 
 @pytest.fixture(scope="module")
 def sumo_batches() -> tuple[list[list[dict[str, Any]]], dict[str, bool]]:
-    """A short real SUMO run (90 s recorded, seed 3, mixed anomalies) as JSON batches."""
+    """A short real SUMO run (120 s recorded, seed 3, 160 vehicles, 20 % cautious drivers) as
+    JSON batches."""
     cfg = ScenarioConfig(
-        seconds=90.0, seed=3, anomaly_rate=0.2, anomaly_profile="mixed", warmup_s=30.0
-    )
+        seconds=120.0, seed=3, anomaly_rate=0.2, anomaly_profile="cautious", warmup_s=30.0,
+        n_vehicles=160,
+    )  # fmt: skip
     with ScenarioProcess(cfg, batch_seconds=10.0) as proc:
         truth = proc.labels()
         batches = [[o.to_dict() for o in b] for b in proc]
@@ -101,6 +103,12 @@ def test_solve_and_every_endpoint(
     assert thr == reward["threshold"] and len(agents["agents"]) == len(truth)
     for a in agents["agents"]:
         _check_agent(a, thr)
+    # the service finds the scenario's anomalous drivers (measured on this seed: AUC 1.00, F1 0.95)
+    y = [truth[a["agent_id"]] for a in agents["agents"]]
+    assert _auc([a["score"] for a in agents["agents"]], y) >= 0.9
+    hits = sum(a["flagged"] and truth[a["agent_id"]] for a in agents["agents"])
+    n_flagged = sum(a["flagged"] for a in agents["agents"])
+    assert 2 * hits / (n_flagged + sum(y)) >= 0.8
     assert {a["agent_id"] for a in agents["agents"]} == set(truth)
     first = agents["agents"][0]
     assert live.get(f"/v1/agents/{first['agent_id']}").json() == first
@@ -132,6 +140,37 @@ def test_solve_and_every_endpoint(
     )
     again = live.post("/v1/solve", headers=AUTH).json()
     assert again["status"] == "optimal" and again["warm_start"] is True
+
+
+def _auc(scores: list[float], positive: list[bool]) -> float:
+    pos = [s for s, p in zip(scores, positive, strict=True) if p]
+    neg = [s for s, p in zip(scores, positive, strict=True) if not p]
+    return sum((p > n) + 0.5 * (p == n) for p in pos for n in neg) / (len(pos) * len(neg))
+
+
+def test_the_service_and_tas_detect_flag_the_same_agents(
+    sumo_batches: tuple[list[list[dict[str, Any]]], dict[str, bool]], tmp_path: Path
+) -> None:
+    """Online and offline: the same observations posted and solved, and through `tas detect`."""
+    batches, truth = sumo_batches
+    path = tmp_path / "obs.jsonl"
+    path.write_text("".join(json.dumps(o) + "\n" for b in batches for o in b))
+    cmd = [sys.executable, "-m", "tas.cli", "detect", str(path), "--json"]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    offline = {a["agent_id"]: a for a in json.loads(out.stdout)["agents"]}
+    settings = Settings(scenario={"enabled": False}, solver={"period_s": 3600.0})
+    with serve_in_thread(create_app(settings)) as url, httpx.Client(base_url=url) as c:
+        for batch in batches:
+            assert c.post("/v1/observations", json={"observations": batch}).status_code == 202
+        assert c.post("/v1/solve", timeout=300.0).json()["status"] == "optimal"
+        online = {a["agent_id"]: a for a in c.get("/v1/agents").json()["agents"]}
+    assert set(online) == set(offline) == set(truth)
+    assert {a for a, v in online.items() if v["flagged"]} == {
+        a for a, v in offline.items() if v["flagged"]
+    }
+    for aid, a in online.items():
+        assert a["distance"] == pytest.approx(offline[aid]["distance"], abs=1e-6)
 
 
 def test_error_cases(live: httpx.Client) -> None:
