@@ -43,6 +43,13 @@ def add_parser(sub: Any) -> None:
         "(the default rung and the baselines always run), e.g. --only 'dwell' for a faster "
         "replication on another seed",
     )
+    p.add_argument(
+        "--sources",
+        default=None,
+        metavar="NAME[,NAME...]",
+        help="families only: the traffic sources to run (ring, open-road, highway-env; "
+        "default: all)",
+    )
     p.set_defaults(func=_run)
 
 

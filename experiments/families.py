@@ -7,7 +7,7 @@ exactly as ``tas detect FILE`` does (transition model and majority dwelling from
 itself, ``detection.result.detect_tracks``). Baselines: IsolationForest on summary features (its own
 ``contamination="auto"`` labels), the L1 distance of each driver's occupancy histogram to the
 median driver's and a streaming Half-Space-Trees detector (PySAD) on per-sample features (both
-thresholded by the label-free ``solver.thresholds.threshold_auto``).
+thresholded by the label-free robust z-score fence ``mad_fence``).
 
 Writes ``cells.jsonl`` (one line per cell, appended as cells finish: a rerun with the same
 ``--out`` resumes), ``results.json`` (rows ``{family, source, kind, method, anomaly_rate, auc,
@@ -34,6 +34,7 @@ from experiments.families_data import RATES, Family, all_families, quick_familie
 MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
 DEFAULT = "IRL default"
 PAPER = "paper's distance"
+ACTION = "IRL + action regret"
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
 
@@ -54,6 +55,28 @@ def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
     from detection.defaults import DEFAULT_PIPELINE
 
     return {DEFAULT: (DEFAULT_PIPELINE, None), PAPER: (DEFAULT_PIPELINE, {})}
+
+
+def action_regret(d: Any, P: NDArray[np.float64], Q: NDArray[np.int64]) -> NDArray[np.float64]:
+    """Per agent, the reward per step its observed actions forgo under R_0 and the action costs
+    of the fitted detector ``d``: the mean over its samples (Q (N, n, m) action counts) of
+    (1 - gamma) (V*(s) - Q*(s, a)), divided by the scale of the dwelling regret. The argmax
+    policy drops how often each action is taken; this keeps it."""
+    from solver.mdp import optimal_value
+
+    g, R, c = float(d.gamma), d.r0_, d.action_costs_
+    V = optimal_value(P, R, g, c)
+    adv = (1 - g) * (V[None, :] - (R[None, :] - c[:, None] + g * np.einsum("asn,n->as", P, V)))
+    q = np.asarray(Q, dtype=np.float64)
+    out: NDArray[np.float64] = np.einsum("ism,ms->i", q, adv)
+    return out / np.maximum(q.sum(axis=(1, 2)), 1.0) / float(d.score_scale_)
+
+
+def mad_fence(s: NDArray[np.float64], k: float = 3.0) -> float:
+    """The robust z-score fence median + k * 1.4826 * MAD, the textbook label-free outlier rule
+    for a score without a threshold of its own."""
+    med = float(np.median(s))
+    return med + k * 1.4826 * float(np.median(np.abs(s - med)))
 
 
 def auc_score(y: NDArray[np.int64], s: NDArray[np.float64]) -> float:
@@ -82,13 +105,12 @@ def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
 
 def score_cell(cell: Cell) -> list[dict[str, Any]]:
     """Record one cell and score it with every variant and baseline (a worker's entry point)."""
+    from detection.pipeline import fit_model
+    from detection.result import detect_tracks
+    from detection.tracks import tracks_from_observations
     from experiments import baselines as bl
     from experiments.families_data import record
     from solver import SolveFailedError
-    from solver.thresholds import threshold_auto
-    from detection.tracks import tracks_from_observations
-    from detection.pipeline import fit_model
-    from detection.result import detect_tracks
 
     t0 = time.perf_counter()
     obs, labels = record(cell.family, cell.seed, cell.rate)
@@ -98,8 +120,9 @@ def score_cell(cell: Cell) -> list[dict[str, Any]]:
     rows: list[dict[str, Any]] = []
     for name, (pipe, kw) in variants().items():
         t1 = time.perf_counter()
+        model = fit_model(tracks, pipe)
         try:
-            det = detect_tracks(tracks, fit_model(tracks, pipe), pipe, base=kw)
+            det = detect_tracks(tracks, model, pipe, base=kw)
         except SolveFailedError:
             zero = np.zeros(y.size)
             rows.append(_row(cell, name, y, zero, zero.astype(np.int64), status="failed"))
@@ -111,13 +134,21 @@ def score_cell(cell: Cell) -> list[dict[str, Any]]:
         pred = np.where(idx >= 0, np.asarray(d.labels_)[np.maximum(idx, 0)], 0)
         rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
                          solve_s=time.perf_counter() - t1, sim_s=sim_s))  # fmt: skip
+        if name == DEFAULT:  # the same fit, scored with the action regret added
+            from detection.pipeline import agent_counts
+            from solver.thresholds import threshold_regret
+
+            a = d.regret_ + action_regret(d, model.P(), agent_counts(tracks, pipe).Q)
+            s = np.where(idx >= 0, a[np.maximum(idx, 0)], -np.inf)
+            pred = np.where(idx >= 0, a[np.maximum(idx, 0)] > threshold_regret(a), 0)
+            rows.append(_row(cell, ACTION, y, s, pred.astype(np.int64)))
     seed = cell.seed * 7919 + int(round(cell.rate * 100))
     s_if = bl.isolation_forest_scores(tracks, seed)
     rows.append(_row(cell, "IsolationForest", y, s_if, bl.isolation_forest(tracks, seed)))
     for name, f in (("occupancy distance", bl.occupancy_distance_scores),
                     ("PySAD HST", bl.streaming_scores)):  # fmt: skip
         s = np.asarray(f(tracks, seed), dtype=np.float64)
-        rows.append(_row(cell, name, y, s, (s > threshold_auto(s)).astype(np.int64)))
+        rows.append(_row(cell, name, y, s, (s > mad_fence(s)).astype(np.int64)))
     return rows
 
 
@@ -153,6 +184,8 @@ def main(args: argparse.Namespace) -> int:
     from experiments.families_report import write_outputs
 
     fams = quick_families() if args.quick else all_families()
+    if args.sources:
+        fams = [f for f in fams if f.source in args.sources.split(",")]
     runs = args.runs if args.runs is not None else (1 if args.quick else 2)
     seeds = [args.seed * 100 + k for k in range(runs)]
     cells = [Cell(f, s, r) for f in fams for s in seeds for r in RATES]

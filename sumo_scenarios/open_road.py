@@ -550,7 +550,7 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from detection.tracks import write_observations
+    from sumo_scenarios.extract import to_json_line
 
     ns = _parser().parse_args(argv)
     kwargs = {f.name: getattr(ns, f.name) for f in dataclasses.fields(OpenRoadConfig)}
@@ -560,7 +560,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     run = record_open_road_run(cfg)
-    n = write_observations(ns.out, run.observations)
+    Path(ns.out).write_text("".join(to_json_line(o) + "\n" for o in run.observations))
+    n = len(run.observations)
     Path(ns.labels).write_text(json.dumps(run.labels, indent=0, sort_keys=True) + "\n")
     s = run.stats
     print(f"{n} observations of {len(run.labels)} vehicles ({int(s['anomalous_observed'])} "

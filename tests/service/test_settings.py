@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
-from pydantic import ValidationError
+from pydantic import BaseModel, ValidationError
 
 from service.settings import Settings
 from sumo_scenarios.config import ANOMALY_PROFILES
@@ -83,3 +85,20 @@ def test_importing_the_service_reads_no_settings() -> None:
     code = "import service.app, service.cli, service.worker, service.feeder; print('ok')"
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
+
+
+def _env_names(model: type[BaseModel], prefix: str) -> set[str]:
+    out: set[str] = set()
+    for name, f in model.model_fields.items():
+        ann = f.annotation
+        if isinstance(ann, type) and issubclass(ann, BaseModel):
+            out |= _env_names(ann, f"{prefix}{name.upper()}__")
+        else:
+            out.add(f"{prefix}{name.upper()}")
+    return out
+
+
+def test_the_readme_lists_exactly_the_settings() -> None:
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
+    listed = set(re.findall(r"^\| `(TAS_[A-Z_]+)` \|", readme, re.M))
+    assert listed == _env_names(Settings, "TAS_")

@@ -1,0 +1,36 @@
+"""Imports flow one way (README, Architecture): the CLI on top, one detection path below it."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+FORBIDDEN = {
+    "solver": {"detection", "service", "tas", "experiments", "sumo_scenarios"},
+    "detection": {"service", "tas", "experiments"},
+    "service": {"tas", "experiments"},
+    "sumo_scenarios": {"service", "tas", "experiments", "detection"},
+}
+
+
+def _imports(path: Path) -> set[str]:
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module.split(".")[0])
+    return out
+
+
+@pytest.mark.parametrize("package", sorted(FORBIDDEN))
+def test_a_package_imports_nothing_above_it(package: str) -> None:
+    bad = {
+        f"{p.relative_to(ROOT)}: {m}"
+        for p in (ROOT / package).rglob("*.py")
+        for m in _imports(p) & FORBIDDEN[package]
+    }
+    assert not bad
