@@ -98,12 +98,16 @@ class TrajectoryStore:
         window_s: float,
         *,
         max_agents: int = 1_000_000,
+        max_agent_samples: int = 1_000_000,
     ) -> None:
         if not window_s > 0:
             raise ValueError("window_s must be > 0")
         self.disc = discretization
         self.window_s = float(window_s)
         self.max_agents = int(max_agents)
+        self.max_agent_samples = int(max_agent_samples)  # per agent, oldest dropped first
+        self.dropped_samples = 0  # samples dropped by the per-agent cap
+        self.dropped_agents = 0  # agents dropped by the agent cap
         self._n = discretization.n_states
         self._m = discretization.n_actions
         self._D = np.zeros(self._n * self._m * self._n, dtype=np.int64)  # flat (n, m, n)
@@ -205,6 +209,9 @@ class TrajectoryStore:
         for agent, tr in self._tracks.items():
             while tr.t and tr.t[0] < cutoff:
                 self._pop_oldest(tr)
+            while len(tr.t) > self.max_agent_samples:
+                self._pop_oldest(tr)
+                self.dropped_samples += 1
             if not tr.t:
                 gone.append(agent)
         for agent in gone:
@@ -213,6 +220,7 @@ class TrajectoryStore:
             by_age = sorted(self._tracks, key=lambda k: self._tracks[k].t[-1])
             for agent in by_age[: len(self._tracks) - self.max_agents]:
                 tr = self._tracks.pop(agent)
+                self.dropped_agents += 1
                 while tr.t:
                     self._pop_oldest(tr)
 

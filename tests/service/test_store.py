@@ -102,6 +102,28 @@ def test_max_agents_drops_the_stalest(rng: np.random.Generator) -> None:
     store.add([_obs("a", 1.0, rng), _obs("b", 2.0, rng), _obs("c", 3.0, rng)])
     assert store.snapshot().agent_ids == ("b", "c")
     assert store.snapshot().n_samples == 2
+    assert store.dropped_agents == 1 and store.dropped_samples == 0
+
+
+def test_max_agent_samples_keeps_the_newest_and_the_counts_exact(
+    rng: np.random.Generator,
+) -> None:
+    disc = Discretization()
+    store = TrajectoryStore(disc, window_s=100.0, max_agent_samples=30)
+    fast = [_obs("fast", 0.1 * k, rng) for k in range(100)]  # 10 Hz: 100 samples in 10 s
+    slow = [_obs("slow", float(k), rng) for k in range(10)]
+    for k in range(0, 100, 7):
+        store.add(sorted(fast[k : k + 7] + [o for o in slow if k <= o.t * 10 < k + 7],
+                         key=lambda o: o.t))  # fmt: skip
+    snap = store.snapshot()
+    kept = {"fast": fast[-30:], "slow": slow}
+    assert dict(zip(snap.agent_ids, snap.samples.tolist(), strict=True)) == {"fast": 30, "slow": 10}
+    assert store.agent_samples("fast")[0][0] == fast[70].t
+    D, Q = _recount(disc, kept, -1.0)  # the counts are a recount of what the cap kept
+    np.testing.assert_array_equal(snap.D, D)
+    for i, agent in enumerate(snap.agent_ids):
+        np.testing.assert_array_equal(snap.Q[i], Q[agent])
+    assert store.dropped_samples == 70 and store.dropped_agents == 0
 
 
 def test_bad_item_rejects_the_whole_batch(rng: np.random.Generator) -> None:
