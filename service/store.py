@@ -10,16 +10,27 @@ recount of the window from scratch (``solver.discretize``), and a solve never re
 A batch is validated entirely before anything is applied: a bad item raises ``BatchError`` naming
 its index and field and leaves the store untouched. One lock serialises writers and snapshots, so
 readers only ever see whole batches.
+
+*The stream's clock* is the newest accepted sample time (``window_end``); only accepted data moves
+it. With ``max_skew_s`` set, a sample more than ``max_skew_s`` ahead of the clock is refused: the
+batch's samples are taken in time order, each may lie at most ``max_skew_s`` after the clock
+advanced by the accepted samples and the batch's earlier ones, so one far-future ``t`` cannot
+evict the window. The first sample into an empty store (no clock yet) may have any ``t``.
+
+With a ``journal`` (``service.persist.ObservationLog``) every valid batch is committed to it
+under the lock, before it is applied, so the journal holds exactly the accepted batches in the
+order the store applied them; ``restore`` replays them at start.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 from collections import deque
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -28,6 +39,13 @@ from solver.discretize import Discretization
 from sumo_scenarios.observations import Observation, ObservationError, observation_from_dict
 
 IntArray = NDArray[np.int64]
+log = logging.getLogger("tas.service.store")
+
+
+class Journal(Protocol):
+    """Where accepted batches are made durable before they are applied (``ObservationLog``)."""
+
+    def append(self, batch: Sequence[Observation]) -> None: ...
 
 
 class BatchError(ValueError):
@@ -87,6 +105,10 @@ class _Track:
     accel: deque[float] = field(default_factory=deque)  # NaN where the sample had none
     # flat index (s * m + a) * n + s2 of the transition this sample starts; -1 while unknown/none
     trans: deque[int] = field(default_factory=deque)
+    Qf: IntArray = field(init=False)  # (n * m,) a flat view of Q
+
+    def __post_init__(self) -> None:
+        self.Qf = self.Q.reshape(-1)
 
 
 class TrajectoryStore:
@@ -99,15 +121,21 @@ class TrajectoryStore:
         *,
         max_agents: int = 1_000_000,
         max_agent_samples: int = 1_000_000,
+        max_skew_s: float | None = None,
+        journal: Journal | None = None,
     ) -> None:
         if not window_s > 0:
             raise ValueError("window_s must be > 0")
+        if max_skew_s is not None and not max_skew_s > 0:
+            raise ValueError("max_skew_s must be > 0")
         self.disc = discretization
         self.window_s = float(window_s)
         self.max_agents = int(max_agents)
         self.max_agent_samples = int(max_agent_samples)  # per agent, oldest dropped first
         self.dropped_samples = 0  # samples dropped by the per-agent cap
         self.dropped_agents = 0  # agents dropped by the agent cap
+        self.max_skew_s = max_skew_s  # None: any t ahead of the clock is accepted
+        self.journal = journal
         self._n = discretization.n_states
         self._m = discretization.n_actions
         self._D = np.zeros(self._n * self._m * self._n, dtype=np.int64)  # flat (n, m, n)
@@ -126,23 +154,65 @@ class TrajectoryStore:
         return self.add(validate_batch(items))
 
     def add(self, batch: Sequence[Observation]) -> int:
-        """Store a batch all-or-nothing; raises ``BatchError`` when a sample goes back in time."""
+        """Store a batch all-or-nothing; raises ``BatchError`` when a sample goes back in time or
+        lies too far ahead of the clock, and the journal's error when it cannot commit."""
+        return self._add(batch, replay=False)
+
+    def restore(self, batches: Iterable[Sequence[Observation]]) -> tuple[int, int]:
+        """Replay journaled batches (oldest first) through the same checks and discretisation,
+        without the skew bound and without journaling them again. Returns (samples, batches
+        skipped); a batch that fails the time checks is skipped with a warning."""
+        n = skipped = 0
+        for batch in batches:
+            try:
+                n += self._add(batch, replay=True)
+            except BatchError as e:
+                skipped += 1
+                log.warning("skipped a stored batch on replay: %s", e)
+        return n, skipped
+
+    def _add(self, batch: Sequence[Observation], *, replay: bool) -> int:
         if not batch:
             return 0
         speed = np.array([o.speed for o in batch], dtype=np.float64)
         lead = np.array([_nan(o.leader_speed) for o in batch], dtype=np.float64)
         gap = np.array([_nan(o.gap) for o in batch], dtype=np.float64)
         states = self.disc.states(speed, lead, gap)
+        t = np.fromiter((o.t for o in batch), np.float64, len(batch))
         with self._lock:
             self._check_times(batch)
+            if not replay:
+                self._check_skew(t)
+                if self.journal is not None:
+                    self.journal.append(batch)  # committed before anything is applied
             self._append(batch, states)
-            self._now = max(
-                self._now if self._now is not None else -math.inf, max(o.t for o in batch)
-            )
+            self._now = max(self._now if self._now is not None else -math.inf, float(t.max()))
             self._evict()
             self._version += 1
-            self._accepted_total += len(batch)
+            if not replay:
+                self._accepted_total += len(batch)
         return len(batch)
+
+    def _check_skew(self, t: NDArray[np.float64]) -> None:
+        """``BatchError`` on the first sample that, taking the batch in time order, lies more than
+        ``max_skew_s`` after the clock (the newest t accepted or earlier in the batch)."""
+        if self.max_skew_s is None:
+            return
+        ts = np.sort(t)
+        clock = np.empty_like(ts)  # clock[k]: the stream's clock when sample ts[k] is taken
+        clock[0] = ts[0] if self._now is None else self._now
+        np.maximum(ts[:-1], clock[0], out=clock[1:])
+        ahead = np.flatnonzero(ts - clock > self.max_skew_s)
+        if ahead.size == 0:
+            return
+        k = int(ahead[0])
+        i = int(np.flatnonzero(t == ts[k])[0])
+        raise BatchError(
+            i,
+            "t",
+            f"{t[i]:g} lies more than {self.max_skew_s:g} s ahead of the stream's clock "
+            f"({clock[k]:g} s, the newest sample time accepted before it; TAS_WINDOW__MAX_SKEW_S)",
+        )
 
     def _check_times(self, batch: Sequence[Observation]) -> None:
         last: dict[str, float] = {}
@@ -166,15 +236,15 @@ class TrajectoryStore:
         pend_acc: list[float] = []
         pend_change: list[bool] = []
         pend_s2: list[int] = []
+        tracks, max_step_s, isnan = self._tracks, self.disc.max_step_s, math.isnan  # hot loop
         for o, s in zip(batch, states.tolist(), strict=True):
-            tr = self._tracks.get(o.agent_id)
+            tr = tracks.get(o.agent_id)
             if tr is None:
                 tr = _Track(Q=np.zeros((self._n, self._m), dtype=np.int64))
-                self._tracks[o.agent_id] = tr
-            elif o.t - tr.t[-1] <= self.disc.max_step_s:
-                dt = o.t - tr.t[-1]
+                tracks[o.agent_id] = tr
+            elif (dt := o.t - tr.t[-1]) <= max_step_s:
                 acc = tr.accel[-1]
-                if math.isnan(acc):
+                if isnan(acc):
                     acc = (o.speed - tr.speed[-1]) / dt
                 pend_track.append(tr)
                 pend_idx.append(len(tr.t) - 1)
@@ -186,9 +256,9 @@ class TrajectoryStore:
             tr.state.append(s)
             tr.lane.append(o.lane)
             tr.speed.append(o.speed)
-            tr.accel.append(_nan(o.accel))
+            tr.accel.append(math.nan if o.accel is None else o.accel)
             tr.trans.append(-1)
-            self._n_samples += 1
+        self._n_samples += len(batch)
         if not pend_track:
             return
         a = self.disc.actions(np.array(pend_acc), np.array(pend_change, dtype=bool))
@@ -200,7 +270,7 @@ class TrajectoryStore:
             pend_track, pend_idx, sa.tolist(), flat.tolist(), strict=True
         ):
             tr.trans[idx] = k_flat
-            tr.Q.reshape(-1)[k_sa] += 1
+            tr.Qf[k_sa] += 1
 
     def _evict(self) -> None:
         assert self._now is not None
@@ -234,7 +304,7 @@ class TrajectoryStore:
         self._n_samples -= 1
         if flat >= 0:
             self._D[flat] -= 1
-            tr.Q.reshape(-1)[flat // self._n] -= 1
+            tr.Qf[flat // self._n] -= 1
             self._n_transitions -= 1
 
     # ---- reading -------------------------------------------------------------------------------
