@@ -141,7 +141,10 @@ def ingest(batches: list[list[Observation]]) -> None:
         store.add(b)
     dt_store = time.perf_counter() - t0
     payloads: list[dict[str, Any]] = [{"observations": [o.to_dict() for o in b]} for b in batches]
-    app = create_app(Settings(scenario={"enabled": False}, solver={"period_s": 3600.0}))
+    # memory only: benchmarks/bench_ingest.py measures ingest with persistence
+    app = create_app(
+        Settings(scenario={"enabled": False}, solver={"period_s": 3600.0}, persist=False)
+    )
     with serve_in_thread(app) as url, httpx.Client(base_url=url, timeout=60.0) as c:
         t0 = time.perf_counter()
         for p in payloads:

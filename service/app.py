@@ -19,6 +19,7 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.responses import JSONResponse, Response
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
+from service import persist
 from service.feeder import ScenarioFeeder
 from service.metrics import ServiceMetrics
 from service.results import DetectionResult, WorkerState
@@ -110,12 +111,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         disc = cfg.window.discretization()
         metrics = ServiceMetrics()
-        store = TrajectoryStore(disc, cfg.window.length_s, max_agents=cfg.window.max_agents)
+        db = persist.open_log(cfg)  # every accepted batch is committed here before the 202
+        store = TrajectoryStore(
+            disc,
+            cfg.window.length_s,
+            max_agents=cfg.window.max_agents,
+            max_skew_s=cfg.window.max_skew_s,
+            journal=db,
+        )
+        pruner = (
+            None if db is None else persist.Pruner(db, persist.RETENTION_WINDOWS * store.window_s)
+        )
         worker = SolveWorker(store, cfg, metrics)
         feeder = ScenarioFeeder(store, cfg.scenario, metrics) if cfg.scenario.enabled else None
         app.state.settings, app.state.metrics = cfg, metrics
         app.state.store, app.state.worker, app.state.feeder = store, worker, feeder
         try:
+            if db is not None and pruner is not None:
+                persist.restore(store, db)  # the window as it was, before anything else writes
+                pruner.start()
             worker.start()
             if feeder is not None:
                 feeder.start()
@@ -125,6 +139,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 feeder.stop()
             if not worker.stop():
                 log.warning("a solve was still running at shutdown")
+            if pruner is not None:
+                pruner.stop()
+            if db is not None:
+                db.close()
 
     app = FastAPI(
         title="traffic-anomaly-service",
@@ -239,6 +257,10 @@ def _add_routes(app: FastAPI) -> None:
         except BatchError as e:
             metrics.rejected.labels(code="422").inc()
             return _error(422, ["body", "observations", e.index, e.field], e.message, "value_error")
+        except persist.PersistError as e:  # not committed, so not stored: the client may retry
+            log.error("%s", e)
+            metrics.rejected.labels(code="503").inc()
+            return _error(503, ["body"], str(e), "not_persisted")
         metrics.observe_ingest(n, "http")
         return JSONResponse(status_code=202, content={"accepted": n})
 

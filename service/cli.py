@@ -20,6 +20,14 @@ def add_parser(sub: Any) -> None:
     p.add_argument(
         "--no-scenario", action="store_true", help="no embedded scenario: external ingest only"
     )
+    p.add_argument(
+        "--no-persist",
+        action="store_true",
+        help="keep observations in memory only (no database; a throwaway run)",
+    )
+    p.add_argument(
+        "--data-dir", default=None, help="directory of the observation database (TAS_DATA_DIR)"
+    )
     p.add_argument("--seed", type=int, default=None, help="seed of the embedded scenario")
     p.add_argument(
         "--speedup",
@@ -44,6 +52,10 @@ def _settings(args: argparse.Namespace) -> Any:
     data["api_token"] = base.api_token
     if args.no_scenario:
         data["scenario"]["enabled"] = False
+    if args.no_persist:
+        data["persist"] = False
+    if args.data_dir is not None:
+        data["data_dir"] = args.data_dir
     if args.seed is not None:
         data["scenario"]["seed"] = args.seed
     if args.speedup is not None:
@@ -80,6 +92,16 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as e:
             print(f"tas serve: {e}", file=sys.stderr)
             return 2
+    if settings.persist:  # a data dir that cannot hold the database stops here, naming it
+        from service.persist import PersistError, open_log
+
+        try:
+            db = open_log(settings)
+        except PersistError as e:
+            print(f"tas serve: {e}", file=sys.stderr)
+            return 2
+        assert db is not None
+        db.close()
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )

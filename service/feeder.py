@@ -8,17 +8,23 @@ the window fills in ``length_s / speedup`` wall seconds and the solver is not st
 When a run ends the next one starts with the next seed; its agent ids get a run prefix and its
 times an offset, so agents of different runs never collide and time never goes back. A crashed
 run is reported through ``failure`` (the health endpoint shows it) and restarted after a pause.
+A service restarted on a persisted window continues the same way: the first run starts after
+the rebuilt window's clock, with the run number after the highest one in the window (the
+replayed runs' ground truth is not known again: ``labels`` covers the runs of this process).
+The gap between runs stays within the store's ``max_skew_s``, so a new run is never refused.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import logging
+import re
 import threading
 from collections.abc import Sequence
 from typing import Any
 
 from service.metrics import ServiceMetrics
+from service.persist import PersistError
 from service.settings import ScenarioSettings
 from service.store import BatchError, TrajectoryStore
 from sumo_scenarios.observations import Observation
@@ -26,7 +32,8 @@ from sumo_scenarios.observations import Observation
 log = logging.getLogger("tas.service.feeder")
 
 _RESTART_PAUSE_S = 5.0
-_RUN_GAP_S = 10.0  # simulated seconds between two runs (longer than any max_step_s: a split)
+_RUN_GAP_S = 10.0  # simulated seconds between two runs (at most half the store's max_skew_s)
+_RUN_PREFIX = re.compile(r"r(\d+)\.")
 
 
 def _shift(batch: Sequence[Observation], offset_s: float, prefix: str) -> list[Observation]:
@@ -103,8 +110,22 @@ class ScenarioFeeder:
         if proc is not None:
             proc.close()
 
+    def _gap_s(self) -> float:
+        skew = self.store.max_skew_s
+        return _RUN_GAP_S if skew is None else min(_RUN_GAP_S, skew / 2)
+
+    def _resume(self) -> float:
+        """The first run's time offset: 0 on an empty store; on a rebuilt window, a gap after its
+        clock, and ``runs`` moves past the run numbers in it (ids never collide)."""
+        snap = self.store.snapshot()
+        if snap.window_end is None:
+            return 0.0
+        found = [int(m.group(1)) for a in snap.agent_ids if (m := _RUN_PREFIX.match(a))]
+        self.runs = max(found, default=0) + 1
+        return snap.window_end + self._gap_s()
+
     def _loop(self) -> None:
-        offset_s = 0.0
+        offset_s = self._resume()
         while not self._stop.is_set():
             try:
                 end_s = self._run_one(offset_s)
@@ -118,7 +139,7 @@ class ScenarioFeeder:
                 end_s = None
             self.runs += 1
             last = self.store.snapshot().window_end
-            offset_s = max(offset_s, end_s or 0.0, last or 0.0) + _RUN_GAP_S
+            offset_s = max(offset_s, end_s or 0.0, last or 0.0) + self._gap_s()
 
     def _config(self) -> Any:
         from sumo_scenarios.config import ScenarioConfig
@@ -153,7 +174,7 @@ class ScenarioFeeder:
                 shifted = _shift(batch, offset_s, prefix)
                 try:
                     n = self.store.add(shifted)
-                except BatchError as e:  # a scenario bug must not stop the service
+                except (BatchError, PersistError) as e:  # must not stop the service
                     self.failure = f"scenario batch rejected: {e}"
                     log.error(self.failure)
                     continue

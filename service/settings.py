@@ -7,6 +7,7 @@ Examples: ``TAS_WINDOW__LENGTH_S=600``, ``TAS_SOLVER__PERIOD_S=5``, ``TAS_THRESH
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
@@ -38,6 +39,13 @@ class WindowSettings(BaseModel):
     )
     max_agents: int = Field(
         default=20_000, ge=1, le=1_000_000, description="agents kept at most (oldest dropped first)"
+    )
+    max_skew_s: float = Field(
+        default=60.0,
+        gt=0.0,
+        le=1e9,
+        description="a sample more than this ahead of the stream's clock (the newest accepted t) "
+        "is refused with 422 [s]",
     )
 
     def discretization(self) -> Discretization:
@@ -142,6 +150,16 @@ class Settings(BaseSettings):
     api_token: SecretStr | None = Field(
         default=None, description="bearer token required by the POST endpoints; null: open"
     )
+    data_dir: Path = Field(
+        default=Path("."),
+        description="directory of the observation database (tas-observations.sqlite3); "
+        "default: the working directory",
+    )
+    persist: bool = Field(
+        default=True,
+        description="commit every accepted batch to the database before the 202 and rebuild "
+        "the window from it at start (false: memory only)",
+    )
     max_body_bytes: int = Field(
         default=8 * 1024 * 1024,
         ge=1024,
@@ -151,6 +169,12 @@ class Settings(BaseSettings):
     log_level: Literal["debug", "info", "warning", "error"] = Field(
         default="info", description="log level"
     )
+
+    def database_path(self) -> Path:
+        """The observation database: ``data_dir``/tas-observations.sqlite3."""
+        from service.persist import DB_FILE
+
+        return self.data_dir / DB_FILE
 
     @model_validator(mode="after")
     def _token_not_empty(self) -> Settings:

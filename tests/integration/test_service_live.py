@@ -3,11 +3,13 @@ and ``tas serve`` with its embedded scenario started and stopped like a user wou
 
 from __future__ import annotations
 
+import contextlib
 import datetime as dt
 import json
 import os
 import signal
 import socket
+import sqlite3
 import subprocess
 import sys
 import time
@@ -50,12 +52,14 @@ def sumo_batches() -> tuple[list[list[dict[str, Any]]], dict[str, bool]]:
 @pytest.fixture(scope="module")
 def live(
     sumo_batches: tuple[list[list[dict[str, Any]]], dict[str, bool]],
+    tmp_path_factory: pytest.TempPathFactory,
 ) -> Iterator[httpx.Client]:
     settings = Settings(
         scenario={"enabled": False},
         solver={"period_s": 3600.0},
         api_token=TOKEN,
         max_body_bytes=1_000_000,
+        data_dir=tmp_path_factory.mktemp("live"),
     )
     with (
         serve_in_thread(create_app(settings)) as url,
@@ -159,7 +163,7 @@ def test_the_service_and_tas_detect_flag_the_same_agents(
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
     offline = {a["agent_id"]: a for a in json.loads(out.stdout)["agents"]}
-    settings = Settings(scenario={"enabled": False}, solver={"period_s": 3600.0})
+    settings = Settings(scenario={"enabled": False}, solver={"period_s": 3600.0}, data_dir=tmp_path)
     with serve_in_thread(create_app(settings)) as url, httpx.Client(base_url=url) as c:
         for batch in batches:
             assert c.post("/v1/observations", json={"observations": batch}).status_code == 202
@@ -222,13 +226,16 @@ def _alive(pid: int) -> bool:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops(sig: signal.Signals) -> None:
+def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops(
+    sig: signal.Signals, tmp_path: Path
+) -> None:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     env = dict(
-        os.environ, TAS_SCENARIO__SPEEDUP="0", TAS_SOLVER__PERIOD_S="1", TAS_SCENARIO__SEED="2"
-    )
+        os.environ, TAS_SCENARIO__SPEEDUP="0", TAS_SOLVER__PERIOD_S="1", TAS_SCENARIO__SEED="2",
+        TAS_DATA_DIR=str(tmp_path),
+    )  # fmt: skip
     cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--log-level", "info"]
     proc = subprocess.Popen(
         cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
@@ -262,15 +269,20 @@ def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops(sig: signa
         assert "Application shutdown complete" in out, out
         time.sleep(0.5)
         assert not [c for c in children if _alive(c)], "orphan scenario process after shutdown"
+        with contextlib.closing(sqlite3.connect(tmp_path / "tas-observations.sqlite3")) as db:
+            (stored,) = db.execute("SELECT sum(n) FROM batches").fetchone()
+        assert stored >= reward["window"]["agents"]  # the scenario's batches were persisted
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.communicate()
 
 
-def test_tas_simulate_posts_into_the_service_like_docker_compose() -> None:
+def test_tas_simulate_posts_into_the_service_like_docker_compose(tmp_path: Path) -> None:
     """The compose pair: `tas serve --no-scenario` fed by `tas simulate --post` with a token."""
-    settings = Settings(scenario={"enabled": False}, solver={"period_s": 3600.0}, api_token=TOKEN)
+    settings = Settings(
+        scenario={"enabled": False}, solver={"period_s": 3600.0}, api_token=TOKEN, data_dir=tmp_path
+    )
     with serve_in_thread(create_app(settings)) as url:
         cmd = [sys.executable, "-m", "tas.cli", "simulate", "--seconds", "40", "--seed", "5",
                "--vehicles", "30", "--quiet", "--post", url]  # fmt: skip

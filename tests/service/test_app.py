@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import datetime as dt
 import json
+import tempfile
 from collections.abc import Iterator
 from typing import Any
 
@@ -39,10 +40,12 @@ def _client(**overrides: Any) -> Iterator[ApiClient]:
         "api_token": TOKEN,
         "max_body_bytes": 200_000,
     }
-    cfg.update(overrides)
-    app = create_app(Settings(**cfg))
-    with serve_in_thread(app) as url, ApiClient(url, app) as client:
-        yield client
+    with tempfile.TemporaryDirectory() as data_dir:  # persistence on, never in the checkout
+        cfg["data_dir"] = data_dir
+        cfg.update(overrides)
+        app = create_app(Settings(**cfg))
+        with serve_in_thread(app) as url, ApiClient(url, app) as client:
+            yield client
 
 
 @pytest.fixture

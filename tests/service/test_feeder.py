@@ -94,7 +94,7 @@ def test_health_is_degraded_while_the_scenario_fails() -> None:
     from service.server import serve_in_thread
     from service.settings import Settings
 
-    settings = Settings(scenario={"n_vehicles": 2000, "speedup": 0.0})
+    settings = Settings(scenario={"n_vehicles": 2000, "speedup": 0.0}, persist=False)
     with serve_in_thread(create_app(settings)) as url:
         health: dict[str, object] = {}
 

@@ -1,0 +1,259 @@
+"""Durable ingest: every accepted batch in one SQLite transaction, replayed into the store at start.
+
+One row per accepted batch, in acceptance order (``seq``). The batch's fields are packed columns
+(little-endian arrays of its n samples: ``t``, ``speed``, ``accel``, ``leader_speed``, ``gap`` as
+float64 with NaN for null, ``lane`` as int32; ``agent_id`` and ``leader_id`` as JSON arrays), so a
+batch of 5000 is one INSERT instead of 5000 (measured in ``benchmarks/bench_ingest.py``), and
+``t_min``/``t_max`` let replay and pruning skip whole batches. SQLite runs in WAL mode with
+``synchronous=FULL``: a commit (and so a 202) survives a crash of the process *and* of the machine
+(``docs/service.md``, "Persistence", has the measurements behind the choice).
+
+Replaying the batches newer than the window, oldest first, through the store's own path
+(``TrajectoryStore.restore``: time-order checks and discretisation) rebuilds exactly the window
+the process had. Batches whose newest sample is older than the retention are deleted by a
+background thread (``Pruner``), never on the request path; the same thread checkpoints the WAL.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import sqlite3
+import threading
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Literal
+
+import numpy as np
+
+from sumo_scenarios.observations import Observation
+
+if TYPE_CHECKING:
+    from service.settings import Settings
+    from service.store import TrajectoryStore
+
+log = logging.getLogger("tas.service.persist")
+
+DB_FILE = "tas-observations.sqlite3"
+RETENTION_WINDOWS = 2.0  # batches are kept until their newest sample is 2 window lengths old
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS batches (
+    seq INTEGER PRIMARY KEY,
+    t_min REAL NOT NULL, t_max REAL NOT NULL, n INTEGER NOT NULL,
+    t BLOB NOT NULL, speed BLOB NOT NULL, accel BLOB NOT NULL, lane BLOB NOT NULL,
+    leader_speed BLOB NOT NULL, gap BLOB NOT NULL, agent_id TEXT NOT NULL, leader_id TEXT NOT NULL
+);
+CREATE INDEX IF NOT EXISTS batches_t_max ON batches (t_max);
+"""
+_COLUMNS = "t_min, t_max, n, t, speed, accel, lane, leader_speed, gap, agent_id, leader_id"
+_F8, _I4 = np.dtype("<f8"), np.dtype("<i4")
+Synchronous = Literal["NORMAL", "FULL"]
+# t_min, t_max, n, then the packed columns: t, speed, accel, lane, leader_speed, gap, ids
+Row = tuple[float, float, int, bytes, bytes, bytes, bytes, bytes, bytes, str, str]
+
+
+class PersistError(RuntimeError):
+    """The database could not be opened or a batch could not be committed."""
+
+
+def _connect(path: Path, synchronous: Synchronous = "FULL") -> sqlite3.Connection:
+    # autocommit mode (isolation_level=None): transactions are explicit BEGIN ... COMMIT
+    conn = sqlite3.connect(path, isolation_level=None, check_same_thread=False, timeout=30.0)
+    conn.execute("PRAGMA journal_mode=WAL")
+    conn.execute(f"PRAGMA synchronous={synchronous}")
+    conn.execute("PRAGMA wal_autocheckpoint=0")  # the Pruner checkpoints, off the request path
+    conn.execute("PRAGMA journal_size_limit=67108864")  # truncate the WAL to 64 MiB after that
+    return conn
+
+
+def _nan(x: float | None) -> float:
+    return math.nan if x is None else x
+
+
+def encode(batch: Sequence[Observation]) -> Row:
+    """One batch as the row of ``batches`` (without ``seq``)."""
+    n = len(batch)
+    t = np.fromiter((o.t for o in batch), _F8, n)
+    return (
+        float(t.min()),
+        float(t.max()),
+        n,
+        t.tobytes(),
+        np.fromiter((o.speed for o in batch), _F8, n).tobytes(),
+        np.fromiter((_nan(o.accel) for o in batch), _F8, n).tobytes(),
+        np.fromiter((o.lane for o in batch), _I4, n).tobytes(),
+        np.fromiter((_nan(o.leader_speed) for o in batch), _F8, n).tobytes(),
+        np.fromiter((_nan(o.gap) for o in batch), _F8, n).tobytes(),
+        json.dumps([o.agent_id for o in batch]),
+        json.dumps([o.leader_id for o in batch]),
+    )
+
+
+def decode(row: Row, t_min: float = -math.inf) -> list[Observation]:
+    """The observations of one ``batches`` row (``_COLUMNS`` order) with ``t >= t_min``."""
+    n = row[2]
+    t, speed, accel, lead, gap = (np.frombuffer(b, _F8, n).tolist() for b in row[3:6] + row[7:9])
+    lane = np.frombuffer(row[6], _I4, n).tolist()
+    agents, leaders = json.loads(row[9]), json.loads(row[10])
+    return [
+        Observation(
+            agents[k],
+            t[k],
+            speed[k],
+            lane[k],
+            None if math.isnan(accel[k]) else accel[k],
+            leaders[k],
+            None if math.isnan(lead[k]) else lead[k],
+            None if math.isnan(gap[k]) else gap[k],
+        )
+        for k in range(n)
+        if t[k] >= t_min
+    ]
+
+
+class ObservationLog:
+    """The batches accepted by the store, in one SQLite file (``TAS_DATA_DIR``/``DB_FILE``)."""
+
+    def __init__(self, path: str | Path, *, synchronous: Synchronous = "FULL") -> None:
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._conn = _connect(self.path, synchronous)
+            self._conn.executescript(_SCHEMA)
+            self._conn.execute("BEGIN IMMEDIATE")  # fails now, not at the first batch, if read-only
+            self._conn.execute("COMMIT")
+            (t_max,) = self._conn.execute("SELECT max(t_max) FROM batches").fetchone()
+        except (OSError, sqlite3.Error) as e:
+            if hasattr(self, "_conn"):
+                self._conn.close()
+            raise PersistError(f"cannot write the observation database {self.path}: {e}") from e
+        self._lock = threading.Lock()
+        self.t_max: float | None = t_max  # newest sample time in the database [s]
+
+    def append(self, batch: Sequence[Observation]) -> None:
+        """Commit one batch as one transaction; ``PersistError`` when it could not be written."""
+        row = encode(batch)
+        with self._lock:
+            try:
+                self._conn.execute("BEGIN IMMEDIATE")
+                try:
+                    self._conn.execute(
+                        f"INSERT INTO batches ({_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?)", row
+                    )
+                    self._conn.execute("COMMIT")
+                except BaseException:
+                    self._conn.execute("ROLLBACK")
+                    raise
+            except sqlite3.Error as e:
+                raise PersistError(f"could not commit the batch to {self.path}: {e}") from e
+            self.t_max = row[1] if self.t_max is None else max(self.t_max, row[1])
+
+    def batches(self, window_s: float) -> Iterator[list[Observation]]:
+        """The stored batches in acceptance order, restricted to the last ``window_s`` seconds
+        before the newest stored sample (whole batches older than that are skipped)."""
+        if self.t_max is None:
+            return
+        cutoff = self.t_max - window_s
+        with self._lock:
+            rows = self._conn.execute(
+                f"SELECT {_COLUMNS} FROM batches WHERE t_max >= ? ORDER BY seq", (cutoff,)
+            )
+            for row in rows:  # one row at a time: memory stays what the store needs
+                yield decode(row, cutoff)
+
+    def count(self) -> tuple[int, int]:
+        """(batches, observations) in the database."""
+        with self._lock:
+            b, n = self._conn.execute(
+                "SELECT count(*), coalesce(sum(n), 0) FROM batches"
+            ).fetchone()
+        return int(b), int(n)
+
+    def close(self) -> None:
+        with self._lock:
+            self._conn.close()
+
+
+class Pruner:
+    """Deletes batches older than the retention and checkpoints the WAL, in its own thread and
+    on its own connection (a DELETE never runs on the request path)."""
+
+    def __init__(self, db: ObservationLog, retention_s: float, period_s: float = 2.0) -> None:
+        self.db = db
+        self.retention_s = float(retention_s)
+        self.period_s = float(period_s)
+        self._conn: sqlite3.Connection | None = None
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def run_once(self) -> int:
+        """Delete every batch whose newest sample is older than ``t_max - retention_s``; then
+        checkpoint the WAL. Returns the number of observations deleted."""
+        if self._conn is None:
+            self._conn = _connect(self.db.path)
+        conn = self._conn
+        deleted = 0
+        if self.db.t_max is not None:
+            cutoff = self.db.t_max - self.retention_s
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                (deleted,) = conn.execute(
+                    "SELECT coalesce(sum(n), 0) FROM batches WHERE t_max < ?", (cutoff,)
+                ).fetchone()
+                conn.execute("DELETE FROM batches WHERE t_max < ?", (cutoff,))
+                conn.execute("COMMIT")
+            except BaseException:
+                conn.execute("ROLLBACK")
+                raise
+        conn.execute("PRAGMA wal_checkpoint(PASSIVE)")  # never waits for the writer
+        return int(deleted)
+
+    def start(self) -> None:
+        self._thread = threading.Thread(target=self._loop, name="tas-db-pruner", daemon=True)
+        self._thread.start()
+
+    def _loop(self) -> None:
+        while not self._stop.wait(self.period_s):
+            try:
+                n = self.run_once()
+            except sqlite3.Error as e:  # a busy or failing database must not end the thread
+                log.warning("pruning the observation database failed: %s", e)
+                continue
+            if n:
+                log.debug("pruned %d observations older than the retention", n)
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(30.0)
+            self._thread = None
+        if self._conn is not None:
+            self._conn.close()
+            self._conn = None
+
+
+def open_log(settings: Settings) -> ObservationLog | None:
+    """The settings' database (None with ``persist`` off); ``PersistError`` naming the setting."""
+    if not settings.persist:
+        return None
+    try:
+        return ObservationLog(settings.database_path())
+    except PersistError as e:
+        raise PersistError(f"TAS_DATA_DIR={settings.data_dir}: {e}") from e
+
+
+def restore(store: TrajectoryStore, db: ObservationLog) -> int:
+    """Rebuild the store's window from the database (at start, before anything else writes)."""
+    n, skipped = store.restore(db.batches(store.window_s))
+    batches, total = db.count()
+    log.info(
+        "rebuilt the window from %s: %d observations replayed (%d batches, %d observations "
+        "stored%s)",
+        db.path,
+        n,
+        batches,
+        total,
+        f", {skipped} batches skipped" if skipped else "",
+    )
+    return n
