@@ -73,15 +73,15 @@ def run(args: argparse.Namespace) -> int:
     import logging
     import sys
 
-    import uvicorn
     from pydantic import ValidationError
 
-    from service.app import create_app
+    from service.settings import describe
 
     try:
         settings = _settings(args)
-    except ValidationError as e:
-        print(f"tas serve: invalid settings:\n{e}", file=sys.stderr)
+    except ValidationError as e:  # before uvicorn: nothing has started yet
+        lines = "".join(f"\n  {line}" for line in describe(e))
+        print(f"tas serve: invalid settings:{lines}", file=sys.stderr)
         return 2
     if settings.solver.dwelling_model is not None:  # fail here, not in the app's startup
         from service.worker import reference_dwelling
@@ -105,6 +105,10 @@ def run(args: argparse.Namespace) -> int:
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )
+    import uvicorn  # only now: invalid settings exit without importing the app
+
+    from service.app import create_app
+
     # uvicorn turns SIGINT/SIGTERM into a graceful shutdown: the lifespan's finally stops the
     # feeder (terminating the SUMO child) and the worker.
     uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=settings.log_level)

@@ -7,16 +7,33 @@ Examples: ``TAS_WINDOW__LENGTH_S=600``, ``TAS_SOLVER__PERIOD_S=5``, ``TAS_THRESH
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, SecretStr, model_validator
+from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 from sumo_scenarios.config import AnomalyProfile
 
 if TYPE_CHECKING:
     from solver.discretize import Discretization
+    from sumo_scenarios.config import ScenarioConfig
+
+
+def _named(var: str, check: Callable[[], object]) -> None:
+    """Run a consumer's own validation; its ValueError comes back naming the setting ``var``.
+
+    Every setting another component also checks (the solver, the discretisation, the scenario)
+    is validated here by that component's own code, so the settings check and the component
+    cannot disagree; the Field bounds document the range and are never wider than it.
+    """
+    try:
+        check()
+    except ValueError as e:
+        raise ValueError(f"{var}: {e}") from None
 
 
 class WindowSettings(BaseModel):
@@ -54,6 +71,11 @@ class WindowSettings(BaseModel):
 
         return Discretization(max_step_s=self.max_step_s)
 
+    @model_validator(mode="after")
+    def _the_discretization_accepts(self) -> WindowSettings:
+        _named("TAS_WINDOW__MAX_STEP_S", self.discretization)
+        return self
+
 
 class SolverSettings(BaseModel):
     """The background solve. The detector is the project's one default
@@ -80,21 +102,53 @@ class SolverSettings(BaseModel):
         "traffic dwells (its states must be the service's); null: estimated from the window",
     )
 
+    @model_validator(mode="after")
+    def _the_solver_accepts(self) -> SolverSettings:
+        from solver import JointIRLDetector
+
+        # each setting through the detector's own parameter check (run again at every fit)
+        for var, kw, value in (
+            ("TAS_SOLVER__GAMMA", "gamma", self.gamma),
+            ("TAS_SOLVER__LAM", "lam", self.lam),
+            ("TAS_SOLVER__TIME_LIMIT_S", "time_limit_s", self.time_limit_s),
+            ("TAS_SOLVER__METHOD", "solver", self.method),
+        ):
+            params: dict[str, Any] = {kw: value}
+            _named(var, JointIRLDetector(**params)._check_params)
+        return self
+
 
 class ThresholdSettings(BaseModel):
     """How distances become flags; both null: the automatic rule."""
 
     model_config = ConfigDict(frozen=True, extra="forbid")
 
-    eps: float | None = Field(default=None, ge=0.0, description="fixed threshold on the distance")
+    eps: float | None = Field(
+        default=None, ge=0.0, allow_inf_nan=False, description="fixed threshold on the distance"
+    )
     contamination: float | None = Field(
-        default=None, gt=0.0, lt=1.0, description="expected share of anomalous agents"
+        default=None, gt=0.0, le=0.5, description="expected share of anomalous agents"
     )
 
     @model_validator(mode="after")
-    def _one_rule(self) -> ThresholdSettings:
-        if self.eps is not None and self.contamination is not None:
-            raise ValueError("set at most one of eps and contamination")
+    def _the_solver_accepts(self) -> ThresholdSettings:
+        import numpy as np
+
+        from solver.thresholds import threshold_contamination, threshold_eps, threshold_params
+
+        scores = np.zeros(1)
+        eps, contamination = self.eps, self.contamination
+        if eps is not None:  # the rules' own checks, as at every solve
+            _named("TAS_THRESHOLD__EPS", lambda: threshold_eps(scores, eps))
+        if contamination is not None:
+            _named(
+                "TAS_THRESHOLD__CONTAMINATION",
+                lambda: threshold_contamination(scores, contamination),
+            )
+        _named(
+            "TAS_THRESHOLD__EPS, TAS_THRESHOLD__CONTAMINATION",
+            lambda: threshold_params(eps, contamination),
+        )
         return self
 
 
@@ -134,6 +188,38 @@ class ScenarioSettings(BaseModel):
         le=1e4,
         description="simulation seconds per wall second; 0: as fast as possible",
     )
+
+    def pace(self) -> float | None:
+        """``ScenarioProcess``'s pace: simulated seconds per wall second, None unpaced."""
+        return self.speedup if self.speedup > 0 else None
+
+    def config(self, run: int = 0) -> ScenarioConfig:
+        """The scenario of run ``run`` (seed ``seed + run``, wrapping at 2^31)."""
+        from sumo_scenarios.config import ScenarioConfig
+
+        cfg = ScenarioConfig(
+            seconds=self.seconds,
+            seed=(self.seed + run) % 2**31,
+            anomaly_rate=self.anomaly_rate,
+            anomaly_profile=self.anomaly_profile,
+        )
+        if self.n_vehicles is None:
+            return cfg
+        return dataclasses.replace(cfg, n_vehicles=self.n_vehicles)
+
+    @model_validator(mode="after")
+    def _the_scenario_accepts(self) -> ScenarioSettings:
+        from sumo_scenarios.config import ScenarioConfig
+        from sumo_scenarios.process import check_stream
+
+        # each setting through ScenarioConfig's and ScenarioProcess's own checks
+        for name in ("seconds", "seed", "anomaly_rate", "anomaly_profile", "n_vehicles"):
+            value = getattr(self, name)
+            if value is not None:
+                _named(f"TAS_SCENARIO__{name.upper()}", partial(ScenarioConfig, **{name: value}))
+        _named("TAS_SCENARIO__BATCH_SECONDS", lambda: check_stream(self.batch_seconds, None))
+        _named("TAS_SCENARIO__SPEEDUP", lambda: check_stream(1.0, self.pace()))
+        return self
 
 
 class Settings(BaseSettings):
@@ -179,5 +265,28 @@ class Settings(BaseSettings):
     @model_validator(mode="after")
     def _token_not_empty(self) -> Settings:
         if self.api_token is not None and not self.api_token.get_secret_value():
-            raise ValueError("api_token must not be empty (unset it to disable authentication)")
+            raise ValueError(
+                "TAS_API_TOKEN: must not be empty (unset it to disable authentication)"
+            )
         return self
+
+
+def env_var(loc: tuple[int | str, ...]) -> str:
+    """The environment variable of a settings field: ("solver", "gamma") -> TAS_SOLVER__GAMMA."""
+    return "TAS_" + "__".join(str(part).upper() for part in loc)
+
+
+def describe(err: ValidationError) -> list[str]:
+    """One line per invalid setting, each starting with the environment variable it names."""
+    lines = []
+    for e in err.errors():
+        msg = str(e["msg"]).removeprefix("Value error, ")
+        if msg.startswith("TAS_"):  # a consumer's check (``_named``): already names it
+            lines.append(msg)
+            continue
+        if e["type"] == "extra_forbidden":
+            msg = "not a setting (misspelt, or removed: the README lists the settings)"
+        given = e.get("input")
+        shown = "" if isinstance(given, dict) else f" (got {given!r})"
+        lines.append(f"{env_var(tuple(e['loc']))}: {msg}{shown}")
+    return lines

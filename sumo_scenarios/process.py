@@ -104,6 +104,14 @@ def _as_tuple(o: Observation) -> tuple[Any, ...]:
     return (o.agent_id, o.t, o.speed, o.lane, o.accel, o.leader_id, o.leader_speed, o.gap)
 
 
+def check_stream(batch_seconds: float, pace: float | None) -> None:
+    """``ScenarioProcess``'s checks of its stream arguments (also the service's settings check)."""
+    if not batch_seconds > 0:
+        raise ValueError(f"batch_seconds must be > 0, got {batch_seconds}")
+    if pace is not None and not pace > 0:
+        raise ValueError(f"pace must be None or > 0, got {pace}")
+
+
 class ScenarioProcess:
     """A running scenario child. Iterate for batches ``list[Observation]``; context manager.
 
@@ -116,10 +124,7 @@ class ScenarioProcess:
     def __init__(self, config: ScenarioConfig, batch_seconds: float = 10.0, *,
                  pace: float | None = None, max_batches: int = 256,
                  lanechange_output: str | None = None) -> None:  # fmt: skip
-        if not batch_seconds > 0:
-            raise ValueError(f"batch_seconds must be > 0, got {batch_seconds}")
-        if pace is not None and not pace > 0:
-            raise ValueError(f"pace must be None or > 0, got {pace}")
+        check_stream(batch_seconds, pace)
         self.config = config
         self._labels = labels(sample_drivers(config))
         self._stats: SimulationStats | None = None

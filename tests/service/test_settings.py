@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from pydantic import BaseModel, ValidationError
 
-from service.settings import Settings
+from service.settings import Settings, describe
 from sumo_scenarios.config import ANOMALY_PROFILES
 
 
@@ -76,7 +76,7 @@ def test_eps_and_contamination_exclude_each_other(monkeypatch: pytest.MonkeyPatc
 
 def test_empty_token_is_rejected(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setenv("TAS_API_TOKEN", "")
-    with pytest.raises(ValidationError, match="api_token"):
+    with pytest.raises(ValidationError, match="TAS_API_TOKEN"):
         Settings()
 
 
@@ -102,3 +102,165 @@ def test_the_readme_lists_exactly_the_settings() -> None:
     readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
     listed = set(re.findall(r"^\| `(TAS_[A-Z_]+)` \|", readme, re.M))
     assert listed == _env_names(Settings, "TAS_")
+
+
+# ---- every row of the README's table: its range is what the service (and its consumers) accept
+
+README = Path(__file__).resolve().parents[2] / "README.md"
+# | `TAS_X` | default | range (may hold escaped pipes: a \| b) | meaning |
+_ROW = re.compile(r"^\| `(TAS_[A-Z_]+)` \| ([^|]*) \| ((?:\\\||[^|])*) \|", re.M)
+_INTERVAL = re.compile(r"^([\[(])(\S+), (\S+)([\])])$")
+# rows whose range is no interval or list of choices: a value each that the service refuses
+_SPECIAL = {
+    "TAS_API_TOKEN": "",  # empty: refused (unset it to disable authentication)
+    "TAS_SOLVER__DWELLING_MODEL": "/nonexistent/model.json",
+    "TAS_DATA_DIR": "/proc/version/data",  # below a regular file: cannot hold the database
+}
+
+
+def _rows() -> list[tuple[str, str, str]]:
+    return [(v, d.strip(), r.strip()) for v, d, r in _ROW.findall(README.read_text("utf-8"))]
+
+
+def _number(x: float) -> str:
+    return str(int(x)) if x.is_integer() else repr(x)
+
+
+def _outside(var: str, default: str, rng: str) -> str:
+    """A value just outside the row's range (above it when bounded above)."""
+    if var in _SPECIAL:
+        return _SPECIAL[var]
+    m = _INTERVAL.match(rng)
+    if m:
+        lo_bracket, lo, hi, hi_bracket = m.groups()
+        if hi != "inf":
+            x = float(hi)
+            return (
+                _number(x) if hi_bracket == ")" else _number(x + 1 if x.is_integer() else x * 1.01)
+            )
+        x = float(lo)
+        return _number(x) if lo_bracket == "(" else _number(x - 1)
+    if "\\|" in rng:
+        return "no-such-choice"
+    if default in ("true", "false"):
+        return "maybe"
+    raise AssertionError(f"{var}: no out-of-range value for the range {rng!r}; add one to _SPECIAL")
+
+
+@pytest.fixture(scope="module")
+def serve_exits(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> dict[str, subprocess.CompletedProcess[str]]:
+    """`tas serve` with each row's out-of-range value, four at a time (each exits before
+    uvicorn starts, about a second)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    cwd = tmp_path_factory.mktemp("serve")  # nothing may be written, and nothing here
+    base = {k: v for k, v in os.environ.items() if not k.startswith("TAS_")}
+    cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", "0"]
+
+    def run(row: tuple[str, str, str]) -> tuple[str, subprocess.CompletedProcess[str]]:
+        env = {**base, row[0]: _outside(*row)}
+        return row[0], subprocess.run(
+            cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=120
+        )
+
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        return dict(pool.map(run, _rows()))
+
+
+@pytest.mark.parametrize("row", _rows(), ids=lambda row: row[0])
+def test_tas_serve_refuses_every_setting_out_of_range(
+    row: tuple[str, str, str], serve_exits: dict[str, subprocess.CompletedProcess[str]]
+) -> None:
+    out = serve_exits[row[0]]
+    assert out.returncode == 2, (_outside(*row), out.stdout, out.stderr)
+    assert row[0] in out.stderr, out.stderr  # the message names the setting
+    assert "Traceback" not in out.stderr and "Uvicorn running" not in out.stderr + out.stdout
+
+
+def _interval_rows() -> list[tuple[str, str, str]]:
+    return [r for r in _rows() if _INTERVAL.match(r[2]) and r[0] not in _SPECIAL]
+
+
+@pytest.mark.parametrize("row", _interval_rows(), ids=lambda row: row[0])
+def test_each_range_bound_is_what_the_settings_and_their_consumers_accept(
+    row: tuple[str, str, str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Closed bounds pass, open ones fail, values just inside open ones pass: the README's
+    range is exactly what Settings() (the Field bounds and the consumers' own checks) accepts."""
+    var, _, rng = row
+    m = _INTERVAL.match(rng)
+    assert m is not None
+    lo_bracket, lo, hi, hi_bracket = m.groups()
+
+    def accepted(value: str) -> bool:
+        monkeypatch.setenv(var, value)
+        try:
+            Settings()
+        except ValidationError as e:
+            assert var in describe(e)[0]
+            return False
+        return True
+
+    lo_x = float(lo)
+    assert accepted(_number(lo_x)) is (lo_bracket == "["), lo
+    if lo_bracket == "(":
+        assert accepted(repr(lo_x + 1e-9))
+    if hi == "inf":
+        assert accepted("1e300") and not accepted("inf")
+    else:
+        hi_x = float(hi)
+        assert accepted(_number(hi_x)) is (hi_bracket == "]"), hi
+        if hi_bracket == ")":
+            assert accepted(repr(hi_x - 1e-9))
+
+
+def test_the_settings_check_is_the_consumers_own(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A stricter solver or scenario check is the settings check at once (no second copy of
+    their bounds to drift): each refusal names the setting."""
+    import solver
+    import solver.thresholds
+    import sumo_scenarios.config
+    import sumo_scenarios.process
+
+    def strict_contamination(scores: object, c: float) -> float:
+        if c > 0.3:
+            raise ValueError(f"contamination: must lie in [0, 0.3], got {c}")
+        return 0.0
+
+    monkeypatch.setattr(solver.thresholds, "threshold_contamination", strict_contamination)
+    with pytest.raises(
+        ValidationError, match=r"TAS_THRESHOLD__CONTAMINATION: contamination: .*0\.3"
+    ):
+        Settings(threshold={"contamination": 0.4})
+    assert Settings(threshold={"contamination": 0.3}).threshold.contamination == 0.3
+
+    check = solver.JointIRLDetector._check_params
+
+    def strict_gamma(self: solver.JointIRLDetector) -> None:
+        if self.gamma > 0.95:
+            raise ValueError(f"gamma: must lie in (0, 0.95], got {self.gamma}")
+        check(self)
+
+    monkeypatch.setattr(solver.JointIRLDetector, "_check_params", strict_gamma)
+    with pytest.raises(ValidationError, match="TAS_SOLVER__GAMMA: gamma: must lie in"):
+        Settings(solver={"gamma": 0.96})
+
+    def strict_stream(batch_seconds: float, pace: float | None) -> None:
+        if pace is not None and pace > 100:
+            raise ValueError(f"pace must be None or in (0, 100], got {pace}")
+
+    monkeypatch.setattr(sumo_scenarios.process, "check_stream", strict_stream)
+    with pytest.raises(ValidationError, match="TAS_SCENARIO__SPEEDUP: pace must"):
+        Settings(scenario={"speedup": 200.0})
+
+    class StrictConfig(sumo_scenarios.config.ScenarioConfig):
+        def __post_init__(self) -> None:
+            super().__post_init__()
+            if self.n_vehicles > 500:
+                raise ValueError(f"ScenarioConfig.n_vehicles must be <= 500, got {self.n_vehicles}")
+
+    monkeypatch.setattr(sumo_scenarios.config, "ScenarioConfig", StrictConfig)
+    with pytest.raises(ValidationError, match="TAS_SCENARIO__N_VEHICLES: ScenarioConfig"):
+        Settings(scenario={"n_vehicles": 600})
