@@ -127,11 +127,16 @@ class SolveWorker:
                 return st.last_solve
             Q = drop_rare_states(snap.Q, DEFAULT_PIPELINE.min_state_samples)
             keep = (snap.samples >= self.settings.window.min_samples) & (Q.sum(axis=(1, 2)) > 0)
-            if not keep.any():
+            if not keep.any():  # nothing to solve: whatever is served no longer describes it
                 summary = SolveSummary(
                     "no_data", 0.0, 0, False, "lp", 0, transitions=snap.n_transitions
                 )
-                self._publish(st.result, summary, st.stale, st.reason, snap)
+                n = self.settings.window.min_samples
+                reason = f"no data: no agent has {n} samples in the window"
+                if st.result is not None:
+                    reason += "; answer of an earlier window"
+                self._solved_version = snap.version  # the loop waits for new data
+                self._publish(st.result, summary, True, reason, snap)
                 return summary
             return self._solve(snap, Q, np.flatnonzero(keep))
 

@@ -79,10 +79,31 @@ def test_failed_solve_keeps_the_last_answer_and_marks_it_stale(
 def test_no_agent_with_enough_samples_gives_no_data(rng: np.random.Generator) -> None:
     st = TrajectoryStore(Discretization(), window_s=300.0)
     st.add(drive("short", "normal", 0.0, 5, rng))  # fewer than min_samples (10)
-    worker = SolveWorker(st, _settings())
+    metrics = ServiceMetrics()
+    worker = SolveWorker(st, _settings(), metrics)
     summary = worker.run_once()
     assert summary.status == "no_data" and summary.agents == 0
-    assert worker.state.result is None and not worker.state.stale
+    state = worker.state
+    assert state.result is None and state.stale  # nothing served describes this window
+    assert state.reason is not None and "no data" in state.reason and "10 samples" in state.reason
+    assert metrics.stale._value.get() == 1.0
+
+
+def test_a_no_data_solve_marks_the_served_answer_stale(
+    store: TrajectoryStore, rng: np.random.Generator
+) -> None:
+    worker = SolveWorker(store, _settings())
+    assert worker.run_once().status == "optimal" and not worker.state.stale
+    answer = worker.state.result
+    store.add(drive("late", "normal", 1000.0, 3, rng))  # the window moves past every agent
+    assert worker.run_once().status == "no_data"
+    st = worker.state
+    assert st.result is answer and st.stale  # the old answer is still served, marked stale
+    assert st.reason is not None and "earlier window" in st.reason
+    assert worker.run_once(force=False).status == "no_data"  # unchanged: not solved again
+    assert worker.state.solves == st.solves
+    store.add(fleet(10, 1, 60, rng, t0=1003.0)[0])  # data again: a fresh answer
+    assert worker.run_once().status == "optimal" and not worker.state.stale
 
 
 def test_results_follow_the_detector(store: TrajectoryStore) -> None:
