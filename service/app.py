@@ -7,6 +7,7 @@ section 3.
 
 from __future__ import annotations
 
+import asyncio
 import contextlib
 import hmac
 import json
@@ -266,8 +267,9 @@ def _add_routes(app: FastAPI) -> None:
 
     @app.post("/v1/solve", dependencies=[Depends(_require_token)])
     async def solve(request: Request) -> dict[str, Any]:
+        """Solve now; concurrent calls share one solve (``SolveWorker.request_solve``)."""
         worker: SolveWorker = request.app.state.worker
-        summary = await run_in_threadpool(worker.run_once)
+        summary = await asyncio.wrap_future(worker.request_solve())
         return summary.to_dict()
 
     @app.get("/v1/scenario")

@@ -38,6 +38,12 @@ class ServiceMetrics:
         self.solves = Counter(
             "tas_solves", "Solves by start (warm/cold) and status", ["start", "status"], registry=r
         )
+        self.solve_requests = Counter(
+            "tas_solve_requests",
+            "POST /v1/solve calls, by whether they started a solve or joined the one in flight",
+            ["flight"],
+            registry=r,
+        )
         self.last_iterations = Gauge(
             "tas_last_solve_iterations", "Iterations of the last solve", registry=r
         )

@@ -6,8 +6,10 @@ transition counts ``D`` and derives each agent's policy and visited states from 
 (``detection.pipeline``, ``detection.defaults``)
 and fits one ``JointIRLDetector(warm_start=True, problem="partial")`` that it keeps between
 solves: the detector holds the HiGHS session and carries the previous basis over to the agents
-still in the window. A failed or time-limited solve keeps the last good answer and marks it stale;
-nothing stops the loop but its Event. HiGHS releases the GIL, so the loop runs in a thread.
+still in the window. A failed or time-limited solve keeps the last good answer and marks it stale,
+and so does a solve without data; nothing stops the loop but its Event. HiGHS releases the GIL,
+so the loop runs in a thread, and so does each solve requested over HTTP (``request_solve``:
+concurrent requests share one solve).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from concurrent.futures import Future
 from typing import Any
 
 import numpy as np
@@ -107,6 +110,9 @@ class SolveWorker:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._solved_version: int | None = None
+        self._flight: Future[SolveSummary] | None = None  # the on-demand solve in progress
+        self._flight_lock = threading.Lock()
+        self._flight_thread: threading.Thread | None = None
 
     @property
     def state(self) -> WorkerState:
@@ -266,6 +272,44 @@ class SolveWorker:
                 summary, window_agents=snap.n_agents, flagged=flagged, stale=stale
             )
 
+    # ---- solves on demand ----------------------------------------------------------------------
+
+    def request_solve(self) -> Future[SolveSummary]:
+        """A solve now, shared by every request that arrives while it runs (single flight).
+
+        The first request starts the solve in a thread of its own (never the server's
+        threadpool, so waiting requests hold no thread and reads are never queued behind
+        solves); later ones get the same future until it is done; a request after that starts
+        a new solve. The future cannot be cancelled: one client giving up stops nobody's solve.
+        """
+        with self._flight_lock:
+            fut = self._flight
+            joined = fut is not None
+            if fut is None:
+                fut = self._flight = Future()
+                fut.set_running_or_notify_cancel()
+                th = threading.Thread(
+                    target=self._fly, args=(fut,), name="tas-solve-on-demand", daemon=True
+                )
+                self._flight_thread = th
+                th.start()
+        if self.metrics is not None:
+            self.metrics.solve_requests.labels(flight="joined" if joined else "started").inc()
+        return fut
+
+    def _fly(self, fut: Future[SolveSummary]) -> None:
+        try:
+            summary = self.run_once()
+        except BaseException as e:  # run_once turns solve failures into values; this is a bug
+            log.exception("on-demand solve raised")
+            with self._flight_lock:
+                self._flight = None
+            fut.set_exception(e)
+            return
+        with self._flight_lock:  # done: the next request starts a new solve
+            self._flight = None
+        fut.set_result(summary)
+
     # ---- the loop ------------------------------------------------------------------------------
 
     def start(self) -> None:
@@ -284,10 +328,12 @@ class SolveWorker:
                 log.exception("worker iteration failed")
 
     def stop(self, timeout_s: float = 10.0) -> bool:
-        """Stop the loop; returns False when a solve in progress outlived ``timeout_s``."""
+        """Stop the loop; returns False when a solve in progress (of the loop or on demand)
+        outlived ``timeout_s``."""
         self._stop.set()
         th, self._thread = self._thread, None
-        if th is None:
-            return True
-        th.join(timeout_s)
-        return not th.is_alive()
+        deadline = time.monotonic() + timeout_s
+        for t in (th, self._flight_thread):
+            if t is not None:
+                t.join(max(0.0, deadline - time.monotonic()))
+        return not any(t is not None and t.is_alive() for t in (th, self._flight_thread))
