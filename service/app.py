@@ -100,6 +100,10 @@ async def _read_body(request: Request, limit: int) -> bytes | None:
     return b"".join(chunks)
 
 
+def _parse_json(raw: bytes) -> Any:
+    return json.loads(raw)
+
+
 def _stale_fields(st: WorkerState) -> dict[str, Any]:
     return {"stale": st.stale, "stale_reason": st.reason}
 
@@ -117,12 +121,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             disc,
             cfg.window.length_s,
             max_agents=cfg.window.max_agents,
+            max_agent_samples=cfg.window.max_agent_samples,
             max_skew_s=cfg.window.max_skew_s,
             journal=db,
         )
         pruner = (
             None if db is None else persist.Pruner(db, persist.RETENTION_WINDOWS * store.window_s)
         )
+        metrics.watch_store(store)  # what the window's caps drop
         worker = SolveWorker(store, cfg, metrics)
         feeder = ScenarioFeeder(store, cfg.scenario, metrics) if cfg.scenario.enabled else None
         app.state.settings, app.state.metrics = cfg, metrics
@@ -242,8 +248,8 @@ def _add_routes(app: FastAPI) -> None:
         if raw is None:
             metrics.rejected.labels(code="413").inc()
             return _error(413, ["body"], f"body larger than {limit} bytes", "too_large")
-        try:
-            body = json.loads(raw)
+        try:  # in a thread: a body of megabytes takes a while and the event loop must not wait
+            body = await run_in_threadpool(_parse_json, raw)
         except (UnicodeDecodeError, json.JSONDecodeError) as e:
             metrics.rejected.labels(code="422").inc()
             return _error(422, ["body"], f"invalid JSON: {e}", "json_invalid")

@@ -5,9 +5,13 @@ from __future__ import annotations
 import threading
 import time
 from collections import deque
+from collections.abc import Iterator
+from typing import Any
 
 import numpy as np
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
+from prometheus_client.core import CounterMetricFamily, Metric
+from prometheus_client.registry import Collector
 
 from service.results import SolveSummary
 
@@ -86,6 +90,10 @@ class ServiceMetrics:
         self._lock = threading.Lock()
         self.ingest_rate.set_function(self._rate)
 
+    def watch_store(self, store: Any) -> None:
+        """Export what the store's caps dropped (its ``dropped_samples``, ``dropped_agents``)."""
+        self.registry.register(_DroppedCollector(store))
+
     def observe_ingest(self, n: int, source: str) -> None:
         self.ingested.labels(source=source).inc(n)
         now = time.monotonic()
@@ -125,3 +133,22 @@ class ServiceMetrics:
         self.agents.set(summary.agents)
         if flagged is not None:
             self.flagged.set(flagged)
+
+
+class _DroppedCollector(Collector):
+    """``tas_window_dropped_total{cap}``: samples the per-agent cap (``agent_samples``) and the
+    agent cap (``agents``, counting the agents) removed from the window, read at each scrape."""
+
+    def __init__(self, store: Any) -> None:
+        self.store = store
+
+    def collect(self) -> Iterator[Metric]:
+        m = CounterMetricFamily(
+            "tas_window_dropped",
+            "Removed from the window by its caps: samples by TAS_WINDOW__MAX_AGENT_SAMPLES "
+            "(cap=agent_samples), agents by TAS_WINDOW__MAX_AGENTS (cap=agents)",
+            labels=["cap"],
+        )
+        m.add_metric(["agent_samples"], float(self.store.dropped_samples))
+        m.add_metric(["agents"], float(self.store.dropped_agents))
+        yield m

@@ -54,6 +54,13 @@ class WindowSettings(BaseModel):
         le=100_000,
         description="samples an agent needs in the window to enter the program",
     )
+    max_agent_samples: int = Field(
+        default=5_000,
+        ge=2,
+        le=10_000_000,
+        description="samples kept at most per agent (its oldest dropped first; 300 s at 10 Hz "
+        "are 3001); below min_samples no agent enters the program",
+    )
     max_agents: int = Field(
         default=20_000, ge=1, le=1_000_000, description="agents kept at most (oldest dropped first)"
     )
