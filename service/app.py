@@ -17,10 +17,11 @@ from typing import Annotated, Any
 
 from fastapi import Depends, FastAPI, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import JSONResponse, Response
+from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from service import persist
+from service import persist, schemas
 from service.feeder import ScenarioFeeder
 from service.metrics import ServiceMetrics
 from service.results import DetectionResult, WorkerState
@@ -30,28 +31,10 @@ from service.worker import SolveWorker
 
 log = logging.getLogger("tas.service")
 
-_OBSERVATIONS_SCHEMA: dict[str, Any] = {
-    "requestBody": {
-        "required": True,
-        "content": {
-            "application/json": {
-                "schema": {
-                    "type": "object",
-                    "required": ["observations"],
-                    "properties": {
-                        "observations": {
-                            "type": "array",
-                            "items": {
-                                "type": "object",
-                                "description": "an observation (CONTRACT.md section 1)",
-                            },
-                        }
-                    },
-                }
-            }
-        },
-    }
-}
+_OBSERVATIONS_SCHEMA: dict[str, Any] = schemas.OBSERVATIONS_BODY
+_BEARER = HTTPBearer(auto_error=False, description="TAS_API_TOKEN (POST endpoints only)")
+# ?eps= re-thresholds the stored scores; finite, since JSON has no infinity
+_Eps = Annotated[float | None, Query(ge=0.0, allow_inf_nan=False)]
 
 
 def _error(status: int, loc: list[str | int], msg: str, kind: str) -> JSONResponse:
@@ -67,7 +50,12 @@ def _result_or_503(request: Request) -> tuple[WorkerState, DetectionResult]:
     return st, st.result
 
 
-def _require_token(request: Request) -> None:
+def _require_token(
+    request: Request,
+    _declared: Annotated[HTTPAuthorizationCredentials | None, Depends(_BEARER)],
+) -> None:
+    """401 unless the bearer token matches ``TAS_API_TOKEN`` (when set). ``_declared`` only
+    puts the bearer scheme into the OpenAPI document; the header is checked here."""
     token = request.app.state.settings.api_token
     if token is None:
         return
@@ -162,8 +150,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 
 
 def _add_routes(app: FastAPI) -> None:
-    @app.get("/healthz")
-    def healthz(request: Request) -> JSONResponse:
+    # healthz is async: it never needs a thread (reads never wait on solves or parsing)
+    @app.get("/healthz", response_model=schemas.Health, response_model_exclude_unset=True)
+    async def healthz(request: Request) -> dict[str, Any]:
         st: WorkerState = request.app.state.worker.state
         reasons = []
         feeder: ScenarioFeeder | None = request.app.state.feeder
@@ -175,9 +164,9 @@ def _add_routes(app: FastAPI) -> None:
         if reasons:
             body["reason"] = "; ".join(reasons)
         body["solved"] = st.result is not None
-        return JSONResponse(body)
+        return body
 
-    @app.get("/v1/reward")
+    @app.get("/v1/reward", response_model=schemas.Reward, responses=schemas.responses(503))
     def reward(request: Request) -> dict[str, Any]:
         st, res = _result_or_503(request)
         return {
@@ -191,11 +180,11 @@ def _add_routes(app: FastAPI) -> None:
             **_stale_fields(st),
         }
 
-    @app.get("/v1/agents")
+    @app.get("/v1/agents", response_model=schemas.AgentPage, responses=schemas.responses(503))
     def agents(
         request: Request,
         flagged: bool | None = None,
-        eps: Annotated[float | None, Query(ge=0.0)] = None,
+        eps: _Eps = None,
         limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
         offset: Annotated[int, Query(ge=0)] = 0,
     ) -> dict[str, Any]:
@@ -211,10 +200,10 @@ def _add_routes(app: FastAPI) -> None:
             **_stale_fields(st),
         }
 
-    @app.get("/v1/agents/{agent_id}")
-    def agent(
-        request: Request, agent_id: str, eps: Annotated[float | None, Query(ge=0.0)] = None
-    ) -> dict[str, Any]:
+    @app.get(
+        "/v1/agents/{agent_id}", response_model=schemas.Agent, responses=schemas.responses(404, 503)
+    )
+    def agent(request: Request, agent_id: str, eps: _Eps = None) -> dict[str, Any]:
         _, res = _result_or_503(request)
         a = res.agent(agent_id)
         if a is None:
@@ -223,10 +212,8 @@ def _add_routes(app: FastAPI) -> None:
             )
         return a.to_dict(res.states, eps)
 
-    @app.get("/v1/anomalies")
-    def anomalies(
-        request: Request, eps: Annotated[float | None, Query(ge=0.0)] = None
-    ) -> dict[str, Any]:
+    @app.get("/v1/anomalies", response_model=schemas.Anomalies, responses=schemas.responses(503))
+    def anomalies(request: Request, eps: _Eps = None) -> dict[str, Any]:
         st, res = _result_or_503(request)
         thr = res.threshold if eps is None else eps
         return {
@@ -240,6 +227,8 @@ def _add_routes(app: FastAPI) -> None:
         status_code=202,
         openapi_extra=_OBSERVATIONS_SCHEMA,
         dependencies=[Depends(_require_token)],
+        response_model=schemas.Accepted,
+        responses=schemas.responses(401, 413, 422),
     )
     async def observations(request: Request) -> Response:
         metrics: ServiceMetrics = request.app.state.metrics
@@ -271,14 +260,19 @@ def _add_routes(app: FastAPI) -> None:
         metrics.observe_ingest(n, "http")
         return JSONResponse(status_code=202, content={"accepted": n})
 
-    @app.post("/v1/solve", dependencies=[Depends(_require_token)])
+    @app.post(
+        "/v1/solve",
+        dependencies=[Depends(_require_token)],
+        response_model=schemas.Solve,
+        responses=schemas.responses(401),
+    )
     async def solve(request: Request) -> dict[str, Any]:
         """Solve now; concurrent calls share one solve (``SolveWorker.request_solve``)."""
         worker: SolveWorker = request.app.state.worker
         summary = await asyncio.wrap_future(worker.request_solve())
         return summary.to_dict()
 
-    @app.get("/v1/scenario")
+    @app.get("/v1/scenario", response_model=schemas.Scenario, response_model_exclude_unset=True)
     def scenario(request: Request) -> dict[str, Any]:
         """The embedded scenario: settings, runs, failure, and its ground truth (evaluation)."""
         feeder: ScenarioFeeder | None = request.app.state.feeder
@@ -292,7 +286,7 @@ def _add_routes(app: FastAPI) -> None:
             "labels": feeder.labels(),
         }
 
-    @app.get("/metrics")
+    @app.get("/metrics", response_class=PlainTextResponse)
     def metrics(request: Request) -> Response:
         m: ServiceMetrics = request.app.state.metrics
         feeder: ScenarioFeeder | None = request.app.state.feeder

@@ -1,0 +1,187 @@
+"""The HTTP API's JSON bodies as pydantic models, for the OpenAPI document and response checks.
+
+The routes build plain dicts (``service.results``); FastAPI validates them against these models
+on the way out, so what ``/openapi.json`` declares is what clients get (schemathesis checks it in
+``tests/service/test_openapi_fuzz.py``). Every model allows extra fields: additive fields are
+part of the contract (``shared/CONTRACT.md``) and must not be dropped by an older model.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class _Open(BaseModel):
+    model_config = ConfigDict(extra="allow")
+
+
+class Message(_Open):
+    """An error with one message: 401, 404, 503."""
+
+    detail: str
+
+
+class ErrorItem(_Open):
+    """What was wrong and where: ``loc`` e.g. ["body", "observations", 3, "speed"]."""
+
+    loc: list[str | int]
+    msg: str
+    type: str
+
+
+class ErrorList(_Open):
+    """An error naming each invalid part: 413, 422 (also FastAPI's own query checks)."""
+
+    detail: list[ErrorItem]
+
+
+class Health(_Open):
+    status: str = Field(description='"ok" or "degraded"')
+    reason: str | None = Field(default=None, description="why degraded (only then)")
+    solved: bool = Field(description="an answer exists")
+
+
+class Solve(_Open):
+    """The solve summary (``service.results.SolveSummary``)."""
+
+    status: str
+    seconds: float
+    iterations: int
+    warm_start: bool
+    method: str
+    agents: int
+    solver_seconds: float | None = None
+    objective: float | None = None
+    transitions: int = 0
+    message: str | None = None
+    solver: str = ""
+    blocks: int = 0
+
+
+class Window(_Open):
+    start: float | None
+    end: float | None
+    agents: int
+    transitions: int
+
+
+class Stale(_Open):
+    stale: bool = Field(description="the latest solve did not replace this answer")
+    stale_reason: str | None
+
+
+class Reward(Stale):
+    states: list[str]
+    r0: list[float]
+    solved_at: str = Field(description="ISO-8601, UTC")
+    window: Window
+    solve: Solve
+    threshold: float
+    metric: str
+
+
+class HistoryPoint(_Open):
+    t: float
+    score: float
+
+
+class Agent(_Open):
+    """An agent object (``service.results.AgentResult.to_dict``)."""
+
+    agent_id: str
+    distance: float
+    score: float
+    flagged: bool
+    flagged_since: float | None
+    history: list[HistoryPoint]
+    visited_states: list[str]
+    reward: dict[str, float]
+    slack: float
+    samples: int
+    transitions: int
+    last_t: float
+
+
+class AgentPage(Stale):
+    threshold: float
+    total: int
+    agents: list[Agent]
+
+
+class Anomalies(Stale):
+    threshold: float
+    agents: list[Agent]
+
+
+class Accepted(_Open):
+    accepted: int
+
+
+class Scenario(_Open):
+    enabled: bool
+    settings: dict[str, Any] | None = None
+    runs_started: int | None = None
+    failure: str | None = None
+    labels: dict[str, bool] | None = None
+
+
+def _nullable(schema: dict[str, Any]) -> dict[str, Any]:
+    return {"anyOf": [schema, {"type": "null"}]}
+
+
+_NUMBER: dict[str, Any] = {"type": "number"}
+_SPEED: dict[str, Any] = {"type": "number", "minimum": 0}
+_ID: dict[str, Any] = {"type": "string", "minLength": 1, "maxLength": 128}
+# CONTRACT.md section 1, the fields of sumo_scenarios.observations.FIELDS (a test keeps them
+# equal); that module checks each item (422 naming index and field)
+OBSERVATION_PROPERTIES: dict[str, dict[str, Any]] = {
+    "agent_id": _ID,
+    "t": _NUMBER,
+    "speed": _SPEED,
+    "accel": _nullable(_NUMBER),
+    "lane": {"type": "integer", "minimum": 0},
+    "leader_id": _nullable(_ID),
+    "leader_speed": _nullable(_SPEED),
+    "gap": _nullable(_SPEED),
+}
+
+OBSERVATIONS_BODY: dict[str, Any] = {
+    "requestBody": {
+        "required": True,
+        "content": {
+            "application/json": {
+                "schema": {
+                    "type": "object",
+                    "required": ["observations"],
+                    "properties": {
+                        "observations": {
+                            "type": "array",
+                            "items": {
+                                "type": "object",
+                                "description": "an observation (CONTRACT.md section 1); "
+                                "leader_speed and gap are null exactly when leader_id is",
+                                "required": ["agent_id", "t", "speed", "lane"],
+                                "properties": OBSERVATION_PROPERTIES,
+                                "additionalProperties": False,
+                            },
+                        }
+                    },
+                }
+            }
+        },
+    }
+}
+
+
+def responses(*codes: int) -> dict[int | str, dict[str, Any]]:
+    """OpenAPI ``responses`` entries of the documented error codes."""
+    known: dict[int, tuple[type[BaseModel], str]] = {
+        401: (Message, "TAS_API_TOKEN is set and the bearer token is missing or wrong"),
+        404: (Message, "the agent is not in the last solve"),
+        413: (ErrorList, "body larger than TAS_MAX_BODY_BYTES"),
+        422: (ErrorList, "invalid body or parameter, named in detail[].loc"),
+        503: (Message, "no solve has completed yet"),
+    }
+    return {c: {"model": known[c][0], "description": known[c][1]} for c in codes}
