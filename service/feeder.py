@@ -7,7 +7,8 @@ the window fills in ``length_s / speedup`` wall seconds and the solver is not st
 
 When a run ends the next one starts with the next seed; its agent ids get a run prefix and its
 times an offset, so agents of different runs never collide and time never goes back. A crashed
-run is reported through ``failure`` (the health endpoint shows it) and restarted after a pause.
+run is reported through ``failure`` (the health endpoint shows it) and restarted after a pause
+that doubles with every crash in a row (1 s, 2 s, 4 s, ... at most 60 s).
 A service restarted on a persisted window continues the same way: the first run starts after
 the rebuilt window's clock, with the run number after the highest one in the window (the
 replayed runs' ground truth is not known again: ``labels`` covers the runs of this process).
@@ -31,9 +32,15 @@ from sumo_scenarios.observations import Observation
 
 log = logging.getLogger("tas.service.feeder")
 
-_RESTART_PAUSE_S = 5.0
+_RESTART_PAUSE_S = 1.0  # pause before restarting a crashed scenario [s] ...
+_MAX_RESTART_PAUSE_S = 60.0  # ... doubled with every crash in a row, up to this [s]
 _RUN_GAP_S = 10.0  # simulated seconds between two runs (at most half the store's max_skew_s)
 _RUN_PREFIX = re.compile(r"r(\d+)\.")
+
+
+def restart_pause_s(crashes: int, first_s: float, max_s: float) -> float:
+    """The backoff after ``crashes`` (>= 1) crashes in a row: first_s, 2 first_s, ..., max_s."""
+    return float(min(max_s, first_s * 2.0 ** min(crashes - 1, 64)))
 
 
 def _shift(batch: Sequence[Observation], offset_s: float, prefix: str) -> list[Observation]:
@@ -59,11 +66,15 @@ class ScenarioFeeder:
         store: TrajectoryStore,
         settings: ScenarioSettings,
         metrics: ServiceMetrics | None = None,
+        *,
+        restart_pause_s: tuple[float, float] = (_RESTART_PAUSE_S, _MAX_RESTART_PAUSE_S),
     ) -> None:
         self.store = store
         self.settings = settings
         self.metrics = metrics
+        self.restart_pause_s = restart_pause_s  # (first, largest) pause after a crash [s]
         self.failure: str | None = None  # last scenario failure, cleared by the next batch
+        self.crashes = 0  # crashes in a row (since the last accepted batch)
         self.runs = 0
         # ground truth per run still in the store's window: agent_id -> anomalous
         self._run_labels: dict[int, dict[str, bool]] = {}
@@ -133,33 +144,30 @@ class ScenarioFeeder:
                 if self._stop.is_set():
                     break
                 self.failure = f"scenario failed: {type(e).__name__}: {e}"
-                log.error("%s; restarting in %.0f s", self.failure, _RESTART_PAUSE_S)
-                if self._stop.wait(_RESTART_PAUSE_S):
+                self.crashes += 1  # in a row: reset by the next accepted batch
+                pause = restart_pause_s(self.crashes, *self.restart_pause_s)
+                log.error("%s; restarting in %.1f s", self.failure, pause)
+                if self._stop.wait(pause):
                     break
                 end_s = None
             self.runs += 1
             last = self.store.snapshot().window_end
             offset_s = max(offset_s, end_s or 0.0, last or 0.0) + self._gap_s()
 
-    def _config(self) -> Any:
-        from sumo_scenarios.config import ScenarioConfig
-
-        s = self.settings
-        cfg = ScenarioConfig(
-            seconds=s.seconds,
-            seed=s.seed + self.runs,
-            anomaly_rate=s.anomaly_rate,
-            anomaly_profile=s.anomaly_profile,
-        )
-        return cfg if s.n_vehicles is None else dataclasses.replace(cfg, n_vehicles=s.n_vehicles)
+    @property
+    def pid(self) -> int | None:
+        """Process id of the running scenario child; None between runs."""
+        with self._proc_lock:
+            proc = self._proc
+        return None if proc is None else proc.pid
 
     def _run_one(self, offset_s: float) -> float | None:
         """One simulation run into the store; returns the last (shifted) sample time."""
         from sumo_scenarios.process import ScenarioProcess
 
         prefix = f"r{self.runs}." if self.runs else ""
-        pace = self.settings.speedup if self.settings.speedup > 0 else None
-        proc = ScenarioProcess(self._config(), self.settings.batch_seconds, pace=pace)
+        s = self.settings
+        proc = ScenarioProcess(s.config(self.runs), s.batch_seconds, pace=s.pace())
         with self._proc_lock:
             self._proc = proc
         self._forget_runs_that_left_the_store()
@@ -178,7 +186,7 @@ class ScenarioFeeder:
                     self.failure = f"scenario batch rejected: {e}"
                     log.error(self.failure)
                     continue
-                self.failure = None
+                self.failure, self.crashes = None, 0
                 last_t = max(o.t for o in shifted)
                 if self.metrics is not None:
                     self.metrics.observe_ingest(n, "scenario")

@@ -28,6 +28,7 @@ import threading
 import time
 import traceback
 from collections.abc import Iterator
+from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
 from types import TracebackType
 from typing import Any
@@ -63,6 +64,28 @@ def _die_with_parent() -> None:
     threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
+class _StopSignal:
+    """The parent's "stop" as the child sees it: the read end of a pipe the parent closes.
+
+    Not a multiprocessing Event: a child killed (SIGKILL) while it waits on an Event leaves the
+    Event's condition expecting a wake-up acknowledgement that never comes, and the parent's
+    ``set()`` then blocks forever. Closing a pipe takes no lock the child could hold.
+    """
+
+    def __init__(self, reader: Connection) -> None:
+        self._reader = reader
+
+    def wait(self, timeout: float) -> bool:
+        """True once stopped (waits up to ``timeout`` seconds for it)."""
+        try:
+            return bool(self._reader.poll(timeout))  # nothing is ever sent: readable means EOF
+        except (EOFError, OSError):
+            return True
+
+    def is_set(self) -> bool:
+        return self.wait(0.0)
+
+
 def _put(q: Any, item: tuple[str, Any], stop: Any) -> bool:
     """Put on the bounded queue unless asked to stop; False when stopped."""
     while not stop.is_set():
@@ -76,9 +99,10 @@ def _put(q: Any, item: tuple[str, Any], stop: Any) -> bool:
 
 def _child_main(config: ScenarioConfig, batch_seconds: float, pace: float | None, q: Any,
                 stop: Any, lanechange_output: str | None, work_dir: str) -> None:  # fmt: skip
-    """Entry point of the child process."""
+    """Entry point of the child process (``stop``: the read end of the parent's stop pipe)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _die_with_parent()
+    stop = _StopSignal(stop)
     from sumo_scenarios.simulation import Simulation
 
     try:
@@ -134,18 +158,21 @@ class ScenarioProcess:
         self._work_dir = tempfile.mkdtemp(prefix="tas-scenario-")
         ctx = mp.get_context("spawn")
         self._queue: Any = ctx.Queue(maxsize=max_batches)
-        self._stop = ctx.Event()
+        stop_reader, self._stop = ctx.Pipe(duplex=False)  # closing _stop tells the child to stop
         self._proc: BaseProcess = ctx.Process(
             target=_child_main,
-            args=(config, batch_seconds, pace, self._queue, self._stop, lanechange_output,
+            args=(config, batch_seconds, pace, self._queue, stop_reader, lanechange_output,
                   self._work_dir),
             name=f"tas-scenario-seed{config.seed}", daemon=True,
         )  # fmt: skip
         try:
             self._proc.start()
         except BaseException:
+            self._stop.close()
             shutil.rmtree(self._work_dir, ignore_errors=True)
             raise
+        finally:
+            stop_reader.close()  # the child has its own copy
 
     @property
     def work_dir(self) -> str:
@@ -229,7 +256,7 @@ class ScenarioProcess:
         if self._closed:
             return
         self._closed = True
-        self._stop.set()
+        self._stop.close()  # never blocks, even when the child was killed
         deadline = time.monotonic() + timeout
         while self._proc.is_alive() and time.monotonic() < deadline:
             self._drain()
