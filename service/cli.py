@@ -109,7 +109,21 @@ def run(args: argparse.Namespace) -> int:
 
     from service.app import create_app
 
+    _tune_gc()
     # uvicorn turns SIGINT/SIGTERM into a graceful shutdown: the lifespan's finally stops the
     # feeder (terminating the SUMO child) and the worker.
     uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=settings.log_level)
     return 0
+
+
+def _tune_gc() -> None:
+    """Ingest allocates a dict and an Observation per sample; with the default thresholds the
+    collector rescans the whole heap (numpy, scipy, FastAPI, the window) many times per batch.
+    Freezing what is loaded at start and collecting the young generation every 50,000
+    allocations instead of 700 raised POST /v1/observations (batches of 5000, persistence on)
+    by 5-50 % and cut the slowest batch from about 300 ms to 130-200 ms
+    (benchmarks/bench_ingest.py, docs/service.md "Measured")."""
+    import gc
+
+    gc.freeze()
+    gc.set_threshold(50_000, 20, 10)

@@ -67,24 +67,20 @@ def _connect(path: Path, synchronous: Synchronous = "FULL") -> sqlite3.Connectio
     return conn
 
 
-def _nan(x: float | None) -> float:
-    return math.nan if x is None else x
-
-
 def encode(batch: Sequence[Observation]) -> Row:
     """One batch as the row of ``batches`` (without ``seq``)."""
-    n = len(batch)
-    t = np.fromiter((o.t for o in batch), _F8, n)
+    nan = math.nan  # list comprehensions with the None test inline: the cheapest extraction
+    t = np.array([o.t for o in batch], _F8)
     return (
         float(t.min()),
         float(t.max()),
-        n,
+        len(batch),
         t.tobytes(),
-        np.fromiter((o.speed for o in batch), _F8, n).tobytes(),
-        np.fromiter((_nan(o.accel) for o in batch), _F8, n).tobytes(),
-        np.fromiter((o.lane for o in batch), _I4, n).tobytes(),
-        np.fromiter((_nan(o.leader_speed) for o in batch), _F8, n).tobytes(),
-        np.fromiter((_nan(o.gap) for o in batch), _F8, n).tobytes(),
+        np.array([o.speed for o in batch], _F8).tobytes(),
+        np.array([nan if o.accel is None else o.accel for o in batch], _F8).tobytes(),
+        np.array([o.lane for o in batch], _I4).tobytes(),
+        np.array([nan if o.leader_speed is None else o.leader_speed for o in batch], _F8).tobytes(),
+        np.array([nan if o.gap is None else o.gap for o in batch], _F8).tobytes(),
         json.dumps([o.agent_id for o in batch]),
         json.dumps([o.leader_id for o in batch]),
     )

@@ -174,11 +174,14 @@ class TrajectoryStore:
     def _add(self, batch: Sequence[Observation], *, replay: bool) -> int:
         if not batch:
             return 0
+        nan = math.nan  # the None test inline: no function call per sample
         speed = np.array([o.speed for o in batch], dtype=np.float64)
-        lead = np.array([_nan(o.leader_speed) for o in batch], dtype=np.float64)
-        gap = np.array([_nan(o.gap) for o in batch], dtype=np.float64)
+        lead = np.array(
+            [nan if o.leader_speed is None else o.leader_speed for o in batch], np.float64
+        )
+        gap = np.array([nan if o.gap is None else o.gap for o in batch], dtype=np.float64)
         states = self.disc.states(speed, lead, gap)
-        t = np.fromiter((o.t for o in batch), np.float64, len(batch))
+        t = np.array([o.t for o in batch], dtype=np.float64)
         with self._lock:
             self._check_times(batch)
             if not replay:
@@ -211,7 +214,8 @@ class TrajectoryStore:
             i,
             "t",
             f"{t[i]:g} lies more than {self.max_skew_s:g} s ahead of the stream's clock "
-            f"({clock[k]:g} s, the newest sample time accepted before it; TAS_WINDOW__MAX_SKEW_S)",
+            f"({clock[k]:g} s: the newest t accepted or earlier in this batch; "
+            "TAS_WINDOW__MAX_SKEW_S)",
         )
 
     def _check_times(self, batch: Sequence[Observation]) -> None:

@@ -7,7 +7,7 @@ the offline tools and the tests share it.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,7 +60,10 @@ def _number(
     v = d[name]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ObservationError(name, f"must be a number, got {type(v).__name__}")
-    x = float(v)
+    try:
+        x = float(v)
+    except OverflowError:  # an integer beyond float's range
+        raise ObservationError(name, "must be finite") from None
     if not math.isfinite(x):
         raise ObservationError(name, "must be finite")
     if minimum is not None and x < minimum:
@@ -68,8 +71,61 @@ def _number(
     return x
 
 
+_FIELD_SET = frozenset(FIELDS)
+_PLAIN_NUMBERS = (float, int)  # exact types: bool and other subclasses take the full check
+
+
 def observation_from_dict(d: Mapping[str, Any]) -> Observation:
     """Validate one JSON object against the contract; raises ObservationError naming the field."""
+    o = _plain_valid(d)
+    return o if o is not None else _checked(d)
+
+
+def _plain_valid(d: Any) -> Observation | None:
+    """The common case in one pass (about half the time of ``_checked``, which the service's
+    ingest rate needs): a plain dict whose every value has its plain JSON type and lies in range.
+    None whenever anything else is the case: ``_checked`` then decides and names the field.
+    It accepts only what ``_checked`` accepts, with the same result (tested on random objects)."""
+    if type(d) is not dict or not d.keys() <= _FIELD_SET:
+        return None
+    g: Callable[[str], Any] = d.get  # Any: the types are checked one by one below
+    agent_id, t, speed, lane = g("agent_id"), g("t"), g("speed"), g("lane")
+    accel, leader_id, leader_speed, gap = g("accel"), g("leader_id"), g("leader_speed"), g("gap")
+    num = _PLAIN_NUMBERS
+    if type(agent_id) is not str or not 1 <= len(agent_id) <= 128:
+        return None
+    if type(lane) is not int or lane < 0 or type(t) not in num or type(speed) not in num:
+        return None
+    if accel is not None and type(accel) not in num:
+        return None
+    if leader_id is None:
+        if leader_speed is not None or gap is not None:
+            return None
+    elif type(leader_id) is not str or not 1 <= len(leader_id) <= 128:
+        return None
+    elif type(leader_speed) not in num or type(gap) not in num:
+        return None
+    try:  # every value is a plain int or float now; an int beyond float's range: None
+        t, speed = float(t), float(speed)
+        accel = None if accel is None else float(accel)
+        if leader_id is not None:
+            leader_speed, gap = float(leader_speed), float(gap)
+    except OverflowError:
+        return None
+    finite = math.isfinite
+    if not (finite(t) and finite(speed) and speed >= 0.0):
+        return None
+    if accel is not None and not finite(accel):
+        return None
+    if leader_id is not None and not (
+        finite(leader_speed) and leader_speed >= 0.0 and finite(gap) and gap >= 0.0
+    ):
+        return None
+    return Observation(agent_id, t, speed, lane, accel, leader_id, leader_speed, gap)
+
+
+def _checked(d: Mapping[str, Any]) -> Observation:
+    """Every rule of the contract, one field after the other, naming the first that fails."""
     if not isinstance(d, Mapping):
         raise ObservationError("observation", "must be a JSON object")
     unknown = set(d) - set(FIELDS)

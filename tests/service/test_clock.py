@@ -30,7 +30,7 @@ def test_a_sample_beyond_the_skew_is_refused_and_the_clock_stays() -> None:
     with pytest.raises(BatchError) as err:
         store.add([_obs("b", 160.5)])
     assert (err.value.index, err.value.field) == (0, "t")
-    assert "more than 60 s" in err.value.message and "clock (100 s," in err.value.message
+    assert "more than 60 s" in err.value.message and "clock (100 s:" in err.value.message
     after = store.snapshot()
     assert (after.version, after.window_end, after.agent_ids) == (
         before.version,
