@@ -25,6 +25,10 @@ COPY tas ./tas
 RUN pip install .
 
 RUN useradd --create-home --uid 10001 tas
+# the observation database (docs/service.md "Persistence"): /app belongs to root, so a directory
+# of the service's own; mount a volume at /data to keep it beyond the container
+RUN mkdir /data && chown tas:tas /data
+ENV TAS_DATA_DIR=/data
 USER tas
 EXPOSE 8000
 HEALTHCHECK --interval=10s --timeout=3s --start-period=20s --retries=3 \

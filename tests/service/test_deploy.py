@@ -69,6 +69,11 @@ def test_dockerfile_builds_the_package(compose: dict[str, Any]) -> None:
     assert cmd is not None
     args = _parse_tas(yaml.safe_load(cmd.group(1)))
     assert args.command == "serve" and args.host == "0.0.0.0"
+    # tas serve persists by default: its data dir must be one the image's user can write
+    user = re.findall(r"^USER (\S+)\s*$", text, re.M)[-1]
+    data_dir = re.search(r"^ENV TAS_DATA_DIR=(\S+)\s*$", text, re.M)
+    assert data_dir is not None, "TAS_DATA_DIR defaults to the working directory, owned by root"
+    assert re.search(rf"^RUN mkdir {data_dir.group(1)} && chown {user}:{user} ", text, re.M)
 
 
 def test_dockerignore_keeps_the_sources() -> None:
