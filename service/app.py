@@ -132,7 +132,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         finally:
             if feeder is not None:
                 feeder.stop()
-            if not worker.stop():
+            # HiGHS keeps its time limit: wait for a running solve rather than let the
+            # interpreter exit under a native solver thread (that aborts the process)
+            if not worker.stop(timeout_s=cfg.solver.time_limit_s + 10.0):
                 log.warning("a solve was still running at shutdown")
             if pruner is not None:
                 pruner.stop()
