@@ -35,6 +35,8 @@ MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples o
 DEFAULT = "IRL default"
 PAPER = "paper's distance"
 ACTION = "IRL + action regret"
+QUANTILE = "IRL, the recording's own cuts"
+QUANTILE_ACTION = "IRL + action regret, own cuts"
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
 
@@ -50,11 +52,44 @@ class Cell:
 
 
 def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
-    """Detector variants scored on every cell: name -> (pipeline config, detector kwargs or None
-    for ``detection.defaults.DEFAULT_DETECTOR``)."""
+    """Detector variants scored on every cell: name -> (pipeline config, or a function of the
+    tracks that returns one; detector kwargs or None for ``detection.defaults.DEFAULT_DETECTOR``).
+    """
     from detection.defaults import DEFAULT_PIPELINE
 
-    return {DEFAULT: (DEFAULT_PIPELINE, None), PAPER: (DEFAULT_PIPELINE, {})}
+    return {
+        DEFAULT: (DEFAULT_PIPELINE, None),
+        PAPER: (DEFAULT_PIPELINE, {}),
+        QUANTILE: (quantile_pipeline, None),
+    }
+
+
+def quantile_pipeline(tracks: list[Any]) -> Any:
+    """The default pipeline with the recording's own cuts instead of the paper's fixed ones:
+    terciles of speed and of the gap (samples with a leader), the 1/6 and 5/6 quantiles of the
+    relative speed. States then mean slow / usual / fast for *this* traffic, whatever its
+    speed limit, density or simulator."""
+    from dataclasses import replace
+
+    from detection.defaults import DEFAULT_PIPELINE
+    from solver.discretize import Discretization
+
+    def cuts(x: NDArray[np.float64], qs: tuple[float, ...]) -> tuple[float, ...]:
+        x = x[np.isfinite(x)]
+        out = [float(v) for v in np.quantile(x, qs)] if x.size else [float(q) for q in qs]
+        for k in range(1, len(out)):  # strictly increasing even on ties
+            out[k] = max(out[k], out[k - 1] + 1e-6)
+        return tuple(out)
+
+    speed = np.concatenate([t.speed_mps for t in tracks])
+    gap = np.concatenate([t.gap_m for t in tracks])
+    dv = np.concatenate([t.leader_speed_mps for t in tracks]) - speed
+    disc = Discretization(
+        speed_cuts_mps=cuts(speed, (1 / 3, 2 / 3)),
+        dv_cuts_mps=cuts(dv, (1 / 6, 5 / 6)),
+        gap_cuts_m=cuts(gap, (1 / 3, 2 / 3)),
+    )
+    return replace(DEFAULT_PIPELINE, disc=disc)
 
 
 def action_regret(d: Any, P: NDArray[np.float64], Q: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -103,8 +138,14 @@ def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
     }  # fmt: skip
 
 
-def score_cell(cell: Cell) -> list[dict[str, Any]]:
-    """Record one cell and score it with every variant and baseline (a worker's entry point)."""
+def methods() -> list[str]:
+    """Every method a cell is scored with."""
+    return [*variants(), ACTION, QUANTILE_ACTION, *BASELINES]
+
+
+def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str, Any]]:
+    """Record one cell and score it with every variant and baseline not in ``skip`` (a worker's
+    entry point; ``skip``: the methods a previous run already scored on this cell)."""
     from detection.pipeline import fit_model
     from detection.result import detect_tracks
     from detection.tracks import tracks_from_observations
@@ -119,7 +160,12 @@ def score_cell(cell: Cell) -> list[dict[str, Any]]:
     sim_s = time.perf_counter() - t0
     rows: list[dict[str, Any]] = []
     for name, (pipe, kw) in variants().items():
+        plus = {DEFAULT: ACTION, QUANTILE: QUANTILE_ACTION}.get(name)
+        if name in skip and (plus is None or plus in skip):
+            continue
         t1 = time.perf_counter()
+        if callable(pipe):
+            pipe = pipe(tracks)
         model = fit_model(tracks, pipe)
         try:
             det = detect_tracks(tracks, model, pipe, base=kw)
@@ -132,28 +178,34 @@ def score_cell(cell: Cell) -> list[dict[str, Any]]:
         d = det.detector
         s = np.where(idx >= 0, np.asarray(d.scores_)[np.maximum(idx, 0)], -np.inf)
         pred = np.where(idx >= 0, np.asarray(d.labels_)[np.maximum(idx, 0)], 0)
-        rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
-                         solve_s=time.perf_counter() - t1, sim_s=sim_s))  # fmt: skip
-        if name == DEFAULT:  # the same fit, scored with the action regret added
+        if name not in skip:
+            rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
+                             solve_s=time.perf_counter() - t1, sim_s=sim_s))  # fmt: skip
+        plus = {DEFAULT: ACTION, QUANTILE: QUANTILE_ACTION}.get(name)
+        if plus is not None and plus not in skip:  # the same fit, plus the action regret
             from detection.pipeline import agent_counts
             from solver.thresholds import threshold_regret
 
             a = d.regret_ + action_regret(d, model.P(), agent_counts(tracks, pipe).Q)
             s = np.where(idx >= 0, a[np.maximum(idx, 0)], -np.inf)
             pred = np.where(idx >= 0, a[np.maximum(idx, 0)] > threshold_regret(a), 0)
-            rows.append(_row(cell, ACTION, y, s, pred.astype(np.int64)))
+            rows.append(_row(cell, plus, y, s, pred.astype(np.int64)))
     seed = cell.seed * 7919 + int(round(cell.rate * 100))
-    s_if = bl.isolation_forest_scores(tracks, seed)
-    rows.append(_row(cell, "IsolationForest", y, s_if, bl.isolation_forest(tracks, seed)))
+    if "IsolationForest" not in skip:
+        s_if = bl.isolation_forest_scores(tracks, seed)
+        rows.append(_row(cell, "IsolationForest", y, s_if, bl.isolation_forest(tracks, seed)))
     for name, f in (("occupancy distance", bl.occupancy_distance_scores),
                     ("PySAD HST", bl.streaming_scores)):  # fmt: skip
+        if name in skip:
+            continue
         s = np.asarray(f(tracks, seed), dtype=np.float64)
         rows.append(_row(cell, name, y, s, (s > mad_fence(s)).astype(np.int64)))
     return rows
 
 
 def run_cells(cells: list[Cell], out: Path, jobs: int) -> list[dict[str, Any]]:
-    """Score the cells not yet in ``out/cells.jsonl``, ``jobs`` at a time (fresh processes)."""
+    """Score what ``out/cells.jsonl`` lacks (whole cells, or methods added since a cell was
+    scored), ``jobs`` at a time in fresh processes; a later line of a cell replaces earlier ones."""
     from tqdm import tqdm
 
     path = out / "cells.jsonl"
@@ -162,22 +214,24 @@ def run_cells(cells: list[Cell], out: Path, jobs: int) -> list[dict[str, Any]]:
         for line in path.read_text(encoding="utf-8").splitlines():
             rec = json.loads(line)
             done[rec["key"]] = rec["rows"]
-    todo = [c for c in cells if c.key not in done]
+    wanted = set(methods())
+    have = {k: frozenset(r["method"] for r in rows) for k, rows in done.items()}
+    todo = [c for c in cells if not wanted <= have.get(c.key, frozenset())]
     ctx = mp.get_context("spawn")
     with (
         path.open("a", encoding="utf-8") as f,
         cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, max_tasks_per_child=1) as ex,
         tqdm(total=len(todo), desc="cells", file=sys.stderr, disable=not todo) as bar,
     ):
-        futs = {ex.submit(score_cell, c): c for c in todo}
+        futs = {ex.submit(score_cell, c, have.get(c.key, frozenset())): c for c in todo}
         for fut in cf.as_completed(futs):
             c = futs[fut]
-            done[c.key] = fut.result()
+            done[c.key] = done.get(c.key, []) + fut.result()
             f.write(json.dumps({"key": c.key, "rows": done[c.key]}) + "\n")
             f.flush()
             bar.set_postfix_str(c.family.name)
             bar.update()
-    return [r for c in cells for r in done[c.key]]
+    return [r for c in cells for r in done[c.key] if r["method"] in wanted]
 
 
 def main(args: argparse.Namespace) -> int:
