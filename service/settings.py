@@ -7,7 +7,6 @@ Examples: ``TAS_WINDOW__LENGTH_S=600``, ``TAS_SOLVER__PERIOD_S=5``, ``TAS_THRESH
 
 from __future__ import annotations
 
-import dataclasses
 from collections.abc import Callable
 from functools import partial
 from pathlib import Path
@@ -169,10 +168,12 @@ class ScenarioSettings(BaseModel):
     )
     seed: int = Field(default=0, ge=0, le=2**31 - 1, description="seed of the simulation")
     anomaly_rate: float = Field(
-        default=0.1, ge=0.0, le=1.0, description="share of anomalous drivers"
+        default=0.2, ge=0.0, le=1.0, description="share of anomalous drivers"
     )
     anomaly_profile: AnomalyProfile = Field(
-        default="mixed", description="kind of anomalous drivers"
+        default="cautious",
+        description="kind of anomalous drivers (the default: where the families benchmark says "
+        "detection works, docs/families.md)",
     )
     seconds: float = Field(
         default=3600.0,
@@ -180,11 +181,12 @@ class ScenarioSettings(BaseModel):
         le=1e7,
         description="simulated seconds of one run (then the next seed runs)",
     )
-    n_vehicles: int | None = Field(
-        default=None,
+    n_vehicles: int = Field(
+        default=160,
         ge=1,
         le=2000,
-        description="vehicles on the ring; null: the scenario's default",
+        description="vehicles on the 3 km three-lane ring (160: 53 per km, where the families "
+        "benchmark says detection works)",
     )
     batch_seconds: float = Field(
         default=5.0, gt=0.0, le=600.0, description="simulation seconds per batch sent to the store"
@@ -209,10 +211,9 @@ class ScenarioSettings(BaseModel):
             seed=(self.seed + run) % 2**31,
             anomaly_rate=self.anomaly_rate,
             anomaly_profile=self.anomaly_profile,
+            n_vehicles=self.n_vehicles,
         )
-        if self.n_vehicles is None:
-            return cfg
-        return dataclasses.replace(cfg, n_vehicles=self.n_vehicles)
+        return cfg
 
     @model_validator(mode="after")
     def _the_scenario_accepts(self) -> ScenarioSettings:
@@ -222,8 +223,7 @@ class ScenarioSettings(BaseModel):
         # each setting through ScenarioConfig's and ScenarioProcess's own checks
         for name in ("seconds", "seed", "anomaly_rate", "anomaly_profile", "n_vehicles"):
             value = getattr(self, name)
-            if value is not None:
-                _named(f"TAS_SCENARIO__{name.upper()}", partial(ScenarioConfig, **{name: value}))
+            _named(f"TAS_SCENARIO__{name.upper()}", partial(ScenarioConfig, **{name: value}))
         _named("TAS_SCENARIO__BATCH_SECONDS", lambda: check_stream(self.batch_seconds, None))
         _named("TAS_SCENARIO__SPEEDUP", lambda: check_stream(1.0, self.pace()))
         return self

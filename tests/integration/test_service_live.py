@@ -259,7 +259,7 @@ def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops(
         assert scenario["enabled"] and scenario["settings"]["seed"] == 2
         agents = httpx.get(f"http://127.0.0.1:{port}/v1/agents").json()["agents"]
         assert {a["agent_id"] for a in agents} <= set(scenario["labels"])
-        assert sum(scenario["labels"].values()) == round(0.1 * len(scenario["labels"]))
+        assert sum(scenario["labels"].values()) == round(0.2 * len(scenario["labels"]))
         children = _children(proc.pid)
         assert children, "the embedded scenario runs in a child process"
         proc.send_signal(sig)

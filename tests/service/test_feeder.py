@@ -61,7 +61,7 @@ def test_runs_follow_each_other_without_time_going_back() -> None:
     )
     labels = feeder.labels()
     assert set(snap.agent_ids) <= set(labels) and feeder.failure is None
-    assert sum(labels[a] for a in snap.agent_ids if not a.startswith("r")) == 3  # 10 % of 30
+    assert sum(labels[a] for a in snap.agent_ids if not a.startswith("r")) == 6  # 20 % of 30
 
 
 def test_labels_cover_every_run_the_window_still_holds() -> None:
