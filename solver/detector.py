@@ -207,27 +207,7 @@ class JointIRLDetector:
     ``solve_`` SolveInfo; ``problem_`` and ``distance_`` as resolved from "auto";
     ``metric_`` the contract's name of what ``scores_`` measure;
     ``block_of_`` (N,) each agent's block in the program (-1: no visits); ``dwelling_`` (n,)
-    the majority's dwelling the term used (given to ``fit`` or estimated), None without it;
-    with ``agent_dwell_weight`` > 0: ``agent_values_`` (N, n) W_i (an upper bound of the
-    optimal value of R_i, equal to it where agent i dwells; NaN for agents without visits) and
-    ``own_regret_`` (N,) the LP's bound of each agent's dwelling regret under its own reward,
-    divided by ``score_scale_`` (None without the term; with ``agent_dwell_clip`` the bound of
-    sum_s d_i(s) max(0, (1 - gamma) V*_i(s) - R_i(s)), and W_i meets V*_i only where that
-    positive part is priced).
-
-    ``agent_dwell_weight`` = mu_i > 0 (needs ``fit(..., occupancy=...)``) adds the per-agent
-    dwelling term: W_i >= V*_i for every agent's own reward and the cost
-    mu_i lam/N sum_i w_i sum_s d_i(s) ((1 - gamma) W_i(s) - R_i(s)), d_i agent i's share of
-    samples per state. mu_i = 1: one unit of an agent's dwelling regret (reward per step)
-    costs as much as one unit of its distance d(R_0, R_i). Each R_i must then make the states
-    agent i dwells in its best reachable ones, and d(R_0, R_i) (``score="distance"``) sees
-    agents that settle where R_0 says to leave. Agents merge into one block only when their
-    policies and their occupancy shares (to 12 decimals) agree, so merging stays exact; on
-    trajectory data that means about one block per agent. Warm starts carry W_i and its rows
-    with the agent's block (the block key includes the shares). ``agent_dwell_clip=True``
-    prices only the positive part of each state's term (the linear term also pays for
-    dwelling states that are peaks P says cannot be held, pushing R_i up further than
-    needed to make them the best reachable).
+    the majority's dwelling the term used (given to ``fit`` or estimated), None without it.
     """
 
     def __init__(
@@ -258,8 +238,6 @@ class JointIRLDetector:
         score: str = "distance",
         cost_max: float = 10.0,
         dwell_weight: float = 0.0,
-        agent_dwell_weight: float = 0.0,
-        agent_dwell_clip: bool = False,
     ) -> None:
         self.gamma = gamma
         self.lam = lam
@@ -286,8 +264,6 @@ class JointIRLDetector:
         self.score = score
         self.cost_max = cost_max
         self.dwell_weight = dwell_weight
-        self.agent_dwell_weight = agent_dwell_weight
-        self.agent_dwell_clip = agent_dwell_clip
         self._session: HighsSession | None = None
 
     def _check_params(self) -> None:
@@ -297,7 +273,7 @@ class JointIRLDetector:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: must be a finite number > 0, got {value}")
-        for name in ("beta", "dwell_weight", "agent_dwell_weight"):
+        for name in ("beta", "dwell_weight"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"{name}: must be a finite number >= 0, got {value}")
@@ -335,8 +311,6 @@ class JointIRLDetector:
             null_action=null_action,
             cost_max=float(self.cost_max),
             dwell_weight=float(self.dwell_weight),
-            agent_dwell_weight=float(self.agent_dwell_weight),
-            agent_dwell_clip=bool(self.agent_dwell_clip),
         )
 
     def fit(
@@ -363,14 +337,9 @@ class JointIRLDetector:
             occ = np.asarray(occupancy, dtype=np.float64)
             if occ.shape != (N, n) or not np.all(np.isfinite(occ)) or np.any(occ < 0):
                 raise ValueError(f"occupancy: expected shape ({N}, {n}) with finite values >= 0")
-        elif (
-            self.score == "regret"
-            or self.agent_dwell_weight > 0
-            or (self.dwell_weight > 0 and dwelling is None)
-        ):
+        elif self.score == "regret" or (self.dwell_weight > 0 and dwelling is None):
             raise ValueError(
-                'occupancy: required when score="regret", agent_dwell_weight > 0, or '
-                "dwell_weight > 0 without dwelling"
+                'occupancy: required when score="regret", or dwell_weight > 0 without dwelling'
             )
         ref = None
         if dwelling is not None:
@@ -393,23 +362,12 @@ class JointIRLDetector:
             distance = "l1" if form == "full" else "linf"
         t0 = time.perf_counter()
         act = np.flatnonzero(active)
-        shares = None  # each active agent's own share of time per state (per-agent term)
-        if self.agent_dwell_weight > 0:
-            assert occ is not None  # checked above
-            tot = occ[act].sum(axis=1, keepdims=True)
-            shares = np.round(np.where(tot > 0, occ[act] / np.maximum(tot, 1e-300), 0.0), 12)
         if self.merge_identical:
-            # with the per-agent term, agents merge only when their occupancy shares agree too
-            # (to 12 decimals): exact, like merging on the policy alone
-            key = pi[act] if shares is None else np.hstack([pi[act], shares])
-            uniq, inverse = np.unique(key, axis=0, return_inverse=True)
+            blocks, inverse = np.unique(pi[act], axis=0, return_inverse=True)
             inverse = inverse.reshape(-1)
             weights = np.bincount(inverse, weights=w[act]).astype(np.float64)
-            blocks = uniq[:, :n].astype(np.int64)
-            block_shares = None if shares is None else uniq[:, n:]
         else:
             blocks, inverse, weights = pi[act], np.arange(act.size), w[act]
-            block_shares = shares
         null = self.null_action
         if null is None:  # the action the agents' policies choose most often
             null = int(np.bincount(pi[vis], minlength=P.shape[0]).argmax())
@@ -423,8 +381,7 @@ class JointIRLDetector:
                 assert occ is not None  # checked above
                 target = majority_dwelling(occ[act])
         self.dwelling_: FloatArray | None = target
-        opts = self._options(form, distance, null)
-        lp = build_program(P, blocks, weights, opts, target, block_shares)
+        lp = build_program(P, blocks, weights, self._options(form, distance, null), target)
         assembly = time.perf_counter() - t0
         if self.warm_start:
             if self._session is None:
@@ -441,7 +398,7 @@ class JointIRLDetector:
             raise SolveFailedError(f"HiGHS returned no usable solution ({info.status})", info)
         block_of = np.full(N, -1, dtype=np.int64)
         block_of[act] = inverse
-        self._extract(lp, values, block_of, block_shares)
+        self._extract(lp, values, block_of)
         scores = self.distances_.copy()
         if occ is not None:
             reg = dwelling_regret(P, self.r0_, float(self.gamma), occ, self.action_costs_)
@@ -454,13 +411,7 @@ class JointIRLDetector:
         self.labels_ = self.predict()
         return self
 
-    def _extract(
-        self,
-        lp: LinearProgram,
-        values: FloatArray,
-        block_of: IntArray,
-        block_shares: FloatArray | None = None,
-    ) -> None:
+    def _extract(self, lp: LinearProgram, values: FloatArray, block_of: IntArray) -> None:
         lay = lp.layout
         ent = lay.entries
         r0 = values[lay.slice("R0")].copy()
@@ -495,19 +446,6 @@ class JointIRLDetector:
         ext = extend_rewards(lp, V, self.action_costs_)
         self.extended_rewards_ = np.where(active[:, None], ext[b], r0[None, :])
         self.block_of_ = block_of
-        self.agent_values_: FloatArray | None = None
-        self.own_regret_: FloatArray | None = None
-        if lay.n_agent_dwell:
-            Wk = values[lay.slice("Wk")].reshape(lay.K, lay.n)
-            gap = (1.0 - lp.options.gamma) * Wk - Rb  # (K, n), Rb = R_k with R_0 off S_k
-            assert block_shares is not None  # the term is on
-            if lay.dwell_entries is not None:  # clipped: the LP's bound of the positive parts
-                de = lay.dwell_entries
-                gap = np.zeros((lay.K, lay.n))
-                gap[de.block, de.state] = values[lay.slice("Tk")]
-            own = (block_shares * gap).sum(axis=1) / self.score_scale_
-            self.agent_values_ = np.where(active[:, None], Wk[b], np.nan)
-            self.own_regret_ = np.where(active, own[b], 0.0)
 
     def _threshold(self, scores: FloatArray) -> float:
         if self.threshold == "eps" or (self.threshold == "auto" and self.eps is not None):

@@ -16,10 +16,6 @@ x      K            the outlier indicator x_k (binary in the MILP, [0, 1] in the
 slack  K            the elastic margin slack of block k (fixed to 0 when not elastic)
 c      m or 0       shared action costs c_a (only with ``action_cost``; c of the null action 0)
 W      n or 0       an upper bound of R_0's optimal value (only with ``dwell_weight``)
-Wk     K * n or 0   W_k, an upper bound of block k's own optimal value V*_k (only with
-                    ``agent_dwell_weight``; per block, like V)
-Tk     D or 0       t_k(s) >= max(0, (1 - gamma) W_k(s) - R_k(s)) on the D (block, state)
-                    pairs where block k dwells (only with ``agent_dwell_clip``)
 ====== ============ =====================================================================
 
 Every family is a contiguous slice; ``starts(family)`` gives, per block, where the block's
@@ -36,10 +32,8 @@ from numpy.typing import NDArray
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-COLUMN_FAMILIES: tuple[str, ...] = ("R0", "beta", "V", "R", "z", "x", "slack", "c", "W", "Wk", "Tk")
+COLUMN_FAMILIES: tuple[str, ...] = ("R0", "beta", "V", "R", "z", "x", "slack", "c", "W")
 ROW_FAMILIES: tuple[str, ...] = ("bellman", "optimality", "distance_pair", "distance_sum")
-# further per-block row families when enabled: "unvisited", "agent_dwelling",
-# "agent_dwelling_clip"
 SHARED_FAMILIES: frozenset[str] = frozenset({"R0", "beta", "c", "W"})
 SHARED_ROW_FAMILIES: frozenset[str] = frozenset({"dwelling"})  # rows of no block
 
@@ -79,8 +73,6 @@ class VariableLayout:
     z_per_entry: bool  # True for the L1 distance, False for L-infinity
     n_costs: int = 0  # m with action costs, else 0
     n_dwell: int = 0  # n with the majority-dwelling term, else 0
-    n_agent_dwell: int = 0  # n with the per-agent dwelling term (W_k per block), else 0
-    dwell_entries: Entries | None = None  # (block, state) pairs with t_k(s) (agent_dwell_clip)
 
     def _sizes(self) -> dict[str, int]:
         E = self.entries.size
@@ -94,8 +86,6 @@ class VariableLayout:
             "slack": self.K,
             "c": self.n_costs,
             "W": self.n_dwell,
-            "Wk": self.K * self.n_agent_dwell,
-            "Tk": 0 if self.dwell_entries is None else self.dwell_entries.size,
         }
 
     def slice(self, family: str) -> slice:
@@ -120,18 +110,6 @@ class VariableLayout:
         cols: IntArray = self.start("V") + np.asarray(block) * self.n + np.asarray(state)
         return cols
 
-    def Wk_col(self, block: IntArray, state: IntArray) -> IntArray:
-        """Column of W_k(s) for arrays of blocks and states (needs ``n_agent_dwell``)."""
-        cols: IntArray = self.start("Wk") + np.asarray(block) * self.n + np.asarray(state)
-        return cols
-
-    def reward_col(self) -> IntArray:
-        """(K, n) column of R_k(s): the R column where block k visited s, R_0's elsewhere
-        (the paper's R_k = R_0 off S_k)."""
-        cols = np.broadcast_to(self.start("R0") + np.arange(self.n), (self.K, self.n)).copy()
-        cols[self.entries.block, self.entries.state] = self.R_col()
-        return cols.astype(np.int64)
-
     def R_col(self) -> IntArray:
         """(E,) column of R_k(s) of every entry."""
         return self.start("R") + np.arange(self.entries.size, dtype=np.int64)
@@ -151,12 +129,6 @@ class VariableLayout:
         base = self.start(family)
         if family == "V":
             return base + self.n * np.arange(self.K + 1, dtype=np.int64)
-        if family == "Wk":  # zero-length ranges when the term is off
-            return base + self.n_agent_dwell * np.arange(self.K + 1, dtype=np.int64)
-        if family == "Tk":
-            if self.dwell_entries is None:
-                return base + np.zeros(self.K + 1, dtype=np.int64)
-            return base + self.dwell_entries.starts
         if family == "R" or (family == "z" and self.z_per_entry):
             return base + self.entries.starts
         if family in ("z", "x", "slack"):

@@ -46,15 +46,6 @@ Changes from the paper, and why:
   R_0 must make the states where the majority dwells the best reachable ones, so that which
   group R_0 follows where the policies agree is decided by where most agents settle
   (``dwelling_rows``; docs/solver.md).
-- Per-agent dwelling term (``agent_dwell_weight`` mu_i > 0, an addition): per block columns
-  W_k >= V*_k (rows W_k >= R_k - c_a + gamma P^a W_k for every state and action, R_k = R_0
-  off S_k) and the cost mu_i lam/N sum_k w_k sum_s d_k(s) ((1 - gamma) W_k(s) - R_k(s)) with
-  d_k block k's own share of time per state: each agent's reward must make the states it
-  dwells in its best reachable ones, so that d(R_0, R_k) sees where agents settle
-  (``agent_dwelling_rows``; docs/solver.md). ``agent_dwell_clip`` prices only the positive
-  part of each state's term, max(0, (1 - gamma) W_k(s) - R_k(s)) (columns t_k(s) and
-  ``agent_dwelling_clip_rows``): the linear term also rewards dwelling states that are peaks
-  P says cannot be held (a negative term), and so pushes R_k up there further than needed.
 - Optimality rows whose two transition rows coincide (max |P^pi(s) - P^a(s)| <= tol) read
   0 + slack_k >= beta_s and carry no information about V_k; they are dropped when asked.
 """
@@ -95,11 +86,6 @@ class ProgramOptions:
     null_action: int = 0  # the action whose cost is 0 when action_cost
     cost_max: float = 10.0  # upper bound of the action costs
     dwell_weight: float = 0.0  # weight of the majority-dwelling term (build_program(dwelling=))
-    # weight mu_i of the per-agent dwelling term (build_program(agent_dwelling=)), in units of
-    # the cost lam/N of one unit of an agent's distance per unit of its dwelling regret
-    agent_dwell_weight: float = 0.0
-    # price only the positive part of each dwelling regret term (extra columns t_k(s))
-    agent_dwell_clip: bool = False
 
     @property
     def beta_max(self) -> float:
@@ -240,21 +226,18 @@ def _bellman_bound(
     gamma: float,
     *,
     mean_cost: bool = False,
-    reward_cols: IntArray | None = None,
 ) -> tuple[IntArray, IntArray, FloatArray]:
-    """COO triplets (local rows, columns, values) of V(s) - gamma (P^a V)(s) - R(s) [+ c_a],
+    """COO triplets (local rows, columns, values) of V(s) - gamma (P^a V)(s) - R_0(s) [+ c_a],
     one row per pair (states[i], actions[i]); ``value_col(rows, s2)`` gives the column of V(s2)
-    in those rows, ``reward_cols`` (rows,) the column of R(s) (default R_0(s)). With action
-    costs the row carries c_a, or with ``mean_cost`` the mean of the costs (for a P of one
-    averaged action). The Bellman inequality of ``unvisited_rows`` (per block's V),
-    ``dwelling_rows`` (the shared W) and ``agent_dwelling_rows`` (each block's W_k)."""
+    in those rows. With action costs the row carries c_a, or with ``mean_cost`` the mean of
+    the costs (for a P of one averaged action). The Bellman inequality of ``unvisited_rows``
+    (per block's V) and ``dwelling_rows`` (the shared W)."""
     n_rows = states.size
     coef = -gamma * P[actions, states, :]  # (rows, n)
     coef[np.arange(n_rows), states] += 1.0
     r, s2 = np.nonzero(coef)
     rows = [r, np.arange(n_rows)]
-    rcols = layout.start("R0") + states if reward_cols is None else reward_cols
-    cols = [value_col(r, s2), rcols]
+    cols = [value_col(r, s2), layout.start("R0") + states]
     vals = [coef[r, s2], -np.ones(n_rows)]
     if layout.n_costs:
         mc = layout.n_costs
@@ -319,47 +302,6 @@ def dwelling_rows(P: FloatArray, layout: VariableLayout, gamma: float) -> RowBlo
     )  # fmt: skip
 
 
-def agent_dwelling_rows(P: FloatArray, layout: VariableLayout, gamma: float) -> RowBlock:
-    """W_k(s) - gamma (P^a W_k)(s) - R_k(s) [+ c_a] >= 0 for every block k, state s, action a.
-
-    R_k(s) is block k's reward column where it visited s and R_0's elsewhere (the paper's
-    R_k = R_0 off S_k, ``VariableLayout.reward_col``). W_k is then an upper bound of the
-    optimal value V*_k of R_k (minus the costs), and (1 - gamma) W_k(s) - R_k(s) bounds from
-    above the reward per step agent k forgoes, under its own reward, by dwelling in s; the
-    objective's per-agent dwelling term prices it. n m rows per block, block-major.
-    """
-    m, n, _ = P.shape
-    K = layout.K
-    kk = np.repeat(np.arange(K), n * m)
-    ss = np.tile(np.repeat(np.arange(n), m), K)
-    aa = np.tile(np.arange(m), K * n)
-    rcol = layout.reward_col()[kk, ss]
-    rows, cols, vals = _bellman_bound(
-        P, ss, aa, lambda r, s2: layout.Wk_col(kk[r], s2), layout, gamma, reward_cols=rcol
-    )
-    n_rows = kk.size
-    starts = (n * m) * np.arange(K + 1, dtype=np.int64)
-    return RowBlock(rows, cols, vals, np.zeros(n_rows), np.full(n_rows, np.inf), starts)
-
-
-def agent_dwelling_clip_rows(layout: VariableLayout, gamma: float) -> RowBlock:
-    """t_k(s) - (1 - gamma) W_k(s) + R_k(s) >= 0 on the pairs (k, s) where block k dwells
-    (``layout.dwell_entries``): with t_k(s) >= 0, t_k(s) bounds max(0, regret) from above."""
-    ent = layout.dwell_entries
-    assert ent is not None
-    D = ent.size
-    rows = np.concatenate([np.arange(D)] * 3)
-    cols = np.concatenate(
-        [
-            layout.start("Tk") + np.arange(D),
-            layout.Wk_col(ent.block, ent.state),
-            layout.reward_col()[ent.block, ent.state],
-        ]
-    )
-    vals = np.concatenate([np.ones(D), np.full(D, -(1.0 - gamma)), np.ones(D)])
-    return RowBlock(rows, cols, vals, np.zeros(D), np.full(D, np.inf), ent.starts)
-
-
 def distance_rows(layout: VariableLayout) -> tuple[RowBlock, RowBlock]:
     """|R_0(s) - R_k(s)| <= z (two rows per entry) and the rows tying z to x_k.
 
@@ -402,10 +344,8 @@ def objective(
     weights: FloatArray,
     opts: ProgramOptions,
     dwelling: FloatArray | None = None,
-    agent_dwelling: FloatArray | None = None,
 ) -> FloatArray:
-    """The cost vector c (n_cols,) of the module docstring's objective. ``agent_dwelling``
-    (K, n): each block's own share of time per state, for the per-agent dwelling term."""
+    """The cost vector c (n_cols,) of the module docstring's objective."""
     n, N = layout.n, float(weights.sum())
     c = np.zeros(layout.n_cols)
     union = visited.any(axis=0)
@@ -424,18 +364,6 @@ def objective(
     if layout.n_dwell and dwelling is not None:
         c[layout.slice("W")] = opts.dwell_weight * (1.0 - opts.gamma) * dwelling
         c[layout.slice("R0")] -= opts.dwell_weight * dwelling
-    if layout.n_agent_dwell and agent_dwelling is not None:
-        # mu_i lam/N w_k sum_s d_k(s) ((1 - gamma) W_k(s) - R_k(s)): one unit of an agent's
-        # dwelling regret (reward per step) costs mu_i times one unit of its distance
-        wd = (opts.agent_dwell_weight * opts.lam / N) * weights[:, None] * agent_dwelling
-        de = layout.dwell_entries
-        if de is not None:  # clipped: the cost sits on t_k(s) >= max(0, regret term)
-            c[layout.slice("Tk")] = wd[de.block, de.state]
-            return c
-        K = layout.K
-        kk, ss = np.repeat(np.arange(K), n), np.tile(np.arange(n), K)
-        c[layout.Wk_col(kk, ss)] += (1.0 - opts.gamma) * wd.reshape(-1)
-        np.add.at(c, layout.reward_col().reshape(-1), -wd.reshape(-1))
     return c
 
 
@@ -465,8 +393,6 @@ def column_bounds(
         hi[cs.start + opts.null_action] = 0.0
     if layout.n_dwell:  # 0 <= V*_0 <= max R_0 / (1 - gamma) (the null action costs nothing)
         hi[layout.slice("W")] = 1.0 / (1.0 - opts.gamma)
-    # W_k >= V*_k >= 0 (R_k >= 0, the null action costs nothing); no finite upper bound: in the
-    # partial form R_k has none (the bellman rows bound it implicitly)
     if not opts.elastic:
         hi[layout.slice("slack")] = 0.0
     return lo, hi
@@ -478,16 +404,12 @@ def build_program(
     weights: FloatArray,
     opts: ProgramOptions,
     dwelling: FloatArray | None = None,
-    agent_dwelling: FloatArray | None = None,
 ) -> LinearProgram:
     """Assemble the joint program for blocks with policies ``pi`` (K, n) (-1 where unvisited).
 
     P (m, n, n); weights (K,) > 0. In the full form every entry of ``pi`` must be >= 0.
     ``dwelling`` (n,) >= 0: the majority's share of time per state (used, and required, when
     ``opts.dwell_weight > 0``: the W columns, the dwelling rows and their objective term).
-    ``agent_dwelling`` (K, n) >= 0: each block's own share of time per state (used, and
-    required, when ``opts.agent_dwell_weight > 0``: the W_k columns, the agent_dwelling rows
-    and the per-agent dwelling term; it is also part of the blocks' warm-start keys).
     """
     visited = pi >= 0
     K, n = pi.shape
@@ -504,14 +426,6 @@ def build_program(
         dwelling = np.asarray(dwelling, dtype=np.float64)
         if dwelling.shape != (n,) or not np.all(np.isfinite(dwelling)) or np.any(dwelling < 0):
             raise ValueError(f"dwelling: expected shape ({n},) with finite values >= 0")
-    agent_dwell = opts.agent_dwell_weight > 0
-    if agent_dwell:
-        if agent_dwelling is None:
-            raise ValueError("agent_dwelling: required when agent_dwell_weight > 0")
-        agent_dwelling = np.asarray(agent_dwelling, dtype=np.float64)
-        ok = agent_dwelling.shape == (K, n) and bool(np.all(np.isfinite(agent_dwelling)))
-        if not ok or np.any(agent_dwelling < 0):
-            raise ValueError(f"agent_dwelling: expected shape ({K}, {n}) with finite values >= 0")
     layout = VariableLayout(
         n=n,
         K=K,
@@ -519,12 +433,6 @@ def build_program(
         z_per_entry=opts.distance == "l1",
         n_costs=m if opts.action_cost else 0,
         n_dwell=n if dwell else 0,
-        n_agent_dwell=n if agent_dwell else 0,
-        dwell_entries=(
-            Entries.from_visited(agent_dwelling > 0)
-            if agent_dwell and opts.agent_dwell_clip and agent_dwelling is not None
-            else None
-        ),
     )
     bell = bellman_rows(P, pi, layout, opts.gamma)
     opt, dropped = optimality_rows(
@@ -542,10 +450,6 @@ def build_program(
         families["unvisited"] = unvisited_rows(P, pi, layout, opts.gamma, opts.unvisited)
     if dwell:
         families["dwelling"] = dwelling_rows(P, layout, opts.gamma)
-    if agent_dwell:
-        families["agent_dwelling"] = agent_dwelling_rows(P, layout, opts.gamma)
-        if layout.dwell_entries is not None:
-            families["agent_dwelling_clip"] = agent_dwelling_clip_rows(layout, opts.gamma)
     offset, starts, parts = 0, {}, []
     for name, blk in families.items():
         starts[name] = offset + blk.block_starts
@@ -560,19 +464,8 @@ def build_program(
     integrality = np.zeros(layout.n_cols, dtype=np.int32)
     if opts.milp:
         integrality[layout.slice("x")] = 1
-    keys = tuple(row.tobytes() for row in pi)
-    if agent_dwell:  # blocks with one policy but different dwelling are different blocks
-        assert agent_dwelling is not None
-        keys = tuple(k + d.tobytes() for k, d in zip(keys, agent_dwelling, strict=True))
     return LinearProgram(
-        c=objective(
-            layout,
-            visited,
-            weights,
-            opts,
-            dwelling if dwell else None,
-            agent_dwelling if agent_dwell else None,
-        ),
+        c=objective(layout, visited, weights, opts, dwelling if dwell else None),
         A=A,
         row_lower=np.concatenate([b.lower for _, b in parts]),
         row_upper=np.concatenate([b.upper for _, b in parts]),
@@ -581,7 +474,7 @@ def build_program(
         integrality=integrality,
         layout=layout,
         rows=RowLayout(starts),
-        block_keys=keys,
+        block_keys=tuple(row.tobytes() for row in pi),
         weights=np.asarray(weights, dtype=np.float64),
         options=opts,
         dropped_rows=dropped,
