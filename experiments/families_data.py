@@ -10,8 +10,9 @@ A *family* is one source of traffic and one kind of anomalous driver:
   (``experiments.family_highway``).
 
 Anomaly kinds everywhere: ``cautious``, ``aggressive`` and ``erratic`` (normal gaps and erratic
-speed keeping, with eager lane changes on the ring and the open road: neither of the other two). Each simulator's kinds are set by its
-own parameters (the modules' docstrings have the tables). ``record`` runs one recording; SUMO
+speed keeping, with eager lane changes on the ring and the open road: neither of the other
+two). Each simulator's kinds are set by its own parameters (the modules' docstrings have the
+tables). ``record`` runs one recording; SUMO
 families run in a fresh spawned process (libsumo holds one simulation per process).
 """
 
