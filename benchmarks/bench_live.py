@@ -27,21 +27,13 @@ from typing import Any
 
 import httpx
 
+from experiments.baselines import roc_auc
+
 
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def auc(scores: list[float], positive: list[bool]) -> float:
-    """Probability that a random anomalous agent scores above a random normal one (ties 1/2)."""
-    pos = [s for s, p in zip(scores, positive, strict=True) if p]
-    neg = [s for s, p in zip(scores, positive, strict=True) if not p]
-    if not pos or not neg:
-        return float("nan")
-    wins = sum((p > n) + 0.5 * (p == n) for p in pos for n in neg)
-    return wins / (len(pos) * len(neg))
 
 
 def f1(flagged: set[str], truth: set[str]) -> float:
@@ -120,8 +112,8 @@ def main() -> int:
                     "min": (time.monotonic() - t0) / 60, "agents": len(flags),
                     "flagged": sum(flags.values()), "anomalous": len(truth),
                     "f1": f1({a for a, v in flags.items() if v}, truth),
-                    "auc": auc([a.get("score", a["distance"]) for a in agents],
-                               [bool(labels.get(a["agent_id"])) for a in agents]),
+                    "auc": roc_auc([bool(labels.get(a["agent_id"])) for a in agents],
+                                   [a.get("score", a["distance"]) for a in agents]),
                     "persist": persist,
                     "end": max((a["last_t"] for a in agents), default=float("nan")),
                 }  # fmt: skip

@@ -22,6 +22,7 @@ from typing import Any
 
 import httpx
 
+from experiments.baselines import roc_auc
 from service.app import create_app
 from service.results import SolveSummary
 from service.server import serve_in_thread
@@ -55,16 +56,6 @@ def record(args: argparse.Namespace) -> tuple[list[list[Observation]], dict[str,
     return batches, truth
 
 
-def _auc(scores: list[float], positive: list[bool]) -> float:
-    """Probability that a random anomalous agent scores above a random normal one (ties 1/2)."""
-    pos = [s for s, p in zip(scores, positive, strict=True) if p]
-    neg = [s for s, p in zip(scores, positive, strict=True) if not p]
-    if not pos or not neg:
-        return float("nan")
-    wins = sum((p > q) + 0.5 * (p == q) for p in pos for q in neg)
-    return wins / (len(pos) * len(neg))
-
-
 def quality(worker: SolveWorker, truth: dict[str, bool]) -> None:
     """How the last answer's flags and distances match the scenario's ground truth."""
     res = worker.state.result
@@ -73,7 +64,7 @@ def quality(worker: SolveWorker, truth: dict[str, bool]) -> None:
     flagged = {a.agent_id for a in res.flagged()}
     bad = {a.agent_id for a in res.agents if truth[a.agent_id]}
     tp = len(flagged & bad)
-    auc = _auc([a.distance for a in res.agents], [truth[a.agent_id] for a in res.agents])
+    auc = roc_auc([truth[a.agent_id] for a in res.agents], [a.distance for a in res.agents])
     print(
         f"\nflags of the last window vs ground truth: {len(flagged)} flagged, {tp} of {len(bad)}"
         f" anomalous agents among them (precision {tp / max(1, len(flagged)):.2f}, recall"

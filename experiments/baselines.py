@@ -286,3 +286,17 @@ def accuracy_f1(y_true: IntArray, y_pred: IntArray) -> tuple[float, float]:
     tp = float(np.sum(y_true & y_pred))
     denom = float(np.sum(y_true) + np.sum(y_pred))
     return acc, (2.0 * tp / denom) if denom > 0 else 0.0
+
+
+def roc_auc(y_true: Any, scores: Any) -> float:
+    """Area under the ROC curve: the probability that a random anomalous agent scores above a
+    random normal one (ties count half); NaN when one class is absent."""
+    from scipy.stats import rankdata
+
+    y = np.asarray(y_true, dtype=bool)
+    s = np.asarray(scores, dtype=np.float64)
+    pos, neg = int(y.sum()), int(y.size - y.sum())
+    if pos == 0 or neg == 0:
+        return float("nan")
+    r = rankdata(s)
+    return float((r[y].sum() - pos * (pos + 1) / 2) / (pos * neg))

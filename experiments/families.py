@@ -114,26 +114,15 @@ def mad_fence(s: NDArray[np.float64], k: float = 3.0) -> float:
     return med + k * 1.4826 * float(np.median(np.abs(s - med)))
 
 
-def auc_score(y: NDArray[np.int64], s: NDArray[np.float64]) -> float:
-    """Area under the ROC curve (ties count half); NaN when one class is absent."""
-    from scipy.stats import rankdata
-
-    pos, neg = int(y.sum()), int(y.size - y.sum())
-    if pos == 0 or neg == 0:
-        return float("nan")
-    r = rankdata(s)
-    return float((r[y == 1].sum() - pos * (pos + 1) / 2) / (pos * neg))
-
-
 def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
          pred: NDArray[np.int64], **extra: Any) -> dict[str, Any]:  # fmt: skip
-    from experiments.baselines import accuracy_f1
+    from experiments.baselines import accuracy_f1, roc_auc
 
     acc, f1 = accuracy_f1(y, pred)
     return {
         "family": cell.family.name, "source": cell.family.source, "kind": cell.family.kind,
         "seconds": cell.family.seconds, "seed": cell.seed, "method": method,
-        "anomaly_rate": cell.rate, "auc": auc_score(y, s), "accuracy": acc, "f1": f1,
+        "anomaly_rate": cell.rate, "auc": roc_auc(y, s), "accuracy": acc, "f1": f1,
         "agents": int(y.size), "anomalous": int(y.sum()), **extra,
     }  # fmt: skip
 

@@ -132,3 +132,11 @@ def test_sample_features_and_the_live_feed_order(rng: np.random.Generator) -> No
 def test_streaming_every_kth_sample(tracks: list[AgentTrack]) -> None:
     s = streaming_scores(tracks, 0, every=3)
     assert s.shape == (31,) and int(np.argmax(s)) == 30
+
+
+def test_roc_auc_counts_ties_half_and_needs_both_classes() -> None:
+    from experiments.baselines import roc_auc
+
+    assert roc_auc([1, 0, 0, 1], [0.9, 0.1, 0.5, 0.5]) == 0.875
+    assert roc_auc([0, 1], [1.0, 0.0]) == 0.0
+    assert np.isnan(roc_auc([1, 1], [0.1, 0.2]))

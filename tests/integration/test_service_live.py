@@ -20,6 +20,7 @@ from typing import Any
 import httpx
 import pytest
 
+from experiments.baselines import roc_auc
 from service.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings
@@ -109,7 +110,7 @@ def test_solve_and_every_endpoint(
         _check_agent(a, thr)
     # the service finds the scenario's anomalous drivers (measured on this seed: AUC 1.00, F1 0.95)
     y = [truth[a["agent_id"]] for a in agents["agents"]]
-    assert _auc([a["score"] for a in agents["agents"]], y) >= 0.9
+    assert roc_auc(y, [a["score"] for a in agents["agents"]]) >= 0.9
     hits = sum(a["flagged"] and truth[a["agent_id"]] for a in agents["agents"])
     n_flagged = sum(a["flagged"] for a in agents["agents"])
     assert 2 * hits / (n_flagged + sum(y)) >= 0.8
@@ -144,12 +145,6 @@ def test_solve_and_every_endpoint(
     )
     again = live.post("/v1/solve", headers=AUTH).json()
     assert again["status"] == "optimal" and again["warm_start"] is True
-
-
-def _auc(scores: list[float], positive: list[bool]) -> float:
-    pos = [s for s, p in zip(scores, positive, strict=True) if p]
-    neg = [s for s, p in zip(scores, positive, strict=True) if not p]
-    return sum((p > n) + 0.5 * (p == n) for p in pos for n in neg) / (len(pos) * len(neg))
 
 
 def test_the_service_and_tas_detect_flag_the_same_agents(
