@@ -37,6 +37,7 @@ PAPER = "paper's distance"
 ACTION = "IRL + action regret"
 QUANTILE = "IRL, the recording's own cuts"
 QUANTILE_ACTION = "IRL + action regret, own cuts"
+HEADWAY = "IRL, headway x relative speed states"
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
 
@@ -61,7 +62,21 @@ def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
         DEFAULT: (DEFAULT_PIPELINE, None),
         PAPER: (DEFAULT_PIPELINE, {}),
         QUANTILE: (quantile_pipeline, None),
+        HEADWAY: (headway_pipeline, None),
     }
+
+
+def headway_pipeline(tracks: list[Any]) -> Any:
+    """The default pipeline with a speed-free state: one speed bin, the relative speed cut at
+    -4 / 4 m/s and the time headway gap / speed cut at 1 and 2 s (the car-following quantity
+    that does not depend on the road's speed limit or a driver's own desired speed)."""
+    from dataclasses import replace
+
+    from detection.defaults import DEFAULT_PIPELINE
+    from solver.discretize import Discretization
+
+    disc = Discretization(speed_cuts_mps=(1e3,), gap_mode="headway", headway_cuts_s=(1.0, 2.0))
+    return replace(DEFAULT_PIPELINE, disc=disc)
 
 
 def quantile_pipeline(tracks: list[Any]) -> Any:
