@@ -1,0 +1,54 @@
+"""The families benchmark: a real cell is scored by every method, the report's aggregation and
+leave-one-source-out choice."""
+
+from __future__ import annotations
+
+import pytest
+
+from experiments.families import DEFAULT, Cell, methods, score_cell
+from experiments.families_data import Family, all_families, quick_families
+from experiments.families_report import lofo, markdown, per_family, per_rate
+
+
+def test_the_family_lists() -> None:
+    fams = all_families()
+    assert len(fams) == 27 and len({f.name for f in fams}) == 27
+    assert {f.source for f in fams} == {"ring", "open-road", "highway-env"}
+    assert {f.kind for f in quick_families()} == {"cautious", "aggressive", "erratic"}
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_a_dense_ring_cell_finds_the_cautious_drivers() -> None:
+    # 160 vehicles, 20 % cautious, 150 s: the benchmark's family where detection works
+    rows = score_cell(Cell(Family("ring", "cautious", 150.0, {"n": 160}), 3, 0.2))
+    by = {r["method"]: r for r in rows}
+    assert set(by) == set(methods())
+    assert all(r["agents"] == 160 and r["anomalous"] == 32 for r in rows)
+    assert by[DEFAULT]["auc"] >= 0.8 and by[DEFAULT]["f1"] >= 0.6
+
+
+def _row(family: str, source: str, method: str, rate: float, f1: float) -> dict[str, object]:
+    return {"family": family, "source": source, "kind": "cautious", "method": method,
+            "anomaly_rate": rate, "auc": f1, "accuracy": f1, "f1": f1, "agents": 10}  # fmt: skip
+
+
+def test_leave_one_source_out_chooses_on_the_other_sources() -> None:
+    rows = []
+    for rate in (0.1, 0.3):
+        # A wins on ring and open-road, B on highway-env: held-out highway-env gets A
+        rows += [_row("r/c", "ring", "IRL A", rate, 0.8), _row("r/c", "ring", "IRL B", rate, 0.2)]
+        rows += [_row("o/c", "open-road", "IRL A", rate, 0.6),
+                 _row("o/c", "open-road", "IRL B", rate, 0.4)]  # fmt: skip
+        rows += [_row("h/c", "highway-env", "IRL A", rate, 0.1),
+                 _row("h/c", "highway-env", "IRL B", rate, 0.9)]  # fmt: skip
+    rr = per_rate(rows)
+    assert per_family(rr)[("r/c", "IRL A")]["f1"] == pytest.approx(0.8)
+    out = {r["held_out"]: r for r in lofo(rr, ["IRL A", "IRL B"])}
+    assert out["highway-env"]["chosen"] == "IRL A" and out["highway-env"]["f1"] == pytest.approx(
+        0.1
+    )
+    assert out["ring"]["chosen"] == "IRL B"  # B averages 0.65 on open-road and highway-env
+    assert out["ring"]["f1"] == pytest.approx(0.2)
+    text = markdown(rr, "cmd", 1.0)
+    assert "| **all families** |" in text and "Leave one source out" in text
