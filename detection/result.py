@@ -23,6 +23,7 @@ class Detection:
     detector: Any  # solver.JointIRLDetector, fitted
     metric: str
     skipped: list[str]  # agents with too few transitions, not scored
+    counts: NDArray[np.int64]  # (N, n, m) action counts Q_i, rare states dropped
 
 
 def detect_tracks(
@@ -61,6 +62,7 @@ def detect_tracks(
         det,
         det.metric_,
         data.skipped,
+        data.Q,
     )
 
 

@@ -37,6 +37,7 @@ PAPER = "paper's distance"
 ACTION = "IRL + action regret"
 QUANTILE = "IRL, the recording's own cuts"
 QUANTILE_ACTION = "IRL + action regret, own cuts"
+WITH_ACTION = {DEFAULT: ACTION, QUANTILE: QUANTILE_ACTION}  # variant -> its action-regret row
 HEADWAY = "IRL, headway x relative speed states"
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
@@ -144,7 +145,7 @@ def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
 
 def methods() -> list[str]:
     """Every method a cell is scored with."""
-    return [*variants(), ACTION, QUANTILE_ACTION, *BASELINES]
+    return [*variants(), *WITH_ACTION.values(), *BASELINES]
 
 
 def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str, Any]]:
@@ -164,7 +165,7 @@ def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str,
     sim_s = time.perf_counter() - t0
     rows: list[dict[str, Any]] = []
     for name, (pipe, kw) in variants().items():
-        plus = {DEFAULT: ACTION, QUANTILE: QUANTILE_ACTION}.get(name)
+        plus = WITH_ACTION.get(name)
         if name in skip and (plus is None or plus in skip):
             continue
         t1 = time.perf_counter()
@@ -185,12 +186,10 @@ def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str,
         if name not in skip:
             rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
                              solve_s=time.perf_counter() - t1, sim_s=sim_s))  # fmt: skip
-        plus = {DEFAULT: ACTION, QUANTILE: QUANTILE_ACTION}.get(name)
         if plus is not None and plus not in skip:  # the same fit, plus the action regret
-            from detection.pipeline import agent_counts
             from solver.thresholds import threshold_regret
 
-            a = d.regret_ + action_regret(d, model.P(), agent_counts(tracks, pipe).Q)
+            a = d.regret_ + action_regret(d, model.P(), det.counts)
             s = np.where(idx >= 0, a[np.maximum(idx, 0)], -np.inf)
             pred = np.where(idx >= 0, a[np.maximum(idx, 0)] > threshold_regret(a), 0)
             rows.append(_row(cell, plus, y, s, pred.astype(np.int64)))

@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from detection.defaults import DEFAULT_PIPELINE
+from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
 from detection.pipeline import TransitionModel, drop_rare_states, policies_of
 from service.flags import FlagTracker
 from service.metrics import ServiceMetrics
@@ -46,8 +46,6 @@ def detector_kwargs(settings: Settings) -> dict[str, Any]:
     """Keyword arguments of ``JointIRLDetector``: the project's one default
     (``detection.defaults.DEFAULT_DETECTOR``, as ``tas detect``) on the partial program, with the
     service's HiGHS settings and threshold rule."""
-    from detection.defaults import DEFAULT_DETECTOR
-
     s, th = settings.solver, settings.threshold
     kw: dict[str, Any] = {
         **DEFAULT_DETECTOR,
