@@ -4,7 +4,9 @@ One row per accepted batch, in acceptance order (``seq``). The batch's fields ar
 (little-endian arrays of its n samples: ``t``, ``speed``, ``accel``, ``leader_speed``, ``gap`` as
 float64 with NaN for null, ``lane`` as int32; ``agent_id`` and ``leader_id`` as JSON arrays), so a
 batch of 5000 is one INSERT instead of 5000 (measured in ``benchmarks/bench_ingest.py``), and
-``t_min``/``t_max`` let replay and pruning skip whole batches. SQLite runs in WAL mode with
+``t_min``/``t_max`` let replay and pruning skip whole batches. The optional positions ``x``, ``y``,
+``pos`` are packed float64 columns too, NULL for a batch without any (a database written before
+they existed gains the columns at open). SQLite runs in WAL mode with
 ``synchronous=FULL``: a commit (and so a 202) survives a crash of the process *and* of the machine
 (``docs/service.md``, "Persistence", has the measurements behind the choice).
 
@@ -42,15 +44,24 @@ CREATE TABLE IF NOT EXISTS batches (
     seq INTEGER PRIMARY KEY,
     t_min REAL NOT NULL, t_max REAL NOT NULL, n INTEGER NOT NULL,
     t BLOB NOT NULL, speed BLOB NOT NULL, accel BLOB NOT NULL, lane BLOB NOT NULL,
-    leader_speed BLOB NOT NULL, gap BLOB NOT NULL, agent_id TEXT NOT NULL, leader_id TEXT NOT NULL
+    leader_speed BLOB NOT NULL, gap BLOB NOT NULL, agent_id TEXT NOT NULL, leader_id TEXT NOT NULL,
+    x BLOB, y BLOB, pos BLOB
 );
 CREATE INDEX IF NOT EXISTS batches_t_max ON batches (t_max);
 """
-_COLUMNS = "t_min, t_max, n, t, speed, accel, lane, leader_speed, gap, agent_id, leader_id"
+_COLUMNS = (
+    "t_min, t_max, n, t, speed, accel, lane, leader_speed, gap, agent_id, leader_id, x, y, pos"
+)
+_POSITION_COLUMNS = ("x", "y", "pos")  # added after the first schema: NULL-able BLOBs
+_INSERT = f"INSERT INTO batches ({_COLUMNS}) VALUES ({', '.join('?' * 14)})"
 _F8, _I4 = np.dtype("<f8"), np.dtype("<i4")
 Synchronous = Literal["NORMAL", "FULL"]
-# t_min, t_max, n, then the packed columns: t, speed, accel, lane, leader_speed, gap, ids
-Row = tuple[float, float, int, bytes, bytes, bytes, bytes, bytes, bytes, str, str]
+# t_min, t_max, n, then the packed columns: t, speed, accel, lane, leader_speed, gap, ids,
+# and x, y, pos (None when no sample of the batch has a position)
+Row = tuple[
+    float, float, int, bytes, bytes, bytes, bytes, bytes, bytes, str, str,
+    bytes | None, bytes | None, bytes | None,
+]  # fmt: skip
 
 
 class PersistError(RuntimeError):
@@ -71,6 +82,11 @@ def encode(batch: Sequence[Observation]) -> Row:
     """One batch as the row of ``batches`` (without ``seq``)."""
     nan = math.nan  # list comprehensions with the None test inline: the cheapest extraction
     t = np.array([o.t for o in batch], _F8)
+    x = y = pos = None
+    if any(o.x is not None or o.y is not None or o.pos is not None for o in batch):
+        x = np.array([nan if o.x is None else o.x for o in batch], _F8).tobytes()
+        y = np.array([nan if o.y is None else o.y for o in batch], _F8).tobytes()
+        pos = np.array([nan if o.pos is None else o.pos for o in batch], _F8).tobytes()
     return (
         float(t.min()),
         float(t.max()),
@@ -83,6 +99,9 @@ def encode(batch: Sequence[Observation]) -> Row:
         np.array([nan if o.gap is None else o.gap for o in batch], _F8).tobytes(),
         json.dumps([o.agent_id for o in batch]),
         json.dumps([o.leader_id for o in batch]),
+        x,
+        y,
+        pos,
     )
 
 
@@ -92,6 +111,8 @@ def decode(row: Row, t_min: float = -math.inf) -> list[Observation]:
     t, speed, accel, lead, gap = (np.frombuffer(b, _F8, n).tolist() for b in row[3:6] + row[7:9])
     lane = np.frombuffer(row[6], _I4, n).tolist()
     agents, leaders = json.loads(row[9]), json.loads(row[10])
+    none: list[float] = [math.nan] * n
+    x, y, pos = (none if b is None else np.frombuffer(b, _F8, n).tolist() for b in row[11:14])
     return [
         Observation(
             agents[k],
@@ -102,10 +123,21 @@ def decode(row: Row, t_min: float = -math.inf) -> list[Observation]:
             leaders[k],
             None if math.isnan(lead[k]) else lead[k],
             None if math.isnan(gap[k]) else gap[k],
+            None if math.isnan(x[k]) else x[k],
+            None if math.isnan(y[k]) else y[k],
+            None if math.isnan(pos[k]) else pos[k],
         )
         for k in range(n)
         if t[k] >= t_min
     ]
+
+
+def _add_position_columns(conn: sqlite3.Connection) -> None:
+    """Give a database written before positions existed their (NULL) columns."""
+    have = {str(r[1]) for r in conn.execute("PRAGMA table_info(batches)")}
+    for col in _POSITION_COLUMNS:
+        if col not in have:
+            conn.execute(f"ALTER TABLE batches ADD COLUMN {col} BLOB")
 
 
 class ObservationLog:
@@ -117,6 +149,7 @@ class ObservationLog:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._conn = _connect(self.path, synchronous)
             self._conn.executescript(_SCHEMA)
+            _add_position_columns(self._conn)
             self._conn.execute("BEGIN IMMEDIATE")  # fails now, not at the first batch, if read-only
             self._conn.execute("COMMIT")
             (t_max,) = self._conn.execute("SELECT max(t_max) FROM batches").fetchone()
@@ -134,9 +167,7 @@ class ObservationLog:
             try:
                 self._conn.execute("BEGIN IMMEDIATE")
                 try:
-                    self._conn.execute(
-                        f"INSERT INTO batches ({_COLUMNS}) VALUES (?,?,?,?,?,?,?,?,?,?,?)", row
-                    )
+                    self._conn.execute(_INSERT, row)
                     self._conn.execute("COMMIT")
                 except BaseException:
                     self._conn.execute("ROLLBACK")

@@ -145,6 +145,10 @@ OBSERVATION_PROPERTIES: dict[str, dict[str, Any]] = {
     "leader_id": _nullable(_ID),
     "leader_speed": _nullable(_SPEED),
     "gap": _nullable(_SPEED),
+    # optional positions for the live page [m]; never used by the detector
+    "x": _nullable(_NUMBER),
+    "y": _nullable(_NUMBER),
+    "pos": _nullable(_NUMBER),
 }
 
 OBSERVATIONS_BODY: dict[str, Any] = {

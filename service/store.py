@@ -93,6 +93,19 @@ class StoreSnapshot:
         return len(self.agent_ids)
 
 
+@dataclass(frozen=True)
+class AgentPosition:
+    """An agent's newest sample that carried a position (``x``/``y`` or ``pos``), for the page."""
+
+    agent_id: str
+    t: float  # [s] time of that sample
+    lane: int
+    speed: float  # [m/s]
+    x: float | None  # [m] in the road's plane
+    y: float | None  # [m]
+    pos: float | None  # [m] along the road
+
+
 @dataclass
 class _Track:
     """One agent's window: parallel deques, one entry per sample."""
@@ -106,6 +119,8 @@ class _Track:
     # flat index (s * m + a) * n + s2 of the transition this sample starts; -1 while unknown/none
     trans: deque[int] = field(default_factory=deque)
     Qf: IntArray = field(init=False)  # (n * m,) a flat view of Q
+    # newest sample with a position: (t, lane, speed, x, y, pos); kept while the track lives
+    where: tuple[float, int, float, float | None, float | None, float | None] | None = None
 
     def __post_init__(self) -> None:
         self.Qf = self.Q.reshape(-1)
@@ -262,6 +277,8 @@ class TrajectoryStore:
             tr.speed.append(o.speed)
             tr.accel.append(math.nan if o.accel is None else o.accel)
             tr.trans.append(-1)
+            if o.x is not None or o.pos is not None:
+                tr.where = (o.t, o.lane, o.speed, o.x, o.y, o.pos)
         self._n_samples += len(batch)
         if not pend_track:
             return
@@ -344,6 +361,12 @@ class TrajectoryStore:
         for arr in (snap.D, snap.Q, snap.samples, snap.last_t, snap.first_t):
             arr.setflags(write=False)
         return snap
+
+    def positions(self) -> list[AgentPosition]:
+        """Every agent in the window whose stream carries positions: its newest position (O(N))."""
+        with self._lock:
+            items = [(k, tr.where) for k, tr in self._tracks.items() if tr.where is not None]
+        return [AgentPosition(k, *w) for k, w in items if w is not None]
 
     def agent_samples(self, agent_id: str) -> list[tuple[float, int, int, float, float]]:
         """The window's samples (t, state, lane, speed, accel) of one agent, oldest first."""

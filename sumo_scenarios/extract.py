@@ -29,11 +29,18 @@ class VehicleRecord:
     leader_id: str | None  # as returned by getLeader (None or "" when there is none)
     leader_gap_sumo_m: float | None  # getLeader's gap: bumper gap minus the ego's minGap [m]
     leader_speed_mps: float | None
+    x_m: float | None = None  # front bumper in the network's plane [m] (SUMO getPosition)
+    y_m: float | None = None
+    pos_m: float | None = None  # distance along the road [m]; None where not on it
 
 
 def _r(x: float) -> float:
     # + 0.0 turns -0.0 into 0.0 so that output text does not depend on the sign of zero
     return round(x, DECIMALS) + 0.0
+
+
+def _r_opt(x: float | None) -> float | None:
+    return None if x is None else _r(x)
 
 
 def observation_from_record(rec: VehicleRecord, leader_range_m: float) -> Observation:
@@ -59,6 +66,9 @@ def observation_from_record(rec: VehicleRecord, leader_range_m: float) -> Observ
         leader_id=leader_id,
         leader_speed=leader_speed,
         gap=gap,
+        x=_r_opt(rec.x_m),
+        y=_r_opt(rec.y_m),
+        pos=_r_opt(rec.pos_m),
     )
 
 

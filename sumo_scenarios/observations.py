@@ -2,6 +2,10 @@
 
 One sample of one follower (the *agent*) at one time. Pure Python: no SUMO needed, so the service,
 the offline tools and the tests share it.
+
+The optional position fields ``x``, ``y`` (in the road's own plane) and ``pos`` (distance along the
+road) [m] are for the live page: validated (finite numbers), kept and served, never used by the
+detector. ``to_dict`` writes them only when set, so a stream without positions reads as before.
 """
 
 from __future__ import annotations
@@ -11,7 +15,9 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-FIELDS = ("agent_id", "t", "speed", "accel", "lane", "leader_id", "leader_speed", "gap")
+FIELDS = ("agent_id", "t", "speed", "accel", "lane", "leader_id", "leader_speed", "gap", "x", "y",
+          "pos")  # fmt: skip
+POSITION_FIELDS = ("x", "y", "pos")  # optional, never used by the detector
 
 
 class ObservationError(ValueError):
@@ -35,10 +41,13 @@ class Observation:
     leader_id: str | None = None
     leader_speed: float | None = None  # [m/s]; None exactly when leader_id is None
     gap: float | None = None  # [m] bumper to bumper; None when no leader
+    x: float | None = None  # [m] front bumper in the road's plane (optional; the live page)
+    y: float | None = None  # [m]
+    pos: float | None = None  # [m] distance along the road (optional; the live page)
 
     def to_dict(self) -> dict[str, Any]:
-        """The contract's JSON object (field order as in the contract)."""
-        return {
+        """The contract's JSON object (field order as in the contract; positions only if set)."""
+        d: dict[str, Any] = {
             "agent_id": self.agent_id,
             "t": self.t,
             "speed": self.speed,
@@ -48,6 +57,17 @@ class Observation:
             "leader_speed": self.leader_speed,
             "gap": self.gap,
         }
+        if self.x is not None:
+            d["x"] = self.x
+        if self.y is not None:
+            d["y"] = self.y
+        if self.pos is not None:
+            d["pos"] = self.pos
+        return d
+
+    @property
+    def has_position(self) -> bool:
+        return self.x is not None or self.pos is not None
 
 
 def _number(
@@ -91,12 +111,17 @@ def _plain_valid(d: Any) -> Observation | None:
     g: Callable[[str], Any] = d.get  # Any: the types are checked one by one below
     agent_id, t, speed, lane = g("agent_id"), g("t"), g("speed"), g("lane")
     accel, leader_id, leader_speed, gap = g("accel"), g("leader_id"), g("leader_speed"), g("gap")
+    x, y, pos = g("x"), g("y"), g("pos")
     num = _PLAIN_NUMBERS
     if type(agent_id) is not str or not 1 <= len(agent_id) <= 128:
         return None
     if type(lane) is not int or lane < 0 or type(t) not in num or type(speed) not in num:
         return None
     if accel is not None and type(accel) not in num:
+        return None
+    if (x is not None and type(x) not in num) or (y is not None and type(y) not in num):
+        return None
+    if pos is not None and type(pos) not in num:
         return None
     if leader_id is None:
         if leader_speed is not None or gap is not None:
@@ -110,6 +135,9 @@ def _plain_valid(d: Any) -> Observation | None:
         accel = None if accel is None else float(accel)
         if leader_id is not None:
             leader_speed, gap = float(leader_speed), float(gap)
+        x = None if x is None else float(x)
+        y = None if y is None else float(y)
+        pos = None if pos is None else float(pos)
     except OverflowError:
         return None
     finite = math.isfinite
@@ -117,11 +145,14 @@ def _plain_valid(d: Any) -> Observation | None:
         return None
     if accel is not None and not finite(accel):
         return None
+    for p in (x, y, pos):
+        if p is not None and not finite(p):
+            return None
     if leader_id is not None and not (
         finite(leader_speed) and leader_speed >= 0.0 and finite(gap) and gap >= 0.0
     ):
         return None
-    return Observation(agent_id, t, speed, lane, accel, leader_id, leader_speed, gap)
+    return Observation(agent_id, t, speed, lane, accel, leader_id, leader_speed, gap, x, y, pos)
 
 
 def _checked(d: Mapping[str, Any]) -> Observation:
@@ -155,5 +186,8 @@ def _checked(d: Mapping[str, Any]) -> Observation:
             raise ObservationError("leader_speed", "required when leader_id is set")
         if gap is None:
             raise ObservationError("gap", "required when leader_id is set")
+    x = _number(d, "x", optional=True, minimum=None)
+    y = _number(d, "y", optional=True, minimum=None)
+    pos = _number(d, "pos", optional=True, minimum=None)
     assert t is not None and speed is not None
-    return Observation(agent_id, t, speed, lane, accel, leader_id, leader_speed, gap)
+    return Observation(agent_id, t, speed, lane, accel, leader_id, leader_speed, gap, x, y, pos)

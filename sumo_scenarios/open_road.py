@@ -399,7 +399,8 @@ def write_routes(path: Path, vehicles: Sequence[Vehicle], cfg: OpenRoadConfig) -
 
 
 def _observation_tuple(o: Observation) -> tuple[Any, ...]:
-    return (o.agent_id, o.t, o.speed, o.lane, o.accel, o.leader_id, o.leader_speed, o.gap)
+    return (o.agent_id, o.t, o.speed, o.lane, o.accel, o.leader_id, o.leader_speed, o.gap, o.x,
+            o.y, o.pos)  # fmt: skip
 
 
 Rows = list[tuple[Any, ...]]  # observation tuples, in Observation's field order
@@ -462,6 +463,9 @@ def _loop(
     ls: Any, cfg: OpenRoadConfig, by_id: dict[str, Vehicle], positions: Positions | None
 ) -> tuple[Rows, dict[str, float]]:
     veh, sim = ls.vehicle, ls.simulation
+    # the motorway runs straight along x from node A: ``pos`` is the distance from A along it
+    # (on a ramp, the point of the motorway beside the vehicle)
+    x_start = float(ls.junction.getPosition("A")[0])
     step = cfg.step_length_s
     warm_steps = int(round(cfg.warmup_s / step))
     every = int(round(cfg.sample_period_s / step))
@@ -499,10 +503,12 @@ def _loop(
             if leader and leader[0] and leader[0] != v:
                 lid, lgap = str(leader[0]), float(leader[1])
                 lspeed = speeds[lid] if lid in speeds else veh.getSpeed(lid)
+            x, y = veh.getPosition(v)
             rec = VehicleRecord(
                 vehicle_id=v, t_s=t, speed_mps=speeds[v], accel_mps2=veh.getAcceleration(v),
                 lane=veh.getLaneIndex(v), min_gap_m=min_gap, leader_id=lid,
-                leader_gap_sumo_m=lgap, leader_speed_mps=lspeed,
+                leader_gap_sumo_m=lgap, leader_speed_mps=lspeed, x_m=x, y_m=y,
+                pos_m=x - x_start,
             )  # fmt: skip
             obs = observation_from_record(rec, cfg.leader_range_m)
             rows.append(_observation_tuple(obs))

@@ -125,7 +125,8 @@ def _child_main(config: ScenarioConfig, batch_seconds: float, pace: float | None
 
 
 def _as_tuple(o: Observation) -> tuple[Any, ...]:
-    return (o.agent_id, o.t, o.speed, o.lane, o.accel, o.leader_id, o.leader_speed, o.gap)
+    return (o.agent_id, o.t, o.speed, o.lane, o.accel, o.leader_id, o.leader_speed, o.gap, o.x,
+            o.y, o.pos)  # fmt: skip
 
 
 def check_stream(batch_seconds: float, pace: float | None) -> None:

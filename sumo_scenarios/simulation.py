@@ -287,10 +287,14 @@ class Simulation:
             if leader and leader[0] and leader[0] != v:
                 lid, lgap = str(leader[0]), float(leader[1])
                 lspeed = state[lid][2] if lid in state else veh.getSpeed(lid)
+            road, lane_pos, speed = state[v]
+            x, y = veh.getPosition(v)
+            offset = self._offsets.get(road)  # None off the ring's normal edges (never here)
             out.append(VehicleRecord(
-                vehicle_id=v, t_s=t_s, speed_mps=state[v][2], accel_mps2=veh.getAcceleration(v),
+                vehicle_id=v, t_s=t_s, speed_mps=speed, accel_mps2=veh.getAcceleration(v),
                 lane=self._lanes[v], min_gap_m=min_gap, leader_id=lid, leader_gap_sumo_m=lgap,
-                leader_speed_mps=lspeed,
+                leader_speed_mps=lspeed, x_m=x, y_m=y,
+                pos_m=None if offset is None else offset + lane_pos,
             ))  # fmt: skip
         return out
 

@@ -7,7 +7,7 @@ import json
 import pytest
 
 from sumo_scenarios.extract import VehicleRecord, observation_from_record, to_json_line
-from sumo_scenarios.observations import FIELDS, observation_from_dict
+from sumo_scenarios.observations import FIELDS, ObservationError, observation_from_dict
 
 
 def rec(**kw: object) -> VehicleRecord:
@@ -49,8 +49,24 @@ def test_clamps_and_signed_zero() -> None:
 
 
 def test_json_line_validates_and_keeps_field_order() -> None:
-    for r in (rec(), rec(leader_id=None)):
+    for r in (rec(), rec(leader_id=None)):  # without positions: the first version's 8 fields
         line = to_json_line(observation_from_record(r, 200.0))
         d = json.loads(line)
-        assert tuple(d) == FIELDS
+        assert tuple(d) == FIELDS[:8]
         assert observation_from_dict(d) == observation_from_record(r, 200.0)
+    placed = rec(x_m=812.34567, y_m=-0.0, pos_m=1523.0001)
+    d = json.loads(to_json_line(observation_from_record(placed, 200.0)))
+    assert tuple(d) == FIELDS  # positions last, rounded like every other field
+    assert (d["x"], d["y"], d["pos"]) == (812.346, 0.0, 1523.0)
+    assert observation_from_dict(d) == observation_from_record(placed, 200.0)
+
+
+@pytest.mark.parametrize("field", ["x", "y", "pos"])
+@pytest.mark.parametrize("bad", ["3", True, float("nan"), float("inf"), 10**400, [1.0]])
+def test_positions_are_optional_finite_numbers(field: str, bad: object) -> None:
+    base = json.loads(to_json_line(observation_from_record(rec(), 200.0)))
+    assert observation_from_dict({**base, field: None}) == observation_from_dict(base)
+    assert getattr(observation_from_dict({**base, field: -12.5}), field) == -12.5
+    with pytest.raises(ObservationError) as err:
+        observation_from_dict({**base, field: bad})
+    assert err.value.field == field

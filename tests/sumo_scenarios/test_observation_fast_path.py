@@ -23,7 +23,8 @@ _BASES: list[dict[str, Any]] = [
     {"agent_id": "veh1", "t": -2.0, "speed": 31.0, "lane": 2, "leader_id": None,
      "leader_speed": None, "gap": None, "accel": None},
 ]  # fmt: skip
-_KEYS = ["agent_id", "t", "speed", "accel", "lane", "leader_id", "leader_speed", "gap", "x"]
+_KEYS = ["agent_id", "t", "speed", "accel", "lane", "leader_id", "leader_speed", "gap", "x", "y",
+         "pos", "z"]  # fmt: skip
 
 
 def _outcome(d: Any) -> tuple[Any, ...]:

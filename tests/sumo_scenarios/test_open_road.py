@@ -67,6 +67,31 @@ def test_schema_and_sampling(run: OpenRoadRun) -> None:
     assert run.stats["teleports"] == 0 and run.stats["collisions"] == 0
 
 
+def test_positions_follow_the_motorway(run: OpenRoadRun) -> None:
+    """x, y in the network's plane; pos the distance from A along the straight motorway."""
+    lane_y: dict[int, set[float]] = defaultdict(set)
+    for o in run.observations:
+        assert o.x is not None and o.y is not None and o.pos is not None
+        assert -1.0 <= o.pos <= 5000.0 + 1.0
+        if 1000.0 < o.pos < 1600.0:  # on m1, before the on-ramp comes near: the lanes only
+            lane_y[o.lane].add(round(o.y, 1))
+    assert all(len(ys) == 1 for ys in lane_y.values()), lane_y  # straight lanes along x
+    ys = [lane_y[k].pop() for k in sorted(lane_y)]
+    assert ys == sorted(ys) and 2.5 < ys[1] - ys[0] < 4.0  # lane 0 rightmost, lanes ~3.2 m apart
+    checked = 0
+    for track in _tracks(run.observations).values():
+        for a, b in zip(track, track[1:], strict=False):
+            assert a.pos is not None and b.pos is not None and b.pos > a.pos
+            on_lane = [o.y is not None and abs(o.y - ys[o.lane]) < 0.1 for o in (a, b)]
+            if a.lane != b.lane or not all(on_lane):
+                continue  # on a ramp (pos is then the point beside it) or changing lanes
+            # moving along by about the distance driven in the second between samples (SUMO
+            # moves by the speeds at the two half-second steps, not by their mean)
+            assert b.pos - a.pos == pytest.approx((a.speed + b.speed) / 2.0, abs=2.5)
+            checked += 1
+    assert checked > 1000
+
+
 def test_drivers_enter_and_leave(run: OpenRoadRun) -> None:
     tracks = _tracks(run.observations)
     t_end = max(o.t for o in run.observations)

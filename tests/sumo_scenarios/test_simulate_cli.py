@@ -75,7 +75,8 @@ def test_out_labels_and_post(tmp_path: Path, service: dict[str, Any],
     lines = out.read_text().splitlines()
     assert len(lines) == 30 * 30
     for line in lines:
-        observation_from_dict(json.loads(line))
+        o = observation_from_dict(json.loads(line))
+        assert o.x is not None and o.y is not None and o.pos is not None  # for the live page
     posted = [o for body in service["bodies"] for o in body]
     assert posted == [json.loads(line) for line in lines]
     assert [len(b) for b in service["bodies"]] == [300, 300, 300]
