@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from detection.pipeline import PipelineConfig, TransitionModel, agent_counts, policies_of
 from detection.tracks import AgentTrack
+from solver.discretize import Discretization
 
 
 @dataclass(frozen=True)
@@ -24,6 +25,14 @@ class Detection:
     metric: str
     skipped: list[str]  # agents with too few transitions, not scored
     counts: NDArray[np.int64]  # (N, n, m) action counts Q_i, rare states dropped
+    P: NDArray[np.float64]  # (m, n, n) the transition model the detector was fitted on
+    disc: Discretization  # the states' and actions' cuts
+
+    def explanations(self) -> list[dict[str, Any]]:
+        """Every agent's explanation (``detection.explain``), in agent order."""
+        from detection.explain import explain_agents
+
+        return explain_agents(self.detector, self.P, self.counts, self.disc)
 
 
 def detect_tracks(
@@ -51,8 +60,9 @@ def detect_tracks(
     policies, visited = policies_of(data.Q)
     kw = {**(DEFAULT_DETECTOR if base is None else base), **(overrides or {})}
     occupancy = data.Q.sum(axis=2)  # samples per agent and visited state
+    P = model.P()
     det = JointIRLDetector(**kw).fit(
-        model.P(), policies, visited, occupancy=occupancy, dwelling=model.dwelling
+        P, policies, visited, occupancy=occupancy, dwelling=model.dwelling
     )
     return Detection(
         data.agent_ids,
@@ -63,6 +73,8 @@ def detect_tracks(
         det.metric_,
         data.skipped,
         data.Q,
+        P,
+        cfg.disc,
     )
 
 
@@ -70,8 +82,13 @@ def _f(x: Any) -> float:
     return float(np.round(float(x), 12))
 
 
-def agent_object(det: Detection, i: int, threshold: float | None = None) -> dict[str, Any]:
-    """The contract's agent object of agent ``i``."""
+def agent_object(
+    det: Detection,
+    i: int,
+    threshold: float | None = None,
+    explanation: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """The contract's agent object of agent ``i``, with ``explanation`` when given."""
     d = det.detector
     thr = d.threshold_ if threshold is None else threshold
     idx = np.flatnonzero(det.visited[i])
@@ -83,18 +100,20 @@ def agent_object(det: Detection, i: int, threshold: float | None = None) -> dict
         "visited_states": [labels[s] for s in idx],
         "reward": {labels[s]: _f(d.rewards_[i, s]) for s in idx},
         "transitions": int(det.n_transitions[i]),
+        **({} if explanation is None else {"explanation": explanation}),
     }
 
 
 def result_object(det: Detection) -> dict[str, Any]:
-    """The JSON object `tas detect --json` prints."""
+    """The JSON object `tas detect --json` prints; every agent carries its explanation."""
     d = det.detector
+    why = det.explanations()
     return {
         "threshold": _f(d.threshold_),
         "metric": det.metric,
         "states": list(det.state_labels),
         "r0": [_f(x) for x in d.r0_],
-        "agents": [agent_object(det, i) for i in range(len(det.agent_ids))],
+        "agents": [agent_object(det, i, explanation=why[i]) for i in range(len(det.agent_ids))],
         "skipped_agents": list(det.skipped),
         "solve": d.solve_.to_dict(),
     }
