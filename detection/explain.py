@@ -70,7 +70,7 @@ def _g(x: float) -> str:
     return f"{x:g}"
 
 
-def _bins(cuts: tuple[float, ...], unit: str) -> list[tuple[str, float, float]]:
+def bin_ranges(cuts: tuple[float, ...], unit: str) -> list[tuple[str, float, float]]:
     """(range text, lo, hi) of every left-closed bin of ``cuts``."""
     inf = float("inf")
     edges = [-inf, *cuts, inf]
@@ -80,8 +80,8 @@ def _bins(cuts: tuple[float, ...], unit: str) -> list[tuple[str, float, float]]:
             text = f"under {_g(hi)} {unit}"
         elif hi == inf:
             text = f"{_g(lo)} {unit} or more"
-        else:
-            text = f"{_g(lo)}-{_g(hi)} {unit}"
+        else:  # "50-100 m", but "-4 to 4 m/s"
+            text = f"{_g(lo)}{' to ' if lo < 0 else '-'}{_g(hi)} {unit}"
         out.append((text, lo, hi))
     return out
 
@@ -113,23 +113,24 @@ def _dv_words(lo: float, hi: float) -> str:
 def state_parts(disc: Discretization, s: int) -> tuple[int, int, int]:
     """(speed bin, relative-speed bin, gap bin) of state ``s`` (solver.discretize's order)."""
     n_dv = len(disc.dv_cuts_mps) + 1
-    n_gap = len(_gap_cuts(disc)) + 1
+    n_gap = len(gap_cuts_of(disc)) + 1
     return s // (n_dv * n_gap), (s // n_gap) % n_dv, s % n_gap
 
 
-def _gap_cuts(disc: Discretization) -> tuple[float, ...]:
+def gap_cuts_of(disc: Discretization) -> tuple[float, ...]:
+    """The cuts of the third state dimension: the gap [m], or the time headway [s]."""
     return disc.headway_cuts_s if disc.gap_mode == "headway" else disc.gap_cuts_m
 
 
 def speed_words(disc: Discretization, i_v: int) -> str:
-    text, lo, hi = _bins(disc.speed_cuts_mps, "m/s")[i_v]
+    text, lo, hi = bin_ranges(disc.speed_cuts_mps, "m/s")[i_v]
     return f"at speeds {text}" if lo == -np.inf else f"at {text}"
 
 
 def gap_words(disc: Discretization, i_gap: int) -> str:
     """The gap bin in words; the top bin also holds the samples without a leader."""
     headway = disc.gap_mode == "headway"
-    bins = _bins(_gap_cuts(disc), "s" if headway else "m")
+    bins = bin_ranges(gap_cuts_of(disc), "s" if headway else "m")
     text, lo, hi = bins[i_gap]
     what = "a time headway" if headway else "a gap"
     words = f"{what} {text}" if lo == -np.inf else f"{what} of {text}"
@@ -140,7 +141,7 @@ def state_words(disc: Discretization, s: int) -> str:
     """E.g. "a gap of 100 m or more (or no leader) at 27-31 m/s, within 4 m/s of its
     leader's speed"."""
     i_v, i_dv, i_gap = state_parts(disc, s)
-    _, lo, hi = _bins(disc.dv_cuts_mps, "m/s")[i_dv]
+    _, lo, hi = bin_ranges(disc.dv_cuts_mps, "m/s")[i_dv]
     return f"{gap_words(disc, i_gap)} {speed_words(disc, i_v)}, {_dv_words(lo, hi)}"
 
 
@@ -148,7 +149,7 @@ def action_words(disc: Discretization, a: int, *, plural: bool = False) -> str:
     """E.g. "holds its speed (-0.5 to +0.5 m/s²) and keeps its lane"; ``plural``: "hold their
     speed ... keep their lane" (for "most drivers")."""
     lane_change, i_acc = divmod(a, disc.n_accel_bins)
-    _, lo, hi = _bins(disc.accel_cuts_mps2, "m/s²")[i_acc]
+    _, lo, hi = bin_ranges(disc.accel_cuts_mps2, "m/s²")[i_acc]
     if hi <= 0:
         verb = "brake" if plural else "brakes"
     elif lo >= 0:
@@ -178,7 +179,7 @@ def _metric_words(metric: str) -> str:
 
 def _majority_gap(disc: Discretization, maj_share: FloatArray, i_v: int) -> int | None:
     """The gap bin where the majority spends most of its time at speed bin ``i_v``."""
-    n_dv, n_gap = len(disc.dv_cuts_mps) + 1, len(_gap_cuts(disc)) + 1
+    n_dv, n_gap = len(disc.dv_cuts_mps) + 1, len(gap_cuts_of(disc)) + 1
     at_speed = maj_share.reshape(-1, n_dv, n_gap)[i_v].sum(axis=0)  # (n_gap,)
     return int(np.argmax(at_speed)) if at_speed.sum() > 0 else None
 

@@ -5,7 +5,9 @@
 visited states (the paper's eq. (3)), solves the joint IRL program on the transition model
 (from ``--model`` or estimated from FILE itself) and flags agents whose distance to R_0 exceeds
 the threshold (default: the automatic rule; ``--eps`` / ``--contamination`` override it).
-``--json`` prints the contract's result object and nothing else on stdout.
+``--json`` prints the contract's result object and nothing else on stdout, every agent with its
+explanation (``detection.explain``); ``--plot FILE.png`` writes the scores and R_0 as a figure
+(``detection.figures``; matplotlib only then).
 """
 
 from __future__ import annotations
@@ -94,6 +96,13 @@ def add_parsers(sub: Any) -> None:
     )
     d.add_argument("--milp", action="store_true", help="solve the exact MILP instead of the LP")
     d.add_argument("--json", action="store_true", help="print the contract's JSON result only")
+    d.add_argument(
+        "--plot",
+        default=None,
+        metavar="FILE.png",
+        help="also write a figure: scores with the threshold, R_0 over the state grid "
+        "(needs matplotlib, the experiments extra)",
+    )
     d.add_argument("--gamma", type=float, default=None, help="discount factor")
     d.add_argument("--lam", type=float, default=None, help="weight of the distance term")
     d.add_argument(
@@ -232,6 +241,13 @@ def run_detect(args: argparse.Namespace) -> int:
     from solver import SolveFailedError
 
     t0 = time.perf_counter()
+    if args.plot is not None:  # fail before the solve, not after it
+        from detection.figures import require_matplotlib
+
+        try:
+            require_matplotlib()
+        except ImportError as e:
+            return _fail("detect", f"--plot: {e}")
     try:
         if args.model is not None:
             model = load_model(args.model)
@@ -264,6 +280,14 @@ def run_detect(args: argparse.Namespace) -> int:
         return _fail("detect", f"the solver returned no usable solution ({e.solve.status})")
     except (ValueError, OSError) as e:
         return _fail("detect", str(e))
+    if args.plot is not None:
+        from detection.figures import plot_result
+
+        try:
+            plot_result(det, args.plot)
+        except OSError as e:
+            return _fail("detect", f"--plot: {e}")
+        print(f"{args.plot}: figure written", file=sys.stderr)
     if args.json:
         print(json.dumps(result_object(det)))
     else:

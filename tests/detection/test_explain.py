@@ -29,6 +29,10 @@ def pool() -> Detection:
     return detect_tracks(gap_keepers(rng, 20, 300, LONG), model, DEFAULT_PIPELINE)
 
 
+def _pct(x: float) -> str:
+    return "under 1 %" if x < 0.005 else f"{100 * x:.0f} %"
+
+
 def _index(det: Detection, agent_id: str) -> int:
     return det.agent_ids.index(agent_id)
 
@@ -46,7 +50,7 @@ def test_a_long_gap_driver_is_explained_by_its_long_gap_states(pool: Detection) 
         for st in ex["states"]:
             assert state_parts(disc, st["state_index"])[2] == top_gap
             assert st["state"].endswith(f"gap>={disc.gap_cuts_m[-1]:g}")
-            assert over in st["text"] and f"{100 * st['share']:.0f} % of its time" in st["text"]
+            assert over in st["text"] and _pct(st["share"]) + " of its time" in st["text"]
             assert st["share"] > st["majority_share"]  # the majority does not dwell there
         # and most of its score comes from them
         assert sum(st["contribution"] for st in ex["states"]) > 0.8 * ex["score"]
