@@ -87,6 +87,25 @@ class HistoryPoint(_Open):
     score: float
 
 
+class ExplainedState(_Open):
+    """One state behind an agent's score (``detection.explain``); shares in [0, 1]."""
+
+    state: str
+    text: str
+    share: float
+    majority_share: float
+    contribution: float
+    action: str
+    majority_action: str
+
+
+class Explanation(_Open):
+    """Why the agent scores what it scores: a sentence and the states that add most."""
+
+    summary: str
+    states: list[ExplainedState]
+
+
 class Agent(_Open):
     """An agent object (``service.results.AgentResult.to_dict``)."""
 
@@ -102,6 +121,9 @@ class Agent(_Open):
     samples: int
     transitions: int
     last_t: float
+    explanation: Explanation | None = Field(
+        default=None, description="words and numbers behind the score (null: not computed)"
+    )
 
 
 class AgentPage(Stale):
