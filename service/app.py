@@ -13,23 +13,33 @@ import hmac
 import json
 import logging
 from collections.abc import AsyncIterator
+from pathlib import Path
 from typing import Annotated, Any
 
 from fastapi import Depends, FastAPI, HTTPException, Query, Request
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import JSONResponse, PlainTextResponse, Response
+from fastapi.responses import (
+    FileResponse,
+    JSONResponse,
+    PlainTextResponse,
+    Response,
+    StreamingResponse,
+)
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from service import persist, schemas
+from service import events, persist, schemas
 from service.feeder import ScenarioFeeder
 from service.metrics import ServiceMetrics
+from service.read_cache import ReadBodies, ReadCache, agents_body, anomalies_body, dumps
 from service.results import DetectionResult, WorkerState
 from service.settings import Settings
 from service.store import BatchError, TrajectoryStore
 from service.worker import SolveWorker
 
 log = logging.getLogger("tas.service")
+STATIC_DIR = Path(__file__).parent / "static"  # the live page (GET /)
 
 _OBSERVATIONS_SCHEMA: dict[str, Any] = schemas.OBSERVATIONS_BODY
 _BEARER = HTTPBearer(auto_error=False, description="TAS_API_TOKEN (POST endpoints only)")
@@ -92,10 +102,6 @@ def _parse_json(raw: bytes) -> Any:
     return json.loads(raw)
 
 
-def _stale_fields(st: WorkerState) -> dict[str, Any]:
-    return {"stale": st.stale, "stale_reason": st.reason}
-
-
 def create_app(settings: Settings | None = None) -> FastAPI:
     """Build the app; the lifespan starts the worker (and the scenario unless disabled)."""
     cfg = settings if settings is not None else Settings()
@@ -121,6 +127,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         feeder = ScenarioFeeder(store, cfg.scenario, metrics) if cfg.scenario.enabled else None
         app.state.settings, app.state.metrics = cfg, metrics
         app.state.store, app.state.worker, app.state.feeder = store, worker, feeder
+        net_file = cfg.scenario.config().net_file if cfg.scenario.enabled else None
+        broker = events.EventBroker(
+            lambda: worker.state, store.positions, events.grid_axes(disc), events.road_of(net_file)
+        )
+        app.state.events = broker
         try:
             if db is not None and pruner is not None:
                 persist.restore(store, db)  # the window as it was, before anything else writes
@@ -128,8 +139,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             worker.start()
             if feeder is not None:
                 feeder.start()
+            broker.start()
             yield
         finally:
+            await broker.stop()
             if feeder is not None:
                 feeder.stop()
             # HiGHS keeps its time limit: wait for a running solve rather than let the
@@ -148,7 +161,26 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     _add_routes(app)
+    _add_page_routes(app)
     return app
+
+
+def _add_page_routes(app: FastAPI) -> None:
+    """The live page and its event stream (not in the OpenAPI document: a page and a stream)."""
+    app.mount("/static", StaticFiles(directory=STATIC_DIR), name="static")
+
+    @app.get("/", include_in_schema=False)
+    async def page() -> FileResponse:
+        return FileResponse(STATIC_DIR / "index.html", headers={"Cache-Control": "no-cache"})
+
+    @app.get("/v1/events", include_in_schema=False)
+    async def event_stream(request: Request) -> StreamingResponse:
+        """Server-sent events: road, solve, positions (docs/service.md, "The live page")."""
+        return StreamingResponse(
+            events.stream(request.is_disconnected, request.app.state.events),
+            media_type="text/event-stream",
+            headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
+        )
 
 
 def _add_routes(app: FastAPI) -> None:
@@ -168,61 +200,57 @@ def _add_routes(app: FastAPI) -> None:
         body["solved"] = st.result is not None
         return body
 
+    # the read bodies are serialised once per published answer (service.read_cache); a
+    # request then joins bytes instead of validating every agent object through pydantic
+    reads = ReadCache()
+
+    async def bodies(st: WorkerState) -> ReadBodies:
+        b = reads.get(st)
+        return b if b is not None else await run_in_threadpool(reads.build, st)
+
+    def _json(body: bytes) -> Response:
+        return Response(body, media_type="application/json")
+
     @app.get("/v1/reward", response_model=schemas.Reward, responses=schemas.responses(503))
-    def reward(request: Request) -> dict[str, Any]:
-        st, res = _result_or_503(request)
-        return {
-            "states": list(res.states),
-            "r0": list(res.r0),
-            "solved_at": res.solved_at.isoformat(),
-            "window": res.window.to_dict(),
-            "solve": res.solve.to_dict(),
-            "threshold": res.threshold,
-            "metric": res.metric,
-            **_stale_fields(st),
-        }
+    async def reward(request: Request) -> Response:
+        st, _ = _result_or_503(request)
+        return _json((await bodies(st)).reward)
 
     @app.get("/v1/agents", response_model=schemas.AgentPage, responses=schemas.responses(503))
-    def agents(
+    async def agents(
         request: Request,
         flagged: bool | None = None,
         eps: _Eps = None,
         limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
         offset: Annotated[int, Query(ge=0)] = 0,
-    ) -> dict[str, Any]:
+    ) -> Response:
         st, res = _result_or_503(request)
-        thr = res.threshold if eps is None else eps
-        items = [a.to_dict(res.states, eps) for a in res.agents]
-        if flagged is not None:
-            items = [a for a in items if a["flagged"] is flagged]
-        return {
-            "threshold": thr,
-            "total": len(items),
-            "agents": items[offset : offset + limit],
-            **_stale_fields(st),
-        }
+        if eps is None:
+            return _json((await bodies(st)).agents_page(flagged, limit, offset))
+        body = await run_in_threadpool(agents_body, st, res, flagged, eps, limit, offset)
+        return _json(await run_in_threadpool(dumps, body))
 
     @app.get(
         "/v1/agents/{agent_id}", response_model=schemas.Agent, responses=schemas.responses(404, 503)
     )
-    def agent(request: Request, agent_id: str, eps: _Eps = None) -> dict[str, Any]:
-        _, res = _result_or_503(request)
+    async def agent(request: Request, agent_id: str, eps: _Eps = None) -> Response:
+        st, res = _result_or_503(request)
         a = res.agent(agent_id)
         if a is None:
             raise HTTPException(
                 status_code=404, detail=f"agent {agent_id!r} is not in the last solve"
             )
-        return a.to_dict(res.states, eps)
+        if eps is None:
+            return _json((await bodies(st)).agent[agent_id])
+        return _json(dumps(a.to_dict(res.states, eps)))
 
     @app.get("/v1/anomalies", response_model=schemas.Anomalies, responses=schemas.responses(503))
-    def anomalies(request: Request, eps: _Eps = None) -> dict[str, Any]:
+    async def anomalies(request: Request, eps: _Eps = None) -> Response:
         st, res = _result_or_503(request)
-        thr = res.threshold if eps is None else eps
-        return {
-            "threshold": thr,
-            "agents": [a.to_dict(res.states, eps) for a in res.flagged(eps)],
-            **_stale_fields(st),
-        }
+        if eps is None:
+            return _json((await bodies(st)).anomalies)
+        body = await run_in_threadpool(anomalies_body, st, res, eps)
+        return _json(await run_in_threadpool(dumps, body))
 
     @app.post(
         "/v1/observations",

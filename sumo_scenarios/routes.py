@@ -82,6 +82,37 @@ def read_ring(net_file: str | Path) -> Ring:
     return Ring(tuple(order), tuple(lengths), n_lanes, speed)
 
 
+@dataclass(frozen=True)
+class LaneShape:
+    """One lane of a network as drawn: its centre line in the network's plane (the plane of the
+    observations' ``x``, ``y``), for the live page."""
+
+    lane_id: str
+    index: int  # 0 = rightmost
+    width_m: float
+    points: tuple[tuple[float, float], ...]  # centre line [m], in driving direction
+
+
+def lane_shapes(net_file: str | Path) -> list[LaneShape]:
+    """Every lane of the network's normal edges (internal edges left out)."""
+    try:
+        root = ET.parse(net_file).getroot()
+    except ET.ParseError as exc:
+        raise ValueError(f"{net_file}: not a SUMO network: {exc}") from None
+    out = []
+    for e in root.iter("edge"):
+        if e.get("function"):
+            continue
+        for lane in e.findall("lane"):
+            pts = tuple(
+                (float(x), float(y))
+                for x, y in (p.split(",")[:2] for p in lane.get("shape", "").split())
+            )
+            width = float(lane.get("width", "3.2"))  # SUMO's default lane width [m]
+            out.append(LaneShape(lane.get("id", ""), int(lane.get("index", "0")), width, pts))
+    return out
+
+
 def start_positions(n: int, ring: Ring) -> list[float]:
     """Ring coordinate [m] of vehicle k = 0..n-1 at the start: lane k mod (lanes), the lane's
     vehicles evenly spaced, lanes staggered by L / n."""

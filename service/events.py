@@ -1,0 +1,353 @@
+"""Server-sent events for the live page: one broker task, a bounded queue per client.
+
+The broker watches the worker's published ``WorkerState`` (a new object after every solve, so an
+identity check every ``poll_s`` is enough: the worker needs no hook) and the store's newest
+positions, builds each payload once (in a thread: never on the event loop) and puts the encoded
+bytes on every subscriber's queue. A queue holds at most ``queue_size`` events and drops its
+oldest when full, so a slow client loses old events and never slows the broker, the worker or
+another client. Events (``docs/service.md``, "The live page"):
+
+``road``       once per connection: the lanes of the embedded scenario's network (centre lines in
+               the plane of the observations' x, y) or no lanes for an external stream
+``solve``      after every solve: summary, threshold, R_0 with the state grid's axes, the agents
+               (score, flag, history, explanation) and the solve timeline
+``positions``  every ``period_s``: each agent's newest position with its current score and flag
+
+A connection gets the road, the last solve and the last positions at once, then live events.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import signal
+import time
+from collections import deque
+from collections.abc import AsyncIterator, Callable, Iterable
+from dataclasses import dataclass
+from typing import Any
+
+from service.results import AgentResult, DetectionResult, SolveSummary, WorkerState
+from service.store import AgentPosition
+from solver.discretize import Discretization
+
+log = logging.getLogger("tas.service.events")
+
+TIMELINE = 120  # solves kept in the timeline
+POSITION_FIELDS = ("agent_id", "x", "y", "pos", "lane", "speed", "score", "flagged")
+
+
+def _clean(x: Any) -> Any:
+    """JSON-safe: non-finite floats become null (the browser's JSON.parse has no NaN)."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _clean(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_clean(v) for v in x]
+    return x
+
+
+def encode(event: str, data: Any, event_id: int | None = None) -> bytes:
+    """One server-sent event: ``event:``, optional ``id:``, one ``data:`` line of JSON."""
+    body = json.dumps(_clean(data), separators=(",", ":"), allow_nan=False)
+    head = f"event: {event}\n" + ("" if event_id is None else f"id: {event_id}\n")
+    return (head + f"data: {body}\n\n").encode()
+
+
+def grid_axes(disc: Discretization) -> dict[str, Any]:
+    """The state grid as the page draws it: three axes, each bin with its bounds and unit.
+    State ``s = (i_speed * n_dv + i_dv) * n_gap + i_gap`` (``solver.discretize``)."""
+    headway = disc.gap_mode == "headway"
+    gap_cuts = disc.headway_cuts_s if headway else disc.gap_cuts_m
+
+    def axis(key: str, name: str, unit: str, cuts: tuple[float, ...]) -> dict[str, Any]:
+        edges: list[float | None] = [None, *cuts, None]
+        return {
+            "key": key,
+            "name": name,
+            "unit": unit,
+            "cuts": list(cuts),
+            "bins": [[lo, hi] for lo, hi in zip(edges[:-1], edges[1:], strict=True)],
+        }
+
+    axes = [
+        axis("speed", "speed", "m/s", disc.speed_cuts_mps),
+        axis("dv", "leader speed - speed", "m/s", disc.dv_cuts_mps),
+        axis("gap", "time headway" if headway else "gap", "s" if headway else "m", gap_cuts),
+    ]
+    return {
+        "axes": axes,
+        "shape": [len(a["bins"]) for a in axes],
+        "no_leader": "relative speed in the middle bin, gap in the top bin",
+    }
+
+
+def _agent(a: AgentResult, states: tuple[str, ...]) -> dict[str, Any]:
+    d = a.to_dict(states)  # the agent object of /v1/agents, less the per-state rewards
+    out = {k: d[k] for k in ("agent_id", "score", "distance", "flagged", "flagged_since")}
+    out["history"] = [[h["t"], h["score"]] for h in d["history"]]
+    out.update(samples=d["samples"], last_t=d["last_t"], slack=d["slack"])
+    if d.get("explanation") is not None:
+        out["explanation"] = d["explanation"]
+    return out
+
+
+def timeline_entry(st: WorkerState, wall_s: float) -> dict[str, Any]:
+    """One solve of the timeline: what it cost and whether the answer went stale."""
+    s: SolveSummary | None = st.last_solve
+    res = st.result
+    return {
+        "n": st.solves,
+        "wall": round(wall_s, 3),  # [s] unix time the broker saw the solve
+        "window_end": None if res is None else res.window.end,
+        "status": None if s is None else s.status,
+        "seconds": None if s is None else round(s.seconds, 4),
+        "warm_start": None if s is None else s.warm_start,
+        "method": None if s is None else s.method,
+        "solver": None if s is None else s.solver,
+        "agents": None if s is None else s.agents,
+        "flagged": None if res is None else len(res.flagged()),
+        "stale": st.stale,
+        "reason": st.reason,
+    }
+
+
+def solve_payload(
+    st: WorkerState, grid: dict[str, Any], timeline: Iterable[dict[str, Any]]
+) -> dict[str, Any]:
+    """The ``solve`` event: everything the page draws that changes with a solve."""
+    res: DetectionResult | None = st.result
+    body: dict[str, Any] = {
+        "solves": st.solves,
+        "stale": st.stale,
+        "stale_reason": st.reason,
+        "last_solve": None if st.last_solve is None else st.last_solve.to_dict(),
+        "timeline": list(timeline),
+        "grid": grid,
+        "result": None,
+    }
+    if res is not None:
+        ranked = [res.agents[i] for i in res.by_distance]  # largest score first
+        body["result"] = {
+            "solved_at": res.solved_at.isoformat(),
+            "threshold": res.threshold,
+            "metric": res.metric,
+            "window": res.window.to_dict(),
+            "solve": res.solve.to_dict(),
+            "states": list(res.states),
+            "r0": list(res.r0),
+            "agents": [_agent(a, res.states) for a in ranked],
+        }
+    return body
+
+
+def positions_payload(
+    positions: list[AgentPosition], res: DetectionResult | None
+) -> dict[str, Any]:
+    """The ``positions`` event: rows in ``POSITION_FIELDS`` order (score/flag null when the
+    agent is not in the last solve)."""
+    rows = []
+    for p in sorted(positions, key=lambda q: q.agent_id):
+        a = None if res is None else res.agent(p.agent_id)
+        score = None if a is None else round(a.score, 6)
+        rows.append(
+            [p.agent_id, p.x, p.y, p.pos, p.lane, p.speed, score, a is not None and a.flagged]
+        )
+    return {
+        "t": max((p.t for p in positions), default=None),
+        "fields": list(POSITION_FIELDS),
+        "agents": rows,
+    }
+
+
+class Subscriber:
+    """One client's queue: at most ``size`` events, the oldest dropped when full."""
+
+    def __init__(self, size: int) -> None:
+        self._items: deque[bytes] = deque(maxlen=size)
+        self._ready = asyncio.Event()
+        self.dropped = 0
+
+    def put(self, item: bytes) -> None:
+        if len(self._items) == self._items.maxlen:
+            self.dropped += 1
+        self._items.append(item)
+        self._ready.set()
+
+    async def get(self, timeout_s: float) -> bytes | None:
+        """The next event, or None after ``timeout_s`` without one."""
+        if not self._items:
+            self._ready.clear()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._ready.wait(), timeout_s)
+        return self._items.popleft() if self._items else None
+
+
+@dataclass
+class BrokerStats:
+    solve_events: int = 0
+    position_events: int = 0
+    dropped: int = 0  # events dropped from full client queues
+    last_solve_bytes: int = 0
+    last_positions_bytes: int = 0
+
+
+class EventBroker:
+    """Builds the page's events and fans them out (one asyncio task; ``start``/``stop``)."""
+
+    def __init__(
+        self,
+        state: Callable[[], WorkerState],
+        positions: Callable[[], list[AgentPosition]],
+        grid: dict[str, Any],
+        road: dict[str, Any],
+        *,
+        period_s: float = 1.0,
+        poll_s: float = 0.25,
+        queue_size: int = 16,
+    ) -> None:
+        self._state, self._positions = state, positions
+        self.grid = grid
+        self.period_s, self.poll_s, self.queue_size = period_s, poll_s, queue_size
+        self._road = encode("road", road)
+        self._subs: set[Subscriber] = set()
+        self._seen: WorkerState | None = None
+        self._timeline: deque[dict[str, Any]] = deque(maxlen=TIMELINE)
+        self._last_solve: bytes | None = None
+        self._last_positions: bytes | None = None
+        self._next_positions = 0.0
+        self._ids = 0
+        self._task: asyncio.Task[None] | None = None
+        self.stats = BrokerStats()
+
+    @property
+    def subscribers(self) -> int:
+        return len(self._subs)
+
+    def subscribe(self) -> Subscriber:
+        """A new client's queue, holding the road, the last solve and the last positions."""
+        sub = Subscriber(self.queue_size)
+        for item in (self._road, self._last_solve, self._last_positions):
+            if item is not None:
+                sub.put(item)
+        self._subs.add(sub)
+        return sub
+
+    def unsubscribe(self, sub: Subscriber) -> None:
+        self._subs.discard(sub)
+
+    def _publish(self, item: bytes) -> None:
+        for sub in self._subs:
+            before = sub.dropped
+            sub.put(item)
+            self.stats.dropped += sub.dropped - before
+
+    def _id(self) -> int:
+        self._ids += 1
+        return self._ids
+
+    async def step(self) -> None:
+        """Publish a solve event if the worker published since, positions if they are due."""
+        st = self._state()
+        if st is not self._seen:
+            self._seen = st
+            self._timeline.append(timeline_entry(st, time.time()))
+            data = await asyncio.to_thread(solve_payload, st, self.grid, tuple(self._timeline))
+            self._last_solve = await asyncio.to_thread(encode, "solve", data, self._id())
+            self.stats.solve_events += 1
+            self.stats.last_solve_bytes = len(self._last_solve)
+            self._publish(self._last_solve)
+        now = time.monotonic()
+        if now >= self._next_positions:
+            self._next_positions = now + self.period_s
+            res = st.result
+            pos = await asyncio.to_thread(self._positions)  # the store's lock: not on the loop
+            if pos or self._last_positions is not None:
+                data = await asyncio.to_thread(positions_payload, pos, res)
+                self._last_positions = encode("positions", data, self._id())
+                self.stats.position_events += 1
+                self.stats.last_positions_bytes = len(self._last_positions)
+                self._publish(self._last_positions)
+
+    async def _run(self) -> None:
+        while True:
+            try:
+                await self.step()
+            except Exception:  # a failed payload must not end the page's updates
+                log.exception("building an event failed")
+            await asyncio.sleep(self.poll_s)
+
+    def start(self) -> None:
+        """Run the broker on the running event loop."""
+        self._task = asyncio.get_running_loop().create_task(self._run(), name="tas-events")
+
+    async def stop(self) -> None:
+        task, self._task = self._task, None
+        if task is not None:
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+
+
+def server_exiting() -> bool:
+    """True once uvicorn (``tas serve``) was asked to exit: its SIGINT handler is a method of
+    the server, whose ``should_exit`` it sets. Open event streams end then, or uvicorn would
+    wait for them forever before it shuts the app down."""
+    handler = signal.getsignal(signal.SIGINT)
+    server = getattr(handler, "__self__", None)
+    return bool(getattr(server, "should_exit", False))
+
+
+def road_of(net_file: str | None) -> dict[str, Any]:
+    """The ``road`` event: the lanes of ``net_file`` (the embedded scenario's network), or no
+    lanes (an external stream: the page draws where the vehicles have been)."""
+    if net_file is None:
+        return {"source": "stream", "lanes": []}
+    from sumo_scenarios.routes import lane_shapes
+
+    lanes = [
+        {
+            "id": ln.lane_id,
+            "index": ln.index,
+            "width": ln.width_m,
+            "points": [[round(x, 2), round(y, 2)] for x, y in ln.points],
+        }
+        for ln in lane_shapes(net_file)
+    ]
+    return {"source": "scenario", "lanes": lanes}
+
+
+async def stream(
+    is_disconnected: Callable[[], Any],
+    broker: EventBroker,
+    *,
+    max_s: float = 60.0,
+    heartbeat_s: float = 15.0,
+    tick_s: float = 0.5,
+) -> AsyncIterator[bytes]:
+    """One client's ``text/event-stream`` body. It ends when the client goes away, when the
+    server exits, or after ``max_s`` (the browser reconnects after ``retry`` ms and gets the
+    current state at once: a bound on how long a shutdown can wait for a stream)."""
+    sub = broker.subscribe()
+    try:
+        yield b"retry: 1000\n\n"
+        deadline = time.monotonic() + max_s
+        quiet_s = 0.0
+        while time.monotonic() < deadline and not server_exiting():
+            item = await sub.get(tick_s)
+            if item is not None:
+                quiet_s = 0.0
+                yield item
+                continue
+            if await is_disconnected():
+                return
+            quiet_s += tick_s
+            if quiet_s >= heartbeat_s:  # a comment line: proxies keep the connection open
+                quiet_s = 0.0
+                yield b": ping\n\n"
+    finally:
+        broker.unsubscribe(sub)
