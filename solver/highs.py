@@ -17,6 +17,7 @@ process-global, so it is never touched here.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -296,3 +297,104 @@ def _copy(
     d, _ = _ranges(dst_starts, jn[same])
     s, _ = _ranges(src_starts, io[same])
     dst[d] = src[s]
+
+
+class LPHandle:
+    """One LP kept in a ``Highs`` object, for the decomposition (``solver.decompose``): a re-run
+    after changed row bounds or added rows hot-starts dual simplex from the kept basis.
+
+    min c^T x s.t. row_lower <= A x <= row_upper, col_lower <= x <= col_upper; ``A`` CSC.
+    """
+
+    def __init__(
+        self,
+        c: FloatArray,
+        A: Any,
+        row_lower: FloatArray,
+        row_upper: FloatArray,
+        col_lower: FloatArray,
+        col_upper: FloatArray,
+    ) -> None:
+        self._h = _new_highs()
+        n_row, n_col = A.shape
+        status = self._h.passModel(
+            n_col, n_row, int(A.nnz), 1, 1, 0.0,
+            np.ascontiguousarray(c, dtype=np.float64),
+            np.ascontiguousarray(col_lower, dtype=np.float64),
+            np.ascontiguousarray(col_upper, dtype=np.float64),
+            np.ascontiguousarray(row_lower, dtype=np.float64),
+            np.ascontiguousarray(row_upper, dtype=np.float64),
+            A.indptr.astype(np.int32), A.indices.astype(np.int32), A.data.astype(np.float64),
+            np.zeros(n_col, dtype=np.int32),
+        )  # fmt: skip
+        if int(status) < 0:
+            raise ValueError(f"HiGHS rejected the model (passModel status {status})")
+        self._h.setOptionValue("solver", "simplex")
+        self._h.setOptionValue("simplex_strategy", 1)  # dual simplex: only bounds change
+        self.n_rows, self.n_cols = int(n_row), int(n_col)
+
+    def set_row_bounds(self, lower: FloatArray, upper: FloatArray) -> None:
+        """Replace every row's bounds (the basis is kept)."""
+        idx = np.arange(self.n_rows, dtype=np.int32)
+        self._h.changeRowsBounds(
+            self.n_rows, idx, np.ascontiguousarray(lower, float), np.ascontiguousarray(upper, float)
+        )
+
+    def add_rows(self, lower: FloatArray, upper: FloatArray, rows: Any) -> None:
+        """Append rows (``rows`` CSR with ``n_cols`` columns); they enter basic."""
+        k = int(rows.shape[0])
+        self._h.addRows(
+            k, np.ascontiguousarray(lower, float), np.ascontiguousarray(upper, float),
+            int(rows.nnz), rows.indptr[:-1].astype(np.int32), rows.indices.astype(np.int32),
+            rows.data.astype(np.float64),
+        )  # fmt: skip
+        self.n_rows += k
+
+    def set_basis(self, cols: IntArray, rows: IntArray) -> bool:
+        """Put a basis back (HiGHS completes it when it is not a valid basis)."""
+        import highspy
+
+        status = [highspy.HighsBasisStatus(k) for k in range(4)]
+        b = highspy.HighsBasis()
+        b.col_status = [status[k] for k in cols.tolist()]
+        b.row_status = [status[k] for k in rows.tolist()]
+        b.alien = True
+        return int(self._h.setBasis(b)) >= 0
+
+    def basis(self) -> tuple[IntArray, IntArray] | None:
+        """(col_status, row_status) of the last run, None when HiGHS holds no valid basis."""
+        b = self._h.getBasis()
+        if not b.valid:
+            return None
+        cols = np.fromiter((int(s) for s in b.col_status), dtype=np.int64, count=self.n_cols)
+        rows = np.fromiter((int(s) for s in b.row_status), dtype=np.int64, count=self.n_rows)
+        return cols, rows
+
+    def run(self, time_limit_s: float = 60.0) -> LPSolution:
+        """Solve from the kept basis; primal values, row duals, reduced costs."""
+        h = self._h
+        h.setOptionValue("time_limit", float(h.getRunTime()) + float(time_limit_s))
+        h.run()
+        name = str(h.getModelStatus()).rsplit(".", 1)[-1]
+        info = h.getInfo()
+        sol = h.getSolution()
+        return LPSolution(
+            status=_STATUS.get(name, "error"),
+            x=np.asarray(sol.col_value, dtype=np.float64),
+            row_dual=np.asarray(sol.row_dual, dtype=np.float64),
+            col_dual=np.asarray(sol.col_dual, dtype=np.float64),
+            objective=float(info.objective_function_value),
+            iterations=_iterations(info),
+        )
+
+
+@dataclass(frozen=True)
+class LPSolution:
+    """What ``LPHandle.run`` returns; ``row_dual``: d obj / d (active row bound), HiGHS's sign."""
+
+    status: str
+    x: FloatArray
+    row_dual: FloatArray
+    col_dual: FloatArray
+    objective: float
+    iterations: int

@@ -1,0 +1,678 @@
+"""Benders decomposition of the joint program's LP relaxation (``solver.program``).
+
+The blocks are coupled only through the shared columns y = (R_0, beta, c, W). With y fixed,
+block k's part is the small LP
+
+    q_k(y) = min { c_k^T u : L_k - G_k y <= A_k u <= U_k - G_k y,  l_k <= u <= h_k }
+
+over its own columns u = (V_k, R_k, z_k, x_k, slack_k), in costs per unit of weight (the
+block's costs in the program are w_k / N times these: lam for x, rho lam for slack, 1/n for
+R, none depend on w_k or N), so the program is
+
+    min_y  c_0^T y + sum_k (w_k / N) q_k(y)   s.t. the shared rows (dwelling) and y's bounds.
+
+q_k is convex and piecewise linear; a solve at y^ with row duals lam (HiGHS: d obj / d bound)
+gives the tangent q_k(y) >= q_k(y^) - (G_k^T lam)^T (y - y^), valid for every y because the
+dual polyhedron does not depend on y. The column bounds' duals (reduced costs) enter through
+q_k(y^) = lam^T (active row bounds) + d^T (active column bounds), the dual objective at y^.
+The master keeps one epigraph column theta_j per distinct block *fingerprint* j (the block's
+rows as a function of y: its policy, P, the options; not its weight) and the cuts
+theta_j >= a + g^T y; its optimum is a lower bound, the shared cost plus the blocks' costs at
+any y^ the master produced is an upper bound; the loop stops when they meet to ``gap``.
+
+Feasibility: the elastic slack covers the margin rows, but not every y in the master's box
+leaves a block feasible (R_0 = 1 on a state the block did not visit asks V_k >= 1 - c_a +
+gamma P^a V_k with V_k <= 1). Each subproblem therefore carries artificial columns on the rows
+that can fail (unvisited, distance; bellman in the full form), priced at ``penalty`` per unit:
+its value q^M_k <= q_k everywhere (equal where the artificials are 0), so its cuts stay valid
+under-estimators of q_k, and an upper bound is only taken from iterates whose artificials are
+all zero. The recovered solution is such an iterate's subproblem solutions: a feasible point
+of the one-piece program whose objective is within ``gap`` of the optimum.
+
+The subproblems are solved in batches (many blocks as one block-diagonal LP per HiGHS call,
+dual simplex from the last basis: between iterations only the row bounds move), in this
+process or in worker processes (``workers``). ``solve_batch`` is a pure function (arrays in,
+cuts and primal values out) so that the per-batch work can move to another engine later.
+Cuts are kept by fingerprint across fits (``BendersSolver``): after churn the unchanged blocks'
+cuts are still valid and the master starts nearly right.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy import sparse
+
+from solver.highs import LPHandle, LPSolution
+from solver.layout import SHARED_FAMILIES, SHARED_ROW_FAMILIES
+from solver.program import LinearProgram
+from solver.result import SolveInfo
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+BLOCK_FAMILIES: tuple[str, ...] = ("V", "R", "z", "x", "slack")
+ELASTIC_ROWS: frozenset[str] = frozenset({"unvisited", "distance_pair"})
+FEAS_TOL = 1e-7  # artificial values below this count as zero
+
+
+@dataclass(frozen=True)
+class SubproblemBatch:
+    """Some blocks' subproblems as one block-diagonal LP, costs per unit weight (pure data).
+
+    Rows and columns are grouped by block (``row_block``, ``col_block``: (rows,), (cols,)
+    block within the batch); ``G`` (rows, n_shared) holds the shared columns' coefficients,
+    so the LP at y has row bounds ``row_lower - G y``, ``row_upper - G y``.
+    """
+
+    c: FloatArray
+    A: sparse.csc_array
+    G: sparse.csr_array
+    row_lower: FloatArray
+    row_upper: FloatArray
+    col_lower: FloatArray
+    col_upper: FloatArray
+    row_block: IntArray
+    col_block: IntArray
+    artificial: BoolArray  # (cols,) the elastic artificial columns
+    n_blocks: int
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """Per block of a batch: q (B,) the subproblem value at y, g (B, n_shared) its gradient
+    (the cut q(y') >= q + g^T (y' - y)), infeasibility (B,) the artificials' sum; u (cols,)
+    the primal values; the basis to start the next call from."""
+
+    status: str
+    q: FloatArray
+    g: FloatArray
+    infeasibility: FloatArray
+    u: FloatArray
+    iterations: int
+    basis: tuple[IntArray, IntArray] | None
+
+
+def _bounds_at(batch: SubproblemBatch, y: FloatArray) -> tuple[FloatArray, FloatArray]:
+    shift = batch.G @ y
+    return batch.row_lower - shift, batch.row_upper - shift
+
+
+def _cuts(batch: SubproblemBatch, sol: LPSolution) -> BatchResult:
+    B = batch.n_blocks
+    q = np.bincount(batch.col_block, weights=batch.c * sol.x, minlength=B).astype(np.float64)
+    rows = batch.row_block
+    S = sparse.csr_array((sol.row_dual, (rows, np.arange(rows.size))), shape=(B, rows.size))
+    g = -(S @ batch.G).toarray()  # d q_k / d y = -G_k^T lam_k
+    art = np.where(batch.artificial, sol.x, 0.0)
+    infeas = np.bincount(batch.col_block, weights=art, minlength=B).astype(np.float64)
+    return BatchResult(sol.status, q, g, infeas, sol.x, sol.iterations, None)
+
+
+def _handle(batch: SubproblemBatch) -> LPHandle:
+    return LPHandle(
+        batch.c, batch.A, batch.row_lower, batch.row_upper, batch.col_lower, batch.col_upper
+    )
+
+
+def solve_batch(
+    batch: SubproblemBatch, y: FloatArray, basis: tuple[IntArray, IntArray] | None = None
+) -> BatchResult:
+    """Solve a batch at the shared point y (pure: the same answer wherever it runs)."""
+    h = _handle(batch)
+    lo, hi = _bounds_at(batch, y)
+    h.set_row_bounds(lo, hi)
+    if basis is not None:
+        h.set_basis(*basis)
+    sol = h.run()
+    res = _cuts(batch, sol)
+    return BatchResult(
+        res.status, res.q, res.g, res.infeasibility, res.u, res.iterations, h.basis()
+    )
+
+
+class LocalBatches:
+    """The batches solved in this process, each kept in its own ``LPHandle`` (warm)."""
+
+    def __init__(self, batches: list[SubproblemBatch]) -> None:
+        self.batches = batches
+        self._handles = [_handle(b) for b in batches]
+
+    def set_basis(self, i: int, basis: tuple[IntArray, IntArray]) -> None:
+        self._handles[i].set_basis(*basis)
+
+    def basis(self, i: int) -> tuple[IntArray, IntArray] | None:
+        return self._handles[i].basis()
+
+    def solve(self, y: FloatArray) -> list[BatchResult]:
+        out = []
+        for b, h in zip(self.batches, self._handles, strict=True):
+            h.set_row_bounds(*_bounds_at(b, y))
+            out.append(_cuts(b, h.run()))
+        return out
+
+
+class PoolBatches:
+    """The batches solved by ``solve_batch`` in worker processes; bases travel with the task."""
+
+    def __init__(self, batches: list[SubproblemBatch], pool: ProcessPoolExecutor) -> None:
+        self.batches = batches
+        self._pool = pool
+        self._bases: list[tuple[IntArray, IntArray] | None] = [None] * len(batches)
+
+    def set_basis(self, i: int, basis: tuple[IntArray, IntArray]) -> None:
+        self._bases[i] = basis
+
+    def basis(self, i: int) -> tuple[IntArray, IntArray] | None:
+        return self._bases[i]
+
+    def solve(self, y: FloatArray) -> list[BatchResult]:
+        futures = [
+            self._pool.submit(solve_batch, b, y, basis)
+            for b, basis in zip(self.batches, self._bases, strict=True)
+        ]
+        out = [f.result() for f in futures]
+        self._bases = [r.basis for r in out]
+        return out
+
+
+@dataclass(frozen=True)
+class Split:
+    """The program cut into the master's part and the blocks' part.
+
+    Block rows (every row family but ``SHARED_ROW_FAMILIES``) and block columns are reordered
+    so that each block's are contiguous: block k owns rows ``row_starts[k]:row_starts[k+1]``,
+    columns ``col_starts[k]:...`` and artificials ``art_starts[k]:...`` (after all the block
+    columns, in ``A``'s column order). ``c`` is per unit weight.
+    """
+
+    shared: IntArray  # (ns,) program columns of y
+    row_order: IntArray  # program row of each block row
+    col_order: IntArray  # program column of each block column
+    A: sparse.csr_array  # (block rows, block columns + artificials)
+    G: sparse.csr_array  # (block rows, ns)
+    c: FloatArray
+    row_lower: FloatArray
+    row_upper: FloatArray
+    col_lower: FloatArray
+    col_upper: FloatArray
+    row_starts: IntArray
+    col_starts: IntArray
+    art_starts: IntArray
+    master_A: sparse.csr_array  # (shared rows, ns)
+    master_lower: FloatArray
+    master_upper: FloatArray
+    fingerprints: tuple[bytes, ...]  # (K,)
+
+    @property
+    def n_block_cols(self) -> int:
+        return int(self.col_order.size)
+
+
+def _group(starts: dict[str, IntArray], K: int) -> tuple[IntArray, IntArray]:
+    """Indices of the families' per-block ranges regrouped by block: (order, block starts)."""
+    idx = np.concatenate([np.arange(s[0], s[-1]) for s in starts.values()])
+    blk = np.concatenate([np.repeat(np.arange(K), np.diff(s)) for s in starts.values()])
+    perm = np.argsort(blk, kind="stable")
+    counts = np.bincount(blk, minlength=K)
+    return idx[perm].astype(np.int64), np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+
+
+def fingerprints(lp: LinearProgram) -> tuple[bytes, ...]:
+    """A key per block of everything its subproblem depends on: P, the options, its policy on
+    its visited states (not its weight: the costs are per unit weight)."""
+    base = hashlib.sha1(lp.P.tobytes() + repr(lp.options).encode()).digest()
+    return tuple(hashlib.sha1(base + key).digest() for key in lp.block_keys)
+
+
+def split_program(lp: LinearProgram, penalty: float) -> Split:
+    """Cut ``lp`` into the master's rows and the blocks' subproblems (see ``Split``)."""
+    lay, K = lp.layout, lp.layout.K
+    shared = np.concatenate(
+        [np.arange(lay.slice(f).start, lay.slice(f).stop) for f in sorted(SHARED_FAMILIES)]
+    ).astype(np.int64)
+    row_fams = {f: s for f, s in lp.rows.starts.items() if f not in SHARED_ROW_FAMILIES}
+    row_order, row_starts = _group(row_fams, K)
+    col_order, col_starts = _group({f: lay.starts(f) for f in BLOCK_FAMILIES}, K)
+    Ar = lp.A.tocsr()[row_order]
+    weight = lp.weights / lp.weights.sum()  # (K,) w_k / N
+    blk_of_col = np.repeat(np.arange(K), np.diff(col_starts))
+    blk_of_row = np.repeat(np.arange(K), np.diff(row_starts))
+    lo, hi = lp.row_lower[row_order], lp.row_upper[row_order]
+    # artificial columns on the rows that can make a block infeasible, two per block: one
+    # with +1 in every such row with a finite lower bound, one with -1 where the upper is
+    elastic_fams = set(ELASTIC_ROWS) | ({"bellman"} if lp.options.form == "full" else set())
+    elastic = np.zeros(lp.A.shape[0], dtype=bool)
+    for f in elastic_fams & row_fams.keys():
+        elastic[lp.rows.slice(f)] = True
+    el = elastic[row_order]
+    r_lo = np.flatnonzero(el & np.isfinite(lo))
+    r_hi = np.flatnonzero(el & np.isfinite(hi))
+    art_rows = np.concatenate([r_lo, r_hi])
+    art_col = np.concatenate([2 * blk_of_row[r_lo], 2 * blk_of_row[r_hi] + 1])
+    art_sign = np.concatenate([np.ones(r_lo.size), -np.ones(r_hi.size)])
+    n_art = 2 * K
+    art_starts = 2 * np.arange(K + 1)
+    A_art = sparse.csr_array((art_sign, (art_rows, art_col)), shape=(row_order.size, n_art))
+    A = sparse.hstack([Ar[:, col_order], A_art], format="csr")
+    c = np.concatenate([lp.c[col_order] / weight[blk_of_col], np.full(n_art, penalty)])
+    srows = np.concatenate(
+        [np.arange(lp.rows.slice(f).start, lp.rows.slice(f).stop) for f in SHARED_ROW_FAMILIES
+         if f in lp.rows.starts] or [np.zeros(0, dtype=np.int64)]
+    ).astype(np.int64)  # fmt: skip
+    As = lp.A.tocsr()[srows]
+    return Split(
+        shared=shared,
+        row_order=row_order,
+        col_order=col_order,
+        A=sparse.csr_array(A),
+        G=sparse.csr_array(Ar[:, shared]),
+        c=c,
+        row_lower=lo,
+        row_upper=hi,
+        col_lower=np.concatenate([lp.col_lower[col_order], np.zeros(n_art)]),
+        col_upper=np.concatenate([lp.col_upper[col_order], np.full(n_art, np.inf)]),
+        row_starts=row_starts,
+        col_starts=col_starts,
+        art_starts=art_starts.astype(np.int64),
+        master_A=sparse.csr_array(As[:, shared]),
+        master_lower=lp.row_lower[srows],
+        master_upper=lp.row_upper[srows],
+        fingerprints=fingerprints(lp),
+    )
+
+
+def batch_of(split: Split, k0: int, k1: int) -> SubproblemBatch:
+    """Blocks k0..k1-1 as one block-diagonal LP."""
+    r0, r1 = int(split.row_starts[k0]), int(split.row_starts[k1])
+    nb = split.n_block_cols
+    cols = np.concatenate(
+        [
+            np.arange(split.col_starts[k0], split.col_starts[k1]),
+            nb + np.arange(split.art_starts[k0], split.art_starts[k1]),
+        ]
+    ).astype(np.int64)
+    A = split.A[r0:r1][:, cols]
+    K = split.row_starts.size - 1
+    blk_rows = np.repeat(np.arange(K), np.diff(split.row_starts))[r0:r1] - k0
+    blk_cols = (
+        np.concatenate(
+            [
+                np.repeat(np.arange(k0, k1), np.diff(split.col_starts[k0 : k1 + 1])),
+                np.repeat(np.arange(k0, k1), np.diff(split.art_starts[k0 : k1 + 1])),
+            ]
+        )
+        - k0
+    )
+    return SubproblemBatch(
+        c=split.c[cols],
+        A=sparse.csc_array(A),
+        G=sparse.csr_array(split.G[r0:r1]),
+        row_lower=split.row_lower[r0:r1],
+        row_upper=split.row_upper[r0:r1],
+        col_lower=split.col_lower[cols],
+        col_upper=split.col_upper[cols],
+        row_block=blk_rows.astype(np.int64),
+        col_block=blk_cols.astype(np.int64),
+        artificial=cols >= nb,
+        n_blocks=k1 - k0,
+    )
+
+
+def batch_ranges(K: int, size: int) -> Iterator[tuple[int, int]]:
+    for k0 in range(0, K, size):
+        yield k0, min(k0 + size, K)
+
+
+@dataclass
+class CutPool:
+    """Cuts theta >= a + g^T y per block fingerprint, per unit weight; valid while the
+    fingerprint (the block's subproblem as a function of y) is the same."""
+
+    a: dict[bytes, list[float]] = field(default_factory=dict)
+    g: dict[bytes, list[FloatArray]] = field(default_factory=dict)
+
+    def add(self, key: bytes, a: float, g: FloatArray) -> None:
+        self.a.setdefault(key, []).append(a)
+        self.g.setdefault(key, []).append(g)
+
+    def keep(self, keys: set[bytes], active: dict[bytes, list[int]]) -> None:
+        """Keep only the fingerprints in ``keys`` and, of each, the cuts listed in ``active``."""
+        for key in list(self.a):
+            if key not in keys:
+                del self.a[key], self.g[key]
+            elif key in active:
+                idx = active[key]
+                self.a[key] = [self.a[key][i] for i in idx]
+                self.g[key] = [self.g[key][i] for i in idx]
+
+    def __len__(self) -> int:
+        return sum(len(v) for v in self.a.values())
+
+
+@dataclass(frozen=True)
+class BendersStats:
+    """What one decomposed solve did: rounds of subproblem solves, cuts, times [s]."""
+
+    rounds: int
+    cuts: int
+    cuts_reused: int
+    lower: float
+    upper: float
+    subproblem_seconds: float
+    master_seconds: float
+    split_seconds: float
+    subproblem_iterations: int
+    master_iterations: int
+    warm_blocks: int  # blocks whose subproblem started from the basis of their fingerprint
+
+
+class _Master:
+    """min c_y^T y + sum_j t_j theta_j over the shared rows and the cuts (an ``LPHandle``)."""
+
+    def __init__(self, lp: LinearProgram, split: Split, theta_cost: FloatArray) -> None:
+        ns, J = split.shared.size, theta_cost.size
+        self.ns, self.J = ns, J
+        A = sparse.hstack(
+            [split.master_A, sparse.csr_array((split.master_A.shape[0], J))], format="csc"
+        )
+        self.h = LPHandle(
+            np.concatenate([lp.c[split.shared], theta_cost]),
+            sparse.csc_array(A),
+            split.master_lower,
+            split.master_upper,
+            np.concatenate([lp.col_lower[split.shared], np.zeros(J)]),
+            np.concatenate([lp.col_upper[split.shared], np.full(J, np.inf)]),
+        )
+        self.n_shared_rows = int(split.master_A.shape[0])
+        self.cut_of_row: list[tuple[int, int]] = []  # (theta j, index in the pool's list)
+
+    def add_cuts(self, j: IntArray, a: FloatArray, g: FloatArray, index: list[int]) -> None:
+        """Rows theta_j - g^T y >= a."""
+        k = j.size
+        if k == 0:
+            return
+        rows = sparse.hstack(
+            [sparse.csr_array(-g), sparse.csr_array((np.ones(k), (np.arange(k), j)),
+                                                    shape=(k, self.J))], format="csr"
+        )  # fmt: skip
+        self.h.add_rows(a, np.full(k, np.inf), sparse.csr_array(rows))
+        self.cut_of_row.extend(zip(j.tolist(), index, strict=True))
+
+    def run(self, time_limit_s: float) -> LPSolution:
+        return self.h.run(time_limit_s)
+
+
+class BendersSolver:
+    """Solves joint LPs by Benders decomposition; keeps cuts by block fingerprint across
+    solves (``keep_cuts``), so a re-solve after churn starts from a nearly right master."""
+
+    def __init__(
+        self,
+        *,
+        gap: float = 1e-7,
+        batch_size: int = 100,
+        workers: int = 0,
+        penalty: float = 1e6,
+        max_rounds: int = 500,
+        keep_cuts: bool = True,
+        alpha: float = 1.0,
+    ) -> None:
+        self.alpha = alpha  # in-out stabilisation weight of the master's point (1: plain)
+        self.gap = gap
+        self.batch_size = batch_size
+        self.workers = workers
+        self.penalty = penalty
+        self.max_rounds = max_rounds
+        self.keep_cuts = keep_cuts
+        self.pool = CutPool()
+        self._y: FloatArray | None = None
+        self._executor: ProcessPoolExecutor | None = None
+        self.stats: BendersStats | None = None
+        self._bases: dict[bytes, tuple[IntArray, IntArray]] = {}  # per fingerprint
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown()
+            self._executor = None
+
+    def _backend(self, batches: list[SubproblemBatch]) -> LocalBatches | PoolBatches:
+        if self.workers > 0:
+            if self._executor is None:
+                self._executor = ProcessPoolExecutor(self.workers)
+            return PoolBatches(batches, self._executor)
+        return LocalBatches(batches)
+
+    def solve(
+        self, lp: LinearProgram, *, time_limit_s: float = 60.0, agents: int
+    ) -> tuple[FloatArray | None, SolveInfo]:
+        """Solve ``lp`` (an LP); returns the program's column values and a SolveInfo."""
+        if lp.is_mip:
+            raise ValueError("BendersSolver: the decomposition solves the LP relaxation only")
+        t0 = time.perf_counter()
+        split = split_program(lp, self.penalty)
+        K = lp.layout.K
+        ranges = list(batch_ranges(K, self.batch_size))
+        backend = self._backend([batch_of(split, k0, k1) for k0, k1 in ranges])
+        warm_blocks = self._put_bases(backend, split, ranges)
+        keys = list(dict.fromkeys(split.fingerprints))
+        j_of_key = {k: i for i, k in enumerate(keys)}
+        theta_of_block = np.array([j_of_key[f] for f in split.fingerprints], dtype=np.int64)
+        first_block = np.unique(theta_of_block, return_index=True)[1]
+        weight = lp.weights / lp.weights.sum()
+        theta_cost = np.bincount(theta_of_block, weights=weight, minlength=len(keys)).astype(
+            np.float64
+        )
+        master = _Master(lp, split, theta_cost)
+        if not self.keep_cuts:
+            self.pool = CutPool()
+        reused = self._reuse_cuts(master, keys)
+        t_split = time.perf_counter() - t0
+        ns = split.shared.size
+        c_y = lp.c[split.shared]
+        lo_y, hi_y = lp.col_lower[split.shared], lp.col_upper[split.shared]
+        y = np.clip(np.zeros(ns) if self._y is None or self._y.size != ns else self._y, lo_y, hi_y)
+        have = np.array([key in self.pool.a for key in keys])
+        t_sub = t_master = 0.0
+        it_sub = it_master = 0
+        lb, ub = -np.inf, np.inf
+        best: tuple[FloatArray, list[BatchResult]] | None = None
+        theta = np.full(len(keys), -np.inf)
+        status = "optimal"
+        rounds = 0
+        if have.any() and have.all():
+            sol = master.run(time_limit_s)
+            it_master += sol.iterations
+            y, theta, lb = sol.x[:ns].copy(), sol.x[ns:].copy(), sol.objective
+        stabilise = self.alpha < 1.0
+        while rounds < self.max_rounds:
+            rounds += 1
+            # in-out separation point: between the master's point and the best one so far
+            y_eval = y
+            if stabilise and best is not None:
+                y_eval = self.alpha * y + (1.0 - self.alpha) * best[0]
+            ts = time.perf_counter()
+            results = backend.solve(y_eval)
+            t_sub += time.perf_counter() - ts
+            it_sub += sum(r.iterations for r in results)
+            if any(r.status != "optimal" for r in results):
+                status = next(r.status for r in results if r.status != "optimal")
+                break
+            q = np.concatenate([r.q for r in results])
+            g = np.concatenate([r.g for r in results])
+            infeas = np.concatenate([r.infeasibility for r in results])
+            if infeas.max(initial=0.0) <= FEAS_TOL and _shared_feasible(split, y_eval):
+                value = float(c_y @ y_eval + weight @ q)
+                if value < ub:
+                    ub, best = value, (y_eval.copy(), results)
+            if ub - lb <= self.gap * max(abs(ub), 1.0):
+                break
+            if time.perf_counter() - t0 > time_limit_s:
+                status = "time_limit"
+                break
+            qj, gj = q[first_block], g[first_block]
+            aj = qj - gj @ y_eval
+            at_master = aj + gj @ y
+            js = np.flatnonzero(at_master > theta + 1e-9 * np.maximum(np.abs(at_master), 1.0))
+            if js.size == 0:  # the separation point's cuts leave the master point: go there
+                if y_eval is y:
+                    break
+                stabilise = False
+                continue
+            index = []
+            for j in js.tolist():
+                index.append(len(self.pool.a.get(keys[j], [])))
+                self.pool.add(keys[j], float(aj[j]), gj[j].copy())
+            master.add_cuts(js, aj[js], gj[js], index)
+            tm = time.perf_counter()
+            sol = master.run(time_limit_s)
+            t_master += time.perf_counter() - tm
+            it_master += sol.iterations
+            if sol.status != "optimal":
+                status = sol.status
+                break
+            y, theta, lb = sol.x[:ns].copy(), sol.x[ns:].copy(), sol.objective
+        self._prune(master, keys)
+        if self.keep_cuts:
+            self._take_bases(backend, split, ranges)
+        values = None
+        if best is not None:
+            self._y = best[0]
+            values = _recover(lp, split, best[0], backend.batches, best[1])
+        if best is None and status == "optimal":
+            status = "iteration_limit"
+        elif status == "optimal" and ub - lb > self.gap * max(abs(ub), 1.0):
+            status = "iteration_limit"
+        self.stats = BendersStats(
+            rounds, len(master.cut_of_row), reused, float(lb), float(ub), t_sub, t_master,
+            t_split, it_sub, it_master, warm_blocks,
+        )  # fmt: skip
+        info = SolveInfo(
+            status=status,
+            seconds=time.perf_counter() - t0,
+            iterations=it_sub + it_master,
+            warm_start=reused > 0 or warm_blocks > 0,
+            method="lp",
+            agents=agents,
+            objective=ub if values is not None else None,
+            solver="benders",
+            blocks=K,
+            rows=int(lp.A.shape[0]),
+            cols=int(lp.A.shape[1]),
+            nonzeros=int(lp.A.nnz),
+            dropped_rows=lp.dropped_rows,
+        )
+        return values, info
+
+    def _reuse_cuts(self, master: _Master, keys: list[bytes]) -> int:
+        """Put the pool's cuts of this program's fingerprints into the master."""
+        js: list[int] = []
+        idx: list[int] = []
+        a: list[float] = []
+        g: list[FloatArray] = []
+        for j, key in enumerate(keys):
+            got = self.pool.a.get(key, [])
+            js.extend([j] * len(got))
+            idx.extend(range(len(got)))
+            a.extend(got)
+            g.extend(self.pool.g.get(key, []))
+        if js:
+            master.add_cuts(np.array(js, dtype=np.int64), np.array(a), np.stack(g), idx)
+        return len(js)
+
+    def _put_bases(
+        self, backend: LocalBatches | PoolBatches, split: Split, ranges: list[tuple[int, int]]
+    ) -> int:
+        """Start each batch from the bases its blocks' fingerprints ended with last time (new
+        blocks: columns at a bound, rows basic); returns how many blocks had one."""
+        if not self._bases:
+            return 0
+        found = 0
+        for i, (k0, k1) in enumerate(ranges):
+            b = backend.batches[i]
+            cols = np.where(np.isfinite(b.col_lower), 0, np.where(np.isfinite(b.col_upper), 2, 3))
+            rows = np.ones(b.row_block.size, dtype=np.int64)
+            col_pos = _positions(b.col_block, k1 - k0)
+            row_pos = _positions(b.row_block, k1 - k0)
+            for k in range(k0, k1):
+                got = self._bases.get(split.fingerprints[k])
+                if got is None or got[0].size != col_pos[k - k0].size:
+                    continue
+                if got[1].size != row_pos[k - k0].size:
+                    continue
+                cols[col_pos[k - k0]], rows[row_pos[k - k0]] = got
+                found += 1
+            if found:
+                backend.set_basis(i, (cols.astype(np.int64), rows))
+        return found
+
+    def _take_bases(
+        self, backend: LocalBatches | PoolBatches, split: Split, ranges: list[tuple[int, int]]
+    ) -> None:
+        keys = set(split.fingerprints)
+        self._bases = {k: v for k, v in self._bases.items() if k in keys}
+        for i, (k0, k1) in enumerate(ranges):
+            basis = backend.basis(i)
+            if basis is None:
+                continue
+            b = backend.batches[i]
+            col_pos = _positions(b.col_block, k1 - k0)
+            row_pos = _positions(b.row_block, k1 - k0)
+            for k in range(k0, k1):
+                self._bases[split.fingerprints[k]] = (
+                    basis[0][col_pos[k - k0]].copy(),
+                    basis[1][row_pos[k - k0]].copy(),
+                )
+
+    def _prune(self, master: _Master, keys: list[bytes]) -> None:
+        """Keep, per fingerprint of this program, the cuts binding at the master's optimum
+        (and the newest), to start the next solve's master from."""
+        if not self.keep_cuts:
+            return
+        sol = master.run(1.0)  # already optimal: no iterations
+        duals = sol.row_dual[master.n_shared_rows :]
+        active: dict[bytes, list[int]] = {}
+        for (j, i), d in zip(master.cut_of_row, duals.tolist(), strict=True):
+            if abs(d) > 1e-12:
+                active.setdefault(keys[j], []).append(i)
+        for key in keys:
+            last = len(self.pool.a.get(key, [])) - 1
+            if last >= 0 and last not in active.get(key, []):
+                active.setdefault(key, []).append(last)
+        self.pool.keep(set(keys), active)
+
+
+def _positions(block: IntArray, B: int) -> list[IntArray]:
+    """Per block 0..B-1, the positions where ``block`` equals it (in order)."""
+    order = np.argsort(block, kind="stable")
+    bounds = np.concatenate([[0], np.cumsum(np.bincount(block, minlength=B))])
+    return [order[bounds[k] : bounds[k + 1]] for k in range(B)]
+
+
+def _shared_feasible(split: Split, y: FloatArray, tol: float = 1e-9) -> bool:
+    if split.master_A.shape[0] == 0:
+        return True
+    act = split.master_A @ y
+    return bool(np.all(act >= split.master_lower - tol) and np.all(act <= split.master_upper + tol))
+
+
+def _recover(
+    lp: LinearProgram,
+    split: Split,
+    y: FloatArray,
+    batches: list[SubproblemBatch],
+    results: list[BatchResult],
+) -> FloatArray:
+    """The program's column values from the shared point and the blocks' solutions."""
+    values = np.zeros(lp.A.shape[1])
+    values[split.shared] = y
+    u = np.concatenate([r.u[~b.artificial] for b, r in zip(batches, results, strict=True)])
+    values[split.col_order] = u
+    return values

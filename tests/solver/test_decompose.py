@@ -1,0 +1,176 @@
+"""Benders decomposition (solver.decompose): valid cuts, the one-piece optimum, re-solves."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from solver_cases import partial_agents, random_model
+
+from detection.defaults import DEFAULT_DETECTOR
+from solver import JointIRLDetector
+from solver.decompose import (
+    BendersSolver,
+    LocalBatches,
+    batch_of,
+    batch_ranges,
+    solve_batch,
+    split_program,
+)
+from solver.detector import BENDERS_MIN_BLOCKS, majority_dwelling, use_benders
+from solver.highs import HighsSession
+from solver.program import LinearProgram, ProgramOptions, build_program
+
+DEFAULT_OPTS = ProgramOptions(
+    beta=0.01, form="partial", distance="linf", unvisited="all", action_cost=True,
+    dwell_weight=1000.0,
+)  # fmt: skip
+
+
+def _pool(
+    rng: np.random.Generator, N: int, n: int = 10, m: int = 4
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    P = random_model(rng, m, n)
+    pis, _ = partial_agents(rng, P, N, n_anomalous=N // 5, visit_prob=0.4, spread=0.15)
+    occ = np.where(pis >= 0, rng.integers(1, 30, pis.shape), 0).astype(np.float64)
+    return P, pis, occ
+
+
+def _program(
+    P: np.ndarray, pis: np.ndarray, occ: np.ndarray, opts: ProgramOptions = DEFAULT_OPTS
+) -> LinearProgram:
+    blocks, inverse = np.unique(pis, axis=0, return_inverse=True)
+    w = np.bincount(inverse.reshape(-1)).astype(np.float64)
+    d = majority_dwelling(occ) if opts.dwell_weight > 0 else None
+    return build_program(P, blocks, w, opts, d)
+
+
+@pytest.fixture
+def data(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    return _pool(rng, 36)
+
+
+def test_cuts_under_estimate_the_subproblem_value(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray], rng: np.random.Generator
+) -> None:
+    lp = _program(*data)
+    split = split_program(lp, penalty=1e6)
+    batch = batch_of(split, 0, 6)
+    lo, hi = lp.col_lower[split.shared], lp.col_upper[split.shared]
+    hi = np.where(np.isfinite(hi), hi, 1.0)
+    points = [lo + (hi - lo) * rng.random(lo.size) ** 3 for _ in range(6)]
+    points.append(lo.copy())
+    sols = [solve_batch(batch, y) for y in points]
+    assert all(s.status == "optimal" for s in sols)
+    for y0, s0 in zip(points, sols, strict=True):
+        for y1, s1 in zip(points, sols, strict=True):
+            cut = s0.q + s0.g @ (y1 - y0)  # (B,) the cuts from y0 evaluated at y1
+            assert np.all(s1.q >= cut - 1e-6 * np.maximum(1.0, np.abs(s1.q)))
+    # the gradient is the derivative where the subproblem is smooth: a small step
+    y0, s0 = points[0], sols[0]
+    step = 1e-7 * (hi - lo) * (rng.random(lo.size) - 0.5)
+    s1 = solve_batch(batch, np.clip(y0 + step, lo, hi))
+    assert np.all(s1.q >= s0.q + s0.g @ (np.clip(y0 + step, lo, hi) - y0) - 1e-7)
+
+
+def test_one_batch_call_equals_one_call_per_block(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    lp = _program(*data)
+    split = split_program(lp, penalty=1e6)
+    K = lp.layout.K
+    y = np.clip(np.full(split.shared.size, 0.3), lp.col_lower[split.shared],
+                lp.col_upper[split.shared])  # fmt: skip
+    together = LocalBatches([batch_of(split, 0, K)]).solve(y)[0]
+    apart = LocalBatches([batch_of(split, k0, k1) for k0, k1 in batch_ranges(K, 1)]).solve(y)
+    np.testing.assert_allclose(together.q, np.concatenate([r.q for r in apart]), atol=1e-7)
+
+
+@pytest.mark.parametrize(
+    "opts",
+    [
+        DEFAULT_OPTS,
+        ProgramOptions(form="partial", distance="linf", unvisited="mean"),
+        ProgramOptions(form="partial", distance="l1", unvisited="free", action_cost=True),
+    ],
+    ids=["default", "distance-config", "l1-costs"],
+)
+def test_benders_reaches_the_one_piece_optimum(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray], opts: ProgramOptions
+) -> None:
+    lp = _program(*data, opts=opts)
+    one, info1 = HighsSession().solve(lp, solver="ipm", agents=36)
+    dec, info2 = BendersSolver(batch_size=7).solve(lp, agents=36)
+    assert one is not None and dec is not None
+    assert info2.status == "optimal" and info2.solver == "benders"
+    assert info2.objective == pytest.approx(info1.objective, rel=1e-6)
+    assert float(lp.c @ dec) == pytest.approx(info1.objective, rel=1e-6)
+    act = lp.A @ dec  # the recovered point is feasible for the one-piece program
+    assert np.all(act >= lp.row_lower - 1e-7) and np.all(act <= lp.row_upper + 1e-7)
+    assert np.all(dec >= lp.col_lower - 1e-9) and np.all(dec <= lp.col_upper + 1e-9)
+
+
+def test_full_form_with_an_infeasible_start(rng: np.random.Generator) -> None:
+    P = random_model(rng, 4, 6)
+    pis, _ = partial_agents(rng, P, 20, n_anomalous=4, visit_prob=1.1)
+    lp = build_program(
+        P, pis, np.ones(20), ProgramOptions(form="full", distance="l1", action_cost=True)
+    )
+    _, info1 = HighsSession().solve(lp, solver="ipm", agents=20)
+    _, info2 = BendersSolver(batch_size=5).solve(lp, agents=20)
+    assert info2.objective == pytest.approx(info1.objective, rel=1e-6)
+
+
+def test_detector_with_benders_scores_and_flags_as_one_piece(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    P, pis, occ = data
+    one = JointIRLDetector(**DEFAULT_DETECTOR).fit(P, pis, occupancy=occ)
+    dec = JointIRLDetector(**{**DEFAULT_DETECTOR, "solver": "benders"}).fit(P, pis, occupancy=occ)
+    assert one.solve_.solver == "ipm" and dec.solve_.solver == "benders"
+    assert dec.solve_.objective == pytest.approx(one.solve_.objective, rel=1e-6)
+    np.testing.assert_allclose(dec.r0_, one.r0_, atol=1e-4)
+    np.testing.assert_allclose(dec.scores_, one.scores_, atol=1e-4)
+    np.testing.assert_array_equal(dec.labels_, one.labels_)
+
+
+def test_resolve_after_churn_reuses_cuts_and_reaches_the_cold_optimum(
+    rng: np.random.Generator,
+) -> None:
+    P, pis, occ = _pool(rng, 44)
+    first, second = slice(0, 40), slice(4, 44)  # 4 agents left, 4 arrived
+    solver = BendersSolver(batch_size=8)
+    solver.solve(_program(P, pis[first], occ[first]), agents=40)
+    lp2 = _program(P, pis[second], occ[second])
+    values, warm = solver.solve(lp2, agents=40)
+    assert solver.stats is not None and solver.stats.cuts_reused > 0
+    assert warm.warm_start and solver.stats.warm_blocks >= 30
+    _, cold = HighsSession().solve(lp2, solver="ipm", agents=40)
+    assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
+    again, same = solver.solve(lp2, agents=40)  # nothing changed: one round
+    assert solver.stats.rounds == 1 and same.objective == pytest.approx(cold.objective, rel=1e-6)
+
+
+def test_the_rule_decomposes_large_lps_only(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    lp = _program(*data)
+    assert lp.layout.K < BENDERS_MIN_BLOCKS
+    assert not use_benders("auto", lp) and use_benders("benders", lp)
+    assert not use_benders("ipm", lp)
+    P, pis, occ = data
+    mip = build_program(P, np.unique(pis, axis=0), np.ones(len(np.unique(pis, axis=0))),
+                        ProgramOptions(form="partial", milp=True))  # fmt: skip
+    assert not use_benders("benders", mip)
+
+
+def test_some_shared_points_leave_a_block_infeasible(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    """Why the subproblems carry artificials: R_0 = 1 where a block did not go, free actions."""
+    lp = _program(*data)
+    split = split_program(lp, penalty=1e6)
+    y = lp.col_lower[split.shared].copy()
+    r0 = np.isin(split.shared, np.arange(lp.layout.slice("R0").start, lp.layout.slice("R0").stop))
+    y[r0] = lp.col_upper[split.shared][r0]
+    res = solve_batch(batch_of(split, 0, lp.layout.K), y)
+    assert res.status == "optimal" and res.infeasibility.max() > 1e-3
