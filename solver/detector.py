@@ -72,6 +72,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
+from solver.decompose import BendersSolver
 from solver.highs import SOLVERS, HighsSession
 from solver.mdp import check_transition_model, dwelling_regret
 from solver.program import LinearProgram, ProgramOptions, build_program
@@ -89,6 +90,18 @@ BoolArray = NDArray[np.bool_]
 
 DEFAULT_BETA = 0.001  # see docs/solver.md: larger margins leave common case-A policies unexplained
 DEFAULT_SLACK_PENALTY = 100.0
+FIT_SOLVERS: tuple[str, ...] = (*SOLVERS, "benders")
+# solver="auto" decomposes (solver.decompose) an LP with at least this many blocks; below it
+# the one-piece interior point is as fast (docs/solver.md, "Decomposition")
+BENDERS_MIN_BLOCKS = 100
+
+
+def use_benders(solver: str, lp: LinearProgram) -> bool:
+    """The one rule for the decomposition: asked for, or "auto" on an LP (not the MILP) with
+    at least ``BENDERS_MIN_BLOCKS`` blocks."""
+    if lp.is_mip:
+        return False
+    return solver == "benders" or (solver == "auto" and lp.layout.K >= BENDERS_MIN_BLOCKS)
 
 
 def _choice(name: str, value: str, allowed: tuple[str, ...]) -> None:
@@ -265,6 +278,7 @@ class JointIRLDetector:
         self.cost_max = cost_max
         self.dwell_weight = dwell_weight
         self._session: HighsSession | None = None
+        self._benders: BendersSolver | None = None
 
     def _check_params(self) -> None:
         if not 0.0 < self.gamma < 1.0:
@@ -285,7 +299,7 @@ class JointIRLDetector:
         _choice("problem", self.problem, ("auto", "full", "partial"))
         _choice("distance", self.distance, ("auto", "l1", "linf"))
         _choice("threshold", self.threshold, ("auto", "eps", "contamination"))
-        _choice("solver", self.solver, SOLVERS)
+        _choice("solver", self.solver, FIT_SOLVERS)
         _choice("unvisited", self.unvisited, ("free", "mean", "all"))
         _choice("score", self.score, ("distance", "regret"))
         if self.threshold == "eps" and self.eps is None:
@@ -383,15 +397,26 @@ class JointIRLDetector:
         self.dwelling_: FloatArray | None = target
         lp = build_program(P, blocks, weights, self._options(form, distance, null), target)
         assembly = time.perf_counter() - t0
-        if self.warm_start:
-            if self._session is None:
-                self._session = HighsSession(warm=True)
-            session = self._session
+        if self.solver == "benders" and lp.is_mip:
+            raise ValueError("solver: 'benders' solves the LP relaxation only (milp=False)")
+        if use_benders(self.solver, lp):
+            # warm: the cuts and bases of blocks whose data are unchanged carry over
+            if self._benders is None or not self.warm_start:
+                self._benders = BendersSolver()
+            values, info = self._benders.solve(lp, time_limit_s=float(self.time_limit_s), agents=N)
         else:
-            session = HighsSession(warm=False)
-        values, info = session.solve(
-            lp, solver=self.solver, time_limit_s=float(self.time_limit_s), agents=N
-        )
+            if self.warm_start:
+                if self._session is None:
+                    self._session = HighsSession(warm=True)
+                session = self._session
+            else:
+                session = HighsSession(warm=False)
+            values, info = session.solve(
+                lp,
+                solver="auto" if self.solver == "benders" else self.solver,
+                time_limit_s=float(self.time_limit_s),
+                agents=N,
+            )
         info = replace(info, assembly_seconds=assembly)
         self.solve_: SolveInfo = info
         if values is None:

@@ -8,6 +8,10 @@ row statuses, new columns are nonbasic at a bound, new rows basic; see ``map_bas
 back with ``setBasis`` and runs dual simplex from it, falling back to a cold solve when the
 warm one does not reach a usable solution.
 
+``LPHandle`` keeps one LP in a ``Highs`` object for the decomposition (``solver.decompose``):
+row bounds change or rows are added between runs, and dual simplex hot-starts from the basis
+the object holds.
+
 Facts this relies on (``shared/notes/highs.md``): ``passModel`` discards any basis; a basis
 whose dimensions changed must be marked alien; interior point has no warm start, but leaves a
 basis after crossover; ``time_limit`` is cumulative per object; the ``threads`` option is
