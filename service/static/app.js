@@ -168,6 +168,10 @@ function drawRoad() {
   const labels = el("g", {}, svg);
   const r = ext / 140;
   let flagged = 0;
+  // names only for the highest scores: more labels would hide the road
+  const named = new Set(pos.agents.filter((row) => row[f.flagged])
+    .sort((a, b) => (b[f.score] || 0) - (a[f.score] || 0))
+    .slice(0, 10).map((row) => row[f.agent_id]));
   for (const row of pos.agents) {
     const p = xy(row, f);
     if (!p) continue;
@@ -183,14 +187,16 @@ function drawRoad() {
       flagged++;
       el("circle", { cx: p[0], cy: -p[1], r: 2.3 * r, fill: "none", stroke: "#c0262d",
         "stroke-width": r / 2, "data-testid": "vehicle-flag" }, labels);
-      text(labels, p[0] + 2.6 * r, -p[1] + r, id, { "font-size": ext / 55, fill: "#c0262d",
-        "font-weight": 600 });
+      if (named.has(id)) {
+        text(labels, p[0] + 2.6 * r, -p[1] + r, id, { "font-size": ext / 55, fill: "#c0262d",
+          "font-weight": 600 });
+      }
     }
   }
   const lanesN = state.road ? new Set(state.road.lanes.map((l) => l.index)).size : 0;
   document.getElementById("road-scale").textContent = pos.agents.length + " vehicles, " +
-    flagged + " flagged" + (lanesN ? "; " + lanesN + " lanes" : "") + "; simulation time " +
-    fmt(pos.t, 6) + " s";
+    flagged + " flagged (the 10 highest named)" + (lanesN ? "; " + lanesN + " lanes" : "") +
+    "; simulation time " + fmt(pos.t, 6) + " s";
 }
 
 function drawLegend() {
