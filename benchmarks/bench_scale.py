@@ -18,7 +18,7 @@ policies still merge into one block, the table says how many blocks remain). Per
 Every row is checked against the one-piece IPM of the same drivers: relative objective gap,
 max |R_0 - R_0^ipm|, flags that differ. Medians over ``--runs`` repetitions (``--runs-large``
 from 2000 drivers on); every solve has the HiGHS time limit ``--time-limit``; a method that did
-not finish at some N is not run at larger N ("not run"). Rows go to ``out/bench_scale.json``
+not finish is not repeated at that N and not run at larger N ("not run"). Rows go to ``out/bench_scale.json``
 (merged with earlier invocations, so sizes can run one at a time) and a log-log plot of all
 rows to ``docs/figures/scale.png``.
 
@@ -150,7 +150,7 @@ def compare(m: dict[str, Any], ref: dict[str, Any] | None) -> dict[str, Any]:
 def summarise(N: int, name: str, runs: list[dict[str, Any]], ref: list[Any]) -> Row:
     """The median row of ``runs`` (each compared with the IPM fit of the same repetition)."""
     ok = all(r["ok"] for r in runs)
-    cmp = [compare(r, f) for r, f in zip(runs, ref, strict=True)]
+    cmp = [compare(r, f) for r, f in zip(runs, ref[: len(runs)], strict=True)]
     row: Row = {
         "N": N,
         "method": name,
@@ -186,10 +186,12 @@ def bench_size(
 
     for rep in range(runs):  # interleaved, so a burst of load on the machine hits every method
         add("ipm", fit(JointIRLDetector(**{**one_piece, "solver": "ipm"}), base))
-        if "simplex" in methods:
+        if "simplex" in methods and all(m["ok"] for m in res.get("simplex", [])):
             add("simplex", fit(JointIRLDetector(**{**one_piece, "solver": "simplex"}), base))
         if "pdlp" in methods and rep == 0:  # once: minutes where the others take seconds
-            det = JointIRLDetector(**kw)
+            # solver "ipm" + warm_start: the fit goes through the session slot (never the
+            # decomposition that "auto" may choose)
+            det = JointIRLDetector(**{**kw, "solver": "ipm"})
             det._session = PdlpSession(pdlp_tol)  # noqa: SLF001 - the detector's own session slot
             add("pdlp", fit(det, base))
         if "service" in methods:
@@ -224,10 +226,10 @@ def _cell(r: Row, key: str, fmt: str) -> str:
 
 def table(rows: list[Row]) -> str:
     head = (
-        "| drivers | blocks | method | runs | wall s (median) | HiGHS s | assembly s | "
+        "| drivers | blocks | method | solver | runs | wall s (median) | HiGHS s | assembly s | "
         "iterations | status | obj. gap vs IPM | max dR_0 | flags differ |"
     )
-    lines = [head, "|" + "---|" * 12]
+    lines = [head, "|" + "---|" * 13]
     for r in sorted(rows, key=lambda r: (r["N"], r["method"])):
         if not r.get("finished") and r.get("status") == "not run":
             wall = f"not run ({r.get('note', '')})"
@@ -237,7 +239,8 @@ def table(rows: list[Row]) -> str:
             wall = _cell(r, "wall_s", ".2f")
         lines.append(
             f"| {r['N']} | {r.get('blocks', r.get('distinct_blocks', '-'))} | {r['method']} "
-            f"| {r.get('runs', 0)} | {wall} | {_cell(r, 'highs_s', '.2f')} "
+            f"| {r.get('solver', '-')}{' warm' if r.get('warm') else ''} | {r.get('runs', 0)} "
+            f"| {wall} | {_cell(r, 'highs_s', '.2f')} "
             f"| {_cell(r, 'assembly_s', '.2f')} | {_cell(r, 'iterations', '.0f')} "
             f"| {r['status']} | {_cell(r, 'obj_gap', '.1e')} | {_cell(r, 'r0_diff', '.1e')} "
             f"| {_cell(r, 'flags_diff', 'd')} |"

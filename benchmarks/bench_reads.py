@@ -1,0 +1,300 @@
+"""Latency of the read endpoints under 200 concurrent clients, idle and while a solve runs.
+
+``tas serve --no-scenario`` runs in a child process on a loopback port with the durable store
+on (``TAS_DATA_DIR`` a temporary directory), a window long enough to hold every posted driver
+(``TAS_WINDOW__LENGTH_S``), no periodic solves (``TAS_SOLVER__PERIOD_S=3600``: the solves
+are the benchmark's own ``POST /v1/solve``) and a HiGHS time limit of ``--time-limit``. It gets
+the first ``--seconds`` of the open-road pool (``benchmarks/scale_pool.py``: about 1.4 drivers
+per second of road enter) in batches of 5000 and a first solve. Then a load client in a SECOND
+process (``--client``: asyncio + httpx, ``--clients`` connections, each sending one request
+every 1 / ``--rate`` seconds, alternating ``GET /v1/anomalies`` and ``GET /v1/agents/{id}`` of
+a random agent of the answer) runs twice:
+
+- idle: no solve;
+- during a solve: the next ``--churn-seconds`` of traffic are posted (new drivers enter, the
+  oldest stay: the window is long) and ``POST /v1/solve`` runs the service's re-solve while
+  the clients read; only requests sent while the solve ran are counted in that row.
+
+Latency is measured by the client from send to the last byte (its own event loop included);
+both processes share the machine's 2 cores with each other (and with other jobs: the load
+average is printed).
+
+    python3 -m benchmarks.bench_reads                    # about 3-5 minutes
+    python3 -m benchmarks.bench_reads --seconds 600 --clients 50
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import random
+import socket
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+from benchmarks.scale_pool import load_pool
+
+Record = tuple[float, float, str, int]  # (sent at [s, wall clock], latency [s], endpoint, status)
+
+
+# ---- the load client (the second process) ------------------------------------------------------
+
+
+async def _one_client(
+    c: httpx.AsyncClient, ids: list[str], rate: float, until: float, out: list[Record], k: int
+) -> None:
+    rng = random.Random(k)
+    await asyncio.sleep(rng.random() / rate)  # spread the clients over one period
+    nxt = time.monotonic()
+    flip = k % 2 == 0
+    while time.monotonic() < until:
+        flip = not flip
+        path = "/v1/anomalies" if flip else f"/v1/agents/{rng.choice(ids)}"
+        sent, t0 = time.time(), time.perf_counter()
+        try:
+            r = await c.get(path)
+            await r.aread()
+            code = r.status_code
+        except httpx.HTTPError:
+            code = 0
+        out.append((sent, time.perf_counter() - t0, path.split("/")[2], code))
+        nxt += 1.0 / rate
+        await asyncio.sleep(max(0.0, nxt - time.monotonic()))
+
+
+async def _client_main(
+    url: str, ids: list[str], clients: int, rate: float, seconds: float
+) -> list[Record]:
+    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
+    out: list[Record] = []
+    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60.0) as c:
+        until = time.monotonic() + seconds
+        await asyncio.gather(*(_one_client(c, ids, rate, until, out, k) for k in range(clients)))
+    return out
+
+
+def run_client(args: argparse.Namespace) -> None:
+    ids = json.loads(Path(args.ids).read_text())
+    recs = asyncio.run(_client_main(args.url, ids, args.clients, args.rate, args.duration))
+    Path(args.out).write_text(json.dumps(recs))
+
+
+# ---- the benchmark (the server's parent) -------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _wait_ready(c: httpx.Client, proc: subprocess.Popen[bytes]) -> None:
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            raise SystemExit(f"tas serve exited with {proc.returncode}")
+        try:
+            c.get("/healthz")
+            return
+        except httpx.TransportError:
+            time.sleep(0.2)
+    raise SystemExit("tas serve did not start")
+
+
+def _post(c: httpx.Client, obs: list[Any], size: int) -> tuple[int, float]:
+    """Post ``obs`` in batches of ``size``; (observations, seconds)."""
+    t0 = time.perf_counter()
+    for k in range(0, len(obs), size):
+        body = json.dumps({"observations": [o.to_dict() for o in obs[k : k + size]]}).encode()
+        r = c.post("/v1/observations", content=body, headers={"Content-Type": "application/json"})
+        if r.status_code != 202:
+            raise SystemExit(f"POST /v1/observations: {r.status_code}: {r.text[:300]}")
+    return len(obs), time.perf_counter() - t0
+
+
+def _load(
+    url: str, ids_file: Path, args: argparse.Namespace, seconds: float
+) -> tuple[subprocess.Popen[bytes], Path]:
+    out = ids_file.with_name(f"records-{time.monotonic_ns()}.json")
+    cmd = [
+        sys.executable,
+        "-m",
+        "benchmarks.bench_reads",
+        "--client",
+        "--url",
+        url,
+        "--ids",
+        str(ids_file),
+        "--clients",
+        str(args.clients),
+        "--rate",
+        str(args.rate),
+        "--duration",
+        str(seconds),
+        "--out",
+        str(out),
+    ]
+    return subprocess.Popen(cmd), out
+
+
+def _records(client: tuple[subprocess.Popen[bytes], Path]) -> list[Record]:
+    proc, out = client
+    if proc.wait(600) != 0:
+        raise SystemExit("the load client failed")
+    return [(float(a), float(b), str(c), int(d)) for a, b, c, d in json.loads(out.read_text())]
+
+
+def _stats(name: str, recs: list[Record], span_s: float) -> dict[str, Any]:
+    row: dict[str, Any] = {
+        "phase": name,
+        "requests": len(recs),
+        "span_s": span_s,
+        "rps": len(recs) / span_s if span_s > 0 else 0.0,
+        "errors": sum(1 for r in recs if r[3] != 200),
+    }
+    for ep in ("anomalies", "agents"):
+        ms = sorted(1e3 * r[1] for r in recs if r[2] == ep)
+        if ms:
+            row[ep] = {
+                "n": len(ms),
+                "p50": statistics.median(ms),
+                "p99": ms[min(len(ms) - 1, int(0.99 * len(ms)))],
+                "max": ms[-1],
+            }
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=1200.0, help="road seconds posted first")
+    ap.add_argument("--churn-seconds", type=float, default=120.0)
+    ap.add_argument("--clients", type=int, default=200)
+    ap.add_argument("--rate", type=float, default=1.0, help="requests per client per second")
+    ap.add_argument("--idle-seconds", type=float, default=20.0)
+    ap.add_argument("--max-seconds", type=float, default=240.0, help="longest load run")
+    ap.add_argument("--time-limit", type=float, default=300.0, help="TAS_SOLVER__TIME_LIMIT_S")
+    ap.add_argument("--no-persist", action="store_true")
+    ap.add_argument("--json", default="out/bench_reads.json")
+    ap.add_argument("--client", action="store_true", help=argparse.SUPPRESS)
+    ap.add_argument("--url", help=argparse.SUPPRESS)
+    ap.add_argument("--ids", help=argparse.SUPPRESS)
+    ap.add_argument("--duration", type=float, help=argparse.SUPPRESS)
+    ap.add_argument("--out", help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.client:
+        run_client(args)
+        return
+    pool = load_pool()
+    first = pool.observations(args.seconds)
+    more = [o for o in pool.observations(args.seconds + args.churn_seconds) if o.t >= args.seconds]
+    port = _free_port()
+    url = f"http://127.0.0.1:{port}"
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as d:
+        env = dict(
+            os.environ,
+            TAS_DATA_DIR=d,
+            TAS_SOLVER__PERIOD_S="3600",
+            TAS_WINDOW__LENGTH_S=str(args.seconds + args.churn_seconds + 60),
+            TAS_SOLVER__TIME_LIMIT_S=str(args.time_limit),
+        )
+        cmd = [
+            sys.executable,
+            "-m",
+            "tas.cli",
+            "serve",
+            "--no-scenario",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ] + (["--no-persist"] if args.no_persist else [])
+        server = subprocess.Popen(cmd, env=env)
+        try:
+            with httpx.Client(base_url=url, timeout=args.time_limit + 120) as c:
+                _wait_ready(c, server)
+                n, secs = _post(c, first, 5000)
+                print(
+                    f"posted {n:,} observations in {secs:.1f} s ({n / secs:,.0f}/s, "
+                    f"batches of 5000, {'memory only' if args.no_persist else 'durable'})"
+                )
+                s = c.post("/v1/solve").json()
+                print(
+                    f"first solve: {s['status']}, {s['agents']} agents, {s['blocks']} blocks, "
+                    f"{s['seconds']:.1f} s ({s['solver']})",
+                    flush=True,
+                )
+                ids = [
+                    a["agent_id"]
+                    for a in c.get("/v1/agents", params={"limit": 100000}).json()["agents"]
+                ]
+                flagged = len(c.get("/v1/anomalies").json()["agents"])
+                sizes = (
+                    len(c.get("/v1/anomalies").content),
+                    len(c.get(f"/v1/agents/{ids[0]}").content),
+                )
+                print(f"{flagged} flagged; /v1/anomalies {sizes[0]:,} bytes, an agent {sizes[1]:,}")
+                ids_file = Path(d) / "ids.json"
+                ids_file.write_text(json.dumps(ids))
+                t0 = time.time()
+                recs = _records(_load(url, ids_file, args, args.idle_seconds))
+                rows.append(
+                    _stats("idle", [r for r in recs if r[0] > t0 + 1.0], args.idle_seconds - 1.0)
+                )
+                n, secs = _post(c, more, 5000)
+                proc = _load(url, ids_file, args, args.max_seconds)
+                time.sleep(2.0)
+                box: dict[str, Any] = {}
+
+                def solve() -> None:
+                    box["t0"] = time.time()
+                    box["summary"] = c.post("/v1/solve").json()
+                    box["t1"] = time.time()
+
+                th = threading.Thread(target=solve)
+                th.start()
+                th.join()
+                recs = _records(proc)
+                during = [r for r in recs if box["t0"] <= r[0] <= box["t1"]]
+                rows.append(_stats("during a solve", during, box["t1"] - box["t0"]))
+                s = box["summary"]
+                print(
+                    f"re-solve after {n:,} more observations: {s['status']}, {s['agents']} agents, "
+                    f"{s['blocks']} blocks, {s['seconds']:.1f} s ({s['solver']}"
+                    f"{', warm' if s['warm_start'] else ''})"
+                )
+        finally:
+            server.terminate()
+            server.wait(60)
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(
+        f"\n{args.clients} clients x {args.rate:g} request/s each, second process on loopback; "
+        f"load average {load} on {os.cpu_count()} cores\n"
+    )
+    print("| phase | endpoint | requests | p50 ms | p99 ms | max ms | requests/s (all) | errors |")
+    print("|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        for ep in ("anomalies", "agents"):
+            if ep in r:
+                e = r[ep]
+                name = "GET /v1/anomalies" if ep == "anomalies" else "GET /v1/agents/{id}"
+                print(
+                    f"| {r['phase']} | {name} | {e['n']} | {e['p50']:.1f} | {e['p99']:.1f} | "
+                    f"{e['max']:.1f} | {r['rps']:.0f} | {r['errors']} |"
+                )
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps({"rows": rows, "load": load}, indent=1) + "\n")
+
+
+if __name__ == "__main__":
+    main()
