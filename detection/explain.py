@@ -26,6 +26,8 @@ Explanation shape (JSON-able; the live page and ``tas detect --json`` read it):
 
 from __future__ import annotations
 
+import functools
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -177,59 +179,78 @@ def _metric_words(metric: str) -> str:
     return "dwelling regret" if metric == "dwelling_regret" else "distance to R_0"
 
 
-def _majority_gap(disc: Discretization, maj_share: FloatArray, i_v: int) -> int | None:
-    """The gap bin where the majority spends most of its time at speed bin ``i_v``."""
-    n_dv, n_gap = len(disc.dv_cuts_mps) + 1, len(gap_cuts_of(disc)) + 1
-    at_speed = maj_share.reshape(-1, n_dv, n_gap)[i_v].sum(axis=0)  # (n_gap,)
-    return int(np.argmax(at_speed)) if at_speed.sum() > 0 else None
+@dataclass(frozen=True)
+class _Vocabulary:
+    """Every label and phrase of one discretisation, built once (explaining 160 agents asks
+    for them hundreds of times)."""
+
+    labels: list[str]
+    actions: list[str]
+    states: list[str]  # state_words per state
+    gaps: list[str]  # gap_words per gap bin
+    acts: list[str]  # action_words per action
+    acts_plural: list[str]
+    parts: list[tuple[int, int, int]]  # state_parts per state
+    grid: tuple[int, int, int]  # bins of speed, relative speed, gap
+
+
+@functools.lru_cache(maxsize=16)
+def _vocabulary(disc: Discretization) -> _Vocabulary:
+    n, m = disc.n_states, disc.n_actions
+    return _Vocabulary(
+        disc.state_labels(),
+        disc.action_labels(),
+        [state_words(disc, s) for s in range(n)],
+        [gap_words(disc, g) for g in range(len(gap_cuts_of(disc)) + 1)],
+        [action_words(disc, a) for a in range(m)],
+        [action_words(disc, a, plural=True) for a in range(m)],
+        [state_parts(disc, s) for s in range(n)],
+        (len(disc.speed_cuts_mps) + 1, len(disc.dv_cuts_mps) + 1, len(gap_cuts_of(disc)) + 1),
+    )
 
 
 def _state_entry(
-    disc: Discretization,
+    voc: _Vocabulary,
     s: int,
     contribution: float,
-    share: FloatArray,  # (n,) the agent's shares
-    maj_share: FloatArray,  # (n,) the majority's mean shares
-    q: IntArray,  # (m,) the agent's action counts in s
-    maj_q: IntArray,  # (m,) the majority's pooled action counts in s
+    share: float,  # the agent's share of samples in s
+    maj_share: float,  # the majority's mean share in s
+    a: int,  # the agent's most frequent action in s
+    maj_a: int,  # the majority's most frequent action in s, -1: none seen there
+    maj_gap: int,  # the gap bin the majority keeps most at the speed of s, -1: none seen
 ) -> dict[str, Any]:
-    labels, actions = disc.state_labels(), disc.action_labels()
-    a = int(np.argmax(q))
-    maj_a = int(np.argmax(maj_q)) if maj_q.sum() > 0 else -1
-    text = f"keeps {state_words(disc, s)}"
-    i_v, _, i_gap = state_parts(disc, s)
-    g = _majority_gap(disc, maj_share, i_v)
-    if g is not None and g != i_gap:
-        text += f", where most drivers at that speed keep {gap_words(disc, g)}"
-    text += f"; {_pct(float(share[s]))} of its time (most drivers: {_pct(float(maj_share[s]))})"
-    mine = action_words(disc, a)
+    text = f"keeps {voc.states[s]}"
+    if maj_gap >= 0 and maj_gap != voc.parts[s][2]:
+        text += f", where most drivers at that speed keep {voc.gaps[maj_gap]}"
+    text += f"; {_pct(share)} of its time (most drivers: {_pct(maj_share)})"
+    mine = voc.acts[a]
     if maj_a < 0:
         text += f"; there it {mine}, where no other driver is seen"
     elif maj_a == a:
         text += f"; there it {mine}, as most drivers do"
     else:
-        text += f"; there it {mine} where most drivers {action_words(disc, maj_a, plural=True)}"
+        text += f"; there it {mine} where most drivers {voc.acts_plural[maj_a]}"
     return {
-        "state": labels[s],
+        "state": voc.labels[s],
         "text": text,
-        "share": round(float(share[s]), 6),
-        "majority_share": round(float(maj_share[s]), 6),
+        "share": round(share, 6),
+        "majority_share": round(maj_share, 6),
         "contribution": round(contribution, 12),
-        "action": actions[a],
-        "majority_action": actions[maj_a] if maj_a >= 0 else NO_ACTION,
+        "action": voc.actions[a],
+        "majority_action": voc.actions[maj_a] if maj_a >= 0 else NO_ACTION,
         "state_index": s,
         "action_text": mine,
-        "majority_action_text": "" if maj_a < 0 else action_words(disc, maj_a, plural=True),
+        "majority_action_text": "" if maj_a < 0 else voc.acts_plural[maj_a],
     }
 
 
 def _summary(
-    metric: str, score: float, thr: float, flagged: bool, top: dict[str, Any] | None,
+    what: str, score: float, thr: float, flagged: bool, top: dict[str, Any] | None,
     contrib: FloatArray, dwell: dict[str, Any] | None,
 ) -> str:  # fmt: skip
-    """One sentence: flagged or not, the score against the threshold, and the state that adds
-    most (flagged, or over the threshold) or where the agent spends most time (otherwise)."""
-    what = f"{_metric_words(metric)} {score:.3g}"
+    """One sentence: flagged or not, the score (``what``: named, with its value) against the
+    threshold, and the state that adds most (flagged, or over the threshold) or where the agent
+    spends most time (otherwise)."""
     if top is None or dwell is None:
         return f"Not scored: no state visited often enough ({what})."
 
@@ -246,11 +267,11 @@ def _summary(
     if pos > 0 and top["contribution"] > 0:
         of = "it" if np.all(contrib >= 0) else "what adds to it (other states take some back)"
         part = f"{_pct(top['contribution'] / pos)} of {of}"
-    head = "Flagged" if flagged else "Not flagged yet"  # the service's flag holds over solves
-    return (
-        f"{head}: {what} over the threshold {thr:.3g}; {part} from keeping {doing(top)} "
-        f"({_pct(top['share'])} of its time)."
-    )
+    if flagged and score <= thr:  # the service's flag clears only well under the threshold
+        head = f"Still flagged: {what}, under the threshold {thr:.3g} but not far enough"
+    else:
+        head = f"{'Flagged' if flagged else 'Not flagged yet'}: {what} over the threshold {thr:.3g}"
+    return f"{head}; {part} from keeping {doing(top)} ({_pct(top['share'])} of its time)."
 
 
 def explain_agents(
@@ -261,13 +282,16 @@ def explain_agents(
     *,
     flagged: NDArray[np.bool_] | None = None,
     threshold: float | None = None,
+    flag_scores: FloatArray | None = None,
     top: int = TOP_STATES,
 ) -> list[dict[str, Any]]:
     """One explanation per agent of a fitted ``JointIRLDetector`` (module docstring).
 
     P (m, n, n) the model it was fitted on; counts (N, n, m) the action counts whose sums over
     actions were its occupancy; ``flagged`` (N,) and ``threshold`` as served (default: the
-    detector's ``scores_ > threshold_``).
+    detector's ``scores_ > threshold_``); ``flag_scores`` (N,) what the flag compares with the
+    threshold when that is not this fit's score (the service's average over solves). The
+    contributions always decompose this fit's score, the explanation's ``score``.
     """
     counts = np.asarray(counts, dtype=np.int64)
     occ = counts.sum(axis=2).astype(np.float64)  # (N, n)
@@ -275,41 +299,80 @@ def explain_agents(
     scores = np.asarray(det.scores_, dtype=np.float64)
     thr = float(det.threshold_ if threshold is None else threshold)
     flags = scores > thr if flagged is None else np.asarray(flagged, dtype=bool)
+    avg = None if flag_scores is None else np.asarray(flag_scores, dtype=np.float64)
     tot = occ.sum(axis=1)
     share = occ / np.maximum(tot, 1e-300)[:, None]
     has = tot > 0
-    ref = has & ~flags
-    sums = {k: (share[mask].sum(axis=0), counts[mask].sum(axis=0), int(mask.sum()))
-            for k, mask in (("ref", ref), ("all", has))}  # fmt: skip
+    majority = _Majority(share, counts, has & ~flags, has)
     metric = str(det.metric_)
+    voc = _vocabulary(disc)
+    acts = counts.argmax(axis=2)  # (N, n) each agent's most frequent action per state
     out = []
     for i in range(scores.size):
-        key = "ref" if int(ref.sum()) - int(ref[i]) > 0 else "all"
-        s_sum, q_sum, k = sums[key]
-        own = ref[i] if key == "ref" else has[i]
-        k_i = k - int(own)
-        maj_share = (s_sum - share[i] * own) / max(k_i, 1)
-        maj_q = q_sum - counts[i] * int(own)
-        entries = _pick_states(contrib[i], share[i], top)
-        states = [
-            _state_entry(disc, s, float(contrib[i, s]), share[i], maj_share, counts[i, s],
-                         maj_q[s])
-            for s in entries
-        ]  # fmt: skip
+        states, dwell = _agent_states(
+            voc, contrib[i], share[i], acts[i], *majority.of(i), top=top, scored=bool(has[i])
+        )
         score = float(scores[i])
-        most = int(np.argmax(share[i]))
-        dwell = (
-            _state_entry(disc, most, float(contrib[i, most]), share[i], maj_share, counts[i, most],
-                         maj_q[most]) if has[i] else None
-        )  # fmt: skip
         first = states[0] if states else None
+        what, compared = f"{_metric_words(metric)} {score:.3g}", score
+        if avg is not None:
+            compared = float(avg[i])
+            what = f"{_metric_words(metric)} {compared:.3g} (averaged over solves; {score:.3g} now)"
         out.append({
-            "summary": _summary(metric, score, thr, bool(flags[i]), first, contrib[i], dwell),
+            "summary": _summary(what, compared, thr, bool(flags[i]), first, contrib[i], dwell),
             "metric": metric,
             "score": round(score, 12),
             "states": states,
         })  # fmt: skip
     return out
+
+
+def _agent_states(
+    voc: _Vocabulary,
+    contrib: FloatArray,  # (n,) the agent's contributions
+    share: FloatArray,  # (n,) its shares
+    acts: IntArray,  # (n,) its most frequent action per state
+    maj_share: FloatArray,  # (n,) its majority's mean shares
+    maj_q: IntArray,  # (n, m) its majority's pooled action counts
+    *,
+    top: int,
+    scored: bool,
+) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+    """The entries of the states behind the score, and of the state it spends most time in."""
+    maj_a = np.where(maj_q.sum(axis=1) > 0, maj_q.argmax(axis=1), -1)  # (n,)
+    at_speed = maj_share.reshape(voc.grid).sum(axis=1)  # (n_v, n_gap)
+    gap_of_v = np.where(at_speed.sum(axis=1) > 0, at_speed.argmax(axis=1), -1)  # (n_v,)
+
+    def entry(s: int) -> dict[str, Any]:
+        return _state_entry(
+            voc, s, float(contrib[s]), float(share[s]), float(maj_share[s]), int(acts[s]),
+            int(maj_a[s]), int(gap_of_v[voc.parts[s][0]]),
+        )  # fmt: skip
+
+    states = [entry(s) for s in _pick_states(contrib, share, top)]
+    return states, entry(int(np.argmax(share))) if scored else None
+
+
+class _Majority:
+    """Every agent's majority: the unflagged agents but itself (every other agent with samples
+    when no other is unflagged); their mean shares (n,) and pooled action counts (n, m)."""
+
+    def __init__(
+        self, share: FloatArray, counts: IntArray, ref: NDArray[np.bool_], has: NDArray[np.bool_]
+    ) -> None:
+        self.share, self.counts, self.ref, self.has = share, counts, ref, has
+        self.sums = {
+            key: (share[mask].sum(axis=0), counts[mask].sum(axis=0), int(mask.sum()))
+            for key, mask in (("ref", ref), ("all", has))
+        }
+
+    def of(self, i: int) -> tuple[FloatArray, IntArray]:
+        key = "ref" if self.sums["ref"][2] - int(self.ref[i]) > 0 else "all"
+        s_sum, q_sum, k = self.sums[key]
+        own = int(self.ref[i] if key == "ref" else self.has[i])
+        maj_share: FloatArray = (s_sum - self.share[i] * own) / max(k - own, 1)
+        maj_q: IntArray = q_sum - self.counts[i] * own
+        return maj_share, maj_q
 
 
 def _pick_states(contrib: FloatArray, share: FloatArray, top: int) -> list[int]:

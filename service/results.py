@@ -85,6 +85,8 @@ class AgentResult:
     score: float = 0.0  # the score averaged over recent solves, which the flag compares
     flagged_since: float | None = None  # [s] window end of the solve that raised the flag
     history: tuple[tuple[float, float], ...] = ()  # (window end [s], raw score), oldest first
+    # detection.explain's words and numbers behind ``distance``; None when not computed
+    explanation: Mapping[str, Any] | None = field(default=None, compare=False)
 
     def to_dict(self, states: tuple[str, ...], threshold: float | None = None) -> dict[str, Any]:
         """The contract's agent object; ``threshold`` re-thresholds the flag (``?eps=``) on the
@@ -103,6 +105,7 @@ class AgentResult:
             "samples": self.samples,
             "transitions": self.transitions,
             "last_t": self.last_t,
+            "explanation": None if self.explanation is None else dict(self.explanation),
         }
 
 

@@ -226,6 +226,14 @@ class SolveWorker:
         ids = [snap.agent_ids[i] for i in rows.tolist()]
         t_end = float(snap.window_end) if snap.window_end is not None else 0.0
         fl = self.flags.update(ids, scores, float(det.threshold_), t_end, snap.first_t[rows])
+        # the words behind each score (detection.explain), against the served flags; P and the
+        # counts rebuilt as _solve built them (a few ms at 160 agents, docs/detect.md)
+        from detection.explain import explain_agents
+
+        P = TransitionModel(DEFAULT_PIPELINE, snap.D, len(rows)).P()
+        Q = drop_rare_states(snap.Q[rows], DEFAULT_PIPELINE.min_state_samples)
+        why = explain_agents(det, P, Q, self.store.disc, flagged=fl.flagged,
+                             threshold=fl.threshold, flag_scores=fl.scores)  # fmt: skip
         agents = [
             AgentResult(
                 agent_id=ids[k],
@@ -240,6 +248,7 @@ class SolveWorker:
                 score=float(fl.scores[k]),
                 flagged_since=fl.flagged_since[k],
                 history=fl.history[k],
+                explanation=why[k],
             )
             for k, i in enumerate(rows.tolist())
         ]
