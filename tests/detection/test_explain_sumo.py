@@ -1,0 +1,47 @@
+"""Explanations on a real (short) SUMO run: cautious drivers (s0 = 20 m) are explained by the
+longer gaps they keep than the majority at the same speed."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from detection.defaults import DEFAULT_PIPELINE
+from detection.explain import gap_words, state_parts
+from detection.pipeline import fit_model
+from detection.result import detect_tracks
+from detection.tracks import read_tracks
+
+
+@pytest.mark.sumo
+@pytest.mark.slow
+def test_flagged_cautious_drivers_are_explained_by_their_longer_gaps(tmp_path: Path) -> None:
+    obs, labels = tmp_path / "obs.jsonl", tmp_path / "labels.json"
+    # the ring at 160 vehicles, where the families benchmark says the regret has a signal
+    cmd = [sys.executable, "-m", "tas.cli", "simulate", "--seconds", "150", "--seed", "1",
+           "--vehicles", "160", "--anomaly-rate", "0.2", "--anomaly-profile", "cautious",
+           "--out", str(obs), "--labels", str(labels), "--quiet"]  # fmt: skip
+    subprocess.run(cmd, check=True, timeout=600)
+    cautious = json.loads(labels.read_text())
+    tracks = read_tracks(obs)
+    det = detect_tracks(tracks, fit_model(tracks, DEFAULT_PIPELINE), DEFAULT_PIPELINE)
+    disc, why = det.disc, det.explanations()
+    caught = [i for i, a in enumerate(det.agent_ids) if det.detector.labels_[i] and cautious[a]]
+    assert len(caught) >= 10  # the premise: the detector finds cautious drivers here
+    longer = 0
+    for i in caught:
+        ex = why[i]
+        top = ex["states"][0]
+        _, _, gap = state_parts(disc, top["state_index"])
+        assert top["share"] > top["majority_share"]  # it dwells where the majority does not
+        assert ex["summary"].startswith("Flagged")
+        shorter = [
+            f"where most drivers at that speed keep {gap_words(disc, g)}" for g in range(gap)
+        ]
+        if any(words in top["text"] for words in shorter):
+            longer += 1  # a longer gap than the majority's at its speed, and the words say so
+    assert longer >= 0.8 * len(caught)
