@@ -10,7 +10,7 @@ another client. Events (``docs/service.md``, "The live page"):
 ``road``       once per connection: the lanes of the embedded scenario's network (centre lines in
                the plane of the observations' x, y) or no lanes for an external stream
 ``solve``      after every solve: summary, threshold, R_0 with the state grid's axes, the agents
-               (score, flag, history, explanation) and the solve timeline
+               (score, flag, history; the explanation of each flagged one) and the timeline
 ``positions``  every ``period_s``: each agent's newest position with its current score and flag
 
 A connection gets the road, the last solve and the last positions at once, then live events.
@@ -87,11 +87,14 @@ def grid_axes(disc: Discretization) -> dict[str, Any]:
 
 
 def _agent(a: AgentResult, states: tuple[str, ...]) -> dict[str, Any]:
-    d = a.to_dict(states)  # the agent object of /v1/agents, less the per-state rewards
+    """The agent object of /v1/agents less the per-state rewards, history as [t, score] pairs,
+    and the explanation only for a flagged agent (the page shows no other; explanations are
+    four fifths of the event with them all: 250 kB against 50 kB for 160 agents)."""
+    d = a.to_dict(states)
     out = {k: d[k] for k in ("agent_id", "score", "distance", "flagged", "flagged_since")}
     out["history"] = [[h["t"], h["score"]] for h in d["history"]]
     out.update(samples=d["samples"], last_t=d["last_t"], slack=d["slack"])
-    if d.get("explanation") is not None:
+    if a.flagged and d.get("explanation") is not None:
         out["explanation"] = d["explanation"]
     return out
 

@@ -179,12 +179,16 @@ def test_the_live_page(service: tuple[str, subprocess.Popen[str]]) -> None:
                 _screenshot(page, Path(SCREENSHOT))
             assert errors == [], errors
             # tas serve stops promptly on SIGINT though this page holds an open event stream
+            # (the stream ends on uvicorn's exit, not after its 60 s bound: measured 1-3 s)
+            t_stop = time.monotonic()
             proc.send_signal(signal.SIGINT)
             proc.wait(timeout=60.0)
             assert proc.returncode in (0, -signal.SIGINT), proc.returncode
+            assert time.monotonic() - t_stop < 30.0
         finally:
             browser.close()
-    print(f"browser test: {time.monotonic() - t0:.1f} s")
+    stop_s = time.monotonic() - t_stop
+    print(f"browser test: {time.monotonic() - t0:.1f} s, SIGINT to exit {stop_s:.1f} s")
 
 
 def _screenshot(page: Any, path: Path) -> None:

@@ -182,6 +182,12 @@ def test_the_stream_over_http(service: tuple[str, Any]) -> None:
             a["agent_id"] for a in c.get(f"{url}/v1/anomalies").json()["agents"]
         ]
         assert len(res["r0"]) == len(res["states"]) == math.prod(body["grid"]["shape"])
+        # explanations travel for the flagged agents only, equal to the API's
+        by_id = {a["agent_id"]: a for a in api["agents"]}
+        for a in res["agents"]:
+            want = by_id[a["agent_id"]].get("explanation") if a["flagged"] else None
+            assert a.get("explanation") == want
+        assert any("explanation" in a for a in res["agents"])  # the fleet's anomalies are flagged
         assert body["timeline"][-1]["status"] == "optimal" and body["timeline"][-1]["agents"] == 24
         # the positions now carry each agent's score and flag from that solve
         scores = {a["agent_id"]: (a["score"], a["flagged"]) for a in res["agents"]}
