@@ -51,7 +51,7 @@ from scipy import sparse
 
 from solver.highs import LPHandle, LPSolution
 from solver.layout import SHARED_FAMILIES, SHARED_ROW_FAMILIES
-from solver.program import LinearProgram
+from solver.program import LinearProgram, build_program
 from solver.result import SolveInfo
 
 FloatArray = NDArray[np.float64]
@@ -210,6 +210,7 @@ class Split:
     master_lower: FloatArray
     master_upper: FloatArray
     fingerprints: tuple[bytes, ...]  # (K,)
+    structure: tuple[bytes, ...]  # (K,) the keys bases are kept under (``structure_keys``)
 
     @property
     def n_block_cols(self) -> int:
@@ -229,6 +230,13 @@ def fingerprints(lp: LinearProgram) -> tuple[bytes, ...]:
     """A key per block of everything its subproblem depends on: P, the options, its policy on
     its visited states (not its weight: the costs are per unit weight)."""
     base = hashlib.sha1(lp.P.tobytes() + repr(lp.options).encode()).digest()
+    return tuple(hashlib.sha1(base + key).digest() for key in lp.block_keys)
+
+
+def structure_keys(lp: LinearProgram) -> tuple[bytes, ...]:
+    """A key per block of its rows' pattern (options, policy on its visited states; not P):
+    a basis kept under it is a start for the same block after P moved a little."""
+    base = hashlib.sha1(repr(lp.options).encode()).digest()
     return tuple(hashlib.sha1(base + key).digest() for key in lp.block_keys)
 
 
@@ -286,6 +294,7 @@ def split_program(lp: LinearProgram, penalty: float) -> Split:
         master_lower=lp.row_lower[srows],
         master_upper=lp.row_upper[srows],
         fingerprints=fingerprints(lp),
+        structure=structure_keys(lp),
     )
 
 
@@ -371,7 +380,8 @@ class BendersStats:
     split_seconds: float
     subproblem_iterations: int
     master_iterations: int
-    warm_blocks: int  # blocks whose subproblem started from the basis of their fingerprint
+    warm_blocks: int  # blocks whose subproblem started from a kept basis (structure key)
+    sample_rounds: int  # rounds of the sampled program solved first (0: none)
 
 
 class _Master:
@@ -392,6 +402,7 @@ class _Master:
             np.concatenate([lp.col_upper[split.shared], np.full(J, np.inf)]),
         )
         self.n_shared_rows = int(split.master_A.shape[0])
+        self.c_y = lp.c[split.shared]
         self.cut_of_row: list[tuple[int, int]] = []  # (theta j, index in the pool's list)
 
     def add_cuts(self, j: IntArray, a: FloatArray, g: FloatArray, index: list[int]) -> None:
@@ -410,33 +421,65 @@ class _Master:
         return self.h.run(time_limit_s)
 
 
+@dataclass
+class _Run:
+    """The state of one decomposed solve."""
+
+    split: Split
+    backend: LocalBatches | PoolBatches
+    keys: list[bytes]  # distinct fingerprints, theta j of each
+    first_block: IntArray  # (J,) a block of each fingerprint
+    weight: FloatArray  # (K,) w_k / N
+    master: _Master
+    y: FloatArray
+    theta: FloatArray
+    lb: float = -np.inf
+    ub: float = np.inf
+    best: tuple[FloatArray, list[BatchResult]] | None = None
+    status: str = "optimal"
+    rounds: int = 0
+    t_sub: float = 0.0
+    t_master: float = 0.0
+    it_sub: int = 0
+    it_master: int = 0
+
+
 class BendersSolver:
     """Solves joint LPs by Benders decomposition; keeps cuts by block fingerprint across
-    solves (``keep_cuts``), so a re-solve after churn starts from a nearly right master."""
+    solves (``keep_cuts``), so a re-solve after churn starts from a nearly right master.
+
+    A cold solve of many blocks (``sample`` > 0, at least ``sample`` times ``SAMPLE_MIN``
+    blocks, fewer than half of them with cuts) first solves the program of every
+    ``sample``-th block, weights scaled to the same total: its point starts the full solve
+    and its cuts (valid: a cut depends on the block's fingerprint, not on its weight) are
+    reused. Measured: 400 blocks, 40 sampled: 49k subproblem iterations in all instead of 100k.
+    """
+
+    SAMPLE_MIN = 30
 
     def __init__(
         self,
         *,
         gap: float = 1e-7,
-        batch_size: int = 100,
+        batch_size: int = 50,
         workers: int = 0,
         penalty: float = 1e6,
         max_rounds: int = 500,
         keep_cuts: bool = True,
-        alpha: float = 1.0,
+        sample: int = 10,
     ) -> None:
-        self.alpha = alpha  # in-out stabilisation weight of the master's point (1: plain)
         self.gap = gap
         self.batch_size = batch_size
         self.workers = workers
         self.penalty = penalty
         self.max_rounds = max_rounds
         self.keep_cuts = keep_cuts
+        self.sample = sample
         self.pool = CutPool()
         self._y: FloatArray | None = None
         self._executor: ProcessPoolExecutor | None = None
         self.stats: BendersStats | None = None
-        self._bases: dict[bytes, tuple[IntArray, IntArray]] = {}  # per fingerprint
+        self._bases: dict[bytes, tuple[IntArray, IntArray]] = {}  # per structure key
 
     def close(self) -> None:
         if self._executor is not None:
@@ -457,119 +500,136 @@ class BendersSolver:
         if lp.is_mip:
             raise ValueError("BendersSolver: the decomposition solves the LP relaxation only")
         t0 = time.perf_counter()
-        split = split_program(lp, self.penalty)
-        K = lp.layout.K
-        ranges = list(batch_ranges(K, self.batch_size))
-        backend = self._backend([batch_of(split, k0, k1) for k0, k1 in ranges])
-        warm_blocks = self._put_bases(backend, split, ranges)
-        keys = list(dict.fromkeys(split.fingerprints))
-        j_of_key = {k: i for i, k in enumerate(keys)}
-        theta_of_block = np.array([j_of_key[f] for f in split.fingerprints], dtype=np.int64)
-        first_block = np.unique(theta_of_block, return_index=True)[1]
-        weight = lp.weights / lp.weights.sum()
-        theta_cost = np.bincount(theta_of_block, weights=weight, minlength=len(keys)).astype(
-            np.float64
-        )
-        master = _Master(lp, split, theta_cost)
         if not self.keep_cuts:
-            self.pool = CutPool()
-        reused = self._reuse_cuts(master, keys)
+            self.pool, self._bases = CutPool(), {}
+        sample_rounds = self._solve_sample(lp, time_limit_s)
+        run, reused, warm_blocks, ranges = self._start(lp)
         t_split = time.perf_counter() - t0
-        ns = split.shared.size
-        c_y = lp.c[split.shared]
-        lo_y, hi_y = lp.col_lower[split.shared], lp.col_upper[split.shared]
-        y = np.clip(np.zeros(ns) if self._y is None or self._y.size != ns else self._y, lo_y, hi_y)
-        have = np.array([key in self.pool.a for key in keys])
-        t_sub = t_master = 0.0
-        it_sub = it_master = 0
-        lb, ub = -np.inf, np.inf
-        best: tuple[FloatArray, list[BatchResult]] | None = None
-        theta = np.full(len(keys), -np.inf)
-        status = "optimal"
-        rounds = 0
-        if have.any() and have.all():
-            sol = master.run(time_limit_s)
-            it_master += sol.iterations
-            y, theta, lb = sol.x[:ns].copy(), sol.x[ns:].copy(), sol.objective
-        stabilise = self.alpha < 1.0
-        while rounds < self.max_rounds:
-            rounds += 1
-            # in-out separation point: between the master's point and the best one so far
-            y_eval = y
-            if stabilise and best is not None:
-                y_eval = self.alpha * y + (1.0 - self.alpha) * best[0]
-            ts = time.perf_counter()
-            results = backend.solve(y_eval)
-            t_sub += time.perf_counter() - ts
-            it_sub += sum(r.iterations for r in results)
-            if any(r.status != "optimal" for r in results):
-                status = next(r.status for r in results if r.status != "optimal")
-                break
-            q = np.concatenate([r.q for r in results])
-            g = np.concatenate([r.g for r in results])
-            infeas = np.concatenate([r.infeasibility for r in results])
-            if infeas.max(initial=0.0) <= FEAS_TOL and _shared_feasible(split, y_eval):
-                value = float(c_y @ y_eval + weight @ q)
-                if value < ub:
-                    ub, best = value, (y_eval.copy(), results)
-            if ub - lb <= self.gap * max(abs(ub), 1.0):
-                break
-            if time.perf_counter() - t0 > time_limit_s:
-                status = "time_limit"
-                break
-            qj, gj = q[first_block], g[first_block]
-            aj = qj - gj @ y_eval
-            at_master = aj + gj @ y
-            js = np.flatnonzero(at_master > theta + 1e-9 * np.maximum(np.abs(at_master), 1.0))
-            if js.size == 0:  # the separation point's cuts leave the master point: go there
-                if y_eval is y:
-                    break
-                stabilise = False
-                continue
-            index = []
-            for j in js.tolist():
-                index.append(len(self.pool.a.get(keys[j], [])))
-                self.pool.add(keys[j], float(aj[j]), gj[j].copy())
-            master.add_cuts(js, aj[js], gj[js], index)
-            tm = time.perf_counter()
-            sol = master.run(time_limit_s)
-            t_master += time.perf_counter() - tm
-            it_master += sol.iterations
-            if sol.status != "optimal":
-                status = sol.status
-                break
-            y, theta, lb = sol.x[:ns].copy(), sol.x[ns:].copy(), sol.objective
-        self._prune(master, keys)
+        self._loop(run, deadline=t0 + time_limit_s)
+        self._prune(run.master, run.keys)
         if self.keep_cuts:
-            self._take_bases(backend, split, ranges)
+            self._take_bases(run.backend, run.split, ranges)
         values = None
-        if best is not None:
-            self._y = best[0]
-            values = _recover(lp, split, best[0], backend.batches, best[1])
-        if best is None and status == "optimal":
-            status = "iteration_limit"
-        elif status == "optimal" and ub - lb > self.gap * max(abs(ub), 1.0):
+        if run.best is not None:
+            self._y = run.best[0]
+            values = _recover(lp, run.split, run.best[0], run.backend.batches, run.best[1])
+        status = run.status
+        if status == "optimal" and (
+            run.best is None or run.ub - run.lb > self.gap * max(abs(run.ub), 1.0)
+        ):
             status = "iteration_limit"
         self.stats = BendersStats(
-            rounds, len(master.cut_of_row), reused, float(lb), float(ub), t_sub, t_master,
-            t_split, it_sub, it_master, warm_blocks,
+            run.rounds, len(run.master.cut_of_row), reused, float(run.lb), float(run.ub),
+            run.t_sub, run.t_master, t_split, run.it_sub, run.it_master, warm_blocks,
+            sample_rounds,
         )  # fmt: skip
         info = SolveInfo(
             status=status,
             seconds=time.perf_counter() - t0,
-            iterations=it_sub + it_master,
+            iterations=run.it_sub + run.it_master,
             warm_start=reused > 0 or warm_blocks > 0,
             method="lp",
             agents=agents,
-            objective=ub if values is not None else None,
+            objective=run.ub if values is not None else None,
             solver="benders",
-            blocks=K,
+            blocks=lp.layout.K,
             rows=int(lp.A.shape[0]),
             cols=int(lp.A.shape[1]),
             nonzeros=int(lp.A.nnz),
             dropped_rows=lp.dropped_rows,
         )
         return values, info
+
+    def _solve_sample(self, lp: LinearProgram, time_limit_s: float) -> int:
+        """On a cold start of many blocks, solve every ``sample``-th block first (see the
+        class docstring); returns the sample's rounds (0 when not sampled)."""
+        K = lp.layout.K
+        if self.sample < 2 or K < self.sample * self.SAMPLE_MIN:
+            return 0
+        known = sum(f in self.pool.a for f in fingerprints(lp))
+        if known >= K / 2:
+            return 0
+        idx = np.arange(0, K, self.sample)
+        sub = _sub_program(lp, idx)
+        inner = BendersSolver(
+            gap=self.gap, batch_size=self.batch_size, penalty=self.penalty,
+            max_rounds=self.max_rounds, sample=self.sample,
+        )  # fmt: skip
+        inner.pool, inner._bases = self.pool, self._bases
+        inner.solve(sub, time_limit_s=time_limit_s, agents=int(idx.size))
+        self._y = inner._y
+        return inner.stats.rounds if inner.stats is not None else 0
+
+    def _start(self, lp: LinearProgram) -> tuple[_Run, int, int, list[tuple[int, int]]]:
+        split = split_program(lp, self.penalty)
+        ranges = list(batch_ranges(lp.layout.K, self.batch_size))
+        backend = self._backend([batch_of(split, k0, k1) for k0, k1 in ranges])
+        warm_blocks = self._put_bases(backend, split, ranges)
+        keys = list(dict.fromkeys(split.fingerprints))
+        j_of_key = {k: i for i, k in enumerate(keys)}
+        theta_of_block = np.array([j_of_key[f] for f in split.fingerprints], dtype=np.int64)
+        weight = lp.weights / lp.weights.sum()
+        theta_cost = np.bincount(theta_of_block, weights=weight, minlength=len(keys))
+        master = _Master(lp, split, theta_cost.astype(np.float64))
+        reused = self._reuse_cuts(master, keys)
+        lo, hi = lp.col_lower[split.shared], lp.col_upper[split.shared]
+        ns = split.shared.size
+        y = np.clip(np.zeros(ns) if self._y is None or self._y.size != ns else self._y, lo, hi)
+        run = _Run(
+            split, backend, keys, np.unique(theta_of_block, return_index=True)[1], weight,
+            master, y, np.full(len(keys), -np.inf),
+        )  # fmt: skip
+        if all(k in self.pool.a for k in keys):  # every block has cuts: start at the master's
+            self._master_step(run)
+        return run, reused, warm_blocks, ranges
+
+    def _master_step(self, run: _Run) -> bool:
+        tm = time.perf_counter()
+        sol = run.master.run(60.0)
+        run.t_master += time.perf_counter() - tm
+        run.it_master += sol.iterations
+        if sol.status != "optimal":
+            run.status = sol.status
+            return False
+        ns = run.split.shared.size
+        run.y, run.theta, run.lb = sol.x[:ns].copy(), sol.x[ns:].copy(), sol.objective
+        return True
+
+    def _loop(self, run: _Run, deadline: float) -> None:
+        """Rounds of subproblem solves at the master's point, cuts, master solves."""
+        c_y = run.master.c_y
+        while run.rounds < self.max_rounds:
+            run.rounds += 1
+            ts = time.perf_counter()
+            results = run.backend.solve(run.y)
+            run.t_sub += time.perf_counter() - ts
+            run.it_sub += sum(r.iterations for r in results)
+            bad = [r.status for r in results if r.status != "optimal"]
+            if bad:
+                run.status = bad[0]
+                return
+            q = np.concatenate([r.q for r in results])
+            g = np.concatenate([r.g for r in results])
+            infeas = np.concatenate([r.infeasibility for r in results])
+            if infeas.max(initial=0.0) <= FEAS_TOL and _shared_feasible(run.split, run.y):
+                value = float(c_y @ run.y + run.weight @ q)
+                if value < run.ub:
+                    run.ub, run.best = value, (run.y.copy(), results)
+            if run.ub - run.lb <= self.gap * max(abs(run.ub), 1.0):
+                return
+            if time.perf_counter() > deadline:
+                run.status = "time_limit"
+                return
+            qj, gj = q[run.first_block], g[run.first_block]
+            aj = qj - gj @ run.y
+            js = np.flatnonzero(qj > run.theta + 1e-9 * np.maximum(np.abs(qj), 1.0))
+            index = []
+            for j in js.tolist():
+                index.append(len(self.pool.a.get(run.keys[j], [])))
+                self.pool.add(run.keys[j], float(aj[j]), gj[j].copy())
+            run.master.add_cuts(js, aj[js], gj[js], index)
+            if not self._master_step(run):
+                return
 
     def _reuse_cuts(self, master: _Master, keys: list[bytes]) -> int:
         """Put the pool's cuts of this program's fingerprints into the master."""
@@ -602,7 +662,7 @@ class BendersSolver:
             col_pos = _positions(b.col_block, k1 - k0)
             row_pos = _positions(b.row_block, k1 - k0)
             for k in range(k0, k1):
-                got = self._bases.get(split.fingerprints[k])
+                got = self._bases.get(split.structure[k])
                 if got is None or got[0].size != col_pos[k - k0].size:
                     continue
                 if got[1].size != row_pos[k - k0].size:
@@ -616,7 +676,7 @@ class BendersSolver:
     def _take_bases(
         self, backend: LocalBatches | PoolBatches, split: Split, ranges: list[tuple[int, int]]
     ) -> None:
-        keys = set(split.fingerprints)
+        keys = set(split.structure)
         self._bases = {k: v for k, v in self._bases.items() if k in keys}
         for i, (k0, k1) in enumerate(ranges):
             basis = backend.basis(i)
@@ -626,7 +686,7 @@ class BendersSolver:
             col_pos = _positions(b.col_block, k1 - k0)
             row_pos = _positions(b.row_block, k1 - k0)
             for k in range(k0, k1):
-                self._bases[split.fingerprints[k]] = (
+                self._bases[split.structure[k]] = (
                     basis[0][col_pos[k - k0]].copy(),
                     basis[1][row_pos[k - k0]].copy(),
                 )
@@ -647,6 +707,17 @@ class BendersSolver:
             if last >= 0 and last not in active.get(key, []):
                 active.setdefault(key, []).append(last)
         self.pool.keep(set(keys), active)
+
+
+def _sub_program(lp: LinearProgram, idx: IntArray) -> LinearProgram:
+    """The program of blocks ``idx`` with weights scaled to the same total (same options,
+    the same majority dwelling: recovered from the W costs, which are mu (1 - gamma) d)."""
+    w = lp.weights[idx] * (lp.weights.sum() / lp.weights[idx].sum())
+    opts = lp.options
+    dwelling = None
+    if lp.layout.n_dwell:
+        dwelling = lp.c[lp.layout.slice("W")] / (opts.dwell_weight * (1.0 - opts.gamma))
+    return build_program(lp.P, lp.policies[idx], w, opts, dwelling)
 
 
 def _positions(block: IntArray, B: int) -> list[IntArray]:

@@ -174,3 +174,15 @@ def test_some_shared_points_leave_a_block_infeasible(
     y[r0] = lp.col_upper[split.shared][r0]
     res = solve_batch(batch_of(split, 0, lp.layout.K), y)
     assert res.status == "optimal" and res.infeasibility.max() > 1e-3
+
+
+def test_a_sampled_start_reaches_the_same_optimum(rng: np.random.Generator) -> None:
+    P, pis, occ = _pool(rng, 48)
+    lp = _program(P, pis, occ)
+    solver = BendersSolver(batch_size=8, sample=3)
+    solver.SAMPLE_MIN = 4  # 48 blocks: the program of every third block is solved first
+    _, info = solver.solve(lp, agents=48)
+    assert solver.stats is not None and solver.stats.sample_rounds > 0
+    assert solver.stats.cuts_reused > 0
+    _, one = HighsSession().solve(lp, solver="ipm", agents=48)
+    assert info.objective == pytest.approx(one.objective, rel=1e-6)
