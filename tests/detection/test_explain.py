@@ -96,7 +96,7 @@ def test_the_result_object_carries_every_explanation_as_json(pool: Detection) ->
         assert ex["score"] == pytest.approx(a["distance"], abs=1e-9)
 
 
-def test_the_paper_distance_is_explained_by_its_largest_state_term(pool: Detection) -> None:
+def test_the_paper_distance_is_explained_by_its_largest_state_term() -> None:
     rng = np.random.default_rng(8)
     tracks = gap_keepers(rng, 12, 200, {2})
     model = fit_model(tracks, DEFAULT_PIPELINE)
