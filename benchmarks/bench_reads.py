@@ -30,6 +30,8 @@ import asyncio
 import json
 import os
 import random
+import re
+import signal
 import socket
 import statistics
 import subprocess
@@ -44,6 +46,7 @@ import httpx
 
 from benchmarks.scale_pool import load_pool
 
+PROJECT = re.compile(r"[(/](solver|service|detection|sumo_scenarios)/")  # py-spy's "f (pkg/mod.py:n)"
 Record = tuple[float, float, str, int]  # (sent at [s, wall clock], latency [s], endpoint, status)
 
 
@@ -154,6 +157,51 @@ def _records(client: tuple[subprocess.Popen[bytes], Path]) -> list[Record]:
     return [(float(a), float(b), str(c), int(d)) for a, b, c, d in json.loads(out.read_text())]
 
 
+def _profile(pid: int, out: str | None) -> subprocess.Popen[bytes] | None:
+    """py-spy sampling the server's threads that hold the GIL (``--gil``), collapsed stacks."""
+    if out is None:
+        return None
+    cmd = [
+        "py-spy",
+        "record",
+        "--pid",
+        str(pid),
+        "--gil",
+        "--threads",
+        "--format",
+        "raw",
+        "--rate",
+        "200",
+        "--output",
+        out,
+    ]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
+def gil_summary(path: str, top: int = 12) -> str:
+    """Share of the GIL-holding samples per thread and per innermost project frame."""
+    by_thread: dict[str, int] = {}
+    by_frame: dict[str, int] = {}
+    total = 0
+    for line in Path(path).read_text().splitlines():
+        stack, _, count = line.rpartition(" ")
+        if not stack:
+            continue
+        k = int(count)
+        frames = stack.split(";")
+        total += k
+        by_thread[frames[0]] = by_thread.get(frames[0], 0) + k
+        mine = [f for f in frames[1:] if PROJECT.search(f)]
+        leaf = mine[-1] if mine else frames[-1]
+        by_frame[leaf] = by_frame.get(leaf, 0) + k
+    out = [f"GIL-holding samples during the solve: {total}"]
+    for name, d in (("thread", by_thread), ("innermost project frame", by_frame)):
+        out.append(f"by {name}:")
+        for key, k in sorted(d.items(), key=lambda x: -x[1])[:top]:
+            out.append(f"  {100 * k / max(total, 1):5.1f} %  {key}")
+    return "\n".join(out)
+
+
 def _stats(name: str, recs: list[Record], span_s: float) -> dict[str, Any]:
     row: dict[str, Any] = {
         "phase": name,
@@ -184,6 +232,7 @@ def main() -> None:
     ap.add_argument("--max-seconds", type=float, default=240.0, help="longest load run")
     ap.add_argument("--time-limit", type=float, default=300.0, help="TAS_SOLVER__TIME_LIMIT_S")
     ap.add_argument("--no-persist", action="store_true")
+    ap.add_argument("--profile", help="py-spy the server's GIL holders during the solve to FILE")
     ap.add_argument("--json", default="out/bench_reads.json")
     ap.add_argument("--client", action="store_true", help=argparse.SUPPRESS)
     ap.add_argument("--url", help=argparse.SUPPRESS)
@@ -263,7 +312,11 @@ def main() -> None:
 
                 th = threading.Thread(target=solve)
                 th.start()
+                spy = _profile(server.pid, args.profile)
                 th.join()
+                if spy is not None:
+                    spy.send_signal(signal.SIGINT)  # py-spy writes its file on SIGINT
+                    spy.wait(60)
                 recs = _records(proc)
                 during = [r for r in recs if box["t0"] <= r[0] <= box["t1"]]
                 rows.append(_stats("during a solve", during, box["t1"] - box["t0"]))
@@ -292,6 +345,8 @@ def main() -> None:
                     f"| {r['phase']} | {name} | {e['n']} | {e['p50']:.1f} | {e['p99']:.1f} | "
                     f"{e['max']:.1f} | {r['rps']:.0f} | {r['errors']} |"
                 )
+    if args.profile and Path(args.profile).exists():
+        print("\n" + gil_summary(args.profile))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
     Path(args.json).write_text(json.dumps({"rows": rows, "load": load}, indent=1) + "\n")
 

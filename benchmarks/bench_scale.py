@@ -10,17 +10,21 @@ policies still merge into one block, the table says how many blocks remain). Per
   ``solver.highs`` runs it);
 - ``pdlp``: HiGHS's first-order PDLP on the same program (tolerances ``--pdlp-tol``), its
   objective gap to ``ipm``; one run per size (it takes a minute at 100 drivers);
-- ``service cold``: a fresh detector as the worker builds it (method ``auto``: cold = IPM);
+- ``service cold``: a fresh detector as the worker builds it (``solver="auto"``: before
+  8fa5fda the one-piece IPM; since then the Benders decomposition, ``solver.decompose``, from
+  100 blocks on);
 - ``service warm``: that detector re-solving after the oldest 10 % of the drivers left and as
-  many new ones (not in the pool) arrived: HighsSession's mapped basis, dual simplex;
+  many new ones (not in the pool) arrived (one-piece: HighsSession's mapped basis and dual
+  simplex; Benders: the cuts and bases kept by block fingerprint);
   ``ipm (churned)`` is the cold one-piece IPM of that same program, the reference.
 
 Every row is checked against the one-piece IPM of the same drivers: relative objective gap,
 max |R_0 - R_0^ipm|, flags that differ. Medians over ``--runs`` repetitions (``--runs-large``
-from 2000 drivers on); every solve has the HiGHS time limit ``--time-limit``; a method that did
-not finish is not repeated at that N and not run at larger N ("not run"). Rows go to ``out/bench_scale.json``
-(merged with earlier invocations, so sizes can run one at a time) and a log-log plot of all
-rows to ``docs/figures/scale.png``.
+from 2000 drivers on); every solve has the HiGHS time limit ``--time-limit``; a method that
+did not finish is not repeated at that N and not run at larger N ("not run"). The service's
+rows carry the solver it used (its default: ``solver="auto"``). Rows go to
+``out/bench_scale.json`` (merged with earlier invocations, so sizes can run one at a time) and
+a log-log plot of all rows to ``docs/figures/scale.png``.
 
     python3 -m benchmarks.bench_scale --sizes 100 500 1000            # about 10 min
     python3 -m benchmarks.bench_scale --sizes 2000 --runs-large 1
@@ -201,6 +205,9 @@ def bench_size(
             add("ipm (churned)", fit(JointIRLDetector(**{**one_piece, "solver": "ipm"}), churned))
     refs = {name: res["ipm (churned)" if "churn" in name else "ipm"] for name in res}
     rows = [summarise(N, name, ms, refs[name]) for name, ms in res.items()]
+    for r in rows:  # the service's method is named by what it used (its default changes)
+        if r["method"].startswith("service") and r.get("solver"):
+            r["method"] += f" ({r['solver']})"
     for r in rows:
         r["distinct_blocks"] = churned.distinct if "churn" in r["method"] else base.distinct
         r["time_limit_s"] = time_limit
