@@ -120,7 +120,8 @@ def result_object(det: Detection) -> dict[str, Any]:
 
 
 def human_table(det: Detection) -> str:
-    """A plain-text summary: agents by decreasing distance, flagged ones marked."""
+    """A plain-text summary: agents by decreasing distance, flagged ones marked, then why each
+    flagged agent is flagged (its explanation's summary)."""
     d = det.detector
     order = np.argsort(-np.asarray(d.scores_), kind="stable")
     width = max(8, *(len(a) for a in det.agent_ids))
@@ -138,4 +139,9 @@ def human_table(det: Detection) -> str:
         f"metric {det.metric}); solve {s.status} in {s.seconds:.2f} s"
         + (f"; {len(det.skipped)} agents skipped (too few transitions)" if det.skipped else "")
     )
+    flagged = [i for i in order if d.scores_[i] > d.threshold_]
+    if flagged:
+        why = det.explanations()
+        lines.append("why (the numbers behind each: --json):")
+        lines += [f"  {det.agent_ids[i]}: {why[i]['summary']}" for i in flagged]
     return "\n".join(lines)

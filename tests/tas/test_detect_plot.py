@@ -36,7 +36,7 @@ def tas(*argv: str, prelude: str = "") -> subprocess.CompletedProcess[str]:
 
 @pytest.fixture
 def obs_file(rng: np.random.Generator, write_jsonl: Callable[..., Path]) -> Path:
-    return write_jsonl(synth_lines(rng, 12, 60, anomalous={2, 7}))
+    return write_jsonl(synth_lines(rng, 12, 120, anomalous={2, 7}))  # both flagged at 120 steps
 
 
 def _pct(x: float) -> str:
@@ -61,13 +61,17 @@ def test_plot_writes_a_png_with_the_flagged_agents_in_red(obs_file: Path, tmp_pa
     assert img.shape[0] > 400 and img.shape[1] > 600
     assert float(np.std(img[..., :3])) > 0.05  # a drawing, not a blank canvas
     n_flagged = sum(a["flagged"] for a in d["agents"])
-    assert (_red_pixels(img) > 0) == (n_flagged > 0)
+    assert n_flagged > 0 and _red_pixels(img) > 0  # the flagged bars are drawn in red
+    quiet = tmp_path / "none.png"  # nobody over a threshold above every score: no red at all
+    eps = str(max(a["distance"] for a in d["agents"]) + 1.0)
+    assert tas("detect", str(obs_file), "--eps", eps, "--plot", str(quiet)).returncode == 0
+    assert _red_pixels(matplotlib.image.imread(quiet)) == 0
 
 
 def test_detect_runs_without_matplotlib_and_plot_names_it(obs_file: Path, tmp_path: Path) -> None:
     r = tas("detect", str(obs_file), "--json", prelude=NO_MATPLOTLIB)
     assert r.returncode == 0, r.stderr
-    assert len(json.loads(r.stdout)["agents"]) == 12
+    assert len(json.loads(r.stdout)["agents"]) == 12  # the explanations need no matplotlib
     png = tmp_path / "fig.png"
     r = tas("detect", str(obs_file), "--plot", str(png), prelude=NO_MATPLOTLIB)
     assert r.returncode == 2 and not png.exists()
@@ -89,3 +93,14 @@ def test_json_agents_carry_an_explanation_of_their_score(obs_file: Path) -> None
         for st in ex["states"]:
             assert 0 < st["share"] <= 1 and 0 <= st["majority_share"] <= 1
             assert _pct(st["share"]) + " of its time" in st["text"]
+
+
+def test_the_table_says_why_each_flagged_agent_is_flagged(obs_file: Path) -> None:
+    d = json.loads(tas("detect", str(obs_file), "--json").stdout)
+    r = tas("detect", str(obs_file))
+    assert r.returncode == 0, r.stderr
+    flagged = {a["agent_id"]: a["explanation"]["summary"] for a in d["agents"] if a["flagged"]}
+    assert flagged
+    why = [line.strip() for line in r.stdout.splitlines() if line.startswith("  ")]
+    assert sorted(why) == sorted(f"{k}: {v}" for k, v in flagged.items())
+    assert ("why (the numbers behind each: --json):" in r.stdout) == bool(flagged)
