@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from detection.explain import bin_ranges, gap_cuts_of
 from detection.result import Detection
+from detection.words import bin_ranges, gap_cuts_of
 from solver.discretize import Discretization
 
 FloatArray = NDArray[np.float64]

@@ -11,9 +11,10 @@ import pytest
 from detection_synth import gap_keepers
 
 from detection.defaults import DEFAULT_PIPELINE
-from detection.explain import score_contributions, state_parts, state_words
+from detection.explain import score_contributions
 from detection.pipeline import fit_model
 from detection.result import Detection, detect_tracks, result_object
+from detection.words import state_parts, state_words
 from solver.discretize import Discretization
 
 LONG = {3, 11}  # the long-gap drivers of the pool

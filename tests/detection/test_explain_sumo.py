@@ -11,10 +11,10 @@ from pathlib import Path
 import pytest
 
 from detection.defaults import DEFAULT_PIPELINE
-from detection.explain import gap_words, state_parts
 from detection.pipeline import fit_model
 from detection.result import detect_tracks
 from detection.tracks import read_tracks
+from detection.words import gap_words, state_parts
 
 
 @pytest.mark.sumo
