@@ -138,35 +138,44 @@ function drawRoad() {
     svg.setAttribute("viewBox", "0 0 400 40");
     return;
   }
-  const w = b.x1 - b.x0, h = b.y1 - b.y0, ext = Math.max(w, h);
+  // the view box takes the drawing's aspect ratio, so that one unit is px metres everywhere
+  // and sizes below are in screen pixels whatever the road's shape
+  const cw = svg.clientWidth || 800, chh = svg.clientHeight || 500;
+  let w = b.x1 - b.x0, h = b.y1 - b.y0;
+  const px = Math.max(w / cw, h / chh);  // metres per screen pixel
+  const cx = (b.x0 + b.x1) / 2, cy = (b.y0 + b.y1) / 2;
+  w = cw * px; h = chh * px;
+  const x0 = cx - w / 2, y0 = cy - h / 2, y1 = cy + h / 2;
   // SUMO's y points up, the screen's down: draw at (x, -y)
-  svg.setAttribute("viewBox", [b.x0, -b.y1, w, h].join(" "));
+  svg.setAttribute("viewBox", [x0, -y1, w, h].join(" "));
   const lanes = el("g", { "data-testid": "road-lanes" }, svg);
   if (state.road && state.road.lanes.length) {
     for (const lane of state.road.lanes) {
       el("polyline", {
         points: lane.points.map(([x, y]) => x + "," + -y).join(" "),
-        fill: "none", stroke: "#c9ced6", "stroke-width": Math.max(0.5, lane.width - 0.35),
+        fill: "none", stroke: "#c9ced6",
+        "stroke-width": Math.max(1.2 * px, lane.width - Math.min(0.35, 0.3 * px)),
         "stroke-linejoin": "round",
       }, lanes);
     }
   } else {
     const d = [...state.trace.values()].map(([x, y]) => "M" + x + " " + -y + "h0").join("");
-    el("path", { d: d, stroke: "#c9ced6", "stroke-width": 6, "stroke-linecap": "round" }, lanes);
+    el("path", { d: d, stroke: "#c9ced6", "stroke-width": Math.max(6, 8 * px),
+      "stroke-linecap": "round" }, lanes);
   }
-  // scale bar, bottom left
-  const bar = niceStep(ext, 5);
-  const sx = b.x0 + 0.03 * w, sy = -b.y0 - 0.04 * h;
+  // scale bar, bottom left, about a fifth of the width
+  const bar = niceStep(w / 5, 1);
+  const sx = x0 + 16 * px, sy = -y0 - 14 * px;
   const sb = el("g", { "data-testid": "scale-bar" }, svg);
   el("line", { x1: sx, y1: sy, x2: sx + bar, y2: sy, stroke: "#1f2933",
-    "stroke-width": ext / 300 }, sb);
-  text(sb, sx, sy - ext / 90, bar >= 1000 ? bar / 1000 + " km" : bar + " m",
-    { "font-size": ext / 40, fill: "#1f2933" });
+    "stroke-width": 2 * px }, sb);
+  text(sb, sx, sy - 5 * px, bar >= 1000 ? bar / 1000 + " km" : bar + " m",
+    { "font-size": 12 * px, fill: "#1f2933" });
   if (!pos) return;
   const thr = state.solve && state.solve.result ? state.solve.result.threshold : null;
   const cars = el("g", { "data-testid": "vehicles" }, svg);
   const labels = el("g", {}, svg);
-  const r = ext / 140;
+  const r = 4 * px;
   let flagged = 0;
   // names only for the highest scores: more labels would hide the road
   const named = new Set(pos.agents.filter((row) => row[f.flagged])
@@ -188,7 +197,7 @@ function drawRoad() {
       el("circle", { cx: p[0], cy: -p[1], r: 2.3 * r, fill: "none", stroke: "#c0262d",
         "stroke-width": r / 2, "data-testid": "vehicle-flag" }, labels);
       if (named.has(id)) {
-        text(labels, p[0] + 2.6 * r, -p[1] + r, id, { "font-size": ext / 55, fill: "#c0262d",
+        text(labels, p[0] + 2.6 * r, -p[1] + r, id, { "font-size": 11 * px, fill: "#c0262d",
           "font-weight": 600 });
       }
     }
@@ -413,7 +422,7 @@ function drawTimeline() {
   for (let v = 0; v <= ymax; v += step) {
     text(svg, L - 6, Y(v) + 4, fmt(v, 2), { class: "axis", "text-anchor": "end" });
   }
-  text(svg, 10, T + (H - B - T) / 2, "s", { class: "axis" });
+  text(svg, L - 6, T - 3, "[s]", { class: "axis", "text-anchor": "end" });
   if (items.length) {
     text(svg, L, H - B + 14, "solve " + items[0].n, { class: "axis" });
     text(svg, W - R, H - B + 14, "solve " + items[items.length - 1].n,
@@ -494,4 +503,5 @@ function connect() {
 
 drawLegend();
 drawRoad();
+window.addEventListener("resize", drawRoad);
 connect();
