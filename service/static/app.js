@@ -494,8 +494,17 @@ function onRoad(ev) {
 function connect() {
   const es = new EventSource("/v1/events");
   const conn = document.getElementById("conn");
-  es.onopen = () => { conn.textContent = "live"; conn.className = "badge on"; };
-  es.onerror = () => { conn.textContent = "reconnecting"; conn.className = "badge off"; };
+  let lost = null;  // the server ends a stream every minute: only a lasting loss is shown
+  es.onopen = () => {
+    clearTimeout(lost);
+    conn.textContent = "live";
+    conn.className = "badge on";
+  };
+  es.onerror = () => {
+    clearTimeout(lost);
+    lost = setTimeout(() => { conn.textContent = "reconnecting"; conn.className = "badge off"; },
+      3000);
+  };
   es.addEventListener("road", onRoad);
   es.addEventListener("solve", onSolve);
   es.addEventListener("positions", onPositions);
