@@ -505,7 +505,7 @@ class BendersSolver:
         sample_rounds = self._solve_sample(lp, time_limit_s)
         run, reused, warm_blocks, ranges = self._start(lp)
         t_split = time.perf_counter() - t0
-        self._loop(run, deadline=t0 + time_limit_s)
+        self._loop(run, deadline=t0 + time_limit_s)  # ends by the gap, a status or the deadline
         self._prune(run.master, run.keys)
         if self.keep_cuts:
             self._take_bases(run.backend, run.split, ranges)
@@ -583,9 +583,9 @@ class BendersSolver:
             self._master_step(run)
         return run, reused, warm_blocks, ranges
 
-    def _master_step(self, run: _Run) -> bool:
+    def _master_step(self, run: _Run, budget_s: float = 60.0) -> bool:
         tm = time.perf_counter()
-        sol = run.master.run(60.0)
+        sol = run.master.run(max(budget_s, 1.0))
         run.t_master += time.perf_counter() - tm
         run.it_master += sol.iterations
         if sol.status != "optimal":
@@ -615,7 +615,7 @@ class BendersSolver:
                 value = float(c_y @ run.y + run.weight @ q)
                 if value < run.ub:
                     run.ub, run.best = value, (run.y.copy(), results)
-            if run.ub - run.lb <= self.gap * max(abs(run.ub), 1.0):
+            if np.isfinite(run.ub) and run.ub - run.lb <= self.gap * max(abs(run.ub), 1.0):
                 return
             if time.perf_counter() > deadline:
                 run.status = "time_limit"
@@ -628,7 +628,7 @@ class BendersSolver:
                 index.append(len(self.pool.a.get(run.keys[j], [])))
                 self.pool.add(run.keys[j], float(aj[j]), gj[j].copy())
             run.master.add_cuts(js, aj[js], gj[js], index)
-            if not self._master_step(run):
+            if not self._master_step(run, deadline - time.perf_counter()):
                 return
 
     def _reuse_cuts(self, master: _Master, keys: list[bytes]) -> int:

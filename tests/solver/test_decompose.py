@@ -186,3 +186,34 @@ def test_a_sampled_start_reaches_the_same_optimum(rng: np.random.Generator) -> N
     assert solver.stats.cuts_reused > 0
     _, one = HighsSession().solve(lp, solver="ipm", agents=48)
     assert info.objective == pytest.approx(one.objective, rel=1e-6)
+
+
+def test_worker_processes_give_the_same_optimum(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    lp = _program(*data)
+    local, info0 = BendersSolver(batch_size=9).solve(lp, agents=36)
+    solver = BendersSolver(batch_size=9, workers=2)
+    try:
+        pooled, info1 = solver.solve(lp, agents=36)
+    finally:
+        solver.close()
+    assert info1.objective == pytest.approx(info0.objective, rel=1e-9)
+    assert local is not None and pooled is not None  # V_k may differ: optima are not unique
+    assert float(lp.c @ pooled) == pytest.approx(float(lp.c @ local), rel=1e-9)
+
+
+def test_resolve_after_the_model_moved(rng: np.random.Generator) -> None:
+    """A new P invalidates every cut (new fingerprints); the kept bases and the old point,
+    which the new dwelling rows may not admit, still only start the solve."""
+    P, pis, occ = _pool(rng, 40)
+    solver = BendersSolver(batch_size=8)
+    solver.solve(_program(P, pis, occ), agents=40)
+    P2 = P + 0.05 * rng.random(P.shape) * (P > 0)
+    lp2 = _program(P2 / P2.sum(axis=2, keepdims=True), pis, occ)
+    _, warm = solver.solve(lp2, agents=40)
+    assert solver.stats is not None and solver.stats.cuts_reused == 0
+    assert solver.stats.warm_blocks == lp2.layout.K
+    _, cold = HighsSession().solve(lp2, solver="ipm", agents=40)
+    assert warm.status == "optimal"
+    assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
