@@ -91,6 +91,11 @@ libsumo runs one simulation per process and holds the GIL while stepping, so
 module is, with ``sumo_scenarios.simulation``, the only one that imports libsumo (lazily, in the
 child). Same config, same observations: SUMO's ``--seed`` and the numpy rng are both the seed.
 
+Each observation carries the optional positions of the contract (for the live page; the
+detector ignores them): ``x``, ``y`` SUMO's ``vehicle.getPosition`` (front bumper, the
+network's plane) and ``pos`` the distance from node A along the straight motorway (on a ramp,
+the point of the motorway beside the vehicle).
+
 Command line::
 
     python3 -m sumo_scenarios.open_road --seed 0 --anomaly-kind aggressive \\
