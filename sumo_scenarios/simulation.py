@@ -5,6 +5,10 @@ use ``Simulation`` directly only in a process of its own (``sumo_scenarios.proce
 for the service). SUMO's own lane-change decisions are switched off (lane-change mode 512:
 no autonomous changes, SUMO's safety checks kept); every lane change is commanded by MOBIL
 (``sumo_scenarios.mobil``).
+
+Observations carry the contract's optional positions (for the live page; the detector ignores
+them): ``x``, ``y`` from ``vehicle.getPosition`` (front bumper, the network's plane) and ``pos``
+the ring coordinate (the edge's offset plus the lane position, in [0, ring length)).
 """
 
 from __future__ import annotations
