@@ -259,8 +259,10 @@ class EventBroker:
         if st is not self._seen:
             self._seen = st
             self._timeline.append(timeline_entry(st, time.time()))
-            data = await asyncio.to_thread(solve_payload, st, self.grid, tuple(self._timeline))
-            self._last_solve = await asyncio.to_thread(encode, "solve", data, self._id())
+            timeline, event_id = tuple(self._timeline), self._id()
+            self._last_solve = await asyncio.to_thread(
+                lambda: encode("solve", solve_payload(st, self.grid, timeline), event_id)
+            )
             self.stats.solve_events += 1
             self.stats.last_solve_bytes = len(self._last_solve)
             self._publish(self._last_solve)
@@ -268,13 +270,19 @@ class EventBroker:
         if now >= self._next_positions:
             self._next_positions = now + self.period_s
             res = st.result
-            pos = await asyncio.to_thread(self._positions)  # the store's lock: not on the loop
-            if pos or self._last_positions is not None:
-                data = await asyncio.to_thread(positions_payload, pos, res)
-                self._last_positions = encode("positions", data, self._id())
+            # the store's lock and the JSON in a thread: never on the event loop
+            item = await asyncio.to_thread(self._positions_event, res)
+            if item is not None:
+                self._last_positions = item
                 self.stats.position_events += 1
-                self.stats.last_positions_bytes = len(self._last_positions)
-                self._publish(self._last_positions)
+                self.stats.last_positions_bytes = len(item)
+                self._publish(item)
+
+    def _positions_event(self, res: DetectionResult | None) -> bytes | None:
+        pos = self._positions()
+        if not pos and self._last_positions is None:
+            return None  # a stream without positions: no event at all
+        return encode("positions", positions_payload(pos, res), self._id())
 
     async def _run(self) -> None:
         while True:
