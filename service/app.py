@@ -29,7 +29,7 @@ from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
-from service import events, persist, schemas
+from service import event_payloads, events, persist, schemas
 from service.feeder import ScenarioFeeder
 from service.metrics import ServiceMetrics
 from service.read_cache import ReadBodies, ReadCache, agents_body, anomalies_body, dumps
@@ -129,7 +129,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.store, app.state.worker, app.state.feeder = store, worker, feeder
         net_file = cfg.scenario.config().net_file if cfg.scenario.enabled else None
         broker = events.EventBroker(
-            lambda: worker.state, store.positions, events.grid_axes(disc), events.road_of(net_file)
+            lambda: worker.state,
+            store.positions,
+            event_payloads.grid_axes(disc),
+            event_payloads.road_of(net_file),
         )
         app.state.events = broker
         try:

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 from service_synth import fleet
 
+from service import event_payloads as payloads
 from service import events
 from service.app import create_app
 from service.results import WorkerState
@@ -37,13 +38,13 @@ def _parse(raw: str) -> list[tuple[str, dict[str, Any]]]:
 
 
 def test_encode_is_one_event_with_json_and_no_nan() -> None:
-    raw = events.encode("solve", {"a": math.nan, "b": [1.5, math.inf], "c": "x"}, 7).decode()
+    raw = payloads.encode("solve", {"a": math.nan, "b": [1.5, math.inf], "c": "x"}, 7).decode()
     assert raw == 'event: solve\nid: 7\ndata: {"a":null,"b":[1.5,null],"c":"x"}\n\n'
 
 
 def test_grid_axes_index_the_state_labels() -> None:
     disc = Discretization()
-    grid = events.grid_axes(disc)
+    grid = payloads.grid_axes(disc)
     labels = disc.state_labels()
     assert math.prod(grid["shape"]) == len(labels) == 27
     sp, dv, gap = grid["axes"]
@@ -51,7 +52,7 @@ def test_grid_axes_index_the_state_labels() -> None:
     assert sp["bins"] == [[None, 27.0], [27.0, 31.0], [31.0, None]]
     # s = (i_speed * n_dv + i_dv) * n_gap + i_gap, as the page reads it
     assert labels[(2 * 3 + 0) * 3 + 1] == "v>=31|dv<-4|gap50..100"
-    headway = events.grid_axes(Discretization(gap_mode="headway"))
+    headway = payloads.grid_axes(Discretization(gap_mode="headway"))
     assert headway["axes"][2]["unit"] == "s"
 
 
@@ -77,8 +78,8 @@ def test_the_broker_publishes_on_a_new_state_and_never_waits_for_a_client() -> N
     broker = events.EventBroker(
         lambda: box["state"],
         lambda: pos,
-        events.grid_axes(Discretization()),
-        events.road_of(None),
+        payloads.grid_axes(Discretization()),
+        payloads.road_of(None),
         period_s=0.0,
         queue_size=4,
     )
@@ -108,8 +109,8 @@ def test_the_broker_publishes_on_a_new_state_and_never_waits_for_a_client() -> N
 
 
 def test_positions_payload_joins_scores_and_flags() -> None:
-    body = events.positions_payload([_pos("b", 2.0), _pos("a", 3.0)], None)
-    assert body["fields"] == list(events.POSITION_FIELDS)
+    body = payloads.positions_payload([_pos("b", 2.0), _pos("a", 3.0)], None)
+    assert body["fields"] == list(payloads.POSITION_FIELDS)
     assert [r[0] for r in body["agents"]] == ["a", "b"] and body["t"] == 3.0
     assert body["agents"][0] == ["a", 30.0, -5.0, 103.0, 1, 30.0, None, False]
 
@@ -117,7 +118,7 @@ def test_positions_payload_joins_scores_and_flags() -> None:
 def test_road_of_the_ring_has_its_lanes_to_scale() -> None:
     from sumo_scenarios.config import ScenarioConfig
 
-    road = events.road_of(ScenarioConfig().net_file)
+    road = payloads.road_of(ScenarioConfig().net_file)
     assert road["source"] == "scenario" and {ln["index"] for ln in road["lanes"]} == {0, 1, 2}
     lane0 = [np.array(ln["points"]) for ln in road["lanes"] if ln["index"] == 0]
     length = sum(float(np.hypot(*np.diff(p, axis=0).T).sum()) for p in lane0)
@@ -200,7 +201,7 @@ def test_the_stream_over_http(service: tuple[str, Any]) -> None:
         assert {r[0]: (r[6], r[7]) for r in rows} == {
             k: (pytest.approx(s, abs=1e-6), f) for k, (s, f) in scores.items()
         }
-        size = len(events.encode("solve", body))
+        size = len(payloads.encode("solve", body))
         assert size < 200_000, size
     deadline = time.monotonic() + 10.0
     while app.state.events.subscribers and time.monotonic() < deadline:
