@@ -135,6 +135,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             event_payloads.road_of(net_file),
         )
         app.state.events = broker
+        metrics.watch_events(broker)
         try:
             if db is not None and pruner is not None:
                 persist.restore(store, db)  # the window as it was, before anything else writes

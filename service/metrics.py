@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
-from prometheus_client.core import CounterMetricFamily, Metric
+from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
 
 from service.results import SolveSummary
@@ -94,6 +94,11 @@ class ServiceMetrics:
         """Export what the store's caps dropped (its ``dropped_samples``, ``dropped_agents``)."""
         self.registry.register(_DroppedCollector(store))
 
+    def watch_events(self, broker: Any) -> None:
+        """Export the live page's event stream (``service.events.EventBroker``): clients
+        connected, events sent by kind, events dropped from full client queues."""
+        self.registry.register(_EventsCollector(broker))
+
     def observe_ingest(self, n: int, source: str) -> None:
         self.ingested.labels(source=source).inc(n)
         now = time.monotonic()
@@ -152,3 +157,30 @@ class _DroppedCollector(Collector):
         m.add_metric(["agent_samples"], float(self.store.dropped_samples))
         m.add_metric(["agents"], float(self.store.dropped_agents))
         yield m
+
+
+class _EventsCollector(Collector):
+    """``tas_event_clients``, ``tas_events_total{event}``, ``tas_events_dropped_total``: the
+    ``GET /v1/events`` stream, read from the broker at each scrape."""
+
+    def __init__(self, broker: Any) -> None:
+        self.broker = broker
+
+    def collect(self) -> Iterator[Metric]:
+        st = self.broker.stats
+        clients = GaugeMetricFamily(
+            "tas_event_clients",
+            "Clients connected to GET /v1/events",
+            value=self.broker.subscribers,
+        )
+        sent = CounterMetricFamily(
+            "tas_events", "Events built for GET /v1/events, by kind", labels=["event"]
+        )
+        sent.add_metric(["solve"], float(st.solve_events))
+        sent.add_metric(["positions"], float(st.position_events))
+        dropped = CounterMetricFamily(
+            "tas_events_dropped",
+            "Events dropped from a slow client's full queue (the oldest goes first)",
+            value=float(st.dropped),
+        )
+        yield from (clients, sent, dropped)

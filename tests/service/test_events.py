@@ -220,3 +220,34 @@ def test_the_page_and_its_files_are_served(service: tuple[str, Any]) -> None:
     js = httpx.get(f"{url}/static/app.js").text
     assert "https://" not in js and 'new EventSource("/v1/events")' in js
     assert "/v1/events" not in httpx.get(f"{url}/openapi.json").json()["paths"]
+
+
+def test_the_stream_is_in_the_metrics() -> None:
+    from prometheus_client import generate_latest
+
+    from service.metrics import ServiceMetrics
+
+    box = {"state": WorkerState()}
+    broker = events.EventBroker(
+        lambda: box["state"],
+        lambda: [_pos("a", 1.0)],
+        payloads.grid_axes(Discretization()),
+        payloads.road_of(None),
+        period_s=0.0,
+        queue_size=2,
+    )
+    m = ServiceMetrics()
+    m.watch_events(broker)
+
+    async def go() -> None:
+        broker.subscribe()  # never read: a queue of 2 drops from the third event on
+        for _ in range(3):
+            await broker.step()
+
+    asyncio.run(go())
+    text = generate_latest(m.registry).decode()
+    assert "tas_event_clients 1.0" in text
+    assert 'tas_events_total{event="solve"} 1.0' in text
+    assert 'tas_events_total{event="positions"} 3.0' in text
+    dropped = broker.stats.dropped
+    assert dropped > 0 and f"tas_events_dropped_total {float(dropped)}" in text
