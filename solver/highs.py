@@ -335,6 +335,10 @@ class LPHandle:
             raise ValueError(f"HiGHS rejected the model (passModel status {status})")
         self._h.setOptionValue("solver", "simplex")
         self._h.setOptionValue("simplex_strategy", 1)  # dual simplex: only bounds change
+        # measured on the decomposition of 511 SUMO blocks (cold, same machine, same hour):
+        # CPU 4.6 s with the defaults, 4.0 s without presolve, 3.2 s with devex pricing too
+        self._h.setOptionValue("presolve", "off")
+        self._h.setOptionValue("simplex_dual_edge_weight_strategy", 1)  # devex
         self.n_rows, self.n_cols = int(n_row), int(n_col)
 
     def set_row_bounds(self, lower: FloatArray, upper: FloatArray) -> None:
