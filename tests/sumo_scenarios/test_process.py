@@ -108,13 +108,18 @@ def test_started_from_a_thread_that_ends() -> None:
 
 
 def test_pace_holds_the_simulation_to_wall_time() -> None:
+    # The child releases each batch on a wall-clock schedule from its own start (a batch late
+    # under load lets the next ones catch up), so the robust check is the schedule's end: the
+    # last batch never arrives before its simulated end / pace since the process started.
+    # Unpaced, start-up and the 20 simulated seconds take about 1-1.5 s in all.
     arrivals = []
-    with ScenarioProcess(SHORT, batch_seconds=5.0, pace=20.0) as proc:  # 20 simulated s per s
+    start = time.monotonic()
+    with ScenarioProcess(SHORT, batch_seconds=5.0, pace=5.0) as proc:  # 5 simulated s per s
         for batch in proc:
             arrivals.append((time.monotonic(), batch[-1].t))
     assert len(arrivals) == 4
-    (w0, t0), (w1, t1) = arrivals[0], arrivals[-1]
-    assert w1 - w0 >= (t1 - t0) / 20.0 - 0.05  # unpaced, this run takes about 0.1 s in all
+    w_last, t_last = arrivals[-1]
+    assert w_last - start >= (t_last + SHORT.sample_period_s) / 5.0 - 0.05  # 4 s
 
 
 def test_timeout_when_no_batch_yet() -> None:
