@@ -6,9 +6,10 @@ on (``TAS_DATA_DIR`` a temporary directory), a window long enough to hold every 
 are the benchmark's own ``POST /v1/solve``) and a HiGHS time limit of ``--time-limit``. It gets
 the first ``--seconds`` of the open-road pool (``benchmarks/scale_pool.py``: about 1.4 drivers
 per second of road enter) in batches of 5000 and a first solve. Then a load client in a SECOND
-process (``--client``: asyncio + httpx, ``--clients`` connections, each sending one request
-every 1 / ``--rate`` seconds, alternating ``GET /v1/anomalies`` and ``GET /v1/agents/{id}`` of
-a random agent of the answer) runs twice:
+process (``--client``: plain asyncio streams, one keep-alive HTTP/1.1 connection per client,
+``--clients`` of them, each sending one request every 1 / ``--rate`` seconds, alternating
+``GET /v1/anomalies`` and ``GET /v1/agents/{id}`` of a random agent of the answer; an httpx
+client was the bottleneck itself at 200 connections) runs twice:
 
 - idle: no solve;
 - during a solve: the next ``--churn-seconds`` of traffic are posted (new drivers enter, the
@@ -46,43 +47,65 @@ import httpx
 
 from benchmarks.scale_pool import load_pool
 
-PROJECT = re.compile(r"[(/](solver|service|detection|sumo_scenarios)/")  # py-spy's "f (pkg/mod.py:n)"
+PROJECT = re.compile(
+    r"[(/](solver|service|detection|sumo_scenarios)/"
+)  # py-spy's "f (pkg/mod.py:n)"
 Record = tuple[float, float, str, int]  # (sent at [s, wall clock], latency [s], endpoint, status)
 
 
 # ---- the load client (the second process) ------------------------------------------------------
 
 
+async def _get(
+    reader: asyncio.StreamReader, writer: asyncio.StreamWriter, host: str, path: str
+) -> int:
+    """One keep-alive HTTP/1.1 GET on an open connection; the status (body read, dropped)."""
+    writer.write(f"GET {path} HTTP/1.1\r\nHost: {host}\r\n\r\n".encode())
+    head = await reader.readuntil(b"\r\n\r\n")
+    status = int(head[9:12])
+    length = 0
+    for line in head.split(b"\r\n")[1:]:
+        if line[:15].lower() == b"content-length:":
+            length = int(line[15:])
+    await reader.readexactly(length)
+    return status
+
+
 async def _one_client(
-    c: httpx.AsyncClient, ids: list[str], rate: float, until: float, out: list[Record], k: int
+    url: str, ids: list[str], rate: float, until: float, out: list[Record], k: int
 ) -> None:
+    """One client on its own connection: a request every 1 / rate s (or at once when late)."""
     rng = random.Random(k)
+    host = url.split("//", 1)[1]
+    name, port = host.rsplit(":", 1)
     await asyncio.sleep(rng.random() / rate)  # spread the clients over one period
+    reader, writer = await asyncio.open_connection(name, int(port))
     nxt = time.monotonic()
     flip = k % 2 == 0
-    while time.monotonic() < until:
-        flip = not flip
-        path = "/v1/anomalies" if flip else f"/v1/agents/{rng.choice(ids)}"
-        sent, t0 = time.time(), time.perf_counter()
-        try:
-            r = await c.get(path)
-            await r.aread()
-            code = r.status_code
-        except httpx.HTTPError:
-            code = 0
-        out.append((sent, time.perf_counter() - t0, path.split("/")[2], code))
-        nxt += 1.0 / rate
-        await asyncio.sleep(max(0.0, nxt - time.monotonic()))
+    try:
+        while time.monotonic() < until:
+            flip = not flip
+            path = "/v1/anomalies" if flip else f"/v1/agents/{rng.choice(ids)}"
+            sent, t0 = time.time(), time.perf_counter()
+            try:
+                code = await asyncio.wait_for(_get(reader, writer, host, path), 60.0)
+            except (OSError, asyncio.IncompleteReadError, TimeoutError):
+                code = 0
+                writer.close()
+                reader, writer = await asyncio.open_connection(name, int(port))
+            out.append((sent, time.perf_counter() - t0, path.split("/")[2], code))
+            nxt += 1.0 / rate
+            await asyncio.sleep(max(0.0, nxt - time.monotonic()))
+    finally:
+        writer.close()
 
 
 async def _client_main(
     url: str, ids: list[str], clients: int, rate: float, seconds: float
 ) -> list[Record]:
-    limits = httpx.Limits(max_connections=clients, max_keepalive_connections=clients)
     out: list[Record] = []
-    async with httpx.AsyncClient(base_url=url, limits=limits, timeout=60.0) as c:
-        until = time.monotonic() + seconds
-        await asyncio.gather(*(_one_client(c, ids, rate, until, out, k) for k in range(clients)))
+    until = time.monotonic() + seconds
+    await asyncio.gather(*(_one_client(url, ids, rate, until, out, k) for k in range(clients)))
     return out
 
 
@@ -179,9 +202,10 @@ def _profile(pid: int, out: str | None) -> subprocess.Popen[bytes] | None:
 
 
 def gil_summary(path: str, top: int = 12) -> str:
-    """Share of the GIL-holding samples per thread and per innermost project frame."""
+    """Share of the GIL-holding samples per thread, innermost project frame and frame."""
     by_thread: dict[str, int] = {}
     by_frame: dict[str, int] = {}
+    by_leaf: dict[str, int] = {}
     total = 0
     for line in Path(path).read_text().splitlines():
         stack, _, count = line.rpartition(" ")
@@ -194,8 +218,10 @@ def gil_summary(path: str, top: int = 12) -> str:
         mine = [f for f in frames[1:] if PROJECT.search(f)]
         leaf = mine[-1] if mine else frames[-1]
         by_frame[leaf] = by_frame.get(leaf, 0) + k
+        by_leaf[frames[-1]] = by_leaf.get(frames[-1], 0) + k
     out = [f"GIL-holding samples during the solve: {total}"]
-    for name, d in (("thread", by_thread), ("innermost project frame", by_frame)):
+    named = (("thread", by_thread), ("innermost project frame", by_frame), ("frame", by_leaf))
+    for name, d in named:
         out.append(f"by {name}:")
         for key, k in sorted(d.items(), key=lambda x: -x[1])[:top]:
             out.append(f"  {100 * k / max(total, 1):5.1f} %  {key}")
