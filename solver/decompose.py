@@ -34,7 +34,10 @@ dual simplex from the last basis: between iterations only the row bounds move), 
 process or in worker processes (``workers``). ``solve_batch`` is a pure function (arrays in,
 cuts and primal values out) so that the per-batch work can move to another engine later.
 Cuts are kept by fingerprint across fits (``BendersSolver``): after churn the unchanged blocks'
-cuts are still valid and the master starts nearly right.
+cuts are still valid and the master starts nearly right; the blocks' bases are kept by their
+structure (policy and options, not P) and the last optimum's y starts the next solve. A cold
+solve of many blocks starts from the solve of a sample of them. Measurements, and the rule
+that picks this solver (``solver.detector.use_benders``): docs/solver.md, "Decomposition".
 """
 
 from __future__ import annotations

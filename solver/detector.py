@@ -62,6 +62,11 @@ Beyond the paper, two options for data whose drivers "keep" nearly everywhere (c
 
 Agents that visited no state carry no information: they are left out of the program and get
 score 0, slack 0 and R_0 as reward.
+
+How the program is solved (``solver``): "auto" decomposes an LP with at least
+``BENDERS_MIN_BLOCKS`` blocks (``solver.decompose.BendersSolver``, ``solve_.solver ==
+"benders"``) and solves smaller ones, and the MILP, in one piece (interior point cold, dual
+simplex warm); "benders", "ipm", "simplex" force one. See ``use_benders`` and docs/solver.md.
 """
 
 from __future__ import annotations
