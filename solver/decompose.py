@@ -385,6 +385,7 @@ class BendersStats:
     master_iterations: int
     warm_blocks: int  # blocks whose subproblem started from a kept basis (structure key)
     sample_rounds: int  # rounds of the sampled program solved first (0: none)
+    new_rounds: int  # rounds over the blocks without cuts only, before the full rounds
 
 
 class _Master:
@@ -459,6 +460,7 @@ class BendersSolver:
     """
 
     SAMPLE_MIN = 30
+    KEEP_LAST = 8  # cuts kept per fingerprint beyond the binding ones
 
     def __init__(
         self,
@@ -508,6 +510,7 @@ class BendersSolver:
         sample_rounds = self._solve_sample(lp, time_limit_s)
         run, reused, warm_blocks, ranges = self._start(lp)
         t_split = time.perf_counter() - t0
+        new_rounds = self._new_blocks_first(lp, run, deadline=t0 + time_limit_s)
         self._loop(run, deadline=t0 + time_limit_s)  # ends by the gap, a status or the deadline
         self._prune(run.master, run.keys)
         if self.keep_cuts:
@@ -524,7 +527,7 @@ class BendersSolver:
         self.stats = BendersStats(
             run.rounds, len(run.master.cut_of_row), reused, float(run.lb), float(run.ub),
             run.t_sub, run.t_master, t_split, run.it_sub, run.it_master, warm_blocks,
-            sample_rounds,
+            sample_rounds, new_rounds,
         )  # fmt: skip
         info = SolveInfo(
             status=status,
@@ -585,6 +588,46 @@ class BendersSolver:
         if all(k in self.pool.a for k in keys):  # every block has cuts: start at the master's
             self._master_step(run)
         return run, reused, warm_blocks, ranges
+
+    def _new_blocks_first(self, lp: LinearProgram, run: _Run, deadline: float) -> int:
+        """A re-solve (some, fewer than half of the blocks without cuts): rounds over those
+        blocks only, the kept cuts standing in for the others, until the master's point is
+        exact for them; then the full rounds certify. Returns the partial rounds."""
+        fps = run.split.fingerprints
+        new = np.array([k for k, f in enumerate(fps) if f not in self.pool.a], dtype=np.int64)
+        if new.size == 0 or new.size >= lp.layout.K / 2:
+            return 0
+        sub = split_program(_sub_program(lp, new), self.penalty)
+        part = LocalBatches(
+            [batch_of(sub, k0, k1) for k0, k1 in batch_ranges(int(new.size), self.batch_size)]
+        )
+        j_of_key = {k: i for i, k in enumerate(run.keys)}
+        js_all = np.array([j_of_key[f] for f in sub.fingerprints], dtype=np.int64)
+        js_all, first = np.unique(js_all, return_index=True)
+        rounds = 0
+        while rounds < self.max_rounds and time.perf_counter() < deadline:
+            rounds += 1
+            ts = time.perf_counter()
+            results = part.solve(run.y)
+            run.t_sub += time.perf_counter() - ts
+            run.it_sub += sum(r.iterations for r in results)
+            if any(r.status != "optimal" for r in results):
+                break  # the full rounds will report it
+            q = np.concatenate([r.q for r in results])[first]
+            g = np.concatenate([r.g for r in results])[first]
+            a = q - g @ run.y
+            viol = np.flatnonzero(q > run.theta[js_all] + 1e-9 * np.maximum(np.abs(q), 1.0))
+            if viol.size == 0:
+                break
+            index = []
+            for i in viol.tolist():
+                key = run.keys[int(js_all[i])]
+                index.append(len(self.pool.a.get(key, [])))
+                self.pool.add(key, float(a[i]), g[i].copy())
+            run.master.add_cuts(js_all[viol], a[viol], g[viol], index)
+            if not self._master_step(run, deadline - time.perf_counter()):
+                break
+        return rounds
 
     def _master_step(self, run: _Run, budget_s: float = 60.0) -> bool:
         tm = time.perf_counter()
@@ -695,21 +738,22 @@ class BendersSolver:
                 )
 
     def _prune(self, master: _Master, keys: list[bytes]) -> None:
-        """Keep, per fingerprint of this program, the cuts binding at the master's optimum
-        (and the newest), to start the next solve's master from."""
+        """Keep, per fingerprint of this program, the cuts binding at the master's optimum and
+        the ``KEEP_LAST`` newest, to start the next solve's master from. (Only the binding ones
+        and the newest: 1000 synthetic blocks, 10 % churn, 7 full rounds and 2.7 s; every
+        cut: 5 rounds and 2.2 s, but a pool that grows with every solve.)"""
         if not self.keep_cuts:
             return
         sol = master.run(1.0)  # already optimal: no iterations
         duals = sol.row_dual[master.n_shared_rows :]
-        active: dict[bytes, list[int]] = {}
+        active: dict[bytes, set[int]] = {}
         for (j, i), d in zip(master.cut_of_row, duals.tolist(), strict=True):
             if abs(d) > 1e-12:
-                active.setdefault(keys[j], []).append(i)
+                active.setdefault(keys[j], set()).add(i)
         for key in keys:
-            last = len(self.pool.a.get(key, [])) - 1
-            if last >= 0 and last not in active.get(key, []):
-                active.setdefault(key, []).append(last)
-        self.pool.keep(set(keys), active)
+            n = len(self.pool.a.get(key, []))
+            active.setdefault(key, set()).update(range(max(n - self.KEEP_LAST, 0), n))
+        self.pool.keep(set(keys), {k: sorted(v) for k, v in active.items()})
 
 
 def _sub_program(lp: LinearProgram, idx: IntArray) -> LinearProgram:

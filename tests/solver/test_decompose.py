@@ -144,6 +144,7 @@ def test_resolve_after_churn_reuses_cuts_and_reaches_the_cold_optimum(
     values, warm = solver.solve(lp2, agents=40)
     assert solver.stats is not None and solver.stats.cuts_reused > 0
     assert warm.warm_start and solver.stats.warm_blocks >= 30
+    assert solver.stats.new_rounds > 0  # the arrivals were solved first, alone
     _, cold = HighsSession().solve(lp2, solver="ipm", agents=40)
     assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
     again, same = solver.solve(lp2, agents=40)  # nothing changed: one round
