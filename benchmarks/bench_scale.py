@@ -119,6 +119,7 @@ def fit(det: JointIRLDetector, inp: Inputs) -> dict[str, Any]:
             "ok": False,
             "highs_s": e.solve.seconds,
             "assembly_s": e.solve.assembly_seconds,
+            "solver": e.solve.solver,
         }
     s = det.solve_
     return {
@@ -240,8 +241,10 @@ def table(rows: list[Row]) -> str:
     for r in sorted(rows, key=lambda r: (r["N"], r["method"])):
         if not r.get("finished") and r.get("status") == "not run":
             wall = f"not run ({r.get('note', '')})"
-        elif not r.get("finished"):
+        elif not r.get("finished") and "time_limit" in r["status"]:
             wall = f"did not finish ({r['time_limit_s']:g} s limit)"
+        elif not r.get("finished"):
+            wall = f"failed ({r['status']}) after {r.get('wall_s', 0.0):.2f}"
         else:
             wall = _cell(r, "wall_s", ".2f")
         lines.append(
@@ -267,7 +270,11 @@ def plot(rows: list[Row]) -> None:
             (r for r in rows if r["method"] == name and "wall_s" in r), key=lambda r: r["N"]
         )
         done = [(r["N"], r["wall_s"]) for r in pts if r["finished"]]
-        dnf = [(r["N"], r["time_limit_s"]) for r in pts if not r["finished"]]
+        dnf = [
+            (r["N"], r["time_limit_s"])
+            for r in pts
+            if not r["finished"] and "time_limit" in r["status"]
+        ]
         (line,) = (
             ax.plot(*zip(*done, strict=True), marker="o", label=name) if done else ax.plot([], [])
         )
@@ -283,10 +290,10 @@ def plot(rows: list[Row]) -> None:
         yscale="log",
         xlabel="distinct drivers (open road, SUMO)",
         ylabel="seconds per solve (wall, median)",
-        title="Default detector, one solve vs drivers (x: hit the time limit)",
+        title="Default detector: seconds per solve (x: time limit; failed solves omitted)",
     )
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7, loc="lower right")
     PNG_OUT.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(PNG_OUT, dpi=120)
