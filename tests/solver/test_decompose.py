@@ -218,3 +218,22 @@ def test_resolve_after_the_model_moved(rng: np.random.Generator) -> None:
     _, cold = HighsSession().solve(lp2, solver="ipm", agents=40)
     assert warm.status == "optimal"
     assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
+
+
+def test_unmerged_copies_share_one_epigraph_column(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    P, pis, occ = data
+    twice, occ2 = np.vstack([pis, pis[:10]]), np.vstack([occ, occ[:10]])
+    kw = {**DEFAULT_DETECTOR, "merge_identical": False}
+    one = JointIRLDetector(**kw).fit(P, twice, occupancy=occ2)
+    dec = JointIRLDetector(**{**kw, "solver": "benders", "warm_start": True})
+    dec.fit(P, twice, occupancy=occ2)
+    assert dec.solve_.blocks == 46 and dec.solve_.objective == pytest.approx(
+        one.solve_.objective, rel=1e-6
+    )
+    np.testing.assert_array_equal(dec.labels_, one.labels_)
+    dec.fit(P, twice, occupancy=occ2)  # the same data again: warm, one round
+    assert dec.solve_.warm_start and dec.solve_.objective == pytest.approx(
+        one.solve_.objective, rel=1e-6
+    )
