@@ -561,8 +561,14 @@ class BendersSolver:
             gap=self.gap, batch_size=self.batch_size, penalty=self.penalty,
             max_rounds=self.max_rounds, sample=self.sample,
         )  # fmt: skip
-        inner.pool, inner._bases = self.pool, self._bases
+        mine = set(fingerprints(sub))  # the inner solve prunes its pool to these: copy them
+        inner.pool.a = {k: list(v) for k, v in self.pool.a.items() if k in mine}
+        inner.pool.g = {k: list(self.pool.g[k]) for k in inner.pool.a}
+        inner._bases = dict(self._bases)
         inner.solve(sub, time_limit_s=time_limit_s, agents=int(idx.size))
+        self.pool.a.update(inner.pool.a)
+        self.pool.g.update(inner.pool.g)
+        self._bases.update(inner._bases)
         self._y = inner._y
         return inner.stats.rounds if inner.stats is not None else 0
 

@@ -237,3 +237,13 @@ def test_unmerged_copies_share_one_epigraph_column(
     assert dec.solve_.warm_start and dec.solve_.objective == pytest.approx(
         one.solve_.objective, rel=1e-6
     )
+
+
+def test_the_sample_keeps_the_other_blocks_cuts(rng: np.random.Generator) -> None:
+    P, pis, occ = _pool(rng, 48)
+    solver = BendersSolver(batch_size=8, sample=3)
+    solver.SAMPLE_MIN = 4
+    solver.solve(_program(P, pis[:12], occ[:12]), agents=12)  # below the sample size
+    kept = set(solver.pool.a)
+    assert solver._solve_sample(_program(P, pis, occ), 60.0) > 0  # most blocks are new
+    assert kept <= set(solver.pool.a)  # the sample's own pruning left the others alone
