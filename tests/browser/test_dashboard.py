@@ -112,6 +112,11 @@ def _page_state(page: Any) -> dict[str, Any]:
                 .map((e) => e.dataset.agentId),
             bars: document.querySelectorAll('[data-testid=timeline-bar]').length,
             lanes: document.querySelectorAll('[data-testid=road-lanes] polyline').length,
+            flaggedCount: document.querySelector('[data-testid=flagged-count]')?.innerText,
+            threshold: document.querySelector('[data-testid=threshold-line]')
+                ?.getAttribute('data-threshold'),
+            solveCount: document.querySelector('[data-testid=solve-count]')?.innerText,
+            connection: document.querySelector('[data-testid=connection]')?.innerText,
         })"""
         )
     )
@@ -161,20 +166,18 @@ def test_the_live_page(service: tuple[str, subprocess.Popen[str]]) -> None:
             assert st["cells"] == reward["states"]
             # the flagged list is /v1/anomalies, in its order
             assert st["flagged"] == [a["agent_id"] for a in anomalies["agents"]]
-            shown = page.locator("[data-testid=flagged-count]").inner_text()
-            assert shown == str(len(anomalies["agents"]))
-            threshold = float(
-                page.locator("[data-testid=threshold-line]").get_attribute("data-threshold") or ""
-            )
-            assert threshold == pytest.approx(anomalies["threshold"])
+            # read in the same snapshot as the rest (a solve every 2 s would otherwise land
+            # between two reads of the page)
+            assert st["flaggedCount"] == str(len(anomalies["agents"]))
+            assert float(st["threshold"] or "nan") == pytest.approx(anomalies["threshold"])
             # the page updates after the next solve, without a reload
             page.wait_for_function(
                 f"Number(document.body.dataset.solves) > {st['solves']}", timeout=60_000
             )
             later = _page_state(page)
             assert later["bars"] > st["bars"] or later["bars"] == 60
-            assert page.locator("[data-testid=solve-count]").inner_text() == str(later["solves"])
-            assert page.locator("[data-testid=connection]").inner_text() == "live"
+            assert later["solveCount"] == str(later["solves"])
+            assert later["connection"] == "live"
             if SCREENSHOT:
                 _screenshot(page, Path(SCREENSHOT))
             assert errors == [], errors
