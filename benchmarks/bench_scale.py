@@ -264,7 +264,7 @@ def plot(rows: list[Row]) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    fig, ax = plt.subplots(figsize=(9.5, 4.5))
     for name in sorted({r["method"] for r in rows}):
         pts = sorted(
             (r for r in rows if r["method"] == name and "wall_s" in r), key=lambda r: r["N"]
@@ -293,7 +293,7 @@ def plot(rows: list[Row]) -> None:
         title="Default detector: seconds per solve (x: time limit; failed solves omitted)",
     )
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     PNG_OUT.parent.mkdir(parents=True, exist_ok=True)
     fig.tight_layout()
     fig.savefig(PNG_OUT, dpi=120)
