@@ -20,7 +20,7 @@ Latency is measured by the client from send to the last byte (its own event loop
 both processes share the machine's 2 cores with each other (and with other jobs: the load
 average is printed).
 
-    python3 -m benchmarks.bench_reads                    # about 3-5 minutes
+    python3 -m benchmarks.bench_reads        # 1346 drivers; 3-6 minutes (the solves' length)
     python3 -m benchmarks.bench_reads --seconds 600 --clients 50
 """
 
@@ -250,7 +250,7 @@ def _stats(name: str, recs: list[Record], span_s: float) -> dict[str, Any]:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--seconds", type=float, default=1200.0, help="road seconds posted first")
+    ap.add_argument("--seconds", type=float, default=900.0, help="road seconds posted first")
     ap.add_argument("--churn-seconds", type=float, default=120.0)
     ap.add_argument("--clients", type=int, default=200)
     ap.add_argument("--rate", type=float, default=1.0, help="requests per client per second")
