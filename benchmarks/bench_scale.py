@@ -407,7 +407,10 @@ def _dnf_before(rows: dict[str, Row], method: str, N: int) -> int | None:
     bad = [
         r["N"]
         for r in rows.values()
-        if r["method"] == method and r["N"] < N and not r["finished"] and r["status"] != "not run"
+        if r.get("method") == method
+        and r["N"] < N
+        and not r["finished"]
+        and r["status"] != "not run"
     ]
     return min(bad) if bad else None
 
