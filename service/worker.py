@@ -17,6 +17,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from collections import deque
+from collections.abc import Iterable
 from concurrent.futures import Future
 from typing import Any
 
@@ -40,6 +42,7 @@ from service.store import StoreSnapshot, TrajectoryStore
 from solver.thresholds import threshold_params
 
 log = logging.getLogger("tas.service.worker")
+LOOP_DURATIONS = 5  # solves whose longest duration paces the loop (SolveWorker._loop)
 
 
 def detector_kwargs(settings: Settings) -> dict[str, Any]:
@@ -80,6 +83,13 @@ def reference_dwelling(path: str | None, states: tuple[str, ...]) -> NDArray[np.
     if model.dwelling is None:
         raise ValueError(f"{where}: the file has no dwelling (refit it with `tas fit-model`)")
     return model.dwelling
+
+
+def next_wake(t0: float, end: float, period_s: float, durations: Iterable[float]) -> float:
+    """When the loop starts its next solve [s, monotonic]: so that the answer is out one period
+    after this solve's start ``t0`` (the longest recent duration ahead of it), and never less
+    than a tenth of the period after this solve's ``end``."""
+    return max(t0 + period_s - max(durations, default=0.0), end + 0.1 * period_s)
 
 
 class SolveWorker:
@@ -328,11 +338,27 @@ class SolveWorker:
         self._thread.start()
 
     def _loop(self) -> None:
-        while not self._stop.wait(self.settings.solver.period_s):
+        """Solve so that each answer is out one period after the previous one's snapshot.
+
+        A solve started at t0 publishes at t0 + d (d: its duration) an answer about the window
+        as it was at t0; waiting a full period *after* it (the loop before) served answers up to
+        period + d old. Here the next solve starts at t0 + period - d_est, with d_est the
+        longest of the last few durations, so that it is out about one period after t0; never
+        closer than a tenth of the period to the end of the previous solve (so a solve longer
+        than the period does not run back to back with the next one).
+        """
+        period = self.settings.solver.period_s
+        recent: deque[float] = deque(maxlen=LOOP_DURATIONS)
+        wake = time.monotonic() + period
+        while not self._stop.wait(max(0.0, wake - time.monotonic())):
+            t0 = time.monotonic()
             try:
                 self.run_once(force=False)
             except Exception:  # run_once already turns solve failures into values
                 log.exception("worker iteration failed")
+            end = time.monotonic()
+            recent.append(end - t0)
+            wake = next_wake(t0, end, period, recent)
 
     def stop(self, timeout_s: float = 10.0) -> bool:
         """Stop the loop; returns False when a solve in progress (of the loop or on demand)
