@@ -42,9 +42,7 @@ that picks this solver (``solver.detector.use_benders``): docs/solver.md, "Decom
 
 from __future__ import annotations
 
-import hashlib
 import time
-from collections.abc import Iterator
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 
@@ -53,294 +51,23 @@ from numpy.typing import NDArray
 from scipy import sparse
 
 from solver.highs import LPHandle, LPSolution
-from solver.layout import SHARED_FAMILIES, SHARED_ROW_FAMILIES
 from solver.program import LinearProgram, build_program
 from solver.result import SolveInfo
+from solver.subproblems import (
+    FEAS_TOL,
+    BatchResult,
+    LocalBatches,
+    PoolBatches,
+    Split,
+    SubproblemBatch,
+    batch_of,
+    batch_ranges,
+    fingerprints,
+    split_program,
+)
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-BoolArray = NDArray[np.bool_]
-
-BLOCK_FAMILIES: tuple[str, ...] = ("V", "R", "z", "x", "slack")
-ELASTIC_ROWS: frozenset[str] = frozenset({"unvisited", "distance_pair"})
-FEAS_TOL = 1e-7  # artificial values below this count as zero
-
-
-@dataclass(frozen=True)
-class SubproblemBatch:
-    """Some blocks' subproblems as one block-diagonal LP, costs per unit weight (pure data).
-
-    Rows and columns are grouped by block (``row_block``, ``col_block``: (rows,), (cols,)
-    block within the batch); ``G`` (rows, n_shared) holds the shared columns' coefficients,
-    so the LP at y has row bounds ``row_lower - G y``, ``row_upper - G y``.
-    """
-
-    c: FloatArray
-    A: sparse.csc_array
-    G: sparse.csr_array
-    row_lower: FloatArray
-    row_upper: FloatArray
-    col_lower: FloatArray
-    col_upper: FloatArray
-    row_block: IntArray
-    col_block: IntArray
-    artificial: BoolArray  # (cols,) the elastic artificial columns
-    n_blocks: int
-
-
-@dataclass(frozen=True)
-class BatchResult:
-    """Per block of a batch: q (B,) the subproblem value at y, g (B, n_shared) its gradient
-    (the cut q(y') >= q + g^T (y' - y)), infeasibility (B,) the artificials' sum; u (cols,)
-    the primal values; the basis to start the next call from."""
-
-    status: str
-    q: FloatArray
-    g: FloatArray
-    infeasibility: FloatArray
-    u: FloatArray
-    iterations: int
-    basis: tuple[IntArray, IntArray] | None
-
-
-def _bounds_at(batch: SubproblemBatch, y: FloatArray) -> tuple[FloatArray, FloatArray]:
-    shift = batch.G @ y
-    return batch.row_lower - shift, batch.row_upper - shift
-
-
-def _cuts(batch: SubproblemBatch, sol: LPSolution) -> BatchResult:
-    B = batch.n_blocks
-    q = np.bincount(batch.col_block, weights=batch.c * sol.x, minlength=B).astype(np.float64)
-    rows = batch.row_block
-    S = sparse.csr_array((sol.row_dual, (rows, np.arange(rows.size))), shape=(B, rows.size))
-    g = -(S @ batch.G).toarray()  # d q_k / d y = -G_k^T lam_k
-    art = np.where(batch.artificial, sol.x, 0.0)
-    infeas = np.bincount(batch.col_block, weights=art, minlength=B).astype(np.float64)
-    return BatchResult(sol.status, q, g, infeas, sol.x, sol.iterations, None)
-
-
-def _handle(batch: SubproblemBatch) -> LPHandle:
-    return LPHandle(
-        batch.c, batch.A, batch.row_lower, batch.row_upper, batch.col_lower, batch.col_upper
-    )
-
-
-def solve_batch(
-    batch: SubproblemBatch, y: FloatArray, basis: tuple[IntArray, IntArray] | None = None
-) -> BatchResult:
-    """Solve a batch at the shared point y (pure: the same answer wherever it runs)."""
-    h = _handle(batch)
-    lo, hi = _bounds_at(batch, y)
-    h.set_row_bounds(lo, hi)
-    if basis is not None:
-        h.set_basis(*basis)
-    sol = h.run()
-    res = _cuts(batch, sol)
-    return BatchResult(
-        res.status, res.q, res.g, res.infeasibility, res.u, res.iterations, h.basis()
-    )
-
-
-class LocalBatches:
-    """The batches solved in this process, each kept in its own ``LPHandle`` (warm)."""
-
-    def __init__(self, batches: list[SubproblemBatch]) -> None:
-        self.batches = batches
-        self._handles = [_handle(b) for b in batches]
-
-    def set_basis(self, i: int, basis: tuple[IntArray, IntArray]) -> None:
-        self._handles[i].set_basis(*basis)
-
-    def basis(self, i: int) -> tuple[IntArray, IntArray] | None:
-        return self._handles[i].basis()
-
-    def solve(self, y: FloatArray) -> list[BatchResult]:
-        out = []
-        for b, h in zip(self.batches, self._handles, strict=True):
-            h.set_row_bounds(*_bounds_at(b, y))
-            out.append(_cuts(b, h.run()))
-        return out
-
-
-class PoolBatches:
-    """The batches solved by ``solve_batch`` in worker processes; bases travel with the task."""
-
-    def __init__(self, batches: list[SubproblemBatch], pool: ProcessPoolExecutor) -> None:
-        self.batches = batches
-        self._pool = pool
-        self._bases: list[tuple[IntArray, IntArray] | None] = [None] * len(batches)
-
-    def set_basis(self, i: int, basis: tuple[IntArray, IntArray]) -> None:
-        self._bases[i] = basis
-
-    def basis(self, i: int) -> tuple[IntArray, IntArray] | None:
-        return self._bases[i]
-
-    def solve(self, y: FloatArray) -> list[BatchResult]:
-        futures = [
-            self._pool.submit(solve_batch, b, y, basis)
-            for b, basis in zip(self.batches, self._bases, strict=True)
-        ]
-        out = [f.result() for f in futures]
-        self._bases = [r.basis for r in out]
-        return out
-
-
-@dataclass(frozen=True)
-class Split:
-    """The program cut into the master's part and the blocks' part.
-
-    Block rows (every row family but ``SHARED_ROW_FAMILIES``) and block columns are reordered
-    so that each block's are contiguous: block k owns rows ``row_starts[k]:row_starts[k+1]``,
-    columns ``col_starts[k]:...`` and artificials ``art_starts[k]:...`` (after all the block
-    columns, in ``A``'s column order). ``c`` is per unit weight.
-    """
-
-    shared: IntArray  # (ns,) program columns of y
-    row_order: IntArray  # program row of each block row
-    col_order: IntArray  # program column of each block column
-    A: sparse.csr_array  # (block rows, block columns + artificials)
-    G: sparse.csr_array  # (block rows, ns)
-    c: FloatArray
-    row_lower: FloatArray
-    row_upper: FloatArray
-    col_lower: FloatArray
-    col_upper: FloatArray
-    row_starts: IntArray
-    col_starts: IntArray
-    art_starts: IntArray
-    master_A: sparse.csr_array  # (shared rows, ns)
-    master_lower: FloatArray
-    master_upper: FloatArray
-    fingerprints: tuple[bytes, ...]  # (K,)
-    structure: tuple[bytes, ...]  # (K,) the keys bases are kept under (``structure_keys``)
-
-    @property
-    def n_block_cols(self) -> int:
-        return int(self.col_order.size)
-
-
-def _group(starts: dict[str, IntArray], K: int) -> tuple[IntArray, IntArray]:
-    """Indices of the families' per-block ranges regrouped by block: (order, block starts)."""
-    idx = np.concatenate([np.arange(s[0], s[-1]) for s in starts.values()])
-    blk = np.concatenate([np.repeat(np.arange(K), np.diff(s)) for s in starts.values()])
-    perm = np.argsort(blk, kind="stable")
-    counts = np.bincount(blk, minlength=K)
-    return idx[perm].astype(np.int64), np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
-
-
-def fingerprints(lp: LinearProgram) -> tuple[bytes, ...]:
-    """A key per block of everything its subproblem depends on: P, the options, its policy on
-    its visited states (not its weight: the costs are per unit weight)."""
-    base = hashlib.sha1(lp.P.tobytes() + repr(lp.options).encode()).digest()
-    return tuple(hashlib.sha1(base + key).digest() for key in lp.block_keys)
-
-
-def structure_keys(lp: LinearProgram) -> tuple[bytes, ...]:
-    """A key per block of its rows' pattern (options, policy on its visited states; not P):
-    a basis kept under it is a start for the same block after P moved a little."""
-    base = hashlib.sha1(repr(lp.options).encode()).digest()
-    return tuple(hashlib.sha1(base + key).digest() for key in lp.block_keys)
-
-
-def split_program(lp: LinearProgram, penalty: float) -> Split:
-    """Cut ``lp`` into the master's rows and the blocks' subproblems (see ``Split``)."""
-    lay, K = lp.layout, lp.layout.K
-    shared = np.concatenate(
-        [np.arange(lay.slice(f).start, lay.slice(f).stop) for f in sorted(SHARED_FAMILIES)]
-    ).astype(np.int64)
-    row_fams = {f: s for f, s in lp.rows.starts.items() if f not in SHARED_ROW_FAMILIES}
-    row_order, row_starts = _group(row_fams, K)
-    col_order, col_starts = _group({f: lay.starts(f) for f in BLOCK_FAMILIES}, K)
-    Ar = lp.A.tocsr()[row_order]
-    weight = lp.weights / lp.weights.sum()  # (K,) w_k / N
-    blk_of_col = np.repeat(np.arange(K), np.diff(col_starts))
-    blk_of_row = np.repeat(np.arange(K), np.diff(row_starts))
-    lo, hi = lp.row_lower[row_order], lp.row_upper[row_order]
-    # artificial columns on the rows that can make a block infeasible, two per block: one
-    # with +1 in every such row with a finite lower bound, one with -1 where the upper is
-    elastic_fams = set(ELASTIC_ROWS) | ({"bellman"} if lp.options.form == "full" else set())
-    elastic = np.zeros(lp.A.shape[0], dtype=bool)
-    for f in elastic_fams & row_fams.keys():
-        elastic[lp.rows.slice(f)] = True
-    el = elastic[row_order]
-    r_lo = np.flatnonzero(el & np.isfinite(lo))
-    r_hi = np.flatnonzero(el & np.isfinite(hi))
-    art_rows = np.concatenate([r_lo, r_hi])
-    art_col = np.concatenate([2 * blk_of_row[r_lo], 2 * blk_of_row[r_hi] + 1])
-    art_sign = np.concatenate([np.ones(r_lo.size), -np.ones(r_hi.size)])
-    n_art = 2 * K
-    art_starts = 2 * np.arange(K + 1)
-    A_art = sparse.csr_array((art_sign, (art_rows, art_col)), shape=(row_order.size, n_art))
-    A = sparse.hstack([Ar[:, col_order], A_art], format="csr")
-    c = np.concatenate([lp.c[col_order] / weight[blk_of_col], np.full(n_art, penalty)])
-    srows = np.concatenate(
-        [np.arange(lp.rows.slice(f).start, lp.rows.slice(f).stop) for f in SHARED_ROW_FAMILIES
-         if f in lp.rows.starts] or [np.zeros(0, dtype=np.int64)]
-    ).astype(np.int64)  # fmt: skip
-    As = lp.A.tocsr()[srows]
-    return Split(
-        shared=shared,
-        row_order=row_order,
-        col_order=col_order,
-        A=sparse.csr_array(A),
-        G=sparse.csr_array(Ar[:, shared]),
-        c=c,
-        row_lower=lo,
-        row_upper=hi,
-        col_lower=np.concatenate([lp.col_lower[col_order], np.zeros(n_art)]),
-        col_upper=np.concatenate([lp.col_upper[col_order], np.full(n_art, np.inf)]),
-        row_starts=row_starts,
-        col_starts=col_starts,
-        art_starts=art_starts.astype(np.int64),
-        master_A=sparse.csr_array(As[:, shared]),
-        master_lower=lp.row_lower[srows],
-        master_upper=lp.row_upper[srows],
-        fingerprints=fingerprints(lp),
-        structure=structure_keys(lp),
-    )
-
-
-def batch_of(split: Split, k0: int, k1: int) -> SubproblemBatch:
-    """Blocks k0..k1-1 as one block-diagonal LP."""
-    r0, r1 = int(split.row_starts[k0]), int(split.row_starts[k1])
-    nb = split.n_block_cols
-    cols = np.concatenate(
-        [
-            np.arange(split.col_starts[k0], split.col_starts[k1]),
-            nb + np.arange(split.art_starts[k0], split.art_starts[k1]),
-        ]
-    ).astype(np.int64)
-    A = split.A[r0:r1][:, cols]
-    K = split.row_starts.size - 1
-    blk_rows = np.repeat(np.arange(K), np.diff(split.row_starts))[r0:r1] - k0
-    blk_cols = (
-        np.concatenate(
-            [
-                np.repeat(np.arange(k0, k1), np.diff(split.col_starts[k0 : k1 + 1])),
-                np.repeat(np.arange(k0, k1), np.diff(split.art_starts[k0 : k1 + 1])),
-            ]
-        )
-        - k0
-    )
-    return SubproblemBatch(
-        c=split.c[cols],
-        A=sparse.csc_array(A),
-        G=sparse.csr_array(split.G[r0:r1]),
-        row_lower=split.row_lower[r0:r1],
-        row_upper=split.row_upper[r0:r1],
-        col_lower=split.col_lower[cols],
-        col_upper=split.col_upper[cols],
-        row_block=blk_rows.astype(np.int64),
-        col_block=blk_cols.astype(np.int64),
-        artificial=cols >= nb,
-        n_blocks=k1 - k0,
-    )
-
-
-def batch_ranges(K: int, size: int) -> Iterator[tuple[int, int]]:
-    for k0 in range(0, K, size):
-        yield k0, min(k0 + size, K)
 
 
 @dataclass

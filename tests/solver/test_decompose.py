@@ -8,17 +8,11 @@ from solver_cases import partial_agents, random_model
 
 from detection.defaults import DEFAULT_DETECTOR
 from solver import JointIRLDetector
-from solver.decompose import (
-    BendersSolver,
-    LocalBatches,
-    batch_of,
-    batch_ranges,
-    solve_batch,
-    split_program,
-)
+from solver.decompose import BendersSolver
 from solver.detector import BENDERS_MIN_BLOCKS, majority_dwelling, use_benders
 from solver.highs import HighsSession
 from solver.program import LinearProgram, ProgramOptions, build_program
+from solver.subproblems import LocalBatches, batch_of, batch_ranges, solve_batch, split_program
 
 DEFAULT_OPTS = ProgramOptions(
     beta=0.01, form="partial", distance="linf", unvisited="all", action_cost=True,
