@@ -94,10 +94,7 @@ class PdlpSession(HighsSession):
             method="lp",
             agents=agents,
             solver="pdlp",
-            blocks=lp.layout.K,
-            rows=int(lp.A.shape[0]),
-            cols=int(lp.A.shape[1]),
-            nonzeros=int(lp.A.nnz),
+            **lp.size(),
             objective=float(info.objective_function_value) if values is not None else None,
         )
 

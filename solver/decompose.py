@@ -265,11 +265,7 @@ class BendersSolver:
             agents=agents,
             objective=run.ub if values is not None else None,
             solver="benders",
-            blocks=lp.layout.K,
-            rows=int(lp.A.shape[0]),
-            cols=int(lp.A.shape[1]),
-            nonzeros=int(lp.A.nnz),
-            dropped_rows=lp.dropped_rows,
+            **lp.size(),
         )
         return values, info
 

@@ -182,11 +182,7 @@ class HighsSession:
             objective=objective,
             mip_gap=mip_gap,
             solver=algo,
-            blocks=lp.layout.K,
-            rows=int(lp.A.shape[0]),
-            cols=int(lp.A.shape[1]),
-            nonzeros=int(lp.A.nnz),
-            dropped_rows=lp.dropped_rows,
+            **lp.size(),
         )
         return values, result
 

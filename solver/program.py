@@ -54,6 +54,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypedDict
 
 import numpy as np
 from numpy.typing import NDArray
@@ -109,6 +110,16 @@ class RowBlock:
         return int(self.lower.size)
 
 
+class ProgramSize(TypedDict):
+    """The size fields of ``solver.result.SolveInfo``, as ``LinearProgram.size()`` gives them."""
+
+    blocks: int
+    rows: int
+    cols: int
+    nonzeros: int
+    dropped_rows: int
+
+
 @dataclass(frozen=True)
 class LinearProgram:
     """min c^T x s.t. row_lower <= A x <= row_upper, col_lower <= x <= col_upper."""
@@ -132,6 +143,16 @@ class LinearProgram:
     @property
     def is_mip(self) -> bool:
         return bool(self.integrality.any())
+
+    def size(self) -> ProgramSize:
+        """Blocks, rows, columns, nonzeros and dropped optimality rows (a solve summary's)."""
+        return ProgramSize(
+            blocks=self.layout.K,
+            rows=int(self.A.shape[0]),
+            cols=int(self.A.shape[1]),
+            nonzeros=int(self.A.nnz),
+            dropped_rows=self.dropped_rows,
+        )
 
 
 def _entry_policy(pi: IntArray, entries: Entries) -> IntArray:
