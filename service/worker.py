@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
+from detection.explain import explain_agents
 from detection.pipeline import TransitionModel, drop_rare_states, policies_of
 from service.flags import FlagTracker
 from service.metrics import ServiceMetrics
@@ -187,7 +188,7 @@ class SolveWorker:
             self._publish(prev, summary, True, f"solve error: {type(e).__name__}: {e}", snap)
             return summary
         summary = self._summary(self.detector.solve_, time.perf_counter() - t0, snap)
-        result = self._result(snap, rows, visited, summary)
+        result = self._result(snap, rows, visited, summary, P, Q[rows])
         if summary.status == "optimal":
             self._solved_version = snap.version
             self._publish(result, summary, False, None, snap)
@@ -227,7 +228,11 @@ class SolveWorker:
         rows: NDArray[np.intp],
         visited: NDArray[np.bool_],
         summary: SolveSummary,
+        P: NDArray[np.float64],
+        Q: NDArray[np.int64],
     ) -> DetectionResult:
+        """The published answer of the fit ``_solve`` just made, with the P (m, n, n) and the
+        agents' counts Q (N, n, m, rare states dropped) it was fitted on."""
         det = self.detector
         scores = np.asarray(det.scores_, dtype=np.float64)
         rewards = np.asarray(det.rewards_, dtype=np.float64)
@@ -236,12 +241,7 @@ class SolveWorker:
         ids = [snap.agent_ids[i] for i in rows.tolist()]
         t_end = float(snap.window_end) if snap.window_end is not None else 0.0
         fl = self.flags.update(ids, scores, float(det.threshold_), t_end, snap.first_t[rows])
-        # the words behind each score (detection.explain), against the served flags; P and the
-        # counts rebuilt as _solve built them (a few ms at 160 agents, docs/detect.md)
-        from detection.explain import explain_agents
-
-        P = TransitionModel(DEFAULT_PIPELINE, snap.D, len(rows)).P()
-        Q = drop_rare_states(snap.Q[rows], DEFAULT_PIPELINE.min_state_samples)
+        # the words behind each score (detection.explain), against the served flags
         why = explain_agents(det, P, Q, self.store.disc, flagged=fl.flagged,
                              threshold=fl.threshold, flag_scores=fl.scores)  # fmt: skip
         agents = [
