@@ -7,9 +7,12 @@ transition counts ``D`` and derives each agent's policy and visited states from 
 and fits one ``JointIRLDetector(warm_start=True, problem="partial")`` that it keeps between
 solves: the detector holds the HiGHS session and carries the previous basis over to the agents
 still in the window. A failed or time-limited solve keeps the last good answer and marks it stale,
-and so does a solve without data; nothing stops the loop but its Event. HiGHS releases the GIL,
-so the loop runs in a thread, and so does each solve requested over HTTP (``request_solve``:
-concurrent requests share one solve).
+and so does a solve without data; nothing stops the loop but its Event. The loop runs in a
+thread, and so does each solve requested over HTTP (``request_solve``: concurrent requests share
+one solve). The fit itself runs in a persistent child process (``service.fit_process``), which
+keeps the detector, and with it the warm start, between solves: in a thread it held the GIL in
+short HiGHS and numpy calls and the reads waited. A detector passed in (tests) is fitted in the
+calling thread instead.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from numpy.typing import NDArray
 from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
 from detection.explain import explain_agents
 from detection.pipeline import TransitionModel, drop_rare_states, policies_of
+from service.fit_process import ProcessDetector
 from service.flags import FlagTracker
 from service.metrics import ServiceMetrics
 from service.results import (
@@ -103,14 +107,14 @@ class SolveWorker:
         metrics: ServiceMetrics | None = None,
         detector: Any | None = None,
     ) -> None:
-        from solver import JointIRLDetector
-
         self.store = store
         self.settings = settings
         self.metrics = metrics
-        self.detector: Any = (
-            detector if detector is not None else JointIRLDetector(**detector_kwargs(settings))
+        # the service's own detector fits in a child process; a detector given is fitted here
+        self._fitter = (
+            None if detector is not None else ProcessDetector(**detector_kwargs(settings))
         )
+        self.detector: Any = detector if detector is not None else self._fitter
         self.states = tuple(store.disc.state_labels())
         self.dwelling = reference_dwelling(settings.solver.dwelling_model, self.states)
         self.flags = FlagTracker()
@@ -333,6 +337,8 @@ class SolveWorker:
         """Run the periodic loop in a daemon thread."""
         if self._thread is not None:
             raise RuntimeError("worker already started")
+        if self._fitter is not None:
+            self._fitter.start()  # the child imports while the first period passes
         self._stop.clear()
         self._thread = threading.Thread(target=self._loop, name="tas-solve-worker", daemon=True)
         self._thread.start()
@@ -361,12 +367,17 @@ class SolveWorker:
             wake = next_wake(t0, end, period, recent)
 
     def stop(self, timeout_s: float = 10.0) -> bool:
-        """Stop the loop; returns False when a solve in progress (of the loop or on demand)
+        """Stop the loop and end the fit's child process (a fit in flight fails, the answer
+        served is kept); returns False when a solve in progress (of the loop or on demand)
         outlived ``timeout_s``."""
         self._stop.set()
+        if self._fitter is not None:
+            self._fitter.close()
         th, self._thread = self._thread, None
         deadline = time.monotonic() + timeout_s
         for t in (th, self._flight_thread):
             if t is not None:
                 t.join(max(0.0, deadline - time.monotonic()))
+        if self._fitter is not None:
+            self._fitter.close()  # a solve that began as the loop stopped started a new child
         return not any(t is not None and t.is_alive() for t in (th, self._flight_thread))

@@ -1,0 +1,236 @@
+"""The detector's fit in a persistent child process, so that a solve holds none of the API's GIL.
+
+A solve in a thread of the API process holds the GIL in the short highspy calls and the numpy
+work of the decomposition, and every read that arrives meanwhile waits (measured: p99 150-160 ms
+during a solve against 8-10 ms idle, README "Performance at scale"). ``ProcessDetector`` has the
+interface the worker uses of ``solver.JointIRLDetector`` and runs its ``fit`` in one child
+process (``spawn``: the API process has threads) that keeps one ``JointIRLDetector`` for its
+lifetime, so the warm-start state (the HiGHS session's basis, the decomposition's cuts and bases)
+carries over between solves as it does in-process. The protocol, one pipe, one request at a time::
+
+    parent -> child   (hyperparameters, fit keyword arguments)    a fit; None: exit
+    child -> parent   ("ok", fitted)                              fitted: the public ``*_`` state
+                      ("failed", fitted, message, SolveInfo)      SolveFailedError
+                      ("raised", fitted, exception, traceback)    any other exception of the fit
+
+After each answer the fitted attributes (every public attribute and property of the child's
+detector whose name ends in ``_``: ``scores_``, ``r0_``, ``solve_``, ``metric_``, ...) are
+copied onto the ``ProcessDetector``, so that code written against the detector reads them
+unchanged. A ``SolveFailedError`` of the child is raised in the parent with its ``solve``; any
+other exception as itself when it pickles (else a RuntimeError naming it), with the child's
+traceback as its cause. A child that dies (killed, crashed) fails the fit in flight with
+``FitProcessDied``; the next fit starts a new child, which starts cold.
+
+The child ignores SIGINT (the parent decides when it ends: ``close()``) and exits as soon as
+its parent process is gone, as the scenario's child does (``sumo_scenarios.process``).
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import pickle
+import signal
+import threading
+import traceback
+import weakref
+from multiprocessing.connection import Connection, wait
+from multiprocessing.process import BaseProcess
+from typing import Any
+
+SHUTDOWN_S = 2.0  # how long an ending child gets before it is terminated, then killed [s]
+
+
+class FitProcessDied(RuntimeError):
+    """The fit's child process died before it answered; the message names its exit code."""
+
+
+class RemoteTraceback(Exception):
+    """The child's traceback, attached as the cause of an exception re-raised in the parent."""
+
+    def __init__(self, tb: str) -> None:
+        super().__init__(tb)
+        self.tb = tb
+
+    def __str__(self) -> str:
+        return f"\n(in the fit process)\n{self.tb}"
+
+
+def fitted_attributes(det: Any) -> dict[str, Any]:
+    """The fitted state of an estimator: its public attributes and properties ending in ``_``
+    (those not set yet are left out)."""
+    out = {k: v for k, v in vars(det).items() if k.endswith("_") and not k.startswith("_")}
+    for name in dir(type(det)):
+        if name.endswith("_") and not name.startswith("_"):
+            if isinstance(getattr(type(det), name), property):
+                try:
+                    out[name] = getattr(det, name)
+                except AttributeError:  # a property of attributes no fit has set yet
+                    pass
+    return out
+
+
+def _portable(e: BaseException) -> BaseException:
+    """``e`` itself when it survives pickling, else a RuntimeError with its name and message."""
+    try:
+        pickle.loads(pickle.dumps(e))
+    except Exception:
+        return RuntimeError(f"{type(e).__name__}: {e}")
+    return e
+
+
+def _die_with_parent() -> None:
+    """Exit as soon as the parent process is gone (a thread blocks on its sentinel pipe)."""
+    parent = mp.parent_process()
+    if parent is None:
+        return
+
+    def watch() -> None:
+        parent.join()
+        os._exit(3)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _child_main(conn: Connection, params: dict[str, Any]) -> None:
+    """The child: one detector, fitted on every request until EOF or None."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group; the parent decides
+    _die_with_parent()
+    from solver import JointIRLDetector, SolveFailedError
+
+    det = JointIRLDetector(**params)
+    while True:
+        try:
+            msg = conn.recv()
+        except EOFError:
+            return
+        if msg is None:
+            return
+        hyper, kwargs = msg
+        for k, v in hyper.items():
+            setattr(det, k, v)
+        reply: tuple[Any, ...]
+        try:
+            det.fit(**kwargs)
+        except SolveFailedError as e:
+            reply = ("failed", fitted_attributes(det), str(e), e.solve)
+        except Exception as e:
+            reply = ("raised", fitted_attributes(det), _portable(e), traceback.format_exc())
+        else:
+            reply = ("ok", fitted_attributes(det))
+        try:
+            conn.send(reply)
+        except OSError:  # the parent is gone
+            return
+
+
+class _Child:
+    """One running child process and the parent's end of its pipe."""
+
+    def __init__(self, params: dict[str, Any]) -> None:
+        ctx = mp.get_context("spawn")
+        self.conn, theirs = ctx.Pipe()
+        self.proc: BaseProcess = ctx.Process(
+            target=_child_main, args=(theirs, params), name="tas-fit", daemon=True
+        )
+        self.proc.start()
+        theirs.close()  # only the child holds its end: its death reads as EOF here
+
+    def end(self) -> int | None:
+        """Ask the child to exit (EOF on its pipe), terminate then kill it if it does not;
+        its exit code. Safe to call more than once."""
+        self.conn.close()
+        self.proc.join(SHUTDOWN_S if self.proc.is_alive() else 0.0)
+        for stop in (self.proc.terminate, self.proc.kill):
+            if self.proc.is_alive():
+                stop()
+                self.proc.join(SHUTDOWN_S)
+        return self.proc.exitcode
+
+
+class ProcessDetector:
+    """``solver.JointIRLDetector(**params)`` whose ``fit`` runs in a persistent child process.
+
+    The hyperparameters are attributes, as on the detector, sent with every fit (setting one
+    here changes the child's detector from the next fit on); the fitted attributes are copied
+    here after each fit (module docstring). One fit at a time; ``close()`` ends the child (a
+    fit in flight then raises ``FitProcessDied``); a fit after that starts a new child.
+    """
+
+    def __init__(self, **params: Any) -> None:
+        self._params = tuple(params)
+        for k, v in params.items():
+            setattr(self, k, v)
+        self._lock = threading.Lock()  # one fit at a time on the one pipe
+        self._child: _Child | None = None
+        self._finalizer: weakref.finalize[Any, Any] | None = None
+
+    @property
+    def pid(self) -> int | None:
+        """Process id of the running child; None before the first fit and after ``close()``."""
+        child = self._child
+        return None if child is None else child.proc.pid
+
+    def start(self) -> None:
+        """Start the child now (else the first fit does), so that it is ready when needed."""
+        with self._lock:
+            self._running()
+
+    def _running(self) -> _Child:
+        child = self._child
+        if child is not None and not child.proc.is_alive():  # died between fits: start afresh
+            self._discard()
+            child = None
+        if child is None:
+            child = self._child = _Child({k: getattr(self, k) for k in self._params})
+            self._finalizer = weakref.finalize(self, child.end)
+        return child
+
+    def _discard(self) -> int | None:
+        child, self._child = self._child, None
+        if self._finalizer is not None:
+            self._finalizer.detach()
+            self._finalizer = None
+        return None if child is None else child.end()
+
+    def fit(self, P: Any, policies: Any, visited: Any = None, **kwargs: Any) -> ProcessDetector:
+        """``JointIRLDetector.fit`` with the same arguments, in the child; returns self."""
+        from solver import SolveFailedError
+
+        hyper = {k: getattr(self, k) for k in self._params}
+        with self._lock:
+            child = self._running()
+            try:
+                child.conn.send((hyper, dict(kwargs, P=P, policies=policies, visited=visited)))
+                reply = child.conn.recv()
+            except (EOFError, OSError):
+                code = self._discard()
+                raise FitProcessDied(
+                    f"the fit process {child.proc.pid} died during the fit (exit code {code}); "
+                    "the next fit starts a new one, cold"
+                ) from None
+        kind, fitted = reply[0], reply[1]
+        self.__dict__.update(fitted)
+        if kind == "failed":
+            raise SolveFailedError(reply[2], reply[3])
+        if kind == "raised":
+            raise reply[2] from RemoteTraceback(reply[3])
+        return self
+
+    def close(self) -> None:
+        """End the child: at once when idle; during a fit by terminating it (killing it when
+        that takes longer than ``SHUTDOWN_S``): the fit then raises ``FitProcessDied`` and
+        discards it. Safe to call more than once."""
+        if self._lock.acquire(blocking=False):
+            try:
+                self._discard()
+            finally:
+                self._lock.release()
+            return
+        child = self._child
+        if child is None:
+            return
+        for stop in (child.proc.terminate, child.proc.kill):
+            stop()
+            if wait([child.proc.sentinel], SHUTDOWN_S):  # the fit's thread reaps it
+                return

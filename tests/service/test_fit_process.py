@@ -1,0 +1,216 @@
+"""The fit in its child process (service.fit_process): the same answers as in-process, the warm
+start kept in the child, failures as the worker expects them, a dead child replaced."""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from service_synth import drive, fleet
+
+from service.fit_process import FitProcessDied, ProcessDetector, RemoteTraceback
+from service.settings import Settings
+from service.store import TrajectoryStore
+from service.worker import SolveWorker, detector_kwargs
+from solver import JointIRLDetector, SolveFailedError
+from solver.discretize import Discretization
+
+SETTINGS = Settings(scenario={"enabled": False})
+
+
+@pytest.fixture
+def store(rng: np.random.Generator) -> TrajectoryStore:
+    st = TrajectoryStore(Discretization(), window_s=300.0)
+    st.add(fleet(30, 4, 100, rng)[0])
+    return st
+
+
+def _gone(pid: int, timeout_s: float = 5.0) -> bool:
+    """True once process ``pid`` has ended (a zombie or reaped) within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            stat = Path(f"/proc/{pid}/stat").read_text()
+        except FileNotFoundError:
+            return True
+        if stat.rsplit(")", 1)[1].split()[0] == "Z":
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _answer(worker: SolveWorker) -> list[tuple[Any, ...]]:
+    res = worker.state.result
+    assert res is not None
+    return [(a.agent_id, a.distance, a.flagged, a.reward, a.slack, a.explanation)
+            for a in res.agents]  # fmt: skip
+
+
+def test_the_child_gives_the_in_process_answer_first_and_warm(
+    store: TrajectoryStore, rng: np.random.Generator
+) -> None:
+    child = SolveWorker(store, SETTINGS)
+    here = SolveWorker(store, SETTINGS, detector=JointIRLDetector(**detector_kwargs(SETTINGS)))
+    assert isinstance(child.detector, ProcessDetector)
+    try:
+        for step in range(2):  # a cold solve, then a warm re-solve with one more driver
+            a, b = child.run_once(), here.run_once()
+            assert a.status == b.status == "optimal" and a.warm_start == b.warm_start == (step > 0)
+            assert (a.iterations, a.objective, a.agents, a.method, a.solver, a.blocks) == (
+                b.iterations, b.objective, b.agents, b.method, b.solver, b.blocks
+            )  # fmt: skip
+            assert _answer(child) == _answer(here)
+            rc, rh = child.state.result, here.state.result
+            assert rc is not None and rh is not None
+            assert rc.threshold == rh.threshold and rc.metric == rh.metric == "dwelling_regret"
+            np.testing.assert_array_equal(rc.r0, rh.r0)
+            assert child.detector.pid is not None
+            if step == 0:
+                store.add(drive("late", "anomalous", 150.0, 30, rng))
+    finally:
+        child.stop()
+
+
+def test_the_fitted_attributes_come_back_and_hyperparameters_go_out() -> None:
+    kw = detector_kwargs(SETTINGS)
+    det = ProcessDetector(**kw)
+    rng = np.random.default_rng(3)
+    P = rng.random((2, 3, 3))
+    P /= P.sum(axis=2, keepdims=True)
+    policies = rng.integers(0, 2, size=(6, 3))
+    occupancy = rng.integers(1, 9, size=(6, 3)).astype(np.float64)
+    try:
+        assert det.fit(P, policies, occupancy=occupancy) is det
+        ref = JointIRLDetector(**kw).fit(P, policies, occupancy=occupancy)
+        for name in ("scores_", "rewards_", "slack_", "r0_", "action_costs_", "block_of_",
+                     "regret_", "extended_rewards_"):  # fmt: skip
+            np.testing.assert_array_equal(getattr(det, name), getattr(ref, name), err_msg=name)
+        for name in ("threshold_", "metric_", "score_scale_", "problem_", "distance_"):
+            assert getattr(det, name) == getattr(ref, name), name
+        assert det.solve_.status == "optimal" and det.gamma == ref.gamma
+        pid = det.pid
+        det.lam = 0.5  # reaches the child's detector at the next fit, same process
+        ref.lam = 0.5
+        det.fit(P, policies, occupancy=occupancy)
+        ref.fit(P, policies, occupancy=occupancy)
+        assert det.pid == pid
+        np.testing.assert_array_equal(det.r0_, ref.r0_)
+        assert det.solve_.objective == ref.solve_.objective
+        # an exception of the fit: the same type and message, the child's traceback as its cause
+        with pytest.raises(ValueError, match="policies: expected shape") as e:
+            det.fit(P, policies[:, :2], occupancy=occupancy)
+        assert isinstance(e.value.__cause__, RemoteTraceback)
+        assert "validate_inputs" in str(e.value.__cause__)
+        assert det.pid == pid  # the child lives on
+    finally:
+        det.close()
+    assert det.pid is None and _gone(pid)
+
+
+def test_a_solve_failed_in_the_child_keeps_the_last_answer_stale(
+    store: TrajectoryStore, rng: np.random.Generator
+) -> None:
+    worker = SolveWorker(store, SETTINGS)
+    try:
+        assert worker.run_once().status == "optimal"
+        answer = worker.state.result
+        worker.detector.time_limit_s = 1e-6  # a cold solve that stops before any usable point
+        worker.detector.warm_start = False
+        store.add(drive("late", "normal", 150.0, 30, rng))
+        with pytest.raises(SolveFailedError) as e:  # as the fit raises it in-process
+            worker.detector.fit(**_inputs(worker))
+        assert e.value.solve.status == "time_limit" and worker.detector.solve_ == e.value.solve
+        bad = worker.run_once()
+        st = worker.state
+        assert bad.status == "time_limit" and bad.message
+        assert st.result is answer and st.stale and st.reason and "time_limit" in st.reason
+    finally:
+        worker.stop()
+
+
+def _inputs(worker: SolveWorker) -> dict[str, Any]:
+    from detection.defaults import DEFAULT_PIPELINE
+    from detection.pipeline import TransitionModel, policies_of
+
+    snap = worker.store.snapshot()
+    P = TransitionModel(DEFAULT_PIPELINE, snap.D, snap.n_agents).P()
+    policies, visited = policies_of(snap.Q)
+    return {"P": P, "policies": policies, "visited": visited, "occupancy": snap.Q.sum(axis=2)}
+
+
+def test_a_child_killed_between_solves_is_replaced_cold(
+    store: TrajectoryStore, rng: np.random.Generator
+) -> None:
+    worker = SolveWorker(store, SETTINGS)
+    try:
+        assert worker.run_once().status == "optimal"
+        store.add(drive("late", "normal", 150.0, 30, rng))
+        assert worker.run_once().warm_start
+        pid = worker.detector.pid
+        os.kill(pid, signal.SIGKILL)
+        assert _gone(pid)
+        again = worker.run_once()
+        assert again.status == "optimal" and not again.warm_start  # a new child starts cold
+        assert worker.detector.pid not in (None, pid) and not worker.state.stale
+    finally:
+        worker.stop()
+
+
+def test_a_child_killed_during_a_solve_fails_that_solve_only(
+    store: TrajectoryStore, rng: np.random.Generator
+) -> None:
+    worker = SolveWorker(store, SETTINGS)
+    try:
+        assert worker.run_once().status == "optimal"
+        answer = worker.state.result
+        pid = worker.detector.pid
+        os.kill(pid, signal.SIGSTOP)  # the request cannot be read: the solve is in flight
+        store.add(drive("late", "normal", 150.0, 30, rng))
+        box: dict[str, Any] = {}
+        th = threading.Thread(target=lambda: box.update(summary=worker.run_once()))
+        th.start()
+        time.sleep(0.5)
+        assert th.is_alive()
+        os.kill(pid, signal.SIGKILL)
+        th.join(30.0)
+        failed = box["summary"]
+        assert failed.status == "error" and f"{FitProcessDied.__name__}: " in failed.message
+        assert str(-signal.SIGKILL) in failed.message
+        st = worker.state
+        assert st.result is answer and st.stale and "solve error" in (st.reason or "")
+        again = worker.run_once()  # the service recovers with a new child
+        assert again.status == "optimal" and not worker.state.stale
+        assert worker.detector.pid != pid and worker.state.result.agent("late") is not None
+    finally:
+        worker.stop()
+
+
+def test_stop_ends_the_child_even_during_a_solve(store: TrajectoryStore) -> None:
+    worker = SolveWorker(store, Settings(scenario={"enabled": False}, solver={"period_s": 0.1}))
+    worker.start()
+    pid = worker.detector.pid
+    assert pid is not None  # started with the loop, before the first solve
+    deadline = time.monotonic() + 30.0
+    while worker.state.result is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert worker.state.result is not None
+    os.kill(pid, signal.SIGSTOP)  # a solve that would never end
+    worker.store.add(drive("late", "normal", 150.0, 30, np.random.default_rng(1)))
+    time.sleep(0.5)
+    t0 = time.monotonic()
+    assert worker.stop(timeout_s=30.0)
+    assert time.monotonic() - t0 < 10.0 and _gone(pid) and worker.detector.pid is None
+
+
+def test_a_detector_given_is_fitted_in_process(store: TrajectoryStore) -> None:
+    det = JointIRLDetector(**detector_kwargs(SETTINGS))
+    worker = SolveWorker(store, SETTINGS, detector=det)
+    assert worker.detector is det and worker.run_once().status == "optimal"
+    assert worker.state.last_solve is not None
+    assert worker.state.last_solve.iterations == det.solve_.iterations
