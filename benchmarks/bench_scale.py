@@ -16,7 +16,10 @@ policies still merge into one block, the table says how many blocks remain). Per
 - ``service warm``: that detector re-solving after the oldest 10 % of the drivers left and as
   many new ones (not in the pool) arrived (one-piece: HighsSession's mapped basis and dual
   simplex; Benders: the cuts and bases kept by block fingerprint);
-  ``ipm (churned)`` is the cold one-piece IPM of that same program, the reference.
+  ``ipm (churned)`` is the cold one-piece IPM of that same program, the reference;
+- ``service warm, 10 % churn, model held``: the same re-solve with P held from the solve
+  before, as the worker does between model refreshes (``service.model_refresh``), against
+  ``ipm (churned, model held)``;
 
 Every row is checked against the one-piece IPM of the same drivers: relative objective gap,
 max |R_0 - R_0^ipm|, flags that differ. Medians over ``--runs`` repetitions (``--runs-large``
@@ -40,6 +43,7 @@ import json
 import os
 import statistics
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -174,6 +178,13 @@ def summarise(N: int, name: str, runs: list[dict[str, Any]], ref: list[Any]) -> 
     return row
 
 
+def _reference(method: str) -> str:
+    """The one-piece IPM row a method's fits are checked against (the same program)."""
+    if "held" in method:
+        return "ipm (churned, model held)"
+    return "ipm (churned)" if "churn" in method else "ipm"
+
+
 def bench_size(
     pool: Pool, N: int, runs: int, time_limit: float, methods: list[str], pdlp_tol: float
 ) -> list[Row]:
@@ -201,7 +212,15 @@ def bench_size(
             add("service cold", fit(svc, base))
             add("service warm, 10 % churn", fit(svc, churned))
             add("ipm (churned)", fit(JointIRLDetector(**{**one_piece, "solver": "ipm"}), churned))
-    refs = {name: res["ipm (churned)" if "churn" in name else "ipm"] for name in res}
+            # the worker holds P between refreshes (service.model_refresh): the churned drivers
+            # on the model of the drivers before, as a re-solve inside a refresh period sees them
+            held = replace(churned, P=base.P)
+            svc = JointIRLDetector(**kw)
+            fit(svc, base)  # the solve before (timed above as "service cold")
+            add("service warm, 10 % churn, model held", fit(svc, held))
+            ipm = JointIRLDetector(**{**one_piece, "solver": "ipm"})
+            add("ipm (churned, model held)", fit(ipm, held))
+    refs = {name: res[_reference(name)] for name in res}
     rows = [summarise(N, name, ms, refs[name]) for name, ms in res.items()]
     for r in rows:  # the service's method is named by what it used (its default changes)
         if r["method"].startswith("service") and r.get("solver"):
