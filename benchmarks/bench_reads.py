@@ -14,13 +14,18 @@ client was the bottleneck itself at 200 connections) runs twice:
 - idle: no solve;
 - during a solve: the next ``--churn-seconds`` of traffic are posted (new drivers enter, the
   oldest stay: the window is long) and ``POST /v1/solve`` runs the service's re-solve while
-  the clients read; only requests sent while the solve ran are counted in that row.
+  the clients read; only requests sent while the solve ran are counted in that row. With
+  ``--solves K`` this is done K times in one load run (the next slice of traffic posted, a
+  second's pause, the next re-solve) and the row pools the requests of the K solves: at 200
+  requests/s a 5 s solve gives about 500 requests per endpoint, so one solve's p99 is its
+  5th-slowest request, and a few runs of one solve differ by 2-3x.
 
 Latency is measured by the client from send to the last byte (its own event loop included);
 both processes share the machine's 2 cores with each other (and with other jobs: the load
 average is printed).
 
     python3 -m benchmarks.bench_reads        # 1346 drivers; 3-6 minutes (the solves' length)
+    python3 -m benchmarks.bench_reads --solves 4 --max-seconds 60   # 4 re-solves pooled
     python3 -m benchmarks.bench_reads --seconds 600 --clients 50
 """
 
@@ -38,7 +43,6 @@ import statistics
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -248,10 +252,19 @@ def _stats(name: str, recs: list[Record], span_s: float) -> dict[str, Any]:
     return row
 
 
+def _slowest(recs: list[Record], t0: float, t1: float, share: float = 0.02) -> str:
+    """When the slowest ``share`` of the requests were sent, in seconds since the solve began:
+    where in the solve the tail comes from."""
+    worst = sorted(recs, key=lambda r: -r[1])[: max(1, int(share * len(recs)))]
+    at = ", ".join(f"+{r[0] - t0:.2f} s: {1e3 * r[1]:.0f} ms" for r in sorted(worst))
+    return f"slowest {len(worst)} requests of the solve's {t1 - t0:.2f} s, sent at {at}"
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=900.0, help="road seconds posted first")
     ap.add_argument("--churn-seconds", type=float, default=120.0)
+    ap.add_argument("--solves", type=int, default=1, help="re-solves under load, pooled")
     ap.add_argument("--clients", type=int, default=200)
     ap.add_argument("--rate", type=float, default=1.0, help="requests per client per second")
     ap.add_argument("--idle-seconds", type=float, default=20.0)
@@ -271,7 +284,11 @@ def main() -> None:
         return
     pool = load_pool()
     first = pool.observations(args.seconds)
-    more = [o for o in pool.observations(args.seconds + args.churn_seconds) if o.t >= args.seconds]
+    churn = pool.observations(args.seconds + args.solves * args.churn_seconds)
+    slices = [
+        [o for o in churn if 0 <= o.t - args.seconds - k * args.churn_seconds < args.churn_seconds]
+        for k in range(args.solves)
+    ]
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
     rows: list[dict[str, Any]] = []
@@ -280,7 +297,7 @@ def main() -> None:
             os.environ,
             TAS_DATA_DIR=d,
             TAS_SOLVER__PERIOD_S="3600",
-            TAS_WINDOW__LENGTH_S=str(args.seconds + args.churn_seconds + 60),
+            TAS_WINDOW__LENGTH_S=str(args.seconds + args.solves * args.churn_seconds + 60),
             TAS_SOLVER__TIME_LIMIT_S=str(args.time_limit),
         )
         cmd = [
@@ -326,32 +343,32 @@ def main() -> None:
                 rows.append(
                     _stats("idle", [r for r in recs if r[0] > t0 + 1.0], args.idle_seconds - 1.0)
                 )
-                n, secs = _post(c, more, 5000)
+                n, secs = _post(c, slices[0], 5000)
                 proc = _load(url, ids_file, args, args.max_seconds)
                 time.sleep(2.0)
-                box: dict[str, Any] = {}
-
-                def solve() -> None:
-                    box["t0"] = time.time()
-                    box["summary"] = c.post("/v1/solve").json()
-                    box["t1"] = time.time()
-
-                th = threading.Thread(target=solve)
-                th.start()
+                spans: list[tuple[float, float]] = []
                 spy = _profile(server.pid, args.profile)
-                th.join()
+                for k in range(args.solves):
+                    if k:
+                        n, secs = _post(c, slices[k], 5000)
+                        time.sleep(1.0)
+                    t0 = time.time()
+                    s = c.post("/v1/solve").json()
+                    spans.append((t0, time.time()))
+                    print(
+                        f"re-solve after {n:,} more observations: {s['status']}, "
+                        f"{s['agents']} agents, {s['blocks']} blocks, {s['seconds']:.1f} s "
+                        f"({s['solver']}{', warm' if s['warm_start'] else ''})",
+                        flush=True,
+                    )
                 if spy is not None:
                     spy.send_signal(signal.SIGINT)  # py-spy writes its file on SIGINT
                     spy.wait(60)
                 recs = _records(proc)
-                during = [r for r in recs if box["t0"] <= r[0] <= box["t1"]]
-                rows.append(_stats("during a solve", during, box["t1"] - box["t0"]))
-                s = box["summary"]
-                print(
-                    f"re-solve after {n:,} more observations: {s['status']}, {s['agents']} agents, "
-                    f"{s['blocks']} blocks, {s['seconds']:.1f} s ({s['solver']}"
-                    f"{', warm' if s['warm_start'] else ''})"
-                )
+                during = [r for r in recs if any(a <= r[0] <= b for a, b in spans)]
+                rows.append(_stats("during a solve", during, sum(b - a for a, b in spans)))
+                for a, b in spans:
+                    print(_slowest([r for r in recs if a <= r[0] <= b], a, b))
         finally:
             server.terminate()
             server.wait(60)

@@ -6,23 +6,29 @@ during a solve against 8-10 ms idle, README "Performance at scale"). ``ProcessDe
 interface the worker uses of ``solver.JointIRLDetector`` and runs its ``fit`` in one child
 process (``spawn``: the API process has threads) that keeps one ``JointIRLDetector`` for its
 lifetime, so the warm-start state (the HiGHS session's basis, the decomposition's cuts and bases)
-carries over between solves as it does in-process. The protocol, one pipe, one request at a time::
+carries over between solves as it does in-process. ``call(fn, ...)`` runs any other function of
+the fitted detector there too (the worker's explanations: ``detection.explain.explain_agents``,
+a tenth of a second of Python at 1500 drivers that competed with the reads for the GIL). The
+protocol, one pipe, one request at a time::
 
-    parent -> child   (hyperparameters, fit keyword arguments)    a fit; None: exit
-    child -> parent   ("ok", fitted)                              fitted: the public ``*_`` state
-                      ("failed", fitted, message, SolveInfo)      SolveFailedError
-                      ("raised", fitted, exception, traceback)    any other exception of the fit
+    parent -> child   (hyperparameters, fn, args, kwargs)     fn(detector, *args, **kwargs)
+                      None                                    exit
+    child -> parent   ("ok", fitted, value)                   fitted: the public ``*_`` state
+                      ("failed", fitted, message, SolveInfo)  SolveFailedError
+                      ("raised", fitted, exception, tb)       any other exception of fn
 
 After each answer the fitted attributes (every public attribute and property of the child's
 detector whose name ends in ``_``: ``scores_``, ``r0_``, ``solve_``, ``metric_``, ...) are
 copied onto the ``ProcessDetector``, so that code written against the detector reads them
 unchanged. A ``SolveFailedError`` of the child is raised in the parent with its ``solve``; any
 other exception as itself when it pickles (else a RuntimeError naming it), with the child's
-traceback as its cause. A child that dies (killed, crashed) fails the fit in flight with
-``FitProcessDied``; the next fit starts a new child, which starts cold.
+traceback as its cause. A child that dies (killed, crashed) fails the call in flight with
+``FitProcessDied``; the next call starts a new child, which starts cold (so does a call that
+finds the child dead: its request goes to a new one).
 
-The child ignores SIGINT (the parent decides when it ends: ``close()``) and exits as soon as
-its parent process is gone, as the scenario's child does (``sumo_scenarios.process``).
+The child runs at a lower CPU priority than the API (``NICENESS``), ignores SIGINT (the parent
+decides when it ends: ``close()``) and exits as soon as its parent process is gone, as the
+scenario's child does (``sumo_scenarios.process``).
 """
 
 from __future__ import annotations
@@ -34,11 +40,17 @@ import signal
 import threading
 import traceback
 import weakref
+from collections.abc import Callable
 from multiprocessing.connection import Connection, wait
 from multiprocessing.process import BaseProcess
-from typing import Any
+from typing import Any, TypeVar
 
+T = TypeVar("T")
 SHUTDOWN_S = 2.0  # how long an ending child gets before it is terminated, then killed [s]
+# the child's CPU priority below the API process's (os.nice): the solve is background work and
+# may use every core, and a request that waits for a core waits as long as one waiting for
+# the GIL (bench_reads, 2 cores: at nice 0 the requests sent as a solve began took 30-90 ms)
+NICENESS = 10
 
 
 class FitProcessDied(RuntimeError):
@@ -92,10 +104,16 @@ def _die_with_parent() -> None:
     threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
+def _fit(det: Any, *args: Any, **kwargs: Any) -> None:
+    """``det.fit`` as a call of the child (its value, the detector, stays there)."""
+    det.fit(*args, **kwargs)
+
+
 def _child_main(conn: Connection, params: dict[str, Any]) -> None:
-    """The child: one detector, fitted on every request until EOF or None."""
+    """The child: one detector, and every request a function applied to it, until EOF or None."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group; the parent decides
     _die_with_parent()
+    os.nice(NICENESS)
     from solver import JointIRLDetector, SolveFailedError
 
     det = JointIRLDetector(**params)
@@ -106,18 +124,18 @@ def _child_main(conn: Connection, params: dict[str, Any]) -> None:
             return
         if msg is None:
             return
-        hyper, kwargs = msg
+        hyper, fn, args, kwargs = msg
         for k, v in hyper.items():
             setattr(det, k, v)
         reply: tuple[Any, ...]
         try:
-            det.fit(**kwargs)
+            value = fn(det, *args, **kwargs)
         except SolveFailedError as e:
             reply = ("failed", fitted_attributes(det), str(e), e.solve)
         except Exception as e:
             reply = ("raised", fitted_attributes(det), _portable(e), traceback.format_exc())
         else:
-            reply = ("ok", fitted_attributes(det))
+            reply = ("ok", fitted_attributes(det), value)
         try:
             conn.send(reply)
         except OSError:  # the parent is gone
@@ -195,19 +213,30 @@ class ProcessDetector:
 
     def fit(self, P: Any, policies: Any, visited: Any = None, **kwargs: Any) -> ProcessDetector:
         """``JointIRLDetector.fit`` with the same arguments, in the child; returns self."""
+        self.call(_fit, P, policies, visited, **kwargs)
+        return self
+
+    def call(self, fn: Callable[..., T], *args: Any, **kwargs: Any) -> T:
+        """``fn(detector, *args, **kwargs)`` in the child, on its detector; its value. ``fn``
+        must be importable by name (a module-level function), arguments and value picklable."""
         from solver import SolveFailedError
 
         hyper = {k: getattr(self, k) for k in self._params}
         with self._lock:
             child = self._running()
             try:
-                child.conn.send((hyper, dict(kwargs, P=P, policies=policies, visited=visited)))
+                try:
+                    child.conn.send((hyper, fn, args, kwargs))
+                except OSError:  # it died before this request (no reader): a new one takes it
+                    self._discard()
+                    child = self._running()
+                    child.conn.send((hyper, fn, args, kwargs))
                 reply = child.conn.recv()
             except (EOFError, OSError):
                 code = self._discard()
                 raise FitProcessDied(
-                    f"the fit process {child.proc.pid} died during the fit (exit code {code}); "
-                    "the next fit starts a new one, cold"
+                    f"the fit process {child.proc.pid} died during {fn.__name__} (exit code "
+                    f"{code}); the next fit starts a new one, cold"
                 ) from None
         kind, fitted = reply[0], reply[1]
         self.__dict__.update(fitted)
@@ -215,7 +244,8 @@ class ProcessDetector:
             raise SolveFailedError(reply[2], reply[3])
         if kind == "raised":
             raise reply[2] from RemoteTraceback(reply[3])
-        return self
+        value: T = reply[2]
+        return value
 
     def close(self) -> None:
         """End the child: at once when idle; during a fit by terminating it (killing it when

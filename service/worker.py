@@ -246,8 +246,8 @@ class SolveWorker:
         t_end = float(snap.window_end) if snap.window_end is not None else 0.0
         fl = self.flags.update(ids, scores, float(det.threshold_), t_end, snap.first_t[rows])
         # the words behind each score (detection.explain), against the served flags
-        why = explain_agents(det, P, Q, self.store.disc, flagged=fl.flagged,
-                             threshold=fl.threshold, flag_scores=fl.scores)  # fmt: skip
+        why = self._explain(P, Q, flagged=fl.flagged, threshold=fl.threshold,
+                            flag_scores=fl.scores)  # fmt: skip
         agents = [
             AgentResult(
                 agent_id=ids[k],
@@ -276,6 +276,15 @@ class SolveWorker:
             window=window,
             solve=summary,
         )
+
+    def _explain(
+        self, P: NDArray[np.float64], Q: NDArray[np.int64], **kw: Any
+    ) -> list[dict[str, Any]]:
+        """``explain_agents`` of the fitted detector where it lives: in the fit's child process
+        its tenth of a second of Python (1500 drivers) does not compete with the reads."""
+        if self._fitter is not None:
+            return self._fitter.call(explain_agents, P, Q, self.store.disc, **kw)
+        return explain_agents(self.detector, P, Q, self.store.disc, **kw)
 
     def _publish(
         self,

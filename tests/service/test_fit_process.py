@@ -32,14 +32,16 @@ def store(rng: np.random.Generator) -> TrajectoryStore:
 
 
 def _gone(pid: int, timeout_s: float = 5.0) -> bool:
-    """True once process ``pid`` has ended (a zombie or reaped) within ``timeout_s``."""
+    """True once process ``pid`` has ended within ``timeout_s``: reaped, or a zombie whose
+    threads have all exited (before that its parent cannot reap it: it still looks alive)."""
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
         try:
             stat = Path(f"/proc/{pid}/stat").read_text()
+            threads = len(os.listdir(f"/proc/{pid}/task"))
         except FileNotFoundError:
             return True
-        if stat.rsplit(")", 1)[1].split()[0] == "Z":
+        if stat.rsplit(")", 1)[1].split()[0] == "Z" and threads == 1:
             return True
         time.sleep(0.05)
     return False
@@ -154,7 +156,7 @@ def test_a_child_killed_between_solves_is_replaced_cold(
         assert worker.run_once().warm_start
         pid = worker.detector.pid
         os.kill(pid, signal.SIGKILL)
-        assert _gone(pid)
+        assert _gone(pid)  # dead before the next solve (a death racing the request fails it)
         again = worker.run_once()
         assert again.status == "optimal" and not again.warm_start  # a new child starts cold
         assert worker.detector.pid not in (None, pid) and not worker.state.stale
