@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 from service_synth import drive, fleet
 
-from service.fit_process import FitProcessDied, ProcessDetector, RemoteTraceback
+from service.fit_process import NICENESS, FitProcessDied, ProcessDetector, RemoteTraceback
 from service.settings import Settings
 from service.store import TrajectoryStore
 from service.worker import SolveWorker, detector_kwargs
@@ -97,6 +97,9 @@ def test_the_fitted_attributes_come_back_and_hyperparameters_go_out() -> None:
             assert getattr(det, name) == getattr(ref, name), name
         assert det.solve_.status == "optimal" and det.gamma == ref.gamma
         pid = det.pid
+        assert pid is not None  # below the API's CPU priority: the reads get a core first
+        mine = os.getpriority(os.PRIO_PROCESS, 0)
+        assert os.getpriority(os.PRIO_PROCESS, pid) == min(19, mine + NICENESS)
         det.lam = 0.5  # reaches the child's detector at the next fit, same process
         ref.lam = 0.5
         det.fit(P, policies, occupancy=occupancy)
