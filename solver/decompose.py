@@ -134,6 +134,7 @@ class _Master:
         )
         self.n_shared_rows = int(split.master_A.shape[0])
         self.c_y = lp.c[split.shared]
+        self.theta_cost = theta_cost
         self.cut_of_row: list[tuple[int, int]] = []  # (theta j, index in the pool's list)
 
     def add_cuts(self, j: IntArray, a: FloatArray, g: FloatArray, index: list[int]) -> None:
@@ -346,7 +347,11 @@ class BendersSolver:
             g = np.concatenate([r.g for r in results])[first]
             a = q - g @ run.y
             viol = np.flatnonzero(q > run.theta[js_all] + 1e-9 * np.maximum(np.abs(q), 1.0))
-            if viol.size == 0:
+            # how far the master underestimates the new blocks at its point: below the gap
+            # tolerance the partial rounds are done (a cut violated by 1e-11 can come back
+            # every round without moving the master: 500 rounds at 5000 drivers before)
+            under = float(run.master.theta_cost[js_all] @ np.maximum(q - run.theta[js_all], 0.0))
+            if viol.size == 0 or (np.isfinite(under) and under <= self.gap * max(abs(run.lb), 1.0)):
                 break
             index = []
             for i in viol.tolist():

@@ -145,6 +145,25 @@ def test_resolve_after_churn_reuses_cuts_and_reaches_the_cold_optimum(
     assert solver.stats.rounds == 1 and same.objective == pytest.approx(cold.objective, rel=1e-6)
 
 
+def test_the_arrivals_rounds_stop_at_the_gap_and_the_full_rounds_certify() -> None:
+    """The rounds over the arriving blocks end once the master underestimates them by no more
+    than the gap tolerance (a cut violated by 1e-11 came back every round, 500 rounds, at
+    5000 drivers); stopping there early costs nothing in the answer."""
+    P, pis, occ = _pool(np.random.default_rng(1), 66)
+    first, second = slice(0, 60), slice(6, 66)  # 6 agents left, 6 arrived
+    lp2 = _program(P, pis[second], occ[second])
+    _, cold = HighsSession().solve(lp2, solver="ipm", agents=60)
+    rounds = {}
+    for gap in (1e-7, 1e-2):
+        solver = BendersSolver(batch_size=8, gap=gap)
+        solver.solve(_program(P, pis[first], occ[first]), agents=60)
+        _, warm = solver.solve(lp2, agents=60)
+        assert solver.stats is not None and solver.stats.new_rounds > 0
+        rounds[gap] = solver.stats.new_rounds
+        assert warm.objective == pytest.approx(cold.objective, rel=max(gap, 1e-6))
+    assert rounds[1e-2] < rounds[1e-7]  # the looser gap ends the arrivals' rounds sooner
+
+
 def test_the_rule_decomposes_large_lps_only(
     data: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
