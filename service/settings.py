@@ -102,6 +102,13 @@ class SolverSettings(BaseModel):
     )
     method: Literal["auto", "simplex", "ipm"] = Field(default="auto", description="HiGHS algorithm")
     warm_start: bool = Field(default=True, description="keep the HiGHS basis between solves")
+    model_refresh_s: float = Field(
+        default=300.0,
+        ge=0.0,
+        le=86_400.0,
+        description="simulated seconds the transition model is held between re-estimates "
+        "(also re-estimated when the window's transitions double); 0: at every solve",
+    )
     dwelling_model: str | None = Field(
         default=None,
         description="a `tas fit-model` file: the majority-dwelling term uses where its training "

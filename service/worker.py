@@ -30,10 +30,11 @@ from numpy.typing import NDArray
 
 from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
 from detection.explain import explain_agents
-from detection.pipeline import TransitionModel, drop_rare_states, policies_of
+from detection.pipeline import drop_rare_states, policies_of
 from service.fit_process import ProcessDetector
 from service.flags import FlagTracker
 from service.metrics import ServiceMetrics
+from service.model_refresh import ModelRefresh
 from service.results import (
     AgentResult,
     DetectionResult,
@@ -118,6 +119,7 @@ class SolveWorker:
         self.states = tuple(store.disc.state_labels())
         self.dwelling = reference_dwelling(settings.solver.dwelling_model, self.states)
         self.flags = FlagTracker()
+        self.model = ModelRefresh(DEFAULT_PIPELINE, settings.solver.model_refresh_s)
         self._state = WorkerState()
         self._solve_lock = threading.Lock()
         self._stop = threading.Event()
@@ -167,7 +169,9 @@ class SolveWorker:
         t0 = time.perf_counter()
         prev = self._state.result
         try:
-            P = TransitionModel(DEFAULT_PIPELINE, snap.D, len(rows)).P()  # as tas detect does
+            t_end = float(snap.window_end) if snap.window_end is not None else 0.0
+            # estimated as tas detect does, held between refreshes (service.model_refresh)
+            P = self.model.P(snap.D, len(rows), t_end)
             policies, visited = policies_of(Q[rows])  # (N, n) each
             occupancy = Q[rows].sum(axis=2)  # samples per agent and visited state
             extra = {} if self.dwelling is None else {"dwelling": self.dwelling}

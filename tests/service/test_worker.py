@@ -39,7 +39,10 @@ def test_warm_resolve_matches_a_cold_solve_and_reuses_the_basis(
     assert first.status == "optimal" and not first.warm_start and first.iterations > 0
     store.add(drive("late", "normal", 150.0, 30, rng))  # one agent more, nothing else changes
     warm = worker.run_once()
-    cold = SolveWorker(store, _settings(method="simplex", warm_start=False)).run_once()
+    assert worker.model.estimates == 1  # the model is held between refreshes
+    ref = SolveWorker(store, _settings(method="simplex", warm_start=False))
+    ref.model.held = worker.model.held  # the same program: the same P
+    cold = ref.run_once()
     assert warm.status == cold.status == "optimal"
     assert warm.warm_start and not cold.warm_start
     assert warm.agents == cold.agents == first.agents + 1
@@ -50,6 +53,26 @@ def test_warm_resolve_matches_a_cold_solve_and_reuses_the_basis(
     assert 0 < warm.iterations < cold.iterations / 2
     res = worker.state.result
     assert res is not None and res.solve == warm and res.agent("late") is not None
+
+
+def test_the_model_is_held_between_refreshes_and_re_estimated_after(
+    store: TrajectoryStore, rng: np.random.Generator
+) -> None:
+    """service.model_refresh in the worker: a re-solve inside the refresh period fits on the
+    P of the solve before (so kept cuts and bases stay valid); with model_refresh_s=0 every
+    solve estimates P from its window, as tas detect does."""
+    held = SolveWorker(store, _settings(model_refresh_s=300.0))
+    fresh = SolveWorker(store, _settings(model_refresh_s=0.0))
+    held.run_once()
+    fresh.run_once()
+    assert held.model.held is not None and fresh.model.held is not None
+    np.testing.assert_array_equal(held.model.held.P, fresh.model.held.P)
+    first = held.model.held.P
+    store.add(drive("late", "normal", 150.0, 30, rng))  # the window's counts change
+    held.run_once()
+    fresh.run_once()
+    assert held.model.held.P is first and held.model.estimates == 1
+    assert fresh.model.estimates == 2 and not np.array_equal(fresh.model.held.P, first)
 
 
 def test_failed_solve_keeps_the_last_answer_and_marks_it_stale(
