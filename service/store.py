@@ -27,6 +27,7 @@ from __future__ import annotations
 import logging
 import math
 import threading
+import time
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -78,6 +79,7 @@ class StoreSnapshot:
     version: int  # increases with every applied batch
     window_start: float | None  # [s] oldest sample time in the window; None when empty
     window_end: float | None  # [s] newest sample time seen ("now")
+    end_arrived: float | None  # time.monotonic() when window_end last advanced (wall clock)
     D: IntArray  # (n, m, n) transition counts D[s, a, s2]
     agent_ids: tuple[str, ...]  # (N,)
     Q: IntArray  # (N, n, m) per-agent action counts Q_i[s, a]
@@ -156,6 +158,7 @@ class TrajectoryStore:
         self._D = np.zeros(self._n * self._m * self._n, dtype=np.int64)  # flat (n, m, n)
         self._tracks: dict[str, _Track] = {}
         self._now: float | None = None
+        self._now_arrived: float | None = None  # time.monotonic() when _now last advanced
         self._version = 0
         self._n_samples = 0
         self._n_transitions = 0
@@ -204,7 +207,10 @@ class TrajectoryStore:
                 if self.journal is not None:
                     self.journal.append(batch)  # committed before anything is applied
             self._append(batch, states)
-            self._now = max(self._now if self._now is not None else -math.inf, float(t.max()))
+            now = max(self._now if self._now is not None else -math.inf, float(t.max()))
+            if self._now is None or now > self._now:
+                self._now_arrived = time.monotonic()
+            self._now = now
             self._evict()
             self._version += 1
             if not replay:
@@ -348,6 +354,7 @@ class TrajectoryStore:
                 version=self._version,
                 window_start=start,
                 window_end=self._now,
+                end_arrived=self._now_arrived,
                 D=self._D.reshape(self._n, self._m, self._n).copy(),
                 agent_ids=ids,
                 Q=Q,

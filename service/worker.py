@@ -125,6 +125,7 @@ class SolveWorker:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._solved_version: int | None = None
+        self._data_wait = 0.0  # [s] age of the newest data in the last solved snapshot
         self._flight: Future[SolveSummary] | None = None  # the on-demand solve in progress
         self._flight_lock = threading.Lock()
         self._flight_thread: threading.Thread | None = None
@@ -146,6 +147,10 @@ class SolveWorker:
             st = self._state
             if not force and st.last_solve is not None and snap.version == self._solved_version:
                 return st.last_solve
+            # how long the window's newest data had waited when this solve took it (the loop
+            # starts the next solve that much earlier)
+            arrived = snap.end_arrived
+            self._data_wait = 0.0 if arrived is None else max(0.0, time.monotonic() - arrived)
             Q = drop_rare_states(snap.Q, DEFAULT_PIPELINE.min_state_samples)
             keep = (snap.samples >= self.settings.window.min_samples) & (Q.sum(axis=(1, 2)) > 0)
             if not keep.any():  # nothing to solve: whatever is served no longer describes it
@@ -360,24 +365,32 @@ class SolveWorker:
         """Solve so that each answer is out one period after the previous one's snapshot.
 
         A solve started at t0 publishes at t0 + d (d: its duration) an answer about the window
-        as it was at t0; waiting a full period *after* it (the loop before) served answers up to
-        period + d old. Here the next solve starts at t0 + period - d_est, with d_est the
-        longest of the last few durations, so that it is out about one period after t0; never
-        closer than a tenth of the period to the end of the previous solve (so a solve longer
-        than the period does not run back to back with the next one).
+        as it was at t0, whose newest data arrived a moment w before t0 (a feed posts in
+        batches: up to 0.5 s at the scenario's pace); waiting a full period *after* it (the
+        loop before) served answers up to period + d + w old. Here the next solve starts at
+        t0 - w + period - d_est, with d_est the longest of the last few durations, so that it
+        is out about one period after that data arrived; never closer than a tenth of the
+        period to the end of the previous solve (so a solve longer than the period does not
+        run back to back with the next one). A pass that found nothing new to solve looks again
+        a period later.
         """
         period = self.settings.solver.period_s
         recent: deque[float] = deque(maxlen=LOOP_DURATIONS)
         wake = time.monotonic() + period
         while not self._stop.wait(max(0.0, wake - time.monotonic())):
             t0 = time.monotonic()
+            solves = self._state.solves
             try:
                 self.run_once(force=False)
             except Exception:  # run_once already turns solve failures into values
                 log.exception("worker iteration failed")
             end = time.monotonic()
+            if self._state.solves == solves:  # nothing new to solve: look again in a period
+                wake = t0 + period
+                continue
             recent.append(end - t0)
-            wake = next_wake(t0, end, period, recent)
+            # the answer's age counts from when its newest data arrived, not from t0
+            wake = next_wake(t0 - min(self._data_wait, period), end, period, recent)
 
     def stop(self, timeout_s: float = 10.0) -> bool:
         """Stop the loop and end the fit's child process (a fit in flight fails, the answer

@@ -189,3 +189,22 @@ def test_snapshot_is_immutable_and_consistent_under_a_writer(rng: np.random.Gene
         th.join()
     with pytest.raises(ValueError):
         snap.D[0, 0, 0] = 1
+
+
+def test_the_snapshot_says_when_the_stream_clock_last_advanced(rng: np.random.Generator) -> None:
+    """``end_arrived`` (wall, monotonic) moves with the stream clock only: a batch of older
+    samples (another agent catching up) does not make the newest data younger."""
+    import time
+
+    st = TrajectoryStore(Discretization(), window_s=300.0)
+    assert st.snapshot().end_arrived is None
+    before = time.monotonic()
+    st.add([_obs("a", 10.0, rng)])
+    first = st.snapshot().end_arrived
+    assert first is not None and before <= first <= time.monotonic()
+    time.sleep(0.01)
+    st.add([_obs("b", 5.0, rng)])  # behind the clock: the clock does not move
+    assert st.snapshot().end_arrived == first
+    st.add([_obs("a", 11.0, rng)])
+    later = st.snapshot().end_arrived
+    assert later is not None and later > first

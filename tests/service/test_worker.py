@@ -234,6 +234,18 @@ def test_serve_refuses_a_bad_dwelling_model_before_starting(tmp_path: Path) -> N
     assert "Traceback" not in r.stderr
 
 
+def test_a_solve_records_how_long_its_newest_data_had_waited(
+    store: TrajectoryStore, rng: np.random.Generator
+) -> None:
+    """The loop starts the next solve that much earlier, so an answer's age (from the arrival
+    of its newest data, not from the solve's start) stays within the period."""
+    worker = SolveWorker(store, _settings())
+    store.add(drive("late", "normal", 150.0, 30, rng))
+    time.sleep(0.2)
+    worker.run_once()
+    assert 0.2 <= worker._data_wait < 5.0  # noqa: SLF001 - the loop's own input
+
+
 def test_the_loop_starts_early_by_the_solve_time_so_answers_are_a_period_apart() -> None:
     from service.worker import next_wake
 
