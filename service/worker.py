@@ -49,6 +49,9 @@ from solver.thresholds import threshold_params
 
 log = logging.getLogger("tas.service.worker")
 LOOP_DURATIONS = 5  # solves whose longest duration paces the loop (SolveWorker._loop)
+# the loop's lead over the longest of those: a solve of the same window can take longer than
+# the last five (live window, 28 solves: 0.74 s after a longest-of-five of 0.41 s)
+LOOP_LEAD = 2.0
 
 
 def detector_kwargs(settings: Settings) -> dict[str, Any]:
@@ -93,9 +96,10 @@ def reference_dwelling(path: str | None, states: tuple[str, ...]) -> NDArray[np.
 
 def next_wake(t0: float, end: float, period_s: float, durations: Iterable[float]) -> float:
     """When the loop starts its next solve [s, monotonic]: so that the answer is out one period
-    after this solve's start ``t0`` (the longest recent duration ahead of it), and never less
+    after ``t0`` (``LOOP_LEAD`` times the longest recent duration ahead of it), and never less
     than a tenth of the period after this solve's ``end``."""
-    return max(t0 + period_s - max(durations, default=0.0), end + 0.1 * period_s)
+    lead = LOOP_LEAD * max(durations, default=0.0)
+    return max(t0 + period_s - lead, end + 0.1 * period_s)
 
 
 class SolveWorker:
@@ -362,17 +366,18 @@ class SolveWorker:
         self._thread.start()
 
     def _loop(self) -> None:
-        """Solve so that each answer is out one period after the previous one's snapshot.
+        """Solve so that each answer is out within one period of the previous one's data.
 
         A solve started at t0 publishes at t0 + d (d: its duration) an answer about the window
         as it was at t0, whose newest data arrived a moment w before t0 (a feed posts in
         batches: up to 0.5 s at the scenario's pace); waiting a full period *after* it (the
         loop before) served answers up to period + d + w old. Here the next solve starts at
-        t0 - w + period - d_est, with d_est the longest of the last few durations, so that it
-        is out about one period after that data arrived; never closer than a tenth of the
-        period to the end of the previous solve (so a solve longer than the period does not
-        run back to back with the next one). A pass that found nothing new to solve looks again
-        a period later.
+        t0 - w + period - 2 d_est, with d_est the longest of the last few durations, so that it
+        is out within one period of that data's arrival even if it takes twice as long as any
+        of them (solves come a little more often than once a period); never closer than a
+        tenth of the period to the end of the previous solve (so a solve longer than the period
+        does not run back to back with the next one). A pass that found nothing new to solve
+        looks again a period later.
         """
         period = self.settings.solver.period_s
         recent: deque[float] = deque(maxlen=LOOP_DURATIONS)

@@ -249,9 +249,10 @@ def test_a_solve_records_how_long_its_newest_data_had_waited(
 def test_the_loop_starts_early_by_the_solve_time_so_answers_are_a_period_apart() -> None:
     from service.worker import next_wake
 
-    # a 0.5 s solve started at 10 s: the next starts at 14.5 s, so its answer is out near 15 s
-    assert next_wake(10.0, 10.5, 5.0, [0.5]) == pytest.approx(14.5)
+    # a 0.5 s solve started at 10 s: the next starts at 14 s, so its answer is out by 15 s
+    # even if it takes twice as long
+    assert next_wake(10.0, 10.5, 5.0, [0.5]) == pytest.approx(14.0)
     # the longest of the recent solves sets the lead
-    assert next_wake(10.0, 10.3, 5.0, [0.3, 1.2, 0.4]) == pytest.approx(13.8)
+    assert next_wake(10.0, 10.3, 5.0, [0.3, 1.2, 0.4]) == pytest.approx(12.6)
     # a solve longer than the period: a tenth of the period of rest after it, not back to back
     assert next_wake(10.0, 16.0, 5.0, [6.0]) == pytest.approx(16.5)
