@@ -45,6 +45,8 @@ from multiprocessing.connection import Connection, wait
 from multiprocessing.process import BaseProcess
 from typing import Any, TypeVar
 
+from sumo_scenarios.process import die_with_parent
+
 T = TypeVar("T")
 SHUTDOWN_S = 2.0  # how long an ending child gets before it is terminated, then killed [s]
 # the child's CPU priority below the API process's (os.nice): the solve is background work and
@@ -91,19 +93,6 @@ def _portable(e: BaseException) -> BaseException:
     return e
 
 
-def _die_with_parent() -> None:
-    """Exit as soon as the parent process is gone (a thread blocks on its sentinel pipe)."""
-    parent = mp.parent_process()
-    if parent is None:
-        return
-
-    def watch() -> None:
-        parent.join()
-        os._exit(3)
-
-    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
-
-
 def _fit(det: Any, *args: Any, **kwargs: Any) -> None:
     """``det.fit`` as a call of the child (its value, the detector, stays there)."""
     det.fit(*args, **kwargs)
@@ -112,7 +101,7 @@ def _fit(det: Any, *args: Any, **kwargs: Any) -> None:
 def _child_main(conn: Connection, params: dict[str, Any]) -> None:
     """The child: one detector, and every request a function applied to it, until EOF or None."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group; the parent decides
-    _die_with_parent()
+    die_with_parent()
     os.nice(NICENESS)
     from solver import JointIRLDetector, SolveFailedError
 

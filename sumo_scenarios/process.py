@@ -46,7 +46,7 @@ class ScenarioCrashed(RuntimeError):
     """The scenario child process died or raised; the message names the cause."""
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     """Exit as soon as the parent process is gone, however it ended.
 
     A watchdog thread blocks on the parent's sentinel pipe, which closes when the parent
@@ -101,7 +101,7 @@ def _child_main(config: ScenarioConfig, batch_seconds: float, pace: float | None
                 stop: Any, lanechange_output: str | None, work_dir: str) -> None:  # fmt: skip
     """Entry point of the child process (``stop``: the read end of the parent's stop pipe)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent()
+    die_with_parent()
     stop = _StopSignal(stop)
     from sumo_scenarios.simulation import Simulation
 
