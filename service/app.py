@@ -32,7 +32,7 @@ from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from service import event_payloads, events, persist, schemas
 from service.feeder import ScenarioFeeder
 from service.metrics import ServiceMetrics
-from service.read_cache import ReadBodies, ReadCache, agents_body, anomalies_body, dumps
+from service.read_cache import ReadBodies, Served, agents_body, anomalies_body, dumps
 from service.results import DetectionResult, WorkerState
 from service.settings import Settings
 from service.store import BatchError, TrajectoryStore
@@ -53,11 +53,13 @@ def _error(status: int, loc: list[str | int], msg: str, kind: str) -> JSONRespon
     )
 
 
-def _result_or_503(request: Request) -> tuple[WorkerState, DetectionResult]:
-    st: WorkerState = request.app.state.worker.state
+def _result_or_503(request: Request) -> tuple[WorkerState, DetectionResult, Served]:
+    # one read of what the worker published: the state and its bodies belong together
+    served: Served = request.app.state.worker.served
+    st = served.state
     if st.result is None:
         raise HTTPException(status_code=503, detail="no solve has completed yet")
-    return st, st.result
+    return st, st.result, served
 
 
 def _require_token(
@@ -204,21 +206,21 @@ def _add_routes(app: FastAPI) -> None:
         body["solved"] = st.result is not None
         return body
 
-    # the read bodies are serialised once per published answer (service.read_cache); a
-    # request then joins bytes instead of validating every agent object through pydantic
-    reads = ReadCache()
-
-    async def bodies(st: WorkerState) -> ReadBodies:
-        b = reads.get(st)
-        return b if b is not None else await run_in_threadpool(reads.build, st)
+    # the read bodies are serialised by the worker before it publishes an answer
+    # (service.read_cache); a request joins bytes instead of validating every agent object
+    # through pydantic
+    async def bodies(served: Served) -> ReadBodies:
+        b = served.bodies
+        # None only for an answer without a JSON body: built here to fail as it did before
+        return b if b is not None else await run_in_threadpool(ReadBodies.build, served.state)
 
     def _json(body: bytes) -> Response:
         return Response(body, media_type="application/json")
 
     @app.get("/v1/reward", response_model=schemas.Reward, responses=schemas.responses(503))
     async def reward(request: Request) -> Response:
-        st, _ = _result_or_503(request)
-        return _json((await bodies(st)).reward)
+        _, _, served = _result_or_503(request)
+        return _json((await bodies(served)).reward)
 
     @app.get("/v1/agents", response_model=schemas.AgentPage, responses=schemas.responses(503))
     async def agents(
@@ -228,9 +230,9 @@ def _add_routes(app: FastAPI) -> None:
         limit: Annotated[int, Query(ge=1, le=100_000)] = 1000,
         offset: Annotated[int, Query(ge=0)] = 0,
     ) -> Response:
-        st, res = _result_or_503(request)
+        st, res, served = _result_or_503(request)
         if eps is None:
-            return _json((await bodies(st)).agents_page(flagged, limit, offset))
+            return _json((await bodies(served)).agents_page(flagged, limit, offset))
         body = await run_in_threadpool(agents_body, st, res, flagged, eps, limit, offset)
         return _json(await run_in_threadpool(dumps, body))
 
@@ -238,21 +240,21 @@ def _add_routes(app: FastAPI) -> None:
         "/v1/agents/{agent_id}", response_model=schemas.Agent, responses=schemas.responses(404, 503)
     )
     async def agent(request: Request, agent_id: str, eps: _Eps = None) -> Response:
-        st, res = _result_or_503(request)
+        st, res, served = _result_or_503(request)
         a = res.agent(agent_id)
         if a is None:
             raise HTTPException(
                 status_code=404, detail=f"agent {agent_id!r} is not in the last solve"
             )
         if eps is None:
-            return _json((await bodies(st)).agent[agent_id])
+            return _json((await bodies(served)).agent[agent_id])
         return _json(dumps(a.to_dict(res.states, eps)))
 
     @app.get("/v1/anomalies", response_model=schemas.Anomalies, responses=schemas.responses(503))
     async def anomalies(request: Request, eps: _Eps = None) -> Response:
-        st, res = _result_or_503(request)
+        st, res, served = _result_or_503(request)
         if eps is None:
-            return _json((await bodies(st)).anomalies)
+            return _json((await bodies(served)).anomalies)
         body = await run_in_threadpool(anomalies_body, st, res, eps)
         return _json(await run_in_threadpool(dumps, body))
 

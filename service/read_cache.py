@@ -1,27 +1,34 @@
-"""The read endpoints' bodies, serialised once per published answer instead of once per request.
+"""The read endpoints' bodies, serialised once per published answer, before it is served.
 
-The worker replaces its ``WorkerState`` as a whole at every publish, so the state object itself
-is the cache key: the first read after a publish builds a ``ReadBodies`` (every agent object
-serialised once, the reward and anomalies bodies whole), later reads of the same state join
-bytes. What a route sends is byte for byte the JSON the route built before
-(``service.app``; compact separators, ``allow_nan=False`` as FastAPI's ``JSONResponse``), and the
-same dict validates against its ``service.schemas`` model (tested). Re-thresholded reads
-(``?eps=``) change every agent's ``flagged`` and are built per request, as before.
+The worker replaces its ``WorkerState`` as a whole at every publish and builds that state's
+``ReadBodies`` (every agent object serialised once, the reward and anomalies bodies whole)
+*before* the swap: what it publishes is one ``Served`` value, the state and its bodies
+together, so a reader gets both from one attribute read and never sees an answer with another
+answer's bodies, and no read pays for the serialisation. A publish that keeps the same result
+(a failed or stopped solve, a window without data: only the stale fields change) reuses the
+agent objects already serialised. What a route sends is byte for byte the JSON the route built
+before (``service.app``; compact separators, ``allow_nan=False`` as FastAPI's
+``JSONResponse``), and the same dict validates against its ``service.schemas`` model (tested).
+Re-thresholded reads (``?eps=``) change every agent's ``flagged`` and are built per request, as
+before.
 
 Why (measured in ``benchmarks/bench_reads.py``): FastAPI validated and encoded every agent
 object of every response through pydantic, per request; at a thousand agents that is tens of
 milliseconds of CPU held under the GIL, and 200 clients queue behind it while a solve's
-assembly competes for the same interpreter.
+assembly competes for the same interpreter. Built on the first read after a publish instead,
+the 1-4 requests that arrived in that moment waited 80-160 ms for the 1500-2000 agent objects.
 """
 
 from __future__ import annotations
 
 import json
-import threading
-from dataclasses import dataclass
+import logging
+from dataclasses import dataclass, field
 from typing import Any
 
 from service.results import DetectionResult, WorkerState
+
+log = logging.getLogger("tas.service.read_cache")
 
 
 def dumps(obj: Any) -> bytes:
@@ -97,11 +104,19 @@ class ReadBodies:
     stale: bytes  # the stale fields as the tail of an object
 
     @classmethod
-    def build(cls, st: WorkerState) -> ReadBodies:
+    def build(cls, st: WorkerState, prev: ReadBodies | None = None) -> ReadBodies:
+        """The bodies of ``st``; the agent objects of ``prev`` when it holds the same result."""
         res = st.result
         if res is None:
             raise ValueError("ReadBodies: the state has no result")
-        parts = tuple(dumps(a.to_dict(res.states)) for a in res.agents)
+        if prev is not None and prev.state.result is res:  # only the stale fields changed
+            parts, agent = prev.parts, prev.agent
+            flagged_idx, unflagged_idx = prev.flagged_idx, prev.unflagged_idx
+        else:
+            parts = tuple(dumps(a.to_dict(res.states)) for a in res.agents)
+            agent = {a.agent_id: p for a, p in zip(res.agents, parts, strict=True)}
+            flagged_idx = tuple(i for i, a in enumerate(res.agents) if a.flagged)
+            unflagged_idx = tuple(i for i, a in enumerate(res.agents) if not a.flagged)
         by_dist = [parts[i] for i in res.by_distance if res.agents[i].flagged]
         stale = _tail(_stale(st))
         anomalies = b'{"threshold":' + dumps(res.threshold) + b',"agents":['
@@ -110,10 +125,10 @@ class ReadBodies:
             state=st,
             reward=dumps(reward_body(st, res)),
             anomalies=anomalies,
-            agent={a.agent_id: p for a, p in zip(res.agents, parts, strict=True)},
+            agent=agent,
             parts=parts,
-            flagged_idx=tuple(i for i, a in enumerate(res.agents) if a.flagged),
-            unflagged_idx=tuple(i for i, a in enumerate(res.agents) if not a.flagged),
+            flagged_idx=flagged_idx,
+            unflagged_idx=unflagged_idx,
             stale=stale,
         )
 
@@ -139,22 +154,19 @@ class ReadBodies:
         )
 
 
-class ReadCache:
-    """The bodies of the last state read; ``get`` never builds, ``build`` does (one at a time)."""
+@dataclass(frozen=True)
+class Served:
+    """What the worker publishes: a state and its read bodies, swapped as one value."""
 
-    def __init__(self) -> None:
-        self._bodies: ReadBodies | None = None
-        self._lock = threading.Lock()
+    state: WorkerState = field(default_factory=WorkerState)
+    bodies: ReadBodies | None = None  # None when the state has no result or no JSON (below)
 
-    def get(self, st: WorkerState) -> ReadBodies | None:
-        """The bodies of ``st`` when already built (no lock: one attribute read)."""
-        b = self._bodies
-        return b if b is not None and b.state is st else None
-
-    def build(self, st: WorkerState) -> ReadBodies:
-        """The bodies of ``st``, built once however many requests ask at the same time."""
-        with self._lock:
-            b = self._bodies
-            if b is None or b.state is not st:
-                b = self._bodies = ReadBodies.build(st)
-            return b
+    def then(self, st: WorkerState) -> Served:
+        """``st`` served next, its bodies built now (reusing this one's for the same result)."""
+        if st.result is None:
+            return Served(st)
+        try:
+            return Served(st, ReadBodies.build(st, self.bodies))
+        except ValueError:  # a non-finite number: the reads fail as they did (500), not the solve
+            log.exception("the answer has no JSON body; the reads will fail")
+            return Served(st)

@@ -35,6 +35,7 @@ from service.fit_process import ProcessDetector
 from service.flags import FlagTracker
 from service.metrics import ServiceMetrics
 from service.model_refresh import ModelRefresh
+from service.read_cache import Served
 from service.results import (
     AgentResult,
     DetectionResult,
@@ -124,7 +125,7 @@ class SolveWorker:
         self.dwelling = reference_dwelling(settings.solver.dwelling_model, self.states)
         self.flags = FlagTracker()
         self.model = ModelRefresh(DEFAULT_PIPELINE, settings.solver.model_refresh_s)
-        self._state = WorkerState()
+        self._served = Served()
         self._solve_lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -137,7 +138,16 @@ class SolveWorker:
     @property
     def state(self) -> WorkerState:
         """The published state (replaced as a whole, never mutated)."""
-        return self._state
+        return self._served.state
+
+    @property
+    def served(self) -> Served:
+        """The published state with its read bodies (``service.read_cache``), one value."""
+        return self._served
+
+    @property
+    def _state(self) -> WorkerState:  # the solve's and the loop's reads of what is served
+        return self._served.state
 
     # ---- one solve -----------------------------------------------------------------------------
 
@@ -307,8 +317,11 @@ class SolveWorker:
         reason: str | None,
         snap: StoreSnapshot,
     ) -> None:
-        st = self._state
-        self._state = WorkerState(result, summary, stale, reason, st.solves + 1)
+        served = self._served
+        st = WorkerState(result, summary, stale, reason, served.state.solves + 1)
+        # the read bodies are serialised here, before the swap, not by the first read after it
+        # (1-4 requests then waited 80-160 ms); the state and its bodies change as one value
+        self._served = served.then(st)
         if self.metrics is not None:
             flagged = None if result is None else len(result.flagged())
             self.metrics.observe_solve(
