@@ -201,7 +201,10 @@ class SolveWorker:
             self._publish(prev, summary, True, f"solve failed: {summary.status}: {e}", snap)
             return summary
         except Exception as e:  # a bug or bad numerics must not stop the service
-            log.exception("solve raised")
+            if self._stop.is_set():  # stop() ended the fit's child under it: not a fault
+                log.info("solve interrupted by the shutdown: %s", e)
+            else:
+                log.exception("solve raised")
             summary = SolveSummary(
                 "error",
                 time.perf_counter() - t0,

@@ -3,6 +3,7 @@ start kept in the child, failures as the worker expects them, a dead child repla
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import threading
@@ -196,7 +197,10 @@ def test_a_child_killed_during_a_solve_fails_that_solve_only(
         worker.stop()
 
 
-def test_stop_ends_the_child_even_during_a_solve(store: TrajectoryStore) -> None:
+def test_stop_ends_the_child_even_during_a_solve(
+    store: TrajectoryStore, caplog: pytest.LogCaptureFixture
+) -> None:
+    caplog.set_level(logging.INFO, logger="tas.service.worker")
     worker = SolveWorker(store, Settings(scenario={"enabled": False}, solver={"period_s": 0.1}))
     worker.start()
     pid = worker.detector.pid
@@ -211,6 +215,8 @@ def test_stop_ends_the_child_even_during_a_solve(store: TrajectoryStore) -> None
     t0 = time.monotonic()
     assert worker.stop(timeout_s=30.0)
     assert time.monotonic() - t0 < 10.0 and _gone(pid) and worker.detector.pid is None
+    # the fit that stop() cut short is not reported as a fault (no ERROR, no traceback)
+    assert not [r for r in caplog.records if r.levelno >= logging.ERROR]
 
 
 def test_a_detector_given_is_fitted_in_process(store: TrajectoryStore) -> None:
