@@ -23,12 +23,19 @@ from __future__ import annotations
 
 import json
 import logging
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 from service.results import DetectionResult, WorkerState
 
 log = logging.getLogger("tas.service.read_cache")
+# A thread serialising in pure Python loses the GIL to a waiting thread only every switch
+# interval (5 ms), and a request needs it several times in the server's event loop: built in
+# one go next to the reads (40-70 ms at 1500-2000 agents) the requests of that moment took
+# 20-47 ms. The worker's build sleeps every PAUSE_EVERY agents (about 1 ms of work) instead.
+PAUSE_EVERY = 32
+PUBLISH_PAUSE_S = 0.0002  # [s]
 
 
 def dumps(obj: Any) -> bytes:
@@ -90,6 +97,18 @@ def _tail(d: dict[str, Any]) -> bytes:
     return b"," + dumps(d)[1:] if d else b"}"
 
 
+def _agent_parts(res: DetectionResult, pause_s: float | None) -> tuple[bytes, ...]:
+    """Every agent's object serialised, in the result's order; pausing every ``PAUSE_EVERY``
+    agents when ``pause_s`` is given."""
+    if pause_s is None:
+        return tuple(dumps(a.to_dict(res.states)) for a in res.agents)
+    parts: list[bytes] = []
+    for k in range(0, len(res.agents), PAUSE_EVERY):
+        parts.extend(dumps(a.to_dict(res.states)) for a in res.agents[k : k + PAUSE_EVERY])
+        time.sleep(pause_s)
+    return tuple(parts)
+
+
 @dataclass(frozen=True)
 class ReadBodies:
     """One published state's response bodies (at the fitted threshold)."""
@@ -104,8 +123,13 @@ class ReadBodies:
     stale: bytes  # the stale fields as the tail of an object
 
     @classmethod
-    def build(cls, st: WorkerState, prev: ReadBodies | None = None) -> ReadBodies:
-        """The bodies of ``st``; the agent objects of ``prev`` when it holds the same result."""
+    def build(
+        cls, st: WorkerState, prev: ReadBodies | None = None, *, pause_s: float | None = None
+    ) -> ReadBodies:
+        """The bodies of ``st``; the agent objects of ``prev`` when it holds the same result.
+
+        With ``pause_s`` the building thread sleeps that long every ``PAUSE_EVERY`` agents
+        (``Served.then``: the worker's thread, next to the server's)."""
         res = st.result
         if res is None:
             raise ValueError("ReadBodies: the state has no result")
@@ -113,7 +137,7 @@ class ReadBodies:
             parts, agent = prev.parts, prev.agent
             flagged_idx, unflagged_idx = prev.flagged_idx, prev.unflagged_idx
         else:
-            parts = tuple(dumps(a.to_dict(res.states)) for a in res.agents)
+            parts = _agent_parts(res, pause_s)
             agent = {a.agent_id: p for a, p in zip(res.agents, parts, strict=True)}
             flagged_idx = tuple(i for i, a in enumerate(res.agents) if a.flagged)
             unflagged_idx = tuple(i for i, a in enumerate(res.agents) if not a.flagged)
@@ -166,7 +190,7 @@ class Served:
         if st.result is None:
             return Served(st)
         try:
-            return Served(st, ReadBodies.build(st, self.bodies))
+            return Served(st, ReadBodies.build(st, self.bodies, pause_s=PUBLISH_PAUSE_S))
         except ValueError:  # a non-finite number: the reads fail as they did (500), not the solve
             log.exception("the answer has no JSON body; the reads will fail")
             return Served(st)

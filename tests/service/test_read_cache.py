@@ -136,9 +136,9 @@ def test_the_worker_builds_the_bodies_before_the_reads(
     builds: list[str] = []  # the thread of every build
     build = ReadBodies.build
 
-    def counted(cls: type[ReadBodies], st: WorkerState, prev: Any = None) -> ReadBodies:
+    def counted(cls: type[ReadBodies], st: WorkerState, prev: Any = None, **kw: Any) -> ReadBodies:
         builds.append(threading.current_thread().name)
-        return build(st, prev)
+        return build(st, prev, **kw)
 
     monkeypatch.setattr(ReadBodies, "build", classmethod(counted))
     obs, _ = fleet(20, 3, 60, rng)
