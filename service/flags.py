@@ -5,8 +5,12 @@ move a lot (measured on commit 57ac35f at 105 vehicles: the flagged set swung be
 vehicles, mean Jaccard of consecutive flagged sets 0.35, while the ranking stayed at AUC 0.93).
 So the service does not flag on one solve's numbers alone:
 
-- every agent's score is an exponential moving average over the solves it took part in,
-  ``score <- score + ALPHA (raw - score)`` (its first solve: the raw score);
+- every agent's score is an exponential moving average over the solves it took part in, in
+  simulated time: ``score <- score + a (raw - score)`` with ``a = 1 - exp(-dt / TAU_S)``, ``dt``
+  the traffic time since the previous solve (its first solve: the raw score). In traffic time,
+  not per solve, so the memory is the same whatever the solve period, the stream's pace or the
+  time a solve takes (with a weight per solve, solves every 4 s instead of 5 s had made it a
+  fifth shorter);
 - the threshold is the same average of the solves' own thresholds;
 - an agent becomes flagged when its averaged score exceeds the averaged threshold, and stops
   being flagged only when it falls below ``(1 - BAND)`` times it (hysteresis).
@@ -19,6 +23,7 @@ detection delay, the simulation time of its first sample and of its first flag.
 
 from __future__ import annotations
 
+import math
 import threading
 from collections import deque
 from dataclasses import dataclass, field
@@ -26,7 +31,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-ALPHA = 0.3  # weight of the newest solve in the moving averages (about 3 solves of memory)
+# time constant of the moving averages [simulated s]: at the scenario's pace (a solve every 5 s
+# of wall time, 10x: 50 s of traffic) the newest solve weighs 0.3, as the per-solve weight did
+TAU_S = 140.0
 BAND = 0.25  # a flagged agent stays flagged down to (1 - BAND) x the threshold
 HISTORY = 20  # solves of score history kept per agent
 
@@ -55,15 +62,23 @@ class Flags:
 class FlagTracker:
     """Averaged scores, averaged threshold and hysteresis over the solves (thread-safe)."""
 
-    def __init__(self, alpha: float = ALPHA, band: float = BAND) -> None:
-        if not 0.0 < alpha <= 1.0:
-            raise ValueError(f"alpha: must lie in (0, 1], got {alpha}")
+    def __init__(self, tau_s: float = TAU_S, band: float = BAND) -> None:
+        if not 0.0 <= tau_s < math.inf:
+            raise ValueError(f"tau_s: must lie in [0, inf), got {tau_s}")
         if not 0.0 <= band < 1.0:
             raise ValueError(f"band: must lie in [0, 1), got {band}")
-        self.alpha, self.band = alpha, band
+        self.tau_s, self.band = float(tau_s), band
         self._agents: dict[str, _Agent] = {}
         self._threshold: float | None = None
+        self._t_end: float | None = None  # window end of the previous solve [s]
         self._lock = threading.Lock()
+
+    def weight(self, dt_s: float) -> float:
+        """The newest solve's weight after ``dt_s`` simulated seconds (1 with ``tau_s`` 0, or
+        when time went back: a new stream starts afresh)."""
+        if self.tau_s == 0.0 or dt_s < 0.0:
+            return 1.0
+        return 1.0 - math.exp(-dt_s / self.tau_s)
 
     def update(
         self,
@@ -75,8 +90,9 @@ class FlagTracker:
     ) -> Flags:
         """Fold one solve in: its agents, raw scores (N,), threshold, window end [s] and the
         agents' oldest sample times (N,) [s]; agents not given are forgotten."""
-        a = self.alpha
         with self._lock:
+            a = 1.0 if self._t_end is None else self.weight(t_end - self._t_end)
+            self._t_end = t_end
             prev = self._threshold
             if prev is None or not (np.isfinite(prev) and np.isfinite(threshold)):
                 thr = float(threshold)

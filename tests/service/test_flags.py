@@ -33,7 +33,7 @@ def test_one_jumpy_threshold_does_not_unflag_a_steady_agent() -> None:
 
 
 def test_hysteresis_keeps_a_flag_just_below_the_threshold() -> None:
-    tr = FlagTracker(alpha=1.0, band=0.25)  # no averaging: the band alone
+    tr = FlagTracker(tau_s=0.0, band=0.25)  # no averaging: the band alone
     _upd(tr, {"a": 0.3}, 0.25, 1.0)
     assert _upd(tr, {"a": 0.22}, 0.25, 2.0).flagged.tolist() == [True]  # above 0.75 x 0.25
     assert _upd(tr, {"a": 0.15}, 0.25, 3.0).flagged.tolist() == [False]
@@ -42,7 +42,7 @@ def test_hysteresis_keeps_a_flag_just_below_the_threshold() -> None:
 
 
 def test_evidence_accumulates_and_history_is_kept() -> None:
-    tr = FlagTracker(alpha=0.5, band=0.0)
+    tr = FlagTracker(tau_s=1.0 / np.log(2.0), band=0.0)  # 1 s apart: weight 0.5
     _upd(tr, {"a": 0.0}, 0.1, 1.0)
     f = _upd(tr, {"a": 0.4}, 0.1, 2.0)  # average 0.2 > 0.1
     assert f.scores[0] == pytest.approx(0.2)
@@ -51,7 +51,7 @@ def test_evidence_accumulates_and_history_is_kept() -> None:
 
 
 def test_agents_that_leave_are_forgotten_and_delays_are_measured() -> None:
-    tr = FlagTracker(alpha=1.0)
+    tr = FlagTracker(tau_s=0.0)
     ids = ["a", "b"]
     tr.update(ids, np.array([0.5, 0.0]), 0.1, 30.0, np.array([5.0, 0.0]))
     assert tr.delays({"a": True, "b": True}) == [25.0]
@@ -61,7 +61,22 @@ def test_agents_that_leave_are_forgotten_and_delays_are_measured() -> None:
     assert f.history[0] == ((40.0, 0.0),)  # a new agent: no memory of its earlier flag
 
 
-@pytest.mark.parametrize("alpha, band", [(0.0, 0.1), (1.5, 0.1), (0.5, 1.0), (0.5, -0.1)])
-def test_bad_parameters_are_refused(alpha: float, band: float) -> None:
+def test_the_memory_is_in_traffic_time_not_in_solves() -> None:
+    """Solves twice as often weigh each solve less: after the same traffic time the averaged
+    score is the same."""
+    rare, often = FlagTracker(band=0.0), FlagTracker(band=0.0)
+    _upd(rare, {"a": 0.0}, 0.1, 0.0)
+    _upd(often, {"a": 0.0}, 0.1, 0.0)
+    a = _upd(rare, {"a": 1.0}, 0.1, 50.0).scores[0]
+    _upd(often, {"a": 1.0}, 0.1, 25.0)
+    b = _upd(often, {"a": 1.0}, 0.1, 50.0).scores[0]
+    assert a == pytest.approx(b) and a == pytest.approx(0.3, abs=0.005)  # TAU_S: 0.3 per 50 s
+    # a solve on the same window end adds no evidence; time going back starts afresh
+    assert _upd(rare, {"a": 0.0}, 0.1, 50.0).scores[0] == pytest.approx(a)
+    assert _upd(rare, {"a": 0.7}, 0.1, 10.0).scores[0] == pytest.approx(0.7)
+
+
+@pytest.mark.parametrize("tau, band", [(-1.0, 0.1), (np.inf, 0.1), (140.0, 1.0), (140.0, -0.1)])
+def test_bad_parameters_are_refused(tau: float, band: float) -> None:
     with pytest.raises(ValueError):
-        FlagTracker(alpha=alpha, band=band)
+        FlagTracker(tau_s=tau, band=band)
