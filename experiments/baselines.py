@@ -64,7 +64,7 @@ NAIVE: dict[str, Callable[[int, np.random.Generator, float], IntArray]] = {
 }
 
 
-def _accel(tr: AgentTrack) -> FloatArray:
+def accel_of(tr: AgentTrack) -> FloatArray:
     """Acceleration per sample [m/s^2]: the recorded one, else the backward speed difference."""
     acc = tr.accel_mps2.copy()
     if tr.t_s.size >= 2:
@@ -84,7 +84,7 @@ def raw_series(tracks: list[AgentTrack], length: int = SERIES_LENGTH) -> FloatAr
     for i, tr in enumerate(tracks):
         gap = np.where(np.isnan(tr.gap_m), NO_LEADER_GAP_M, np.minimum(tr.gap_m, NO_LEADER_GAP_M))
         dv = np.where(np.isnan(tr.leader_speed_mps), 0.0, tr.leader_speed_mps - tr.speed_mps)
-        cols = np.stack([tr.speed_mps, _accel(tr), gap, dv], axis=1)
+        cols = np.stack([tr.speed_mps, accel_of(tr), gap, dv], axis=1)
         k = max(tr.t_s.size, 1)
         x = np.linspace(0.0, k - 1.0, length)
         src = np.arange(k, dtype=np.float64)
@@ -142,7 +142,7 @@ def summary_statistics(tracks: list[AgentTrack]) -> FloatArray:
         gap = np.where(np.isnan(tr.gap_m), NO_LEADER_GAP_M, np.minimum(tr.gap_m, NO_LEADER_GAP_M))
         duration_min = max(float(tr.t_s[-1] - tr.t_s[0]), 1.0) / 60.0 if tr.t_s.size else 1.0
         changes = float(np.sum(tr.lane[1:] != tr.lane[:-1]))
-        acc = _accel(tr)
+        acc = accel_of(tr)
         out[i] = [
             float(np.median(gap)) if gap.size else NO_LEADER_GAP_M,
             float(np.mean(tr.speed_mps)) if tr.speed_mps.size else 0.0,
@@ -226,7 +226,7 @@ def sample_features(tr: AgentTrack) -> FloatArray:
     dv = np.where(no_leader, 0.0, tr.leader_speed_mps - tr.speed_mps)
     change = np.zeros(len(tr))
     change[1:] = tr.lane[1:] != tr.lane[:-1]
-    return np.stack([tr.speed_mps, _accel(tr), gap, no_leader, dv, change], axis=1)
+    return np.stack([tr.speed_mps, accel_of(tr), gap, no_leader, dv, change], axis=1)
 
 
 def _feed(tracks: list[AgentTrack]) -> tuple[FloatArray, IntArray]:

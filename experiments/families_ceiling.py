@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from experiments.baselines import accel_of
 from experiments.families_data import Family
 
 FOLLOW_GAP_M = 150.0  # a leader nearer than this counts as followed
@@ -56,7 +57,7 @@ def features(tr: Any) -> list[float]:
     following = np.isfinite(g) & (g < FOLLOW_GAP_M)
     thw = g[following] / np.maximum(v[following], 1.0)
     gap = g[following]
-    acc = np.diff(v) / np.maximum(np.diff(tr.t_s), 1e-9) if v.size > 1 else np.zeros(1)
+    acc = accel_of(tr)  # the recorded acceleration where there is one, as the baselines
     lanes = np.asarray(tr.lane)
 
     def q(x: NDArray[np.float64], p: float, empty: float) -> float:
