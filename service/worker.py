@@ -145,10 +145,6 @@ class SolveWorker:
         """The published state with its read bodies (``service.read_cache``), one value."""
         return self._served
 
-    @property
-    def _state(self) -> WorkerState:  # the solve's and the loop's reads of what is served
-        return self._served.state
-
     # ---- one solve -----------------------------------------------------------------------------
 
     def run_once(self, *, force: bool = True) -> SolveSummary:
@@ -158,7 +154,7 @@ class SolveWorker:
         """
         with self._solve_lock:
             snap = self.store.snapshot()
-            st = self._state
+            st = self.state
             if not force and st.last_solve is not None and snap.version == self._solved_version:
                 return st.last_solve
             # how long the window's newest data had waited when this solve took it (the loop
@@ -186,7 +182,7 @@ class SolveWorker:
         from solver import SolveFailedError
 
         t0 = time.perf_counter()
-        prev = self._state.result
+        prev = self.state.result
         try:
             t_end = float(snap.window_end) if snap.window_end is not None else 0.0
             # estimated as tas detect does, held between refreshes (service.model_refresh)
@@ -400,13 +396,13 @@ class SolveWorker:
         wake = time.monotonic() + period
         while not self._stop.wait(max(0.0, wake - time.monotonic())):
             t0 = time.monotonic()
-            solves = self._state.solves
+            solves = self.state.solves
             try:
                 self.run_once(force=False)
             except Exception:  # run_once already turns solve failures into values
                 log.exception("worker iteration failed")
             end = time.monotonic()
-            if self._state.solves == solves:  # nothing new to solve: look again in a period
+            if self.state.solves == solves:  # nothing new to solve: look again in a period
                 wake = t0 + period
                 continue
             recent.append(end - t0)
