@@ -35,10 +35,7 @@ MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples o
 DEFAULT = "IRL default"
 PAPER = "paper's distance"
 ACTION = "IRL + action regret"
-QUANTILE = "IRL, the recording's own cuts"
-QUANTILE_ACTION = "IRL + action regret, own cuts"
-WITH_ACTION = {DEFAULT: ACTION, QUANTILE: QUANTILE_ACTION}  # variant -> its action-regret row
-HEADWAY = "IRL, headway x relative speed states"
+WITH_ACTION = {DEFAULT: ACTION}  # variant -> its action-regret row (the same fit)
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
 
@@ -54,58 +51,15 @@ class Cell:
 
 
 def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
-    """Detector variants scored on every cell: name -> (pipeline config, or a function of the
-    tracks that returns one; detector kwargs or None for ``detection.defaults.DEFAULT_DETECTOR``).
-    """
+    """Detector variants scored on every cell: name -> (pipeline config; detector kwargs or None for ``detection.defaults.DEFAULT_DETECTOR``).
+    Variants that lost (the recording's own cuts, headway x relative speed states, and the
+    session-7 screen) are gone; their numbers stay in docs/families.md."""
     from detection.defaults import DEFAULT_PIPELINE
 
     return {
         DEFAULT: (DEFAULT_PIPELINE, None),
         PAPER: (DEFAULT_PIPELINE, {}),
-        QUANTILE: (quantile_pipeline, None),
-        HEADWAY: (headway_pipeline, None),
     }
-
-
-def headway_pipeline(tracks: list[Any]) -> Any:
-    """The default pipeline with a speed-free state: one speed bin, the relative speed cut at
-    -4 / 4 m/s and the time headway gap / speed cut at 1 and 2 s (the car-following quantity
-    that does not depend on the road's speed limit or a driver's own desired speed)."""
-    from dataclasses import replace
-
-    from detection.defaults import DEFAULT_PIPELINE
-    from solver.discretize import Discretization
-
-    disc = Discretization(speed_cuts_mps=(1e3,), gap_mode="headway", headway_cuts_s=(1.0, 2.0))
-    return replace(DEFAULT_PIPELINE, disc=disc)
-
-
-def quantile_pipeline(tracks: list[Any]) -> Any:
-    """The default pipeline with the recording's own cuts instead of the paper's fixed ones:
-    terciles of speed and of the gap (samples with a leader), the 1/6 and 5/6 quantiles of the
-    relative speed. States then mean slow / usual / fast for *this* traffic, whatever its
-    speed limit, density or simulator."""
-    from dataclasses import replace
-
-    from detection.defaults import DEFAULT_PIPELINE
-    from solver.discretize import Discretization
-
-    def cuts(x: NDArray[np.float64], qs: tuple[float, ...]) -> tuple[float, ...]:
-        x = x[np.isfinite(x)]
-        out = [float(v) for v in np.quantile(x, qs)] if x.size else [float(q) for q in qs]
-        for k in range(1, len(out)):  # strictly increasing even on ties
-            out[k] = max(out[k], out[k - 1] + 1e-6)
-        return tuple(out)
-
-    speed = np.concatenate([t.speed_mps for t in tracks])
-    gap = np.concatenate([t.gap_m for t in tracks])
-    dv = np.concatenate([t.leader_speed_mps for t in tracks]) - speed
-    disc = Discretization(
-        speed_cuts_mps=cuts(speed, (1 / 3, 2 / 3)),
-        dv_cuts_mps=cuts(dv, (1 / 6, 5 / 6)),
-        gap_cuts_m=cuts(gap, (1 / 3, 2 / 3)),
-    )
-    return replace(DEFAULT_PIPELINE, disc=disc)
 
 
 def action_regret(d: Any, P: NDArray[np.float64], Q: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -169,8 +123,6 @@ def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str,
         if name in skip and (plus is None or plus in skip):
             continue
         t1 = time.perf_counter()
-        if callable(pipe):
-            pipe = pipe(tracks)
         model = fit_model(tracks, pipe)
         try:
             det = detect_tracks(tracks, model, pipe, base=kw)
