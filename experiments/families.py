@@ -51,7 +51,8 @@ class Cell:
 
 
 def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
-    """Detector variants scored on every cell: name -> (pipeline config; detector kwargs or None for ``detection.defaults.DEFAULT_DETECTOR``).
+    """Detector variants scored on every cell: name -> (pipeline config; detector kwargs, or
+    None for ``detection.defaults.DEFAULT_DETECTOR``).
     Variants that lost (the recording's own cuts, headway x relative speed states, and the
     session-7 screen) are gone; their numbers stay in docs/families.md."""
     from detection.defaults import DEFAULT_PIPELINE
@@ -73,8 +74,9 @@ def action_regret(d: Any, P: NDArray[np.float64], Q: NDArray[np.int64]) -> NDArr
     V = optimal_value(P, R, g, c)
     adv = (1 - g) * (V[None, :] - (R[None, :] - c[:, None] + g * np.einsum("asn,n->as", P, V)))
     q = np.asarray(Q, dtype=np.float64)
-    out: NDArray[np.float64] = np.einsum("ism,ms->i", q, adv)
-    return out / np.maximum(q.sum(axis=(1, 2)), 1.0) / float(d.score_scale_)
+    per_agent: NDArray[np.float64] = np.einsum("ism,ms->i", q, adv)
+    out: NDArray[np.float64] = per_agent / np.maximum(q.sum(axis=(1, 2)), 1.0)
+    return out / float(d.score_scale_)
 
 
 def mad_fence(s: NDArray[np.float64], k: float = 3.0) -> float:

@@ -131,7 +131,8 @@ class Discretization:
         cuts = self._gap_cuts
         i_gap = np.where(no_leader, len(cuts), np.digitize(g, cuts))
         _, n_dv, n_gap = self._shape
-        return (i_v * (n_dv * n_gap) + i_dv * n_gap + i_gap).astype(np.int64)
+        index: IntArray = (i_v * (n_dv * n_gap) + i_dv * n_gap + i_gap).astype(np.int64)
+        return index
 
     def actions(self, accel_mps2: FloatArray, lane_change: NDArray[np.bool_]) -> IntArray:
         """Action index of each sample. Shapes (T,)."""
