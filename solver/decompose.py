@@ -31,8 +31,10 @@ of the one-piece program whose objective is within ``gap`` of the optimum.
 
 The subproblems are solved in batches (many blocks as one block-diagonal LP per HiGHS call,
 dual simplex from the last basis: between iterations only the row bounds move), in this
-process or in worker processes (``workers``). ``solve_batch`` is a pure function (arrays in,
-cuts and primal values out) so that the per-batch work can move to another engine later.
+process on a pool of ``threads`` (HiGHS releases the GIL while it solves; default: one per
+core this process may use) or in worker processes (``workers``). ``solve_batch`` is a pure
+function (arrays in, cuts and primal values out) so that the per-batch work can move to
+another engine later.
 Cuts are kept by fingerprint across fits (``BendersSolver``): after churn the unchanged blocks'
 cuts are still valid and the master starts nearly right; the blocks' bases are kept by their
 structure (policy and options, not P) and the last optimum's y starts the next solve. A cold
@@ -42,8 +44,9 @@ that picks this solver (``solver.detector.use_benders``): docs/solver.md, "Decom
 
 from __future__ import annotations
 
+import os
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -200,6 +203,7 @@ class BendersSolver:
         max_rounds: int = 500,
         keep_cuts: bool = True,
         sample: int = 10,
+        threads: int | None = None,
     ) -> None:
         self.gap = gap
         self.batch_size = batch_size
@@ -208,6 +212,8 @@ class BendersSolver:
         self.max_rounds = max_rounds
         self.keep_cuts = keep_cuts
         self.sample = sample
+        self.threads = len(os.sched_getaffinity(0)) if threads is None else threads
+        self._thread_pool: ThreadPoolExecutor | None = None
         self.pool = CutPool()
         self._y: FloatArray | None = None
         self._executor: ProcessPoolExecutor | None = None
@@ -218,13 +224,23 @@ class BendersSolver:
         if self._executor is not None:
             self._executor.shutdown()
             self._executor = None
+        if self._thread_pool is not None:
+            self._thread_pool.shutdown()
+            self._thread_pool = None
+
+    def _threads(self) -> ThreadPoolExecutor | None:
+        if self.threads < 2:
+            return None
+        if self._thread_pool is None:
+            self._thread_pool = ThreadPoolExecutor(self.threads, thread_name_prefix="benders")
+        return self._thread_pool
 
     def _backend(self, batches: list[SubproblemBatch]) -> LocalBatches | PoolBatches:
         if self.workers > 0:
             if self._executor is None:
                 self._executor = ProcessPoolExecutor(self.workers)
             return PoolBatches(batches, self._executor)
-        return LocalBatches(batches)
+        return LocalBatches(batches, self._threads())
 
     def solve(
         self, lp: LinearProgram, *, time_limit_s: float = 60.0, agents: int
@@ -283,8 +299,9 @@ class BendersSolver:
         sub = _sub_program(lp, idx)
         inner = BendersSolver(
             gap=self.gap, batch_size=self.batch_size, penalty=self.penalty,
-            max_rounds=self.max_rounds, sample=self.sample,
+            max_rounds=self.max_rounds, sample=self.sample, threads=self.threads,
         )  # fmt: skip
+        inner._thread_pool = self._threads()  # shared, so closed by this solver only
         mine = set(fingerprints(sub))  # the inner solve prunes its pool to these: copy them
         inner.pool.a = {k: list(v) for k, v in self.pool.a.items() if k in mine}
         inner.pool.g = {k: list(self.pool.g[k]) for k in inner.pool.a}
@@ -329,7 +346,8 @@ class BendersSolver:
             return 0
         sub = split_program(_sub_program(lp, new), self.penalty)
         part = LocalBatches(
-            [batch_of(sub, k0, k1) for k0, k1 in batch_ranges(int(new.size), self.batch_size)]
+            [batch_of(sub, k0, k1) for k0, k1 in batch_ranges(int(new.size), self.batch_size)],
+            self._threads(),
         )
         j_of_key = {k: i for i, k in enumerate(run.keys)}
         js_all = np.array([j_of_key[f] for f in sub.fingerprints], dtype=np.int64)

@@ -5,14 +5,15 @@ the block part, with two penalised artificial columns per block; ``batch_of`` ma
 consecutive blocks one block-diagonal LP; ``solve_batch`` solves a batch at a shared point y
 and returns each block's value and cut (a pure function of arrays: it can run in another
 process, or on another machine later). ``LocalBatches`` / ``PoolBatches`` keep the batches
-and their bases in this process or in worker processes.
+and their bases in this process (solved on a thread pool: HiGHS releases the GIL while it
+runs) or in worker processes.
 """
 
 from __future__ import annotations
 
 import hashlib
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -108,11 +109,16 @@ def solve_batch(
 
 
 class LocalBatches:
-    """The batches solved in this process, each kept in its own ``LPHandle`` (warm)."""
+    """The batches solved in this process, each kept in its own ``LPHandle`` (warm); with
+    ``threads``, a round's batches run on that pool (one handle per task, so no handle is
+    shared between threads; the results come back in batch order whatever the pool)."""
 
-    def __init__(self, batches: list[SubproblemBatch]) -> None:
+    def __init__(
+        self, batches: list[SubproblemBatch], threads: ThreadPoolExecutor | None = None
+    ) -> None:
         self.batches = batches
         self._handles = [_handle(b) for b in batches]
+        self._threads = threads
 
     def set_basis(self, i: int, basis: tuple[IntArray, IntArray]) -> None:
         self._handles[i].set_basis(*basis)
@@ -121,11 +127,14 @@ class LocalBatches:
         return self._handles[i].basis()
 
     def solve(self, y: FloatArray) -> list[BatchResult]:
-        out = []
-        for b, h in zip(self.batches, self._handles, strict=True):
+        def one(i: int) -> BatchResult:
+            b, h = self.batches[i], self._handles[i]
             h.set_row_bounds(*_bounds_at(b, y))
-            out.append(_cuts(b, h.run()))
-        return out
+            return _cuts(b, h.run())
+
+        if self._threads is None or len(self.batches) < 2:
+            return [one(i) for i in range(len(self.batches))]
+        return list(self._threads.map(one, range(len(self.batches))))
 
 
 class PoolBatches:

@@ -217,6 +217,24 @@ def test_worker_processes_give_the_same_optimum(
     assert float(lp.c @ pooled) == pytest.approx(float(lp.c @ local), rel=1e-9)
 
 
+def test_threads_give_the_same_solve_as_one_thread(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    """Each batch is solved by one thread from its own basis and the results come back in
+    batch order: the rounds, the cuts and the point are those of the serial solve."""
+    lp = _program(*data)
+    serial, info0 = BendersSolver(batch_size=5, threads=1).solve(lp, agents=36)
+    solver = BendersSolver(batch_size=5, threads=3)
+    try:
+        threaded, info1 = solver.solve(lp, agents=36)
+        assert solver._thread_pool is not None  # the batches did run on the pool
+    finally:
+        solver.close()
+    assert serial is not None and threaded is not None
+    assert info1.iterations == info0.iterations
+    np.testing.assert_array_equal(threaded, serial)
+
+
 def test_resolve_after_the_model_moved(rng: np.random.Generator) -> None:
     """A new P invalidates every cut (new fingerprints); the kept bases and the old point,
     which the new dwelling rows may not admit, still only start the solve."""
