@@ -358,10 +358,10 @@ class LPHandle:
         """Put a basis back (HiGHS completes it when it is not a valid basis)."""
         import highspy
 
-        status = [highspy.HighsBasisStatus(k) for k in range(4)]
+        status = np.array([highspy.HighsBasisStatus(k) for k in range(4)], dtype=object)
         b = highspy.HighsBasis()
-        b.col_status = [status[k] for k in cols.tolist()]
-        b.row_status = [status[k] for k in rows.tolist()]
+        b.col_status = status[cols].tolist()
+        b.row_status = status[rows].tolist()
         b.alien = True
         return int(self._h.setBasis(b)) >= 0
 
@@ -370,8 +370,9 @@ class LPHandle:
         b = self._h.getBasis()
         if not b.valid:
             return None
-        cols = np.fromiter((int(s) for s in b.col_status), dtype=np.int64, count=self.n_cols)
-        rows = np.fromiter((int(s) for s in b.row_status), dtype=np.int64, count=self.n_rows)
+        # .value, not int(): half the time on the 10^5-10^6 statuses of a 5000-driver solve
+        cols = np.fromiter((s.value for s in b.col_status), dtype=np.int64, count=self.n_cols)
+        rows = np.fromiter((s.value for s in b.row_status), dtype=np.int64, count=self.n_rows)
         return cols, rows
 
     def run(self, time_limit_s: float = 60.0) -> LPSolution:
