@@ -315,7 +315,7 @@ class BendersSolver:
 
     def _start(self, lp: LinearProgram) -> tuple[_Run, int, int, list[tuple[int, int]]]:
         split = split_program(lp, self.penalty)
-        ranges = list(batch_ranges(lp.layout.K, self.batch_size))
+        ranges = list(batch_ranges(lp.layout.K, self.batch_size, max(self.threads, 1)))
         backend = self._backend([batch_of(split, k0, k1) for k0, k1 in ranges])
         warm_blocks = self._put_bases(backend, split, ranges)
         keys = list(dict.fromkeys(split.fingerprints))
@@ -346,7 +346,10 @@ class BendersSolver:
             return 0
         sub = split_program(_sub_program(lp, new), self.penalty)
         part = LocalBatches(
-            [batch_of(sub, k0, k1) for k0, k1 in batch_ranges(int(new.size), self.batch_size)],
+            [
+                batch_of(sub, k0, k1)
+                for k0, k1 in batch_ranges(int(new.size), self.batch_size, max(self.threads, 1))
+            ],
             self._threads(),
         )
         j_of_key = {k: i for i, k in enumerate(run.keys)}

@@ -313,6 +313,11 @@ def batch_of(split: Split, k0: int, k1: int) -> SubproblemBatch:
     )
 
 
-def batch_ranges(K: int, size: int) -> Iterator[tuple[int, int]]:
-    for k0 in range(0, K, size):
-        yield k0, min(k0 + size, K)
+def batch_ranges(K: int, size: int, parts: int = 1) -> Iterator[tuple[int, int]]:
+    """Consecutive block ranges of at most ``size`` blocks, as equal as they can be, their
+    number a multiple of ``parts`` (the threads that share them) where K allows: 52 blocks in
+    batches of 50 are 26 + 26, not 50 + 2, and on 2 threads 511 blocks are 12 batches, not 11."""
+    n = -(-K // size) if K else 0
+    n = min(-(-n // parts) * parts, K)
+    bounds = np.linspace(0, K, n + 1).round().astype(np.int64) if n else np.zeros(1, np.int64)
+    yield from zip(bounds[:-1].tolist(), bounds[1:].tolist(), strict=True)

@@ -217,22 +217,54 @@ def test_worker_processes_give_the_same_optimum(
     assert float(lp.c @ pooled) == pytest.approx(float(lp.c @ local), rel=1e-9)
 
 
-def test_threads_give_the_same_solve_as_one_thread(
+def test_a_thread_pool_gives_the_batches_serial_results(
     data: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
-    """Each batch is solved by one thread from its own basis and the results come back in
-    batch order: the rounds, the cuts and the point are those of the serial solve."""
+    """Each batch is solved by one thread from its own handle, and the results come back in
+    batch order: the same values, cuts and pivots as the serial rounds, round after round."""
+    from concurrent.futures import ThreadPoolExecutor
+
     lp = _program(*data)
-    serial, info0 = BendersSolver(batch_size=5, threads=1).solve(lp, agents=36)
+    split = split_program(lp, penalty=1e6)
+    ranges = list(batch_ranges(lp.layout.K, 4, 3))
+    assert len(ranges) % 3 == 0 and len(ranges) >= 6
+    lo, hi = lp.col_lower[split.shared], lp.col_upper[split.shared]
+    serial = LocalBatches([batch_of(split, k0, k1) for k0, k1 in ranges])
+    with ThreadPoolExecutor(3) as pool:
+        threaded = LocalBatches([batch_of(split, k0, k1) for k0, k1 in ranges], pool)
+        for level in (0.3, 0.1, 0.5):
+            y = np.clip(np.full(lo.size, level), lo, hi)
+            for r0, r1 in zip(serial.solve(y), threaded.solve(y), strict=True):
+                np.testing.assert_array_equal(r1.q, r0.q)
+                np.testing.assert_array_equal(r1.g, r0.g)
+                assert r1.iterations == r0.iterations
+
+
+def test_threads_reach_the_serial_optimum(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    lp = _program(*data)
+    _, info0 = BendersSolver(batch_size=5, threads=1).solve(lp, agents=36)
     solver = BendersSolver(batch_size=5, threads=3)
     try:
-        threaded, info1 = solver.solve(lp, agents=36)
-        assert solver._thread_pool is not None  # the batches did run on the pool
+        _, info1 = solver.solve(lp, agents=36)
+        assert solver._thread_pool is not None  # the rounds did run on the pool
     finally:
         solver.close()
-    assert serial is not None and threaded is not None
-    assert info1.iterations == info0.iterations
-    np.testing.assert_array_equal(threaded, serial)
+    assert info1.status == "optimal"
+    assert info1.objective == pytest.approx(info0.objective, rel=1e-9)
+
+
+def test_batch_ranges_are_balanced_and_cover_every_block() -> None:
+    assert list(batch_ranges(52, 50)) == [(0, 26), (26, 52)]
+    for K, size, parts in ((511, 50, 2), (7, 50, 4), (3, 50, 4), (100, 10, 1)):
+        r = list(batch_ranges(K, size, parts))
+        assert r[0][0] == 0 and r[-1][1] == K
+        assert all(a[1] == b[0] for a, b in zip(r, r[1:], strict=False))
+        sizes = [k1 - k0 for k0, k1 in r]
+        assert max(sizes) <= size and max(sizes) - min(sizes) <= 1 and min(sizes) >= 1
+        assert len(r) % parts == 0 or len(r) == K
+    assert list(batch_ranges(0, 50)) == []
 
 
 def test_resolve_after_the_model_moved(rng: np.random.Generator) -> None:
