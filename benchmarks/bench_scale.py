@@ -25,13 +25,17 @@ Every row is checked against the one-piece IPM of the same drivers: relative obj
 max |R_0 - R_0^ipm|, flags that differ. Medians over ``--runs`` repetitions (``--runs-large``
 from 2000 drivers on); every solve has the HiGHS time limit ``--time-limit``; a method that
 did not finish is not repeated at that N and not run at larger N ("not run"). The service's
-rows carry the solver it used (its default: ``solver="auto"``). Rows go to
+rows carry the solver it used (its default: ``solver="auto"``). The decomposition solves its
+batches on one thread per core the process may use; ``--cores K`` pins the benchmark to K
+cores (``os.sched_setaffinity``: a smaller machine, HiGHS included) and names the service's
+rows by it. Rows go to
 ``out/bench_scale.json`` (merged with earlier invocations, so sizes can run one at a time) and
 a log-log plot of all rows to ``docs/figures/scale.png``.
 
     python3 -m benchmarks.bench_scale --sizes 100 500 1000            # about 10 min
     python3 -m benchmarks.bench_scale --sizes 2000 --runs-large 1
     python3 -m benchmarks.bench_scale --sizes 5000 --runs-large 1 --methods ipm service pdlp
+    python3 -m benchmarks.bench_scale --sizes 1000 --methods service --cores 1  # one thread
     python3 -m benchmarks.bench_scale --plot-only
     python3 -m benchmarks.bench_scale --live 180                        # the live sliding window
 """
@@ -186,7 +190,13 @@ def _reference(method: str) -> str:
 
 
 def bench_size(
-    pool: Pool, N: int, runs: int, time_limit: float, methods: list[str], pdlp_tol: float
+    pool: Pool,
+    N: int,
+    runs: int,
+    time_limit: float,
+    methods: list[str],
+    pdlp_tol: float,
+    pinned: bool = False,
 ) -> list[Row]:
     base, churned = pool.inputs(pool.take(N)), pool.inputs(pool.churn(N, 0.1))
     kw = service_kwargs(time_limit)
@@ -222,9 +232,13 @@ def bench_size(
             add("ipm (churned, model held)", fit(ipm, held))
     refs = {name: res[_reference(name)] for name in res}
     rows = [summarise(N, name, ms, refs[name]) for name, ms in res.items()]
+    cores = len(os.sched_getaffinity(0))
     for r in rows:  # the service's method is named by what it used (its default changes)
         if r["method"].startswith("service") and r.get("solver"):
-            r["method"] += f" ({r['solver']})"
+            r["method"] += f" ({r['solver']}{f', {cores} cores' if pinned else ''})"
+        elif pinned:  # not to replace the rows measured on every core
+            r["method"] += f" ({cores} cores)"
+        r["cores"] = cores
     for r in rows:
         r["distinct_blocks"] = churned.distinct if "churn" in r["method"] else base.distinct
         r["time_limit_s"] = time_limit
@@ -440,6 +454,7 @@ def main() -> None:
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
     ap.add_argument("--pdlp-tol", type=float, default=1e-4, help="PDLP's kkt_tolerance (1e-4)")
     ap.add_argument("--plot-only", action="store_true")
+    ap.add_argument("--cores", type=int, default=0, help="pin to this many cores (0: all)")
     ap.add_argument("--live", type=float, default=0.0, help="wall seconds of the live window")
     ap.add_argument(
         "--live-skip",
@@ -448,6 +463,8 @@ def main() -> None:
         help="wall seconds not counted while the window fills (60)",
     )
     args = ap.parse_args()
+    if args.cores:
+        os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.cores])
     rows = load_rows()
     if args.live:
         rows["live"] = live_window(args.live, args.live_skip)
@@ -472,7 +489,10 @@ def main() -> None:
                         "time_limit_s": args.time_limit,
                     }
             runs = args.runs if N < 2000 else args.runs_large
-            for r in bench_size(pool, N, runs, args.time_limit, methods, args.pdlp_tol):
+            got = bench_size(
+                pool, N, runs, args.time_limit, methods, args.pdlp_tol, bool(args.cores)
+            )
+            for r in got:
                 rows[f"{N}|{r['method']}"] = r
             save_rows(rows)
     scale = [r for r in rows.values() if "N" in r]
