@@ -47,13 +47,13 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import sparse
 
-from solver.highs import LPHandle, LPSolution
+from solver.bases import BasisBook
+from solver.master import CutPool, Master, shared_feasible
 from solver.program import LinearProgram, build_program
 from solver.result import SolveInfo
 from solver.subproblems import (
@@ -71,32 +71,6 @@ from solver.subproblems import (
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
-
-
-@dataclass
-class CutPool:
-    """Cuts theta >= a + g^T y per block fingerprint, per unit weight; valid while the
-    fingerprint (the block's subproblem as a function of y) is the same."""
-
-    a: dict[bytes, list[float]] = field(default_factory=dict)
-    g: dict[bytes, list[FloatArray]] = field(default_factory=dict)
-
-    def add(self, key: bytes, a: float, g: FloatArray) -> None:
-        self.a.setdefault(key, []).append(a)
-        self.g.setdefault(key, []).append(g)
-
-    def keep(self, keys: set[bytes], active: dict[bytes, list[int]]) -> None:
-        """Keep only the fingerprints in ``keys`` and, of each, the cuts listed in ``active``."""
-        for key in list(self.a):
-            if key not in keys:
-                del self.a[key], self.g[key]
-            elif key in active:
-                idx = active[key]
-                self.a[key] = [self.a[key][i] for i in idx]
-                self.g[key] = [self.g[key][i] for i in idx]
-
-    def __len__(self) -> int:
-        return sum(len(v) for v in self.a.values())
 
 
 @dataclass(frozen=True)
@@ -118,44 +92,6 @@ class BendersStats:
     new_rounds: int  # rounds over the blocks without cuts only, before the full rounds
 
 
-class _Master:
-    """min c_y^T y + sum_j t_j theta_j over the shared rows and the cuts (an ``LPHandle``)."""
-
-    def __init__(self, lp: LinearProgram, split: Split, theta_cost: FloatArray) -> None:
-        ns, J = split.shared.size, theta_cost.size
-        self.ns, self.J = ns, J
-        A = sparse.hstack(
-            [split.master_A, sparse.csr_array((split.master_A.shape[0], J))], format="csc"
-        )
-        self.h = LPHandle(
-            np.concatenate([lp.c[split.shared], theta_cost]),
-            sparse.csc_array(A),
-            split.master_lower,
-            split.master_upper,
-            np.concatenate([lp.col_lower[split.shared], np.zeros(J)]),
-            np.concatenate([lp.col_upper[split.shared], np.full(J, np.inf)]),
-        )
-        self.n_shared_rows = int(split.master_A.shape[0])
-        self.c_y = lp.c[split.shared]
-        self.theta_cost = theta_cost
-        self.cut_of_row: list[tuple[int, int]] = []  # (theta j, index in the pool's list)
-
-    def add_cuts(self, j: IntArray, a: FloatArray, g: FloatArray, index: list[int]) -> None:
-        """Rows theta_j - g^T y >= a."""
-        k = j.size
-        if k == 0:
-            return
-        rows = sparse.hstack(
-            [sparse.csr_array(-g), sparse.csr_array((np.ones(k), (np.arange(k), j)),
-                                                    shape=(k, self.J))], format="csr"
-        )  # fmt: skip
-        self.h.add_rows(a, np.full(k, np.inf), sparse.csr_array(rows))
-        self.cut_of_row.extend(zip(j.tolist(), index, strict=True))
-
-    def run(self, time_limit_s: float) -> LPSolution:
-        return self.h.run(time_limit_s)
-
-
 @dataclass
 class _Run:
     """The state of one decomposed solve."""
@@ -165,7 +101,7 @@ class _Run:
     keys: list[bytes]  # distinct fingerprints, theta j of each
     first_block: IntArray  # (J,) a block of each fingerprint
     weight: FloatArray  # (K,) w_k / N
-    master: _Master
+    master: Master
     y: FloatArray
     theta: FloatArray
     lb: float = -np.inf
@@ -218,7 +154,7 @@ class BendersSolver:
         self._y: FloatArray | None = None
         self._executor: ProcessPoolExecutor | None = None
         self.stats: BendersStats | None = None
-        self._bases: dict[bytes, tuple[IntArray, IntArray]] = {}  # per structure key
+        self.bases = BasisBook()  # the blocks' last bases, per structure key
 
     def close(self) -> None:
         if self._executor is not None:
@@ -250,7 +186,7 @@ class BendersSolver:
             raise ValueError("BendersSolver: the decomposition solves the LP relaxation only")
         t0 = time.perf_counter()
         if not self.keep_cuts:
-            self.pool, self._bases = CutPool(), {}
+            self.pool, self.bases = CutPool(), BasisBook()
         sample_rounds = self._solve_sample(lp, time_limit_s)
         run, reused, warm_blocks, ranges = self._start(lp)
         t_split = time.perf_counter() - t0
@@ -258,7 +194,7 @@ class BendersSolver:
         self._loop(run, deadline=t0 + time_limit_s)  # ends by the gap, a status or the deadline
         self._prune(run.master, run.keys)
         if self.keep_cuts:
-            self._take_bases(run.backend, run.split, ranges)
+            self.bases.take(run.backend, run.split, ranges)
         values = None
         if run.best is not None:
             self._y = run.best[0]
@@ -305,11 +241,11 @@ class BendersSolver:
         mine = set(fingerprints(sub))  # the inner solve prunes its pool to these: copy them
         inner.pool.a = {k: list(v) for k, v in self.pool.a.items() if k in mine}
         inner.pool.g = {k: list(self.pool.g[k]) for k in inner.pool.a}
-        inner._bases = dict(self._bases)
+        inner.bases.bases = dict(self.bases.bases)
         inner.solve(sub, time_limit_s=time_limit_s, agents=int(idx.size))
         self.pool.a.update(inner.pool.a)
         self.pool.g.update(inner.pool.g)
-        self._bases.update(inner._bases)
+        self.bases.bases.update(inner.bases.bases)
         self._y = inner._y
         return inner.stats.rounds if inner.stats is not None else 0
 
@@ -317,14 +253,14 @@ class BendersSolver:
         split = split_program(lp, self.penalty)
         ranges = list(batch_ranges(lp.layout.K, self.batch_size, max(self.threads, 1)))
         backend = self._backend([batch_of(split, k0, k1) for k0, k1 in ranges])
-        warm_blocks = self._put_bases(backend, split, ranges)
+        warm_blocks = self.bases.put(backend, split, ranges)
         keys = list(dict.fromkeys(split.fingerprints))
         j_of_key = {k: i for i, k in enumerate(keys)}
         theta_of_block = np.array([j_of_key[f] for f in split.fingerprints], dtype=np.int64)
         weight = lp.weights / lp.weights.sum()
         theta_cost = np.bincount(theta_of_block, weights=weight, minlength=len(keys))
-        master = _Master(lp, split, theta_cost.astype(np.float64))
-        reused = self._reuse_cuts(master, keys)
+        master = Master(lp, split, theta_cost.astype(np.float64))
+        reused = master.add_pool(self.pool, keys)
         lo, hi = lp.col_lower[split.shared], lp.col_upper[split.shared]
         ns = split.shared.size
         y = np.clip(np.zeros(ns) if self._y is None or self._y.size != ns else self._y, lo, hi)
@@ -412,7 +348,7 @@ class BendersSolver:
             q = np.concatenate([r.q for r in results])
             g = np.concatenate([r.g for r in results])
             infeas = np.concatenate([r.infeasibility for r in results])
-            if infeas.max(initial=0.0) <= FEAS_TOL and _shared_feasible(run.split, run.y):
+            if infeas.max(initial=0.0) <= FEAS_TOL and shared_feasible(run.split, run.y):
                 value = float(c_y @ run.y + run.weight @ q)
                 if value < run.ub:
                     run.ub, run.best = value, (run.y.copy(), results)
@@ -432,67 +368,7 @@ class BendersSolver:
             if not self._master_step(run, deadline - time.perf_counter()):
                 return
 
-    def _reuse_cuts(self, master: _Master, keys: list[bytes]) -> int:
-        """Put the pool's cuts of this program's fingerprints into the master."""
-        js: list[int] = []
-        idx: list[int] = []
-        a: list[float] = []
-        g: list[FloatArray] = []
-        for j, key in enumerate(keys):
-            got = self.pool.a.get(key, [])
-            js.extend([j] * len(got))
-            idx.extend(range(len(got)))
-            a.extend(got)
-            g.extend(self.pool.g.get(key, []))
-        if js:
-            master.add_cuts(np.array(js, dtype=np.int64), np.array(a), np.stack(g), idx)
-        return len(js)
-
-    def _put_bases(
-        self, backend: LocalBatches | PoolBatches, split: Split, ranges: list[tuple[int, int]]
-    ) -> int:
-        """Start each batch from the bases its blocks' fingerprints ended with last time (new
-        blocks: columns at a bound, rows basic); returns how many blocks had one."""
-        if not self._bases:
-            return 0
-        found = 0
-        for i, (k0, k1) in enumerate(ranges):
-            b = backend.batches[i]
-            cols = np.where(np.isfinite(b.col_lower), 0, np.where(np.isfinite(b.col_upper), 2, 3))
-            rows = np.ones(b.row_block.size, dtype=np.int64)
-            col_pos = _positions(b.col_block, k1 - k0)
-            row_pos = _positions(b.row_block, k1 - k0)
-            for k in range(k0, k1):
-                got = self._bases.get(split.structure[k])
-                if got is None or got[0].size != col_pos[k - k0].size:
-                    continue
-                if got[1].size != row_pos[k - k0].size:
-                    continue
-                cols[col_pos[k - k0]], rows[row_pos[k - k0]] = got
-                found += 1
-            if found:
-                backend.set_basis(i, (cols.astype(np.int64), rows))
-        return found
-
-    def _take_bases(
-        self, backend: LocalBatches | PoolBatches, split: Split, ranges: list[tuple[int, int]]
-    ) -> None:
-        keys = set(split.structure)
-        self._bases = {k: v for k, v in self._bases.items() if k in keys}
-        for i, (k0, k1) in enumerate(ranges):
-            basis = backend.basis(i)
-            if basis is None:
-                continue
-            b = backend.batches[i]
-            col_pos = _positions(b.col_block, k1 - k0)
-            row_pos = _positions(b.row_block, k1 - k0)
-            for k in range(k0, k1):
-                self._bases[split.structure[k]] = (
-                    basis[0][col_pos[k - k0]].copy(),
-                    basis[1][row_pos[k - k0]].copy(),
-                )
-
-    def _prune(self, master: _Master, keys: list[bytes]) -> None:
+    def _prune(self, master: Master, keys: list[bytes]) -> None:
         """Keep, per fingerprint of this program, the cuts binding at the master's optimum and
         the ``KEEP_LAST`` newest, to start the next solve's master from. (Only the binding ones
         and the newest: 1000 synthetic blocks, 10 % churn, 7 full rounds and 2.7 s; every
@@ -520,20 +396,6 @@ def _sub_program(lp: LinearProgram, idx: IntArray) -> LinearProgram:
     if lp.layout.n_dwell:
         dwelling = lp.c[lp.layout.slice("W")] / (opts.dwell_weight * (1.0 - opts.gamma))
     return build_program(lp.P, lp.policies[idx], w, opts, dwelling)
-
-
-def _positions(block: IntArray, B: int) -> list[IntArray]:
-    """Per block 0..B-1, the positions where ``block`` equals it (in order)."""
-    order = np.argsort(block, kind="stable")
-    bounds = np.concatenate([[0], np.cumsum(np.bincount(block, minlength=B))])
-    return [order[bounds[k] : bounds[k + 1]] for k in range(B)]
-
-
-def _shared_feasible(split: Split, y: FloatArray, tol: float = 1e-9) -> bool:
-    if split.master_A.shape[0] == 0:
-        return True
-    act = split.master_A @ y
-    return bool(np.all(act >= split.master_lower - tol) and np.all(act <= split.master_upper + tol))
 
 
 def _recover(
