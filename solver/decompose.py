@@ -148,7 +148,7 @@ class BendersSolver:
         self.max_rounds = max_rounds
         self.keep_cuts = keep_cuts
         self.sample = sample
-        self.threads = len(os.sched_getaffinity(0)) if threads is None else threads
+        self.threads = available_cores() if threads is None else threads
         self._thread_pool: ThreadPoolExecutor | None = None
         self.pool = CutPool()
         self._y: FloatArray | None = None
@@ -385,6 +385,12 @@ class BendersSolver:
             n = len(self.pool.a.get(key, []))
             active.setdefault(key, set()).update(range(max(n - self.KEEP_LAST, 0), n))
         self.pool.keep(set(keys), {k: sorted(v) for k, v in active.items()})
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS has one)."""
+    affinity = getattr(os, "sched_getaffinity", None)
+    return len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
 
 
 def _sub_program(lp: LinearProgram, idx: IntArray) -> LinearProgram:
