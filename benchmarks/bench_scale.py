@@ -57,6 +57,7 @@ from benchmarks.scale_pool import Inputs, Pool, load_pool
 from service.settings import Settings
 from service.worker import detector_kwargs
 from solver import JointIRLDetector, SolveFailedError
+from solver.decompose import available_cores
 from solver.highs import _STATUS, HighsSession, _new_highs, _pass_model
 from solver.program import LinearProgram
 from solver.result import SolveInfo
@@ -232,7 +233,7 @@ def bench_size(
             add("ipm (churned, model held)", fit(ipm, held))
     refs = {name: res[_reference(name)] for name in res}
     rows = [summarise(N, name, ms, refs[name]) for name, ms in res.items()]
-    cores = len(os.sched_getaffinity(0))
+    cores = available_cores()
     for r in rows:  # the service's method is named by what it used (its default changes)
         if r["method"].startswith("service") and r.get("solver"):
             r["method"] += f" ({r['solver']}{f', {cores} cores' if pinned else ''})"

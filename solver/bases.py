@@ -24,9 +24,6 @@ class BasisBook:
     def __init__(self) -> None:
         self.bases: dict[bytes, Basis] = {}
 
-    def __bool__(self) -> bool:
-        return bool(self.bases)
-
     def put(
         self, backend: LocalBatches | PoolBatches, split: Split, ranges: list[tuple[int, int]]
     ) -> int:

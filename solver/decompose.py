@@ -171,6 +171,11 @@ class BendersSolver:
             self._thread_pool = ThreadPoolExecutor(self.threads, thread_name_prefix="benders")
         return self._thread_pool
 
+    def _ranges(self, K: int) -> list[tuple[int, int]]:
+        """The batches of K blocks: at most ``batch_size`` each, as many as a multiple of the
+        threads that share them."""
+        return list(batch_ranges(K, self.batch_size, max(self.threads, 1)))
+
     def _backend(self, batches: list[SubproblemBatch]) -> LocalBatches | PoolBatches:
         if self.workers > 0:
             if self._executor is None:
@@ -251,7 +256,7 @@ class BendersSolver:
 
     def _start(self, lp: LinearProgram) -> tuple[_Run, int, int, list[tuple[int, int]]]:
         split = split_program(lp, self.penalty)
-        ranges = list(batch_ranges(lp.layout.K, self.batch_size, max(self.threads, 1)))
+        ranges = self._ranges(lp.layout.K)
         backend = self._backend([batch_of(split, k0, k1) for k0, k1 in ranges])
         warm_blocks = self.bases.put(backend, split, ranges)
         keys = list(dict.fromkeys(split.fingerprints))
@@ -282,11 +287,7 @@ class BendersSolver:
             return 0
         sub = split_program(_sub_program(lp, new), self.penalty)
         part = LocalBatches(
-            [
-                batch_of(sub, k0, k1)
-                for k0, k1 in batch_ranges(int(new.size), self.batch_size, max(self.threads, 1))
-            ],
-            self._threads(),
+            [batch_of(sub, k0, k1) for k0, k1 in self._ranges(int(new.size))], self._threads()
         )
         j_of_key = {k: i for i, k in enumerate(run.keys)}
         js_all = np.array([j_of_key[f] for f in sub.fingerprints], dtype=np.int64)
