@@ -40,11 +40,11 @@ FloatArray = NDArray[np.float64]
 class Fit:
     P: FloatArray
     policies: NDArray[np.int64]
-    occupancy: FloatArray
+    counts: NDArray[np.int64]  # (N, n, m)
 
 
 def synthetic(N: int, churn: float, seed: int) -> tuple[Fit, Fit]:
-    from solver_cases import partial_agents, random_model
+    from solver_cases import partial_agents, policy_counts, random_model
 
     rng = np.random.default_rng(seed)
     P = random_model(rng, 6, 27, k=3)
@@ -52,7 +52,8 @@ def synthetic(N: int, churn: float, seed: int) -> tuple[Fit, Fit]:
     pis, _ = partial_agents(rng, P, N + k, n_anomalous=(N + k) // 10, visit_prob=0.3, spread=0.15)
     pis = pis[rng.permutation(N + k)]
     occ = np.where(pis >= 0, rng.integers(1, 50, pis.shape), 0).astype(np.float64)
-    return Fit(P, pis[:N], occ[:N]), Fit(P, pis[k : N + k], occ[k : N + k])
+    Q = policy_counts(pis, occ, P.shape[0])
+    return Fit(P, pis[:N], Q[:N]), Fit(P, pis[k : N + k], Q[k : N + k])
 
 
 def sumo(N: int, churn: float, seed: int) -> tuple[Fit, Fit]:
@@ -61,12 +62,12 @@ def sumo(N: int, churn: float, seed: int) -> tuple[Fit, Fit]:
 
     pool = load_pool(seed)
     a, b = pool.inputs(pool.take(N)), pool.inputs(pool.churn(N, churn))
-    return Fit(a.P, a.policies, a.occupancy), Fit(b.P, b.policies, b.occupancy)
+    return Fit(a.P, a.policies, a.counts), Fit(b.P, b.policies, b.counts)
 
 
 def fit(data: Fit, det: JointIRLDetector) -> tuple[JointIRLDetector, float]:
     t0 = time.perf_counter()
-    det.fit(data.P, data.policies, occupancy=data.occupancy)
+    det.fit(data.P, data.policies, counts=data.counts)
     return det, time.perf_counter() - t0
 
 

@@ -117,7 +117,7 @@ def fit(det: JointIRLDetector, inp: Inputs) -> dict[str, Any]:
     """One fit, timed; the measured numbers and the fitted values to compare."""
     t0 = time.perf_counter()
     try:
-        det.fit(inp.P, inp.policies, inp.visited, occupancy=inp.occupancy)
+        det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts)
     except SolveFailedError as e:
         return {
             "wall_s": time.perf_counter() - t0,

@@ -49,7 +49,7 @@ class Inputs:
     P: FloatArray  # (m, n, n), estimated from these drivers' transitions
     policies: IntArray  # (N, n), -1 off the visited states
     visited: NDArray[np.bool_]  # (N, n)
-    occupancy: FloatArray  # (N, n) samples per visited state
+    counts: IntArray  # (N, n, m) samples per visited state and action
 
     @property
     def distinct(self) -> int:
@@ -89,7 +89,7 @@ class Pool:
         P = TransitionModel(DEFAULT_PIPELINE, D, int(idx.size)).P()
         policies, visited = policies_of(Q)
         ids = [self.agent_ids[i] for i in idx.tolist()]
-        return Inputs(ids, P, policies, visited, Q.sum(axis=2).astype(np.float64))
+        return Inputs(ids, P, policies, visited, Q)
 
     def take(self, N: int) -> IntArray:
         """The first ``N`` drivers of the road."""

@@ -22,9 +22,10 @@ DEFAULT_PIPELINE = PipelineConfig(
 
 # Keyword arguments of solver.JointIRLDetector; callers override single keys. Beyond the
 # solver's defaults (docs/case-b.md, "The ladder"): shared action costs in the reward, the
-# dwelling regret under R_0 as the detection measure, a margin of 0.01, the unvisited-state
-# rows for every action and the majority-dwelling term (with the model's training dwelling
-# when the model has one, detection.pipeline.TransitionModel.dwelling).
+# regret under R_0 (where a driver dwells and what it does there) as the detection measure,
+# a margin of 0.01, the unvisited-state rows for every action and the majority-dwelling term
+# (with the model's training dwelling when the model has one,
+# detection.pipeline.TransitionModel.dwelling).
 DEFAULT_DETECTOR: dict[str, Any] = {
     "threshold": "auto",
     "action_cost": True,

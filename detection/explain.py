@@ -1,17 +1,19 @@
 """Why an agent scores what it scores: the states behind its score, in words with units.
 
-Per-state contribution (exact). The default score is the dwelling regret under R_0
-(``solver.mdp.dwelling_regret``, divided by R_0's range ``score_scale_``):
+Per-state contribution (exact). The default score is the regret under R_0
+(``solver.mdp.regret_contributions``, divided by R_0's range ``score_scale_``):
 
-    regret_i = sum_s c_i(s),   c_i(s) = d_i(s) ((1 - gamma) V*(s) - R_0(s)) / range
+    regret_i = sum_s c_i(s),
+    c_i(s) = sum_a q_i(s, a) [((1 - gamma) V*(s) - R_0(s)) + (1 - gamma) (V*(s) - Q*(s, a))] / range
 
-with d_i(s) the agent's share of samples in s and V* the optimal value of R_0 minus the action
-costs; the score is max(regret_i, 0). So the contributions c_i(s) sum to the agent's signed
-regret (``regret_``), and to its score whenever that is positive; a contribution is negative
-where P says a state cannot be held that the agent holds. For the paper's distances
-(``--score distance``) the contribution is |R_i(s) - R_0(s)| / range on the visited states,
-divided by their number for "l1" (the contributions then sum to the score) and not for "linf"
-(their maximum is the score).
+with q_i(s, a) the agent's share of samples in s with action a, V* the optimal value of R_0
+minus the action costs and Q* its action values: what dwelling in s forgoes, plus what the
+agent's actions there forgo. The score is max(regret_i, 0). So the contributions c_i(s) sum to
+the agent's signed regret (``regret_``), and to its score whenever that is positive; a
+contribution is negative where P says a state cannot be held that the agent holds. For the
+paper's distances (``--score distance``) the contribution is |R_i(s) - R_0(s)| / range on
+the visited states, divided by their number for "l1" (the contributions then sum to the
+score) and not for "linf" (their maximum is the score).
 
 States and actions are worded from the ``Discretization`` cuts (``detection.words``).
 "The majority" of an agent is every unflagged agent but itself (every other agent when none is
@@ -33,7 +35,7 @@ from numpy.typing import NDArray
 
 from detection.words import Vocabulary, vocabulary
 from solver.discretize import Discretization
-from solver.mdp import optimal_value
+from solver.mdp import regret_contributions
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -43,19 +45,17 @@ TOP_PLAIN = 2  # states listed (by time share) for an agent whose states add not
 NO_ACTION = "none"  # majority_action where no other driver was seen
 
 
-def score_contributions(det: Any, P: FloatArray, occupancy: FloatArray) -> FloatArray:
+def score_contributions(det: Any, P: FloatArray, counts: IntArray) -> FloatArray:
     """Per agent and state, the contribution to the score of a fitted ``JointIRLDetector``
-    (module docstring); P (m, n, n), occupancy (N, n) samples per agent and state -> (N, n)."""
-    occ = np.asarray(occupancy, dtype=np.float64)
+    (module docstring); P (m, n, n), counts (N, n, m) samples per agent, state and action
+    -> (N, n)."""
+    occ = np.asarray(counts, dtype=np.float64).sum(axis=2)
     active = (np.asarray(det.block_of_) >= 0)[:, None]
     r0 = np.asarray(det.r0_, dtype=np.float64)
     scale = float(det.score_scale_)
     if det.score == "regret":
-        V = optimal_value(P, r0, float(det.gamma), np.asarray(det.action_costs_))
-        gap = (1.0 - float(det.gamma)) * V - r0  # (n,) per-step reward forgone by staying in s
-        tot = occ.sum(axis=1, keepdims=True)
-        share = occ / np.maximum(tot, 1e-300)
-        out: FloatArray = np.where(active, share * gap[None, :] / scale, 0.0)
+        c = regret_contributions(P, r0, float(det.gamma), counts, np.asarray(det.action_costs_))
+        out: FloatArray = np.where(active, c / scale, 0.0)
         return out
     diff = np.abs(np.asarray(det.rewards_, dtype=np.float64) - r0[None, :]) / scale  # 0 unvisited
     if det.distance_ == "l1" and det.normalize:
@@ -69,7 +69,7 @@ def _pct(x: float) -> str:
 
 
 def _metric_words(metric: str) -> str:
-    return "dwelling regret" if metric == "dwelling_regret" else "distance to R_0"
+    return "regret" if metric == "regret" else "distance to R_0"
 
 
 def _state_entry(
@@ -158,7 +158,7 @@ def explain_agents(
     """
     counts = np.asarray(counts, dtype=np.int64)
     occ = counts.sum(axis=2).astype(np.float64)  # (N, n)
-    contrib = score_contributions(det, P, occ)
+    contrib = score_contributions(det, P, counts)
     scores = np.asarray(det.scores_, dtype=np.float64)
     thr = float(det.threshold_ if threshold is None else threshold)
     flags = scores > thr if flagged is None else np.asarray(flagged, dtype=bool)

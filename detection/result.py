@@ -59,11 +59,8 @@ def detect_tracks(
         )
     policies, visited = policies_of(data.Q)
     kw = {**(DEFAULT_DETECTOR if base is None else base), **(overrides or {})}
-    occupancy = data.Q.sum(axis=2)  # samples per agent and visited state
     P = model.P()
-    det = JointIRLDetector(**kw).fit(
-        P, policies, visited, occupancy=occupancy, dwelling=model.dwelling
-    )
+    det = JointIRLDetector(**kw).fit(P, policies, visited, counts=data.Q, dwelling=model.dwelling)
     return Detection(
         data.agent_ids,
         visited,

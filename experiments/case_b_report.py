@@ -128,7 +128,7 @@ def figure(traces: list[ScoreTrace], path: Path, title: str) -> None:
         ax.axhline(float(np.mean([t.threshold for t in ts])), color="k", ls="--", lw=0.8)
         ax.set_title(f"r_a = {rate:g}")
         ax.set_xlabel("agent index in the pool")
-    axes[0][0].set_ylabel("detection measure (the default's: dwelling regret)")
+    axes[0][0].set_ylabel("detection measure (the default's: regret)")
     fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

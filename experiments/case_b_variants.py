@@ -97,7 +97,7 @@ def beyond_policy(v: Variant) -> list[Variant]:
     training dwelling, docs/case-b.md).
     """
     v1 = with_detector(v, "+ action costs", action_cost=True)
-    v2 = with_detector(v1, "+ dwelling regret score", score="regret")
+    v2 = with_detector(v1, "+ regret score (dwelling and actions)", score="regret")
     v3 = with_detector(v2, "+ margin 0.01", beta=0.01)
     v4 = with_detector(v3, "+ every-action unvisited rows", unvisited="all")
     v5 = replace(with_detector(v4, TERM_NAME, dwell_weight=300.0), reference=False)

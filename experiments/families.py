@@ -34,8 +34,6 @@ from experiments.families_data import RATES, Family, all_families, quick_familie
 MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
 DEFAULT = "IRL default"
 PAPER = "paper's distance"
-ACTION = "IRL + action regret"
-WITH_ACTION = {DEFAULT: ACTION}  # variant -> its action-regret row (the same fit)
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
 
@@ -53,30 +51,15 @@ class Cell:
 def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
     """Detector variants scored on every cell: name -> (pipeline config; detector kwargs, or
     None for ``detection.defaults.DEFAULT_DETECTOR``).
-    Variants that lost (the recording's own cuts, headway x relative speed states, and the
-    session-7 screen) are gone; their numbers stay in docs/families.md."""
+    Variants that lost (the recording's own cuts, headway x relative speed states, the
+    session-7 screen, and the dwelling regret without the action regret: the default until
+    session 9) are gone; their numbers stay in docs/families.md."""
     from detection.defaults import DEFAULT_PIPELINE
 
     return {
         DEFAULT: (DEFAULT_PIPELINE, None),
         PAPER: (DEFAULT_PIPELINE, {}),
     }
-
-
-def action_regret(d: Any, P: NDArray[np.float64], Q: NDArray[np.int64]) -> NDArray[np.float64]:
-    """Per agent, the reward per step its observed actions forgo under R_0 and the action costs
-    of the fitted detector ``d``: the mean over its samples (Q (N, n, m) action counts) of
-    (1 - gamma) (V*(s) - Q*(s, a)), divided by the scale of the dwelling regret. The argmax
-    policy drops how often each action is taken; this keeps it."""
-    from solver.mdp import optimal_value
-
-    g, R, c = float(d.gamma), d.r0_, d.action_costs_
-    V = optimal_value(P, R, g, c)
-    adv = (1 - g) * (V[None, :] - (R[None, :] - c[:, None] + g * np.einsum("asn,n->as", P, V)))
-    q = np.asarray(Q, dtype=np.float64)
-    per_agent: NDArray[np.float64] = np.einsum("ism,ms->i", q, adv)
-    out: NDArray[np.float64] = per_agent / np.maximum(q.sum(axis=(1, 2)), 1.0)
-    return out / float(d.score_scale_)
 
 
 def mad_fence(s: NDArray[np.float64], k: float = 3.0) -> float:
@@ -101,7 +84,7 @@ def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
 
 def methods() -> list[str]:
     """Every method a cell is scored with."""
-    return [*variants(), *WITH_ACTION.values(), *BASELINES]
+    return [*variants(), *BASELINES]
 
 
 def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str, Any]]:
@@ -121,8 +104,7 @@ def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str,
     sim_s = time.perf_counter() - t0
     rows: list[dict[str, Any]] = []
     for name, (pipe, kw) in variants().items():
-        plus = WITH_ACTION.get(name)
-        if name in skip and (plus is None or plus in skip):
+        if name in skip:
             continue
         t1 = time.perf_counter()
         model = fit_model(tracks, pipe)
@@ -137,16 +119,8 @@ def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str,
         d = det.detector
         s = np.where(idx >= 0, np.asarray(d.scores_)[np.maximum(idx, 0)], -np.inf)
         pred = np.where(idx >= 0, np.asarray(d.labels_)[np.maximum(idx, 0)], 0)
-        if name not in skip:
-            rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
-                             solve_s=time.perf_counter() - t1, sim_s=sim_s))  # fmt: skip
-        if plus is not None and plus not in skip:  # the same fit, plus the action regret
-            from solver.thresholds import threshold_regret
-
-            a = d.regret_ + action_regret(d, model.P(), det.counts)
-            s = np.where(idx >= 0, a[np.maximum(idx, 0)], -np.inf)
-            pred = np.where(idx >= 0, a[np.maximum(idx, 0)] > threshold_regret(a), 0)
-            rows.append(_row(cell, plus, y, s, pred.astype(np.int64)))
+        rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
+                         solve_s=time.perf_counter() - t1, sim_s=sim_s))  # fmt: skip
     seed = cell.seed * 7919 + int(round(cell.rate * 100))
     if "IsolationForest" not in skip:
         s_if = bl.isolation_forest_scores(tracks, seed)

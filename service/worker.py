@@ -188,9 +188,8 @@ class SolveWorker:
             # estimated as tas detect does, held between refreshes (service.model_refresh)
             P = self.model.P(snap.D, len(rows), t_end)
             policies, visited = policies_of(Q[rows])  # (N, n) each
-            occupancy = Q[rows].sum(axis=2)  # samples per agent and visited state
             extra = {} if self.dwelling is None else {"dwelling": self.dwelling}
-            self.detector.fit(P, policies, visited, occupancy=occupancy, **extra)
+            self.detector.fit(P, policies, visited, counts=Q[rows], **extra)
         except SolveFailedError as e:
             summary = self._summary(e.solve, time.perf_counter() - t0, snap, message=str(e))
             log.warning("solve failed (%s): keeping the last answer", summary.status)

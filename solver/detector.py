@@ -51,14 +51,15 @@ Beyond the paper, two options for data whose drivers "keep" nearly everywhere (c
   reward, R(s) - c_a; without them a policy that keeps speed and lane in every visited state
   is explained by no state reward, so every agent needs margin slack (measured: 50 of 50 in
   a SUMO pool) and the rewards say nothing. See ``solver.program``.
-- ``score="regret"``: the detection measure is the dwelling regret under R_0
-  (``solver.mdp.dwelling_regret``), the reward per step that agent i forgoes, by the
-  majority's reward, in the states it spends its time in, divided by R_0's range; it needs
-  ``fit(..., occupancy=...)`` (samples per state and agent). Where two kinds of drivers take
-  the same actions in the states they share but settle in different states (the distance
-  cannot see that: both are explained by the same reward), the regret does. The automatic
-  threshold is then ``solver.thresholds.threshold_regret``. ``distances_`` keeps
-  d(R_0, R_i) and ``regret_`` the signed regret (whenever an occupancy is given).
+- ``score="regret"``: the detection measure is the regret under R_0 (``solver.mdp.regret``),
+  the reward per step that agent i forgoes, by the majority's reward, by where it spends its
+  time (the dwelling regret) and by what it does there (the action regret), divided by R_0's
+  range; it needs ``fit(..., counts=...)`` (samples per agent, state and action). Where two
+  kinds of drivers take the same argmax actions in the states they share but settle in
+  different states, or take the same actions at other rates (the distance cannot see either:
+  both are explained by the same reward), the regret does. The automatic threshold is then
+  ``solver.thresholds.threshold_regret``. ``distances_`` keeps d(R_0, R_i) and ``regret_``
+  the signed regret (whenever counts are given).
 
 Agents that visited no state carry no information: they are left out of the program and get
 score 0, slack 0 and R_0 as reward.
@@ -79,7 +80,7 @@ from numpy.typing import NDArray
 
 from solver.decompose import BendersSolver
 from solver.highs import SOLVERS, HighsSession
-from solver.mdp import check_transition_model, dwelling_regret
+from solver.mdp import check_transition_model, regret
 from solver.program import LinearProgram, ProgramOptions, build_program
 from solver.result import SolveFailedError, SolveInfo
 from solver.thresholds import (
@@ -217,9 +218,9 @@ class JointIRLDetector:
     states so that policy iteration returns pi_i on them; ``values_`` (N, n) V_i (NaN for
     agents without visits); ``beta_`` (n,) the margins; ``x_`` (N,) the outlier indicators;
     ``scores_`` (N,) the detection measure (``score``: the normalised distances, or the
-    dwelling regret clipped at 0), ``score_scale_`` their divisor; ``distances_`` (N,) the
-    normalised distances; ``regret_`` (N,) the signed dwelling regret (only when ``fit`` got
-    an occupancy); ``action_costs_`` (m,) the shared action costs (zeros without
+    regret clipped at 0), ``score_scale_`` their divisor; ``distances_`` (N,) the
+    normalised distances; ``regret_`` (N,) the signed regret (only when ``fit`` got
+    counts); ``action_costs_`` (m,) the shared action costs (zeros without
     ``action_cost``);
     ``threshold_``; ``labels_`` (N,) 1 = anomalous; ``slack_`` (N,) elastic margin slack;
     ``solve_`` SolveInfo; ``problem_`` and ``distance_`` as resolved from "auto";
@@ -338,27 +339,30 @@ class JointIRLDetector:
         policies: IntArray,
         visited: BoolArray | None = None,
         sample_weight: FloatArray | None = None,
-        occupancy: FloatArray | None = None,
+        counts: FloatArray | IntArray | None = None,
         dwelling: FloatArray | None = None,
     ) -> JointIRLDetector:
         """Solve the joint program for N agents. P (m, n, n); policies (N, n) int, -1 where
         unvisited; visited (N, n) bool (default policies >= 0); sample_weight (N,) > 0;
-        occupancy (N, n) >= 0, samples per agent and state (needed by score="regret");
-        dwelling (n,) >= 0, where ordinary traffic spends its time, for the majority-dwelling
-        term (``dwell_weight`` > 0; e.g. ``TransitionModel.dwelling`` of the training data,
-        normalised here); default: ``majority_dwelling(occupancy)``, estimated from the
-        agents themselves."""
+        counts (N, n, m) >= 0, samples per agent, state and action (needed by
+        score="regret"; their sums over the actions are the agents' occupancy); dwelling
+        (n,) >= 0, where ordinary traffic spends its time, for the majority-dwelling term
+        (``dwell_weight`` > 0; e.g. ``TransitionModel.dwelling`` of the training data,
+        normalised here); default: ``majority_dwelling`` of the agents' occupancy, estimated
+        from the agents themselves."""
         self._check_params()
         P, pi, w = validate_inputs(P, policies, visited, sample_weight)
         N, n = pi.shape
-        occ = None
-        if occupancy is not None:
-            occ = np.asarray(occupancy, dtype=np.float64)
-            if occ.shape != (N, n) or not np.all(np.isfinite(occ)) or np.any(occ < 0):
-                raise ValueError(f"occupancy: expected shape ({N}, {n}) with finite values >= 0")
+        q = occ = None
+        if counts is not None:
+            q = np.asarray(counts, dtype=np.float64)
+            shape = (N, n, P.shape[0])
+            if q.shape != shape or not np.all(np.isfinite(q)) or np.any(q < 0):
+                raise ValueError(f"counts: expected shape {shape} with finite values >= 0")
+            occ = q.sum(axis=2)
         elif self.score == "regret" or (self.dwell_weight > 0 and dwelling is None):
             raise ValueError(
-                'occupancy: required when score="regret", or dwell_weight > 0 without dwelling'
+                'counts: required when score="regret", or dwell_weight > 0 without dwelling'
             )
         ref = None
         if dwelling is not None:
@@ -430,8 +434,8 @@ class JointIRLDetector:
         block_of[act] = inverse
         self._extract(lp, values, block_of)
         scores = self.distances_.copy()
-        if occ is not None:
-            reg = dwelling_regret(P, self.r0_, float(self.gamma), occ, self.action_costs_)
+        if q is not None:
+            reg = regret(P, self.r0_, float(self.gamma), q, self.action_costs_)
             self.regret_: FloatArray = np.where(active, reg / self.score_scale_, 0.0)
             if self.score == "regret":
                 scores = np.maximum(self.regret_, 0.0)
@@ -488,10 +492,10 @@ class JointIRLDetector:
 
     @property
     def metric_(self) -> str:
-        """What ``scores_`` measure, by the contract's name: "dwelling_regret", or the
-        distance ("l1", "linf") with "_visited" in the partial form (e.g. "linf_visited")."""
+        """What ``scores_`` measure, by the contract's name: "regret", or the distance
+        ("l1", "linf") with "_visited" in the partial form (e.g. "linf_visited")."""
         if self.score == "regret":
-            return "dwelling_regret"
+            return "regret"
         return f"{self.distance_}_visited" if self.problem_ == "partial" else str(self.distance_)
 
     def predict(self, eps: float | None = None) -> IntArray:

@@ -217,6 +217,58 @@ def dwelling_regret(
     return out
 
 
+def regret_contributions(
+    P: FloatArray,
+    R: FloatArray,
+    gamma: float,
+    counts: FloatArray | NDArray[np.integer],
+    action_costs: FloatArray | None = None,
+) -> FloatArray:
+    """Per agent and state, the reward per step the agent forgoes under R there: where it
+    dwells and what it does there. counts (N, n, m) >= 0, samples per agent, state and action
+    -> (N, n); a row sums to the agent's regret (``regret``).
+
+    With q_i(s, a) the agent's share of its samples taken in s with action a, V* the optimal
+    value of R(s) - c_a and Q*(s, a) = R(s) - c_a + gamma (P^a V*)(s):
+
+        c_i(s) = sum_a q_i(s, a) [((1 - gamma) V*(s) - R(s)) + (1 - gamma) (V*(s) - Q*(s, a))]
+
+    The first part is the dwelling regret (``dwelling_regret``: what staying in s forgoes
+    against the best reachable discounted average), the second the action regret (what action
+    a forgoes against the best action, per step). The argmax policy keeps neither how long an
+    agent stays where nor how often it takes each action; this keeps both. Agents without
+    samples get 0 everywhere.
+    """
+    R = np.asarray(R, dtype=np.float64)
+    q = np.asarray(counts, dtype=np.float64)
+    m, n = P.shape[0], R.size
+    if q.ndim != 3 or q.shape[1:] != (n, m):
+        raise ValueError(f"counts: expected shape (N, {n}, {m}), got {q.shape}")
+    if not np.all(np.isfinite(q)) or np.any(q < 0):
+        raise ValueError("counts: must be finite and >= 0")
+    c = np.zeros(m) if action_costs is None else np.asarray(action_costs, dtype=np.float64)
+    V = optimal_value(P, R, gamma, c)
+    Qstar = R[:, None] - c[None, :] + gamma * np.einsum("asj,j->sa", P, V)  # (n, m)
+    per_sample = ((1.0 - gamma) * V - R)[:, None] + (1.0 - gamma) * (V[:, None] - Qstar)
+    tot = q.sum(axis=(1, 2))
+    share = q / np.maximum(tot, 1e-300)[:, None, None]
+    out: FloatArray = np.einsum("isa,sa->is", share, per_sample)
+    return out
+
+
+def regret(
+    P: FloatArray,
+    R: FloatArray,
+    gamma: float,
+    counts: FloatArray | NDArray[np.integer],
+    action_costs: FloatArray | None = None,
+) -> FloatArray:
+    """Per agent (N,), the reward per step it forgoes under R by where it dwells and what it
+    does there: the sum of ``regret_contributions`` over the states."""
+    out: FloatArray = regret_contributions(P, R, gamma, counts, action_costs).sum(axis=1)
+    return out
+
+
 def estimate_transition_model(
     D: NDArray[np.integer] | FloatArray, *, prior: Prior = "uniform", alpha: float = 0.0
 ) -> FloatArray:

@@ -116,7 +116,8 @@ def add_parsers(sub: Any) -> None:
         "--score",
         choices=("regret", "distance"),
         default=None,
-        help="detection measure: the dwelling regret (default) or the paper's d(R_0, R_i)",
+        help="detection measure: the regret under R_0 of where a driver dwells and what it "
+        "does there (default), or the paper's d(R_0, R_i)",
     )
     d.add_argument(
         "--dwell-weight",

@@ -64,7 +64,7 @@ def test_contributions_sum_to_the_regret_and_the_listed_numbers_are_the_datas(
 ) -> None:
     det, Q = pool.detector, pool.counts
     occ = Q.sum(axis=2).astype(float)
-    c = score_contributions(det, pool.P, occ)
+    c = score_contributions(det, pool.P, Q)
     np.testing.assert_allclose(c.sum(axis=1), det.regret_, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(np.maximum(c.sum(axis=1), 0.0), det.scores_, atol=1e-12)
     labels, actions = pool.disc.state_labels(), pool.disc.action_labels()
@@ -103,7 +103,7 @@ def test_the_paper_distance_is_explained_by_its_largest_state_term() -> None:
     model = fit_model(tracks, DEFAULT_PIPELINE)
     det = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"score": "distance"})
     assert det.detector.metric_ == "linf_visited"
-    c = score_contributions(det.detector, det.P, det.counts.sum(axis=2).astype(float))
+    c = score_contributions(det.detector, det.P, det.counts)
     np.testing.assert_allclose(c.max(axis=1), det.detector.scores_, atol=1e-9)
     for i, ex in enumerate(det.explanations()):
         if det.detector.scores_[i] > 0:

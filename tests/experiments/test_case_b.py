@@ -89,8 +89,8 @@ def test_only_keeps_the_matching_rungs_and_the_default() -> None:
     vs = variants()
     assert select_variants(vs, None) == vs and select_variants(vs, " , ") == vs
     names = [v.name for v in select_variants(vs, "dwelling, as printed")]
-    assert names == ["as printed", "+ dwelling regret score", TERM_NAME, REFERENCE_NAME,
-                     DEFAULT_NAME]  # fmt: skip
+    regret = "+ regret score (dwelling and actions)"
+    assert names == ["as printed", regret, TERM_NAME, REFERENCE_NAME, DEFAULT_NAME]
     assert [v.name for v in select_variants(vs, "no such rung")] == [DEFAULT_NAME]
 
 

@@ -46,7 +46,7 @@ def test_every_agent_object_explains_its_score(solved: httpx.Client) -> None:
     assert len(page["agents"]) == 23
     for a in page["agents"]:
         ex = a["explanation"]
-        assert ex["metric"] == "dwelling_regret"
+        assert ex["metric"] == "regret"
         assert ex["score"] == pytest.approx(a["distance"], abs=1e-9)  # this solve's score
         # first solve: the averaged score and threshold are the raw ones
         head = "Flagged" if a["flagged"] else "Drives like the majority"

@@ -71,7 +71,7 @@ def test_the_child_gives_the_in_process_answer_first_and_warm(
             assert _answer(child) == _answer(here)
             rc, rh = child.state.result, here.state.result
             assert rc is not None and rh is not None
-            assert rc.threshold == rh.threshold and rc.metric == rh.metric == "dwelling_regret"
+            assert rc.threshold == rh.threshold and rc.metric == rh.metric == "regret"
             np.testing.assert_array_equal(rc.r0, rh.r0)
             assert child.detector.pid is not None
             if step == 0:
@@ -87,10 +87,10 @@ def test_the_fitted_attributes_come_back_and_hyperparameters_go_out() -> None:
     P = rng.random((2, 3, 3))
     P /= P.sum(axis=2, keepdims=True)
     policies = rng.integers(0, 2, size=(6, 3))
-    occupancy = rng.integers(1, 9, size=(6, 3)).astype(np.float64)
+    Q = rng.integers(0, 9, size=(6, 3, 2))  # samples per agent, state and action
     try:
-        assert det.fit(P, policies, occupancy=occupancy) is det
-        ref = JointIRLDetector(**kw).fit(P, policies, occupancy=occupancy)
+        assert det.fit(P, policies, counts=Q) is det
+        ref = JointIRLDetector(**kw).fit(P, policies, counts=Q)
         for name in ("scores_", "rewards_", "slack_", "r0_", "action_costs_", "block_of_",
                      "regret_", "extended_rewards_"):  # fmt: skip
             np.testing.assert_array_equal(getattr(det, name), getattr(ref, name), err_msg=name)
@@ -103,14 +103,14 @@ def test_the_fitted_attributes_come_back_and_hyperparameters_go_out() -> None:
         assert os.getpriority(os.PRIO_PROCESS, pid) == min(19, mine + NICENESS)
         det.lam = 0.5  # reaches the child's detector at the next fit, same process
         ref.lam = 0.5
-        det.fit(P, policies, occupancy=occupancy)
-        ref.fit(P, policies, occupancy=occupancy)
+        det.fit(P, policies, counts=Q)
+        ref.fit(P, policies, counts=Q)
         assert det.pid == pid
         np.testing.assert_array_equal(det.r0_, ref.r0_)
         assert det.solve_.objective == ref.solve_.objective
         # an exception of the fit: the same type and message, the child's traceback as its cause
         with pytest.raises(ValueError, match="policies: expected shape") as e:
-            det.fit(P, policies[:, :2], occupancy=occupancy)
+            det.fit(P, policies[:, :2], counts=Q)
         assert isinstance(e.value.__cause__, RemoteTraceback)
         assert "validate_inputs" in str(e.value.__cause__)
         assert det.pid == pid  # the child lives on
@@ -147,7 +147,7 @@ def _inputs(worker: SolveWorker) -> dict[str, Any]:
     snap = worker.store.snapshot()
     P = TransitionModel(DEFAULT_PIPELINE, snap.D, snap.n_agents).P()
     policies, visited = policies_of(snap.Q)
-    return {"P": P, "policies": policies, "visited": visited, "occupancy": snap.Q.sum(axis=2)}
+    return {"P": P, "policies": policies, "visited": visited, "counts": snap.Q}
 
 
 def test_a_child_killed_between_solves_is_replaced_cold(

@@ -63,7 +63,7 @@ def _result(rng: np.random.Generator, n_agents: int = 30) -> DetectionResult:
         states=STATES,
         r0=rng.random(len(STATES)),
         threshold=0.7,
-        metric="dwelling_regret",
+        metric="regret",
         agents=agents,
         window=WindowInfo(0.0, 60.0, n_agents, 1500),
         solve=SolveSummary("optimal", 1.25, 300, True, "lp", n_agents, solver="ipm", blocks=9),

@@ -138,7 +138,7 @@ def test_results_follow_the_detector(store: TrajectoryStore) -> None:
     snap = store.snapshot()
     assert res.window.agents == len(res.agents) == snap.n_agents
     assert res.window.transitions == snap.n_transitions
-    assert res.metric == "dwelling_regret" and res.threshold == det.threshold_
+    assert res.metric == "regret" and res.threshold == det.threshold_
     np.testing.assert_allclose(res.r0, det.r0_)
     flagged = res.flagged()
     assert [a.distance for a in flagged] == sorted((a.distance for a in flagged), reverse=True)
@@ -179,7 +179,7 @@ def test_the_service_runs_the_one_default_detector(store: TrajectoryStore) -> No
     assert summary.status == "optimal" and res is not None
     for key, value in DEFAULT_DETECTOR.items():  # the same configuration as tas detect
         assert getattr(det, key) == value, key
-    assert res.metric == "dwelling_regret"
+    assert res.metric == "regret"
     np.testing.assert_allclose(det.scores_, np.maximum(det.regret_, 0.0))
     by_id = {a.agent_id: a.distance for a in res.agents}
     ids = store.snapshot().agent_ids

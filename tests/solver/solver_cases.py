@@ -59,3 +59,15 @@ def partial_agents(
     visited[np.arange(n_agents), rng.integers(0, n, n_agents)] = True
     labels = np.r_[np.zeros(n_normal), np.ones(n_anomalous)].astype(np.int64)
     return np.where(visited, pis, -1), labels
+
+
+def policy_counts(policies: np.ndarray, occupancy: np.ndarray, m: int) -> np.ndarray:
+    """Action counts (N, n, m) of agents that take their policy's action in every sample:
+    ``occupancy`` (N, n) samples in each state, all of them at ``policies`` (N, n)."""
+    pis = np.asarray(policies)
+    occ = np.asarray(occupancy)
+    N, n = pis.shape
+    Q = np.zeros((N, n, m), dtype=np.int64)
+    i, s = np.nonzero(pis >= 0)
+    Q[i, s, pis[i, s]] = np.rint(occ[i, s]).astype(np.int64)
+    return Q

@@ -10,9 +10,16 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from solver_cases import policy_counts
 
 from solver import JointIRLDetector
-from solver.mdp import dwelling_regret, optimal_value, policy_iteration
+from solver.mdp import (
+    dwelling_regret,
+    optimal_value,
+    policy_iteration,
+    regret,
+    regret_contributions,
+)
 
 KEEP, UP, DOWN = 0, 1, 2
 
@@ -105,6 +112,29 @@ def test_dwelling_regret_hand_solved() -> None:
         dwelling_regret(P, np.array([1.0, 0.0]), g, -occ)
 
 
+def test_regret_adds_what_the_actions_forgo_hand_solved() -> None:
+    # the chain above: V* = (10, 9), Q*(0, .) = (10, 9.1), Q*(1, .) = (8.1, 9); an action
+    # forgoes (1 - gamma)(V* - Q*) per step: 0.09 for "go" in 0 and for "stay" in 1
+    P = np.zeros((2, 2, 2))
+    P[0] = np.eye(2)
+    P[1] = np.array([[0.0, 1.0], [1.0, 0.0]])
+    g, R = 0.9, np.array([1.0, 0.0])
+    Q = np.zeros((4, 2, 2))
+    Q[0, 0, 0] = 10  # stays in the best state
+    Q[1, 1, 0] = 4  # stays where the reward says to leave, and does not leave
+    Q[2, 0, 1] = Q[2, 1, 1] = 2  # shuttles: leaves the best state, leaves the other one
+    c = regret_contributions(P, R, g, Q)
+    assert c == pytest.approx(np.array([[0, 0], [0, 0.99], [0.045, 0.45], [0, 0]]))
+    assert regret(P, R, g, Q) == pytest.approx([0.0, 0.99, 0.495, 0.0])
+    # the dwelling part alone is dwelling_regret of the same samples
+    dwell = dwelling_regret(P, R, g, Q.sum(axis=2))
+    assert dwell == pytest.approx([0.0, 0.9, 0.45, 0.0])
+    with pytest.raises(ValueError, match="counts: expected shape"):
+        regret(P, R, g, Q[:, :, :1])
+    with pytest.raises(ValueError, match="counts: must be finite"):
+        regret(P, R, g, -Q)
+
+
 def test_regret_score_flags_agents_that_settle_where_the_majority_would_not() -> None:
     # everyone keeps in the states they visit; the majority settles in states 3-4 (and
     # passes through 2), the anomalous agents settle in 0-1. Same actions, different places:
@@ -121,16 +151,20 @@ def test_regret_score_flags_agents_that_settle_where_the_majority_would_not() ->
     occ[:16, 2], occ[:16, 3:] = 2.0, 20.0
     occ[16:, :2] = 20.0
     det = JointIRLDetector(beta=0.01, action_cost=True, score="regret")
-    det.fit(P, pis, occupancy=occ)
+    det.fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
     truth = np.r_[np.zeros(16), np.ones(4)].astype(int)
     assert np.array_equal(det.labels_, truth)
     assert np.allclose(det.scores_, np.maximum(det.regret_, 0.0))
     assert det.distances_.shape == (20,)
-    by_distance = JointIRLDetector(beta=0.01, action_cost=True).fit(P, pis, occupancy=occ)
+    by_distance = JointIRLDetector(beta=0.01, action_cost=True).fit(
+        P, pis, counts=policy_counts(pis, occ, P.shape[0])
+    )
     assert by_distance.labels_.sum() == 0  # same actions where they act: same reward
-    no_costs = JointIRLDetector(beta=0.01, score="regret").fit(P, pis, occupancy=occ)
+    no_costs = JointIRLDetector(beta=0.01, score="regret").fit(
+        P, pis, counts=policy_counts(pis, occ, P.shape[0])
+    )
     assert not np.array_equal(no_costs.labels_, truth)  # slack-ridden R_0 says little
-    with pytest.raises(ValueError, match='occupancy: required when score="regret"'):
+    with pytest.raises(ValueError, match='counts: required when score="regret"'):
         JointIRLDetector(score="regret").fit(P, pis)
-    with pytest.raises(ValueError, match="occupancy"):
-        JointIRLDetector().fit(P, pis, occupancy=np.ones((3, n)))
+    with pytest.raises(ValueError, match="counts: expected shape"):
+        JointIRLDetector().fit(P, pis, counts=np.ones((3, n, 3)))

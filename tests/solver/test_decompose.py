@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from solver_cases import partial_agents, random_model
+from solver_cases import partial_agents, policy_counts, random_model
 
 from detection.defaults import DEFAULT_DETECTOR
 from solver import JointIRLDetector
@@ -118,8 +118,12 @@ def test_detector_with_benders_scores_and_flags_as_one_piece(
     data: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
     P, pis, occ = data
-    one = JointIRLDetector(**DEFAULT_DETECTOR).fit(P, pis, occupancy=occ)
-    dec = JointIRLDetector(**{**DEFAULT_DETECTOR, "solver": "benders"}).fit(P, pis, occupancy=occ)
+    one = JointIRLDetector(**DEFAULT_DETECTOR).fit(
+        P, pis, counts=policy_counts(pis, occ, P.shape[0])
+    )
+    dec = JointIRLDetector(**{**DEFAULT_DETECTOR, "solver": "benders"}).fit(
+        P, pis, counts=policy_counts(pis, occ, P.shape[0])
+    )
     assert one.solve_.solver == "ipm" and dec.solve_.solver == "benders"
     assert dec.solve_.objective == pytest.approx(one.solve_.objective, rel=1e-6)
     np.testing.assert_allclose(dec.r0_, one.r0_, atol=1e-4)
@@ -289,14 +293,16 @@ def test_unmerged_copies_share_one_epigraph_column(
     P, pis, occ = data
     twice, occ2 = np.vstack([pis, pis[:10]]), np.vstack([occ, occ[:10]])
     kw = {**DEFAULT_DETECTOR, "merge_identical": False}
-    one = JointIRLDetector(**kw).fit(P, twice, occupancy=occ2)
+    one = JointIRLDetector(**kw).fit(P, twice, counts=policy_counts(twice, occ2, P.shape[0]))
     dec = JointIRLDetector(**{**kw, "solver": "benders", "warm_start": True})
-    dec.fit(P, twice, occupancy=occ2)
+    dec.fit(P, twice, counts=policy_counts(twice, occ2, P.shape[0]))
     assert dec.solve_.blocks == 46 and dec.solve_.objective == pytest.approx(
         one.solve_.objective, rel=1e-6
     )
     np.testing.assert_array_equal(dec.labels_, one.labels_)
-    dec.fit(P, twice, occupancy=occ2)  # the same data again: warm, one round
+    dec.fit(
+        P, twice, counts=policy_counts(twice, occ2, P.shape[0])
+    )  # the same data again: warm, one round
     assert dec.solve_.warm_start and dec.solve_.objective == pytest.approx(
         one.solve_.objective, rel=1e-6
     )

@@ -42,7 +42,7 @@ def test_json_output_is_the_contract_object_and_nothing_else(obs_file: Path) -> 
     labels = Discretization().state_labels()
     assert d["states"] == labels
     assert len(d["r0"]) == 27 and all(isinstance(x, float) for x in d["r0"])
-    assert isinstance(d["threshold"], float) and d["metric"] == "dwelling_regret"  # the default
+    assert isinstance(d["threshold"], float) and d["metric"] == "regret"  # the default
     assert {a["agent_id"] for a in d["agents"]} == {f"veh{i}" for i in range(12)}
     for a in d["agents"]:
         assert set(a) >= {"agent_id", "distance", "flagged", "visited_states", "reward"}
@@ -65,7 +65,7 @@ def test_paper_and_score_switch_the_measure(obs_file: Path) -> None:
 def test_dwell_weight_switches_the_majority_dwelling_term(obs_file: Path) -> None:
     default = json.loads(tas("detect", str(obs_file), "--json").stdout)
     off = json.loads(tas("detect", str(obs_file), "--json", "--dwell-weight", "0").stdout)
-    assert off["metric"] == default["metric"] == "dwelling_regret"
+    assert off["metric"] == default["metric"] == "regret"
     assert off["r0"] != default["r0"]  # the term moves R_0's peaks
     bad = tas("detect", str(obs_file), "--dwell-weight", "-1")
     assert bad.returncode == 2 and "dwell_weight" in bad.stderr and "Traceback" not in bad.stderr
@@ -77,7 +77,7 @@ def test_eps_and_contamination_override_the_threshold(obs_file: Path) -> None:
     r = tas("detect", str(obs_file), "--json", "--contamination", "0.25")
     dist = sorted(a["distance"] for a in json.loads(r.stdout)["agents"])
     flagged = sum(a["flagged"] for a in json.loads(r.stdout)["agents"])
-    assert flagged <= 3 and (flagged == 3 or dist[-1] == dist[-4])
+    assert flagged <= 3 and (flagged == 3 or dist[-3] == dist[-4])  # fewer only on a tie
 
 
 def test_human_output_lists_agents(obs_file: Path) -> None:
