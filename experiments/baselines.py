@@ -288,6 +288,22 @@ def accuracy_f1(y_true: IntArray, y_pred: IntArray) -> tuple[float, float]:
     return acc, (2.0 * tp / denom) if denom > 0 else 0.0
 
 
+def best_f1(y_true: Any, scores: Any) -> float:
+    """The largest F1 of the anomalous class over every threshold on ``scores`` (flag the
+    agents at or above it; tied scores go together): what the best label-free threshold
+    rule could reach with this ranking, a ceiling, not a result. 0 without anomalies."""
+    y = np.asarray(y_true, dtype=bool)
+    s = np.asarray(scores, dtype=np.float64)
+    pos = int(y.sum())
+    if pos == 0:
+        return 0.0
+    order = np.argsort(-s, kind="stable")
+    tp = np.cumsum(y[order])
+    k = np.arange(1, s.size + 1)
+    last = np.r_[s[order][1:] != s[order][:-1], True]  # the end of each run of tied scores
+    return float(np.max(2.0 * tp[last] / (pos + k[last])))
+
+
 def roc_auc(y_true: Any, scores: Any) -> float:
     """Area under the ROC curve: the probability that a random anomalous agent scores above a
     random normal one (ties count half); NaN when one class is absent."""

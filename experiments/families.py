@@ -71,13 +71,14 @@ def mad_fence(s: NDArray[np.float64], k: float = 3.0) -> float:
 
 def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
          pred: NDArray[np.int64], **extra: Any) -> dict[str, Any]:  # fmt: skip
-    from experiments.baselines import accuracy_f1, roc_auc
+    from experiments.baselines import accuracy_f1, best_f1, roc_auc
 
     acc, f1 = accuracy_f1(y, pred)
     return {
         "family": cell.family.name, "source": cell.family.source, "kind": cell.family.kind,
         "seconds": cell.family.seconds, "seed": cell.seed, "method": method,
         "anomaly_rate": cell.rate, "auc": roc_auc(y, s), "accuracy": acc, "f1": f1,
+        "f1_best": best_f1(y, s),
         "agents": int(y.size), "anomalous": int(y.sum()), **extra,
     }  # fmt: skip
 

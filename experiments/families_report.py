@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-METRICS = ("auc", "accuracy", "f1")
+METRICS = ("auc", "accuracy", "f1", "f1_best")  # f1_best: rows since session 9
 
 
 def _mean(xs: list[float]) -> float:
@@ -27,7 +27,8 @@ def per_rate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     for (family, method, rate), rs in sorted(groups.items()):
         out.append({
             "family": family, "source": rs[0]["source"], "kind": rs[0]["kind"], "method": method,
-            "anomaly_rate": rate, **{k: round(_mean([r[k] for r in rs]), 4) for k in METRICS},
+            "anomaly_rate": rate,
+            **{k: round(_mean([r.get(k, float("nan")) for r in rs]), 4) for k in METRICS},
             "seeds": len(rs), "agents": round(_mean([r["agents"] for r in rs]), 1),
         })  # fmt: skip
     return out
@@ -82,6 +83,14 @@ def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> s
             lines.append(f"| **{label} {g}** | " + " | ".join(cells) + " |")
     cells = [_fmt(_avg([fam[(f, m)] for f in families if (f, m) in fam])) for m in methods]
     lines.append("| **all families** | " + " | ".join(cells) + " |")
+    lines += ["", "F1 at the best threshold for each ranking (a ceiling on what any threshold rule "
+              "could reach, not a result; chosen with the labels), against the F1 at the method's "
+              "own threshold:", "", "| group | " + " | ".join(methods) + " |",
+              "|---" * (len(methods) + 1) + "|"]  # fmt: skip
+    for g, fs in [*sorted(groups_of(families, source).items()), ("all families", families)]:
+        vs = [_avg([fam[(f, m)] for f in fs if (f, m) in fam]) for m in methods]
+        cells = ["-" if v is None else f"{v['f1_best']:.2f} (own {v['f1']:.2f})" for v in vs]
+        lines.append(f"| {g} | " + " | ".join(cells) + " |")
     irl = [m for m in methods if m.startswith("IRL")]
     if len(irl) > 1:
         lines += ["", "Leave one source out (choose among the IRL variants on the other sources):",
@@ -91,6 +100,14 @@ def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> s
             lines.append(f"| {r['held_out']} | {r['chosen']} | {r['f1_chosen_on']:.2f} | "
                          f"{r['f1']:.2f} | {r['auc']:.2f} |")  # fmt: skip
     return "\n".join(lines) + "\n"
+
+
+def groups_of(families: list[str], source: dict[str, str]) -> dict[str, list[str]]:
+    """The families of each source."""
+    out: dict[str, list[str]] = defaultdict(list)
+    for f in families:
+        out[f"source {source[f]}"].append(f)
+    return out
 
 
 def _kind(f: str) -> str:
