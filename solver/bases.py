@@ -24,6 +24,16 @@ class BasisBook:
     def __init__(self) -> None:
         self.bases: dict[bytes, Basis] = {}
 
+    def copy(self) -> BasisBook:
+        """A book with the same bases (the statuses are not changed in place: shared)."""
+        out = BasisBook()
+        out.bases = dict(self.bases)
+        return out
+
+    def update(self, other: BasisBook) -> None:
+        """Take ``other``'s bases, replacing this book's of the same structures."""
+        self.bases.update(other.bases)
+
     def put(
         self, backend: LocalBatches | PoolBatches, split: Split, ranges: list[tuple[int, int]]
     ) -> int:

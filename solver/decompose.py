@@ -243,14 +243,12 @@ class BendersSolver:
             max_rounds=self.max_rounds, sample=self.sample, threads=self.threads,
         )  # fmt: skip
         inner._thread_pool = self._threads()  # shared, so closed by this solver only
-        mine = set(fingerprints(sub))  # the inner solve prunes its pool to these: copy them
-        inner.pool.a = {k: list(v) for k, v in self.pool.a.items() if k in mine}
-        inner.pool.g = {k: list(self.pool.g[k]) for k in inner.pool.a}
-        inner.bases.bases = dict(self.bases.bases)
+        # the inner solve prunes its pool and book to the sample's blocks: give it copies
+        inner.pool = self.pool.subset(set(fingerprints(sub)))
+        inner.bases = self.bases.copy()
         inner.solve(sub, time_limit_s=time_limit_s, agents=int(idx.size))
-        self.pool.a.update(inner.pool.a)
-        self.pool.g.update(inner.pool.g)
-        self.bases.bases.update(inner.bases.bases)
+        self.pool.update(inner.pool)
+        self.bases.update(inner.bases)
         self._y = inner._y
         return inner.stats.rounds if inner.stats is not None else 0
 

@@ -34,6 +34,16 @@ class CutPool:
         self.a.setdefault(key, []).append(a)
         self.g.setdefault(key, []).append(g)
 
+    def subset(self, keys: set[bytes]) -> CutPool:
+        """A new pool with copies of the cut lists of the fingerprints in ``keys``."""
+        have = [k for k in self.a if k in keys]
+        return CutPool({k: list(self.a[k]) for k in have}, {k: list(self.g[k]) for k in have})
+
+    def update(self, other: CutPool) -> None:
+        """Take ``other``'s cut lists, replacing this pool's of the same fingerprints."""
+        self.a.update(other.a)
+        self.g.update(other.g)
+
     def keep(self, keys: set[bytes], active: dict[bytes, list[int]]) -> None:
         """Keep only the fingerprints in ``keys`` and, of each, the cuts listed in ``active``."""
         for key in list(self.a):
