@@ -190,4 +190,6 @@ def _command(args: argparse.Namespace) -> str:
         parts.append("--quick")
     if args.runs is not None:
         parts.append(f"--runs {args.runs}")
+    if getattr(args, "sources", None):
+        parts.append(f"--sources {args.sources}")
     return " ".join(parts)

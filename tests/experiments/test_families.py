@@ -52,3 +52,14 @@ def test_leave_one_source_out_chooses_on_the_other_sources() -> None:
     assert out["ring"]["f1"] == pytest.approx(0.2)
     text = markdown(rr, "cmd", 1.0)
     assert "| **all families** |" in text and "Leave one source out" in text
+
+
+def test_the_printed_command_reruns_the_same_cells() -> None:
+    import argparse
+
+    from experiments.families import _command
+
+    args = argparse.Namespace(seed=2, quick=False, runs=None, sources="ring")
+    assert _command(args) == "tas reproduce families --seed 2 --sources ring"
+    args = argparse.Namespace(seed=0, quick=True, runs=1, sources=None)
+    assert _command(args) == "tas reproduce families --seed 0 --quick --runs 1"
