@@ -49,7 +49,6 @@ def score_contributions(det: Any, P: FloatArray, counts: IntArray) -> FloatArray
     """Per agent and state, the contribution to the score of a fitted ``JointIRLDetector``
     (module docstring); P (m, n, n), counts (N, n, m) samples per agent, state and action
     -> (N, n)."""
-    occ = np.asarray(counts, dtype=np.float64).sum(axis=2)
     active = (np.asarray(det.block_of_) >= 0)[:, None]
     r0 = np.asarray(det.r0_, dtype=np.float64)
     scale = float(det.score_scale_)
@@ -59,7 +58,8 @@ def score_contributions(det: Any, P: FloatArray, counts: IntArray) -> FloatArray
         return out
     diff = np.abs(np.asarray(det.rewards_, dtype=np.float64) - r0[None, :]) / scale  # 0 unvisited
     if det.distance_ == "l1" and det.normalize:
-        diff = diff / np.maximum((occ > 0).sum(axis=1, keepdims=True), 1)
+        visited = np.asarray(counts).sum(axis=2) > 0
+        diff = diff / np.maximum(visited.sum(axis=1, keepdims=True), 1)
     res: FloatArray = np.where(active, diff, 0.0)
     return res
 

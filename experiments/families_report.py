@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -74,10 +75,8 @@ def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> s
         cells = [_fmt(fam.get((f, m))) for m in methods]
         lines.append(f"| {f} | " + " | ".join(cells) + " |")
     source = {r["family"]: r["source"] for r in rate_rows}
-    for label, pick in (("source", source.__getitem__), ("kind", _kind)):
-        groups: dict[str, list[str]] = defaultdict(list)
-        for f in families:
-            groups[pick(f)].append(f)
+    by_source = _groups(families, source.__getitem__)
+    for label, groups in (("source", by_source), ("kind", _groups(families, _kind))):
         for g, fs in sorted(groups.items()):
             cells = [_fmt(_avg([fam[(f, m)] for f in fs if (f, m) in fam])) for m in methods]
             lines.append(f"| **{label} {g}** | " + " | ".join(cells) + " |")
@@ -87,7 +86,8 @@ def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> s
               "could reach, not a result; chosen with the labels), against the F1 at the method's "
               "own threshold:", "", "| group | " + " | ".join(methods) + " |",
               "|---" * (len(methods) + 1) + "|"]  # fmt: skip
-    for g, fs in [*sorted(groups_of(families, source).items()), ("all families", families)]:
+    rows = [(f"source {g}", fs) for g, fs in sorted(by_source.items())]
+    for g, fs in [*rows, ("all families", families)]:
         vs = [_avg([fam[(f, m)] for f in fs if (f, m) in fam]) for m in methods]
         cells = ["-" if v is None else f"{v['f1_best']:.2f} (own {v['f1']:.2f})" for v in vs]
         lines.append(f"| {g} | " + " | ".join(cells) + " |")
@@ -102,11 +102,11 @@ def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> s
     return "\n".join(lines) + "\n"
 
 
-def groups_of(families: list[str], source: dict[str, str]) -> dict[str, list[str]]:
-    """The families of each source."""
+def _groups(families: list[str], pick: Callable[[str], str]) -> dict[str, list[str]]:
+    """The families of each group ``pick`` names (a source, a kind), in their order."""
     out: dict[str, list[str]] = defaultdict(list)
     for f in families:
-        out[f"source {source[f]}"].append(f)
+        out[pick(f)].append(f)
     return out
 
 
