@@ -74,12 +74,14 @@ def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
     from experiments.baselines import accuracy_f1, best_f1, roc_auc
 
     acc, f1 = accuracy_f1(y, pred)
+    ranking = [float(v) if np.isfinite(v) else None for v in np.asarray(s, dtype=np.float64)]
     return {
         "family": cell.family.name, "source": cell.family.source, "kind": cell.family.kind,
         "seconds": cell.family.seconds, "seed": cell.seed, "method": method,
         "anomaly_rate": cell.rate, "auc": roc_auc(y, s), "accuracy": acc, "f1": f1,
         "f1_best": best_f1(y, s),
-        "agents": int(y.size), "anomalous": int(y.sum()), **extra,
+        "agents": int(y.size), "anomalous": int(y.sum()),
+        "y": y.astype(int).tolist(), "score": ranking, **extra,
     }  # fmt: skip
 
 
@@ -120,8 +122,13 @@ def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str,
         d = det.detector
         s = np.where(idx >= 0, np.asarray(d.scores_)[np.maximum(idx, 0)], -np.inf)
         pred = np.where(idx >= 0, np.asarray(d.labels_)[np.maximum(idx, 0)], 0)
+        extra: dict[str, Any] = {}
+        if getattr(d, "regret_", None) is not None:  # the signed regret its threshold reads
+            reg = np.asarray(d.regret_)[np.maximum(idx, 0)]
+            active = (idx >= 0) & (np.asarray(d.block_of_)[np.maximum(idx, 0)] >= 0)
+            extra["regret"] = [float(v) if a else None for v, a in zip(reg, active, strict=True)]
         rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
-                         solve_s=time.perf_counter() - t1, sim_s=sim_s))  # fmt: skip
+                         solve_s=time.perf_counter() - t1, sim_s=sim_s, **extra))  # fmt: skip
     seed = cell.seed * 7919 + int(round(cell.rate * 100))
     if "IsolationForest" not in skip:
         s_if = bl.isolation_forest_scores(tracks, seed)

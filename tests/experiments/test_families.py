@@ -3,11 +3,14 @@ leave-one-source-out choice."""
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
+from experiments.baselines import accuracy_f1, roc_auc
 from experiments.families import DEFAULT, Cell, methods, score_cell
 from experiments.families_data import Family, all_families, quick_families
 from experiments.families_report import lofo, markdown, per_family, per_rate
+from solver.thresholds import threshold_regret
 
 
 def test_the_family_lists() -> None:
@@ -26,6 +29,17 @@ def test_a_dense_ring_cell_finds_the_cautious_drivers() -> None:
     assert set(by) == set(methods())
     assert all(r["agents"] == 160 and r["anomalous"] == 32 for r in rows)
     assert by[DEFAULT]["auc"] >= 0.8 and by[DEFAULT]["f1"] >= 0.6
+    # every row keeps its per-driver labels and ranking (a new threshold rule is measured on
+    # them without re-solving): they give back the row's AUC, and the default's signed regret
+    # gives back its own flags under its own rule
+    for r in rows:
+        s = np.array([-np.inf if v is None else v for v in r["score"]])
+        assert len(r["y"]) == s.size == 160
+        assert roc_auc(np.array(r["y"]), s) == pytest.approx(r["auc"])
+    reg = np.array([np.nan if v is None else v for v in by[DEFAULT]["regret"]])
+    flags = reg > threshold_regret(reg[np.isfinite(reg)])
+    _, f1 = accuracy_f1(np.array(by[DEFAULT]["y"]), flags.astype(np.int64))
+    assert f1 == pytest.approx(by[DEFAULT]["f1"])
 
 
 def _row(family: str, source: str, method: str, rate: float, f1: float) -> dict[str, object]:
