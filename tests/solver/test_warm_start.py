@@ -112,3 +112,31 @@ def test_failed_warm_start_falls_back_to_cold(
     assert det.solve_.status == "optimal" and det.solve_.warm_start is False
     cold = JointIRLDetector().fit(P, second)
     assert det.solve_.objective == pytest.approx(cold.solve_.objective, rel=1e-6)
+
+
+def test_a_kept_basis_goes_back_as_it_is_and_a_short_one_is_completed(
+    rng: np.random.Generator,
+) -> None:
+    import scipy.sparse as sp
+
+    from solver.highs import LPHandle
+
+    m, n = 60, 40
+    A = sp.random(m, n, density=0.1, random_state=1, format="csc")
+    act = A @ rng.random(n)
+    args = (rng.random(n), A, act - 1, act + 1, np.zeros(n), np.full(n, 2.0))
+    first = LPHandle(*args)
+    ref = first.run()
+    basis = first.basis()
+    assert basis is not None
+    kept = LPHandle(*args)
+    assert kept.is_complete(*basis)  # one basic per row: HiGHS takes it without completing it
+    assert kept.set_basis(*basis)
+    again = kept.run()
+    assert again.iterations == 0 and again.objective == pytest.approx(ref.objective, abs=1e-12)
+    cols, rows = basis[0].copy(), basis[1].copy()
+    rows[int(np.flatnonzero(rows == 1)[0])] = 0  # one basic variable short: HiGHS completes it
+    short = LPHandle(*args)
+    assert not short.is_complete(cols, rows)
+    assert short.set_basis(cols, rows)
+    assert short.run().objective == pytest.approx(ref.objective, abs=1e-9)
