@@ -253,13 +253,23 @@ def _bellman_bound(
     in those rows. With action costs the row carries c_a, or with ``mean_cost`` the mean of
     the costs (for a P of one averaged action). The Bellman inequality of ``unvisited_rows``
     (per block's V) and ``dwelling_rows`` (the shared W)."""
-    n_rows = states.size
-    coef = -gamma * P[actions, states, :]  # (rows, n)
-    coef[np.arange(n_rows), states] += 1.0
-    r, s2 = np.nonzero(coef)
+    n_rows, n = states.size, P.shape[1]
+    # the transition rows' nonzeros only (P holds about a third of its entries: a dense
+    # (rows, n) array was two thirds of the assembly at 1000 drivers); the +1 of V(s) is an
+    # entry of its own, summed with -gamma P(s, s) when the program's matrix is built
+    flat = P.reshape(-1, n)
+    nz_row, nz_col = np.nonzero(flat)
+    indptr = np.searchsorted(nz_row, np.arange(flat.shape[0] + 1))
+    src = actions * n + states
+    length = indptr[src + 1] - indptr[src]
+    first = np.concatenate([[0], np.cumsum(length)[:-1]])
+    pos = np.repeat(indptr[src] - first, length) + np.arange(int(length.sum()))
+    r = np.concatenate([np.repeat(np.arange(n_rows), length), np.arange(n_rows)])
+    s2 = np.concatenate([nz_col[pos], states])
+    coef = np.concatenate([-gamma * flat[nz_row[pos], nz_col[pos]], np.ones(n_rows)])
     rows = [r, np.arange(n_rows)]
     cols = [value_col(r, s2), layout.start("R0") + states]
-    vals = [coef[r, s2], -np.ones(n_rows)]
+    vals = [coef, -np.ones(n_rows)]
     if layout.n_costs:
         mc = layout.n_costs
         if mean_cost:

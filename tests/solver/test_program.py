@@ -131,3 +131,28 @@ def test_example_iii_1_only_trivial_rewards() -> None:
     det = JointIRLDetector(beta=0.05).fit(STAY_SWITCH, pis)
     assert det.slack_[0] == pytest.approx(0.05, rel=1e-6)  # V1 = V2 and the slack pays beta
     assert np.ptp(det.rewards_[0]) == pytest.approx(0.0, abs=1e-9)  # a trivial reward
+
+
+def test_the_bellman_bound_rows_are_v_minus_gamma_p_v_on_the_nonzeros(
+    rng: np.random.Generator,
+) -> None:
+    from scipy import sparse
+
+    from solver.layout import Entries, VariableLayout
+    from solver.program import _bellman_bound
+
+    m, n, gamma = 3, 7, 0.9
+    P = rng.random((m, n, n)) * (rng.random((m, n, n)) < 0.4)  # many exact zeros
+    P[:, :, 0] += 1e-3  # every row sums to more than 0
+    P /= P.sum(axis=2, keepdims=True)
+    layout = VariableLayout(n=n, K=1, entries=Entries.from_visited(np.ones((1, n), bool)),
+                            z_per_entry=True, n_costs=0, n_dwell=n)  # fmt: skip
+    states, actions = rng.integers(0, n, 40), rng.integers(0, m, 40)
+    W = layout.start("W")
+    r, c, v = _bellman_bound(P, states, actions, lambda rows, s2: W + s2, layout, gamma)
+    got = sparse.coo_array((v, (r, c)), shape=(40, layout.n_cols)).toarray()
+    want = -gamma * P[actions, states, :]
+    want[np.arange(40), states] += 1.0
+    np.testing.assert_array_equal(got[:, W : W + n], want)
+    np.testing.assert_array_equal(got[np.arange(40), layout.start("R0") + states], -1.0)
+    assert np.count_nonzero(v) == v.size  # no stored zeros
