@@ -91,6 +91,15 @@ def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> s
         vs = [_avg([fam[(f, m)] for f in fs if (f, m) in fam]) for m in methods]
         cells = ["-" if v is None else f"{v['f1_best']:.2f} (own {v['f1']:.2f})" for v in vs]
         lines.append(f"| {g} | " + " | ".join(cells) + " |")
+    lines += ["", "By anomaly rate: F1 (AUC) over the families of each source at that rate:", "",
+              "| source | rate | " + " | ".join(methods) + " |",
+              "|---" * (len(methods) + 2) + "|"]  # fmt: skip
+    for g, fs in [*rows, ("all families", families)]:
+        for rate in sorted({r["anomaly_rate"] for r in rate_rows}):
+            vs = [_avg([r for r in rate_rows if r["method"] == m and r["anomaly_rate"] == rate
+                        and r["family"] in fs]) for m in methods]  # fmt: skip
+            lines.append(f"| {g.removeprefix('source ')} | {rate:.0%} | "
+                         + " | ".join(_fmt(v) for v in vs) + " |")  # fmt: skip
     irl = [m for m in methods if m.startswith("IRL")]
     if len(irl) > 1:
         lines += ["", "Leave one source out (choose among the IRL variants on the other sources):",

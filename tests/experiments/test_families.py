@@ -66,6 +66,9 @@ def test_leave_one_source_out_chooses_on_the_other_sources() -> None:
     assert out["ring"]["f1"] == pytest.approx(0.2)
     text = markdown(rr, "cmd", 1.0)
     assert "| **all families** |" in text and "Leave one source out" in text
+    # by rate: ring at 10 % is A 0.8 (AUC 0.8), B 0.2; all families at 30 %: A 0.5, B 0.5
+    assert "| ring | 10% | 0.80 (0.80) | 0.20 (0.20) |" in text
+    assert "| all families | 30% | 0.50 (0.50) | 0.50 (0.50) |" in text
 
 
 def test_the_printed_command_reruns_the_same_cells() -> None:
