@@ -3,6 +3,8 @@ leave-one-source-out choice."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -80,3 +82,25 @@ def test_the_printed_command_reruns_the_same_cells() -> None:
     assert _command(args) == "tas reproduce families --seed 2 --sources ring"
     args = argparse.Namespace(seed=0, quick=True, runs=1, sources=None)
     assert _command(args) == "tas reproduce families --seed 0 --quick --runs 1"
+
+
+def test_threshold_rules_are_measured_on_recorded_cells(tmp_path: Path) -> None:
+    import json
+
+    from experiments.families_thresholds import RULES, f1_of, load_cells, min_error_split
+
+    rng = np.random.default_rng(0)
+    y = np.r_[np.zeros(90, int), np.ones(10, int)]
+    regret = np.r_[rng.normal(0.02, 0.01, 90), rng.normal(0.3, 0.05, 10)]
+    row = {"family": "ring-105/cautious/150s", "method": DEFAULT, "anomaly_rate": 0.1,
+           "y": y.tolist(), "regret": [*regret[:-1].tolist(), None], "f1_best": 1.0}  # fmt: skip
+    (tmp_path / "cells.jsonl").write_text(json.dumps({"key": "k", "rows": [row]}) + "\n")
+    (got,) = load_cells([tmp_path])
+    # two groups 14 standard deviations apart: Otsu's cut and the minimum-error cut both find
+    # the 9 scored anomalous drivers (the tenth has no regret: never flagged)
+    assert f1_of(got, RULES["otsu"]) == pytest.approx(2 * 9 / 19)
+    assert 0.06 < min_error_split(regret) < 0.2
+    # Otsu assumes equal spreads: a small, wide anomalous group draws its cut into that group,
+    # the minimum-error cut stays in the valley
+    wide = np.r_[rng.normal(0.0, 0.01, 90), rng.uniform(0.1, 1.0, 10)]
+    assert 0.02 < min_error_split(wide) < 0.1 < threshold_regret(wide)
