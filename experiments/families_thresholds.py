@@ -10,9 +10,13 @@ directories (cells no choice used):
 
 Every rule sees the regrets alone (no labels), flags nobody at or below ``REGRET_FLOOR``, and
 keeps the paper's |M^c| > |M| (the cluster below the cut holds the majority; where a split
-leaves no majority below, the robust fence median + 3 MAD of the signed regrets decides):
+leaves no majority below, the robust fence median + 3 MAD of the signed regrets decides, except
+in the default, which first splits the part above the cut again):
 
-- ``otsu``: the default's ``threshold_regret`` (Otsu's split of the regrets clipped at 0);
+- ``otsu (the default)``: ``threshold_regret`` (Otsu's split of the regrets clipped at 0,
+  split again above the cut while the drivers above it are no minority);
+- ``otsu, then the fence``: the default until session 10, the fence wherever Otsu's first
+  split leaves no majority below;
 - ``otsu, log``: Otsu's split of log(regret + floor);
 - ``min error``: Kittler and Illingworth's minimum-error split (two Gaussians of their own
   weights and spreads; Otsu's criterion assumes equal spreads, so a small and wide anomalous
@@ -86,8 +90,21 @@ def _with_majority(split: Callable[[FloatArray], float], log: bool, positive: bo
     return rule
 
 
+def otsu_fence(s: FloatArray) -> float:
+    """The default's rule until session 10: Otsu's split of the regrets clipped at 0, and the
+    fence wherever that split leaves no majority below (no second split)."""
+    if s.size < 3:
+        return float(max(REGRET_FLOOR, _fence(s))) if s.size else REGRET_FLOOR
+    c = np.maximum(s, 0.0)
+    t, _ = two_cluster_split(c)
+    if np.count_nonzero(c <= t) <= s.size / 2:
+        t = _fence(s)
+    return float(max(REGRET_FLOOR, t))
+
+
 RULES: dict[str, Rule] = {
-    "otsu": threshold_regret,
+    "otsu (the default)": threshold_regret,
+    "otsu, then the fence (until session 10)": otsu_fence,
     "otsu, log": _with_majority(lambda y: two_cluster_split(y)[0], log=True),
     "min error": _with_majority(min_error_split, log=False),
     "min error, log": _with_majority(min_error_split, log=True),

@@ -136,14 +136,16 @@ def threshold_auto(
 def threshold_regret(
     regret: FloatArray, *, k: float = AUTO_K, floor: float = REGRET_FLOOR
 ) -> float:
-    """The automatic threshold of the dwelling regret (``score="regret"``).
+    """The automatic threshold of the regret (``score="regret"``).
 
     1. Work on the regrets clipped at 0 (a negative regret means as little as 0: the agent
        forgoes nothing) and on their values, not their log (normal agents' regrets sit near 0
        rather than spanning orders of magnitude like the distances).
-    2. Split them in two clusters (Otsu, ``two_cluster_split``) and keep the split when the
-       lower cluster holds the majority (the paper's |M^c| > |M|); otherwise median +
-       k * 1.4826 * MAD of the signed regrets.
+    2. Split them in two clusters (Otsu, ``two_cluster_split``). While the agents above the cut
+       are not a minority (the paper's |M^c| > |M|), the majority's cluster reaches past the
+       cut: split the regrets above it again, and so on, until the cluster below holds the
+       majority. Only where no split gets there (too few or equal values above the cut):
+       median + k * 1.4826 * MAD of the signed regrets.
     3. Never below ``floor`` (1 % of R_0's range per step).
 
     No separation test, unlike ``threshold_auto``: at anomaly rates of 10 to 40 % the two
@@ -152,12 +154,23 @@ def threshold_regret(
     where the regret carries no signal but spreads widely, the upper cluster is flagged
     anyway (30 of 80 agents of the low-density example in docs/detect.md, ROC AUC 0.53);
     ``eps`` or ``contamination`` are the way out there.
+
+    Until session 10 a first split with no majority below went straight to the fence, which
+    on recorded families cells flagged nobody in 22 of 254 (every one of them: F1 0, among them
+    a cell ranked at AUC 0.96); splitting the upper part again raised the mean F1 on 6 of the
+    24 families of the choice cells and lowered it on none (docs/families.md, "Session 10").
     """
     s = _scores(regret)
     if s.size < 3:
         return float(max(floor, _mad_fence(s, k))) if s.size else float(floor)
     c = np.maximum(s, 0.0)
     t, _ = two_cluster_split(c)
+    upper = c[c > t]
+    while np.count_nonzero(c <= t) <= s.size / 2 and upper.size >= 3:
+        t_next, _ = two_cluster_split(upper)
+        if t_next <= t:  # a guard: the split of values above t lies above t
+            break
+        t, upper = t_next, upper[upper > t_next]
     if np.count_nonzero(c <= t) <= s.size / 2:
         t = _mad_fence(s, k)
     return float(max(floor, t))

@@ -98,7 +98,7 @@ def test_threshold_rules_are_measured_on_recorded_cells(tmp_path: Path) -> None:
     (got,) = load_cells([tmp_path])
     # two groups 14 standard deviations apart: Otsu's cut and the minimum-error cut both find
     # the 9 scored anomalous drivers (the tenth has no regret: never flagged)
-    assert f1_of(got, RULES["otsu"]) == pytest.approx(2 * 9 / 19)
+    assert f1_of(got, RULES["otsu (the default)"]) == pytest.approx(2 * 9 / 19)
     assert 0.06 < min_error_split(regret) < 0.2
     # Otsu assumes equal spreads: a small, wide anomalous group draws its cut into that group,
     # the minimum-error cut stays in the valley

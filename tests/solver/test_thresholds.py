@@ -81,9 +81,16 @@ def test_threshold_regret_splits_the_regrets_and_keeps_small_ones_unflagged(
     t = threshold_regret(np.r_[normal, odd])
     assert normal.max() < t < odd.min()
     assert threshold_regret(rng.normal(0.0, 0.002, 50)) == REGRET_FLOOR  # nothing above 1 %
-    # a split whose lower side is no majority is refused: the robust fence instead
-    skewed = np.r_[np.zeros(20), np.full(30, 0.05) + rng.normal(0, 0.001, 30)]
-    assert threshold_regret(skewed) > 0.05 - 0.01
+    # a first split whose lower side is no majority: the part above it is split again
+    # (a clump of zero regrets and a spread normal group, 45 % far above them)
+    zeros, spread, far = np.zeros(25), rng.uniform(0.01, 0.03, 30), rng.uniform(0.1, 0.2, 45)
+    t = threshold_regret(np.r_[zeros, spread, far])
+    assert spread.max() < t < far.min()
+    # until the cluster below holds the majority, however many splits that takes
+    lifted = np.r_[np.zeros(20), np.full(30, 0.05) + rng.normal(0, 0.001, 30)]
+    assert np.count_nonzero(lifted > threshold_regret(lifted)) < 25
+    # equal values above the first cut cannot be split: none of them is flagged
+    assert threshold_regret(np.r_[np.zeros(20), np.full(30, 0.05)]) > 0.05 - 0.01
     assert threshold_regret(np.array([0.5, 0.6])) >= 0.5  # too few to split: the fence
     with pytest.raises(ValueError, match="scores"):
         threshold_regret(np.array([0.1, np.nan, 0.2]))
