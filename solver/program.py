@@ -251,9 +251,9 @@ def _bellman_bound(
     """COO triplets (local rows, columns, values) of V(s) - gamma (P^a V)(s) - R_0(s) [+ c_a],
     one row per pair (states[i], actions[i]), V(s)'s column twice where P^a(s, s) > 0 (the
     matrix is their sum, as ``build_program`` makes it); ``value_col(rows, s2)`` gives the
-    column of V(s2) in those rows. With action costs the row carries c_a, or with ``mean_cost`` the mean of
-    the costs (for a P of one averaged action). The Bellman inequality of ``unvisited_rows``
-    (per block's V) and ``dwelling_rows`` (the shared W)."""
+    column of V(s2) in those rows. With action costs the row carries c_a, or with
+    ``mean_cost`` the mean of the costs (for a P of one averaged action). The Bellman
+    inequality of ``unvisited_rows`` (per block's V) and ``dwelling_rows`` (the shared W)."""
     n_rows, n = states.size, P.shape[1]
     # the transition rows' nonzeros only (P holds about a third of its entries: a dense
     # (rows, n) array was two thirds of the assembly at 1000 drivers); the +1 of V(s) is an
