@@ -1,7 +1,9 @@
 """Live detection quality: `tas serve` with its defaults, polled against its scenario's labels.
 
 Starts ``tas serve`` (embedded SUMO scenario, every setting at its default unless given with
-``--env NAME=VALUE``) on a free loopback port, then every ``--poll`` wall seconds for
+``--env NAME=VALUE``) on a free loopback port, with a fresh ``TAS_DATA_DIR`` (a temporary
+directory: out of the box means no observation database from an earlier run, which ``tas
+serve`` would otherwise load into its window at start), then every ``--poll`` wall seconds for
 ``--minutes`` reads ``GET /v1/agents`` and ``GET /v1/scenario`` (the scenario's ground truth) and
 prints one row per poll: simulated window end, agents, flagged, anomalous, F1 of the flags, AUC of
 the averaged score, and flag persistence (share of the agents present in both this poll and the
@@ -22,6 +24,7 @@ import socket
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 from typing import Any
 
@@ -83,7 +86,8 @@ def main() -> int:
     ap.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
                     help="a setting for tas serve (repeatable)")  # fmt: skip
     args = ap.parse_args()
-    env = {**os.environ, **dict(e.split("=", 1) for e in args.env)}
+    data_dir = tempfile.TemporaryDirectory(prefix="bench-live-")
+    env = {**os.environ, "TAS_DATA_DIR": data_dir.name, **dict(e.split("=", 1) for e in args.env)}
     port = _free_port()
     cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--log-level", "warning"]
     proc = subprocess.Popen(cmd, env=env)
@@ -129,6 +133,8 @@ def main() -> int:
             proc.wait(30)
         except subprocess.TimeoutExpired:
             proc.kill()
+            proc.wait(30)
+        data_dir.cleanup()
     late = [r for r in rows if r["min"] >= args.from_min]
     if not late:
         print("no poll after --from-min")
