@@ -22,6 +22,8 @@ in the default, which first splits the part above the cut again):
   weights and spreads; Otsu's criterion assumes equal spreads, so a small and wide anomalous
   group draws its cut into that group, away from the valley between the two);
 - ``min error, log``: the same on log(regret + floor);
+- ``..., positive``: the four above on the regrets above the floor only (a clump of zero
+  regrets is what no two-cluster criterion models);
 - ``fence``: median + 3 x 1.4826 x MAD of the signed regrets alone.
 """
 
@@ -37,7 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from experiments.baselines import accuracy_f1
-from experiments.families import DEFAULT
+from experiments.families import DEFAULT, mad_fence
 from solver.thresholds import AUTO_K, REGRET_FLOOR, threshold_regret, two_cluster_split
 
 FloatArray = NDArray[np.float64]
@@ -45,8 +47,7 @@ Rule = Callable[[FloatArray], float]
 
 
 def _fence(s: FloatArray) -> float:
-    med = float(np.median(s))
-    return med + AUTO_K * 1.4826 * float(np.median(np.abs(s - med)))
+    return mad_fence(s, AUTO_K)
 
 
 def min_error_split(y: FloatArray) -> float:
