@@ -119,13 +119,13 @@ def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str,
             continue
         pos = {a: k for k, a in enumerate(det.agent_ids)}
         idx = np.array([pos.get(tr.agent_id, -1) for tr in tracks])
-        d = det.detector
-        s = np.where(idx >= 0, np.asarray(d.scores_)[np.maximum(idx, 0)], -np.inf)
-        pred = np.where(idx >= 0, np.asarray(d.labels_)[np.maximum(idx, 0)], 0)
+        d, at = det.detector, np.maximum(idx, 0)
+        s = np.where(idx >= 0, np.asarray(d.scores_)[at], -np.inf)
+        pred = np.where(idx >= 0, np.asarray(d.labels_)[at], 0)
         extra: dict[str, Any] = {}
         if getattr(d, "regret_", None) is not None:  # the signed regret its threshold reads
-            reg = np.asarray(d.regret_)[np.maximum(idx, 0)]
-            active = (idx >= 0) & (np.asarray(d.block_of_)[np.maximum(idx, 0)] >= 0)
+            reg = np.asarray(d.regret_)[at]
+            active = (idx >= 0) & (np.asarray(d.block_of_)[at] >= 0)
             extra["regret"] = [float(v) if a else None for v, a in zip(reg, active, strict=True)]
         rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
                          solve_s=time.perf_counter() - t1, sim_s=sim_s, **extra))  # fmt: skip

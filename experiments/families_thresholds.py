@@ -91,28 +91,19 @@ def _with_majority(split: Callable[[FloatArray], float], log: bool, positive: bo
     return rule
 
 
-def otsu_fence(s: FloatArray) -> float:
-    """The default's rule until session 10: Otsu's split of the regrets clipped at 0, and the
-    fence wherever that split leaves no majority below (no second split)."""
-    if s.size < 3:
-        return float(max(REGRET_FLOOR, _fence(s))) if s.size else REGRET_FLOOR
-    c = np.maximum(s, 0.0)
-    t, _ = two_cluster_split(c)
-    if np.count_nonzero(c <= t) <= s.size / 2:
-        t = _fence(s)
-    return float(max(REGRET_FLOOR, t))
+def _otsu(y: FloatArray) -> float:
+    return two_cluster_split(y)[0]
 
 
 RULES: dict[str, Rule] = {
     "otsu (the default)": threshold_regret,
-    "otsu, then the fence (until session 10)": otsu_fence,
-    "otsu, log": _with_majority(lambda y: two_cluster_split(y)[0], log=True),
+    # the default until session 10: the fence wherever Otsu's first split leaves no majority
+    "otsu, then the fence (until session 10)": _with_majority(_otsu, log=False),
+    "otsu, log": _with_majority(_otsu, log=True),
     "min error": _with_majority(min_error_split, log=False),
     "min error, log": _with_majority(min_error_split, log=True),
-    "otsu, positive": _with_majority(lambda y: two_cluster_split(y)[0], log=False, positive=True),
-    "otsu, log, positive": _with_majority(
-        lambda y: two_cluster_split(y)[0], log=True, positive=True
-    ),
+    "otsu, positive": _with_majority(_otsu, log=False, positive=True),
+    "otsu, log, positive": _with_majority(_otsu, log=True, positive=True),
     "min error, positive": _with_majority(min_error_split, log=False, positive=True),
     "min error, log, positive": _with_majority(min_error_split, log=True, positive=True),
     "fence": lambda s: float(max(REGRET_FLOOR, _fence(s))) if s.size else REGRET_FLOOR,

@@ -166,11 +166,10 @@ def threshold_regret(
     c = np.maximum(s, 0.0)
     t, _ = two_cluster_split(c)
     upper = c[c > t]
+    # each split of the values above t lies within them, so ``upper`` shrinks every round
     while np.count_nonzero(c <= t) <= s.size / 2 and upper.size >= 3:
-        t_next, _ = two_cluster_split(upper)
-        if t_next <= t:  # a guard: the split of values above t lies above t
-            break
-        t, upper = t_next, upper[upper > t_next]
+        t, _ = two_cluster_split(upper)
+        upper = upper[upper > t]
     if np.count_nonzero(c <= t) <= s.size / 2:
         t = _mad_fence(s, k)
     return float(max(floor, t))
