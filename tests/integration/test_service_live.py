@@ -64,7 +64,10 @@ def live(
     )
     with (
         serve_in_thread(create_app(settings)) as url,
-        httpx.Client(base_url=url, timeout=120.0) as c,
+        # idle connections expire on the client first: uvicorn closes them after 5 s
+        # (timeout_keep_alive), httpx's default expiry is also 5 s, and a request sent on a
+        # connection the server is closing at that moment gets a dropped connection
+        httpx.Client(base_url=url, timeout=120.0, limits=httpx.Limits(keepalive_expiry=1.0)) as c,
     ):
         assert c.get("/healthz").json()["status"] == "ok"
         assert c.get("/v1/reward").status_code == 503
