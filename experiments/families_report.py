@@ -1,10 +1,10 @@
 """Output of the families benchmark: results.json, table.md (per family, per source, overall,
-leave-one-source-out) and families.png."""
+leave one source out and leave one family out) and families.png."""
 
 from __future__ import annotations
 
 import json
-from collections import defaultdict
+from collections import Counter, defaultdict
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -43,17 +43,20 @@ def per_family(rate_rows: list[dict[str, Any]]) -> dict[tuple[str, str], dict[st
     return {k: {m: _mean([r[m] for r in rs]) for m in METRICS} for k, rs in groups.items()}
 
 
-def lofo(rate_rows: list[dict[str, Any]], candidates: list[str]) -> list[dict[str, Any]]:
-    """Leave one source out: choose the candidate with the best mean F1 on the families of the
-    other sources, report its F1 and AUC on the left-out source's families."""
+def leave_one_out(
+    rate_rows: list[dict[str, Any]], candidates: list[str], by: str = "source"
+) -> list[dict[str, Any]]:
+    """Leave one group out, ``by`` "source" or "family": for each group, choose the candidate
+    with the best mean F1 on the families of the other groups, report its F1 and AUC on the
+    left-out group's families."""
     fam = per_family(rate_rows)
-    source = {r["family"]: r["source"] for r in rate_rows}
+    group = {r["family"]: r[by] for r in rate_rows}
     out = []
-    for held in sorted(set(source.values())):
+    for held in sorted(set(group.values())):
 
         def score(c: str, inside: bool, metric: str, held: str = held) -> float:
             return _mean([v[metric] for (f, m), v in fam.items()
-                          if m == c and (source[f] == held) == inside])  # fmt: skip
+                          if m == c and (group[f] == held) == inside])  # fmt: skip
 
         chosen = max(candidates, key=lambda c: score(c, False, "f1"))
         out.append({
@@ -105,9 +108,21 @@ def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> s
         lines += ["", "Leave one source out (choose among the IRL variants on the other sources):",
                   "", "| held out | chosen | F1 where chosen | F1 held out | AUC held out |",
                   "|---|---|---|---|---|"]  # fmt: skip
-        for r in lofo(rate_rows, irl):
+        for r in leave_one_out(rate_rows, irl):
             lines.append(f"| {r['held_out']} | {r['chosen']} | {r['f1_chosen_on']:.2f} | "
                          f"{r['f1']:.2f} | {r['auc']:.2f} |")  # fmt: skip
+        folds = leave_one_out(rate_rows, irl, by="family")
+        chosen = Counter(r["chosen"] for r in folds)
+        lines += ["", "Leave one family out (choose on the other families, report on the one "
+                  f"left out; {len(folds)} folds): held-out F1 (AUC) "
+                  f"{_mean([r['f1'] for r in folds]):.2f} ({_mean([r['auc'] for r in folds]):.2f}) "
+                  "averaged over the families; chosen: "
+                  + ", ".join(f"{m} in {k}" for m, k in chosen.most_common()) + "."]  # fmt: skip
+        changed = [r for r in folds if r["chosen"] != chosen.most_common(1)[0][0]]
+        if changed:
+            lines += ["", "| held out | chosen | F1 held out | AUC held out |", "|---|---|---|---|"]
+            lines += [f"| {r['held_out']} | {r['chosen']} | {r['f1']:.2f} | {r['auc']:.2f} |"
+                      for r in changed]  # fmt: skip
     return "\n".join(lines) + "\n"
 
 

@@ -2,9 +2,9 @@
 
 ``tas reproduce families`` keeps, per cell, every driver's label and the default's signed regret
 (``cells.jsonl``). This script re-thresholds those regrets with each rule of ``RULES`` (the
-ranking is the detector's own: only the cut moves), chooses a rule by leave one source out on
-the ``--choose`` directories, and reports every rule, and the chosen one, on the ``--report``
-directories (cells no choice used):
+ranking is the detector's own: only the cut moves), chooses a rule by leave one source out and
+by leave one family out on the ``--choose`` directories, and reports every rule, and the chosen
+one, on the ``--report`` directories (cells no choice used):
 
     python3 -m experiments.families_thresholds --choose out/a out/b --report out/c out/d
 
@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -167,18 +168,21 @@ def table(title: str, rows: list[dict[str, Any]]) -> tuple[str, dict[str, dict[s
     return "\n".join(lines), fm
 
 
-def lofo(fm: dict[str, dict[str, float]]) -> list[tuple[str, str, float]]:
-    """Leave one source out over per-family means: (held-out source, the rule with the best
-    mean F1 on the other sources' families, that rule's F1 on the held-out source)."""
-    sources = sorted({_source(f) for f in next(iter(fm.values()))})
+def leave_one_out(
+    fm: dict[str, dict[str, float]], group: Callable[[str], str] = _source
+) -> list[tuple[str, str, float]]:
+    """Leave one group out over the rules' per-family means ``fm``, ``group`` naming each
+    family's group (its source, or the family itself): (held-out group, the rule with the best
+    mean F1 on the other groups' families, that rule's mean F1 on the held-out group's)."""
+    groups = sorted({group(f) for f in next(iter(fm.values()))})
     out = []
-    for held in sources if len(sources) > 1 else []:
+    for held in groups if len(groups) > 1 else []:
 
-        def inside(name: str, held: str = held) -> float:
-            return float(np.mean([v for f, v in fm[name].items() if _source(f) != held]))
+        def mean_f1(name: str, inside: bool, held: str = held) -> float:
+            return float(np.mean([v for f, v in fm[name].items() if (group(f) == held) == inside]))
 
-        best = max(RULES, key=inside)
-        out.append((held, best, by_source(fm[best])[held]))
+        best = max(fm, key=lambda name: mean_f1(name, False))
+        out.append((held, best, mean_f1(best, True)))
     return out
 
 
@@ -189,11 +193,20 @@ def main() -> None:
     args = ap.parse_args()
     text, fm = table("choice cells", load_cells(args.choose))
     print(text, "\n")
-    folds = lofo(fm)
+    folds = leave_one_out(fm)
     if folds:
         print("| held out | chosen on the other sources | F1 held out |\n|---|---|---|")
         for held, best, f1 in folds:
             print(f"| {held} | {best} | {f1:.3f} |")
+    folds = leave_one_out(fm, lambda f: f)
+    if folds:
+        chosen = Counter(best for _, best, _ in folds)
+        print(f"\nLeave one family out ({len(folds)} folds): held-out F1 "
+              f"{np.mean([f1 for *_, f1 in folds]):.3f} averaged over the families; chosen: "
+              + ", ".join(f"{name} in {k}" for name, k in chosen.most_common()))  # fmt: skip
+        for held, best, f1 in folds:
+            if best != chosen.most_common(1)[0][0]:
+                print(f"  {held}: {best} ({f1:.3f})")
     if args.report:
         text, _ = table("\nreport cells", load_cells(args.report))
         print(text)

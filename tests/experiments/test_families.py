@@ -11,7 +11,7 @@ import pytest
 from experiments.baselines import accuracy_f1, roc_auc
 from experiments.families import DEFAULT, Cell, methods, score_cell
 from experiments.families_data import Family, all_families, quick_families
-from experiments.families_report import lofo, markdown, per_family, per_rate
+from experiments.families_report import leave_one_out, markdown, per_family, per_rate
 from solver.thresholds import threshold_regret
 
 
@@ -60,7 +60,7 @@ def test_leave_one_source_out_chooses_on_the_other_sources() -> None:
                  _row("h/c", "highway-env", "IRL B", rate, 0.9)]  # fmt: skip
     rr = per_rate(rows)
     assert per_family(rr)[("r/c", "IRL A")]["f1"] == pytest.approx(0.8)
-    out = {r["held_out"]: r for r in lofo(rr, ["IRL A", "IRL B"])}
+    out = {r["held_out"]: r for r in leave_one_out(rr, ["IRL A", "IRL B"])}
     assert out["highway-env"]["chosen"] == "IRL A" and out["highway-env"]["f1"] == pytest.approx(
         0.1
     )
@@ -104,3 +104,31 @@ def test_threshold_rules_are_measured_on_recorded_cells(tmp_path: Path) -> None:
     # the minimum-error cut stays in the valley
     wide = np.r_[rng.normal(0.0, 0.01, 90), rng.uniform(0.1, 1.0, 10)]
     assert 0.02 < min_error_split(wide) < 0.1 < threshold_regret(wide)
+
+
+def test_leave_one_family_out_chooses_on_the_other_families() -> None:
+    from experiments.families_thresholds import leave_one_out as rules_out
+
+    rows = []
+    for rate in (0.1, 0.3):
+        # two ring families and one open-road family: A wins on r/a and o/c, B on r/c
+        rows += [_row("r/a", "ring", "IRL A", rate, 0.9), _row("r/a", "ring", "IRL B", rate, 0.5)]
+        rows += [_row("r/c", "ring", "IRL A", rate, 0.2), _row("r/c", "ring", "IRL B", rate, 0.8)]
+        rows += [_row("o/c", "open-road", "IRL A", rate, 0.6),
+                 _row("o/c", "open-road", "IRL B", rate, 0.5)]  # fmt: skip
+    rr = per_rate(rows)
+    out = {r["held_out"]: r for r in leave_one_out(rr, ["IRL A", "IRL B"], by="family")}
+    assert set(out) == {"r/a", "r/c", "o/c"}
+    # held out r/a: B averages 0.65 on r/c and o/c, A 0.4; held out r/c: A 0.75 against 0.5
+    assert out["r/a"]["chosen"] == "IRL B" and out["r/a"]["f1"] == pytest.approx(0.5)
+    assert out["r/c"]["chosen"] == "IRL A" and out["r/c"]["f1"] == pytest.approx(0.2)
+    assert out["o/c"]["chosen"] == "IRL B"  # B 0.65 on the two ring families, A 0.55
+    # by source, the ring's two families are held out together
+    assert {r["held_out"] for r in leave_one_out(rr, ["IRL A", "IRL B"])} == {"ring", "open-road"}
+    text = markdown(rr, "cmd", 1.0)
+    assert "Leave one family out" in text and "| r/c | IRL A | 0.20 | 0.20 |" in text
+    # the threshold screen's folds over per-family means, the same way
+    fm = {"otsu (the default)": {"r/a": 0.9, "r/c": 0.2, "o/c": 0.6},
+          "fence": {"r/a": 0.5, "r/c": 0.8, "o/c": 0.5}}  # fmt: skip
+    folds = {held: (best, f1) for held, best, f1 in rules_out(fm, lambda f: f)}
+    assert folds["r/a"] == ("fence", 0.5) and folds["r/c"] == ("otsu (the default)", 0.2)
