@@ -50,6 +50,14 @@ def add_parser(sub: Any) -> None:
         help="families only: the traffic sources to run (ring, open-road, highway-env; "
         "default: all)",
     )
+    p.add_argument(
+        "--recordings",
+        default=None,
+        metavar="DIR",
+        help="families only: keep each cell's recording in DIR and read it from there when "
+        "it is kept (a detector variant added later then costs its solves, not the "
+        "simulations; about 2 MB per cell)",
+    )
     p.set_defaults(func=_run)
 
 

@@ -18,8 +18,10 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures as cf
+import gzip
 import json
 import multiprocessing as mp
+import pickle
 import sys
 import time
 from dataclasses import dataclass
@@ -34,6 +36,8 @@ from experiments.families_data import RATES, Family, all_families, quick_familie
 MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
 DEFAULT = "IRL default"
 PAPER = "paper's distance"
+ANCHORED = "IRL, anchored R_0"
+HEADWAY = "IRL, time-headway states, anchored R_0"
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
 
@@ -54,11 +58,23 @@ def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
     Variants that lost (the recording's own cuts, headway x relative speed states, the
     session-7 screen, and the dwelling regret without the action regret: the default until
     session 9) are gone; their numbers stay in docs/families.md."""
-    from detection.defaults import DEFAULT_PIPELINE
+    from dataclasses import replace
 
+    from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
+    from solver.discretize import Discretization
+
+    anchored = {**DEFAULT_DETECTOR, "anchor": True}
+    # session 11's screen: states in the time headway (one speed bin, the relative speed as
+    # before; no leader: the top bin), R_0's scale fixed by the anchor (without it R_0 = 0 is
+    # optimal on these states: docs/families.md, "Session 11")
+    headway = Discretization(
+        speed_cuts_mps=(), gap_mode="headway", headway_cuts_s=(0.75, 1.25, 1.75, 2.5, 4.0, 6.0)
+    )
     return {
         DEFAULT: (DEFAULT_PIPELINE, None),
         PAPER: (DEFAULT_PIPELINE, {}),
+        ANCHORED: (DEFAULT_PIPELINE, anchored),
+        HEADWAY: (replace(DEFAULT_PIPELINE, disc=headway), anchored),
     }
 
 
@@ -90,18 +106,41 @@ def methods() -> list[str]:
     return [*variants(), *BASELINES]
 
 
-def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str, Any]]:
-    """Record one cell and score it with every variant and baseline not in ``skip`` (a worker's
-    entry point; ``skip``: the methods a previous run already scored on this cell)."""
+def recorded(cell: Cell, keep: Path | None = None) -> tuple[list[Any], dict[str, bool]]:
+    """The cell's observations and labels: read from ``keep`` when a previous run kept them
+    there, else recorded (and kept there when ``keep`` is given)."""
+    from experiments.families_data import record
+
+    name = cell.key.replace("/", "_").replace("|", "_") + ".pkl.gz"
+    path = None if keep is None else keep / name
+    if path is not None and path.exists():
+        with gzip.open(path, "rb") as f:
+            obs, labels = pickle.load(f)  # written by this function: a local, trusted cache
+        return obs, labels
+    obs, labels = record(cell.family, cell.seed, cell.rate)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        tmp = path.with_suffix(".tmp")
+        with gzip.open(tmp, "wb", compresslevel=3) as f:
+            pickle.dump((obs, labels), f, protocol=pickle.HIGHEST_PROTOCOL)
+        tmp.replace(path)  # whole or absent: a run stopped mid-write leaves no torn file
+    return obs, labels
+
+
+def score_cell(
+    cell: Cell, skip: frozenset[str] = frozenset(), keep: Path | None = None
+) -> list[dict[str, Any]]:
+    """Record one cell (or read it from ``keep``, ``recorded``) and score it with every variant
+    and baseline not in ``skip`` (a worker's entry point; ``skip``: the methods a previous run
+    already scored on this cell)."""
     from detection.pipeline import fit_model
     from detection.result import detect_tracks
     from detection.tracks import tracks_from_observations
     from experiments import baselines as bl
-    from experiments.families_data import record
     from solver import SolveFailedError
 
     t0 = time.perf_counter()
-    obs, labels = record(cell.family, cell.seed, cell.rate)
+    obs, labels = recorded(cell, keep)
     tracks = [tr for tr in tracks_from_observations(obs) if len(tr) >= MIN_SAMPLES]
     y = np.array([int(labels.get(tr.agent_id, False)) for tr in tracks], dtype=np.int64)
     sim_s = time.perf_counter() - t0
@@ -142,9 +181,12 @@ def score_cell(cell: Cell, skip: frozenset[str] = frozenset()) -> list[dict[str,
     return rows
 
 
-def run_cells(cells: list[Cell], out: Path, jobs: int) -> list[dict[str, Any]]:
+def run_cells(
+    cells: list[Cell], out: Path, jobs: int, keep: Path | None = None
+) -> list[dict[str, Any]]:
     """Score what ``out/cells.jsonl`` lacks (whole cells, or methods added since a cell was
-    scored), ``jobs`` at a time in fresh processes; a later line of a cell replaces earlier ones."""
+    scored), ``jobs`` at a time in fresh processes; a later line of a cell replaces earlier ones.
+    ``keep``: where recordings are kept (``recorded``)."""
     from tqdm import tqdm
 
     path = out / "cells.jsonl"
@@ -162,7 +204,7 @@ def run_cells(cells: list[Cell], out: Path, jobs: int) -> list[dict[str, Any]]:
         cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, max_tasks_per_child=1) as ex,
         tqdm(total=len(todo), desc="cells", file=sys.stderr, disable=not todo) as bar,
     ):
-        futs = {ex.submit(score_cell, c, have.get(c.key, frozenset())): c for c in todo}
+        futs = {ex.submit(score_cell, c, have.get(c.key, frozenset()), keep): c for c in todo}
         for fut in cf.as_completed(futs):
             c = futs[fut]
             done[c.key] = done.get(c.key, []) + fut.result()
@@ -185,7 +227,8 @@ def main(args: argparse.Namespace) -> int:
     out = Path(args.out or "out/families")
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
-    rows = run_cells(cells, out, args.jobs or mp.cpu_count())
+    keep = Path(args.recordings) if getattr(args, "recordings", None) else None
+    rows = run_cells(cells, out, args.jobs or mp.cpu_count(), keep)
     write_outputs(rows, out, command=_command(args), seconds=time.perf_counter() - t0)
     print((out / "table.md").read_text(encoding="utf-8"))
     return 0

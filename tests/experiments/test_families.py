@@ -132,3 +132,28 @@ def test_leave_one_family_out_chooses_on_the_other_families() -> None:
           "fence": {"r/a": 0.5, "r/c": 0.8, "o/c": 0.5}}  # fmt: skip
     folds = {held: (best, f1) for held, best, f1 in rules_out(fm, lambda f: f)}
     assert folds["r/a"] == ("fence", 0.5) and folds["r/c"] == ("otsu (the default)", 0.2)
+
+
+def test_a_kept_recording_is_read_back_instead_of_recorded_again(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import experiments.families_data as fd
+    from experiments.families import recorded
+    from sumo_scenarios.observations import Observation
+
+    calls: list[int] = []
+
+    def fake_record(
+        family: Family, seed: int, rate: float
+    ) -> tuple[list[Observation], dict[str, bool]]:
+        calls.append(seed)
+        return [Observation("a", 0.0, 30.0, 1), Observation("a", 1.0, 31.0, 1)], {"a": True}
+
+    monkeypatch.setattr(fd, "record", fake_record)
+    cell = Cell(Family("ring", "cautious", 150.0, {"n": 60}), 3, 0.2)
+    first = recorded(cell, tmp_path / "rec")
+    again = recorded(cell, tmp_path / "rec")
+    assert calls == [3] and again == first and first[1] == {"a": True}
+    assert [p.name for p in (tmp_path / "rec").iterdir()] == ["ring-60_cautious_150s_3_0.2.pkl.gz"]
+    recorded(cell)  # nowhere to keep it: recorded every time
+    assert calls == [3, 3]
