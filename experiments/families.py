@@ -36,8 +36,6 @@ from experiments.families_data import RATES, Family, all_families, quick_familie
 MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
 DEFAULT = "IRL default"
 PAPER = "paper's distance"
-ANCHORED = "IRL, anchored R_0"
-HEADWAY = "IRL, time-headway states, anchored R_0"
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
 
@@ -56,25 +54,14 @@ def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
     """Detector variants scored on every cell: name -> (pipeline config; detector kwargs, or
     None for ``detection.defaults.DEFAULT_DETECTOR``).
     Variants that lost (the recording's own cuts, headway x relative speed states, the
-    session-7 screen, and the dwelling regret without the action regret: the default until
-    session 9) are gone; their numbers stay in docs/families.md."""
-    from dataclasses import replace
+    session-7 screen, the dwelling regret without the action regret: the default until
+    session 9, and session 11's time-headway states with an anchored R_0) are gone; their
+    numbers stay in docs/families.md."""
+    from detection.defaults import DEFAULT_PIPELINE
 
-    from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
-    from solver.discretize import Discretization
-
-    anchored = {**DEFAULT_DETECTOR, "anchor": True}
-    # session 11's screen: states in the time headway (one speed bin, the relative speed as
-    # before; no leader: the top bin), R_0's scale fixed by the anchor (without it R_0 = 0 is
-    # optimal on these states: docs/families.md, "Session 11")
-    headway = Discretization(
-        speed_cuts_mps=(), gap_mode="headway", headway_cuts_s=(0.75, 1.25, 1.75, 2.5, 4.0, 6.0)
-    )
     return {
         DEFAULT: (DEFAULT_PIPELINE, None),
         PAPER: (DEFAULT_PIPELINE, {}),
-        ANCHORED: (DEFAULT_PIPELINE, anchored),
-        HEADWAY: (replace(DEFAULT_PIPELINE, disc=headway), anchored),
     }
 
 

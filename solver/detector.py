@@ -257,7 +257,6 @@ class JointIRLDetector:
         score: str = "distance",
         cost_max: float = 10.0,
         dwell_weight: float = 0.0,
-        anchor: bool = False,
     ) -> None:
         self.gamma = gamma
         self.lam = lam
@@ -284,7 +283,6 @@ class JointIRLDetector:
         self.score = score
         self.cost_max = cost_max
         self.dwell_weight = dwell_weight
-        self.anchor = anchor
         self._session: HighsSession | None = None
         self._benders: BendersSolver | None = None
 
@@ -333,7 +331,6 @@ class JointIRLDetector:
             null_action=null_action,
             cost_max=float(self.cost_max),
             dwell_weight=float(self.dwell_weight),
-            anchor=bool(self.anchor),
         )
 
     def fit(

@@ -70,12 +70,8 @@ class Discretization:
         names = ("speed_cuts_mps", "dv_cuts_mps", "gap_cuts_m", "accel_cuts_mps2", "headway_cuts_s")
         for name in names:
             cuts = tuple(float(c) for c in getattr(self, name))
-            empty_ok = name == "speed_cuts_mps"  # no speed cuts: one speed bin for all
-            if (len(cuts) < 1 and not empty_ok) or any(
-                b <= a for a, b in zip(cuts[:-1], cuts[1:], strict=True)
-            ):
-                what = "strictly increasing" if empty_ok else "non-empty strictly increasing"
-                raise ValueError(f"{name} must be a {what} tuple")
+            if len(cuts) < 1 or any(b <= a for a, b in zip(cuts[:-1], cuts[1:], strict=True)):
+                raise ValueError(f"{name} must be a non-empty strictly increasing tuple")
             object.__setattr__(self, name, cuts)
         if not self.max_step_s > 0:
             raise ValueError("max_step_s must be > 0")
@@ -102,13 +98,10 @@ class Discretization:
         return 2 * self.n_accel_bins
 
     def state_labels(self) -> list[str]:
-        """Human-readable label of every state, in state-index order (without speed cuts the
-        speed part is left out: ``dv-4..4|thw1..2``)."""
+        """Human-readable label of every state, in state-index order."""
+        lv = _bin_labels("v", self.speed_cuts_mps)
         ldv = _bin_labels("dv", self.dv_cuts_mps)
         lg = _bin_labels("thw" if self.gap_mode == "headway" else "gap", self._gap_cuts)
-        if not self.speed_cuts_mps:
-            return [f"{b}|{c}" for b in ldv for c in lg]
-        lv = _bin_labels("v", self.speed_cuts_mps)
         return [f"{a}|{b}|{c}" for a in lv for b in ldv for c in lg]
 
     def action_labels(self) -> list[str]:

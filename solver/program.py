@@ -46,10 +46,6 @@ Changes from the paper, and why:
   R_0 must make the states where the majority dwells the best reachable ones, so that which
   group R_0 follows where the policies agree is decided by where most agents settle
   (``dwelling_rows``; docs/solver.md).
-- Anchor (``anchor=True`` with the dwelling term, under screening): R_0 of the state the
-  majority dwells in most is at least (1 - gamma) beta_max (the reward of a state worth
-  staying in for ever at V's ceiling). The dwelling term and the margins are homogeneous in
-  R_0 and the costs, so R_0 = 0 with costs alone can be optimal; the anchor fixes the scale.
 - Optimality rows whose two transition rows coincide (max |P^pi(s) - P^a(s)| <= tol) read
   0 + slack_k >= beta_s and carry no information about V_k; they are dropped when asked.
 """
@@ -91,7 +87,6 @@ class ProgramOptions:
     null_action: int = 0  # the action whose cost is 0 when action_cost
     cost_max: float = 10.0  # upper bound of the action costs
     dwell_weight: float = 0.0  # weight of the majority-dwelling term (build_program(dwelling=))
-    anchor: bool = False  # R_0 of the majority's most-dwelt state >= (1 - gamma) beta_max
 
     @property
     def beta_max(self) -> float:
@@ -498,9 +493,6 @@ def build_program(
     A = sparse.coo_array((vals, (rows, cols)), shape=(offset, layout.n_cols)).tocsc()
     A.sum_duplicates()
     lo, hi = column_bounds(layout, visited, opts)
-    if dwell and opts.anchor and dwelling is not None:
-        k = layout.slice("R0").start + int(np.argmax(dwelling))
-        lo[k] = min(hi[k], (1.0 - opts.gamma) * opts.beta_max)
     integrality = np.zeros(layout.n_cols, dtype=np.int32)
     if opts.milp:
         integrality[layout.slice("x")] = 1

@@ -147,14 +147,3 @@ def test_default_gap_mode_is_the_papers_distance() -> None:
     assert d.state_labels()[0] == "v<27|dv<-4|gap<50"
     with pytest.raises(ValueError):
         Discretization(gap_mode="time")
-
-
-def test_no_speed_cuts_is_one_speed_bin() -> None:
-    d = Discretization(speed_cuts_mps=(), gap_mode="headway", headway_cuts_s=(1.0, 2.0))
-    assert d.n_states == 9
-    s = d.states(np.array([5.0, 40.0, 30.0]), np.array([5.0, 40.0, np.nan]),
-                 np.array([7.5, 60.0, np.nan]))  # fmt: skip
-    assert s.tolist() == [4, 4, 5]  # 1.5 s at 5 and at 40 m/s alike; no leader: top bin
-    assert d.state_labels()[4] == "dv-4..4|thw1..2" and len(d.state_labels()) == 9
-    with pytest.raises(ValueError, match="dv_cuts_mps"):
-        Discretization(dv_cuts_mps=())

@@ -138,20 +138,3 @@ def test_dwell_weight_is_validated() -> None:
         JointIRLDetector(dwell_weight=-1.0).fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
     with pytest.raises(ValueError, match="counts: required"):
         JointIRLDetector(dwell_weight=1.0).fit(P, pis)
-
-
-def test_the_anchor_fixes_r0s_scale_at_the_majoritys_state() -> None:
-    P, pis, occ, truth = same_policy_two_places()
-    counts = policy_counts(pis, occ, P.shape[0])
-    det = JointIRLDetector(**REGRET, dwell_weight=300.0, anchor=True).fit(P, pis, counts=counts)
-    assert det.r0_[3] >= (1 - det.gamma) * 1.0 - 1e-9  # partial form: beta_max = 1
-    assert np.array_equal(det.labels_, truth)
-    opts = ProgramOptions(dwell_weight=300.0, anchor=True, action_cost=True, form="partial")
-    d = majority_dwelling(occ)
-    lp = build_program(P, pis[:1], np.ones(1), opts, d)
-    r0 = lp.layout.slice("R0")
-    assert lp.col_lower[r0].tolist() == [0.0, 0.0, 0.0, pytest.approx(0.1), 0.0]
-    plain = build_program(
-        P, pis[:1], np.ones(1), ProgramOptions(**{**opts.__dict__, "anchor": False}), d
-    )
-    assert not plain.col_lower[r0].any()
