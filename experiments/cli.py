@@ -56,7 +56,7 @@ def add_parser(sub: Any) -> None:
         metavar="DIR",
         help="families only: keep each cell's recording in DIR and read it from there when "
         "it is kept (a detector variant added later then costs its solves, not the "
-        "simulations; about 2 MB per cell)",
+        "simulations; about 1.3 MB per cell, 280 MB for a full run)",
     )
     p.set_defaults(func=_run)
 
