@@ -130,7 +130,7 @@ def score_cell(
     obs, labels = recorded(cell, keep)
     tracks = [tr for tr in tracks_from_observations(obs) if len(tr) >= MIN_SAMPLES]
     y = np.array([int(labels.get(tr.agent_id, False)) for tr in tracks], dtype=np.int64)
-    sim_s = time.perf_counter() - t0
+    sim_s = time.perf_counter() - t0  # recording it, or reading the kept recording
     rows: list[dict[str, Any]] = []
     for name, (pipe, kw) in variants().items():
         if name in skip:
