@@ -56,7 +56,9 @@ def add_parser(sub: Any) -> None:
         metavar="DIR",
         help="families only: keep each cell's recording in DIR and read it from there when "
         "it is kept (a detector variant added later then costs its solves, not the "
-        "simulations; about 1.3 MB per cell, 280 MB for a full run)",
+        "simulations; about 1.3 MB per cell, 280 MB for a full run). A kept recording is "
+        "reused as it is: after a change to a simulator or to experiments.families_data, "
+        "give a new DIR",
     )
     p.set_defaults(func=_run)
 

@@ -95,7 +95,8 @@ def methods() -> list[str]:
 
 def recorded(cell: Cell, keep: Path | None = None) -> tuple[list[Any], dict[str, bool]]:
     """The cell's observations and labels: read from ``keep`` when a previous run kept them
-    there, else recorded (and kept there when ``keep`` is given)."""
+    there, else recorded (and kept there when ``keep`` is given). The file is named by the
+    cell alone: a recording kept before a change to a simulator is reused as it is."""
     from experiments.families_data import record
 
     name = cell.key.replace("/", "_").replace("|", "_") + ".pkl.gz"
