@@ -207,11 +207,11 @@ def accuracy_f1(y: IntArray, flagged: IntArray) -> tuple[float, float]:
 
 def threshold_table(seed: int) -> None:
     """Accuracy / F1 of threshold rules on the scores of ``score_sets``."""
+    from solver.thresholds import mad_fence as fence
     from solver.thresholds import threshold_auto, two_cluster_split
 
     def mad_fence(s: NDArray[np.float64], floor: float) -> float:
-        med = float(np.median(s))
-        return max(floor, med + 3 * 1.4826 * float(np.median(np.abs(s - med))))
+        return max(floor, fence(s, 3.0))
 
     def one_split(s: NDArray[np.float64], floor: float) -> float:
         t, sep = two_cluster_split(np.log(s + floor))

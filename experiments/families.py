@@ -32,6 +32,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from experiments.families_data import RATES, Family, all_families, quick_families
+from solver.thresholds import mad_fence
 
 MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
 DEFAULT = "IRL default"
@@ -63,13 +64,6 @@ def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
         DEFAULT: (DEFAULT_PIPELINE, None),
         PAPER: (DEFAULT_PIPELINE, {}),
     }
-
-
-def mad_fence(s: NDArray[np.float64], k: float = 3.0) -> float:
-    """The robust z-score fence median + k * 1.4826 * MAD, the textbook label-free outlier rule
-    for a score without a threshold of its own."""
-    med = float(np.median(s))
-    return med + k * 1.4826 * float(np.median(np.abs(s - med)))
 
 
 def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],

@@ -40,15 +40,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from experiments.baselines import accuracy_f1
-from experiments.families import DEFAULT, mad_fence
-from solver.thresholds import AUTO_K, REGRET_FLOOR, threshold_regret, two_cluster_split
+from experiments.families import DEFAULT
+from solver.thresholds import REGRET_FLOOR, mad_fence, threshold_regret, two_cluster_split
 
 FloatArray = NDArray[np.float64]
 Rule = Callable[[FloatArray], float]
 
 
 def _fence(s: FloatArray) -> float:
-    return mad_fence(s, AUTO_K)
+    return mad_fence(s)
 
 
 def min_error_split(y: FloatArray) -> float:

@@ -90,8 +90,10 @@ def _majority_split(y: FloatArray, separation: float) -> float | None:
     return thr
 
 
-def _mad_fence(s: FloatArray, k: float) -> float:
-    """median + k * 1.4826 * MAD (step 3 of ``threshold_auto``)."""
+def mad_fence(s: FloatArray, k: float = AUTO_K) -> float:
+    """median + k * 1.4826 * MAD: the robust z-score fence, the textbook label-free outlier rule
+    for a score without a threshold of its own (step 3 of ``threshold_auto``, the fallback of
+    ``threshold_regret``; the families benchmark's baselines use it too)."""
     med = float(np.median(s))
     return med + k * _MAD_SCALE * float(np.median(np.abs(s - med)))
 
@@ -129,7 +131,7 @@ def threshold_auto(
     if s.size == 0:
         return float(floor)
     t = _majority_split(np.log(s + floor), separation)
-    thr = _mad_fence(s, k) if t is None else float(np.exp(t) - floor)
+    thr = mad_fence(s, k) if t is None else float(np.exp(t) - floor)
     return float(max(floor, thr))
 
 
@@ -162,7 +164,7 @@ def threshold_regret(
     """
     s = _scores(regret)
     if s.size < 3:
-        return float(max(floor, _mad_fence(s, k))) if s.size else float(floor)
+        return float(max(floor, mad_fence(s, k))) if s.size else float(floor)
     c = np.maximum(s, 0.0)
     t, _ = two_cluster_split(c)
     upper = c[c > t]
@@ -171,7 +173,7 @@ def threshold_regret(
         t, _ = two_cluster_split(upper)
         upper = upper[upper > t]
     if np.count_nonzero(c <= t) <= s.size / 2:
-        t = _mad_fence(s, k)
+        t = mad_fence(s, k)
     return float(max(floor, t))
 
 
