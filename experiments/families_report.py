@@ -43,27 +43,40 @@ def per_family(rate_rows: list[dict[str, Any]]) -> dict[tuple[str, str], dict[st
     return {k: {m: _mean([r[m] for r in rs]) for m in METRICS} for k, rs in groups.items()}
 
 
+def choose_left_out(
+    f1: dict[str, dict[str, float]], group: Callable[[str], str]
+) -> list[tuple[str, str]]:
+    """The choice of leave one group out, over per-family mean F1s ``f1`` (candidate -> family
+    -> F1) with ``group`` naming each family's group: for each group in turn, (that group, the
+    candidate with the best mean F1 on the families of the other groups)."""
+    groups = sorted({group(f) for means in f1.values() for f in means})
+    out = []
+    for held in groups:
+
+        def outside(c: str, held: str = held) -> float:
+            return _mean([v for f, v in f1[c].items() if group(f) != held])
+
+        out.append((held, max(f1, key=outside)))
+    return out
+
+
 def leave_one_out(
     rate_rows: list[dict[str, Any]], candidates: list[str], by: str = "source"
 ) -> list[dict[str, Any]]:
-    """Leave one group out, ``by`` "source" or "family": for each group, choose the candidate
-    with the best mean F1 on the families of the other groups, report its F1 and AUC on the
-    left-out group's families."""
+    """Leave one group out, ``by`` "source" or "family" (``choose_left_out``), with the chosen
+    candidate's F1 where it was chosen and its F1 and AUC on the left-out group's families."""
     fam = per_family(rate_rows)
     group = {r["family"]: r[by] for r in rate_rows}
-    out = []
-    for held in sorted(set(group.values())):
+    f1 = {c: {f: v["f1"] for (f, m), v in fam.items() if m == c} for c in candidates}
 
-        def score(c: str, inside: bool, metric: str, held: str = held) -> float:
-            return _mean([v[metric] for (f, m), v in fam.items()
-                          if m == c and (group[f] == held) == inside])  # fmt: skip
+    def score(c: str, held: str, inside: bool, metric: str) -> float:
+        return _mean([v[metric] for (f, m), v in fam.items()
+                      if m == c and (group[f] == held) == inside])  # fmt: skip
 
-        chosen = max(candidates, key=lambda c: score(c, False, "f1"))
-        out.append({
-            "held_out": held, "chosen": chosen, "f1_chosen_on": score(chosen, False, "f1"),
-            "f1": score(chosen, True, "f1"), "auc": score(chosen, True, "auc"),
-        })  # fmt: skip
-    return out
+    return [{
+        "held_out": held, "chosen": chosen, "f1_chosen_on": score(chosen, held, False, "f1"),
+        "f1": score(chosen, held, True, "f1"), "auc": score(chosen, held, True, "auc"),
+    } for held, chosen in choose_left_out(f1, group.__getitem__)]  # fmt: skip
 
 
 def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> str:
@@ -118,7 +131,8 @@ def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> s
                   f"{_mean([r['f1'] for r in folds]):.2f} ({_mean([r['auc'] for r in folds]):.2f}) "
                   "averaged over the families; chosen: "
                   + ", ".join(f"{m} in {k}" for m, k in chosen.most_common()) + "."]  # fmt: skip
-        changed = [r for r in folds if r["chosen"] != chosen.most_common(1)[0][0]]
+        usual = chosen.most_common(1)[0][0]
+        changed = [r for r in folds if r["chosen"] != usual]
         if changed:
             lines += ["", "| held out | chosen | F1 held out | AUC held out |", "|---|---|---|---|"]
             lines += [f"| {r['held_out']} | {r['chosen']} | {r['f1']:.2f} | {r['auc']:.2f} |"

@@ -41,6 +41,7 @@ from numpy.typing import NDArray
 
 from experiments.baselines import accuracy_f1
 from experiments.families import DEFAULT
+from experiments.families_report import choose_left_out
 from solver.thresholds import REGRET_FLOOR, mad_fence, threshold_regret, two_cluster_split
 
 FloatArray = NDArray[np.float64]
@@ -174,16 +175,12 @@ def leave_one_out(
     """Leave one group out over the rules' per-family means ``fm``, ``group`` naming each
     family's group (its source, or the family itself): (held-out group, the rule with the best
     mean F1 on the other groups' families, that rule's mean F1 on the held-out group's)."""
-    groups = sorted({group(f) for f in next(iter(fm.values()))})
-    out = []
-    for held in groups if len(groups) > 1 else []:
-
-        def mean_f1(name: str, inside: bool, held: str = held) -> float:
-            return float(np.mean([v for f, v in fm[name].items() if (group(f) == held) == inside]))
-
-        best = max(fm, key=lambda name: mean_f1(name, False))
-        out.append((held, best, mean_f1(best, True)))
-    return out
+    if len({group(f) for means in fm.values() for f in means}) < 2:
+        return []
+    return [
+        (held, best, float(np.mean([v for f, v in fm[best].items() if group(f) == held])))
+        for held, best in choose_left_out(fm, group)
+    ]
 
 
 def main() -> None:
@@ -204,8 +201,9 @@ def main() -> None:
         print(f"\nLeave one family out ({len(folds)} folds): held-out F1 "
               f"{np.mean([f1 for *_, f1 in folds]):.3f} averaged over the families; chosen: "
               + ", ".join(f"{name} in {k}" for name, k in chosen.most_common()))  # fmt: skip
+        usual = chosen.most_common(1)[0][0]
         for held, best, f1 in folds:
-            if best != chosen.most_common(1)[0][0]:
+            if best != usual:
                 print(f"  {held}: {best} ({f1:.3f})")
     if args.report:
         text, _ = table("\nreport cells", load_cells(args.report))
