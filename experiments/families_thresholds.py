@@ -48,10 +48,6 @@ FloatArray = NDArray[np.float64]
 Rule = Callable[[FloatArray], float]
 
 
-def _fence(s: FloatArray) -> float:
-    return mad_fence(s)
-
-
 def min_error_split(y: FloatArray) -> float:
     """Kittler-Illingworth minimum-error threshold of a 1-D sample: the cut t that minimises
     P1 ln(s1 / P1) + P2 ln(s2 / P2) over the two groups {y <= t}, {y > t} (weights P, standard
@@ -78,16 +74,16 @@ def min_error_split(y: FloatArray) -> float:
 def _with_majority(split: Callable[[FloatArray], float], log: bool, positive: bool = False) -> Rule:
     def rule(s: FloatArray) -> float:
         if s.size < 3:
-            return float(max(REGRET_FLOOR, _fence(s))) if s.size else REGRET_FLOOR
+            return float(max(REGRET_FLOOR, mad_fence(s))) if s.size else REGRET_FLOOR
         c = np.maximum(s, 0.0)
         v = c[c > REGRET_FLOOR] if positive else c
         if v.size < 3:
-            return float(max(REGRET_FLOOR, _fence(s)))
+            return float(max(REGRET_FLOOR, mad_fence(s)))
         t = split(np.log(v + REGRET_FLOOR)) if log else split(v)
         if log:
             t = float(np.exp(t) - REGRET_FLOOR)
         if np.count_nonzero(c <= t) <= s.size / 2:
-            t = _fence(s)
+            t = mad_fence(s)
         return float(max(REGRET_FLOOR, t))
 
     return rule
@@ -108,7 +104,7 @@ RULES: dict[str, Rule] = {
     "otsu, log, positive": _with_majority(_otsu, log=True, positive=True),
     "min error, positive": _with_majority(min_error_split, log=False, positive=True),
     "min error, log, positive": _with_majority(min_error_split, log=True, positive=True),
-    "fence": lambda s: float(max(REGRET_FLOOR, _fence(s))) if s.size else REGRET_FLOOR,
+    "fence": lambda s: float(max(REGRET_FLOOR, mad_fence(s))) if s.size else REGRET_FLOOR,
 }
 
 
