@@ -93,19 +93,19 @@ def recorded(cell: Cell, keep: Path | None = None) -> tuple[list[Any], dict[str,
     cell alone: a recording kept before a change to a simulator is reused as it is."""
     from experiments.families_data import record
 
-    name = cell.key.replace("/", "_").replace("|", "_") + ".pkl.gz"
-    path = None if keep is None else keep / name
-    if path is not None and path.exists():
+    if keep is None:
+        return record(cell.family, cell.seed, cell.rate)
+    path = keep / (cell.key.replace("/", "_").replace("|", "_") + ".pkl.gz")
+    if path.exists():
         with gzip.open(path, "rb") as f:
             obs, labels = pickle.load(f)  # written by this function: a local, trusted cache
         return obs, labels
     obs, labels = record(cell.family, cell.seed, cell.rate)
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp")
-        with gzip.open(tmp, "wb", compresslevel=3) as f:
-            pickle.dump((obs, labels), f, protocol=pickle.HIGHEST_PROTOCOL)
-        tmp.replace(path)  # whole or absent: a run stopped mid-write leaves no torn file
+    keep.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    with gzip.open(tmp, "wb", compresslevel=3) as f:
+        pickle.dump((obs, labels), f, protocol=pickle.HIGHEST_PROTOCOL)
+    tmp.replace(path)  # whole or absent: a run stopped mid-write leaves no torn file
     return obs, labels
 
 
