@@ -39,10 +39,10 @@ from typing import Any
 import httpx
 import numpy as np
 
+from observations.record import Observation
 from service.persist import ObservationLog, Synchronous
 from service.store import Journal, TrajectoryStore
 from solver.discretize import Discretization
-from sumo_scenarios.observations import Observation
 
 
 def traffic(agents: int, n: int, seed: int = 0) -> list[Observation]:

@@ -23,6 +23,7 @@ from typing import Any
 import httpx
 
 from experiments.baselines import roc_auc
+from observations.record import Observation
 from service.app import create_app
 from service.results import SolveSummary
 from service.server import serve_in_thread
@@ -31,7 +32,6 @@ from service.store import TrajectoryStore
 from service.worker import SolveWorker
 from solver.discretize import Discretization
 from sumo_scenarios.config import ScenarioConfig
-from sumo_scenarios.observations import Observation
 from sumo_scenarios.process import ScenarioProcess
 
 

@@ -20,10 +20,10 @@ from collections import Counter
 
 import numpy as np
 
+from observations.record import Observation
 from solver.discretize import Discretization
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.drivers import sample_drivers
-from sumo_scenarios.observations import Observation
 from sumo_scenarios.process import ScenarioProcess
 from sumo_scenarios.simulation import SimulationStats
 

@@ -31,8 +31,8 @@ from numpy.typing import NDArray
 from detection.defaults import DEFAULT_PIPELINE
 from detection.pipeline import TransitionModel, drop_rare_states, policies_of, track_transitions
 from detection.tracks import tracks_from_observations
+from observations.record import Observation
 from solver.discretize import count_actions, count_transitions
-from sumo_scenarios.observations import Observation
 
 CACHE = Path(__file__).resolve().parents[1] / "out" / "scale-pool"
 MIN_SAMPLES = 10  # service.settings.WindowSettings.min_samples default

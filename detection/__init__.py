@@ -3,5 +3,5 @@ policies and the transition model (``detection.pipeline``), the one default conf
 (``detection.defaults``) and the detection of a set of tracks (``detection.result``).
 
 Below the command line: ``tas`` (the CLI), ``service`` and ``experiments`` import it; it imports
-``solver`` and ``sumo_scenarios.observations`` only.
+``solver`` and ``observations`` only.
 """

@@ -20,7 +20,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from sumo_scenarios.observations import Observation, ObservationError, observation_from_dict
+from observations.record import Observation, ObservationError, observation_from_dict
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]

@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from sumo_scenarios.observations import Observation
+from observations.record import Observation
 
 KINDS = ("cautious", "aggressive", "erratic")
 RATES = (0.1, 0.2, 0.3, 0.4)

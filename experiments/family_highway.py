@@ -129,7 +129,7 @@ from highway_env.road.road import LaneIndex, Road, RoadNetwork
 from highway_env.vehicle.behavior import AggressiveVehicle, DefensiveVehicle, IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
-from sumo_scenarios.observations import Observation
+from observations.record import Observation
 
 KINDS = ("cautious", "aggressive", "erratic")
 

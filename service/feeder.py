@@ -24,11 +24,11 @@ import threading
 from collections.abc import Sequence
 from typing import Any
 
+from observations.record import Observation
 from service.metrics import ServiceMetrics
 from service.persist import PersistError
 from service.settings import ScenarioSettings
 from service.store import BatchError, TrajectoryStore
-from sumo_scenarios.observations import Observation
 
 log = logging.getLogger("tas.service.feeder")
 

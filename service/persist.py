@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
-from sumo_scenarios.observations import Observation
+from observations.record import Observation
 
 if TYPE_CHECKING:
     from service.settings import Settings

@@ -156,7 +156,7 @@ def _nullable(schema: dict[str, Any]) -> dict[str, Any]:
 _NUMBER: dict[str, Any] = {"type": "number"}
 _SPEED: dict[str, Any] = {"type": "number", "minimum": 0}
 _ID: dict[str, Any] = {"type": "string", "minLength": 1, "maxLength": 128}
-# CONTRACT.md section 1, the fields of sumo_scenarios.observations.FIELDS (a test keeps them
+# CONTRACT.md section 1, the fields of observations.record.FIELDS (a test keeps them
 # equal); that module checks each item (422 naming index and field)
 OBSERVATION_PROPERTIES: dict[str, dict[str, Any]] = {
     "agent_id": _ID,

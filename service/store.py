@@ -36,8 +36,8 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from observations.record import Observation, ObservationError, observation_from_dict
 from solver.discretize import Discretization
-from sumo_scenarios.observations import Observation, ObservationError, observation_from_dict
 
 IntArray = NDArray[np.int64]
 log = logging.getLogger("tas.service.store")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 
-from sumo_scenarios.observations import Observation
+from observations.record import Observation
 
 
 def batches(

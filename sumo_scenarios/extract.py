@@ -11,7 +11,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 
-from sumo_scenarios.observations import Observation
+from observations.record import Observation
 
 DECIMALS = 3  # output rounding: mm, mm/s, mm/s^2, ms; keeps files small and byte-stable
 

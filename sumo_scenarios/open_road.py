@@ -122,8 +122,8 @@ from typing import Any
 
 import numpy as np
 
+from observations.record import Observation
 from sumo_scenarios.extract import VehicleRecord, observation_from_record
-from sumo_scenarios.observations import Observation
 
 ANOMALY_KINDS = ("cautious", "aggressive", "erratic")
 CAR_FOLLOW_MODELS = ("IDM", "Krauss")

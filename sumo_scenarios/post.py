@@ -15,7 +15,7 @@ from typing import Any
 
 import httpx
 
-from sumo_scenarios.observations import Observation
+from observations.record import Observation
 
 TOKEN_ENV = "TAS_API_TOKEN"
 

@@ -33,10 +33,10 @@ from multiprocessing.process import BaseProcess
 from types import TracebackType
 from typing import Any
 
+from observations.record import Observation
 from sumo_scenarios.batching import batches
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.drivers import labels, sample_drivers
-from sumo_scenarios.observations import Observation
 from sumo_scenarios.simulation import SimulationStats  # libsumo is imported only when running
 
 _POLL_S = 0.2  # how often a waiting parent checks that the child is alive [s]

@@ -15,12 +15,12 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import IO
 
+from observations.record import Observation
 from sumo_scenarios.batching import batches
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.drivers import labels as driver_labels
 from sumo_scenarios.drivers import sample_drivers
 from sumo_scenarios.extract import to_json_line
-from sumo_scenarios.observations import Observation
 from sumo_scenarios.simulation import SimulationStats  # no libsumo import until a run starts
 
 Batch = list[Observation]

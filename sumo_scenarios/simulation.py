@@ -23,12 +23,12 @@ from typing import Any
 
 import numpy as np
 
+from observations.record import Observation
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.drivers import Driver, labels, ou_step, sample_drivers
 from sumo_scenarios.extract import VehicleRecord, observation_from_record
 from sumo_scenarios.mobil import Car
 from sumo_scenarios.mobil_vec import decide_vec
-from sumo_scenarios.observations import Observation
 from sumo_scenarios.routes import read_ring, write_routes
 
 LANE_CHANGE_MODE = 512  # no autonomous lane changes; SUMO still refuses unsafe commanded ones

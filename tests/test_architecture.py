@@ -9,10 +9,13 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FORBIDDEN = {
-    "solver": {"detection", "service", "tas", "experiments", "sumo_scenarios"},
-    "detection": {"service", "tas", "experiments"},
+    "solver": {"detection", "service", "tas", "experiments", "sumo_scenarios", "observations"},
+    "detection": {"service", "tas", "experiments", "sumo_scenarios"},
     "service": {"tas", "experiments"},
     "sumo_scenarios": {"service", "tas", "experiments", "detection"},
+    # the observation record belongs to no source: the simulator, the importers and the service
+    # all build it, and the detection reads it
+    "observations": {"sumo_scenarios", "solver", "detection", "service", "tas", "experiments"},
 }
 
 

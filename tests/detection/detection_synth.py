@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from detection.tracks import AgentTrack, tracks_from_observations
-from sumo_scenarios.observations import observation_from_dict
+from observations.record import observation_from_dict
 
 NORMAL_GAP_M = (55.0, 85.0)  # the ordinary band [m], inside the default 50..100 bin
 LONG_GAP_M = (120.0, 145.0)  # the long-gap band [m], over the default 100 m cut

@@ -139,7 +139,7 @@ def test_a_kept_recording_is_read_back_instead_of_recorded_again(
 ) -> None:
     import experiments.families_data as fd
     from experiments.families import recorded
-    from sumo_scenarios.observations import Observation
+    from observations.record import Observation
 
     calls: list[int] = []
 

@@ -12,7 +12,7 @@ import pytest
 pytest.importorskip("highway_env")
 
 from experiments.family_highway import record  # noqa: E402
-from sumo_scenarios.observations import Observation, observation_from_dict  # noqa: E402
+from observations.record import Observation, observation_from_dict  # noqa: E402
 
 pytestmark = pytest.mark.slow
 

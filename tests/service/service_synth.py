@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from sumo_scenarios.observations import Observation
+from observations.record import Observation
 
 
 def _accel(kind: str, speed: float, gap: float | None, rng: np.random.Generator) -> float:

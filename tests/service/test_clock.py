@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 
+from observations.record import Observation
 from service.store import BatchError, TrajectoryStore
 from solver.discretize import Discretization
-from sumo_scenarios.observations import Observation
 
 
 def _obs(agent: str, t: float) -> Observation:

@@ -7,11 +7,11 @@ from typing import Any
 
 import pytest
 
+from observations.record import Observation
 from service.feeder import ScenarioFeeder, _shift
 from service.settings import ScenarioSettings
 from service.store import TrajectoryStore
 from solver.discretize import Discretization
-from sumo_scenarios.observations import Observation
 
 pytestmark = pytest.mark.sumo
 

@@ -28,11 +28,11 @@ from schemathesis.specs.openapi.checks import (
 )
 from service_synth import fleet
 
+from observations.record import FIELDS
 from service.app import create_app
 from service.schemas import OBSERVATION_PROPERTIES
 from service.server import serve_in_thread
 from service.settings import Settings
-from sumo_scenarios.observations import FIELDS
 
 TOKEN = "fuzz-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -22,6 +22,7 @@ import numpy as np
 import pytest
 from service_synth import fleet
 
+from observations.record import Observation
 from service.app import create_app
 from service.cli import _settings, add_parser
 from service.feeder import ScenarioFeeder
@@ -30,7 +31,6 @@ from service.server import serve_in_thread
 from service.settings import ScenarioSettings, Settings
 from service.store import StoreSnapshot, TrajectoryStore
 from solver.discretize import Discretization
-from sumo_scenarios.observations import Observation
 
 
 def _settings_for(data_dir: Path, **window: Any) -> Settings:

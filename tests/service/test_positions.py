@@ -19,6 +19,7 @@ from detection.defaults import DEFAULT_PIPELINE
 from detection.pipeline import fit_model
 from detection.result import detect_tracks, result_object
 from detection.tracks import read_tracks, write_observations
+from observations.record import Observation
 from service.app import create_app
 from service.persist import DB_FILE, ObservationLog, decode, encode
 from service.server import serve_in_thread
@@ -26,7 +27,6 @@ from service.settings import Settings
 from service.store import TrajectoryStore
 from service.worker import SolveWorker
 from solver.discretize import Discretization
-from sumo_scenarios.observations import Observation
 
 RADIUS_M = 477.5  # a 3 km ring
 

@@ -7,9 +7,9 @@ import threading
 import numpy as np
 import pytest
 
+from observations.record import Observation
 from service.store import BatchError, TrajectoryStore, validate_batch
 from solver.discretize import Discretization, count_actions, count_transitions
-from sumo_scenarios.observations import Observation
 
 
 def _obs(agent: str, t: float, rng: np.random.Generator) -> Observation:

@@ -6,8 +6,8 @@ import json
 
 import pytest
 
+from observations.record import FIELDS, ObservationError, observation_from_dict
 from sumo_scenarios.extract import VehicleRecord, observation_from_record, to_json_line
-from sumo_scenarios.observations import FIELDS, ObservationError, observation_from_dict
 
 
 def rec(**kw: object) -> VehicleRecord:

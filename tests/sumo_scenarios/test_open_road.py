@@ -12,8 +12,8 @@ from pathlib import Path
 
 import pytest
 
+from observations.record import Observation, observation_from_dict
 from sumo_scenarios import open_road
-from sumo_scenarios.observations import Observation, observation_from_dict
 from sumo_scenarios.open_road import OpenRoadConfig, OpenRoadRun, record_open_road
 
 pytestmark = [pytest.mark.sumo, pytest.mark.slow]

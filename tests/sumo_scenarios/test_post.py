@@ -7,7 +7,7 @@ import json
 import httpx
 import pytest
 
-from sumo_scenarios.observations import Observation
+from observations.record import Observation
 from sumo_scenarios.post import ObservationPoster, PostError
 
 OBS = [Observation(f"veh{k}", 1.0, 30.0, 1, 0.1, "veh99", 29.0, 40.0) for k in range(10)]

@@ -12,8 +12,8 @@ from typing import Any
 
 import pytest
 
+from observations.record import observation_from_dict
 from sumo_scenarios.cli import add_parser
-from sumo_scenarios.observations import observation_from_dict
 
 
 def tas_simulate(*argv: str) -> int:

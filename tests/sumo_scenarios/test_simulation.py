@@ -12,10 +12,10 @@ from typing import Any
 
 import pytest
 
+from observations.record import Observation, observation_from_dict
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.extract import to_json_line
 from sumo_scenarios.mobil import Lanes, ring_gap
-from sumo_scenarios.observations import Observation, observation_from_dict
 from sumo_scenarios.process import ScenarioProcess
 from sumo_scenarios.run import simulate, simulate_to_files
 from sumo_scenarios.simulation import Simulation

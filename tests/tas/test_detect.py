@@ -124,7 +124,7 @@ def test_fit_model_then_detect_with_model(
 
 def test_model_file_round_trip_and_validation(rng: np.random.Generator, tmp_path: Path) -> None:
     from detection.tracks import tracks_from_observations
-    from sumo_scenarios.observations import observation_from_dict
+    from observations.record import observation_from_dict
 
     obs = [observation_from_dict(r) for r in synth_lines(rng, 5, 30, anomalous={1})]
     cfg = PipelineConfig(prior="stay", alpha=0.5)
@@ -152,8 +152,8 @@ def test_model_keeps_where_the_training_traffic_dwells(
 ) -> None:
     from detection.pipeline import agent_counts
     from detection.tracks import tracks_from_observations
+    from observations.record import observation_from_dict
     from solver.detector import majority_dwelling
-    from sumo_scenarios.observations import observation_from_dict
 
     obs = [observation_from_dict(r) for r in synth_lines(rng, 8, 40, anomalous={3})]
     tracks = tracks_from_observations(obs)

@@ -109,7 +109,7 @@ def test_segments_split_at_holes_and_subsample(write_jsonl: Callable[..., Path])
 def test_write_then_read_round_trips(
     rng: np.random.Generator, write_jsonl: Callable[..., Path], tmp_path: Path
 ) -> None:
-    from sumo_scenarios.observations import observation_from_dict
+    from observations.record import observation_from_dict
 
     obs = [observation_from_dict(r) for r in synth_lines(rng, 2, 4, anomalous={1})]
     p = tmp_path / "rt.jsonl"

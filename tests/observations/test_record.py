@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from sumo_scenarios.observations import _checked, _plain_valid, observation_from_dict
+from observations.record import _checked, _plain_valid, observation_from_dict
 
 _MISSING = object()
 _VALUES: list[Any] = [
