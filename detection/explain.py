@@ -1,5 +1,8 @@
 """Why an agent scores what it scores: the states behind its score, in words with units.
 
+The default score, the robust chi-square (``score="chi2"``), is explained share by share in
+``detection.explain_chi2``; this module explains the regret and the paper's distances.
+
 Per-state contribution (exact). The default score is the regret under R_0
 (``solver.mdp.regret_contributions``, divided by R_0's range ``score_scale_``):
 
@@ -157,12 +160,16 @@ def explain_agents(
     contributions always decompose this fit's score, the explanation's ``score``.
     """
     counts = np.asarray(counts, dtype=np.int64)
-    occ = counts.sum(axis=2).astype(np.float64)  # (N, n)
-    contrib = score_contributions(det, P, counts)
     scores = np.asarray(det.scores_, dtype=np.float64)
     thr = float(det.threshold_ if threshold is None else threshold)
     flags = scores > thr if flagged is None else np.asarray(flagged, dtype=bool)
     avg = None if flag_scores is None else np.asarray(flag_scores, dtype=np.float64)
+    if det.score == "chi2":
+        from detection.explain_chi2 import explain_chi2
+
+        return explain_chi2(det, counts, disc, flags, thr, avg)
+    occ = counts.sum(axis=2).astype(np.float64)  # (N, n)
+    contrib = score_contributions(det, P, counts)
     tot = occ.sum(axis=1)
     share = occ / np.maximum(tot, 1e-300)[:, None]
     has = tot > 0

@@ -60,7 +60,9 @@ def detect_tracks(
     policies, visited = policies_of(data.Q)
     kw = {**(DEFAULT_DETECTOR if base is None else base), **(overrides or {})}
     P = model.P()
-    det = JointIRLDetector(**kw).fit(P, policies, visited, counts=data.Q, dwelling=model.dwelling)
+    det = JointIRLDetector(**kw).fit(
+        P, policies, visited, counts=data.Q, dwelling=model.dwelling, disc=cfg.disc
+    )
     return Detection(
         data.agent_ids,
         visited,

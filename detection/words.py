@@ -71,6 +71,9 @@ def gap_cuts_of(disc: Discretization) -> tuple[float, ...]:
 
 
 def speed_words(disc: Discretization, i_v: int) -> str:
+    """The speed bin in words; empty without speed cuts (one bin: every speed)."""
+    if not disc.speed_cuts_mps:
+        return ""
     text, lo, hi = bin_ranges(disc.speed_cuts_mps, "m/s")[i_v]
     return f"at speeds {text}" if lo == -np.inf else f"at {text}"
 
@@ -90,7 +93,8 @@ def state_words(disc: Discretization, s: int) -> str:
     leader's speed"."""
     i_v, i_dv, i_gap = state_parts(disc, s)
     _, lo, hi = bin_ranges(disc.dv_cuts_mps, "m/s")[i_dv]
-    return f"{gap_words(disc, i_gap)} {speed_words(disc, i_v)}, {_dv_words(lo, hi)}"
+    at = speed_words(disc, i_v)
+    return f"{gap_words(disc, i_gap)}{' ' + at if at else ''}, {_dv_words(lo, hi)}"
 
 
 def action_words(disc: Discretization, a: int, *, plural: bool = False) -> str:

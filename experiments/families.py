@@ -37,6 +37,7 @@ from solver.thresholds import mad_fence
 MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
 DEFAULT = "IRL default"
 PAPER = "paper's distance"
+REGRET = "IRL regret"  # the regret under R_0 on the paper's 27 states, the linear score
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
 
@@ -53,16 +54,15 @@ class Cell:
 
 def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
     """Detector variants scored on every cell: name -> (pipeline config; detector kwargs, or
-    None for ``detection.defaults.DEFAULT_DETECTOR``).
-    Variants that lost (the recording's own cuts, headway x relative speed states, the
-    session-7 screen, the dwelling regret without the action regret: the default until
-    session 9, and session 11's time-headway states with an anchored R_0) are gone; their
-    numbers stay in docs/families.md."""
-    from detection.defaults import DEFAULT_PIPELINE
+    None for ``detection.defaults.DEFAULT_DETECTOR``): the default (the robust chi-square
+    score), the regret under R_0 on the paper's states (the linear score it replaced) and the
+    paper's distance. Variants that lost are gone; their numbers stay in docs/results.md."""
+    from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE, PAPER_PIPELINE
 
     return {
         DEFAULT: (DEFAULT_PIPELINE, None),
-        PAPER: (DEFAULT_PIPELINE, {}),
+        REGRET: (PAPER_PIPELINE, {**DEFAULT_DETECTOR, "score": "regret"}),
+        PAPER: (PAPER_PIPELINE, {}),
     }
 
 

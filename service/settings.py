@@ -72,10 +72,13 @@ class WindowSettings(BaseModel):
     )
 
     def discretization(self) -> Discretization:
-        """The states and actions of the window: the paper's, split at ``max_step_s``."""
-        from solver.discretize import Discretization
+        """The states and actions of the window: the project's default (``tas detect``'s),
+        split at ``max_step_s``."""
+        import dataclasses
 
-        return Discretization(max_step_s=self.max_step_s)
+        from detection.defaults import DEFAULT_DISCRETIZATION
+
+        return dataclasses.replace(DEFAULT_DISCRETIZATION, max_step_s=self.max_step_s)
 
     @model_validator(mode="after")
     def _the_discretization_accepts(self) -> WindowSettings:

@@ -189,7 +189,7 @@ class SolveWorker:
             P = self.model.P(snap.D, len(rows), t_end)
             policies, visited = policies_of(Q[rows])  # (N, n) each
             extra = {} if self.dwelling is None else {"dwelling": self.dwelling}
-            self.detector.fit(P, policies, visited, counts=Q[rows], **extra)
+            self.detector.fit(P, policies, visited, counts=Q[rows], disc=self.store.disc, **extra)
         except SolveFailedError as e:
             summary = self._summary(e.solve, time.perf_counter() - t0, snap, message=str(e))
             log.warning("solve failed (%s): keeping the last answer", summary.status)

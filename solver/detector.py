@@ -79,12 +79,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from solver.decompose import BendersSolver
+from solver.discretize import Discretization
 from solver.highs import SOLVERS, HighsSession
 from solver.mdp import check_transition_model, regret
+from solver.occupancy import OccupancyFeatures, RobustFit, occupancy_features, robust_chi2
 from solver.program import LinearProgram, ProgramOptions, build_program
 from solver.result import SolveFailedError, SolveInfo
 from solver.thresholds import (
     threshold_auto,
+    threshold_chi2,
     threshold_contamination,
     threshold_eps,
     threshold_regret,
@@ -307,7 +310,7 @@ class JointIRLDetector:
         _choice("threshold", self.threshold, ("auto", "eps", "contamination"))
         _choice("solver", self.solver, FIT_SOLVERS)
         _choice("unvisited", self.unvisited, ("free", "mean", "all"))
-        _choice("score", self.score, ("distance", "regret"))
+        _choice("score", self.score, ("distance", "regret", "chi2"))
         if self.threshold == "eps" and self.eps is None:
             raise ValueError("eps: required when threshold='eps'")
         if self.threshold == "contamination" and self.contamination is None:
@@ -341,6 +344,7 @@ class JointIRLDetector:
         sample_weight: FloatArray | None = None,
         counts: FloatArray | IntArray | None = None,
         dwelling: FloatArray | None = None,
+        disc: Discretization | None = None,
     ) -> JointIRLDetector:
         """Solve the joint program for N agents. P (m, n, n); policies (N, n) int, -1 where
         unvisited; visited (N, n) bool (default policies >= 0); sample_weight (N,) > 0;
@@ -349,8 +353,11 @@ class JointIRLDetector:
         (n,) >= 0, where ordinary traffic spends its time, for the majority-dwelling term
         (``dwell_weight`` > 0; e.g. ``TransitionModel.dwelling`` of the training data,
         normalised here); default: ``majority_dwelling`` of the agents' occupancy, estimated
-        from the agents themselves."""
+        from the agents themselves; disc, the states' and actions' cuts the counts were
+        made on (needed by score="chi2", whose shares read them)."""
         self._check_params()
+        if self.score == "chi2" and (disc is None or counts is None):
+            raise ValueError('disc and counts: required when score="chi2"')
         P, pi, w = validate_inputs(P, policies, visited, sample_weight)
         N, n = pi.shape
         q = occ = None
@@ -364,6 +371,9 @@ class JointIRLDetector:
             raise ValueError(
                 'counts: required when score="regret", or dwell_weight > 0 without dwelling'
             )
+        if disc is not None and (disc.n_states, disc.n_actions) != (n, P.shape[0]):
+            raise ValueError(f"disc: has {disc.n_states} states and {disc.n_actions} actions, "
+                             f"the model {n} and {P.shape[0]}")  # fmt: skip
         ref = None
         if dwelling is not None:
             ref = np.asarray(dwelling, dtype=np.float64)
@@ -439,11 +449,26 @@ class JointIRLDetector:
             self.regret_: FloatArray = np.where(active, reg / self.score_scale_, 0.0)
             if self.score == "regret":
                 scores = np.maximum(self.regret_, 0.0)
+        self.features_: OccupancyFeatures | None = None
+        self.chi2_: RobustFit | None = None
+        if self.score == "chi2":
+            assert q is not None and disc is not None  # checked above
+            scores = self._chi2(q, disc, np.asarray(active, dtype=bool))
         self.scores_: FloatArray = scores
         self.problem_, self.distance_ = form, distance
         self.threshold_ = self._threshold(self.scores_)
         self.labels_ = self.predict()
         return self
+
+    def _chi2(self, q: FloatArray, disc: Discretization, active: BoolArray) -> FloatArray:
+        """The robust chi-square score (``solver.occupancy``) of every agent: the majority is
+        estimated on the agents with visits; the others score 0."""
+        feats = occupancy_features(q, disc)
+        fit = robust_chi2(feats.X[active])
+        d2 = np.zeros(q.shape[0])
+        d2[active] = fit.d2
+        self.features_, self.chi2_ = feats, fit
+        return d2
 
     def _extract(self, lp: LinearProgram, values: FloatArray, block_of: IntArray) -> None:
         lay = lp.layout
@@ -488,14 +513,17 @@ class JointIRLDetector:
             return threshold_contamination(scores, float(self.contamination))  # type: ignore[arg-type]
         if self.score == "regret":  # agents without visits carry no regret (fit needs one)
             return threshold_regret(self.regret_[self.block_of_ >= 0])
+        if self.score == "chi2":
+            assert self.chi2_ is not None
+            return threshold_chi2(self.chi2_.d2, self.chi2_.dof)
         return threshold_auto(scores)
 
     @property
     def metric_(self) -> str:
         """What ``scores_`` measure, by the contract's name: "regret", or the distance
         ("l1", "linf") with "_visited" in the partial form (e.g. "linf_visited")."""
-        if self.score == "regret":
-            return "regret"
+        if self.score in ("regret", "chi2"):
+            return self.score
         return f"{self.distance_}_visited" if self.problem_ == "partial" else str(self.distance_)
 
     def predict(self, eps: float | None = None) -> IntArray:

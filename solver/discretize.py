@@ -70,7 +70,11 @@ class Discretization:
         names = ("speed_cuts_mps", "dv_cuts_mps", "gap_cuts_m", "accel_cuts_mps2", "headway_cuts_s")
         for name in names:
             cuts = tuple(float(c) for c in getattr(self, name))
-            if len(cuts) < 1 or any(b <= a for a, b in zip(cuts[:-1], cuts[1:], strict=True)):
+            # speed alone may have no cut: one speed bin, the dimension left out of the labels
+            empty_ok = name == "speed_cuts_mps"
+            if (len(cuts) < 1 and not empty_ok) or any(
+                b <= a for a, b in zip(cuts[:-1], cuts[1:], strict=True)
+            ):
                 raise ValueError(f"{name} must be a non-empty strictly increasing tuple")
             object.__setattr__(self, name, cuts)
         if not self.max_step_s > 0:
@@ -81,6 +85,11 @@ class Discretization:
     @property
     def _gap_cuts(self) -> tuple[float, ...]:
         return self.headway_cuts_s if self.gap_mode == "headway" else self.gap_cuts_m
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Bins per dimension: (speed, relative speed, gap or headway)."""
+        return self._shape
 
     @property
     def n_states(self) -> int:
@@ -97,20 +106,26 @@ class Discretization:
         """m = |A| = 2 lane parts x acceleration bins."""
         return 2 * self.n_accel_bins
 
+    def gap_bin_labels(self) -> list[str]:
+        """Labels of the gap (or headway) bins, e.g. ``thw1..1.5``."""
+        return _bin_labels("thw" if self.gap_mode == "headway" else "gap", self._gap_cuts)
+
+    def accel_bin_labels(self) -> list[str]:
+        """Labels of the acceleration bins: decel/keep/accel for three, ``a0``... otherwise."""
+        if self.n_accel_bins == 3:
+            return ["decel", "keep", "accel"]
+        return [f"a{k}" for k in range(self.n_accel_bins)]
+
     def state_labels(self) -> list[str]:
         """Human-readable label of every state, in state-index order."""
-        lv = _bin_labels("v", self.speed_cuts_mps)
+        lv = _bin_labels("v", self.speed_cuts_mps) if self.speed_cuts_mps else [""]
         ldv = _bin_labels("dv", self.dv_cuts_mps)
-        lg = _bin_labels("thw" if self.gap_mode == "headway" else "gap", self._gap_cuts)
-        return [f"{a}|{b}|{c}" for a in lv for b in ldv for c in lg]
+        lg = self.gap_bin_labels()
+        return [f"{a}|{b}|{c}".lstrip("|") for a in lv for b in ldv for c in lg]
 
     def action_labels(self) -> list[str]:
         """Label of every action, in action-index order."""
-        acc = (
-            ["decel", "keep", "accel"]
-            if self.n_accel_bins == 3
-            else [f"a{k}" for k in range(self.n_accel_bins)]
-        )
+        acc = self.accel_bin_labels()
         return [f"{lane}/{a}" for lane in ("keep", "change") for a in acc]
 
     def states(

@@ -4,6 +4,7 @@
 - ``threshold_contamination``: flag the fraction ``contamination`` with the largest scores.
 - ``threshold_auto``: no tuning; see its docstring for the rule and why.
 - ``threshold_regret``: the automatic rule of the dwelling-regret score (``score="regret"``).
+- ``threshold_chi2``: the automatic rule of the robust chi-square score (``score="chi2"``).
 """
 
 from __future__ import annotations
@@ -175,6 +176,27 @@ def threshold_regret(
     if np.count_nonzero(c <= t) <= s.size / 2:
         t = mad_fence(s, k)
     return float(max(floor, t))
+
+
+CHI2_QUANTILE = 0.975  # the majority's share below the chi-square rule's threshold
+
+
+def threshold_chi2(d2: FloatArray, dof: int, quantile: float = CHI2_QUANTILE) -> float:
+    """The automatic threshold of the robust chi-square score (``solver.occupancy``).
+
+    For the majority d2 is about chi-square with ``dof`` degrees of freedom, so its
+    ``quantile`` is the threshold: no assumption on how many drivers are anomalous (Otsu's
+    split, ``threshold_auto``, prefers two groups of like size). The shares are bounded and
+    skewed, so the chi-square law is scaled to the drivers' own median of d2 first (the
+    median is the majority's whenever it holds more than half the drivers).
+    """
+    from scipy.stats import chi2
+
+    d2 = _scores(d2)
+    if dof <= 0 or d2.size == 0:
+        return 0.0  # no share varies: nobody stands out
+    scale = float(np.median(d2)) / float(chi2.ppf(0.5, dof))
+    return float(chi2.ppf(quantile, dof)) * max(scale, 0.0)
 
 
 def threshold_params(eps: float | None, contamination: float | None) -> dict[str, Any]:

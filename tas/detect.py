@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import os
 import sys
@@ -23,13 +24,16 @@ from dataclasses import replace
 from typing import Any
 
 from detection.pipeline import PRIORS, ModelFileError, PipelineConfig
-from solver.discretize import Discretization
 from solver.thresholds import threshold_params
 
 DISC_OPTIONS = {
-    "speed_cuts": ("speed_cuts_mps", "ego speed cuts [m/s] (default 27,31)"),
+    "speed_cuts": ("speed_cuts_mps", "ego speed cuts [m/s] (default: none, one speed bin)"),
     "dv_cuts": ("dv_cuts_mps", "relative speed (leader - ego) cuts [m/s] (default -4,4)"),
-    "gap_cuts": ("gap_cuts_m", "gap cuts [m] (default 50,100)"),
+    "headway_cuts": (
+        "headway_cuts_s",
+        "time headway cuts [s] (default 0.75,1,1.5,2,3,4.5,6; the top bin is free driving)",
+    ),
+    "gap_cuts": ("gap_cuts_m", "distance gap cuts [m] instead of headway (the paper's: 50,100)"),
     "accel_cuts": ("accel_cuts_mps2", "acceleration cuts [m/s^2] (default -0.5,0.5)"),
 }
 
@@ -114,10 +118,11 @@ def add_parsers(sub: Any) -> None:
     d.add_argument("--time-limit", type=float, default=60.0, help="solver time limit [s]")
     d.add_argument(
         "--score",
-        choices=("regret", "distance"),
+        choices=("chi2", "regret", "distance"),
         default=None,
-        help="detection measure: the regret under R_0 of where a driver dwells and what it "
-        "does there (default), or the paper's d(R_0, R_i)",
+        help="detection measure: the robust chi-square of the driver's shares of headway, "
+        "acceleration and lane changes against the majority's (default), the regret under R_0 "
+        "(linear in where a driver dwells), or the paper's d(R_0, R_i)",
     )
     d.add_argument(
         "--dwell-weight",
@@ -130,7 +135,8 @@ def add_parsers(sub: Any) -> None:
     d.add_argument(
         "--paper",
         action="store_true",
-        help="the paper's model and measure: no action costs, distance, the solver's defaults",
+        help="the paper's states (27), model and measure: no action costs, distance, the "
+        "solver's defaults",
     )
     _add_pipeline_options(d)
     d.set_defaults(func=run_detect)
@@ -159,9 +165,11 @@ def config_from_args(
             disc_kw[fld] = getattr(args, opt)
     if getattr(args, "max_step", None) is not None:
         disc_kw["max_step_s"] = args.max_step
-    d0 = base.disc
-    fields = ("speed_cuts_mps", "dv_cuts_mps", "gap_cuts_m", "accel_cuts_mps2", "max_step_s")
-    disc = Discretization(**{**{k: getattr(d0, k) for k in fields}, **disc_kw})
+    if "gap_cuts_m" in disc_kw:
+        disc_kw["gap_mode"] = "distance"
+    elif "headway_cuts_s" in disc_kw:
+        disc_kw["gap_mode"] = "headway"
+    disc = dataclasses.replace(base.disc, **disc_kw)
 
     def pick(name: str, default: Any) -> Any:
         v = getattr(args, name, None)
@@ -235,7 +243,7 @@ def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_detect(args: argparse.Namespace) -> int:
-    from detection.defaults import DEFAULT_PIPELINE
+    from detection.defaults import DEFAULT_PIPELINE, PAPER_PIPELINE
     from detection.pipeline import fit_model, load_model
     from detection.result import detect_tracks, human_table, result_object
     from detection.tracks import ObservationFileError, read_tracks
@@ -265,7 +273,7 @@ def run_detect(args: argparse.Namespace) -> int:
                 )
             model = replace(model, cfg=cfg)  # --prior/--alpha may override the file's
         else:
-            cfg = config_from_args(args)
+            cfg = config_from_args(args, PAPER_PIPELINE if args.paper else None)
         tracks = read_tracks(args.file)
         if args.model is None:
             model = fit_model(tracks, cfg)

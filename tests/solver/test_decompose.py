@@ -14,6 +14,8 @@ from solver.highs import HighsSession
 from solver.program import LinearProgram, ProgramOptions, build_program
 from solver.subproblems import LocalBatches, batch_of, batch_ranges, solve_batch, split_program
 
+# the default program; these MDPs come from no discretisation, so the score is the regret
+PROGRAM = {**DEFAULT_DETECTOR, "score": "regret"}
 DEFAULT_OPTS = ProgramOptions(
     beta=0.01, form="partial", distance="linf", unvisited="all", action_cost=True,
     dwell_weight=1000.0,
@@ -118,10 +120,8 @@ def test_detector_with_benders_scores_and_flags_as_one_piece(
     data: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
     P, pis, occ = data
-    one = JointIRLDetector(**DEFAULT_DETECTOR).fit(
-        P, pis, counts=policy_counts(pis, occ, P.shape[0])
-    )
-    dec = JointIRLDetector(**{**DEFAULT_DETECTOR, "solver": "benders"}).fit(
+    one = JointIRLDetector(**PROGRAM).fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
+    dec = JointIRLDetector(**{**PROGRAM, "solver": "benders"}).fit(
         P, pis, counts=policy_counts(pis, occ, P.shape[0])
     )
     assert one.solve_.solver == "ipm" and dec.solve_.solver == "benders"
@@ -292,7 +292,7 @@ def test_unmerged_copies_share_one_epigraph_column(
 ) -> None:
     P, pis, occ = data
     twice, occ2 = np.vstack([pis, pis[:10]]), np.vstack([occ, occ[:10]])
-    kw = {**DEFAULT_DETECTOR, "merge_identical": False}
+    kw = {**PROGRAM, "merge_identical": False}
     one = JointIRLDetector(**kw).fit(P, twice, counts=policy_counts(twice, occ2, P.shape[0]))
     dec = JointIRLDetector(**{**kw, "solver": "benders", "warm_start": True})
     dec.fit(P, twice, counts=policy_counts(twice, occ2, P.shape[0]))

@@ -1,0 +1,60 @@
+"""detection.explain_chi2: the default score's explanation, share by share, sums to the score."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from detection_synth import gap_keepers
+
+from detection.defaults import DEFAULT_PIPELINE
+from detection.pipeline import fit_model
+from detection.result import Detection, detect_tracks, result_object
+
+LONG = {3, 11}  # drivers of the pool that keep long gaps
+
+
+@pytest.fixture(scope="module")
+def pool() -> Detection:
+    rng = np.random.default_rng(1)
+    tracks = gap_keepers(rng, 20, 300, LONG)
+    return detect_tracks(tracks, fit_model(tracks, DEFAULT_PIPELINE), DEFAULT_PIPELINE)
+
+
+def test_the_long_gap_drivers_are_flagged_for_their_headway(pool: Detection) -> None:
+    det, why = pool.detector, pool.explanations()
+    assert det.metric_ == "chi2"
+    top = {pool.agent_ids[i] for i in np.argsort(-det.scores_)[: len(LONG)]}
+    assert top == {f"veh{k}" for k in LONG}  # they score highest, and are flagged
+    assert all(det.labels_[pool.agent_ids.index(f"veh{k}")] for k in LONG)
+    for k in LONG:
+        ex = why[pool.agent_ids.index(f"veh{k}")]
+        assert ex["summary"].startswith("Flagged")
+        top = ex["shares"][0]
+        assert top["share"].startswith("following at") and top["contribution"] > 0
+        assert "time headway" in ex["summary"]
+
+
+def test_contributions_sum_exactly_to_the_score(pool: Detection) -> None:
+    det = pool.detector
+    feats = det.features_
+    for i, ex in enumerate(pool.explanations()):
+        assert ex["score"] == pytest.approx(det.scores_[i], abs=1e-12)
+        total = sum(e["contribution"] for e in ex["shares"])
+        assert total == pytest.approx(det.scores_[i], rel=1e-9, abs=1e-9)
+        for e in ex["shares"]:  # the listed values are the driver's own shares
+            k = feats.labels.index(e["share"])
+            assert e["value"] == pytest.approx(feats.X[i, k], abs=1e-6)
+        cs = [e["contribution"] for e in ex["shares"]]
+        assert cs == sorted(cs, reverse=True)
+
+
+def test_the_result_object_is_json_with_shares_and_states(pool: Detection) -> None:
+    res = json.loads(json.dumps(result_object(pool)))
+    assert res["metric"] == "chi2"
+    for a in res["agents"]:
+        ex = a["explanation"]
+        assert ex["score"] == pytest.approx(a["distance"], abs=1e-9)
+        assert ex["shares"] and ex["states"]
+        assert all({"state", "text", "share", "majority_share"} <= set(st) for st in ex["states"])
