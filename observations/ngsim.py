@@ -1,0 +1,219 @@
+"""NGSIM US-101 / I-80 vehicle trajectories as contract observations (``docs/import.md``).
+
+Reads the CSV with a header (``Vehicle_ID, Frame_ID, ..., Preceding, Space_Headway, ...``; the
+spellings ``Preceeding`` and ``Space_Hdwy`` and any letter case are accepted, and a ``Location``
+column when several sites share the file) and the original whitespace-separated ``.txt`` files
+without a header (their 18 columns in the published order).
+
+A follower's leader speed is only in the leader's own row, so the reader holds the eleven columns
+it uses, 8 bytes a value (about 90 bytes a row), and yields the observations frame by frame.
+
+- feet and ft/s (ft/s^2) to metres and m/s (m/s^2); ``t = Frame_ID / 10`` [s] (10 Hz);
+- ``Lane_ID`` 1 is the leftmost lane; lane 0 of the contract is the rightmost: ``lane = n -
+  Lane_ID`` with n the section's lane count (``lanes``; default: the largest ``Lane_ID`` of the
+  site, which counts the ramps and the auxiliary lane as the rightmost lanes);
+- ``Preceding`` 0: no leader; otherwise the gap is ``Space_Headway`` (front to front) minus the
+  leader's ``v_Length``;
+- vehicle ids repeat across files and, after a while, within one: agent ids are
+  ``<file stem>-<Vehicle_ID>``, and ``-2``, ``-3``, ... are appended each time the id reappears
+  after more than ``REUSE_GAP_S`` without a sample.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from observations.record import Observation
+from observations.recorded import (
+    FT_TO_M,
+    Columns,
+    ColumnSpec,
+    IntArray,
+    Problems,
+    RecordingError,
+    gap_or_zero,
+    parse_label,
+    read_columns,
+    row_of,
+)
+
+FRAME_S = 0.1  # [s] NGSIM's 10 Hz
+REUSE_GAP_S = 5.0  # [s] a vehicle id absent this long and seen again is another vehicle
+TXT_COLUMNS = (
+    "Vehicle_ID",
+    "Frame_ID",
+    "Total_Frames",
+    "Global_Time",
+    "Local_X",
+    "Local_Y",
+    "Global_X",
+    "Global_Y",
+    "v_Length",
+    "v_Width",
+    "v_Class",
+    "v_Vel",
+    "v_Acc",
+    "Lane_ID",
+    "Preceding",
+    "Following",
+    "Space_Headway",
+    "Time_Headway",
+)
+SPEC = ColumnSpec(
+    floats={
+        "local_x": ("Local_X",),  # [ft] lateral, from the left edge of the section
+        "local_y": ("Local_Y",),  # [ft] longitudinal, front of the vehicle
+        "length": ("v_Length",),  # [ft]
+        "speed": ("v_Vel",),  # [ft/s]
+        "accel": ("v_Acc",),  # [ft/s^2]
+        "headway": ("Space_Headway", "Space_Hdwy"),  # [ft] front to front
+    },
+    ints={
+        "vehicle": ("Vehicle_ID",),
+        "frame": ("Frame_ID",),
+        "lane": ("Lane_ID",),
+        "preceding": ("Preceding", "Preceeding"),
+    },
+    optional_text={"location": ("Location",), "label": ("Anomalous", "label")},
+)
+_SITE_STRIDE = 1_000_000  # vehicle key = site * stride + Vehicle_ID
+
+
+def read_ngsim(
+    path: str | Path, *, lanes: int | None = None, labels: dict[str, bool] | None = None
+) -> Iterator[Observation]:
+    """Observations of one NGSIM trajectory file in time order; ``labels`` (when given) receives
+    the optional label column, agent id -> anomalous (any of its rows)."""
+    p = Path(path)
+    with open(p, encoding="utf-8") as fh:
+        first = fh.readline()
+    has_header = any(c.isalpha() for c in first)
+    cols = read_columns(
+        p, SPEC, header=None if has_header else TXT_COLUMNS, whitespace="," not in first
+    )
+    yield from _convert(cols, p, lanes, labels)
+
+
+def _sites(cols: Columns) -> tuple[IntArray, list[str]]:
+    names = cols.text.get("location")
+    if names is None:
+        return np.zeros(len(cols), dtype=np.int64), [""]
+    uniq, code = np.unique(np.array(names, dtype=object).astype(str), return_inverse=True)
+    return code.astype(np.int64), [str(u) for u in uniq]
+
+
+def _segments(key: IntArray, frame: IntArray) -> IntArray:
+    """Each row's segment number of its vehicle id: 0, then +1 at every gap > REUSE_GAP_S."""
+    order = np.lexsort((frame, key))
+    k, f = key[order], frame[order]
+    new_vehicle = np.r_[True, k[1:] != k[:-1]]
+    new_segment = np.r_[False, (f[1:] - f[:-1]) * FRAME_S > REUSE_GAP_S] & ~new_vehicle
+    count = np.cumsum(new_segment)
+    start = np.maximum.accumulate(np.where(new_vehicle, np.arange(k.size), 0))
+    seg = np.empty(k.size, dtype=np.int64)
+    seg[order] = count - count[start]
+    return seg
+
+
+def _agent_ids(
+    stem: str, sites: list[str], site: IntArray, vehicle: IntArray, seg: IntArray
+) -> list[str]:
+    names = [f"{stem}-{s}-" if s else f"{stem}-" for s in sites]
+    return [
+        f"{names[c]}{v}" if k == 0 else f"{names[c]}{v}-{k + 1}"
+        for c, v, k in zip(site.tolist(), vehicle.tolist(), seg.tolist(), strict=True)
+    ]
+
+
+def _convert(
+    cols: Columns, path: Path, lanes: int | None, labels: dict[str, bool] | None
+) -> Iterator[Observation]:
+    v, n = cols.floats, cols.ints
+    vehicle, frame, lane_id, pre = n["vehicle"], n["frame"], n["lane"], n["preceding"]
+    site, site_names = _sites(cols)
+    problems = Problems(cols.line)
+    problems.check(
+        path,
+        (vehicle < 1) | (vehicle >= _SITE_STRIDE) | (frame < 0),
+        lambda i: f"Vehicle_ID {vehicle[i]} or Frame_ID {frame[i]} out of range",
+    )
+    key = site * _SITE_STRIDE + np.clip(vehicle, 0, _SITE_STRIDE - 1)
+    n_lanes = np.zeros(len(site_names), dtype=np.int64)
+    np.maximum.at(n_lanes, site, lane_id)
+    n_row = np.full(len(cols), lanes) if lanes is not None else n_lanes[site]
+    problems.check(
+        path,
+        (lane_id < 1) | (lane_id > n_row),
+        lambda i: f"Lane_ID {lane_id[i]} outside 1..{n_row[i]}",
+    )
+    first_of = row_of(key, frame, key, frame)
+    problems.check(
+        path,
+        first_of != np.arange(len(cols)),
+        lambda i: f"a second row of Vehicle_ID {vehicle[i]} at Frame_ID {frame[i]}",
+    )
+    has_leader = pre != 0
+    lead = row_of(key, frame, site * _SITE_STRIDE + np.clip(pre, 0, _SITE_STRIDE - 1), frame)
+    problems.check(
+        path,
+        has_leader & (lead < 0),
+        lambda i: f"Preceding {pre[i]} has no row at Frame_ID {frame[i]}",
+    )
+    keep = problems.keep(cols.error)
+    lead_c = np.maximum(lead, 0)
+    if problems.first is not None:  # rows before the problem whose leader's row is after it
+        keep &= ~has_leader | ((lead >= 0) & keep[lead_c])
+    agent = _agent_ids(path.stem, site_names, site, vehicle, _segments(key, frame))
+    if labels is not None and "label" in cols.text:
+        for i in np.flatnonzero(keep).tolist():
+            labels[agent[i]] = labels.get(agent[i], False) or parse_label(
+                cols.text["label"][i], path, int(cols.line[i])
+            )
+    rows = np.flatnonzero(keep)
+    rows = rows[np.lexsort((vehicle[rows], site[rows], frame[rows]))]
+    t = (frame * FRAME_S).tolist()
+    speed = (np.abs(v["speed"]) * FT_TO_M).tolist()  # [m/s]
+    accel = (v["accel"] * FT_TO_M).tolist()  # [m/s^2]
+    gap = ((v["headway"] - v["length"][lead_c]) * FT_TO_M).tolist()  # [m] bumper to bumper
+    lane = (n_row - lane_id).tolist()
+    pos = (v["local_y"] * FT_TO_M).tolist()  # [m] along the section
+    lateral = (-v["local_x"] * FT_TO_M).tolist()  # [m] y to the left: a right-handed plane
+    pre_l, lead_l = pre.tolist(), lead_c.tolist()
+    for i in rows.tolist():
+        if pre_l[i]:
+            j = lead_l[i]
+            yield Observation(
+                agent[i],
+                t[i],
+                speed[i],
+                lane[i],
+                accel[i],
+                agent[j],
+                speed[j],
+                gap_or_zero(gap[i]),
+                pos[i],
+                lateral[i],
+                pos[i],
+            )
+        else:
+            yield Observation(
+                agent[i],
+                t[i],
+                speed[i],
+                lane[i],
+                accel[i],
+                None,
+                None,
+                None,
+                pos[i],
+                lateral[i],
+                pos[i],
+            )
+    if problems.first is not None:
+        raise problems.first
+
+
+__all__ = ["REUSE_GAP_S", "RecordingError", "read_ngsim"]
