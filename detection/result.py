@@ -142,3 +142,34 @@ def human_table(det: Detection) -> str:
         lines.append("why (the numbers behind each: --json):")
         lines += [f"  {det.agent_ids[i]}: {why[i]['summary']}" for i in flagged]
     return "\n".join(lines)
+
+
+def label_scores(det: Detection, labels: dict[str, bool]) -> dict[str, Any]:
+    """Flags against ground truth (agent id -> anomalous), over the scored agents that have a
+    label: counts, precision, recall and F1 (None where a ratio has no denominator)."""
+    d = det.detector
+    flagged = np.asarray(d.scores_) > d.threshold_
+    pairs = [
+        (labels[a], bool(f)) for a, f in zip(det.agent_ids, flagged, strict=True) if a in labels
+    ]
+    tp = sum(1 for y, f in pairs if y and f)
+    fp = sum(1 for y, f in pairs if not y and f)
+    fn = sum(1 for y, f in pairs if y and not f)
+    precision = tp / (tp + fp) if tp + fp else None
+    recall = tp / (tp + fn) if tp + fn else None
+    f1 = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None
+    return {"labelled": len(pairs), "anomalous": tp + fn, "true_positives": tp,
+            "false_positives": fp, "false_negatives": fn, "precision": precision,
+            "recall": recall, "f1": f1}  # fmt: skip
+
+
+def label_line(scores: dict[str, Any]) -> str:
+    """``label_scores`` in one line of text."""
+
+    def r(x: float | None) -> str:
+        return "-" if x is None else f"{x:.3f}"
+
+    return (
+        f"against {scores['labelled']} labelled agents ({scores['anomalous']} anomalous): "
+        f"precision {r(scores['precision'])}, recall {r(scores['recall'])}, F1 {r(scores['f1'])}"
+    )

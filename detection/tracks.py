@@ -1,4 +1,5 @@
-"""Streaming reader of observation files (``.jsonl``, one contract observation per line).
+"""Streaming reader of observation files (``.jsonl``, one contract observation per line, or a
+recording that an importer of ``observations.formats`` converts on the way).
 
 The file is read line by line; each line is validated with ``observation_from_dict`` and its
 values are appended to per-agent column buffers (``array.array``: 8 bytes per value), so a file of
@@ -20,6 +21,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from observations.formats import ImportOptions, read_recording
 from observations.record import Observation, ObservationError, observation_from_dict
 
 FloatArray = NDArray[np.float64]
@@ -172,13 +174,29 @@ def _parse_lines(lines: Iterable[str], path: str) -> Iterator[tuple[int, Observa
             raise ObservationFileError(path, lineno, e.field, e.message) from None
 
 
-def read_tracks(path: str | Path) -> list[AgentTrack]:
-    """Read a ``.jsonl`` observation file into per-agent tracks (streaming).
+def read_tracks(
+    path: str | Path,
+    fmt: str = "jsonl",
+    options: ImportOptions | None = None,
+    labels: dict[str, bool] | None = None,
+) -> list[AgentTrack]:
+    """Read an observation file into per-agent tracks (streaming).
 
-    Raises FileNotFoundError for a missing file and ObservationFileError for a bad line.
+    ``fmt`` is ``jsonl`` (the contract's observations, one per line) or a recorded format of
+    ``observations.formats`` (``fcd``, ``highd``, ``ngsim``) read through its importer with
+    ``options``; ``labels`` then receives the recording's labels. Raises FileNotFoundError for a
+    missing file, ObservationFileError for a bad line of a ``.jsonl`` file and RecordingError
+    (``FILE:LINE: message``) for a bad row of a recording.
     """
     name = str(path)
     builder = TrackBuilder()
+    if fmt != "jsonl":
+        for o in read_recording(fmt, path, options, labels):
+            try:
+                builder.add(o)
+            except ObservationError as e:  # a reader emits each agent's samples in time order
+                raise ValueError(f"{name}: agent {o.agent_id}: {e}") from None
+        return builder.tracks()
     with open(path, encoding="utf-8") as fh:
         for lineno, obs in _parse_lines(fh, name):
             try:

@@ -17,6 +17,7 @@ def build_parser() -> argparse.ArgumentParser:
     from service import cli as service_cli
     from sumo_scenarios import cli as sumo_cli
     from tas import detect as detect_cli
+    from tas import importing as import_cli
 
     parser = argparse.ArgumentParser(
         prog="tas",
@@ -26,6 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
     service_cli.add_parser(sub)
     sumo_cli.add_parser(sub)
     detect_cli.add_parsers(sub)
+    import_cli.add_parser(sub)
     experiments_cli.add_parser(sub)
     return parser
 

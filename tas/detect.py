@@ -23,8 +23,10 @@ from dataclasses import replace
 from typing import Any
 
 from detection.pipeline import PRIORS, ModelFileError, PipelineConfig
+from observations.formats import RECORDED_FORMATS
 from solver.discretize import Discretization
 from solver.thresholds import threshold_params
+from tas.importing import add_recording_options, import_options, read_labels
 
 DISC_OPTIONS = {
     "speed_cuts": ("speed_cuts_mps", "ego speed cuts [m/s] (default 27,31)"),
@@ -85,7 +87,23 @@ def add_parsers(sub: Any) -> None:
         help="offline detection on a .jsonl file of observations",
         description="Learn R_0 and every agent's reward from FILE and flag anomalous agents.",
     )
-    d.add_argument("file", metavar="FILE.jsonl", help="observations, one JSON object per line")
+    d.add_argument(
+        "file", metavar="PATH", help="observations, one JSON object per line, or a recording"
+    )
+    d.add_argument(
+        "--format",
+        choices=("jsonl", *RECORDED_FORMATS),
+        default="jsonl",
+        help="what PATH holds: jsonl (default) or a recording read through its importer "
+        "(fcd, highd, ngsim; see tas import)",
+    )
+    d.add_argument(
+        "--labels",
+        default=None,
+        metavar="FILE.json",
+        help="ground truth (agent_id -> anomalous) to score the flags against; a recording's "
+        "own labels (--anomalous-vtype, a label column) are used when this is not given",
+    )
     d.add_argument("--model", default=None, help="transition model from `tas fit-model`")
     thr = d.add_mutually_exclusive_group()
     thr.add_argument(
@@ -133,6 +151,7 @@ def add_parsers(sub: Any) -> None:
         help="the paper's model and measure: no action costs, distance, the solver's defaults",
     )
     _add_pipeline_options(d)
+    add_recording_options(d)
     d.set_defaults(func=run_detect)
 
     f: argparse.ArgumentParser = sub.add_parser(
@@ -237,8 +256,9 @@ def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
 def run_detect(args: argparse.Namespace) -> int:
     from detection.defaults import DEFAULT_PIPELINE
     from detection.pipeline import fit_model, load_model
-    from detection.result import detect_tracks, human_table, result_object
+    from detection.result import detect_tracks, human_table, label_line, label_scores, result_object
     from detection.tracks import ObservationFileError, read_tracks
+    from observations.recorded import RecordingError
     from solver import SolveFailedError
 
     t0 = time.perf_counter()
@@ -266,7 +286,10 @@ def run_detect(args: argparse.Namespace) -> int:
             model = replace(model, cfg=cfg)  # --prior/--alpha may override the file's
         else:
             cfg = config_from_args(args)
-        tracks = read_tracks(args.file)
+        labels = read_labels(args.labels) if args.labels else {}
+        recorded: dict[str, bool] = {}
+        tracks = read_tracks(args.file, args.format, import_options(args), recorded)
+        labels = labels or recorded
         if args.model is None:
             model = fit_model(tracks, cfg)
         with _stdout_to_stderr() if args.json else contextlib.nullcontext():
@@ -275,7 +298,7 @@ def run_detect(args: argparse.Namespace) -> int:
             det = detect_tracks(tracks, model, cfg, _detector_overrides(args), base=det_base)
     except FileNotFoundError as e:
         return _fail("detect", f"{e.filename}: no such file")
-    except (ObservationFileError, ModelFileError) as e:
+    except (ObservationFileError, ModelFileError, RecordingError) as e:
         return _fail("detect", str(e))
     except SolveFailedError as e:
         return _fail("detect", f"the solver returned no usable solution ({e.solve.status})")
@@ -289,9 +312,12 @@ def run_detect(args: argparse.Namespace) -> int:
         except OSError as e:
             return _fail("detect", f"--plot: {e}")
         print(f"{args.plot}: figure written", file=sys.stderr)
+    scores = label_scores(det, labels) if labels else None
     if args.json:
-        print(json.dumps(result_object(det)))
+        print(json.dumps({**result_object(det), **({"labels": scores} if scores else {})}))
     else:
         print(human_table(det))
+        if scores is not None:
+            print(label_line(scores))
         print(f"({time.perf_counter() - t0:.1f} s)", file=sys.stderr)
     return 0
