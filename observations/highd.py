@@ -32,12 +32,13 @@ from numpy.typing import NDArray
 
 from observations.record import Observation
 from observations.recorded import (
+    CHUNK_ROWS,
     Columns,
     ColumnSpec,
     IntArray,
     Problems,
     RecordingError,
-    gap_or_zero,
+    observations_of,
     parse_label,
     read_columns,
     row_of,
@@ -199,43 +200,25 @@ def _convert(
     if problems.first is not None:  # rows before the problem whose leader's row is after it
         keep &= ~has_leader | ((lead >= 0) & keep[lead_c])
     sign = np.where(upper, -1.0, 1.0)  # driving direction along x
-    front = np.where(upper, x, x + length)  # [m] the front bumper's x
-    lead_rear = np.where(upper, x[lead_c] + length[lead_c], x[lead_c])
-    gap = sign * (lead_rear - front)  # [m] follower's front to leader's rear
     rows = np.flatnonzero(keep)
     rows = rows[np.lexsort((vid[rows], frame[rows]))]
-    t = (frame / rec.frame_rate_hz).tolist()
-    speed, accel = np.abs(v["vx"]).tolist(), (sign * v["ax"]).tolist()
-    y_mid = (-(v["y"] + 0.5 * v["breadth"])).tolist()  # [m] y upwards: a right-handed plane
-    front_l, gap_l, lane_l = front.tolist(), gap.tolist(), lane.tolist()
-    vid_l, pre_l, lead_l = vid.tolist(), pre.tolist(), lead_c.tolist()
-    for i in rows.tolist():
-        if pre_l[i]:
-            j = lead_l[i]
-            yield Observation(
-                prefix + str(vid_l[i]),
-                t[i],
-                speed[i],
-                lane_l[i],
-                accel[i],
-                prefix + str(pre_l[i]),
-                speed[j],
-                gap_or_zero(gap_l[i]),
-                front_l[i],
-                y_mid[i],
-            )
-        else:
-            yield Observation(
-                prefix + str(vid_l[i]),
-                t[i],
-                speed[i],
-                lane_l[i],
-                accel[i],
-                None,
-                None,
-                None,
-                front_l[i],
-                y_mid[i],
-            )
+    speed, y = np.abs(v["vx"]), v["y"] + 0.5 * v["breadth"]
+    for start in range(0, rows.size, CHUNK_ROWS):
+        i = rows[start : start + CHUNK_ROWS]
+        j = lead_c[i]
+        front = np.where(upper[i], x[i], x[i] + length[i])  # [m] the front bumper's x
+        lead_rear = np.where(upper[i], x[j] + length[j], x[j])
+        yield from observations_of(
+            [prefix + str(a) for a in vid[i].tolist()],
+            frame[i] / rec.frame_rate_hz,
+            speed[i],
+            lane[i],
+            sign[i] * v["ax"][i],  # [m/s^2] along the driving direction
+            [prefix + str(p) if p else None for p in pre[i].tolist()],
+            speed[j],
+            np.maximum(sign[i] * (lead_rear - front), 0.0),  # [m] front to the leader's rear
+            front,
+            -y[i],  # [m] y upwards: a right-handed plane
+        )
     if problems.first is not None:
         raise problems.first

@@ -28,13 +28,14 @@ import numpy as np
 
 from observations.record import Observation
 from observations.recorded import (
+    CHUNK_ROWS,
     FT_TO_M,
     Columns,
     ColumnSpec,
     IntArray,
     Problems,
     RecordingError,
-    gap_or_zero,
+    observations_of,
     parse_label,
     read_columns,
     row_of,
@@ -166,52 +167,37 @@ def _convert(
     lead_c = np.maximum(lead, 0)
     if problems.first is not None:  # rows before the problem whose leader's row is after it
         keep &= ~has_leader | ((lead >= 0) & keep[lead_c])
-    agent = _agent_ids(path.stem, site_names, site, vehicle, _segments(key, frame))
+    seg = _segments(key, frame)
+
+    def agents(i: IntArray) -> list[str]:
+        return _agent_ids(path.stem, site_names, site[i], vehicle[i], seg[i])
+
     if labels is not None and "label" in cols.text:
-        for i in np.flatnonzero(keep).tolist():
-            labels[agent[i]] = labels.get(agent[i], False) or parse_label(
-                cols.text["label"][i], path, int(cols.line[i])
-            )
+        kept = np.flatnonzero(keep)
+        for r, a in zip(kept.tolist(), agents(kept), strict=True):
+            label = parse_label(cols.text["label"][r], path, int(cols.line[r]))
+            labels[a] = labels.get(a, False) or label
     rows = np.flatnonzero(keep)
     rows = rows[np.lexsort((vehicle[rows], site[rows], frame[rows]))]
-    t = (frame * FRAME_S).tolist()
-    speed = (np.abs(v["speed"]) * FT_TO_M).tolist()  # [m/s]
-    accel = (v["accel"] * FT_TO_M).tolist()  # [m/s^2]
-    gap = ((v["headway"] - v["length"][lead_c]) * FT_TO_M).tolist()  # [m] bumper to bumper
-    lane = (n_row - lane_id).tolist()
-    pos = (v["local_y"] * FT_TO_M).tolist()  # [m] along the section
-    lateral = (-v["local_x"] * FT_TO_M).tolist()  # [m] y to the left: a right-handed plane
-    pre_l, lead_l = pre.tolist(), lead_c.tolist()
-    for i in rows.tolist():
-        if pre_l[i]:
-            j = lead_l[i]
-            yield Observation(
-                agent[i],
-                t[i],
-                speed[i],
-                lane[i],
-                accel[i],
-                agent[j],
-                speed[j],
-                gap_or_zero(gap[i]),
-                pos[i],
-                lateral[i],
-                pos[i],
-            )
-        else:
-            yield Observation(
-                agent[i],
-                t[i],
-                speed[i],
-                lane[i],
-                accel[i],
-                None,
-                None,
-                None,
-                pos[i],
-                lateral[i],
-                pos[i],
-            )
+    speed = np.abs(v["speed"]) * FT_TO_M  # [m/s]
+    for start in range(0, rows.size, CHUNK_ROWS):
+        i = rows[start : start + CHUNK_ROWS]
+        j = lead_c[i]
+        lead_names = agents(j)
+        pos = v["local_y"][i] * FT_TO_M  # [m] along the section
+        yield from observations_of(
+            agents(i),
+            frame[i].astype(np.float64) * FRAME_S,
+            speed[i],
+            n_row[i] - lane_id[i],
+            v["accel"][i] * FT_TO_M,  # [m/s^2]
+            [a if p else None for a, p in zip(lead_names, pre[i].tolist(), strict=True)],
+            speed[j],
+            np.maximum((v["headway"][i] - v["length"][j]) * FT_TO_M, 0.0),  # [m] bumper to bumper
+            pos,
+            -v["local_x"][i] * FT_TO_M,  # [m] y to the left: a right-handed plane
+            pos,
+        )
     if problems.first is not None:
         raise problems.first
 

@@ -8,7 +8,9 @@ converted before is still yielded, so ``tas import`` keeps them.
 from __future__ import annotations
 
 import csv
+import itertools
 import math
+import warnings
 from array import array
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
@@ -16,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
+from observations.record import Observation
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -108,7 +112,48 @@ def read_columns(
         needed = {**spec.floats, **spec.ints}
         idx = {k: _header_index(header, v, path, True) for k, v in needed.items()}
         tidx = {k: _header_index(header, v, path, False) for k, v in spec.optional_text.items()}
+        if all(i is None for i in tidx.values()):
+            fast = _numeric_columns(path, spec, idx, first_line, whitespace)
+            if fast is not None:
+                return fast
         return _parse_rows(rows, path, spec, idx, tidx, first_line)
+
+
+def _numeric_columns(
+    path: Path, spec: ColumnSpec, idx: dict[str, int | None], first_line: int, whitespace: bool
+) -> Columns | None:
+    """The common case at C speed: ``numpy.loadtxt`` of the wanted columns, every row well
+    formed. None when anything is off (a bad cell, a short row, a non-finite value, a blank line
+    that would shift the line numbers): the row-by-row parser then names the line."""
+    names = [*spec.floats, *spec.ints]
+    use = [i for i in (idx[k] for k in names) if i is not None]  # every one is required
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # numpy warns on an empty file
+            data = np.loadtxt(path, dtype=np.float64, delimiter=None if whitespace else ",",
+                              skiprows=first_line - 1, usecols=use,
+                              ndmin=2, encoding="utf-8")  # fmt: skip
+    except (ValueError, UserWarning):
+        return None
+    n = data.shape[0]
+    if n == 0 or _count_lines(path) != n + first_line - 1 or not np.isfinite(data).all():
+        return None
+    ints = data[:, len(spec.floats) :]
+    if not np.array_equal(ints, np.round(ints)):
+        return None
+    floats = {k: data[:, j] for j, k in enumerate(spec.floats)}
+    int_cols = {k: ints[:, j].astype(np.int64) for j, k in enumerate(spec.ints)}
+    return Columns(floats, int_cols, {}, np.arange(first_line, first_line + n), None)
+
+
+def _count_lines(path: Path) -> int:
+    """Lines of a file (a last line without a newline counts)."""
+    n, last = 0, b"\n"
+    with open(path, "rb") as fh:
+        while chunk := fh.read(1 << 20):
+            n += chunk.count(b"\n")
+            last = chunk[-1:]
+    return n + (last != b"\n")
 
 
 def _parse_rows(
@@ -210,3 +255,43 @@ class Problems:
         if self.first is None:
             return np.ones(self.line.size, dtype=bool)
         return self.line < self.first.line
+
+
+CHUNK_ROWS = 65536  # rows turned into Python values at a time (bounds the readers' memory)
+
+
+def observations_of(
+    agent: Sequence[str],
+    t: FloatArray,
+    speed: FloatArray,
+    lane: IntArray,
+    accel: FloatArray,
+    leader: Sequence[str | None],
+    leader_speed: FloatArray,
+    gap: FloatArray,
+    x: FloatArray,
+    y: FloatArray,
+    pos: FloatArray | None = None,
+) -> Iterator[Observation]:
+    """Observations of one chunk of rows, every argument with one entry a row; where ``leader``
+    is None, ``leader_speed`` and ``gap`` are ignored (the observation carries None)."""
+    p = itertools.repeat(None) if pos is None else pos.tolist()
+    cols = zip(
+        agent,
+        t.tolist(),
+        speed.tolist(),
+        lane.tolist(),
+        accel.tolist(),
+        leader,
+        leader_speed.tolist(),
+        gap.tolist(),
+        x.tolist(),
+        y.tolist(),
+        p,
+        strict=False,
+    )
+    for a, ti, s, la, ac, ld, ls, g, xi, yi, pi in cols:
+        if ld is None:
+            yield Observation(a, ti, s, la, ac, None, None, None, xi, yi, pi)
+        else:
+            yield Observation(a, ti, s, la, ac, ld, ls, g, xi, yi, pi)

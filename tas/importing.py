@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from observations.formats import RECORDED_FORMATS, ImportOptions
+from observations.jsonl import json_line
 from observations.record import Observation
 
 
@@ -125,7 +126,7 @@ def _written(
 ) -> Iterator[Observation]:
     for o in obs:
         if out is not None:
-            out.write(json.dumps(o.to_dict(), separators=(",", ":")) + "\n")
+            out.write(json_line(o) + "\n")
         count[0] += 1
         yield o
 
