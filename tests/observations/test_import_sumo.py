@@ -7,6 +7,7 @@ import json
 import subprocess
 from pathlib import Path
 
+import httpx
 import pytest
 
 from observations.fcd import read_fcd, vtype_lengths
@@ -78,3 +79,26 @@ def test_import_then_detect_scores_the_vtype_labels(
     direct = json.loads(capsys.readouterr().out)
     assert direct["labels"] == via_file["labels"]
     assert [a["distance"] for a in direct["agents"]] == [a["distance"] for a in via_file["agents"]]
+
+
+@pytest.mark.integration
+def test_import_post_replays_into_the_real_service(run: Path, tmp_path: Path) -> None:
+    from service.app import create_app
+    from service.server import serve_in_thread
+    from service.settings import Settings
+
+    settings = Settings(scenario={"enabled": False}, solver={"period_s": 3600.0},
+                        api_token="tok", data_dir=tmp_path)  # fmt: skip
+    with serve_in_thread(create_app(settings)) as url, httpx.Client(base_url=url) as client:
+        argv = ["import", "fcd", str(run / "fcd.xml"), "--post", url, "--token", "tok",
+                "--batch-seconds", "10", "-o", str(tmp_path / "obs.jsonl")]  # fmt: skip
+        assert tas(argv) == 0
+        n_obs = len((tmp_path / "obs.jsonl").read_text().splitlines())
+        solve = client.post("/v1/solve", headers={"Authorization": "Bearer tok"}, timeout=300)
+        assert solve.status_code == 200 and solve.json()["status"] == "optimal"
+        reward = client.get("/v1/reward").json()
+        agents = client.get("/v1/agents", params={"limit": 1000}).json()["agents"]
+    assert reward["window"]["agents"] == len({a["agent_id"] for a in agents}) > 20
+    assert n_obs > 5000 and {a["agent_id"] for a in agents} <= {
+        o.agent_id for o in read_fcd(run / "fcd.xml")
+    }
