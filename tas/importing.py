@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import sys
 import time
 from collections.abc import Iterator
@@ -167,10 +168,14 @@ def run(args: argparse.Namespace) -> int:
         obs = read_recording(args.format, args.path, import_options(args), labels)
         with _output(args.out) as out:
             accepted = _pump(args, obs, out, count)
+    except BrokenPipeError:  # the reader of stdout went away (`| head`): stop quietly
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
     except FileNotFoundError as e:
         return _fail(f"{e.filename}: {e.strerror}")
     except (RecordingError, PostError, ValueError, OSError) as e:
-        kept = f"; the {count[0]} observations before it are in {args.out}" if args.out else ""
+        where = "on stdout" if to_stdout else f"in {args.out}"
+        kept = f"; the {count[0]} observations before it are {where}" if args.out else ""
         _write_labels(args, labels)
         return _fail(f"{e}{kept}", 1)
     _write_labels(args, labels)
