@@ -106,3 +106,16 @@ def test_a_second_row_of_a_vehicle_at_one_frame_is_an_error(tmp_path: Path) -> N
 def test_a_lane_beyond_the_lane_count_is_an_error(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match=r":8: Lane_ID 5 outside 1..4"):
         list(read_ngsim(write_csv(tmp_path / "us101.csv", NGSIM_CSV, ROWS), lanes=4))
+
+
+def test_sites_of_one_file_keep_their_ids_and_lane_counts_apart(tmp_path: Path) -> None:
+    """The portal's CSV holds several sites (``Location``): ids repeat across them, and each
+    site's lanes count on their own; the row-by-row parser reads it like the fast one."""
+    plain = list(read_ngsim(write_csv(tmp_path / "a.csv", NGSIM_CSV, ROWS)))
+    rows = [{**r, "Location": "us-101"} for r in ROWS]
+    rows += [{**r, "Location": "i-80", "Lane_ID": 1} for r in ROWS[:3]]
+    obs = list(read_ngsim(write_csv(tmp_path / "a.csv", [*NGSIM_CSV, "Location"], rows)))
+    us101 = [o for o in obs if o.agent_id.startswith("a-us-101-")]
+    assert [(o.t, o.lane, o.gap) for o in us101] == [(o.t, o.lane, o.gap) for o in plain]
+    i80 = [o for o in obs if o.agent_id.startswith("a-i-80-")]
+    assert [o.agent_id for o in i80] == ["a-i-80-10"] * 3 and {o.lane for o in i80} == {0}
