@@ -7,11 +7,16 @@ follower has its leader (the vehicle that entered before it) while both are on t
 Then runs ``tas import highd`` in a child process (``python -m tas.cli``) and prints the wall time,
 the child's peak resident memory and the rows per second.
 
+``--fcd SECONDS ...``: instead, SUMO runs of these lengths on a 3 km three-lane road and
+``tas import fcd`` on their FCD output (memory should not grow with the length), beside a bare
+``xml.etree.ElementTree.iterparse`` that only counts the vehicles.
+
 ``--lxd-io DIR``: also load the same recording with the ``lxd-io`` package installed in DIR
 (``pip install --target DIR lxd-io``) and read every track's columns once, for comparison.
 
     python benchmarks/bench_import.py                       # 1.5 M rows, 100 000 frames
     python benchmarks/bench_import.py --rows 200000 --frames 20000
+    python benchmarks/bench_import.py --fcd 600 3600
 """
 
 from __future__ import annotations
@@ -138,15 +143,76 @@ print(f"lxd-io: {n} rows read track by track", file=sys.stderr)
 """
 
 
+ROUTES = """<routes>
+    <vType id="car" length="4.5" maxSpeed="40" speedDev="0.1"/>
+    <vType id="aggr" length="4.5" accel="4.0" decel="6.0" tau="0.4" speedFactor="1.3"/>
+    <vType id="truck" vClass="truck" length="12.0" maxSpeed="25"/>
+    <route id="r" edges="A0B0"/>
+    <flow id="c" type="car" route="r" begin="0" end="{end}" vehsPerHour="1800"
+          departLane="random" departSpeed="max"/>
+    <flow id="t" type="truck" route="r" begin="0" end="{end}" vehsPerHour="200" departLane="0"/>
+    <flow id="a" type="aggr" route="r" begin="0" end="{end}" vehsPerHour="300"
+          departLane="random" departSpeed="max"/>
+</routes>
+"""
+ITERPARSE_SCRIPT = """
+import sys, xml.etree.ElementTree as ET
+n = 0
+for _, el in ET.iterparse(sys.argv[1]):
+    if el.tag == "vehicle":
+        n += 1
+    elif el.tag == "timestep":
+        el.clear()
+print(f"iterparse: {n} vehicles", file=sys.stderr)
+"""
+
+
+def sumo_fcd(directory: Path, seconds: float) -> Path:
+    """FCD of a SUMO run: a 3 km three-lane road, three vehicle types, ``seconds`` long."""
+    net, routes, fcd = directory / "net.net.xml", directory / "r.rou.xml", directory / "fcd.xml"
+    subprocess.run(["netgenerate", "--grid", "--grid.x-number", "2", "--grid.y-number", "1",
+                    "--grid.length", "3000", "--default.lanenumber", "3", "--default.speed",
+                    "36", "--output-file", str(net)], check=True, capture_output=True)  # fmt: skip
+    routes.write_text(ROUTES.format(end=seconds))
+    subprocess.run(["sumo", "-n", str(net), "-r", str(routes), "--end", str(seconds),
+                    "--seed", "1", "--no-step-log", "--no-warnings", "--fcd-output", str(fcd)],
+                   check=True)  # fmt: skip
+    return fcd
+
+
+def bench_fcd(work: Path, durations: list[float]) -> None:
+    """``tas import fcd`` and a bare ``iterparse`` (clearing each time step) on SUMO runs."""
+    print(
+        "| FCD of | samples | MiB | tas import fcd wall / CPU [s] | peak [MiB] | "
+        "iterparse wall / CPU [s] | peak [MiB] |\n|---|---|---|---|---|---|---|"
+    )
+    for seconds in durations:
+        d = work / f"fcd_{seconds:g}"
+        d.mkdir(parents=True, exist_ok=True)
+        fcd = sumo_fcd(d, seconds)
+        samples = fcd.read_bytes().count(b"<vehicle ")
+        cmd = [sys.executable, "-m", "tas.cli", "import", "fcd", str(fcd), "-o",
+               str(d / "obs.jsonl"), "--vtypes", str(d / "r.rou.xml"), "--quiet"]  # fmt: skip
+        w, c, m = _child(cmd)
+        iw, ic, im = _child([sys.executable, "-c", ITERPARSE_SCRIPT, str(fcd)])
+        print(f"| {seconds:g} s | {samples} | {fcd.stat().st_size / 2**20:.0f} | {w:.1f} / "
+              f"{c:.1f} | {m:.0f} | {iw:.1f} / {ic:.1f} | {im:.0f} |")  # fmt: skip
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--rows", type=int, default=1_500_000)
     ap.add_argument("--frames", type=int, default=100_000)
     ap.add_argument("--dir", default=None, help="keep the recording and output here")
     ap.add_argument("--lxd-io", default=None, metavar="DIR", help="lxd-io installed in DIR")
+    ap.add_argument("--fcd", type=float, nargs="+", default=None, metavar="SECONDS",
+                    help="instead: tas import fcd on SUMO runs of these lengths [s]")  # fmt: skip
     args = ap.parse_args()
     work = Path(args.dir or tempfile.mkdtemp(prefix="bench_import_"))
     work.mkdir(parents=True, exist_ok=True)
+    if args.fcd:
+        bench_fcd(work, args.fcd)
+        return
     data = work / "highd" / "data"
     data.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
