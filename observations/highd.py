@@ -167,16 +167,16 @@ def _lane_index(lane_id: IntArray, upper: NDArray[np.bool_], rec: RecordingMeta)
     return np.where(ok, idx, -1)
 
 
-def _convert(
-    cols: Columns, rec: RecordingMeta, direction: dict[int, int], path: Path, prefix: str
-) -> Iterator[Observation]:
-    v, n = cols.floats, cols.ints
-    vid, frame, pre, x, length = n["id"], n["frame"], n["preceding"], v["x"], v["length"]
+def _check(
+    cols: Columns, rec: RecordingMeta, direction: dict[int, int], path: Path
+) -> tuple[Problems, IntArray, IntArray, NDArray[np.bool_]]:
+    """The rows' problems, lane index, leader's row (-1: none) and carriageway (True: upper)."""
+    n = cols.ints
+    vid, frame, pre, lane_id = n["id"], n["frame"], n["preceding"], n["lane"]
     problems = Problems(cols.line)
     row_dir = np.array([direction.get(i, 0) for i in vid.tolist()], dtype=np.int64)
     problems.check(path, row_dir == 0, lambda i: f"id {vid[i]} is not in the tracks meta")
     upper = row_dir == 1
-    lane_id = n["lane"]
     lane = _lane_index(lane_id, upper, rec)
     problems.check(
         path,
@@ -186,19 +186,27 @@ def _convert(
             "(by the recording meta's lane markings)"
         ),
     )
-    has_leader = pre != 0
     lead = row_of(vid, frame, pre, frame)
     problems.check(
         path,
-        has_leader & (lead < 0),
+        (pre != 0) & (lead < 0),
         lambda i: f"precedingId {pre[i]} has no row at frame {frame[i]}",
     )
-    lead_c = np.maximum(lead, 0)
-    other_side = has_leader & (lead >= 0) & (row_dir[lead_c] != row_dir)
+    other_side = (lead >= 0) & (row_dir[np.maximum(lead, 0)] != row_dir)
     problems.check(path, other_side, lambda i: f"precedingId {pre[i]} drives the other way")
+    return problems, lane, lead, upper
+
+
+def _convert(
+    cols: Columns, rec: RecordingMeta, direction: dict[int, int], path: Path, prefix: str
+) -> Iterator[Observation]:
+    v, n = cols.floats, cols.ints
+    vid, frame, pre, x, length = n["id"], n["frame"], n["preceding"], v["x"], v["length"]
+    problems, lane, lead, upper = _check(cols, rec, direction, path)
     keep = problems.keep(cols.error)
+    lead_c = np.maximum(lead, 0)
     if problems.first is not None:  # rows before the problem whose leader's row is after it
-        keep &= ~has_leader | ((lead >= 0) & keep[lead_c])
+        keep &= (pre == 0) | ((lead >= 0) & keep[lead_c])
     sign = np.where(upper, -1.0, 1.0)  # driving direction along x
     rows = np.flatnonzero(keep)
     rows = rows[np.lexsort((vid[rows], frame[rows]))]

@@ -129,12 +129,12 @@ def _agent_ids(
     ]
 
 
-def _convert(
-    cols: Columns, path: Path, lanes: int | None, labels: dict[str, bool] | None
-) -> Iterator[Observation]:
-    v, n = cols.floats, cols.ints
+def _check(
+    cols: Columns, path: Path, site: IntArray, n_sites: int, lanes: int | None
+) -> tuple[Problems, IntArray, IntArray, IntArray]:
+    """The rows' problems, vehicle keys, lane counts and leader's row (-1: none)."""
+    n = cols.ints
     vehicle, frame, lane_id, pre = n["vehicle"], n["frame"], n["lane"], n["preceding"]
-    site, site_names = _sites(cols)
     problems = Problems(cols.line)
     problems.check(
         path,
@@ -142,7 +142,7 @@ def _convert(
         lambda i: f"Vehicle_ID {vehicle[i]} or Frame_ID {frame[i]} out of range",
     )
     key = site * _SITE_STRIDE + np.clip(vehicle, 0, _SITE_STRIDE - 1)
-    n_lanes = np.zeros(len(site_names), dtype=np.int64)
+    n_lanes = np.zeros(n_sites, dtype=np.int64)
     np.maximum.at(n_lanes, site, lane_id)
     n_row = np.full(len(cols), lanes) if lanes is not None else n_lanes[site]
     problems.check(
@@ -156,17 +156,26 @@ def _convert(
         first_of != np.arange(len(cols)),
         lambda i: f"a second row of Vehicle_ID {vehicle[i]} at Frame_ID {frame[i]}",
     )
-    has_leader = pre != 0
     lead = row_of(key, frame, site * _SITE_STRIDE + np.clip(pre, 0, _SITE_STRIDE - 1), frame)
     problems.check(
         path,
-        has_leader & (lead < 0),
+        (pre != 0) & (lead < 0),
         lambda i: f"Preceding {pre[i]} has no row at Frame_ID {frame[i]}",
     )
+    return problems, key, n_row, lead
+
+
+def _convert(
+    cols: Columns, path: Path, lanes: int | None, labels: dict[str, bool] | None
+) -> Iterator[Observation]:
+    v, n = cols.floats, cols.ints
+    vehicle, frame, lane_id, pre = n["vehicle"], n["frame"], n["lane"], n["preceding"]
+    site, site_names = _sites(cols)
+    problems, key, n_row, lead = _check(cols, path, site, len(site_names), lanes)
     keep = problems.keep(cols.error)
     lead_c = np.maximum(lead, 0)
     if problems.first is not None:  # rows before the problem whose leader's row is after it
-        keep &= ~has_leader | ((lead >= 0) & keep[lead_c])
+        keep &= (pre == 0) | ((lead >= 0) & keep[lead_c])
     seg = _segments(key, frame)
 
     def agents(i: IntArray) -> list[str]:
