@@ -16,6 +16,7 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
 
 WORKDIR /app
 COPY pyproject.toml README.md ./
+COPY observations ./observations
 COPY solver ./solver
 COPY sumo_scenarios ./sumo_scenarios
 COPY detection ./detection
