@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from sumo_scenarios.config import ANOMALY_PROFILES, ScenarioConfig
+from sumo_scenarios.sumocfg import SumocfgConfig
 
 
 def add_parser(sub: Any) -> None:
@@ -16,44 +17,80 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser(
         "simulate",
         help="run the headless SUMO scenario (observations as JSONL, labels as JSON)",
-        description="Runs the three-lane IDM/MOBIL ring-road scenario in a child process and "
-        "writes one observation per vehicle per sample period.",
+        description="Runs the three-lane IDM/MOBIL ring-road scenario, or a SUMO configuration "
+        "of your own (--sumocfg), in a child process and writes one observation per vehicle "
+        "per sample period.",
     )
+    p.add_argument("--sumocfg", metavar="FILE",
+                   help="run this SUMO configuration (.sumocfg) instead of the ring")  # fmt: skip
+    p.add_argument("--anomalous-vtype", metavar="PATTERN",
+                   help="with --sumocfg: vehicles whose vType id matches this glob (e.g. "
+                   "'aggr*') are the anomalous ones of --labels")  # fmt: skip
+    p.add_argument("--seconds", type=float, default=None,
+                   help=f"recorded simulated seconds [s] (ring: {d.seconds:g}; --sumocfg: until "
+                   "the configuration ends)")  # fmt: skip
+    p.add_argument("--seed", type=int, default=None,
+                   help=f"random seed, same seed same output (ring: {d.seed}; --sumocfg: the "
+                   "configuration's own)")  # fmt: skip
     p.add_argument(
-        "--seconds", type=float, default=d.seconds, help="recorded simulated seconds [s]"
+        "--anomaly-rate",
+        type=float,
+        default=None,
+        help=f"ring: fraction of anomalous drivers in [0, 1] ({d.anomaly_rate:g})",
     )
-    p.add_argument("--seed", type=int, default=d.seed, help="random seed (same seed, same output)")
-    p.add_argument("--anomaly-rate", type=float, default=d.anomaly_rate,
-                   help="fraction of anomalous drivers in [0, 1]")  # fmt: skip
-    p.add_argument("--anomaly-profile", choices=ANOMALY_PROFILES, default=d.anomaly_profile,
-                   help="kind of anomalous drivers")  # fmt: skip
+    p.add_argument("--anomaly-profile", choices=ANOMALY_PROFILES, default=None,
+                   help=f"ring: kind of anomalous drivers ({d.anomaly_profile})")  # fmt: skip
     p.add_argument("--out", metavar="FILE.jsonl", help="observations as JSON lines ('-': stdout)")
     p.add_argument("--labels", metavar="FILE.json", help="ground truth: agent_id -> anomalous")
     p.add_argument("--post", metavar="URL", help="stream batches to POST URL/v1/observations")
     p.add_argument("--token", help="bearer token for --post (default: env TAS_API_TOKEN)")
-    p.add_argument("--vehicles", type=int, default=d.n_vehicles, help="vehicles on the ring")
-    p.add_argument("--step-length", type=float, default=d.step_length_s, help="SUMO step [s]")
-    p.add_argument("--sample-period", type=float, default=d.sample_period_s,
-                   help="one observation per vehicle every this [s]")  # fmt: skip
-    p.add_argument("--warmup", type=float, default=d.warmup_s, help="unrecorded warm-up [s]")
+    p.add_argument("--vehicles", type=int, default=None,
+                   help=f"ring: vehicles on the ring ({d.n_vehicles})")  # fmt: skip
+    p.add_argument("--step-length", type=float, default=None,
+                   help=f"SUMO step [s] (ring: {d.step_length_s:g}; --sumocfg: the "
+                   "configuration's)")  # fmt: skip
+    p.add_argument(
+        "--sample-period",
+        type=float,
+        default=None,
+        help=f"one observation per vehicle every this [s] ({d.sample_period_s:g})",
+    )
+    p.add_argument(
+        "--warmup",
+        type=float,
+        default=None,
+        help=f"unrecorded warm-up [s] (ring: {d.warmup_s:g}; --sumocfg: 0)",
+    )
     p.add_argument("--batch-seconds", type=float, default=10.0,
                    help="simulated seconds per batch (queue and POST) [s]")  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     p.set_defaults(func=run)
 
 
-def _config(args: argparse.Namespace) -> ScenarioConfig:
-    return ScenarioConfig(
-        seconds=args.seconds,
-        seed=args.seed,
-        anomaly_rate=args.anomaly_rate,
-        anomaly_profile=args.anomaly_profile,
-        n_vehicles=args.vehicles,
-        step_length_s=args.step_length,
-        sample_period_s=args.sample_period,
-        lane_change_period_s=max(args.sample_period, args.step_length),
-        warmup_s=args.warmup,
-    )
+_RING_ONLY = ("anomaly_rate", "anomaly_profile", "vehicles")
+
+
+def _given(args: argparse.Namespace, **names: str) -> dict[str, Any]:
+    """The options given on the command line, under the config's field names."""
+    return {field: getattr(args, opt) for field, opt in names.items()
+            if getattr(args, opt) is not None}  # fmt: skip
+
+
+def _config(args: argparse.Namespace) -> ScenarioConfig | SumocfgConfig:
+    common = _given(args, seconds="seconds", seed="seed", sample_period_s="sample_period",
+                    warmup_s="warmup", step_length_s="step_length")  # fmt: skip
+    if args.sumocfg is not None:
+        ring_only = [f"--{o.replace('_', '-')}" for o in _RING_ONLY if getattr(args, o) is not None]
+        if ring_only:
+            raise ValueError(f"{', '.join(ring_only)}: options of the ring, not of --sumocfg")
+        return SumocfgConfig(sumocfg=args.sumocfg, anomalous_vtype=args.anomalous_vtype, **common)
+    if args.anomalous_vtype is not None:
+        raise ValueError("--anomalous-vtype needs --sumocfg (the ring labels its own drivers)")
+    ring = _given(args, anomaly_rate="anomaly_rate", anomaly_profile="anomaly_profile",
+                  n_vehicles="vehicles")  # fmt: skip
+    period = common.get("sample_period_s", ScenarioConfig.sample_period_s)
+    step = common.get("step_length_s", ScenarioConfig.step_length_s)
+    return ScenarioConfig(**common, **ring, lane_change_period_s=max(period, step))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -62,6 +99,10 @@ def run(args: argparse.Namespace) -> int:
         config = _config(args)
     except ValueError as exc:
         print(f"tas simulate: {exc}", file=sys.stderr)
+        return 2
+    if args.labels and isinstance(config, SumocfgConfig) and config.anomalous_vtype is None:
+        print("tas simulate: --labels with --sumocfg needs --anomalous-vtype PATTERN",
+              file=sys.stderr)  # fmt: skip
         return 2
     if not (args.out or args.post):
         print("tas simulate: give --out FILE.jsonl (or '-') and/or --post URL", file=sys.stderr)
@@ -80,10 +121,12 @@ def run(args: argparse.Namespace) -> int:
                 batch_seconds=args.batch_seconds,
             )  # fmt: skip
         else:
-            if args.labels:
-                write_labels(config, args.labels)
             assert on_batch is not None
-            stats = stream(config, on_batch, batch_seconds=args.batch_seconds, progress=progress)
+            labels: dict[str, bool] = {}
+            stats = stream(config, on_batch, batch_seconds=args.batch_seconds, progress=progress,
+                           labels=labels)  # fmt: skip
+            if args.labels:
+                write_labels(labels, args.labels)
     except BrokenPipeError:  # the reader of stdout went away (`| head`): stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
@@ -102,8 +145,14 @@ def run(args: argparse.Namespace) -> int:
             f"tas simulate: {stats.sim_seconds:g} s simulated in {stats.wall_seconds:.2f} s "
             f"({stats.speedup:.0f}x real time), {stats.vehicles_per_step:.1f} vehicles/step, "
             f"{stats.lane_changes_executed} lane changes "
-            f"({stats.lane_changes_commanded} commanded), "
+            f"({_decided_by(config, stats.lane_changes_commanded)}), "
             f"{stats.collisions} collisions, {stats.teleports} teleports{posted}",
             file=sys.stderr,
         )
     return 0
+
+
+def _decided_by(config: ScenarioConfig | SumocfgConfig, commanded: int) -> str:
+    if isinstance(config, SumocfgConfig):
+        return "SUMO's own, counted between samples on the same edge"
+    return f"{commanded} commanded"

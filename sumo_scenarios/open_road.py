@@ -123,7 +123,8 @@ from typing import Any
 import numpy as np
 
 from observations.record import Observation
-from sumo_scenarios.extract import VehicleRecord, observation_from_record
+from sumo_scenarios.extract import observation_from_record
+from sumo_scenarios.reading import read_record
 
 ANOMALY_KINDS = ("cautious", "aggressive", "erratic")
 CAR_FOLLOW_MODELS = ("IDM", "Krauss")
@@ -500,20 +501,10 @@ def _loop(
         ids = list(veh.getIDList())
         speeds = {v: veh.getSpeed(v) for v in ids}
         for v in ids:
-            min_gap = by_id[v].min_gap_m
-            # getLeader's distance excludes the ego's minGap: search range + minGap, and the
-            # record adds the minGap back (bumper to bumper) and drops leaders beyond the range
-            leader = veh.getLeader(v, cfg.leader_range_m + min_gap)
-            lid, lgap, lspeed = None, None, None
-            if leader and leader[0] and leader[0] != v:
-                lid, lgap = str(leader[0]), float(leader[1])
-                lspeed = speeds[lid] if lid in speeds else veh.getSpeed(lid)
-            x, y = veh.getPosition(v)
-            rec = VehicleRecord(
-                vehicle_id=v, t_s=t, speed_mps=speeds[v], accel_mps2=veh.getAcceleration(v),
-                lane=veh.getLaneIndex(v), min_gap_m=min_gap, leader_id=lid,
-                leader_gap_sumo_m=lgap, leader_speed_mps=lspeed, x_m=x, y_m=y,
-                pos_m=x - x_start,
+            x_m = veh.getPosition(v)[0]
+            rec = read_record(
+                veh, v, t, lane=veh.getLaneIndex(v), min_gap_m=by_id[v].min_gap_m,
+                leader_range_m=cfg.leader_range_m, speeds=speeds, pos_m=x_m - x_start,
             )  # fmt: skip
             obs = observation_from_record(rec, cfg.leader_range_m)
             rows.append(_observation_tuple(obs))

@@ -4,7 +4,9 @@ libsumo runs one simulation per process, is not thread-safe and holds the GIL wh
 the service (and ``tas simulate``) run it in a child started with the ``spawn`` context. The
 child pushes messages on a queue::
 
-    ("batch", [observation tuples])   every ``batch_seconds`` of simulated time
+    ("batch", ([observation tuples], {agent_id: label}))  every ``batch_seconds`` of simulated
+                                      time, with the labels of the vehicles new in it (those
+                                      of a ``.sumocfg``'s run come from the types SUMO gives)
     ("done", SimulationStats)         at the normal end
     ("error", "Type: message\\n<traceback>")  when the scenario raised
 
@@ -38,6 +40,9 @@ from sumo_scenarios.batching import batches
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.drivers import labels, sample_drivers
 from sumo_scenarios.simulation import SimulationStats  # libsumo is imported only when running
+from sumo_scenarios.sumocfg import SumocfgConfig
+
+AnyConfig = ScenarioConfig | SumocfgConfig
 
 _POLL_S = 0.2  # how often a waiting parent checks that the child is alive [s]
 
@@ -97,16 +102,17 @@ def _put(q: Any, item: tuple[str, Any], stop: Any) -> bool:
     return False
 
 
-def _child_main(config: ScenarioConfig, batch_seconds: float, pace: float | None, q: Any,
+def _child_main(config: AnyConfig, batch_seconds: float, pace: float | None, q: Any,
                 stop: Any, lanechange_output: str | None, work_dir: str) -> None:  # fmt: skip
     """Entry point of the child process (``stop``: the read end of the parent's stop pipe)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent()
     stop = _StopSignal(stop)
-    from sumo_scenarios.simulation import Simulation
+    from sumo_scenarios.sumocfg_sim import open_simulation
 
     try:
-        with Simulation(config, lanechange_output=lanechange_output, work_dir=work_dir) as sim:
+        with open_simulation(config, lanechange_output=lanechange_output,
+                             work_dir=work_dir) as sim:  # fmt: skip
             wall0 = time.monotonic()
             samples = itertools.takewhile(lambda _: not stop.is_set(), sim.steps())
             for batch in batches(samples, batch_seconds, config.sample_period_s):
@@ -114,7 +120,8 @@ def _child_main(config: ScenarioConfig, batch_seconds: float, pace: float | None
                     t_end = batch[-1].t + config.sample_period_s
                     if stop.wait(max(0.0, wall0 + t_end / pace - time.monotonic())):
                         return
-                if not _put(q, ("batch", [_as_tuple(o) for o in batch]), stop):
+                rows = [_as_tuple(o) for o in batch]
+                if not _put(q, ("batch", (rows, sim.take_labels())), stop):
                     return
             if not stop.is_set():
                 _put(q, ("done", sim.stats()), stop)
@@ -146,12 +153,13 @@ class ScenarioProcess:
     a file for SUMO's own lane-change log (for verification).
     """
 
-    def __init__(self, config: ScenarioConfig, batch_seconds: float = 10.0, *,
+    def __init__(self, config: AnyConfig, batch_seconds: float = 10.0, *,
                  pace: float | None = None, max_batches: int = 256,
                  lanechange_output: str | None = None) -> None:  # fmt: skip
         check_stream(batch_seconds, pace)
         self.config = config
-        self._labels = labels(sample_drivers(config))
+        # the ring's labels are known from the start; a .sumocfg's arrive with the batches
+        self._labels = labels(sample_drivers(config)) if isinstance(config, ScenarioConfig) else {}
         self._stats: SimulationStats | None = None
         self._finished = False
         self._closed = False
@@ -190,7 +198,8 @@ class ScenarioProcess:
         return self._finished
 
     def labels(self) -> dict[str, bool]:
-        """Ground truth agent_id -> anomalous (evaluation only; known from the start)."""
+        """Ground truth agent_id -> anomalous (evaluation only): the ring's every driver from
+        the start; a ``.sumocfg``'s vehicles observed so far (none without a vType pattern)."""
         return dict(self._labels)
 
     def stats(self) -> SimulationStats | None:
@@ -223,7 +232,9 @@ class ScenarioProcess:
 
     def _handle(self, kind: str, payload: Any) -> list[Observation] | None:
         if kind == "batch":
-            return [Observation(*row) for row in payload]
+            rows, fresh = payload
+            self._labels.update(fresh)
+            return [Observation(*row) for row in rows]
         if kind == "done":
             self._stats, self._finished = payload, True
             self._proc.join(timeout=5.0)

@@ -6,6 +6,7 @@ import math
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal
 
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.drivers import Driver
@@ -126,9 +127,17 @@ def start_positions(n: int, ring: Ring) -> list[float]:
 
 
 def write_routes(
-    path: Path, drivers: list[Driver], config: ScenarioConfig, ring: Ring, limits_mps: list[float]
+    path: Path,
+    drivers: list[Driver],
+    config: ScenarioConfig,
+    ring: Ring,
+    limits_mps: list[float],
+    type_ids: Literal["vehicle", "kind"] = "vehicle",
 ) -> None:
     """One vType per driver (SUMO's IDM), one route per starting edge, evenly spaced departures.
+
+    vType ids are ``t_<vehicle id>``, or with ``type_ids="kind"`` ``<kind>_<vehicle id>`` (a
+    vehicle's label then shows in its type, for ``--anomalous-vtype``).
 
     Vehicle k starts in lane k mod (lanes), evenly spaced with the other vehicles of its lane
     (``start_positions``), all at t = 0, at
@@ -140,9 +149,11 @@ def write_routes(
     horizon_s = config.warmup_s + config.seconds
     laps = math.ceil(horizon_s * MAX_SPEED_BOUND_MPS / ring.length_m) + 2
     root = ET.Element("routes")
+    type_of = {d.vehicle_id: f"{'t' if type_ids == 'vehicle' else d.kind}_{d.vehicle_id}"
+               for d in drivers}  # fmt: skip
     for d in drivers:
         ET.SubElement(root, "vType", {
-            "id": f"t_{d.vehicle_id}", "carFollowModel": "IDM", "laneChangeModel": "LC2013",
+            "id": type_of[d.vehicle_id], "carFollowModel": "IDM", "laneChangeModel": "LC2013",
             "accel": f"{d.idm.accel_mps2:g}", "decel": f"{d.idm.decel_mps2:g}",
             "emergencyDecel": "9", "tau": f"{d.idm.tau_s:g}", "minGap": f"{d.idm.min_gap_m:g}",
             "delta": f"{d.idm.delta:g}", "speedFactor": f"{d.speed_factor:g}", "speedDev": "0",
@@ -162,7 +173,7 @@ def write_routes(
         edge, pos = ring.locate(x)
         pos = min(max(pos, d.length_m + 0.1), ring.lengths_m[edge] - 0.1)
         ET.SubElement(root, "vehicle", {
-            "id": d.vehicle_id, "type": f"t_{d.vehicle_id}", "route": f"r{edge}", "depart": "0",
+            "id": d.vehicle_id, "type": type_of[d.vehicle_id], "route": f"r{edge}", "depart": "0",
             "departPos": f"{pos:.2f}", "departLane": str(k % ring.n_lanes),
             "departSpeed": f"{min(depart, 0.8 * d.speed_factor * slowest, spacing_speed):.2f}",
         })  # fmt: skip

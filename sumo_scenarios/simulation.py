@@ -29,15 +29,14 @@ from sumo_scenarios.drivers import Driver, labels, ou_step, sample_drivers
 from sumo_scenarios.extract import VehicleRecord, observation_from_record
 from sumo_scenarios.mobil import Car
 from sumo_scenarios.mobil_vec import decide_vec
+from sumo_scenarios.reading import ScenarioError, read_record, start_sumo
 from sumo_scenarios.routes import read_ring, write_routes
 
 LANE_CHANGE_MODE = 512  # no autonomous lane changes; SUMO still refuses unsafe commanded ones
 _MIN_SPEED_FACTOR = 0.2  # floor of a wandering speed factor with its own, larger noise [-]
-_active: list[Simulation] = []  # libsumo allows one open simulation per process
-
-
-class ScenarioError(RuntimeError):
-    """The scenario could not be set up or ran into an impossible state."""
+# libsumo allows one open simulation per process (this one or a SumocfgSimulation)
+_active: list[object] = []
+__all__ = ["ScenarioError", "Simulation", "SimulationStats"]
 
 
 @dataclass(frozen=True)
@@ -119,13 +118,7 @@ class Simulation:
         ]  # fmt: skip
         if lanechange_output is not None:
             args += ["--lanechange-output", str(lanechange_output)]
-        try:
-            self._ls.start(args)
-        except Exception as exc:  # SUMO's own message is in its error log
-            log = errors.read_text(errors="replace").strip() if errors.exists() else ""
-            raise ScenarioError(
-                f"SUMO did not start: {exc}" + (f": {log}" if log else "")
-            ) from None
+        start_sumo(self._ls, args, errors)
 
     def _init_state(self) -> None:
         config = self.config
@@ -169,6 +162,10 @@ class Simulation:
         finally:
             _active.remove(self)
             self._tmp.cleanup()
+
+    def take_labels(self) -> dict[str, bool]:
+        """Labels not yet handed out: none, the ring's are known from the start (``labels``)."""
+        return {}
 
     def stats(self) -> SimulationStats:
         c = self._counts
@@ -281,24 +278,16 @@ class Simulation:
             c["commanded"] += 1
 
     def _records(self, ids: list[str], t_s: float) -> list[VehicleRecord]:
-        veh = self._ls.vehicle
         state = self._read(ids)
+        speeds = {v: st[2] for v, st in state.items()}
         out = []
         for v in ids:
-            min_gap = self._by_id[v].idm.min_gap_m
-            leader = veh.getLeader(v, self.config.leader_range_m + min_gap)
-            lid, lgap, lspeed = None, None, None
-            if leader and leader[0] and leader[0] != v:
-                lid, lgap = str(leader[0]), float(leader[1])
-                lspeed = state[lid][2] if lid in state else veh.getSpeed(lid)
-            road, lane_pos, speed = state[v]
-            x, y = veh.getPosition(v)
+            road, lane_pos, _ = state[v]
             offset = self._offsets.get(road)  # None off the ring's normal edges (never here)
-            out.append(VehicleRecord(
-                vehicle_id=v, t_s=t_s, speed_mps=speed, accel_mps2=veh.getAcceleration(v),
-                lane=self._lanes[v], min_gap_m=min_gap, leader_id=lid, leader_gap_sumo_m=lgap,
-                leader_speed_mps=lspeed, x_m=x, y_m=y,
-                pos_m=None if offset is None else offset + lane_pos,
+            out.append(read_record(
+                self._ls.vehicle, v, t_s, lane=self._lanes[v],
+                min_gap_m=self._by_id[v].idm.min_gap_m, leader_range_m=self.config.leader_range_m,
+                speeds=speeds, pos_m=None if offset is None else offset + lane_pos,
             ))  # fmt: skip
         return out
 
