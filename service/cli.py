@@ -36,6 +36,19 @@ def add_parser(sub: Any) -> None:
         help="simulated seconds per wall second of the embedded scenario (0: unpaced)",
     )
     p.add_argument(
+        "--sumocfg",
+        default=None,
+        metavar="FILE",
+        help="run this SUMO configuration instead of the ring (TAS_SCENARIO__SUMOCFG)",
+    )
+    p.add_argument(
+        "--anomalous-vtype",
+        default=None,
+        metavar="PATTERN",
+        help="with --sumocfg: vType ids (glob) of the anomalous vehicles, the labels of "
+        "/v1/scenario (TAS_SCENARIO__ANOMALOUS_VTYPE)",
+    )
+    p.add_argument(
         "--window", type=float, default=None, help="window length [s of simulation time]"
     )
     p.add_argument("--period", type=float, default=None, help="seconds between background solves")
@@ -60,6 +73,10 @@ def _settings(args: argparse.Namespace) -> Any:
         data["scenario"]["seed"] = args.seed
     if args.speedup is not None:
         data["scenario"]["speedup"] = args.speedup
+    if args.sumocfg is not None:
+        data["scenario"]["sumocfg"] = args.sumocfg
+    if args.anomalous_vtype is not None:
+        data["scenario"]["anomalous_vtype"] = args.anomalous_vtype
     if args.window is not None:
         data["window"]["length_s"] = args.window
     if args.period is not None:

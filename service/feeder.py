@@ -5,7 +5,9 @@ libsumo is not thread-safe and holds the GIL, so the simulation runs in its own 
 child paces itself to ``speedup`` simulated seconds per wall second (0: as fast as it runs), so
 the window fills in ``length_s / speedup`` wall seconds and the solver is not starved of CPU.
 
-When a run ends the next one starts with the next seed; its agent ids get a run prefix and its
+The scenario is the ring or a user's ``.sumocfg`` (``ScenarioSettings.sumocfg``), whose labels
+arrive with its batches (from ``anomalous_vtype``). When a run ends the next one starts with the
+next seed; its agent ids get a run prefix and its
 times an offset, so agents of different runs never collide and time never goes back. A crashed
 run is reported through ``failure`` (the health endpoint shows it) and restarted after a pause
 that doubles with every crash in a row (1 s, 2 s, 4 s, ... at most 60 s).
@@ -171,7 +173,8 @@ class ScenarioFeeder:
         with self._proc_lock:
             self._proc = proc
         self._forget_runs_that_left_the_store()
-        self._run_labels[self.runs] = {prefix + k: v for k, v in proc.labels().items()}
+        run = self.runs
+        self._run_labels[run] = {prefix + k: v for k, v in proc.labels().items()}
         last_t: float | None = None
         try:
             for batch in proc:
@@ -188,10 +191,20 @@ class ScenarioFeeder:
                     continue
                 self.failure, self.crashes = None, 0
                 last_t = max(o.t for o in shifted)
+                self._add_labels(run, prefix, proc.labels())
                 if self.metrics is not None:
                     self.metrics.observe_ingest(n, "scenario")
         finally:
             with self._proc_lock:
                 self._proc = None
             proc.close()
+        if last_t is None and proc.finished:  # e.g. a configuration without traffic
+            raise RuntimeError("the scenario run ended without a single observation")
         return last_t
+
+    def _add_labels(self, run: int, prefix: str, labels: dict[str, bool]) -> None:
+        """Labels that arrive with the batches (a .sumocfg's); the dict is replaced, not
+        changed, so that ``labels()`` in another thread never sees it change size."""
+        known = self._run_labels.get(run, {})
+        if len(labels) != len(known):
+            self._run_labels[run] = {**known, **{prefix + k: v for k, v in labels.items()}}

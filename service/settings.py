@@ -20,6 +20,7 @@ from sumo_scenarios.config import AnomalyProfile
 if TYPE_CHECKING:
     from solver.discretize import Discretization
     from sumo_scenarios.config import ScenarioConfig
+    from sumo_scenarios.sumocfg import SumocfgConfig
 
 
 def _named(var: str, check: Callable[[], object]) -> None:
@@ -204,18 +205,38 @@ class ScenarioSettings(BaseModel):
         le=1e4,
         description="simulation seconds per wall second; 0: as fast as possible",
     )
+    sumocfg: Path | None = Field(
+        default=None,
+        description="a SUMO configuration (.sumocfg) to run instead of the ring (seed: SUMO's "
+        "--seed; seconds: recorded per run, or until the configuration ends; the ring's "
+        "anomaly and vehicle settings do not apply)",
+    )
+    anomalous_vtype: str | None = Field(
+        default=None,
+        description="with sumocfg: vehicles whose vType id matches this glob (e.g. 'aggr*') "
+        "are the anomalous ones of /v1/scenario's labels",
+    )
 
     def pace(self) -> float | None:
         """``ScenarioProcess``'s pace: simulated seconds per wall second, None unpaced."""
         return self.speedup if self.speedup > 0 else None
 
-    def config(self, run: int = 0) -> ScenarioConfig:
+    def config(self, run: int = 0) -> ScenarioConfig | SumocfgConfig:
         """The scenario of run ``run`` (seed ``seed + run``, wrapping at 2^31)."""
         from sumo_scenarios.config import ScenarioConfig
+        from sumo_scenarios.sumocfg import SumocfgConfig
 
+        seed = (self.seed + run) % 2**31
+        if self.sumocfg is not None:
+            return SumocfgConfig(
+                sumocfg=str(self.sumocfg),
+                seconds=self.seconds,
+                seed=seed,
+                anomalous_vtype=self.anomalous_vtype,
+            )
         cfg = ScenarioConfig(
             seconds=self.seconds,
-            seed=(self.seed + run) % 2**31,
+            seed=seed,
             anomaly_rate=self.anomaly_rate,
             anomaly_profile=self.anomaly_profile,
             n_vehicles=self.n_vehicles,
@@ -231,6 +252,11 @@ class ScenarioSettings(BaseModel):
         for name in ("seconds", "seed", "anomaly_rate", "anomaly_profile", "n_vehicles"):
             value = getattr(self, name)
             _named(f"TAS_SCENARIO__{name.upper()}", partial(ScenarioConfig, **{name: value}))
+        if self.enabled and self.sumocfg is not None:  # read now: a missing file stops the start
+            _named("TAS_SCENARIO__SUMOCFG", self.config)
+        elif self.anomalous_vtype is not None:
+            raise ValueError("TAS_SCENARIO__ANOMALOUS_VTYPE: needs TAS_SCENARIO__SUMOCFG (the "
+                             "ring labels its own drivers)")  # fmt: skip
         _named("TAS_SCENARIO__BATCH_SECONDS", lambda: check_stream(self.batch_seconds, None))
         _named("TAS_SCENARIO__SPEEDUP", lambda: check_stream(1.0, self.pace()))
         return self

@@ -115,6 +115,8 @@ _SPECIAL = {
     "TAS_API_TOKEN": "",  # empty: refused (unset it to disable authentication)
     "TAS_SOLVER__DWELLING_MODEL": "/nonexistent/model.json",
     "TAS_DATA_DIR": "/proc/version/data",  # below a regular file: cannot hold the database
+    "TAS_SCENARIO__SUMOCFG": "/nonexistent/scenario.sumocfg",
+    "TAS_SCENARIO__ANOMALOUS_VTYPE": "aggr*",  # without TAS_SCENARIO__SUMOCFG: refused
 }
 
 
@@ -264,3 +266,27 @@ def test_the_settings_check_is_the_consumers_own(monkeypatch: pytest.MonkeyPatch
     monkeypatch.setattr(sumo_scenarios.config, "ScenarioConfig", StrictConfig)
     with pytest.raises(ValidationError, match="TAS_SCENARIO__N_VEHICLES: ScenarioConfig"):
         Settings(scenario={"n_vehicles": 600})
+
+
+def test_a_sumocfg_scenario_is_read_at_start_and_named_when_missing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from sumo_scenarios.sumocfg import SumocfgConfig
+
+    missing = tmp_path / "gone.sumocfg"
+    monkeypatch.setenv("TAS_SCENARIO__SUMOCFG", str(missing))
+    with pytest.raises(ValidationError) as err:
+        Settings()
+    (line,) = describe(err.value)
+    assert line.startswith("TAS_SCENARIO__SUMOCFG: ") and str(missing) in line
+    monkeypatch.setenv("TAS_SCENARIO__ENABLED", "false")  # a disabled scenario reads no file
+    assert Settings().scenario.sumocfg == missing
+    (tmp_path / "n.net.xml").write_text("<net/>")
+    cfg = tmp_path / "a.sumocfg"
+    cfg.write_text('<configuration><net-file value="n.net.xml"/></configuration>')
+    monkeypatch.setenv("TAS_SCENARIO__ENABLED", "true")
+    monkeypatch.setenv("TAS_SCENARIO__SUMOCFG", str(cfg))
+    monkeypatch.setenv("TAS_SCENARIO__ANOMALOUS_VTYPE", "aggr*")
+    run = Settings().scenario.config(run=2)
+    assert run == SumocfgConfig(sumocfg=str(cfg), seconds=3600.0, seed=2, anomalous_vtype="aggr*")
+    assert run.net_file == str(tmp_path / "n.net.xml")
