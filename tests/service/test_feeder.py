@@ -105,3 +105,33 @@ def test_health_is_degraded_while_the_scenario_fails() -> None:
         assert _wait(degraded, 120.0), health
         assert "scenario failed" in str(health["reason"])
         assert httpx.get(f"{url}/v1/scenario").json()["failure"] == health["reason"]
+
+
+def test_a_sumocfg_runs_labels_arrive_with_its_batches(tmp_path_factory: Any) -> None:
+    from sumo_scenarios.configs import write_motorway
+
+    cfg = write_motorway(tmp_path_factory.mktemp("mw"), 40, seed=2, depart_window_s=20.0)
+    store, feeder = _feed_until_run(1, 120.0, sumocfg=cfg, anomalous_vtype="aggr*", seconds=30.0)
+    ids = set(store.snapshot().agent_ids)
+    labels = feeder.labels()
+    assert ids <= set(labels) and feeder.failure is None
+    assert {a for a in labels if a.startswith("r1.")} and {a for a in labels if a[0] == "m"}
+    assert 0 < sum(labels.values()) < len(labels)
+
+
+def test_a_sumocfg_without_traffic_is_a_failure_not_a_busy_loop(tmp_path_factory: Any) -> None:
+    from sumo_scenarios.configs import motorway_network, write_sumocfg
+
+    d = tmp_path_factory.mktemp("empty")
+    routes = d / "none.rou.xml"
+    routes.write_text("<routes/>")
+    cfg = write_sumocfg(d / "empty.sumocfg", motorway_network(d), [routes])
+    store = TrajectoryStore(Discretization(), window_s=100.0)
+    feeder = ScenarioFeeder(store, ScenarioSettings(sumocfg=cfg, speedup=0.0))
+    feeder.start()
+    try:
+        assert _wait(lambda: feeder.failure is not None, 60.0)
+        assert "without a single observation" in str(feeder.failure)
+        assert feeder.crashes >= 1
+    finally:
+        feeder.stop()
