@@ -5,6 +5,13 @@ Usage (from the repository root)::
     python3 benchmarks/bench_simulate.py                 # speed table, default scenario sizes
     python3 benchmarks/bench_simulate.py --coverage      # also bin histograms and state coverage
     python3 benchmarks/bench_simulate.py --seconds 600 --vehicles 40 80 160 --coverage
+    python3 benchmarks/bench_simulate.py --seconds 300 --vehicles 100 1000 --sumocfg
+
+``--sumocfg`` adds rows run through ``tas simulate --sumocfg``'s path (``SumocfgSimulation``,
+SUMO's own driver models): the ring's network and drivers written as a ``.sumocfg``
+(``sumo_scenarios.configs.write_ring``; ``vehicles`` on the ring) and the tests' two-way
+motorway (``write_motorway``; ``vehicles`` inserted over the first 300 s, so fewer are in the
+network at a time: see vehicles/step).
 
 Each row is one run in a fresh child process (libsumo: one simulation per process). Speed-up is
 simulated seconds (warm-up included) per wall-clock second of the simulation loop, measured in
@@ -15,20 +22,28 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import tempfile
 import time
 from collections import Counter
+from pathlib import Path
 
 import numpy as np
 
 from observations.record import Observation
 from solver.discretize import Discretization
-from sumo_scenarios.config import ScenarioConfig
+from sumo_scenarios.config import ANOMALY_PROFILES, ScenarioConfig
 from sumo_scenarios.drivers import sample_drivers
-from sumo_scenarios.process import ScenarioProcess
+from sumo_scenarios.process import ScenarioCrashed, ScenarioProcess
 from sumo_scenarios.simulation import SimulationStats
+from sumo_scenarios.sumocfg import SumocfgConfig
+
+_HEADER = ("| scenario | vehicles | step [s] | sim [s] | loop wall [s] | speed-up | end-to-end [s] "
+           "| vehicles/step | lane changes | collisions | teleports |")  # fmt: skip
 
 
-def run_one(config: ScenarioConfig) -> tuple[list[Observation], SimulationStats, float]:
+def run_one(
+    config: ScenarioConfig | SumocfgConfig,
+) -> tuple[list[Observation], SimulationStats, float]:
     t0 = time.perf_counter()
     obs: list[Observation] = []
     with ScenarioProcess(config, batch_seconds=60.0) as proc:
@@ -39,21 +54,48 @@ def run_one(config: ScenarioConfig) -> tuple[list[Observation], SimulationStats,
     return obs, stats, time.perf_counter() - t0
 
 
+def _row(name: str, n: int, s: SimulationStats, wall: float) -> str:
+    step = s.sim_seconds / s.steps if s.steps else float("nan")
+    return (
+        f"| {name} | {n} | {step:g} | {s.sim_seconds:g} | {s.wall_seconds:.2f} "
+        f"| {s.speedup:.0f}x | {wall:.2f} | {s.vehicles_per_step:.1f} "
+        f"| {s.lane_changes_executed}/{s.lane_changes_commanded} | {s.collisions} "
+        f"| {s.teleports} |"
+    )
+
+
+def _run_row(name: str, n: int, config: ScenarioConfig | SumocfgConfig) -> None:
+    try:
+        _, s, wall = run_one(config)
+    except ScenarioCrashed as exc:  # e.g. a ring too dense to insert every vehicle
+        reason = str(exc).split("\n")[0].removeprefix("scenario process raised ")
+        print(f"| {name} | {n} | {reason} |", flush=True)
+        return
+    print(_row(name, n, s, wall), flush=True)
+
+
 def speed_table(base: ScenarioConfig, vehicles: list[int], steps: list[float]) -> None:
-    print("| vehicles | step [s] | sim [s] | loop wall [s] | speed-up | end-to-end [s] "
-          "| vehicles/step | lane changes | collisions | teleports |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|---|")
+    print(_HEADER)
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
     for n in vehicles:
         for dt in steps:
             cfg = dataclasses.replace(base, n_vehicles=n, step_length_s=dt)
-            _, s, wall = run_one(cfg)
-            print(
-                f"| {n} | {dt:g} | {s.sim_seconds:g} | {s.wall_seconds:.2f} | {s.speedup:.0f}x "
-                f"| {wall:.2f} | {s.vehicles_per_step:.1f} "
-                f"| {s.lane_changes_executed}/{s.lane_changes_commanded} "
-                f"| {s.collisions} | {s.teleports} |",
-                flush=True,
-            )
+            _run_row("ring (IDM + MOBIL in Python)", n, cfg)
+
+
+def sumocfg_rows(base: ScenarioConfig, vehicles: list[int]) -> None:
+    """The same columns through the ``.sumocfg`` path (lane changes: SUMO's own, so none
+    commanded)."""
+    from sumo_scenarios.configs import write_motorway, write_ring
+
+    for n in vehicles:
+        with tempfile.TemporaryDirectory(prefix="bench-sumocfg-") as tmp:
+            ring = write_ring(Path(tmp) / "ring", dataclasses.replace(base, n_vehicles=n))
+            motorway = write_motorway(Path(tmp) / "motorway", n, seed=base.seed)
+            for name, path in (("ring .sumocfg (SUMO's LC2013)", ring),
+                               ("motorway .sumocfg", motorway)):  # fmt: skip
+                cfg = SumocfgConfig(sumocfg=str(path), seconds=base.warmup_s + base.seconds)
+                _run_row(name, n, cfg)
 
 
 def _hist(values: np.ndarray, cuts: tuple[float, ...], labels: list[str]) -> str:
@@ -134,9 +176,16 @@ def main() -> int:
     ap.add_argument("--vehicles", type=int, nargs="+", default=[40, 80, 160])
     ap.add_argument("--steps", type=float, nargs="+", default=[0.5])
     ap.add_argument("--coverage", action="store_true", help="bin histograms of the default run")
+    ap.add_argument("--sumocfg", action="store_true", help="also rows through --sumocfg's path")
+    ap.add_argument("--anomaly-profile", choices=ANOMALY_PROFILES, default="cautious",
+                    help="the anomalous drivers (cautious ones keep 20 m: a dense ring cannot "
+                    "insert them)")  # fmt: skip
     args = ap.parse_args()
-    base = ScenarioConfig(seconds=args.seconds, seed=args.seed, anomaly_rate=0.2)
+    base = ScenarioConfig(seconds=args.seconds, seed=args.seed, anomaly_rate=0.2,
+                          anomaly_profile=args.anomaly_profile)  # fmt: skip
     speed_table(base, args.vehicles, args.steps)
+    if args.sumocfg:
+        sumocfg_rows(base, args.vehicles)
     if args.coverage:
         coverage(base)
         by_kind(base)
