@@ -83,13 +83,16 @@ Sources (SUMO documentation, 1.28):
 - https://sumo.dlr.de/docs/Simulation/SublaneModel.html (``--lateral-resolution``).
 - https://sumo.dlr.de/docs/Simulation/VehicleSpeed.html (desired speed = speedFactor x limit).
 - https://sumo.dlr.de/docs/TraCI/Vehicle_Value_Retrieval.html: ``getLeader`` returns the
-  distance *minus the follower's minGap*; it is added back (``sumo_scenarios.extract``) so that
+  distance *minus the follower's minGap*; it is added back (``sumo_scenarios.reading``) so that
   ``gap`` is bumper to bumper. Leaders farther than ``leader_range_m`` (200 m) are no leader.
 
-libsumo runs one simulation per process and holds the GIL while stepping, so
-``record_open_road`` runs it in a fresh child process (``spawn``) and returns plain data. This
-module is, with ``sumo_scenarios.simulation``, the only one that imports libsumo (lazily, in the
-child). Same config, same observations: SUMO's ``--seed`` and the numpy rng are both the seed.
+The run is a generated SUMO configuration (``write_sumocfg``: network, routes and
+``road.sumocfg``) run through the same path as a user's ``tas simulate --sumocfg``
+(``sumo_scenarios.sumocfg_sim.SumocfgSimulation``), with two additions of its own: the erratic
+drivers' speed-factor draws every step and ``pos`` along the motorway. libsumo runs one
+simulation per process and holds the GIL while stepping, so ``record_open_road`` runs it in a
+fresh child process (``spawn``) and returns plain data. Same config, same observations: SUMO's
+``--seed`` and the numpy rng are both the seed.
 
 Each observation carries the optional positions of the contract (for the live page; the
 detector ignores them): ``x``, ``y`` SUMO's ``vehicle.getPosition`` (front bumper, the
@@ -123,8 +126,7 @@ from typing import Any
 import numpy as np
 
 from observations.record import Observation
-from sumo_scenarios.extract import observation_from_record
-from sumo_scenarios.reading import read_record
+from sumo_scenarios.sumocfg import SumocfgConfig
 
 ANOMALY_KINDS = ("cautious", "aggressive", "erratic")
 CAR_FOLLOW_MODELS = ("IDM", "Krauss")
@@ -423,97 +425,89 @@ class ChildResult:
     positions: Positions  # empty unless asked for (tests: gap against positions)
 
 
+def write_sumocfg(directory: Path, vehicles: Sequence[Vehicle], cfg: OpenRoadConfig) -> Path:
+    """The road, its demand and ``road.sumocfg`` in ``directory``: the run is a generated
+    configuration, run through the same path as a user's (``SumocfgSimulation``)."""
+    from sumo_scenarios.configs import write_sumocfg as write_config
+
+    net = build_network(directory)
+    routes = directory / "road.rou.xml"
+    write_routes(routes, vehicles, cfg)
+    options = {"collision.action": "warn", "time-to-teleport": "300"}
+    if cfg.lane_change == "SL2015":
+        options["lateral-resolution"] = f"{cfg.lateral_resolution_m:g}"
+    return write_config(directory / "road.sumocfg", net, [routes],
+                        step_length_s=cfg.step_length_s, options=options)  # fmt: skip
+
+
+class _Hooks:
+    """What the open road does beyond a plain configuration: erratic drivers redraw their
+    speed factors (every step, seeded), ``pos`` is the distance from node A along the motorway
+    (on a ramp, the point of the motorway beside the vehicle), and optionally every sample's
+    lane id and front-bumper lane position are kept (tests: gap against positions)."""
+
+    def __init__(self, cfg: OpenRoadConfig, by_id: dict[str, Vehicle], keep: Positions | None):
+        self.cfg, self.by_id, self.positions = cfg, by_id, keep
+        self.rng = np.random.default_rng([cfg.seed, 0xE4A7])
+        self.warm = int(round(cfg.warmup_s / cfg.step_length_s))
+        self.every = int(round(cfg.sample_period_s / cfg.step_length_s))
+        self.x_start: float | None = None
+
+    def step(self, ls: Any, i: int) -> None:
+        veh, cfg = ls.vehicle, self.cfg
+        if self.x_start is None:
+            self.x_start = float(ls.junction.getPosition("A")[0])
+        if cfg.anomaly_kind == "erratic":
+            ids = sorted(veh.getIDList())
+            draws = self.rng.random(len(ids))
+            for v, u in zip(ids, draws, strict=True):
+                if self.by_id[v].kind == "erratic" and u < cfg.step_length_s / cfg.erratic_redraw_s:
+                    veh.setSpeedFactor(v, float(self.rng.uniform(*ERRATIC_FACTOR_RANGE)))
+        k = i - self.warm
+        if self.positions is not None and k >= 0 and k % self.every == 0:
+            t = round(k * cfg.step_length_s, 3) + 0.0  # as the observation's t
+            for v in veh.getIDList():
+                self.positions[(v, t)] = (veh.getLaneID(v), veh.getLanePosition(v))
+
+    def pos(self, veh: Any, v: str) -> float:
+        assert self.x_start is not None  # set by the first step
+        return float(veh.getPosition(v)[0]) - self.x_start
+
+
 def run_here(cfg: OpenRoadConfig, positions: bool = False) -> ChildResult:
     """Run the simulation in this process (libsumo: call only in a fresh process of its own).
 
     Returns observation rows, labels of the observed agents and counters (wall seconds,
     teleports, collisions, insertion backlog, vehicles loaded/observed); with ``positions``
     also every sample's lane id and front-bumper lane position."""
-    import libsumo
+    from sumo_scenarios.sumocfg_sim import SumocfgSimulation
 
     wall0 = time.perf_counter()
     vehicles = draw_vehicles(cfg)
     by_id = {v.vehicle_id: v for v in vehicles}
-    pos: Positions = {}
+    hooks = _Hooks(cfg, by_id, {} if positions else None)
     with tempfile.TemporaryDirectory(prefix="tas-open-road-") as tmp:
-        work = Path(tmp)
-        net = build_network(work)
-        routes = work / "road.rou.xml"
-        write_routes(routes, vehicles, cfg)
-        args = [
-            "sumo", "-n", str(net), "-r", str(routes),
-            "--step-length", f"{cfg.step_length_s:g}", "--seed", str(cfg.seed),
-            "--no-step-log", "true", "--no-warnings", "true",
-            "--error-log", str(work / "errors.log"),
-            "--collision.action", "warn", "--time-to-teleport", "300",
-        ]  # fmt: skip
-        if cfg.lane_change == "SL2015":
-            args += ["--lateral-resolution", f"{cfg.lateral_resolution_m:g}"]
+        path = write_sumocfg(Path(tmp), vehicles, cfg)
+        run = SumocfgConfig(
+            sumocfg=str(path), seconds=cfg.seconds, seed=cfg.seed,
+            sample_period_s=cfg.sample_period_s, warmup_s=cfg.warmup_s,
+            leader_range_m=cfg.leader_range_m,
+        )  # fmt: skip
         os.environ.setdefault("SUMO_HOME", _sumo_env()["SUMO_HOME"])
         wall_setup = time.perf_counter() - wall0
-        libsumo.start(args)
-        try:
-            rows, stats = _loop(libsumo, cfg, by_id, pos if positions else None)
-        finally:
-            libsumo.close()
+        with SumocfgSimulation(run, work_dir=tmp, on_step=hooks.step, pos_of=hooks.pos) as sim:
+            rows = [_observation_tuple(o) for sample in sim.steps() for o in sample]
+            backlog, st = sim.pending(), sim.stats()
     observed = sorted({r[0] for r in rows}, key=lambda v: int(v[len(cfg.id_prefix) :]))
     labels = {v: by_id[v].anomalous for v in observed}
-    stats.update(
-        wall_s=time.perf_counter() - wall0, wall_setup_s=wall_setup, vehicles_loaded=len(by_id),
-        vehicles_observed=len(observed), anomalous_observed=sum(labels.values()),
-    )  # fmt: skip
-    return ChildResult(rows, labels, stats, pos)
-
-
-def _loop(
-    ls: Any, cfg: OpenRoadConfig, by_id: dict[str, Vehicle], positions: Positions | None
-) -> tuple[Rows, dict[str, float]]:
-    veh, sim = ls.vehicle, ls.simulation
-    # the motorway runs straight along x from node A: ``pos`` is the distance from A along it
-    # (on a ramp, the point of the motorway beside the vehicle)
-    x_start = float(ls.junction.getPosition("A")[0])
-    step = cfg.step_length_s
-    warm_steps = int(round(cfg.warmup_s / step))
-    every = int(round(cfg.sample_period_s / step))
-    n_samples = int(math.ceil(cfg.seconds / cfg.sample_period_s - 1e-9))
-    total = warm_steps + (n_samples - 1) * every
-    erratic_rng = np.random.default_rng([cfg.seed, 0xE4A7])
-    p_redraw = step / cfg.erratic_redraw_s
-    lo, hi = ERRATIC_FACTOR_RANGE
-    erratic = cfg.anomaly_kind == "erratic"
-    rows: Rows = []
-    teleports = collisions = 0
-    wall_loop0 = time.perf_counter()
-    for i in range(1, total + 1):
-        ls.simulationStep()
-        teleports += sim.getStartingTeleportNumber()
-        collisions += sim.getCollidingVehiclesNumber()
-        if erratic:  # each erratic driver redraws its speed factor now and then (seeded)
-            ids = sorted(veh.getIDList())
-            draws = erratic_rng.random(len(ids))
-            for v, u in zip(ids, draws, strict=True):
-                if by_id[v].kind == "erratic" and u < p_redraw:
-                    veh.setSpeedFactor(v, float(erratic_rng.uniform(lo, hi)))
-        k = i - warm_steps
-        if k < 0 or k % every:
-            continue
-        t = k * step
-        ids = list(veh.getIDList())
-        speeds = {v: veh.getSpeed(v) for v in ids}
-        for v in ids:
-            x_m = veh.getPosition(v)[0]
-            rec = read_record(
-                veh, v, t, lane=veh.getLaneIndex(v), min_gap_m=by_id[v].min_gap_m,
-                leader_range_m=cfg.leader_range_m, speeds=speeds, pos_m=x_m - x_start,
-            )  # fmt: skip
-            obs = observation_from_record(rec, cfg.leader_range_m)
-            rows.append(_observation_tuple(obs))
-            if positions is not None:
-                positions[(v, obs.t)] = (veh.getLaneID(v), veh.getLanePosition(v))
-    stats = {"teleports": float(teleports), "collisions": float(collisions),
-             "wall_loop_s": time.perf_counter() - wall_loop0, "sim_seconds": total * step,
-             "insertion_backlog": float(len(sim.getPendingVehicles()))}  # fmt: skip
-    return rows, stats
+    stats = {
+        "teleports": float(st.teleports), "collisions": float(st.collisions),
+        "wall_loop_s": st.wall_seconds, "sim_seconds": st.sim_seconds,
+        "insertion_backlog": float(backlog), "wall_s": time.perf_counter() - wall0,
+        "wall_setup_s": wall_setup, "vehicles_loaded": len(by_id),
+        "vehicles_observed": len(observed), "anomalous_observed": sum(labels.values()),
+    }  # fmt: skip
+    return ChildResult(rows, labels, stats, hooks.positions or {})
 
 
 def record_open_road_run(cfg: OpenRoadConfig) -> OpenRoadRun:

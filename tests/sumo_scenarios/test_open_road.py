@@ -174,3 +174,25 @@ def test_config_is_checked() -> None:
         OpenRoadConfig(seed=0, car_follow="W99")
     with pytest.raises(ValueError, match="warmup_s"):
         OpenRoadConfig(seed=0, warmup_s=0.2)
+
+
+def test_the_open_road_is_a_sumocfg_that_tas_simulate_runs_alike(
+    run: OpenRoadRun, tmp_path: Path
+) -> None:
+    """Its generated configuration through ``tas simulate --sumocfg`` (no erratic drivers
+    here, so no per-step action) gives the same observations; only ``pos`` differs (the
+    distance driven instead of the distance from node A)."""
+    import dataclasses
+
+    from tas.cli import main
+
+    path = open_road.write_sumocfg(tmp_path, open_road.draw_vehicles(CFG), CFG)
+    out = tmp_path / "obs.jsonl"
+    times = ["--seconds", f"{CFG.seconds:g}", "--warmup", f"{CFG.warmup_s:g}"]
+    argv = ["simulate", "--sumocfg", str(path), "--seed", str(CFG.seed), *times, "--out", str(out),
+            "--quiet"]  # fmt: skip
+    assert main(argv) == 0
+    again = [observation_from_dict(json.loads(line)) for line in out.read_text().splitlines()]
+    assert [dataclasses.replace(o, pos=None) for o in again] == [
+        dataclasses.replace(o, pos=None) for o in run.observations
+    ]
