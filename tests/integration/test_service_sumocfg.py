@@ -61,9 +61,12 @@ def test_tas_serve_sumocfg_flags_are_scored_against_the_vtype_labels(tmp_path: P
     cfg = write_motorway(tmp_path / "net", 400, seed=1, depart_window_s=300.0)
     port = _free_port()
     url = f"http://127.0.0.1:{port}"
-    # paced (20 simulated seconds per wall second) so that the solves keep up with the runs
-    env = dict(os.environ, TAS_SCENARIO__SPEEDUP="20", TAS_SOLVER__PERIOD_S="1",
-               TAS_SCENARIO__SECONDS="300", TAS_DATA_DIR=str(tmp_path))  # fmt: skip
+    # paced (10 simulated seconds per wall second): the run lasts until its traffic has left
+    # (about 450 s), and its labels stay until its agents leave the window in the next run
+    # (about 760 s of simulation, 76 s wall), so the solve read below, which may lag behind
+    # the stream on a loaded machine, has them
+    env = dict(os.environ, TAS_SCENARIO__SPEEDUP="10", TAS_SOLVER__PERIOD_S="1",
+               TAS_DATA_DIR=str(tmp_path))  # fmt: skip
     cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--sumocfg", str(cfg),
            "--anomalous-vtype", "aggr*", "--seed", "3"]  # fmt: skip
     proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
@@ -79,7 +82,8 @@ def test_tas_serve_sumocfg_flags_are_scored_against_the_vtype_labels(tmp_path: P
         assert {a["agent_id"] for a in agents} <= set(labels)
         y = [labels[a["agent_id"]] for a in agents]
         assert len(agents) >= 100 and 0 < sum(y) < len(y)
-        # the anomalous type ranks above chance (measured: AUC 0.73, 344 agents, window to 265 s)
+        # the anomalous type ranks above chance (measured: AUC 0.73 and 0.81 in two runs, 330-345
+        # agents; solves lag behind the stream by a varying amount)
         assert roc_auc(y, [a["score"] for a in agents]) > 0.6
         road = _road_event(url)  # the page draws the configuration's own network
         assert road["source"] == "scenario"
