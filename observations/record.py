@@ -6,11 +6,14 @@ the offline tools and the tests share it.
 The optional position fields ``x``, ``y`` (in the road's own plane) and ``pos`` (distance along the
 road) [m] are for the live page: validated (finite numbers), kept and served, never used by the
 detector. ``to_dict`` writes them only when set, so a stream without positions reads as before.
+
+Every number has bounds (``BOUNDS``), wide enough for any real road and narrow enough that no
+value reaches the features as an infinity or an integer that overflows a packed column: a value
+outside them is an ``ObservationError`` naming the field, like any other invalid value.
 """
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -18,6 +21,24 @@ from typing import Any
 FIELDS = ("agent_id", "t", "speed", "accel", "lane", "leader_id", "leader_speed", "gap", "x", "y",
           "pos")  # fmt: skip
 POSITION_FIELDS = ("x", "y", "pos")  # optional, never used by the detector
+
+# The closed range [lo, hi] of every numeric field. lane: an index that fits any packed integer
+# column; speed 150 m/s = 540 km/h; accel 50 m/s^2 = 5 g, beyond any braking or launch; gap 10 km,
+# beyond any sensor's range; positions 1e8 m, beyond any projected coordinate on Earth; t 1e10 s
+# (317 years), which holds Unix time in seconds.
+BOUNDS: dict[str, tuple[float, float]] = {
+    "t": (-1e10, 1e10),  # [s]
+    "speed": (0.0, 150.0),  # [m/s]
+    "accel": (-50.0, 50.0),  # [m/s^2]
+    "lane": (0, 255),
+    "leader_speed": (0.0, 150.0),  # [m/s]
+    "gap": (0.0, 10_000.0),  # [m]
+    "x": (-1e8, 1e8),  # [m]
+    "y": (-1e8, 1e8),  # [m]
+    "pos": (-1e8, 1e8),  # [m]
+}
+LANE_MAX = int(BOUNDS["lane"][1])
+_T, _SPEED, _ACCEL, _GAP, _XY = (BOUNDS[k] for k in ("t", "speed", "accel", "gap", "x"))
 
 
 class ObservationError(ValueError):
@@ -70,9 +91,7 @@ class Observation:
         return self.x is not None or self.pos is not None
 
 
-def _number(
-    d: Mapping[str, Any], name: str, *, optional: bool, minimum: float | None
-) -> float | None:
+def _number(d: Mapping[str, Any], name: str, *, optional: bool) -> float | None:
     if name not in d or d[name] is None:
         if optional:
             return None
@@ -80,14 +99,13 @@ def _number(
     v = d[name]
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise ObservationError(name, f"must be a number, got {type(v).__name__}")
+    lo, hi = BOUNDS[name]
     try:
         x = float(v)
     except OverflowError:  # an integer beyond float's range
-        raise ObservationError(name, "must be finite") from None
-    if not math.isfinite(x):
-        raise ObservationError(name, "must be finite")
-    if minimum is not None and x < minimum:
-        raise ObservationError(name, f"must be >= {minimum:g}, got {x:g}")
+        raise ObservationError(name, f"must be a number in [{lo:g}, {hi:g}]") from None
+    if not lo <= x <= hi:  # NaN fails too
+        raise ObservationError(name, f"must be a number in [{lo:g}, {hi:g}], got {x:g}")
     return x
 
 
@@ -115,7 +133,9 @@ def _plain_valid(d: Any) -> Observation | None:
     num = _PLAIN_NUMBERS
     if type(agent_id) is not str or not 1 <= len(agent_id) <= 128:
         return None
-    if type(lane) is not int or lane < 0 or type(t) not in num or type(speed) not in num:
+    if type(lane) is not int or not 0 <= lane <= LANE_MAX:
+        return None
+    if type(t) not in num or type(speed) not in num:
         return None
     if accel is not None and type(accel) not in num:
         return None
@@ -140,16 +160,16 @@ def _plain_valid(d: Any) -> Observation | None:
         pos = None if pos is None else float(pos)
     except OverflowError:
         return None
-    finite = math.isfinite
-    if not (finite(t) and finite(speed) and speed >= 0.0):
+    # the comparisons fail for NaN, as in _checked; leader_speed has speed's bounds, y and pos x's
+    if not (_T[0] <= t <= _T[1] and _SPEED[0] <= speed <= _SPEED[1]):
         return None
-    if accel is not None and not finite(accel):
+    if accel is not None and not _ACCEL[0] <= accel <= _ACCEL[1]:
         return None
     for p in (x, y, pos):
-        if p is not None and not finite(p):
+        if p is not None and not _XY[0] <= p <= _XY[1]:
             return None
     if leader_id is not None and not (
-        finite(leader_speed) and leader_speed >= 0.0 and finite(gap) and gap >= 0.0
+        _SPEED[0] <= leader_speed <= _SPEED[1] and _GAP[0] <= gap <= _GAP[1]
     ):
         return None
     return Observation(agent_id, t, speed, lane, accel, leader_id, leader_speed, gap, x, y, pos)
@@ -165,17 +185,17 @@ def _checked(d: Mapping[str, Any]) -> Observation:
     agent_id = d.get("agent_id")
     if not isinstance(agent_id, str) or not 1 <= len(agent_id) <= 128:
         raise ObservationError("agent_id", "must be a string of 1-128 characters")
-    t = _number(d, "t", optional=False, minimum=None)
-    speed = _number(d, "speed", optional=False, minimum=0.0)
-    accel = _number(d, "accel", optional=True, minimum=None)
+    t = _number(d, "t", optional=False)
+    speed = _number(d, "speed", optional=False)
+    accel = _number(d, "accel", optional=True)
     lane = d.get("lane")
-    if isinstance(lane, bool) or not isinstance(lane, int) or lane < 0:
-        raise ObservationError("lane", "must be an integer >= 0")
+    if isinstance(lane, bool) or not isinstance(lane, int) or not 0 <= lane <= LANE_MAX:
+        raise ObservationError("lane", f"must be an integer in [0, {LANE_MAX}]")
     leader_id = d.get("leader_id")
     if leader_id is not None and (not isinstance(leader_id, str) or not 1 <= len(leader_id) <= 128):
         raise ObservationError("leader_id", "must be null or a string of 1-128 characters")
-    leader_speed = _number(d, "leader_speed", optional=True, minimum=0.0)
-    gap = _number(d, "gap", optional=True, minimum=0.0)
+    leader_speed = _number(d, "leader_speed", optional=True)
+    gap = _number(d, "gap", optional=True)
     if leader_id is None:
         if leader_speed is not None:
             raise ObservationError("leader_speed", "must be null when leader_id is null")
@@ -186,8 +206,8 @@ def _checked(d: Mapping[str, Any]) -> Observation:
             raise ObservationError("leader_speed", "required when leader_id is set")
         if gap is None:
             raise ObservationError("gap", "required when leader_id is set")
-    x = _number(d, "x", optional=True, minimum=None)
-    y = _number(d, "y", optional=True, minimum=None)
-    pos = _number(d, "pos", optional=True, minimum=None)
+    x = _number(d, "x", optional=True)
+    y = _number(d, "y", optional=True)
+    pos = _number(d, "pos", optional=True)
     assert t is not None and speed is not None
     return Observation(agent_id, t, speed, lane, accel, leader_id, leader_speed, gap, x, y, pos)

@@ -12,6 +12,8 @@ from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from observations.record import BOUNDS
+
 
 class _Open(BaseModel):
     model_config = ConfigDict(extra="allow")
@@ -153,24 +155,28 @@ def _nullable(schema: dict[str, Any]) -> dict[str, Any]:
     return {"anyOf": [schema, {"type": "null"}]}
 
 
-_NUMBER: dict[str, Any] = {"type": "number"}
-_SPEED: dict[str, Any] = {"type": "number", "minimum": 0}
+def _bounded(name: str, kind: str = "number") -> dict[str, Any]:
+    """The field's JSON schema with the record's bounds (``observations.record.BOUNDS``)."""
+    lo, hi = BOUNDS[name]
+    return {"type": kind, "minimum": lo, "maximum": hi}
+
+
 _ID: dict[str, Any] = {"type": "string", "minLength": 1, "maxLength": 128}
 # CONTRACT.md section 1, the fields of observations.record.FIELDS (a test keeps them
-# equal); that module checks each item (422 naming index and field)
+# equal); that module checks each item (422 naming index and field) with the same bounds
 OBSERVATION_PROPERTIES: dict[str, dict[str, Any]] = {
     "agent_id": _ID,
-    "t": _NUMBER,
-    "speed": _SPEED,
-    "accel": _nullable(_NUMBER),
-    "lane": {"type": "integer", "minimum": 0},
+    "t": _bounded("t"),
+    "speed": _bounded("speed"),
+    "accel": _nullable(_bounded("accel")),
+    "lane": _bounded("lane", "integer"),
     "leader_id": _nullable(_ID),
-    "leader_speed": _nullable(_SPEED),
-    "gap": _nullable(_SPEED),
+    "leader_speed": _nullable(_bounded("leader_speed")),
+    "gap": _nullable(_bounded("gap")),
     # optional positions for the live page [m]; never used by the detector
-    "x": _nullable(_NUMBER),
-    "y": _nullable(_NUMBER),
-    "pos": _nullable(_NUMBER),
+    "x": _nullable(_bounded("x")),
+    "y": _nullable(_bounded("y")),
+    "pos": _nullable(_bounded("pos")),
 }
 
 OBSERVATIONS_BODY: dict[str, Any] = {
@@ -187,7 +193,9 @@ OBSERVATIONS_BODY: dict[str, Any] = {
                             "items": {
                                 "type": "object",
                                 "description": "an observation (CONTRACT.md section 1); "
-                                "leader_speed and gap are null exactly when leader_id is",
+                                "leader_speed and gap are null exactly when leader_id is; "
+                                "a value outside a field's minimum/maximum is a 422 naming "
+                                "the field",
                                 "required": ["agent_id", "t", "speed", "lane"],
                                 "properties": OBSERVATION_PROPERTIES,
                                 "additionalProperties": False,

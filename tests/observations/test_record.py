@@ -7,14 +7,23 @@ import types
 from typing import Any
 
 import numpy as np
+import pytest
 
-from observations.record import _checked, _plain_valid, observation_from_dict
+from observations.record import (
+    BOUNDS,
+    FIELDS,
+    ObservationError,
+    _checked,
+    _plain_valid,
+    observation_from_dict,
+)
 
 _MISSING = object()
 _VALUES: list[Any] = [
     _MISSING, None, True, False, 0, -1, 3, 2**70, 10**400, 0.0, -0.0, 1.5, -2.5, math.nan,
     math.inf, -math.inf, "3", "", "v" * 128, "v" * 129, "veh9", [], {}, np.float64(2.0),
-    np.int64(1),
+    np.int64(1), 255, 256, 150, 150.5, -50.0, 50, -50.5, 10_000.0, 10_000.5, 1e8, -1e8 - 1,
+    10**10, -1e10, 1.5e10, 2**63, 1e308, -1e308,
 ]  # fmt: skip
 _BASES: list[dict[str, Any]] = [
     {"agent_id": "veh1", "t": 3.0, "speed": 29.5, "accel": -0.25, "lane": 1,
@@ -65,3 +74,24 @@ def test_the_fast_path_agrees_with_the_full_check(rng: np.random.Generator) -> N
 def test_other_mappings_take_the_full_check() -> None:
     d = types.MappingProxyType(dict(_BASES[0]))
     assert _plain_valid(d) is None and observation_from_dict(d) == _checked(d)
+
+
+def test_the_fast_path_shares_bounds_as_it_assumes() -> None:
+    assert BOUNDS["leader_speed"] == BOUNDS["speed"]
+    assert BOUNDS["y"] == BOUNDS["x"] and BOUNDS["pos"] == BOUNDS["x"]
+    assert set(BOUNDS) == set(FIELDS) - {"agent_id", "leader_id"}
+
+
+@pytest.mark.parametrize("field", sorted(BOUNDS))
+def test_each_bound_is_inclusive_and_a_value_beyond_it_names_the_field(field: str) -> None:
+    base = {"agent_id": "veh1", "t": 3.0, "speed": 29.5, "accel": -0.25, "lane": 1,
+            "leader_id": "veh2", "leader_speed": 28.0, "gap": 41.5, "x": 1.0, "y": 2.0,
+            "pos": 3.0}  # fmt: skip
+    lo, hi = BOUNDS[field]
+    for ok in (lo, hi):
+        assert getattr(observation_from_dict(dict(base, **{field: ok})), field) == ok
+    step = 1 if field == "lane" else max(1.0, abs(hi) * 1e-9)
+    for bad in (lo - step, hi + step, 2**63, 10**400, -(2**63)):
+        with pytest.raises(ObservationError) as err:
+            observation_from_dict(dict(base, **{field: bad}))
+        assert err.value.field == field and "must be" in err.value.message
