@@ -12,7 +12,9 @@ that doubles with every crash in a row (1 s, 2 s, 4 s, ... at most 60 s).
 A service restarted on a persisted window continues the same way: the first run starts after
 the rebuilt window's clock, with the run number after the highest one in the window (the
 replayed runs' ground truth is not known again: ``labels`` covers the runs of this process).
-The gap between runs stays within the store's ``max_skew_s``, so a new run is never refused.
+The gap between runs stays within the store's ``max_skew_s``, so a new run is never refused;
+its batches are *vouched* (simulated times): the clock rule asks no quorum of them, so a run of
+fewer vehicles than ``TAS_WINDOW__CLOCK_QUORUM`` starts an empty store too.
 """
 
 from __future__ import annotations
@@ -181,8 +183,10 @@ class ScenarioFeeder:
                     continue
                 shifted = _shift(batch, offset_s, prefix)
                 try:
-                    n = self.store.add(shifted)
+                    n = self.store.add(shifted, vouched=True)  # simulated times: no quorum
                 except (BatchError, PersistError) as e:  # must not stop the service
+                    if self.metrics is not None and isinstance(e, BatchError):
+                        self.metrics.refused.labels(reason=e.reason).inc()
                     self.failure = f"scenario batch rejected: {e}"
                     log.error(self.failure)
                     continue

@@ -14,6 +14,11 @@ Replaying the batches newer than the window, oldest first, through the store's o
 (``TrajectoryStore.restore``: time-order checks and discretisation) rebuilds exactly the window
 the process had. Batches whose newest sample is older than the retention are deleted by a
 background thread (``Pruner``), never on the request path; the same thread checkpoints the WAL.
+
+Table ``clock_refusals`` keeps the clock rule's evidence (``service.clock``): the agents and times
+of the batches refused for the clock since the last accepted batch, at most
+``EVIDENCE_BATCHES``. An accepted batch empties it in the transaction that inserts the batch, so
+the table always equals the rule's evidence in memory and a restart decides alike.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from observations.record import Observation
+from service.clock import EVIDENCE_BATCHES, Evidence
 
 if TYPE_CHECKING:
     from service.settings import Settings
@@ -48,6 +54,8 @@ CREATE TABLE IF NOT EXISTS batches (
     x BLOB, y BLOB, pos BLOB
 );
 CREATE INDEX IF NOT EXISTS batches_t_max ON batches (t_max);
+CREATE TABLE IF NOT EXISTS clock_refusals (seq INTEGER PRIMARY KEY, t BLOB NOT NULL,
+    agent_id TEXT NOT NULL);
 """
 _COLUMNS = (
     "t_min, t_max, n, t, speed, accel, lane, leader_speed, gap, agent_id, leader_id, x, y, pos"
@@ -153,12 +161,14 @@ class ObservationLog:
             self._conn.execute("BEGIN IMMEDIATE")  # fails now, not at the first batch, if read-only
             self._conn.execute("COMMIT")
             (t_max,) = self._conn.execute("SELECT max(t_max) FROM batches").fetchone()
+            (refusals,) = self._conn.execute("SELECT count(*) FROM clock_refusals").fetchone()
         except (OSError, sqlite3.Error) as e:
             if hasattr(self, "_conn"):
                 self._conn.close()
             raise PersistError(f"cannot write the observation database {self.path}: {e}") from e
         self._lock = threading.Lock()
         self.t_max: float | None = t_max  # newest sample time in the database [s]
+        self._refusals = int(refusals)  # rows in clock_refusals
 
     def append(self, batch: Sequence[Observation]) -> None:
         """Commit one batch as one transaction; ``PersistError`` when it could not be written."""
@@ -168,6 +178,8 @@ class ObservationLog:
                 self._conn.execute("BEGIN IMMEDIATE")
                 try:
                     self._conn.execute(_INSERT, row)
+                    if self._refusals:  # the clock rule's evidence starts over
+                        self._conn.execute("DELETE FROM clock_refusals")
                     self._conn.execute("COMMIT")
                 except BaseException:
                     self._conn.execute("ROLLBACK")
@@ -175,6 +187,38 @@ class ObservationLog:
             except sqlite3.Error as e:
                 raise PersistError(f"could not commit the batch to {self.path}: {e}") from e
             self.t_max = row[1] if self.t_max is None else max(self.t_max, row[1])
+            self._refusals = 0
+
+    def append_refusal(self, evidence: Evidence) -> None:
+        """Commit a batch refused for the clock as evidence, keeping the newest
+        ``EVIDENCE_BATCHES``; ``PersistError`` when it could not be written."""
+        row = (evidence.t.astype(_F8).tobytes(), json.dumps(list(evidence.agent_ids)))
+        with self._lock:
+            try:
+                self._conn.execute("BEGIN IMMEDIATE")
+                try:
+                    cur = self._conn.execute(
+                        "INSERT INTO clock_refusals (t, agent_id) VALUES (?, ?)", row
+                    )
+                    self._conn.execute(
+                        "DELETE FROM clock_refusals WHERE seq <= ?",
+                        (int(cur.lastrowid or 0) - EVIDENCE_BATCHES,),
+                    )
+                    self._conn.execute("COMMIT")
+                except BaseException:
+                    self._conn.execute("ROLLBACK")
+                    raise
+            except sqlite3.Error as e:
+                raise PersistError(f"could not commit the refusal to {self.path}: {e}") from e
+            self._refusals += 1
+
+    def refusals(self) -> list[Evidence]:
+        """The stored evidence of the clock rule, oldest first."""
+        with self._lock:
+            rows = self._conn.execute(
+                "SELECT t, agent_id FROM clock_refusals ORDER BY seq"
+            ).fetchall()
+        return [Evidence(tuple(json.loads(a)), np.frombuffer(t, _F8).copy()) for t, a in rows]
 
     def batches(self, window_s: float) -> Iterator[list[Observation]]:
         """The stored batches in acceptance order, restricted to the last ``window_s`` seconds
@@ -272,7 +316,7 @@ def open_log(settings: Settings) -> ObservationLog | None:
 
 def restore(store: TrajectoryStore, db: ObservationLog) -> int:
     """Rebuild the store's window from the database (at start, before anything else writes)."""
-    n, skipped = store.restore(db.batches(store.window_s))
+    n, skipped = store.restore(db.batches(store.window_s), db.refusals())
     batches, total = db.count()
     log.info(
         "rebuilt the window from %s: %d observations replayed (%d batches, %d observations "

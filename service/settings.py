@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from service.clock import DEFAULT_QUORUM
 from sumo_scenarios.config import AnomalyProfile
 
 if TYPE_CHECKING:
@@ -68,7 +69,16 @@ class WindowSettings(BaseModel):
         gt=0.0,
         le=1e9,
         description="a sample more than this ahead of the stream's clock (the newest accepted t) "
-        "is refused with 422 [s]",
+        "starts a new time, believed only with TAS_WINDOW__CLOCK_QUORUM agents within this "
+        "span of it; otherwise refused with 422 [s]",
+    )
+    clock_quorum: int = Field(
+        default=DEFAULT_QUORUM,
+        ge=1,
+        le=1000,
+        description="distinct agents with a sample within TAS_WINDOW__MAX_SKEW_S of a new time "
+        "(in the batch or the batches refused since the last accepted one) that make the clock "
+        "jump there, also for the first data into an empty store; 1: any sample may",
     )
 
     def discretization(self) -> Discretization:

@@ -12,14 +12,15 @@ its index and field and leaves the store untouched. One lock serialises writers 
 readers only ever see whole batches.
 
 *The stream's clock* is the newest accepted sample time (``window_end``); only accepted data moves
-it. With ``max_skew_s`` set, a sample more than ``max_skew_s`` ahead of the clock is refused: the
-batch's samples are taken in time order, each may lie at most ``max_skew_s`` after the clock
-advanced by the accepted samples and the batch's earlier ones, so one far-future ``t`` cannot
-evict the window. The first sample into an empty store (no clock yet) may have any ``t``.
+it. With ``max_skew_s`` set, ``service.clock.ClockRule`` decides whether a batch may move it: a
+sample more than ``max_skew_s`` ahead of the clock, or the first into an empty store, needs
+``clock_quorum`` distinct agents near its time, so one stray ``t`` can neither evict the window
+nor start it, and a stream that resumes after a gap is accepted.
 
 With a ``journal`` (``service.persist.ObservationLog``) every valid batch is committed to it
 under the lock, before it is applied, so the journal holds exactly the accepted batches in the
-order the store applied them; ``restore`` replays them at start.
+order the store applied them; ``restore`` replays them at start. A batch refused for the clock
+is committed to it as evidence (the rule's only other state), so a restart decides alike.
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from observations.record import Observation, ObservationError, observation_from_dict
+from service.clock import DEFAULT_QUORUM, ClockRule, Evidence
 from solver.discretize import Discretization
 
 IntArray = NDArray[np.int64]
@@ -44,19 +46,36 @@ log = logging.getLogger("tas.service.store")
 
 
 class Journal(Protocol):
-    """Where accepted batches are made durable before they are applied (``ObservationLog``)."""
+    """Where accepted batches are made durable before they are applied (``ObservationLog``),
+    and the batches refused for the clock are kept as the clock rule's evidence."""
 
     def append(self, batch: Sequence[Observation]) -> None: ...
 
+    def append_refusal(self, evidence: Evidence) -> None: ...
+
+
+REASONS = ("field", "time_order", "clock")  # why a batch was refused (metrics label)
+
 
 class BatchError(ValueError):
-    """Item ``index`` of a batch is invalid in ``field``; nothing of the batch was stored."""
+    """Item ``index`` of a batch is invalid in ``field``; nothing of the batch was stored.
+    ``reason``: one of ``REASONS``."""
 
-    def __init__(self, index: int, field: str, message: str) -> None:
+    def __init__(self, index: int, field: str, message: str, reason: str = "field") -> None:
         super().__init__(f"observations[{index}].{field}: {message}")
         self.index = index
         self.field = field
         self.message = message
+        self.reason = reason
+
+
+@dataclass(frozen=True)
+class ClockRefusals:
+    """Batches refused for the clock: how many since start, and the latest (for ``/healthz``)."""
+
+    count: int = 0
+    last_wall_s: float | None = None  # time.monotonic() of the latest
+    last_message: str = ""
 
 
 def validate_batch(items: Sequence[Any]) -> list[Observation]:
@@ -139,12 +158,11 @@ class TrajectoryStore:
         max_agents: int = 1_000_000,
         max_agent_samples: int = 1_000_000,
         max_skew_s: float | None = None,
+        clock_quorum: int = DEFAULT_QUORUM,
         journal: Journal | None = None,
     ) -> None:
         if not window_s > 0:
             raise ValueError("window_s must be > 0")
-        if max_skew_s is not None and not max_skew_s > 0:
-            raise ValueError("max_skew_s must be > 0")
         self.disc = discretization
         self.window_s = float(window_s)
         self.max_agents = int(max_agents)
@@ -152,6 +170,8 @@ class TrajectoryStore:
         self.dropped_samples = 0  # samples dropped by the per-agent cap
         self.dropped_agents = 0  # agents dropped by the agent cap
         self.max_skew_s = max_skew_s  # None: any t ahead of the clock is accepted
+        self.clock = None if max_skew_s is None else ClockRule(max_skew_s, clock_quorum)
+        self.clock_refusals = ClockRefusals()
         self.journal = journal
         self._n = discretization.n_states
         self._m = discretization.n_actions
@@ -171,15 +191,19 @@ class TrajectoryStore:
         """Validate and store a batch of JSON objects; returns how many were accepted."""
         return self.add(validate_batch(items))
 
-    def add(self, batch: Sequence[Observation]) -> int:
+    def add(self, batch: Sequence[Observation], *, vouched: bool = False) -> int:
         """Store a batch all-or-nothing; raises ``BatchError`` when a sample goes back in time or
-        lies too far ahead of the clock, and the journal's error when it cannot commit."""
-        return self._add(batch, replay=False)
+        the clock rule refuses it, and the journal's error when it cannot commit. ``vouched``:
+        the embedded scenario's batches, whose jumps need no quorum."""
+        return self._add(batch, replay=False, vouched=vouched)
 
-    def restore(self, batches: Iterable[Sequence[Observation]]) -> tuple[int, int]:
+    def restore(
+        self, batches: Iterable[Sequence[Observation]], evidence: Iterable[Evidence] = ()
+    ) -> tuple[int, int]:
         """Replay journaled batches (oldest first) through the same checks and discretisation,
         without the skew bound and without journaling them again. Returns (samples, batches
-        skipped); a batch that fails the time checks is skipped with a warning."""
+        skipped); a batch that fails the time checks is skipped with a warning. ``evidence``:
+        the journal's batches refused for the clock since the last accepted one."""
         n = skipped = 0
         for batch in batches:
             try:
@@ -187,9 +211,12 @@ class TrajectoryStore:
             except BatchError as e:
                 skipped += 1
                 log.warning("skipped a stored batch on replay: %s", e)
+        if self.clock is not None:
+            with self._lock:
+                self.clock.restore(evidence)
         return n, skipped
 
-    def _add(self, batch: Sequence[Observation], *, replay: bool) -> int:
+    def _add(self, batch: Sequence[Observation], *, replay: bool, vouched: bool = False) -> int:
         if not batch:
             return 0
         nan = math.nan  # the None test inline: no function call per sample
@@ -203,9 +230,11 @@ class TrajectoryStore:
         with self._lock:
             self._check_times(batch)
             if not replay:
-                self._check_skew(t)
+                self._check_clock(batch, t, vouched)
                 if self.journal is not None:
                     self.journal.append(batch)  # committed before anything is applied
+                if self.clock is not None:
+                    self.clock.accepted()
             self._append(batch, states)
             now = max(self._now if self._now is not None else -math.inf, float(t.max()))
             if self._now is None or now > self._now:
@@ -217,27 +246,23 @@ class TrajectoryStore:
                 self._accepted_total += len(batch)
         return len(batch)
 
-    def _check_skew(self, t: NDArray[np.float64]) -> None:
-        """``BatchError`` on the first sample that, taking the batch in time order, lies more than
-        ``max_skew_s`` after the clock (the newest t accepted or earlier in the batch)."""
-        if self.max_skew_s is None:
+    def _check_clock(
+        self, batch: Sequence[Observation], t: NDArray[np.float64], vouched: bool
+    ) -> None:
+        """``BatchError`` (reason ``clock``) when the clock rule refuses the batch; the batch is
+        then kept as evidence, committed to the journal first (so a restart decides alike)."""
+        if self.clock is None:
             return
-        ts = np.sort(t)
-        clock = np.empty_like(ts)  # clock[k]: the stream's clock when sample ts[k] is taken
-        clock[0] = ts[0] if self._now is None else self._now
-        np.maximum(ts[:-1], clock[0], out=clock[1:])
-        ahead = np.flatnonzero(ts - clock > self.max_skew_s)
-        if ahead.size == 0:
+        refused = self.clock.check(self._now, t, [o.agent_id for o in batch], vouched=vouched)
+        if refused is None:
             return
-        k = int(ahead[0])
-        i = int(np.flatnonzero(t == ts[k])[0])
-        raise BatchError(
-            i,
-            "t",
-            f"{t[i]:g} lies more than {self.max_skew_s:g} s ahead of the stream's clock "
-            f"({clock[k]:g} s: the newest t accepted or earlier in this batch; "
-            "TAS_WINDOW__MAX_SKEW_S)",
-        )
+        evidence = Evidence(tuple(o.agent_id for o in batch), t)
+        if self.journal is not None:
+            self.journal.append_refusal(evidence)
+        self.clock.refused(evidence)
+        c = self.clock_refusals
+        self.clock_refusals = ClockRefusals(c.count + 1, time.monotonic(), refused.message)
+        raise BatchError(refused.index, "t", refused.message, "clock")
 
     def _check_times(self, batch: Sequence[Observation]) -> None:
         last: dict[str, float] = {}
@@ -247,7 +272,10 @@ class TrajectoryStore:
                 prev = self._tracks[o.agent_id].t[-1]
             if prev is not None and not o.t > prev:
                 raise BatchError(
-                    i, "t", f"{o.t:g} is not after the previous sample ({prev:g}) of {o.agent_id!r}"
+                    i,
+                    "t",
+                    f"{o.t:g} is not after the previous sample ({prev:g}) of {o.agent_id!r}",
+                    "time_order",
                 )
             last[o.agent_id] = o.t
 
@@ -369,6 +397,11 @@ class TrajectoryStore:
             arr.setflags(write=False)
         return snap
 
+    def snapshot_clock(self) -> float | None:
+        """The stream's clock [s] (None before the first accepted sample), without a copy."""
+        with self._lock:
+            return self._now
+
     def positions(self) -> list[AgentPosition]:
         """Every agent in the window whose stream carries positions: its newest position (O(N))."""
         with self._lock:
@@ -382,7 +415,3 @@ class TrajectoryStore:
             if tr is None:
                 return []
             return list(zip(tr.t, tr.state, tr.lane, tr.speed, tr.accel, strict=True))
-
-
-def _nan(x: float | None) -> float:
-    return math.nan if x is None else float(x)

@@ -264,6 +264,6 @@ def test_the_feeder_continues_after_a_rebuilt_window() -> None:
     store = TrajectoryStore(Discretization(), window_s=300.0, max_skew_s=4.0)
     feeder = ScenarioFeeder(store, ScenarioSettings())
     assert feeder._resume() == 0.0 and feeder.runs == 0  # an empty store: run 0 from t = 0
-    store.add([Observation("veh3", 98.0, 30.0, 0), Observation("r2.veh1", 100.0, 30.0, 0)])
+    store.restore([[Observation("veh3", 98.0, 30.0, 0), Observation("r2.veh1", 100.0, 30.0, 0)]])
     assert feeder._resume() == 102.0  # after the clock, within the skew
     assert feeder.runs == 3  # after the highest run in the window: ids never collide
