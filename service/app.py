@@ -12,6 +12,7 @@ import contextlib
 import hmac
 import json
 import logging
+import time
 from collections.abc import AsyncIterator
 from pathlib import Path
 from typing import Annotated, Any
@@ -50,6 +51,24 @@ _Eps = Annotated[float | None, Query(ge=0.0, allow_inf_nan=False)]
 def _error(status: int, loc: list[str | int], msg: str, kind: str) -> JSONResponse:
     return JSONResponse(
         status_code=status, content={"detail": [{"loc": loc, "msg": msg, "type": kind}]}
+    )
+
+
+CLOCK_DEGRADED_S = 60.0  # [s] of wall time: /healthz is degraded this long after a clock refusal
+
+
+def _clock_refusing(store: TrajectoryStore) -> str | None:
+    """Why ``/healthz`` is degraded while batches are refused for the clock; None when none
+    was in the last ``CLOCK_DEGRADED_S`` seconds."""
+    c = store.clock_refusals
+    if c.last_wall_s is None:
+        return None
+    ago_s = time.monotonic() - c.last_wall_s
+    if ago_s > CLOCK_DEGRADED_S:
+        return None
+    return (
+        f"observations refused for the clock ({c.count} batches since start, the latest "
+        f"{ago_s:.0f} s ago): {c.last_message}"
     )
 
 
@@ -100,8 +119,19 @@ async def _read_body(request: Request, limit: int) -> bytes | None:
     return b"".join(chunks)
 
 
+_INT_DIGITS = 400  # an integer literal longer than this is parsed as a float (inf beyond 1e308)
+
+
+def _parse_int(literal: str) -> int | float:
+    # Python refuses int() of more than 4300 digits with a ValueError; every numeric field is
+    # bounded far below 10^400, so such a literal becomes a float the field's check refuses
+    return int(literal) if len(literal) <= _INT_DIGITS else float(literal)
+
+
 def _parse_json(raw: bytes) -> Any:
-    return json.loads(raw)
+    """The body as JSON; ``ValueError`` (JSONDecodeError, UnicodeDecodeError) or RecursionError
+    (nesting deeper than the interpreter's stack) when it is not."""
+    return json.loads(raw, parse_int=_parse_int)
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -119,6 +149,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             max_agents=cfg.window.max_agents,
             max_agent_samples=cfg.window.max_agent_samples,
             max_skew_s=cfg.window.max_skew_s,
+            clock_quorum=cfg.window.clock_quorum,
             journal=db,
         )
         pruner = (
@@ -200,6 +231,9 @@ def _add_routes(app: FastAPI) -> None:
             reasons.append(feeder.failure)
         if st.stale and st.reason:
             reasons.append(st.reason)
+        clock = _clock_refusing(request.app.state.store)
+        if clock is not None:
+            reasons.append(clock)
         body: dict[str, Any] = {"status": "degraded" if reasons else "ok"}
         if reasons:
             body["reason"] = "; ".join(reasons)
@@ -275,11 +309,13 @@ def _add_routes(app: FastAPI) -> None:
             return _error(413, ["body"], f"body larger than {limit} bytes", "too_large")
         try:  # in a thread: a body of megabytes takes a while and the event loop must not wait
             body = await run_in_threadpool(_parse_json, raw)
-        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        except (ValueError, RecursionError) as e:
             metrics.rejected.labels(code="422").inc()
-            return _error(422, ["body"], f"invalid JSON: {e}", "json_invalid")
+            metrics.refused.labels(reason="json").inc()
+            return _error(422, ["body"], f"invalid JSON: {str(e)[:200]}", "json_invalid")
         if not isinstance(body, dict) or not isinstance(body.get("observations"), list):
             metrics.rejected.labels(code="422").inc()
+            metrics.refused.labels(reason="json").inc()
             return _error(
                 422, ["body", "observations"], 'body must be {"observations": [...]}', "missing"
             )
@@ -288,6 +324,7 @@ def _add_routes(app: FastAPI) -> None:
             n = await run_in_threadpool(store.add_dicts, body["observations"])
         except BatchError as e:
             metrics.rejected.labels(code="422").inc()
+            metrics.refused.labels(reason=e.reason).inc()
             return _error(422, ["body", "observations", e.index, e.field], e.message, "value_error")
         except persist.PersistError as e:  # not committed, so not stored: the client may retry
             log.error("%s", e)

@@ -69,6 +69,16 @@ class ServiceMetrics:
             ["code"],
             registry=r,
         )
+        self.refused = Counter(
+            "tas_observation_batches_refused",
+            "Batches refused with 422, by reason: json (not a JSON body of observations), field "
+            "(a field invalid or out of its bounds), time_order (an agent's t not after its "
+            "previous), clock (a new time without TAS_WINDOW__CLOCK_QUORUM agents)",
+            ["reason"],
+            registry=r,
+        )
+        for reason in ("json", "field", "time_order", "clock"):
+            self.refused.labels(reason=reason)  # every reason exported from the start, at 0
         self.ingest_rate = Gauge(
             "tas_ingest_rate",
             f"Observations accepted per second over the last {_RATE_WINDOW_S:g} s",
@@ -142,7 +152,8 @@ class ServiceMetrics:
 
 class _DroppedCollector(Collector):
     """``tas_window_dropped_total{cap}``: samples the per-agent cap (``agent_samples``) and the
-    agent cap (``agents``, counting the agents) removed from the window, read at each scrape."""
+    agent cap (``agents``, counting the agents) removed from the window, and
+    ``tas_stream_clock_seconds``, read from the store at each scrape."""
 
     def __init__(self, store: Any) -> None:
         self.store = store
@@ -157,6 +168,12 @@ class _DroppedCollector(Collector):
         m.add_metric(["agent_samples"], float(self.store.dropped_samples))
         m.add_metric(["agents"], float(self.store.dropped_agents))
         yield m
+        now = self.store.snapshot_clock()
+        yield GaugeMetricFamily(
+            "tas_stream_clock_seconds",
+            "The stream's clock: the newest accepted sample time [s] (NaN before the first)",
+            value=float("nan") if now is None else now,
+        )
 
 
 class _EventsCollector(Collector):
