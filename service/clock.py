@@ -50,6 +50,17 @@ class Evidence:
         return {self.agent_ids[int(k)] for k in near}
 
 
+def stream_gap(now: float | None, t: FloatArray, max_skew_s: float) -> tuple[float, float] | None:
+    """The widest hole (from, to) [s] longer than ``max_skew_s`` that an accepted batch of times
+    ``t`` (n,) made the clock jump from ``now``; None when it made none (or set the first)."""
+    if now is None or t.size == 0:
+        return None
+    ts = np.sort(t)
+    before = np.maximum(np.concatenate(([now], ts[:-1])), now)  # the clock when ts[k] is taken
+    k = int(np.argmax(ts - before))
+    return (float(before[k]), float(ts[k])) if ts[k] - before[k] > max_skew_s else None
+
+
 class ClockRule:
     """Decides whether a batch may move the clock (not thread-safe: the store's lock holds)."""
 

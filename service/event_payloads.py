@@ -95,6 +95,7 @@ def timeline_entry(st: WorkerState, wall_s: float) -> dict[str, Any]:
         "flagged": None if res is None else len(res.flagged()),
         "stale": st.stale,
         "reason": st.reason,
+        "gap": None if st.stream_gap is None else list(st.stream_gap),  # [from, to] [s]
     }
 
 

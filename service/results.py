@@ -171,7 +171,8 @@ class WorkerState:
     """What the routes read, swapped atomically by the worker.
 
     ``result`` is the last usable answer; ``stale`` says the latest solve did not replace it
-    (failed or timed out), ``reason`` why.
+    (failed or timed out), ``reason`` why. ``stream_gap``: the latest hole (from, to) [s] in
+    the stream that the clock jumped over, as the solve's window saw it (the page marks it).
     """
 
     result: DetectionResult | None = None
@@ -179,3 +180,4 @@ class WorkerState:
     stale: bool = False
     reason: str | None = None
     solves: int = 0
+    stream_gap: tuple[float, float] | None = None

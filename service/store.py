@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from observations.record import Observation, ObservationError, observation_from_dict
-from service.clock import DEFAULT_QUORUM, ClockRule, Evidence
+from service.clock import DEFAULT_QUORUM, ClockRule, Evidence, stream_gap
 from solver.discretize import Discretization
 
 IntArray = NDArray[np.int64]
@@ -108,6 +108,8 @@ class StoreSnapshot:
     n_samples: int
     n_transitions: int
     accepted_total: int  # samples accepted since start (monotone; for the ingest rate)
+    # (from, to) [s]: the latest hole longer than max_skew_s the clock jumped over; None: none
+    last_gap: tuple[float, float] | None = None
 
     @property
     def n_agents(self) -> int:
@@ -179,6 +181,7 @@ class TrajectoryStore:
         self._tracks: dict[str, _Track] = {}
         self._now: float | None = None
         self._now_arrived: float | None = None  # time.monotonic() when _now last advanced
+        self._last_gap: tuple[float, float] | None = None  # StoreSnapshot.last_gap
         self._version = 0
         self._n_samples = 0
         self._n_transitions = 0
@@ -235,6 +238,9 @@ class TrajectoryStore:
                     self.journal.append(batch)  # committed before anything is applied
                 if self.clock is not None:
                     self.clock.accepted()
+            if self.max_skew_s is not None:
+                hole = stream_gap(self._now, t, self.max_skew_s)
+                self._last_gap = hole if hole is not None else self._last_gap
             self._append(batch, states)
             now = max(self._now if self._now is not None else -math.inf, float(t.max()))
             if self._now is None or now > self._now:
@@ -392,6 +398,7 @@ class TrajectoryStore:
                 n_samples=self._n_samples,
                 n_transitions=self._n_transitions,
                 accepted_total=self._accepted_total,
+                last_gap=self._last_gap,
             )
         for arr in (snap.D, snap.Q, snap.samples, snap.last_t, snap.first_t):
             arr.setflags(write=False)

@@ -316,7 +316,7 @@ class SolveWorker:
         snap: StoreSnapshot,
     ) -> None:
         served = self._served
-        st = WorkerState(result, summary, stale, reason, served.state.solves + 1)
+        st = WorkerState(result, summary, stale, reason, served.state.solves + 1, snap.last_gap)
         # the read bodies are serialised here, before the swap, not by the first read after it
         # (1-4 requests then waited 80-160 ms); the state and its bodies change as one value
         self._served = served.then(st)

@@ -404,12 +404,25 @@ function drawTimeline() {
   const Y = (v) => H - B - (v / ymax) * (H - B - T);
   items.forEach((e, i) => {
     const x = L + i * bw;
-    if (e.stale) {
+    const prev = i > 0 ? items[i - 1] : null;
+    // a hole in the stream that the clock jumped over since the previous solve: a gap, not a
+    // failure (a solve with no data right after it waits for the resumed traffic)
+    const newGap = e.gap && (!prev || !prev.gap || prev.gap[1] !== e.gap[1]);
+    const noData = e.status === "no_data";
+    if (e.stale && !noData) {
       el("rect", { x: x, y: T, width: bw, height: H - B - T, fill: "#fbe3e4",
         "data-testid": "timeline-stale" }, svg);
     }
-    const fill = e.status && e.status !== "optimal" ? "#c0262d" : (e.warm_start ? "#1b8a7a" :
-      "#d07a16");
+    if (newGap && prev) {
+      const mark = el("g", { "data-testid": "timeline-gap" }, svg);
+      el("line", { x1: x, y1: T, x2: x, y2: H - B, stroke: "#5b6570",
+        "stroke-dasharray": "3 3" }, mark);
+      text(mark, x + 2, T + 9, "gap " + duration(e.gap[1] - e.gap[0]), { class: "axis" });
+      el("title", {}, mark).textContent = "no traffic from t = " + fmt(e.gap[0], 6) +
+        " s to " + fmt(e.gap[1], 6) + " s: the window starts again with the new traffic";
+    }
+    const fill = noData ? "#9aa3ad" : e.status && e.status !== "optimal" ? "#c0262d" :
+      (e.warm_start ? "#1b8a7a" : "#d07a16");
     const bar = el("rect", { x: x + 1, y: Y(e.seconds || 0), width: Math.max(1, bw - 2),
       height: H - B - Y(e.seconds || 0), fill: fill, "data-testid": "timeline-bar" }, svg);
     el("title", {}, bar).textContent = "solve " + e.n + ": " + e.status + ", " +
@@ -429,10 +442,11 @@ function drawTimeline() {
       { class: "axis", "text-anchor": "end" });
   }
   const key = el("g", {}, svg);
-  [["#1b8a7a", "warm start"], ["#d07a16", "cold start"], ["#c0262d", "failed / stale"]]
+  [["#1b8a7a", "warm start"], ["#d07a16", "cold start"], ["#c0262d", "failed / stale"],
+    ["#9aa3ad", "no data"]]
     .forEach(([c, label], i) => {
-      el("rect", { x: L + i * 130, y: H - 14, width: 10, height: 10, fill: c }, key);
-      text(key, L + i * 130 + 14, H - 5, label, { class: "axis" });
+      el("rect", { x: L + i * 108, y: H - 14, width: 10, height: 10, fill: c }, key);
+      text(key, L + i * 108 + 14, H - 5, label, { class: "axis" });
     });
   const last = items[items.length - 1];
   const done = items.filter((e) => e.seconds !== null);

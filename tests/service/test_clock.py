@@ -75,6 +75,7 @@ def test_traffic_after_a_quiet_hour_is_accepted_in_its_first_batch() -> None:
     assert store.add(_traffic(3700.0, 10)) == 50  # 5 agents agree on the new time
     snap = store.snapshot()
     assert (snap.window_start, snap.window_end, snap.n_agents) == (3700.0, 3709.0, 5)
+    assert snap.last_gap == (99.0, 3700.0)  # the hole the clock jumped over (the page marks it)
     _refused(store, [_obs("stray", 1e9 + 1)])
     assert store.snapshot().window_end == 3709.0
 
