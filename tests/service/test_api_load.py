@@ -168,7 +168,8 @@ def test_a_large_body_is_parsed_off_the_event_loop(monkeypatch: pytest.MonkeyPat
 
 
 def test_the_window_caps_count_what_they_drop(rng: np.random.Generator) -> None:
-    window = {"max_agent_samples": 30, "max_agents": 5}
+    # one agent starts the store here: the caps, not the clock's quorum, are under test
+    window = {"max_agent_samples": 30, "max_agents": 5, "clock_quorum": 1}
     with _serve(window=window) as (c, app):
         fast = [{"agent_id": "fast", "t": 0.1 * k, "speed": 30.0, "lane": 0, "leader_id": None}
                 for k in range(100)]  # fmt: skip
