@@ -1,5 +1,6 @@
 """The project's default pipeline and detector settings, shared by `tas detect`, the service and
-the benchmarks; ``PAPER_PIPELINE`` is the paper's case study B states (27) for its reproduction.
+the benchmarks (the paper's case study B states, 27, which ``PAPER_PIPELINE`` names for
+`tas detect --paper`), and ``CHI2_PIPELINE`` / ``CHI2_DETECTOR``, the robust chi-square score.
 """
 
 from __future__ import annotations
@@ -9,19 +10,19 @@ from typing import Any
 from detection.pipeline import PipelineConfig
 from solver.discretize import Discretization
 
-# States: relative speed x time headway, no speed cut (speed says least of the three: normal
-# drivers differ in desired speed). The headway cuts span 0.75-6 s, so that both the short
+# The chi-square score's states: relative speed x time headway, no speed cut (speed says
+# least of the three: normal drivers differ in desired speed). The headway cuts span 0.75-6 s, so that both the short
 # headways of tailgating and the long ones of cautious following have bins of their own; a
 # headway of 6 s or more reads as free driving (with "no leader"). docs/results.md has the
 # measurements behind the choice.
-DEFAULT_DISCRETIZATION = Discretization(
+HEADWAY_DISCRETIZATION = Discretization(
     speed_cuts_mps=(),
     gap_mode="headway",
     headway_cuts_s=(0.75, 1.0, 1.5, 2.0, 3.0, 4.5, 6.0),
 )
 
 DEFAULT_PIPELINE = PipelineConfig(
-    disc=DEFAULT_DISCRETIZATION,
+    disc=Discretization(),
     sample_period_s=None,
     min_transitions=1,
     min_state_samples=5,  # a state seen fewer times gives a policy by chance
@@ -32,17 +33,22 @@ DEFAULT_PIPELINE = PipelineConfig(
 PAPER_PIPELINE = PipelineConfig(disc=Discretization(), min_state_samples=5)
 
 # Keyword arguments of solver.JointIRLDetector; callers override single keys. Beyond the
-# solver's defaults: the robust chi-square of each driver's shares of headway, acceleration
-# and lane changes as the detection measure (solver.occupancy; two-sided, where the regret
-# under R_0 is linear in the occupancy), and for the program (docs/case-b.md, "The ladder"):
-# shared action costs in the reward, a margin of 0.01, the unvisited-state rows for every
+# solver's defaults (docs/case-b.md, "The ladder"): the regret under R_0 as the detection
+# measure, shared action costs in the reward, a margin of 0.01, the unvisited-state rows for every
 # action and the majority-dwelling term (with the model's training dwelling when the model
 # has one, detection.pipeline.TransitionModel.dwelling).
 DEFAULT_DETECTOR: dict[str, Any] = {
     "threshold": "auto",
     "action_cost": True,
-    "score": "chi2",  # the robust chi-square of the driver's shares (solver.occupancy)
+    "score": "regret",
     "beta": 0.01,
     "unvisited": "all",
     "dwell_weight": 1000.0,  # R_0 makes the majority's dwelling states its peaks (docs/case-b.md)
 }
+
+# The robust chi-square of each driver's shares of headway, acceleration and lane changes
+# (solver.occupancy; two-sided, where the regret is linear in the occupancy) on the headway
+# states: higher than the default on the benchmark's 150 s subset (docs/results.md), measured
+# there as "IRL chi2"; `tas detect --score chi2` runs it.
+CHI2_PIPELINE = PipelineConfig(disc=HEADWAY_DISCRETIZATION, min_state_samples=5)
+CHI2_DETECTOR: dict[str, Any] = {**DEFAULT_DETECTOR, "score": "chi2"}

@@ -37,7 +37,7 @@ from solver.thresholds import mad_fence
 MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
 DEFAULT = "IRL default"
 PAPER = "paper's distance"
-REGRET = "IRL regret"  # the regret under R_0 on the paper's 27 states, the linear score
+CHI2 = "IRL chi2"  # the robust chi-square score on headway states (solver.occupancy)
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
 
@@ -54,15 +54,15 @@ class Cell:
 
 def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
     """Detector variants scored on every cell: name -> (pipeline config; detector kwargs, or
-    None for ``detection.defaults.DEFAULT_DETECTOR``): the default (the robust chi-square
-    score), the regret under R_0 on the paper's states (the linear score it replaced) and the
-    paper's distance. Variants that lost are gone; their numbers stay in docs/results.md."""
-    from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE, PAPER_PIPELINE
+    None for ``detection.defaults.DEFAULT_DETECTOR``): the default (the regret under R_0),
+    the robust chi-square score on headway states and the paper's distance. Variants that
+    lost are gone; their numbers stay in docs/results.md."""
+    from detection.defaults import CHI2_DETECTOR, CHI2_PIPELINE, DEFAULT_PIPELINE
 
     return {
         DEFAULT: (DEFAULT_PIPELINE, None),
-        REGRET: (PAPER_PIPELINE, {**DEFAULT_DETECTOR, "score": "regret"}),
-        PAPER: (PAPER_PIPELINE, {}),
+        CHI2: (CHI2_PIPELINE, CHI2_DETECTOR),
+        PAPER: (DEFAULT_PIPELINE, {}),
     }
 
 

@@ -87,9 +87,9 @@ class WindowSettings(BaseModel):
         split at ``max_step_s``."""
         import dataclasses
 
-        from detection.defaults import DEFAULT_DISCRETIZATION
+        from detection.defaults import DEFAULT_PIPELINE
 
-        return dataclasses.replace(DEFAULT_DISCRETIZATION, max_step_s=self.max_step_s)
+        return dataclasses.replace(DEFAULT_PIPELINE.disc, max_step_s=self.max_step_s)
 
     @model_validator(mode="after")
     def _the_discretization_accepts(self) -> WindowSettings:

@@ -1,4 +1,4 @@
-"""detection.explain_chi2: the default score's explanation, share by share, sums to the score."""
+"""detection.explain_chi2: the chi-square score's explanation, share by share, sums to the score."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from detection_synth import gap_keepers
 
-from detection.defaults import DEFAULT_PIPELINE
+from detection.defaults import CHI2_DETECTOR, CHI2_PIPELINE
 from detection.pipeline import fit_model
 from detection.result import Detection, detect_tracks, result_object
 
@@ -19,7 +19,7 @@ LONG = {3, 11}  # drivers of the pool that keep long gaps
 def pool() -> Detection:
     rng = np.random.default_rng(1)
     tracks = gap_keepers(rng, 20, 300, LONG)
-    return detect_tracks(tracks, fit_model(tracks, DEFAULT_PIPELINE), DEFAULT_PIPELINE)
+    return detect_tracks(tracks, fit_model(tracks, CHI2_PIPELINE), CHI2_PIPELINE, CHI2_DETECTOR)
 
 
 def test_the_long_gap_drivers_are_flagged_for_their_headway(pool: Detection) -> None:

@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from tas_synth import synth_lines
 
-from detection.defaults import DEFAULT_PIPELINE
 from detection.pipeline import ModelFileError, PipelineConfig, fit_model, load_model, save_model
 from solver.discretize import Discretization
 
@@ -40,10 +39,10 @@ def test_json_output_is_the_contract_object_and_nothing_else(obs_file: Path) -> 
     r = tas("detect", str(obs_file), "--json")
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)  # stdout holds exactly one JSON document
-    labels = DEFAULT_PIPELINE.disc.state_labels()
+    labels = Discretization().state_labels()
     assert d["states"] == labels
-    assert len(d["r0"]) == 24 and all(isinstance(x, float) for x in d["r0"])
-    assert isinstance(d["threshold"], float) and d["metric"] == "chi2"  # the default
+    assert len(d["r0"]) == 27 and all(isinstance(x, float) for x in d["r0"])
+    assert isinstance(d["threshold"], float) and d["metric"] == "regret"  # the default
     assert {a["agent_id"] for a in d["agents"]} == {f"veh{i}" for i in range(12)}
     for a in d["agents"]:
         assert set(a) >= {"agent_id", "distance", "flagged", "visited_states", "reward"}
@@ -57,7 +56,6 @@ def test_json_output_is_the_contract_object_and_nothing_else(obs_file: Path) -> 
 def test_paper_and_score_switch_the_measure(obs_file: Path) -> None:
     paper = json.loads(tas("detect", str(obs_file), "--json", "--paper").stdout)
     assert paper["metric"] == "linf_visited"
-    assert paper["states"] == Discretization().state_labels()  # the paper's 27 states
     dist = json.loads(tas("detect", str(obs_file), "--json", "--score", "distance").stdout)
     assert dist["metric"] == "linf_visited"
     # --score distance keeps the action costs and the other project defaults: another model
@@ -67,7 +65,7 @@ def test_paper_and_score_switch_the_measure(obs_file: Path) -> None:
 def test_dwell_weight_switches_the_majority_dwelling_term(obs_file: Path) -> None:
     default = json.loads(tas("detect", str(obs_file), "--json").stdout)
     off = json.loads(tas("detect", str(obs_file), "--json", "--dwell-weight", "0").stdout)
-    assert off["metric"] == default["metric"] == "chi2"
+    assert off["metric"] == default["metric"] == "regret"
     assert off["r0"] != default["r0"]  # the term moves R_0's peaks
     bad = tas("detect", str(obs_file), "--dwell-weight", "-1")
     assert bad.returncode == 2 and "dwell_weight" in bad.stderr and "Traceback" not in bad.stderr
@@ -119,7 +117,7 @@ def test_fit_model_then_detect_with_model(
     assert m["discretization"]["gap_cuts_m"] == [40.0, 90.0]
     assert np.asarray(m["counts"]).sum() == m["n_transitions"] == 20 * 79
     d = json.loads(tas("detect", str(obs_file), "--model", str(model), "--json").stdout)
-    assert "dv-4..4|gap40..90" in d["states"]  # distance gap cuts: the model's
+    assert "v<27|dv-4..4|gap40..90" in d["states"]
     r = tas("detect", str(obs_file), "--model", str(model), "--gap-cuts", "50,100")
     assert r.returncode != 0 and "conflict" in r.stderr
 

@@ -90,8 +90,6 @@ def test_json_agents_carry_an_explanation_of_their_score(obs_file: Path) -> None
         assert ex["summary"].startswith("Flagged" if a["flagged"] else "Drives like the majority")
         assert 1 <= len(ex["states"]) <= 3
         assert {st["state"] for st in ex["states"]} <= set(a["visited_states"])
-        # the default score is a sum over the driver's shares, each with its contribution
-        assert sum(e["contribution"] for e in ex["shares"]) == pytest.approx(ex["score"], abs=1e-6)
         for st in ex["states"]:
             assert 0 < st["share"] <= 1 and 0 <= st["majority_share"] <= 1
             assert _pct(st["share"]) + " of its time" in st["text"]

@@ -20,8 +20,7 @@ def test_defaults_apply_unless_the_caller_starts_from_the_solver_defaults(
     det = detect_tracks(tracks, model, DEFAULT_PIPELINE).detector
     for key, value in DEFAULT_DETECTOR.items():
         assert getattr(det, key) == value
-    assert det.score == "chi2" and det.regret_.shape == (len(tracks),)
-    assert det.chi2_ is not None and det.scores_.shape == (len(tracks),)
+    assert det.score == "regret" and det.regret_.shape == (len(tracks),)
     # an experiment's variant spells out its settings against the solver's defaults: nothing
     # of detection.defaults may leak into it (the case-B ladder's earlier rungs depend on this)
     plain = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"lam": 5.0}, base={}).detector
