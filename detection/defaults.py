@@ -11,10 +11,10 @@ from detection.pipeline import PipelineConfig
 from solver.discretize import Discretization
 
 # The chi-square score's states: relative speed x time headway, no speed cut (speed says
-# least of the three: normal drivers differ in desired speed). The headway cuts span 0.75-6 s, so that both the short
-# headways of tailgating and the long ones of cautious following have bins of their own; a
-# headway of 6 s or more reads as free driving (with "no leader"). docs/results.md has the
-# measurements behind the choice.
+# least of the three: normal drivers differ in desired speed). The headway cuts span
+# 0.75-6 s, so that both the short headways of tailgating and the long ones of cautious
+# following have bins of their own; a headway of 6 s or more reads as free driving (with
+# "no leader"). docs/results.md has the measurements behind the choice.
 HEADWAY_DISCRETIZATION = Discretization(
     speed_cuts_mps=(),
     gap_mode="headway",
