@@ -102,11 +102,8 @@ def beyond_policy(v: Variant) -> list[Variant]:
     v4 = with_detector(v3, "+ every-action unvisited rows", unvisited="all")
     v5 = replace(with_detector(v4, TERM_NAME, dwell_weight=300.0), reference=False)
     v6 = replace(v5, name=REFERENCE_NAME, reference=True)
-    v7 = with_detector(v6, WEIGHT_NAME, dwell_weight=DEFAULT_DETECTOR["dwell_weight"])
-    # the robust chi-square of the driver's shares on relative speed x headway states
-    v8 = with_pipeline(with_detector(v7, DEFAULT_NAME, score="chi2"), DEFAULT_NAME,
-                       disc=DEFAULT_PIPELINE.disc)  # fmt: skip
-    return [v1, v2, v3, v4, v5, v6, v7, v8]
+    v7 = with_detector(v6, DEFAULT_NAME, dwell_weight=DEFAULT_DETECTOR["dwell_weight"])
+    return [v1, v2, v3, v4, v5, v6, v7]
 
 
 def tried(default: Variant) -> list[Variant]:
@@ -135,5 +132,4 @@ def _params(kw: dict[str, object]) -> dict[str, object]:
 DISTANCE_NAME = "+ 5 samples per visited state"
 TERM_NAME = "+ majority dwelling term"
 REFERENCE_NAME = "+ dwelling of the training traffic"
-WEIGHT_NAME = "+ dwelling weight 1000"
-DEFAULT_NAME = "+ chi-square score on headway states (default)"
+DEFAULT_NAME = "+ dwelling weight 1000 (default)"

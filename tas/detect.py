@@ -295,8 +295,8 @@ def run_detect(args: argparse.Namespace) -> int:
             model = replace(model, cfg=cfg)  # --prior/--alpha may override the file's
         else:
             chi2 = args.score == "chi2"  # on its own states, the headway ones
-            base = PAPER_PIPELINE if args.paper else (CHI2_PIPELINE if chi2 else None)
-            cfg = config_from_args(args, base)
+            start = PAPER_PIPELINE if args.paper else (CHI2_PIPELINE if chi2 else None)
+            cfg = config_from_args(args, start)
         labels = read_labels(args.labels) if args.labels else {}
         recorded: dict[str, bool] = {}
         tracks = read_tracks(args.file, args.format, import_options(args), recorded)
