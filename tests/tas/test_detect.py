@@ -173,3 +173,18 @@ def test_model_keeps_where_the_training_traffic_dwells(
         path.write_text(json.dumps({**d, "dwelling": bad}))
         with pytest.raises(ModelFileError, match=msg):
             load_model(path)
+
+
+def test_score_chi2_runs_on_the_headway_states_and_explains_by_shares(obs_file: Path) -> None:
+    from detection.defaults import CHI2_PIPELINE
+
+    r = tas("detect", str(obs_file), "--json", "--score", "chi2")
+    assert r.returncode == 0, r.stderr
+    d = json.loads(r.stdout)
+    assert d["metric"] == "chi2" and d["states"] == CHI2_PIPELINE.disc.state_labels()
+    for a in d["agents"]:
+        ex = a["explanation"]
+        assert a["flagged"] == (a["distance"] > d["threshold"])
+        assert sum(e["contribution"] for e in ex["shares"]) == pytest.approx(
+            a["distance"], abs=1e-6
+        )

@@ -1,0 +1,74 @@
+"""solver.occupancy and threshold_chi2: the robust chi-square score of the drivers' shares."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from solver.discretize import Discretization
+from solver.occupancy import occupancy_features, robust_chi2
+from solver.thresholds import threshold_chi2
+
+DISC = Discretization(speed_cuts_mps=(), gap_mode="headway", headway_cuts_s=(1.0, 2.0, 3.0))
+
+
+def _counts(rng: np.random.Generator, headway_p: list[float], n: int, T: int = 300) -> np.ndarray:
+    """Counts (n, 12, 6) of drivers following at the headway bins with shares ``headway_p``
+    (the top bin: free), actions drawn around "hold"."""
+    Q = np.zeros((n, DISC.n_states, DISC.n_actions))
+    for i in range(n):
+        g = rng.choice(4, size=T, p=headway_p)
+        dv = rng.choice(3, size=T, p=[0.2, 0.6, 0.2])
+        a = rng.choice(6, size=T, p=[0.15, 0.66, 0.15, 0.01, 0.02, 0.01])
+        np.add.at(Q[i], (dv * 4 + g, a), 1)
+    return Q
+
+
+def test_the_shares_are_the_drivers_fractions_with_one_left_out_per_block() -> None:
+    Q = np.zeros((1, DISC.n_states, DISC.n_actions))
+    Q[0, 0 * 4 + 0, 1] = 6  # dv<-4, thw<1, hold, keep lane
+    Q[0, 1 * 4 + 2, 0] = 3  # dv-4..4, thw2..3, brake
+    Q[0, 1 * 4 + 3, 5] = 1  # free, speed up, change lane
+    f = occupancy_features(Q, DISC)
+    assert f.labels == (
+        "following at thw<1", "following at thw1..2", "accel decel", "accel accel", "lane change",
+    )  # fmt: skip
+    # following: 9 samples, 6 under 1 s, none at 1-2 s; accel over all 10; lane 1 of 10
+    np.testing.assert_allclose(f.X[0], [6 / 9, 0.0, 3 / 10, 1 / 10, 1 / 10])
+
+
+def test_drivers_who_only_reweight_the_majoritys_states_stand_out(
+    rng: np.random.Generator,
+) -> None:
+    normal = _counts(rng, [0.2, 0.5, 0.2, 0.1], 60)
+    # the same states as the majority, at another mix: the regret's blind spot
+    reweight = _counts(rng, [0.05, 0.25, 0.6, 0.1], 10)
+    f = occupancy_features(np.vstack([normal, reweight]), DISC)
+    fit = robust_chi2(f.X)
+    y = np.r_[np.zeros(60), np.ones(10)]
+    order = np.argsort(-fit.d2)
+    assert set(order[:10]) == set(np.flatnonzero(y))
+    thr = threshold_chi2(fit.d2, fit.dof)
+    assert (fit.d2[y == 1] > thr).all() and (fit.d2[y == 0] > thr).sum() <= 3
+
+
+def test_contributions_sum_to_the_score(rng: np.random.Generator) -> None:
+    f = occupancy_features(_counts(rng, [0.2, 0.5, 0.2, 0.1], 40), DISC)
+    fit = robust_chi2(f.X)
+    np.testing.assert_allclose(fit.contributions(f.X).sum(axis=1), fit.d2, rtol=1e-10)
+
+
+def test_a_share_without_spread_is_left_out_and_few_drivers_still_score() -> None:
+    X = np.array([[0.1, 0.5], [0.2, 0.5], [0.15, 0.5], [0.9, 0.5]])
+    fit = robust_chi2(X)  # 4 drivers, 1 informative share: the robust spread per share
+    assert fit.dof == 1 and fit.used.tolist() == [True, False]
+    assert int(np.argmax(fit.d2)) == 3
+    same = robust_chi2(np.ones((5, 3)))
+    assert same.dof == 0 and np.all(same.d2 == 0) and threshold_chi2(same.d2, 0) == 0.0
+
+
+def test_the_threshold_is_the_scaled_chi_square_quantile() -> None:
+    d2 = stats.chi2.ppf(np.linspace(0.01, 0.99, 99), 4)
+    assert threshold_chi2(d2, 4) == pytest.approx(stats.chi2.ppf(0.975, 4), rel=1e-9)
+    assert threshold_chi2(2 * d2, 4) == pytest.approx(2 * stats.chi2.ppf(0.975, 4), rel=1e-9)
