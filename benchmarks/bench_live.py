@@ -13,6 +13,7 @@ and prints the detection delay that ``/metrics`` exports.
 
     python benchmarks/bench_live.py                       # 8 minutes, polls every 15 s
     python benchmarks/bench_live.py --minutes 4 --env TAS_SCENARIO__SEED=5
+    python benchmarks/bench_live.py --matrix --minutes 6   # every profile at 105 and 160 vehicles
 """
 
 from __future__ import annotations
@@ -78,16 +79,14 @@ def delays(c: httpx.Client) -> dict[str, float]:
     return out
 
 
-def main() -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--minutes", type=float, default=8.0, help="wall minutes to watch")
-    ap.add_argument("--poll", type=float, default=15.0, help="wall seconds between polls")
-    ap.add_argument("--from-min", type=float, default=3.0, help="polls counted from this minute")
-    ap.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
-                    help="a setting for tas serve (repeatable)")  # fmt: skip
-    args = ap.parse_args()
+PROFILES = ("cautious", "aggressive", "erratic", "mixed")
+DENSITIES = (105, 160)  # vehicles on the ring
+
+
+def watch(args: argparse.Namespace, extra_env: dict[str, str], quiet: bool) -> dict[str, Any]:
+    """One ``tas serve`` watched for ``--minutes``; its summary (``rows``: the polls)."""
     data_dir = tempfile.TemporaryDirectory(prefix="bench-live-")
-    env = {**os.environ, "TAS_DATA_DIR": data_dir.name, **dict(e.split("=", 1) for e in args.env)}
+    env = {**os.environ, "TAS_DATA_DIR": data_dir.name, **extra_env}
     port = _free_port()
     cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--log-level", "warning"]
     proc = subprocess.Popen(cmd, env=env)
@@ -97,35 +96,21 @@ def main() -> int:
             _wait_ready(c, proc, 120.0)
             t0 = time.monotonic()
             prev: dict[str, bool] | None = None
-            print(
-                "| wall min | window end [s] | agents | flagged | anomalous | F1 | AUC | persist |"
-            )
-            print("|---|---|---|---|---|---|---|---|")
+            if not quiet:
+                print("| wall min | window end [s] | agents | flagged | anomalous | F1 | AUC "
+                      "| persist |\n|---|---|---|---|---|---|---|---|")  # fmt: skip
             while time.monotonic() - t0 < args.minutes * 60:
                 time.sleep(args.poll)
                 got = poll(c)
                 if got is None:
                     continue
-                agents, labels = got["agents"], got["labels"]
-                flags = {a["agent_id"]: bool(a["flagged"]) for a in agents}
-                truth = {a for a in flags if labels.get(a)}
-                common = [a for a in flags if prev is not None and a in prev]
-                persist = (sum(flags[a] == prev[a] for a in common) / len(common)
-                           if prev is not None and common else float("nan"))  # fmt: skip
-                row = {
-                    "min": (time.monotonic() - t0) / 60, "agents": len(flags),
-                    "flagged": sum(flags.values()), "anomalous": len(truth),
-                    "f1": f1({a for a, v in flags.items() if v}, truth),
-                    "auc": roc_auc([bool(labels.get(a["agent_id"])) for a in agents],
-                                   [a.get("score", a["distance"]) for a in agents]),
-                    "persist": persist,
-                    "end": max((a["last_t"] for a in agents), default=float("nan")),
-                }  # fmt: skip
+                row = _row(got, prev, (time.monotonic() - t0) / 60)
+                prev = {a["agent_id"]: bool(a["flagged"]) for a in got["agents"]}
                 rows.append(row)
-                prev = flags
-                print(f"| {row['min']:.1f} | {row['end']:.0f} | {row['agents']} | {row['flagged']} "
-                      f"| {row['anomalous']} | {row['f1']:.2f} | {row['auc']:.2f} "
-                      f"| {row['persist']:.3f} |", flush=True)  # fmt: skip
+                if not quiet:
+                    print(f"| {row['min']:.1f} | {row['end']:.0f} | {row['agents']} "
+                          f"| {row['flagged']} | {row['anomalous']} | {row['f1']:.2f} "
+                          f"| {row['auc']:.2f} | {row['persist']:.3f} |", flush=True)  # fmt: skip
             d = delays(c)
     finally:
         proc.terminate()
@@ -135,18 +120,81 @@ def main() -> int:
             proc.kill()
             proc.wait(30)
         data_dir.cleanup()
-    late = [r for r in rows if r["min"] >= args.from_min]
+    return {"rows": rows, "delays": d}
+
+
+def _row(got: dict[str, Any], prev: dict[str, bool] | None, minute: float) -> dict[str, Any]:
+    agents, labels = got["agents"], got["labels"]
+    flags = {a["agent_id"]: bool(a["flagged"]) for a in agents}
+    truth = {a for a in flags if labels.get(a)}
+    common = [a for a in flags if prev is not None and a in prev]
+    persist = (sum(flags[a] == prev[a] for a in common) / len(common)
+               if prev is not None and common else float("nan"))  # fmt: skip
+    return {
+        "min": minute, "agents": len(flags),
+        "flagged": sum(flags.values()), "anomalous": len(truth),
+        "f1": f1({a for a, v in flags.items() if v}, truth),
+        "auc": roc_auc([bool(labels.get(a["agent_id"])) for a in agents],
+                       [a.get("score", a["distance"]) for a in agents]),
+        "persist": persist,
+        "end": max((a["last_t"] for a in agents), default=float("nan")),
+    }  # fmt: skip
+
+
+def summary(rows: list[dict[str, Any]], from_min: float) -> dict[str, float] | None:
+    """Polls from ``from_min`` on: count, share with F1 >= 0.75, median F1 and AUC, share and
+    mean of the persistence."""
+    late = [r for r in rows if r["min"] >= from_min]
     if not late:
+        return None
+    per = [r["persist"] for r in late if r["persist"] == r["persist"]]
+    return {
+        "polls": len(late),
+        "f1_ok": sum(r["f1"] >= 0.75 for r in late) / len(late),
+        "f1": statistics.median(r["f1"] for r in late),
+        "auc": statistics.median(r["auc"] for r in late),
+        "persist_ok": sum(p >= 0.95 for p in per) / len(per) if per else float("nan"),
+        "persist": statistics.fmean(per) if per else float("nan"),
+    }
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--minutes", type=float, default=8.0, help="wall minutes to watch")
+    ap.add_argument("--poll", type=float, default=15.0, help="wall seconds between polls")
+    ap.add_argument("--from-min", type=float, default=3.0, help="polls counted from this minute")
+    ap.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
+                    help="a setting for tas serve (repeatable)")  # fmt: skip
+    ap.add_argument("--matrix", action="store_true",
+                    help="every anomaly profile at 105 and 160 vehicles, one row each")  # fmt: skip
+    args = ap.parse_args()
+    env = dict(e.split("=", 1) for e in args.env)
+    if args.matrix:
+        print("| profile | vehicles | polls | F1 >= 0.75 | median F1 | median AUC "
+              "| persistence >= 0.95 | mean persistence |")  # fmt: skip
+        print("|---|---|---|---|---|---|---|---|")
+        for profile in PROFILES:
+            for n in DENSITIES:
+                run_env = {**env, "TAS_SCENARIO__ANOMALY_PROFILE": profile,
+                           "TAS_SCENARIO__N_VEHICLES": str(n)}  # fmt: skip
+                s = summary(watch(args, run_env, quiet=True)["rows"], args.from_min)
+                if s is None:
+                    print(f"| {profile} | {n} | 0 | | | | | |", flush=True)
+                    continue
+                print(f"| {profile} | {n} | {s['polls']} | {s['f1_ok']:.0%} | {s['f1']:.2f} "
+                      f"| {s['auc']:.2f} | {s['persist_ok']:.0%} | {s['persist']:.3f} |",
+                      flush=True)  # fmt: skip
+        return 0
+    got = watch(args, env, quiet=False)
+    rows, d = got["rows"], got["delays"]
+    s = summary(rows, args.from_min)
+    if s is None:
         print("no poll after --from-min")
         return 1
-    ok_f1 = sum(r["f1"] >= 0.75 for r in late)
-    per = [r["persist"] for r in late if r["persist"] == r["persist"]]
-    ok_p = sum(p >= 0.95 for p in per)
     print(
-        f"\npolls from minute {args.from_min:g}: {len(late)}; F1 >= 0.75 on {ok_f1} "
-        f"({ok_f1 / len(late):.0%}), median F1 {statistics.median(r['f1'] for r in late):.2f}, "
-        f"median AUC {statistics.median(r['auc'] for r in late):.2f}; persistence >= 0.95 on "
-        f"{ok_p} of {len(per)}, mean {statistics.fmean(per) if per else float('nan'):.3f}"
+        f"\npolls from minute {args.from_min:g}: {s['polls']}; F1 >= 0.75 on {s['f1_ok']:.0%}, "
+        f"median F1 {s['f1']:.2f}, median AUC {s['auc']:.2f}; persistence >= 0.95 on "
+        f"{s['persist_ok']:.0%}, mean {s['persist']:.3f}"
     )
     print(
         f"detection delay (simulated s, /metrics): p50 {d.get('p50', float('nan')):.0f}, "
