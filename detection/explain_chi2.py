@@ -11,8 +11,8 @@ Explanation shape (JSON-able): ``{"summary": str, "metric": "chi2", "score": flo
 "shares": [{"share": label, "text": str, "value": float, "majority_value": float,
 "contribution": float}], "states": [...]}``, where every share carries its contribution
 (``shares`` lists all of them, largest first) and ``states`` the states the agent spends
-most time in, as ``detection.explain`` words them (``majority_share``: the drivers' median
-share), with contribution 0 (the score is not a sum over states).
+most time in, as ``detection.explain`` words them, with contribution 0 (the score is not a
+sum over states).
 """
 
 from __future__ import annotations
@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from detection.explain import _agent_states, _Majority
 from detection.words import action_words, bin_ranges, gap_cuts_of, vocabulary
 from solver.discretize import Discretization
 
@@ -69,9 +70,13 @@ def explain_chi2(
     centre[fit.used] = fit.location
     words = share_words(disc, feats.labels)
     voc = vocabulary(disc)
-    occ = np.asarray(counts).sum(axis=2).astype(np.float64)
-    share = occ / np.maximum(occ.sum(axis=1, keepdims=True), 1.0)
-    maj_share = np.median(share[occ.sum(axis=1) > 0], axis=0) if occ.any() else share[0]
+    counts = np.asarray(counts, dtype=np.int64)
+    occ = counts.sum(axis=2).astype(np.float64)
+    tot = occ.sum(axis=1)
+    share = occ / np.maximum(tot, 1.0)[:, None]
+    majority = _Majority(share, counts, (tot > 0) & ~flags, tot > 0)
+    acts = counts.argmax(axis=2)
+    no_contribution = np.zeros(occ.shape[1])
     scores = np.asarray(det.scores_, dtype=np.float64)
     out = []
     for i in range(scores.size):
@@ -86,21 +91,17 @@ def explain_chi2(
             }
             for k in np.argsort(-contrib[i], kind="stable")
         ]
-        tot = occ[i].sum()
-        states = [
-            {"state": voc.labels[s], "text": f"keeps {voc.states[s]}; {_pct(float(share[i, s]))} "
-             f"of its time (most drivers: {_pct(float(maj_share[s]))})",
-             "share": round(float(share[i, s]), 6), "majority_share": round(float(maj_share[s]), 6),
-             "contribution": 0.0, "state_index": int(s)}
-            for s in np.argsort(-occ[i], kind="stable")[:TOP_STATES] if tot > 0 and occ[i, s] > 0
-        ]  # fmt: skip
+        # where it drives, worded as the regret's explanation words states (no contribution:
+        # the score is a sum over shares, not states)
+        states, _ = _agent_states(voc, no_contribution, share[i], acts[i], *majority.of(i),
+                                  top=TOP_STATES, scored=bool(tot[i] > 0))  # fmt: skip
         score = float(scores[i])
         compared = score if avg is None else float(avg[i])
         what = f"chi-square {compared:.3g}" + (
             "" if avg is None else f" (averaged; {score:.3g} now)"
         )
         out.append({
-            "summary": _summary(what, compared, thr, bool(flags[i]), shares, score, tot > 0),
+            "summary": _summary(what, compared, thr, bool(flags[i]), shares, score, tot[i] > 0),
             "metric": "chi2", "score": round(score, 12), "shares": shares, "states": states,
         })  # fmt: skip
     return out

@@ -101,11 +101,23 @@ class ExplainedState(_Open):
     majority_action: str
 
 
+class ExplainedShare(_Open):
+    """One share behind the chi-square score (``detection.explain_chi2``)."""
+
+    share: str
+    text: str
+    value: float
+    majority_value: float
+    contribution: float
+
+
 class Explanation(_Open):
-    """Why the agent scores what it scores: a sentence and the states that add most."""
+    """Why the agent scores what it scores: a sentence and the states that add most (for the
+    chi-square score: every share with its contribution, and the states it spends most time in)."""
 
     summary: str
     states: list[ExplainedState]
+    shares: list[ExplainedShare] | None = None
 
 
 class Agent(_Open):

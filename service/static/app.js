@@ -371,7 +371,9 @@ function drawFlagged() {
         why.appendChild(p);
       }
       const ul = document.createElement("ul");
-      for (const st of ex.states || []) {
+      // the chi-square score names the shares that add to it; the others name states
+      const items = ex.shares ? ex.shares.filter((e) => e.contribution > 0).slice(0, 3) : ex.states;
+      for (const st of items || []) {
         if (!st.text) continue;
         const item = document.createElement("li");
         item.setAttribute("data-testid", "explanation-state");
