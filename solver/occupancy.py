@@ -45,6 +45,7 @@ class OccupancyFeatures:
 
     X: FloatArray  # (N, p)
     labels: tuple[str, ...]  # (p,)
+    samples: FloatArray  # (N, p) the samples each share was counted over
 
 
 def occupancy_features(counts: FloatArray, disc: Discretization) -> OccupancyFeatures:
@@ -64,12 +65,19 @@ def occupancy_features(counts: FloatArray, disc: Discretization) -> OccupancyFea
     acc_labels = disc.accel_bin_labels()
     keep_acc = [k for k in range(n_acc) if k != n_acc // 2]
     X = np.column_stack([(follow / n_follow)[:, :-1], accel[:, keep_acc], lane])
+    n_headway = n_g - 2
+    samples = np.column_stack(
+        [
+            np.repeat(n_follow, n_headway, axis=1),
+            np.repeat(total[:, None], len(keep_acc) + 1, axis=1),
+        ]
+    )
     labels = (
         *(f"following at {g}" for g in gap_labels[:-1]),
         *(f"accel {acc_labels[k]}" for k in keep_acc),
         "lane change",
     )
-    return OccupancyFeatures(X, labels)
+    return OccupancyFeatures(X, labels, samples)
 
 
 @dataclass(frozen=True)
@@ -93,8 +101,22 @@ class RobustFit:
         return out
 
 
-def robust_chi2(X: FloatArray, seed: int = 0) -> RobustFit:
-    """Minimum covariance determinant fit of the shares X (N, p); d2 of every row."""
+def _noise_floor(loc: FloatArray, samples: FloatArray) -> FloatArray:
+    """(q,) the variance a share has from counting alone, p (1 - p) / n at the majority's share
+    p and the drivers' median count n (p kept within [1/n, 1 - 1/n]): the least spread a share
+    can have over drivers who all drive alike."""
+    n = np.maximum(np.median(samples, axis=0), 1.0)
+    p = np.clip(loc, 1.0 / n, 1.0 - 1.0 / n)
+    floor: FloatArray = p * (1.0 - p) / n
+    return floor
+
+
+def robust_chi2(X: FloatArray, samples: FloatArray | None = None, seed: int = 0) -> RobustFit:
+    """Minimum covariance determinant fit of the shares X (N, p); d2 of every row. With
+    ``samples`` (N, p), the counts behind each share, no share's variance lies below what
+    counting alone gives it (``_noise_floor``): a share that the majority's support happens to
+    hold constant (a bin its drivers never or always reach) would otherwise make a handful of
+    samples there an outlier."""
     from sklearn.covariance import MinCovDet
 
     X = np.asarray(X, dtype=np.float64)
@@ -116,13 +138,16 @@ def robust_chi2(X: FloatArray, seed: int = 0) -> RobustFit:
             mcd = None
     if mcd is None:  # too few drivers, or too alike, for a covariance: each share's robust spread
         loc = np.median(Z, axis=0)
-        mad = np.median(np.abs(Z - loc), axis=0) * _MAD_SCALE
-        prec = np.diag(1.0 / np.maximum(mad, _MIN_SPREAD) ** 2)
+        S = np.diag((np.median(np.abs(Z - loc), axis=0) * _MAD_SCALE) ** 2)
     else:
-        loc = mcd.location_
-        S = mcd.covariance_
-        ridge = _RIDGE * max(float(np.trace(S)) / q, _MIN_SPREAD)
-        prec = np.linalg.inv(S + ridge * np.eye(q))
+        loc, S = mcd.location_, mcd.covariance_
+    var = np.diag(S)
+    low = np.full(q, _MIN_SPREAD**2)
+    if samples is not None:
+        low = np.maximum(low, _noise_floor(loc, np.asarray(samples, np.float64)[:, used]))
+    S = S + np.diag(np.maximum(low - var, 0.0))  # raising the diagonal keeps S positive
+    ridge = _RIDGE * max(float(np.trace(S)) / q, _MIN_SPREAD)
+    prec = np.linalg.inv(S + ridge * np.eye(q))
     D = Z - loc
     d2 = np.einsum("ij,jk,ik->i", D, prec, D)
     return RobustFit(np.maximum(d2, 0.0), used, np.asarray(loc), prec)
