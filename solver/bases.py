@@ -9,10 +9,13 @@ bound, rows basic); ``take`` keeps the bases a solve ended with.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from numpy.typing import NDArray
 
-from solver.subproblems import LocalBatches, PoolBatches, Split
+from solver.placement import Batches
+from solver.subproblems import Split
 
 IntArray = NDArray[np.int64]
 Basis = tuple[IntArray, IntArray]  # (column statuses, row statuses), HiGHS's codes
@@ -34,52 +37,48 @@ class BasisBook:
         """Take ``other``'s bases, replacing this book's of the same structures."""
         self.bases.update(other.bases)
 
-    def put(
-        self, backend: LocalBatches | PoolBatches, split: Split, ranges: list[tuple[int, int]]
-    ) -> int:
+    def put(self, backend: Batches, split: Split, groups: list[Sequence[int]]) -> int:
         """Start each batch from the bases its blocks' structures ended with last time;
         returns how many blocks had one."""
         if not self.bases:
             return 0
         found = 0
-        for i, (k0, k1) in enumerate(ranges):
+        for i, group in enumerate(groups):
             b = backend.batches[i]
             cols = np.where(np.isfinite(b.col_lower), 0, np.where(np.isfinite(b.col_upper), 2, 3))
             rows = np.ones(b.row_block.size, dtype=np.int64)
-            col_pos = positions(b.col_block, k1 - k0)
-            row_pos = positions(b.row_block, k1 - k0)
+            col_pos = positions(b.col_block, len(group))
+            row_pos = positions(b.row_block, len(group))
             here = 0
-            for k in range(k0, k1):
+            for j, k in enumerate(group):
                 got = self.bases.get(split.structure[k])
-                if got is None or got[0].size != col_pos[k - k0].size:
+                if got is None or got[0].size != col_pos[j].size:
                     continue
-                if got[1].size != row_pos[k - k0].size:
+                if got[1].size != row_pos[j].size:
                     continue
-                cols[col_pos[k - k0]], rows[row_pos[k - k0]] = got
+                cols[col_pos[j]], rows[row_pos[j]] = got
                 here += 1
             if here:
                 backend.set_basis(i, (cols.astype(np.int64), rows))
             found += here
         return found
 
-    def take(
-        self, backend: LocalBatches | PoolBatches, split: Split, ranges: list[tuple[int, int]]
-    ) -> None:
+    def take(self, backend: Batches, split: Split, groups: list[Sequence[int]]) -> None:
         """Keep the bases the batches ended with, by their blocks' structure keys (and drop
         those of structures this program no longer has)."""
         keys = set(split.structure)
         self.bases = {k: v for k, v in self.bases.items() if k in keys}
-        for i, (k0, k1) in enumerate(ranges):
+        for i, group in enumerate(groups):
             basis = backend.basis(i)
             if basis is None:
                 continue
             b = backend.batches[i]
-            col_pos = positions(b.col_block, k1 - k0)
-            row_pos = positions(b.row_block, k1 - k0)
-            for k in range(k0, k1):
+            col_pos = positions(b.col_block, len(group))
+            row_pos = positions(b.row_block, len(group))
+            for j, k in enumerate(group):
                 self.bases[split.structure[k]] = (
-                    basis[0][col_pos[k - k0]].copy(),
-                    basis[1][row_pos[k - k0]].copy(),
+                    basis[0][col_pos[j]].copy(),
+                    basis[1][row_pos[j]].copy(),
                 )
 
 

@@ -33,8 +33,11 @@ The subproblems are solved in batches (many blocks as one block-diagonal LP per 
 dual simplex from the last basis: between iterations only the row bounds move), in this
 process on a pool of ``threads`` (HiGHS releases the GIL while it solves; default: one per
 core this process may use) or in worker processes (``workers``). ``solve_batch`` is a pure
-function (arrays in, cuts and primal values out) so that the per-batch work can move to
-another engine later.
+function (arrays in, cuts and primal values out); with a ``placement``
+(``solver.placement.Placement``, e.g. ``solver.ray_batches.RayPlacement``) the batches live on
+its workers between solves instead, grouped so that a batch with enough of its blocks still
+in the program stays where it is (``placement.plan``: churn ships only the new blocks'
+batches); the arrivals' rounds (below) still run in this process's threads.
 Cuts are kept by fingerprint across fits (``BendersSolver``): after churn the unchanged blocks'
 cuts are still valid and the master starts nearly right; the blocks' bases are kept by their
 structure (policy and options, not P) and the last optimum's y starts the next solve. A cold
@@ -46,14 +49,17 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from solver.bases import BasisBook
 from solver.master import CutPool, Master, shared_feasible
+from solver.placement import Batches, Placement, block_columns
 from solver.program import LinearProgram, build_program
 from solver.result import SolveInfo
 from solver.subproblems import (
@@ -90,6 +96,10 @@ class BendersStats:
     warm_blocks: int  # blocks whose subproblem started from a kept basis (structure key)
     sample_rounds: int  # rounds of the sampled program solved first (0: none)
     new_rounds: int  # rounds over the blocks without cuts only, before the full rounds
+    backend: str = "threads"  # where the full rounds' batches ran: threads, processes, ray
+    transfer_seconds: float = 0.0  # of subproblem_seconds, not solving (a placement's)
+    retried_batches: int = 0  # batches sent again after their worker was lost
+    shipped_batches: int = 0  # batches sent to a placement's workers
 
 
 @dataclass
@@ -97,7 +107,9 @@ class _Run:
     """The state of one decomposed solve."""
 
     split: Split
-    backend: LocalBatches | PoolBatches
+    backend: Batches
+    groups: list[Sequence[int]]  # the blocks of each batch
+    inverse: IntArray | None  # each block's place in the batches' concatenation (None: k)
     keys: list[bytes]  # distinct fingerprints, theta j of each
     first_block: IntArray  # (J,) a block of each fingerprint
     weight: FloatArray  # (K,) w_k / N
@@ -140,6 +152,7 @@ class BendersSolver:
         keep_cuts: bool = True,
         sample: int = 10,
         threads: int | None = None,
+        placement: Placement | None = None,
     ) -> None:
         self.gap = gap
         self.batch_size = batch_size
@@ -155,6 +168,7 @@ class BendersSolver:
         self._executor: ProcessPoolExecutor | None = None
         self.stats: BendersStats | None = None
         self.bases = BasisBook()  # the blocks' last bases, per structure key
+        self.placement = placement  # owned by the caller (not closed here)
 
     def close(self) -> None:
         if self._executor is not None:
@@ -176,7 +190,7 @@ class BendersSolver:
         threads that share them."""
         return list(batch_ranges(K, self.batch_size, max(self.threads, 1)))
 
-    def _backend(self, batches: list[SubproblemBatch]) -> LocalBatches | PoolBatches:
+    def _backend(self, batches: list[SubproblemBatch]) -> Batches:
         if self.workers > 0:
             if self._executor is None:
                 self._executor = ProcessPoolExecutor(self.workers)
@@ -192,27 +206,31 @@ class BendersSolver:
         t0 = time.perf_counter()
         if not self.keep_cuts:
             self.pool, self.bases = CutPool(), BasisBook()
-        sample_rounds = self._solve_sample(lp, time_limit_s)
-        run, reused, warm_blocks, ranges = self._start(lp)
+        inner = self._solve_sample(lp, time_limit_s)
+        sample_rounds = inner.rounds if inner is not None else 0
+        run, reused, warm_blocks = self._start(lp)
         t_split = time.perf_counter() - t0
         new_rounds = self._new_blocks_first(lp, run, deadline=t0 + time_limit_s)
         self._loop(run, deadline=t0 + time_limit_s)  # ends by the gap, a status or the deadline
         self._prune(run.master, run.keys)
         if self.keep_cuts:
-            self.bases.take(run.backend, run.split, ranges)
+            self.bases.take(run.backend, run.split, run.groups)
         values = None
         if run.best is not None:
             self._y = run.best[0]
-            values = _recover(lp, run.split, run.best[0], run.backend.batches, run.best[1])
+            values = _recover(lp, run, run.best[0], run.best[1])
         status = run.status
         if status == "optimal" and (
             run.best is None or run.ub - run.lb > self.gap * max(abs(run.ub), 1.0)
         ):
             status = "iteration_limit"
+        backend = run.backend
         self.stats = BendersStats(
             run.rounds, len(run.master.cut_of_row), reused, float(run.lb), float(run.ub),
             run.t_sub, run.t_master, t_split, run.it_sub, run.it_master, warm_blocks,
-            sample_rounds, new_rounds,
+            sample_rounds, new_rounds, self._backend_name(),
+            float(getattr(backend, "transfer_s", 0.0)), int(getattr(backend, "retried", 0)),
+            int(getattr(backend, "shipped", 0)),
         )  # fmt: skip
         info = SolveInfo(
             status=status,
@@ -224,23 +242,47 @@ class BendersSolver:
             objective=run.ub if values is not None else None,
             solver="benders",
             **lp.size(),
+            **self._split_times(inner),
         )
         return values, info
 
-    def _solve_sample(self, lp: LinearProgram, time_limit_s: float) -> int:
+    def _backend_name(self) -> str:
+        if self.placement is not None:
+            return self.placement.name
+        return "processes" if self.workers > 0 else "threads"
+
+    def _split_times(self, inner: BendersStats | None) -> dict[str, Any]:
+        """The solve summary's account of this solve (the sample's included): the backend,
+        its cluster, rounds, and the time [s] in the master, the subproblems, the transfer."""
+        st = [s for s in (self.stats, inner) if s is not None]
+        transfer = sum(s.transfer_seconds for s in st)
+        p = self.placement
+        return {
+            "backend": self._backend_name(),
+            "nodes": p.nodes if p is not None else 1,
+            "cpus": p.cpus if p is not None else float(self.threads),
+            "rounds": sum(s.rounds + s.new_rounds for s in st),
+            "master_seconds": sum(s.master_seconds for s in st),
+            "subproblem_seconds": sum(s.subproblem_seconds for s in st) - transfer,
+            "transfer_seconds": transfer,
+            "retried_batches": sum(s.retried_batches for s in st),
+        }
+
+    def _solve_sample(self, lp: LinearProgram, time_limit_s: float) -> BendersStats | None:
         """On a cold start of many blocks, solve every ``sample``-th block first (see the
-        class docstring); returns the sample's rounds (0 when not sampled)."""
+        class docstring); returns the sample's stats (None when not sampled)."""
         K = lp.layout.K
         if self.sample < 2 or K < self.sample * self.SAMPLE_MIN:
-            return 0
+            return None
         known = sum(f in self.pool.a for f in fingerprints(lp))
         if known >= K / 2:
-            return 0
+            return None
         idx = np.arange(0, K, self.sample)
         sub = _sub_program(lp, idx)
         inner = BendersSolver(
             gap=self.gap, batch_size=self.batch_size, penalty=self.penalty,
             max_rounds=self.max_rounds, sample=self.sample, threads=self.threads,
+            placement=self.placement,
         )  # fmt: skip
         inner._thread_pool = self._threads()  # shared, so closed by this solver only
         # the inner solve prunes its pool and book to the sample's blocks: give it copies
@@ -250,14 +292,25 @@ class BendersSolver:
         self.pool.update(inner.pool)
         self.bases.update(inner.bases)
         self._y = inner._y
-        return inner.stats.rounds if inner.stats is not None else 0
+        return inner.stats
 
-    def _start(self, lp: LinearProgram) -> tuple[_Run, int, int, list[tuple[int, int]]]:
+    def _batches(self, split: Split, K: int) -> tuple[Batches, list[Sequence[int]]]:
+        """The backend of this solve and the blocks of each of its batches."""
+        if self.placement is None:
+            ranges = self._ranges(K)
+            batches = [batch_of(split, k0, k1) for k0, k1 in ranges]
+            return self._backend(batches), [range(k0, k1) for k0, k1 in ranges]
+        backend, groups = self.placement.backend(split, self.batch_size, self.penalty)
+        return backend, list(groups)
+
+    def _start(self, lp: LinearProgram) -> tuple[_Run, int, int]:
         split = split_program(lp, self.penalty)
-        ranges = self._ranges(lp.layout.K)
-        backend = self._backend([batch_of(split, k0, k1) for k0, k1 in ranges])
-        warm_blocks = self.bases.put(backend, split, ranges)
-        keys = list(dict.fromkeys(split.fingerprints))
+        backend, groups = self._batches(split, lp.layout.K)
+        warm_blocks = self.bases.put(backend, split, groups)
+        inverse = None
+        if self.placement is not None:
+            inverse = np.argsort(np.concatenate([np.asarray(g, dtype=np.int64) for g in groups]))
+        keys = list(dict.fromkeys(split.fingerprints))  # the master's theta j, one per key
         j_of_key = {k: i for i, k in enumerate(keys)}
         theta_of_block = np.array([j_of_key[f] for f in split.fingerprints], dtype=np.int64)
         weight = lp.weights / lp.weights.sum()
@@ -268,12 +321,13 @@ class BendersSolver:
         ns = split.shared.size
         y = np.clip(np.zeros(ns) if self._y is None or self._y.size != ns else self._y, lo, hi)
         run = _Run(
-            split, backend, keys, np.unique(theta_of_block, return_index=True)[1], weight,
-            master, y, np.full(len(keys), -np.inf),
+            split, backend, groups, inverse, keys,
+            np.unique(theta_of_block, return_index=True)[1], weight, master, y,
+            np.full(len(keys), -np.inf),
         )  # fmt: skip
         if all(k in self.pool.a for k in keys):  # every block has cuts: start at the master's
             self._master_step(run)
-        return run, reused, warm_blocks, ranges
+        return run, reused, warm_blocks
 
     def _new_blocks_first(self, lp: LinearProgram, run: _Run, deadline: float) -> int:
         """A re-solve (some, fewer than half of the blocks without cuts): rounds over those
@@ -347,6 +401,8 @@ class BendersSolver:
             q = np.concatenate([r.q for r in results])
             g = np.concatenate([r.g for r in results])
             infeas = np.concatenate([r.infeasibility for r in results])
+            if run.inverse is not None:  # the batches' blocks back in block order
+                q, g, infeas = q[run.inverse], g[run.inverse], infeas[run.inverse]
             if infeas.max(initial=0.0) <= FEAS_TOL and shared_feasible(run.split, run.y):
                 value = float(c_y @ run.y + run.weight @ q)
                 if value < run.ub:
@@ -403,16 +459,15 @@ def _sub_program(lp: LinearProgram, idx: IntArray) -> LinearProgram:
     return build_program(lp.P, lp.policies[idx], w, opts, dwelling)
 
 
-def _recover(
-    lp: LinearProgram,
-    split: Split,
-    y: FloatArray,
-    batches: list[SubproblemBatch],
-    results: list[BatchResult],
-) -> FloatArray:
+def _recover(lp: LinearProgram, run: _Run, y: FloatArray, results: list[BatchResult]) -> FloatArray:
     """The program's column values from the shared point and the blocks' solutions."""
+    split, batches = run.split, run.backend.batches
     values = np.zeros(lp.A.shape[1])
     values[split.shared] = y
     u = np.concatenate([r.u[~b.artificial] for b, r in zip(batches, results, strict=True)])
-    values[split.col_order] = u
+    if run.inverse is None:
+        values[split.col_order] = u
+    else:
+        order = np.concatenate([np.asarray(g, dtype=np.int64) for g in run.groups])
+        values[block_columns(split, order)] = u
     return values

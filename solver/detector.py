@@ -68,6 +68,9 @@ How the program is solved (``solver``): "auto" decomposes an LP with at least
 ``BENDERS_MIN_BLOCKS`` blocks (``solver.decompose.BendersSolver``, ``solve_.solver ==
 "benders"``) and solves smaller ones, and the MILP, in one piece (interior point cold, dual
 simplex warm); "benders", "ipm", "simplex" force one. See ``use_benders`` and docs/solver.md.
+``placement`` (``solver.placement.Placement``, e.g. ``solver.ray_batches.RayPlacement`` on a
+connected Ray cluster; the caller's, never closed here) runs the decomposition's batches on
+its workers; None: in this process.
 """
 
 from __future__ import annotations
@@ -81,6 +84,7 @@ from numpy.typing import NDArray
 from solver.decompose import BendersSolver
 from solver.highs import SOLVERS, HighsSession
 from solver.mdp import check_transition_model, regret
+from solver.placement import Placement
 from solver.program import LinearProgram, ProgramOptions, build_program
 from solver.result import SolveFailedError, SolveInfo
 from solver.thresholds import (
@@ -257,6 +261,7 @@ class JointIRLDetector:
         score: str = "distance",
         cost_max: float = 10.0,
         dwell_weight: float = 0.0,
+        placement: Placement | None = None,
     ) -> None:
         self.gamma = gamma
         self.lam = lam
@@ -283,6 +288,7 @@ class JointIRLDetector:
         self.score = score
         self.cost_max = cost_max
         self.dwell_weight = dwell_weight
+        self.placement = placement
         self._session: HighsSession | None = None
         self._benders: BendersSolver | None = None
 
@@ -410,8 +416,12 @@ class JointIRLDetector:
             raise ValueError("solver: 'benders' solves the LP relaxation only (milp=False)")
         if use_benders(self.solver, lp):
             # warm: the cuts and bases of blocks whose data are unchanged carry over
-            if self._benders is None or not self.warm_start:
-                self._benders = BendersSolver()
+            if (
+                self._benders is None
+                or not self.warm_start
+                or self._benders.placement is not self.placement
+            ):
+                self._benders = BendersSolver(placement=self.placement)
             values, info = self._benders.solve(lp, time_limit_s=float(self.time_limit_s), agents=N)
         else:
             if self.warm_start:

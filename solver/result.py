@@ -41,6 +41,18 @@ class SolveInfo:
     nonzeros: int = 0
     assembly_seconds: float = 0.0
     dropped_rows: int = 0  # uninformative optimality rows removed
+    # the decomposition's account (solver.decompose; empty for a one-piece solve): where its
+    # batches ran ("threads", "processes", "ray"), on how many nodes and CPUs, its rounds,
+    # the time [s] in the master, in the subproblems and in transfer (shipping batches, the
+    # point and the cuts: a placement's), and the batches sent again after a worker was lost
+    backend: str = ""
+    nodes: int = 0
+    cpus: float = 0.0
+    rounds: int = 0
+    master_seconds: float = 0.0
+    subproblem_seconds: float = 0.0
+    transfer_seconds: float = 0.0
+    retried_batches: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         """The contract's solve object (status, seconds, iterations, warm_start, method, agents)

@@ -314,5 +314,6 @@ def test_the_sample_keeps_the_other_blocks_cuts(rng: np.random.Generator) -> Non
     solver.SAMPLE_MIN = 4
     solver.solve(_program(P, pis[:12], occ[:12]), agents=12)  # below the sample size
     kept = set(solver.pool.a)
-    assert solver._solve_sample(_program(P, pis, occ), 60.0) > 0  # most blocks are new
+    sample = solver._solve_sample(_program(P, pis, occ), 60.0)
+    assert sample is not None and sample.rounds > 0  # most blocks are new
     assert kept <= set(solver.pool.a)  # the sample's own pruning left the others alone

@@ -1,0 +1,295 @@
+"""The decomposition's subproblem batches on Ray actors (``solver.decompose``'s ``placement``).
+
+Imported only when a Ray cluster is asked for (nothing else in ``solver`` imports ray). The
+caller connects first (``ray.init``: the service, ``tas``, the benchmarks) and hands a
+``RayPlacement`` to ``BendersSolver``; this module does no connecting of its own.
+
+``RayPlacement`` starts one ``BatchActor`` per CPU of the cluster (at least one). Each actor
+holds a partition of the batches, each in its own warm ``LPHandle``, as ``LocalBatches`` does
+in-process. A batch is sent once, by its ``placement.batch_key``, to the actor with the fewest
+blocks; per round an actor gets only y and its keys and returns its batches' cuts and primal
+values. The next solve keeps every held batch with enough of its blocks still in the program
+(``placement.plan``; the actor trims the blocks that left from its own copy), so churn ships
+only the batches of the new blocks; a batch the last two solves did not use is dropped.
+
+Faults: the actors are declared with ``MAX_RESTARTS`` restarts and as many task retries, so
+Ray restarts an actor whose process (or node) died and re-runs the call in flight. A restarted
+actor has run its constructor again and holds nothing: it answers with the keys it misses, and
+the backend sends those batches again (cold: their bases died with the process) and counts
+them (``retried``). An actor that cannot be restarted, or a call that outlives
+``CALL_TIMEOUT_S``, raises ``ClusterLostError``: the caller decides what to do (the service
+falls back to solving in-process).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+import ray
+from numpy.typing import NDArray
+from ray.exceptions import RayError, RayTaskError
+
+from solver.highs import LPHandle
+from solver.placement import batch_key, batch_of_blocks, plan, trim, trim_basis
+from solver.subproblems import BatchResult, Split, SubproblemBatch, _bounds_at, _cuts, _handle
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+Basis = tuple[IntArray, IntArray]
+BoolArray = NDArray[np.bool_]
+MAX_RESTARTS = 4  # restarts of one actor (and retries of its call in flight) before giving up
+CALL_TIMEOUT_S = 600.0  # a round, or a shipment, that takes longer reads as a lost cluster
+GENERATIONS = 2  # solves whose batches the actors keep (the sample's and the full program's)
+
+
+class ClusterLostError(RuntimeError):
+    """The Ray cluster stopped answering (an actor beyond its restarts, a lost head, a call
+    past ``CALL_TIMEOUT_S``); the message says which and why."""
+
+
+class BatchActor:
+    """Batches by key, each with its warm ``LPHandle`` (a Ray actor's state: gone when its
+    process dies; the constructor starts it empty)."""
+
+    def __init__(self) -> None:
+        self._held: dict[bytes, tuple[SubproblemBatch, LPHandle]] = {}
+
+    def pid(self) -> int:
+        return os.getpid()
+
+    def sync(
+        self,
+        keep: list[bytes],
+        new: list[tuple[bytes, SubproblemBatch, Basis | None]],
+        trims: list[tuple[bytes, bytes, BoolArray]],
+    ) -> int:
+        """Trim held batches (old key, new key, which blocks stay), drop the batches not in
+        ``keep``, take the ``new`` ones; how many it holds."""
+        for old, key, kept in trims:
+            got = self._held.get(old)
+            if got is None:  # lost with a restart: the driver sends it again
+                continue
+            batch, h = got
+            cut = trim(batch, kept)
+            handle = _handle(cut)
+            basis = h.basis()
+            if basis is not None:
+                handle.set_basis(*trim_basis(batch, kept, basis))
+            self._held[key] = (cut, handle)
+        wanted = set(keep) | {key for key, _, _ in new}
+        self._held = {k: v for k, v in self._held.items() if k in wanted}
+        for key, batch, basis in new:
+            h = _handle(batch)
+            if basis is not None:
+                h.set_basis(*basis)
+            self._held[key] = (batch, h)
+        return len(self._held)
+
+    def solve(
+        self, y: FloatArray, keys: list[bytes]
+    ) -> tuple[list[BatchResult], list[bytes], float]:
+        """The batches ``keys`` at y: (results, [], seconds solving); or ([], the keys it
+        does not hold, 0.0) when some are missing (a restarted actor holds none)."""
+        missing = [k for k in keys if k not in self._held]
+        if missing:
+            return [], missing, 0.0
+        t0 = time.perf_counter()
+        out = []
+        for key in keys:
+            batch, h = self._held[key]
+            h.set_row_bounds(*_bounds_at(batch, y))
+            out.append(_cuts(batch, h.run()))
+        return out, [], time.perf_counter() - t0
+
+    def bases(self, keys: list[bytes]) -> list[Basis | None]:
+        """The last bases of the batches ``keys`` (None for one not held or without)."""
+        out: list[Basis | None] = []
+        for key in keys:
+            got = self._held.get(key)
+            out.append(None if got is None else got[1].basis())
+        return out
+
+
+def _get(refs: list[Any], what: str) -> list[Any]:
+    """``ray.get`` whose cluster failures (not the actors' own exceptions) raise
+    ``ClusterLostError`` naming ``what`` was waited for."""
+    try:
+        return list(ray.get(refs, timeout=CALL_TIMEOUT_S))
+    except RayTaskError:
+        raise
+    except (RayError, ConnectionError) as e:
+        raise ClusterLostError(f"Ray cluster lost during {what}: {type(e).__name__}: {e}") from e
+
+
+class RayPlacement:
+    """Actors that keep batches between solves (``solver.placement.Placement``); the
+    driver keeps a copy of every batch it placed (to trim it as the actor does, and to
+    send it again to an actor that lost it)."""
+
+    name = "ray"
+
+    def __init__(self, actors: int | None = None) -> None:
+        if not ray.is_initialized():
+            raise ClusterLostError("RayPlacement: not connected to a Ray cluster (ray.init)")
+        resources = ray.cluster_resources()
+        self.cpus = float(resources.get("CPU", 0.0))
+        nodes: list[dict[str, Any]] = ray.nodes()  # type: ignore[no-untyped-call]
+        self.nodes = sum(1 for n in nodes if n.get("Alive"))
+        n = actors if actors is not None else max(int(self.cpus), 1)
+        remote = ray.remote(num_cpus=1, max_restarts=MAX_RESTARTS, max_task_retries=MAX_RESTARTS)
+        cls = remote(BatchActor)
+        self.actors: list[Any] = [cls.remote() for _ in range(n)]
+        self.where: dict[bytes, int] = {}  # batch key -> its actor
+        self.members: dict[bytes, tuple[bytes, ...]] = {}  # batch key -> blocks' fingerprints
+        self.batches: dict[bytes, SubproblemBatch] = {}  # batch key -> the batch (a copy)
+        self.generations: deque[set[bytes]] = deque(maxlen=GENERATIONS)
+        self.penalty: float | None = None
+        self.pids()  # the actors are up (their processes started, solver imported) or it raises
+
+    def backend(
+        self, split: Split, size: int, penalty: float
+    ) -> tuple[RayBatches, list[list[int]]]:
+        if penalty != self.penalty:  # the held batches priced their artificials otherwise
+            self.where, self.members, self.batches = {}, {}, {}
+            self.penalty = penalty
+        fps = split.fingerprints
+        out = RayBatches(self)
+        groups = []
+        for pl in plan(self.members, fps, size):
+            if pl.held is not None and pl.kept is not None and pl.kept.all():
+                key, batch = pl.held, self.batches[pl.held]
+            elif pl.held is not None and pl.kept is not None:
+                key, batch = (
+                    batch_key(fps, pl.blocks, penalty),
+                    trim(self.batches[pl.held], pl.kept),
+                )
+                out.trims.setdefault(self.where[pl.held], []).append((pl.held, key, pl.kept))
+                self.where[key] = self.where[pl.held]
+            else:
+                key = batch_key(fps, pl.blocks, penalty)
+                batch = self.batches.get(key) or batch_of_blocks(split, np.asarray(pl.blocks))
+            self.members[key] = tuple(fps[k] for k in pl.blocks)
+            self.batches[key] = batch
+            out.add(key, batch)
+            groups.append(pl.blocks)
+        return out, groups
+
+    def pids(self) -> list[int]:
+        """The actors' process ids (for fault tests)."""
+        return [int(p) for p in _get([a.pid.remote() for a in self.actors], "pid")]
+
+    def close(self) -> None:
+        """End the actors (the connection stays: it is the caller's)."""
+        for a in self.actors:
+            ray.kill(a)
+        self.actors, self.where, self.members, self.batches = [], {}, {}, {}
+
+
+class RayBatches:
+    """One solve's batches on a ``RayPlacement`` (``solver.placement.RemoteBatches``)."""
+
+    def __init__(self, p: RayPlacement) -> None:
+        self._p = p
+        self.batches: list[SubproblemBatch] = []
+        self.keys: list[bytes] = []
+        self.trims: dict[int, list[tuple[bytes, bytes, BoolArray]]] = {}  # actor -> trims
+        self._start: dict[int, Basis] = {}  # bases for the batches not on an actor yet
+        self._bases: list[Basis | None] | None = None
+        self._synced = False
+        self.transfer_s = 0.0
+        self.retried = 0
+        self.shipped = 0
+
+    def add(self, key: bytes, batch: SubproblemBatch) -> None:
+        self.keys.append(key)
+        self.batches.append(batch)
+
+    def set_basis(self, i: int, basis: Basis) -> None:
+        if self.keys[i] not in self._p.where:  # a held batch's own basis is at least as warm
+            self._start[i] = basis
+
+    def basis(self, i: int) -> Basis | None:
+        if self._bases is None:  # one call per actor for all of them
+            self._bases = [None] * len(self.batches)
+            groups = self._groups()
+            refs = [self._p.actors[a].bases.remote([self.keys[j] for j in ix]) for a, ix in groups]
+            for (_, ix), got in zip(groups, _get(refs, "bases"), strict=True):
+                for j, b in zip(ix, got, strict=True):
+                    self._bases[j] = b
+        return self._bases[i]
+
+    def _groups(self) -> list[tuple[int, list[int]]]:
+        by: dict[int, list[int]] = {}
+        for i, key in enumerate(self.keys):
+            by.setdefault(self._p.where[key], []).append(i)
+        return sorted(by.items())
+
+    def _sync(self) -> None:
+        """Trim the held batches that lost blocks, place the new ones on the actors with the
+        fewest blocks, and drop the batches of neither this solve nor the one before."""
+        p = self._p
+        p.generations.append(set(self.keys))
+        live = set().union(*p.generations)
+        for key in [k for k in p.members if k not in live]:
+            p.where.pop(key, None)
+            del p.members[key], p.batches[key]
+        load = [0] * len(p.actors)  # this solve's blocks per actor
+        for i, key in enumerate(self.keys):
+            if key in p.where:
+                load[p.where[key]] += self.batches[i].n_blocks
+        new: dict[int, list[tuple[bytes, SubproblemBatch, Basis | None]]] = {}
+        for i, key in enumerate(self.keys):
+            if key not in p.where:
+                a = int(np.argmin(load))
+                p.where[key] = a
+                load[a] += self.batches[i].n_blocks
+                new.setdefault(a, []).append((key, self.batches[i], self._start.get(i)))
+        keep: dict[int, list[bytes]] = {a: [] for a in range(len(p.actors))}
+        for key, a in p.where.items():
+            keep[a].append(key)
+        refs = [
+            p.actors[a].sync.remote(keep[a], new.get(a, []), self.trims.get(a, [])) for a in keep
+        ]
+        _get(refs, "shipping the batches")
+        self.shipped += sum(len(v) for v in new.values())
+        self._synced = True
+
+    def solve(self, y: FloatArray) -> list[BatchResult]:
+        t0 = time.perf_counter()
+        if not self._synced:
+            self._sync()
+        self._bases = None
+        out: list[BatchResult | None] = [None] * len(self.batches)
+        pending = dict(self._groups())
+        computing = 0.0
+        for _ in range(MAX_RESTARTS + 2):
+            order = sorted(pending)
+            refs = [self._p.actors[a].solve.remote(y, [self.keys[i] for i in pending[a]])
+                    for a in order]  # fmt: skip
+            again: dict[int, list[int]] = {}
+            for a, (res, missing, seconds) in zip(order, _get(refs, "a round"), strict=True):
+                if missing:
+                    again[a] = pending[a]
+                    self._resend(a, set(missing))
+                    continue
+                computing = max(computing, float(seconds))
+                for i, r in zip(pending[a], res, strict=True):
+                    out[i] = r
+            if not again:
+                self.transfer_s += max(time.perf_counter() - t0 - computing, 0.0)
+                return [r for r in out if r is not None]
+            pending = again
+        raise ClusterLostError(f"actors {sorted(pending)} kept losing their batches")
+
+    def _resend(self, a: int, missing: set[bytes]) -> None:
+        """Send actor ``a`` again (cold) the batches it lost: a restarted actor holds none."""
+        p = self._p
+        keep = [k for k, where in p.where.items() if where == a]
+        items = [(k, p.batches[k], None) for k in keep if k in missing]
+        _get([p.actors[a].sync.remote(keep, items, [])], "re-sending lost batches")
+        self.retried += len(items)
+        self.shipped += len(items)
