@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from typing import Any
 
 from sumo_scenarios.config import ANOMALY_PROFILES
@@ -60,10 +61,21 @@ def add_parser(sub: Any) -> None:
         "reused as it is: after a change to a simulator or to experiments.families_data, "
         "give a new DIR",
     )
+    p.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="families only: run the cells as tasks on a Ray cluster (local, auto or "
+        "host:port; needs the ray extra); each cell is retried, then reported if it fails",
+    )
     p.set_defaults(func=_run)
 
 
 def _run(args: argparse.Namespace) -> int:
+    if args.ray is not None and args.case != "families":
+        # case A's and B's programs are far below the decomposition's 100 blocks
+        print(f"tas reproduce {args.case}: --ray runs the families benchmark only", file=sys.stderr)
+        return 2
     if args.case == "case-a":
         from experiments import case_a
 

@@ -24,6 +24,7 @@ import multiprocessing as mp
 import pickle
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -163,12 +164,38 @@ def score_cell(
     return rows
 
 
+class CellsFailed(RuntimeError):
+    """Cells that failed on every attempt (on a Ray cluster); the others are in cells.jsonl."""
+
+
+def _scored(
+    todo: list[Cell], have: dict[str, frozenset[str]], keep: Path | None, jobs: int, ray: bool
+) -> Iterator[tuple[Cell, list[dict[str, Any]] | Any]]:
+    """``(cell, rows)`` as cells finish: ``jobs`` at a time in fresh processes, or as Ray
+    tasks on the cluster this process joined (``experiments.ray_tasks``: retried, and a
+    cell that failed every attempt comes back as its ``TaskFailed``)."""
+    calls = [(c, have.get(c.key, frozenset()), keep) for c in todo]
+    if ray:
+        from experiments.ray_tasks import run_tasks
+
+        for i, value in run_tasks(score_cell, calls):
+            yield todo[i], value
+        return
+    ctx = mp.get_context("spawn")
+    with cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, max_tasks_per_child=1) as ex:
+        futs = {ex.submit(score_cell, *args): args[0] for args in calls}
+        for fut in cf.as_completed(futs):
+            yield futs[fut], fut.result()
+
+
 def run_cells(
-    cells: list[Cell], out: Path, jobs: int, keep: Path | None = None
+    cells: list[Cell], out: Path, jobs: int, keep: Path | None = None, ray: bool = False
 ) -> list[dict[str, Any]]:
     """Score what ``out/cells.jsonl`` lacks (whole cells, or methods added since a cell was
-    scored), ``jobs`` at a time in fresh processes; a later line of a cell replaces earlier ones.
-    ``keep``: where recordings are kept (``recorded``)."""
+    scored), ``jobs`` at a time in fresh processes (``ray``: as tasks on the Ray cluster this
+    process joined); a later line of a cell replaces earlier ones. ``keep``: where recordings
+    are kept (``recorded``). Raises CellsFailed naming the cells that failed every attempt,
+    after the others are written."""
     from tqdm import tqdm
 
     path = out / "cells.jsonl"
@@ -180,20 +207,22 @@ def run_cells(
     wanted = set(methods())
     have = {k: frozenset(r["method"] for r in rows) for k, rows in done.items()}
     todo = [c for c in cells if not wanted <= have.get(c.key, frozenset())]
-    ctx = mp.get_context("spawn")
+    failed: list[str] = []
     with (
         path.open("a", encoding="utf-8") as f,
-        cf.ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, max_tasks_per_child=1) as ex,
         tqdm(total=len(todo), desc="cells", file=sys.stderr, disable=not todo) as bar,
     ):
-        futs = {ex.submit(score_cell, c, have.get(c.key, frozenset()), keep): c for c in todo}
-        for fut in cf.as_completed(futs):
-            c = futs[fut]
-            done[c.key] = done.get(c.key, []) + fut.result()
+        for c, rows in _scored(todo, have, keep, jobs, ray):
+            bar.update()
+            if not isinstance(rows, list):  # a TaskFailed
+                failed.append(f"{c.key}: failed {rows.attempts} times: {rows.error}")
+                continue
+            done[c.key] = done.get(c.key, []) + rows
             f.write(json.dumps({"key": c.key, "rows": done[c.key]}) + "\n")
             f.flush()
             bar.set_postfix_str(c.family.name)
-            bar.update()
+    if failed:
+        raise CellsFailed("; ".join(failed))
     return [r for c in cells for r in done[c.key] if r["method"] in wanted]
 
 
@@ -210,7 +239,21 @@ def main(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     keep = Path(args.recordings) if getattr(args, "recordings", None) else None
-    rows = run_cells(cells, out, args.jobs or mp.cpu_count(), keep)
+    address = getattr(args, "ray", None)
+    if address is not None:
+        from service.cluster import ClusterError, join
+
+        try:
+            join(address)
+        except ClusterError as e:
+            print(f"tas reproduce families: {e}", file=sys.stderr)
+            return 2
+    try:
+        rows = run_cells(cells, out, args.jobs or mp.cpu_count(), keep, ray=address is not None)
+    except CellsFailed as e:
+        print(f"tas reproduce families: cells failed (the others are in {out}/cells.jsonl; "
+              f"a rerun with the same --out retries them): {e}", file=sys.stderr)  # fmt: skip
+        return 1
     write_outputs(rows, out, command=_command(args), seconds=time.perf_counter() - t0)
     print((out / "table.md").read_text(encoding="utf-8"))
     return 0

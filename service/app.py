@@ -143,6 +143,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 persist.restore(store, db)  # the window as it was, before anything else writes
                 pruner.start()
             worker.start()
+            worker.join_cluster()  # an unreachable --ray address stops the start here
             if feeder is not None:
                 feeder.start()
             broker.start()
@@ -200,6 +201,9 @@ def _add_routes(app: FastAPI) -> None:
             reasons.append(feeder.failure)
         if st.stale and st.reason:
             reasons.append(st.reason)
+        cluster = request.app.state.worker.cluster_problem
+        if cluster is not None:
+            reasons.append(cluster)
         body: dict[str, Any] = {"status": "degraded" if reasons else "ok"}
         if reasons:
             body["reason"] = "; ".join(reasons)

@@ -40,6 +40,14 @@ def add_parser(sub: Any) -> None:
     )
     p.add_argument("--period", type=float, default=None, help="seconds between background solves")
     p.add_argument("--log-level", choices=["debug", "info", "warning", "error"], default=None)
+    p.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="solve the decomposition's subproblems on a Ray cluster (TAS_SOLVER__RAY_ADDRESS): "
+        "local (an instance owned by the service), auto (the one `ray start` made here) or "
+        "host:port; needs the ray extra",
+    )
     p.set_defaults(func=run)
 
 
@@ -66,6 +74,8 @@ def _settings(args: argparse.Namespace) -> Any:
         data["solver"]["period_s"] = args.period
     if args.log_level is not None:
         data["log_level"] = args.log_level
+    if args.ray is not None:
+        data["solver"]["ray_address"] = args.ray
     return Settings.model_validate(data)
 
 

@@ -94,18 +94,56 @@ def _portable(e: BaseException) -> BaseException:
 
 
 def _fit(det: Any, *args: Any, **kwargs: Any) -> None:
-    """``det.fit`` as a call of the child (its value, the detector, stays there)."""
-    det.fit(*args, **kwargs)
+    """``det.fit`` as a call of the child (its value, the detector, stays there). A fit whose
+    Ray cluster is lost is made again in this process, and so is every later one: the lost
+    cluster's message stays in ``cluster_lost_`` (the service's /healthz reports it)."""
+    from service.cluster import is_cluster_lost
+
+    try:
+        det.fit(*args, **kwargs)
+    except Exception as e:
+        if not is_cluster_lost(e):
+            raise
+        det.placement = None
+        det.cluster_lost_ = f"{e}; solving in-process"
+        det.fit(*args, **kwargs)
 
 
-def _child_main(conn: Connection, params: dict[str, Any]) -> None:
-    """The child: one detector, and every request a function applied to it, until EOF or None."""
+def cluster_of(det: Any) -> dict[str, Any] | None:
+    """The cluster the child's detector solves on (``service.cluster.describe``), or None."""
+    from service.cluster import describe
+
+    placement = getattr(det, "placement", None)
+    address = getattr(det, "cluster_address_", "")
+    return None if placement is None else describe(placement, address)
+
+
+def _join(det: Any, address: str | None) -> BaseException | None:
+    """Put the cluster at ``address`` under ``det`` (None: none asked); the error, if any."""
+    if address is None:
+        return None
+    from service.cluster import ClusterError, connect
+
+    try:
+        det.placement = connect(address)
+    except ClusterError as e:
+        det.cluster_lost_ = f"{e}; solving in-process"
+        return e
+    det.cluster_address_ = address
+    return None
+
+
+def _child_main(conn: Connection, params: dict[str, Any], cluster: str | None = None) -> None:
+    """The child: one detector, and every request a function applied to it, until EOF or None.
+    With ``cluster`` it joins that Ray cluster first; when that fails, the first request
+    raises the error and the detector solves in-process."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C reaches the group; the parent decides
     die_with_parent()
     os.nice(NICENESS)
     from solver import JointIRLDetector, SolveFailedError
 
     det = JointIRLDetector(**params)
+    failed = _join(det, cluster)
     while True:
         try:
             msg = conn.recv()
@@ -113,6 +151,10 @@ def _child_main(conn: Connection, params: dict[str, Any]) -> None:
             return
         if msg is None:
             return
+        if failed is not None:
+            conn.send(("raised", fitted_attributes(det), _portable(failed), str(failed)))
+            failed = None
+            continue
         hyper, fn, args, kwargs = msg
         for k, v in hyper.items():
             setattr(det, k, v)
@@ -134,11 +176,11 @@ def _child_main(conn: Connection, params: dict[str, Any]) -> None:
 class _Child:
     """One running child process and the parent's end of its pipe."""
 
-    def __init__(self, params: dict[str, Any]) -> None:
+    def __init__(self, params: dict[str, Any], cluster: str | None = None) -> None:
         ctx = mp.get_context("spawn")
         self.conn, theirs = ctx.Pipe()
         self.proc: BaseProcess = ctx.Process(
-            target=_child_main, args=(theirs, params), name="tas-fit", daemon=True
+            target=_child_main, args=(theirs, params, cluster), name="tas-fit", daemon=True
         )
         self.proc.start()
         theirs.close()  # only the child holds its end: its death reads as EOF here
@@ -156,7 +198,8 @@ class _Child:
 
 
 class ProcessDetector:
-    """``solver.JointIRLDetector(**params)`` whose ``fit`` runs in a persistent child process.
+    """``solver.JointIRLDetector(**params)`` whose ``fit`` runs in a persistent child process
+    (with ``cluster``, a Ray address: its decomposition on that cluster, ``service.cluster``).
 
     The hyperparameters are attributes, as on the detector, sent with every fit (setting one
     here changes the child's detector from the next fit on); the fitted attributes are copied
@@ -164,7 +207,8 @@ class ProcessDetector:
     fit in flight then raises ``FitProcessDied``); a fit after that starts a new child.
     """
 
-    def __init__(self, **params: Any) -> None:
+    def __init__(self, cluster: str | None = None, **params: Any) -> None:
+        self.cluster = cluster  # a Ray address (service.cluster) the child solves on
         self._params = tuple(params)
         for k, v in params.items():
             setattr(self, k, v)
@@ -189,7 +233,10 @@ class ProcessDetector:
             self._discard()
             child = None
         if child is None:
-            child = self._child = _Child({k: getattr(self, k) for k in self._params})
+            params = {k: getattr(self, k) for k in self._params}
+            # a child after one that lost its cluster solves in-process from the start
+            cluster = None if getattr(self, "cluster_lost_", None) else self.cluster
+            child = self._child = _Child(params, cluster)
             self._finalizer = weakref.finalize(self, child.end)
         return child
 

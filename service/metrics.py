@@ -52,6 +52,29 @@ class ServiceMetrics:
             "tas_last_solve_iterations", "Iterations of the last solve", registry=r
         )
         self.agents = Gauge("tas_program_agents", "Agents in the last solved program", registry=r)
+        self.phase_seconds = Gauge(
+            "tas_last_solve_phase_seconds",
+            "Time of the last decomposed solve in the master, the subproblems, transfer [s]",
+            ["phase"],
+            registry=r,
+        )
+        self.retried = Counter(
+            "tas_solve_retried_batches",
+            "Subproblem batches sent again after their worker was lost",
+            registry=r,
+        )
+        self.backend = Gauge(
+            "tas_solver_backend",
+            "1 for where the last solve's subproblems ran (threads, processes, ray)",
+            ["backend"],
+            registry=r,
+        )
+        self.cluster_nodes = Gauge(
+            "tas_solver_cluster_nodes", "Nodes of the cluster the subproblems run on", registry=r
+        )
+        self.cluster_cpus = Gauge(
+            "tas_solver_cluster_cpus", "CPUs of the cluster the subproblems run on", registry=r
+        )
         self.window_agents = Gauge(
             "tas_window_agents", "Agents in the window at the last solve", registry=r
         )
@@ -138,6 +161,23 @@ class ServiceMetrics:
         self.agents.set(summary.agents)
         if flagged is not None:
             self.flagged.set(flagged)
+        if summary.backend:  # a decomposed solve
+            for phase, value in (
+                ("master", summary.master_seconds),
+                ("subproblems", summary.subproblem_seconds),
+                ("transfer", summary.transfer_seconds),
+            ):
+                self.phase_seconds.labels(phase=phase).set(value)
+            self.retried.inc(summary.retried_batches)
+            self.backend.clear()
+            self.backend.labels(backend=summary.backend).set(1.0)
+            self.cluster_nodes.set(summary.nodes)
+            self.cluster_cpus.set(summary.cpus)
+
+    def observe_cluster(self, info: dict[str, Any]) -> None:
+        """The cluster joined at start (``service.cluster.describe``)."""
+        self.cluster_nodes.set(float(info["nodes"]))
+        self.cluster_cpus.set(float(info["cpus"]))
 
 
 class _DroppedCollector(Collector):

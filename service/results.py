@@ -31,6 +31,17 @@ class SolveSummary:
     message: str | None = None  # why a solve failed
     solver: str = ""  # HiGHS algorithm the detector used ("simplex", "ipm", ...)
     blocks: int = 0  # distinct agent blocks in the program after merging identical agents
+    # the decomposition's account (solver.result.SolveInfo): where its subproblems ran, on how
+    # many nodes and CPUs, its rounds, the time [s] in the master, the subproblems, transfer,
+    # and the batches sent again after a worker was lost
+    backend: str = ""
+    nodes: int = 0
+    cpus: float = 0.0
+    rounds: int = 0
+    master_seconds: float = 0.0
+    subproblem_seconds: float = 0.0
+    transfer_seconds: float = 0.0
+    retried_batches: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -48,6 +59,14 @@ class SolveSummary:
             "message": self.message,
             "solver": self.solver,
             "blocks": self.blocks,
+            "backend": self.backend,
+            "nodes": self.nodes,
+            "cpus": self.cpus,
+            "rounds": self.rounds,
+            "master_seconds": round(self.master_seconds, 6),
+            "subproblem_seconds": round(self.subproblem_seconds, 6),
+            "transfer_seconds": round(self.transfer_seconds, 6),
+            "retried_batches": self.retried_batches,
         }
 
 

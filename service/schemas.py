@@ -58,6 +58,18 @@ class Solve(_Open):
     message: str | None = None
     solver: str = ""
     blocks: int = 0
+    backend: str = Field(
+        default="", description="where the subproblems ran: threads, processes, ray"
+    )
+    nodes: int = Field(default=0, description="nodes of the cluster the subproblems ran on")
+    cpus: float = Field(default=0.0, description="CPUs of that cluster")
+    rounds: int = Field(default=0, description="rounds of the decomposition")
+    master_seconds: float = Field(default=0.0, description="time in the master [s]")
+    subproblem_seconds: float = Field(default=0.0, description="time solving subproblems [s]")
+    transfer_seconds: float = Field(
+        default=0.0, description="time shipping batches, points and cuts [s]"
+    )
+    retried_batches: int = Field(default=0, description="batches re-sent after a worker was lost")
 
 
 class Window(_Open):

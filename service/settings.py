@@ -100,7 +100,11 @@ class SolverSettings(BaseModel):
     time_limit_s: float = Field(
         default=60.0, gt=0.0, le=3600.0, description="HiGHS time limit per solve [s]"
     )
-    method: Literal["auto", "simplex", "ipm"] = Field(default="auto", description="HiGHS algorithm")
+    method: Literal["auto", "simplex", "ipm", "benders"] = Field(
+        default="auto",
+        description="HiGHS algorithm; benders: the decomposition at any size (auto: from 100 "
+        "blocks on)",
+    )
     warm_start: bool = Field(default=True, description="keep the HiGHS basis between solves")
     model_refresh_s: float = Field(
         default=300.0,
@@ -115,9 +119,21 @@ class SolverSettings(BaseModel):
         "traffic dwells (its states must be the service's); null: estimated from the window",
     )
 
+    ray_address: str | None = Field(
+        default=None,
+        description="run the decomposition's subproblems on a Ray cluster: local (an instance "
+        "owned by the service), auto (the one `ray start` made on this machine) or host:port "
+        "(a remote head); null: in the service's own process",
+    )
+
     @model_validator(mode="after")
     def _the_solver_accepts(self) -> SolverSettings:
+        from service.cluster import check_address
         from solver import JointIRLDetector
+
+        address = self.ray_address
+        if address is not None:
+            _named("TAS_SOLVER__RAY_ADDRESS", lambda: check_address(address))
 
         # each setting through the detector's own parameter check (run again at every fit)
         for var, kw, value in (

@@ -118,7 +118,9 @@ class SolveWorker:
         self.metrics = metrics
         # the service's own detector fits in a child process; a detector given is fitted here
         self._fitter = (
-            None if detector is not None else ProcessDetector(**detector_kwargs(settings))
+            None
+            if detector is not None
+            else ProcessDetector(cluster=settings.solver.ray_address, **detector_kwargs(settings))
         )
         self.detector: Any = detector if detector is not None else self._fitter
         self.states = tuple(store.disc.state_labels())
@@ -245,6 +247,14 @@ class SolveWorker:
             message=message,
             solver=str(getattr(info, "solver", "")),
             blocks=int(getattr(info, "blocks", 0)),
+            backend=str(getattr(info, "backend", "")),
+            nodes=int(getattr(info, "nodes", 0)),
+            cpus=float(getattr(info, "cpus", 0.0)),
+            rounds=int(getattr(info, "rounds", 0)),
+            master_seconds=float(getattr(info, "master_seconds", 0.0)),
+            subproblem_seconds=float(getattr(info, "subproblem_seconds", 0.0)),
+            transfer_seconds=float(getattr(info, "transfer_seconds", 0.0)),
+            retried_batches=int(getattr(info, "retried_batches", 0)),
         )
 
     def _result(
@@ -325,6 +335,27 @@ class SolveWorker:
             self.metrics.observe_solve(
                 summary, window_agents=snap.n_agents, flagged=flagged, stale=stale
             )
+
+    # ---- the cluster ---------------------------------------------------------------------------
+
+    def join_cluster(self) -> dict[str, Any] | None:
+        """The Ray cluster the fits run on (``service.cluster.describe``; None without
+        ``TAS_SOLVER__RAY_ADDRESS``); raises ``service.cluster.ClusterError`` naming the
+        address when it cannot be reached (the service then does not start)."""
+        if self._fitter is None or self._fitter.cluster is None:
+            return None
+        from service.fit_process import cluster_of
+
+        info = self._fitter.call(cluster_of)
+        if self.metrics is not None and info is not None:
+            self.metrics.observe_cluster(info)
+        return info
+
+    @property
+    def cluster_problem(self) -> str | None:
+        """Why the fits no longer run on the configured cluster (None: they do, or none)."""
+        lost = getattr(self.detector, "cluster_lost_", None)
+        return None if lost is None else f"solver cluster lost: {lost}"
 
     # ---- solves on demand ----------------------------------------------------------------------
 

@@ -132,6 +132,13 @@ def add_parsers(sub: Any) -> None:
         action="store_true",
         help="the paper's model and measure: no action costs, distance, the solver's defaults",
     )
+    d.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="solve the decomposition's subproblems on a Ray cluster: local, auto or host:port "
+        "(programs of 100 blocks or more decompose; needs the ray extra)",
+    )
     _add_pipeline_options(d)
     d.set_defaults(func=run_detect)
 
@@ -239,6 +246,7 @@ def run_detect(args: argparse.Namespace) -> int:
     from detection.pipeline import fit_model, load_model
     from detection.result import detect_tracks, human_table, result_object
     from detection.tracks import ObservationFileError, read_tracks
+    from service.cluster import ClusterError, is_cluster_lost
     from solver import SolveFailedError
 
     t0 = time.perf_counter()
@@ -272,14 +280,23 @@ def run_detect(args: argparse.Namespace) -> int:
         with _stdout_to_stderr() if args.json else contextlib.nullcontext():
             # --paper: start from the solver's own defaults instead of detection.defaults
             det_base: dict[str, Any] | None = {} if args.paper else None
-            det = detect_tracks(tracks, model, cfg, _detector_overrides(args), base=det_base)
+            overrides = _detector_overrides(args)
+            if args.ray is not None:
+                from service.cluster import connect
+
+                overrides["placement"] = connect(args.ray)
+            det = detect_tracks(tracks, model, cfg, overrides, base=det_base)
     except FileNotFoundError as e:
         return _fail("detect", f"{e.filename}: no such file")
     except (ObservationFileError, ModelFileError) as e:
         return _fail("detect", str(e))
     except SolveFailedError as e:
         return _fail("detect", f"the solver returned no usable solution ({e.solve.status})")
-    except (ValueError, OSError) as e:
+    except (ValueError, OSError, ClusterError) as e:
+        return _fail("detect", str(e))
+    except RuntimeError as e:  # a cluster lost during the solve (solver.ray_batches)
+        if not is_cluster_lost(e):
+            raise
         return _fail("detect", str(e))
     if args.plot is not None:
         from detection.figures import plot_result
