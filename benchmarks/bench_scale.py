@@ -38,6 +38,7 @@ a log-log plot of all rows to ``docs/figures/scale.png``.
     python3 -m benchmarks.bench_scale --sizes 1000 --methods service --cores 1  # one thread
     python3 -m benchmarks.bench_scale --plot-only
     python3 -m benchmarks.bench_scale --live 180                        # the live sliding window
+    python3 -m benchmarks.bench_scale --ray auto --sizes 1000 5000 --runs 2  # scale_ray.py
 """
 
 from __future__ import annotations
@@ -463,7 +464,19 @@ def main() -> None:
         default=60.0,
         help="wall seconds not counted while the window fills (60)",
     )
+    ap.add_argument(
+        "--ray",
+        default=None,
+        metavar="ADDRESS",
+        help="the decomposition on threads, processes and the Ray cluster at ADDRESS "
+        "(benchmarks/scale_ray.py) instead of the methods",
+    )
     args = ap.parse_args()
+    if args.ray is not None:
+        from benchmarks.scale_ray import run
+
+        run(load_pool(), args.sizes, args.runs, service_kwargs(args.time_limit), args.ray)
+        return
     if args.cores:
         os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.cores])
     rows = load_rows()

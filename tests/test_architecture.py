@@ -37,3 +37,27 @@ def test_a_package_imports_nothing_above_it(package: str) -> None:
         for m in _imports(p) & FORBIDDEN[package]
     }
     assert not bad
+
+
+# Ray is an optional extra: only these import it (each only when --ray is given; the
+# service's and the CLI's subprocess tests check that nothing else loads it)
+RAY_IMPORTERS = {"solver/ray_batches.py", "service/cluster.py", "experiments/ray_tasks.py"}
+PACKAGES = (
+    "observations",
+    "solver",
+    "sumo_scenarios",
+    "detection",
+    "service",
+    "tas",
+    "experiments",
+)
+
+
+def test_only_the_ray_modules_import_ray() -> None:
+    found = {
+        str(p.relative_to(ROOT))
+        for package in PACKAGES
+        for p in (ROOT / package).rglob("*.py")
+        if "ray" in _imports(p)
+    }
+    assert found == RAY_IMPORTERS
