@@ -42,7 +42,7 @@ IntArray = NDArray[np.int64]
 Basis = tuple[IntArray, IntArray]
 BoolArray = NDArray[np.bool_]
 MAX_RESTARTS = 4  # restarts of one actor (and retries of its call in flight) before giving up
-CALL_TIMEOUT_S = 600.0  # a round, or a shipment, that takes longer reads as a lost cluster
+CALL_TIMEOUT_S = 120.0  # a round, or a shipment, that takes longer reads as a lost cluster
 GENERATIONS = 2  # solves whose batches the actors keep (the sample's and the full program's)
 
 
