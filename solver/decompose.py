@@ -37,7 +37,8 @@ function (arrays in, cuts and primal values out); with a ``placement``
 (``solver.placement.Placement``, e.g. ``solver.ray_batches.RayPlacement``) the batches live on
 its workers between solves instead, grouped so that a batch with enough of its blocks still
 in the program stays where it is (``placement.plan``: churn ships only the new blocks'
-batches); the arrivals' rounds (below) still run in this process's threads.
+batches; the arrivals' rounds, below, run on the placement too, and the full rounds find
+their batches there).
 Cuts are kept by fingerprint across fits (``BendersSolver``): after churn the unchanged blocks'
 cuts are still valid and the master starts nearly right; the blocks' bases are kept by their
 structure (policy and options, not P) and the last optimum's y starts the next solve. A cold
@@ -206,6 +207,7 @@ class BendersSolver:
         t0 = time.perf_counter()
         if not self.keep_cuts:
             self.pool, self.bases = CutPool(), BasisBook()
+        self._parts: list[Batches] = []  # the arrivals' batches on a placement
         inner = self._solve_sample(lp, time_limit_s)
         sample_rounds = inner.rounds if inner is not None else 0
         run, reused, warm_blocks = self._start(lp)
@@ -224,13 +226,14 @@ class BendersSolver:
             run.best is None or run.ub - run.lb > self.gap * max(abs(run.ub), 1.0)
         ):
             status = "iteration_limit"
-        backend = run.backend
+        remote = [run.backend, *self._parts]  # what a placement's backends counted
         self.stats = BendersStats(
             run.rounds, len(run.master.cut_of_row), reused, float(run.lb), float(run.ub),
             run.t_sub, run.t_master, t_split, run.it_sub, run.it_master, warm_blocks,
             sample_rounds, new_rounds, self._backend_name(),
-            float(getattr(backend, "transfer_s", 0.0)), int(getattr(backend, "retried", 0)),
-            int(getattr(backend, "shipped", 0)),
+            sum(float(getattr(b, "transfer_s", 0.0)) for b in remote),
+            sum(int(getattr(b, "retried", 0)) for b in remote),
+            sum(int(getattr(b, "shipped", 0)) for b in remote),
         )  # fmt: skip
         info = SolveInfo(
             status=status,
@@ -338,9 +341,7 @@ class BendersSolver:
         if new.size == 0 or new.size >= lp.layout.K / 2:
             return 0
         sub = split_program(_sub_program(lp, new), self.penalty)
-        part = LocalBatches(
-            [batch_of(sub, k0, k1) for k0, k1 in self._ranges(int(new.size))], self._threads()
-        )
+        part, inverse = self._part(sub, int(new.size))
         j_of_key = {k: i for i, k in enumerate(run.keys)}
         js_all = np.array([j_of_key[f] for f in sub.fingerprints], dtype=np.int64)
         js_all, first = np.unique(js_all, return_index=True)
@@ -353,8 +354,8 @@ class BendersSolver:
             run.it_sub += sum(r.iterations for r in results)
             if any(r.status != "optimal" for r in results):
                 break  # the full rounds will report it
-            q = np.concatenate([r.q for r in results])[first]
-            g = np.concatenate([r.g for r in results])[first]
+            q, g, _ = _in_block_order(results, inverse)
+            q, g = q[first], g[first]
             a = q - g @ run.y
             viol = np.flatnonzero(q > run.theta[js_all] + 1e-9 * np.maximum(np.abs(q), 1.0))
             # how far the master underestimates the new blocks at its point: below the gap
@@ -372,6 +373,16 @@ class BendersSolver:
             if not self._master_step(run, deadline - time.perf_counter()):
                 break
         return rounds
+
+    def _part(self, sub: Split, K: int) -> tuple[Batches, IntArray | None]:
+        """The arrivals' batches (in this process, or on the placement, where the full
+        rounds then find them held) and their blocks' order (None: block order)."""
+        if self.placement is None:
+            ranges = self._ranges(K)
+            return LocalBatches([batch_of(sub, k0, k1) for k0, k1 in ranges], self._threads()), None
+        part, groups = self.placement.backend(sub, self.batch_size, self.penalty)
+        self._parts.append(part)
+        return part, np.argsort(np.concatenate([np.asarray(g, dtype=np.int64) for g in groups]))
 
     def _master_step(self, run: _Run, budget_s: float = 60.0) -> bool:
         tm = time.perf_counter()
@@ -398,11 +409,7 @@ class BendersSolver:
             if bad:
                 run.status = bad[0]
                 return
-            q = np.concatenate([r.q for r in results])
-            g = np.concatenate([r.g for r in results])
-            infeas = np.concatenate([r.infeasibility for r in results])
-            if run.inverse is not None:  # the batches' blocks back in block order
-                q, g, infeas = q[run.inverse], g[run.inverse], infeas[run.inverse]
+            q, g, infeas = _in_block_order(results, run.inverse)
             if infeas.max(initial=0.0) <= FEAS_TOL and shared_feasible(run.split, run.y):
                 value = float(c_y @ run.y + run.weight @ q)
                 if value < run.ub:
@@ -457,6 +464,19 @@ def _sub_program(lp: LinearProgram, idx: IntArray) -> LinearProgram:
     if lp.layout.n_dwell:
         dwelling = lp.c[lp.layout.slice("W")] / (opts.dwell_weight * (1.0 - opts.gamma))
     return build_program(lp.P, lp.policies[idx], w, opts, dwelling)
+
+
+def _in_block_order(
+    results: list[BatchResult], inverse: IntArray | None
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The batches' q (K,), g (K, ns) and infeasibility (K,) by block (``inverse``: each
+    block's place in the batches' concatenation; None: already in block order)."""
+    q = np.concatenate([r.q for r in results])
+    g = np.concatenate([r.g for r in results])
+    infeas = np.concatenate([r.infeasibility for r in results])
+    if inverse is not None:
+        q, g, infeas = q[inverse], g[inverse], infeas[inverse]
+    return q, g, infeas
 
 
 def _recover(lp: LinearProgram, run: _Run, y: FloatArray, results: list[BatchResult]) -> FloatArray:

@@ -148,6 +148,9 @@ class RayPlacement:
         self.batches: dict[bytes, SubproblemBatch] = {}  # batch key -> the batch (a copy)
         self.generations: deque[set[bytes]] = deque(maxlen=GENERATIONS)
         self.penalty: float | None = None
+        # trims planned and not sent yet, per actor: the next sync of any backend sends them
+        # first, so that each actor trims its own copy before it drops the untrimmed one
+        self.trims: dict[int, list[tuple[bytes, bytes, BoolArray]]] = {}
         self.pids()  # the actors are up (their processes started, solver imported) or it raises
 
     def backend(
@@ -167,7 +170,7 @@ class RayPlacement:
                     batch_key(fps, pl.blocks, penalty),
                     trim(self.batches[pl.held], pl.kept),
                 )
-                out.trims.setdefault(self.where[pl.held], []).append((pl.held, key, pl.kept))
+                self.trims.setdefault(self.where[pl.held], []).append((pl.held, key, pl.kept))
                 self.where[key] = self.where[pl.held]
             else:
                 key = batch_key(fps, pl.blocks, penalty)
@@ -176,7 +179,17 @@ class RayPlacement:
             self.batches[key] = batch
             out.add(key, batch)
             groups.append(pl.blocks)
+        self._forget(set(out.keys))
         return out, groups
+
+    def _forget(self, keys: set[bytes]) -> None:
+        """Drop (here; the actors at their next sync) the batches of neither this backend
+        nor the one before (a solve's sample or arrivals, and its full rounds)."""
+        self.generations.append(keys)
+        live = set().union(*self.generations)
+        for key in [k for k in self.members if k not in live]:
+            self.where.pop(key, None)
+            del self.members[key], self.batches[key]
 
     def pids(self) -> list[int]:
         """The actors' process ids (for fault tests)."""
@@ -186,7 +199,7 @@ class RayPlacement:
         """End the actors (the connection stays: it is the caller's)."""
         for a in self.actors:
             ray.kill(a)
-        self.actors, self.where, self.members, self.batches = [], {}, {}, {}
+        self.actors, self.where, self.members, self.batches, self.trims = [], {}, {}, {}, {}
 
 
 class RayBatches:
@@ -196,7 +209,6 @@ class RayBatches:
         self._p = p
         self.batches: list[SubproblemBatch] = []
         self.keys: list[bytes] = []
-        self.trims: dict[int, list[tuple[bytes, bytes, BoolArray]]] = {}  # actor -> trims
         self._start: dict[int, Basis] = {}  # bases for the batches not on an actor yet
         self._bases: list[Basis | None] | None = None
         self._synced = False
@@ -230,13 +242,8 @@ class RayBatches:
 
     def _sync(self) -> None:
         """Trim the held batches that lost blocks, place the new ones on the actors with the
-        fewest blocks, and drop the batches of neither this solve nor the one before."""
+        fewest blocks, drop those the placement forgot."""
         p = self._p
-        p.generations.append(set(self.keys))
-        live = set().union(*p.generations)
-        for key in [k for k in p.members if k not in live]:
-            p.where.pop(key, None)
-            del p.members[key], p.batches[key]
         load = [0] * len(p.actors)  # this solve's blocks per actor
         for i, key in enumerate(self.keys):
             if key in p.where:
@@ -251,9 +258,8 @@ class RayBatches:
         keep: dict[int, list[bytes]] = {a: [] for a in range(len(p.actors))}
         for key, a in p.where.items():
             keep[a].append(key)
-        refs = [
-            p.actors[a].sync.remote(keep[a], new.get(a, []), self.trims.get(a, [])) for a in keep
-        ]
+        trims, p.trims = p.trims, {}
+        refs = [p.actors[a].sync.remote(keep[a], new.get(a, []), trims.get(a, [])) for a in keep]
         _get(refs, "shipping the batches")
         self.shipped += sum(len(v) for v in new.values())
         self._synced = True
