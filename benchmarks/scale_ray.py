@@ -7,7 +7,9 @@ between model refreshes). Backends: ``threads`` (the default: one thread per cor
 (``BendersSolver(workers=cores)``) and ``ray`` (``solver.ray_batches.RayPlacement`` on the
 cluster at ADDRESS, one actor per CPU; a new placement per cold solve, its actors started
 before the clock). Per solve: wall time, rounds (the sample's and the arrivals' included),
-and the split of the solve's time into master, subproblems (the critical path of solving:
+the CPU seconds of the subproblems (the threads', or the actors') and of the master (the
+work a projection to more cores divides, whatever else the machine runs), and the split of
+the solve's time into master, subproblems (the critical path of solving:
 per round the slowest worker's solving time for Ray) and transfer (the rest of the rounds'
 wall time: shipping batches, y and the cuts, scheduling), each also per round, and the
 batches shipped. Rows go to ``out/bench_scale_ray.json``; the table is printed.
@@ -64,6 +66,8 @@ def _measure(det: JointIRLDetector, inp: Inputs) -> dict[str, Any]:
         "master_s": s.master_seconds,
         "sub_s": s.subproblem_seconds,
         "transfer_s": s.transfer_seconds,
+        "sub_cpu_s": s.subproblem_cpu_seconds,
+        "master_cpu_s": s.master_cpu_seconds,
         "shipped": stats.shipped_batches if stats is not None else 0,
         "objective": s.objective,
         "labels": np.asarray(det.labels_).copy(),
@@ -97,7 +101,7 @@ def _row(N: int, backend: str, phase: str, ms: list[dict[str, Any]], ref: list[A
                 "status": ",".join(sorted({m["status"] for m in ms})),
                 "solver": ms[-1]["solver"], "blocks": ms[-1]["blocks"], "rounds": rounds,
                 "load": os.getloadavg()[0]}  # fmt: skip
-    for k in ("wall_s", "master_s", "sub_s", "transfer_s", "shipped"):
+    for k in ("wall_s", "master_s", "sub_s", "transfer_s", "shipped", "sub_cpu_s", "master_cpu_s"):
         row[k] = med(k)
     for k in ("master_s", "sub_s", "transfer_s"):
         row[k.replace("_s", "_per_round_s")] = row[k] / max(rounds, 1.0)
@@ -111,9 +115,9 @@ def _row(N: int, backend: str, phase: str, ms: list[dict[str, Any]], ref: list[A
 
 def table(rows: list[Row]) -> str:
     head = ("| N | backend | solve | wall [s] | rounds | master [s] | subproblems [s] | "
-            "transfer [s] | per round m / s / t [ms] | shipped | vs threads | obj gap | "
-            "flags diff |")  # fmt: skip
-    out = [head, "|" + "---|" * 13]
+            "transfer [s] | per round m / s / t [ms] | CPU sub / master [s] | shipped | "
+            "vs threads | obj gap | flags diff |")  # fmt: skip
+    out = [head, "|" + "---|" * 14]
     wall = {(r["N"], r["phase"]): r["wall_s"] for r in rows if r["backend"] == "threads"}
     for r in sorted(rows, key=lambda r: (r["N"], r["phase"], BACKENDS.index(r["backend"]))):
         phases = ("master_per_round_s", "sub_per_round_s", "transfer_per_round_s")
@@ -122,6 +126,7 @@ def table(rows: list[Row]) -> str:
         out.append(
             f"| {r['N']} | {r['backend']} | {r['phase']} | {r['wall_s']:.2f} | {r['rounds']:.0f} | "
             f"{r['master_s']:.2f} | {r['sub_s']:.2f} | {r['transfer_s']:.2f} | {per} | "
+            f"{r.get('sub_cpu_s', float('nan')):.1f} / {r.get('master_cpu_s', float('nan')):.1f} | "
             f"{r['shipped']:.0f} | {100 * rel:+.0f} % | {r['obj_gap']:.1e} | {r['flags_diff']} |"
         )
     return "\n".join(out)

@@ -101,6 +101,11 @@ class BendersStats:
     transfer_seconds: float = 0.0  # of subproblem_seconds, not solving (a placement's)
     retried_batches: int = 0  # batches sent again after their worker was lost
     shipped_batches: int = 0  # batches sent to a placement's workers
+    # CPU [s] solving subproblems (this process's threads; a placement's workers' instead,
+    # this process's share then being transfer) and in the master: the work a projection
+    # to more cores divides, whatever else the machine runs
+    subproblem_cpu_seconds: float = 0.0
+    master_cpu_seconds: float = 0.0
 
 
 @dataclass
@@ -124,6 +129,8 @@ class _Run:
     rounds: int = 0
     t_sub: float = 0.0
     t_master: float = 0.0
+    cpu_sub: float = 0.0  # CPU [s] of this process in the subproblem rounds
+    cpu_master: float = 0.0  # CPU [s] of the master's runs
     it_sub: int = 0
     it_master: int = 0
 
@@ -234,6 +241,9 @@ class BendersSolver:
             sum(float(getattr(b, "transfer_s", 0.0)) for b in remote),
             sum(int(getattr(b, "retried", 0)) for b in remote),
             sum(int(getattr(b, "shipped", 0)) for b in remote),
+            sum(float(getattr(b, "cpu_s", 0.0)) for b in remote)
+            if self.placement is not None else run.cpu_sub,
+            run.cpu_master,
         )  # fmt: skip
         info = SolveInfo(
             status=status,
@@ -269,6 +279,8 @@ class BendersSolver:
             "subproblem_seconds": sum(s.subproblem_seconds for s in st) - transfer,
             "transfer_seconds": transfer,
             "retried_batches": sum(s.retried_batches for s in st),
+            "subproblem_cpu_seconds": sum(s.subproblem_cpu_seconds for s in st),
+            "master_cpu_seconds": sum(s.master_cpu_seconds for s in st),
         }
 
     def _solve_sample(self, lp: LinearProgram, time_limit_s: float) -> BendersStats | None:
@@ -348,9 +360,10 @@ class BendersSolver:
         rounds = 0
         while rounds < self.max_rounds and time.perf_counter() < deadline:
             rounds += 1
-            ts = time.perf_counter()
+            ts, cs = time.perf_counter(), time.process_time()
             results = part.solve(run.y)
             run.t_sub += time.perf_counter() - ts
+            run.cpu_sub += time.process_time() - cs
             run.it_sub += sum(r.iterations for r in results)
             if any(r.status != "optimal" for r in results):
                 break  # the full rounds will report it
@@ -385,9 +398,10 @@ class BendersSolver:
         return part, np.argsort(np.concatenate([np.asarray(g, dtype=np.int64) for g in groups]))
 
     def _master_step(self, run: _Run, budget_s: float = 60.0) -> bool:
-        tm = time.perf_counter()
+        tm, cm = time.perf_counter(), time.process_time()
         sol = run.master.run(max(budget_s, 1.0))
         run.t_master += time.perf_counter() - tm
+        run.cpu_master += time.process_time() - cm
         run.it_master += sol.iterations
         if sol.status != "optimal":
             run.status = sol.status
@@ -401,9 +415,10 @@ class BendersSolver:
         c_y = run.master.c_y
         while run.rounds < self.max_rounds:
             run.rounds += 1
-            ts = time.perf_counter()
+            ts, cs = time.perf_counter(), time.process_time()
             results = run.backend.solve(run.y)
             run.t_sub += time.perf_counter() - ts
+            run.cpu_sub += time.process_time() - cs
             run.it_sub += sum(r.iterations for r in results)
             bad = [r.status for r in results if r.status != "optimal"]
             if bad:

@@ -91,19 +91,19 @@ class BatchActor:
 
     def solve(
         self, y: FloatArray, keys: list[bytes]
-    ) -> tuple[list[BatchResult], list[bytes], float]:
-        """The batches ``keys`` at y: (results, [], seconds solving); or ([], the keys it
-        does not hold, 0.0) when some are missing (a restarted actor holds none)."""
+    ) -> tuple[list[BatchResult], list[bytes], float, float]:
+        """The batches ``keys`` at y: (results, [], seconds solving, CPU seconds); or ([],
+        the keys it does not hold, 0, 0) when some are missing (a restarted actor holds none)."""
         missing = [k for k in keys if k not in self._held]
         if missing:
-            return [], missing, 0.0
-        t0 = time.perf_counter()
+            return [], missing, 0.0, 0.0
+        t0, c0 = time.perf_counter(), time.process_time()
         out = []
         for key in keys:
             batch, h = self._held[key]
             h.set_row_bounds(*_bounds_at(batch, y))
             out.append(_cuts(batch, h.run()))
-        return out, [], time.perf_counter() - t0
+        return out, [], time.perf_counter() - t0, time.process_time() - c0
 
     def bases(self, keys: list[bytes]) -> list[Basis | None]:
         """The last bases of the batches ``keys`` (None for one not held or without)."""
@@ -213,6 +213,7 @@ class RayBatches:
         self._bases: list[Basis | None] | None = None
         self._synced = False
         self.transfer_s = 0.0
+        self.cpu_s = 0.0  # the actors' CPU seconds solving
         self.retried = 0
         self.shipped = 0
 
@@ -277,12 +278,13 @@ class RayBatches:
             refs = [self._p.actors[a].solve.remote(y, [self.keys[i] for i in pending[a]])
                     for a in order]  # fmt: skip
             again: dict[int, list[int]] = {}
-            for a, (res, missing, seconds) in zip(order, _get(refs, "a round"), strict=True):
+            for a, (res, missing, seconds, cpu) in zip(order, _get(refs, "a round"), strict=True):
                 if missing:
                     again[a] = pending[a]
                     self._resend(a, set(missing))
                     continue
                 computing = max(computing, float(seconds))
+                self.cpu_s += float(cpu)
                 for i, r in zip(pending[a], res, strict=True):
                     out[i] = r
             if not again:

@@ -53,6 +53,8 @@ class SolveInfo:
     subproblem_seconds: float = 0.0
     transfer_seconds: float = 0.0
     retried_batches: int = 0
+    subproblem_cpu_seconds: float = 0.0  # CPU [s] solving subproblems, wherever they ran
+    master_cpu_seconds: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
         """The contract's solve object (status, seconds, iterations, warm_start, method, agents)
