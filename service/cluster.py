@@ -47,7 +47,12 @@ def join(address: str) -> None:
             if address == LOCAL:
                 from solver.decompose import available_cores
 
-                ray.init(num_cpus=available_cores(), include_dashboard=False, log_to_driver=False)
+                ray.init(  # a new instance even where `ray start` runs one
+                    address="local",
+                    num_cpus=available_cores(),
+                    include_dashboard=False,
+                    log_to_driver=False,
+                )
             else:
                 ray.init(address=address, log_to_driver=False)
         except (ConnectionError, RuntimeError, ValueError, TimeoutError) as e:
