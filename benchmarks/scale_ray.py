@@ -113,6 +113,14 @@ def _row(N: int, backend: str, phase: str, ms: list[dict[str, Any]], ref: list[A
     return row
 
 
+def _cpu(r: Row) -> str:
+    """CPU seconds in the subproblems / the master; the worker processes' are not counted
+    (only this process's share), so none is shown for them."""
+    if r["backend"] == "processes":
+        return f"- / {r['master_cpu_s']:.1f}"
+    return f"{r['sub_cpu_s']:.1f} / {r['master_cpu_s']:.1f}"
+
+
 def table(rows: list[Row]) -> str:
     head = ("| N | backend | solve | wall [s] | rounds | master [s] | subproblems [s] | "
             "transfer [s] | per round m / s / t [ms] | CPU sub / master [s] | shipped | "
@@ -126,7 +134,7 @@ def table(rows: list[Row]) -> str:
         out.append(
             f"| {r['N']} | {r['backend']} | {r['phase']} | {r['wall_s']:.2f} | {r['rounds']:.0f} | "
             f"{r['master_s']:.2f} | {r['sub_s']:.2f} | {r['transfer_s']:.2f} | {per} | "
-            f"{r.get('sub_cpu_s', float('nan')):.1f} / {r.get('master_cpu_s', float('nan')):.1f} | "
+            f"{_cpu(r)} | "
             f"{r['shipped']:.0f} | {100 * rel:+.0f} % | {r['obj_gap']:.1e} | {r['flags_diff']} |"
         )
     return "\n".join(out)

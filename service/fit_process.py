@@ -26,6 +26,11 @@ traceback as its cause. A child that dies (killed, crashed) fails the call in fl
 ``FitProcessDied``; the next call starts a new child, which starts cold (so does a call that
 finds the child dead: its request goes to a new one).
 
+With ``cluster`` (``TAS_SOLVER__RAY_ADDRESS``) the child joins that Ray cluster at start
+(``service.cluster.connect``) and its detector decomposes on it; a join that fails is the
+answer to the first request (the service's start), and a cluster lost during a fit makes
+``_fit`` fit again in-process, for good, with the reason in ``cluster_lost_``.
+
 The child runs at a lower CPU priority than the API (``NICENESS``), ignores SIGINT (the parent
 decides when it ends: ``close()``) and exits as soon as its parent process is gone, as the
 scenario's child does (``sumo_scenarios.process``).
