@@ -102,6 +102,11 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as e:
             print(f"tas serve: {e}", file=sys.stderr)
             return 2
+    if settings.solver.ray_address is not None:  # an unusable cluster stops here, naming it
+        problem = _cluster_problem(settings.solver.ray_address)
+        if problem is not None:
+            print(f"tas serve: {problem}", file=sys.stderr)
+            return 2
     if settings.persist:  # a data dir that cannot hold the database stops here, naming it
         from service.persist import PersistError, open_log
 
@@ -124,6 +129,34 @@ def run(args: argparse.Namespace) -> int:
     # feeder (terminating the SUMO child) and the worker.
     uvicorn.run(create_app(settings), host=args.host, port=args.port, log_level=settings.log_level)
     return 0
+
+
+def _cluster_problem(address: str) -> str | None:
+    """Why the Ray cluster at ``address`` cannot be used, or None. Ray is not installed, or
+    (not for ``local``, which starts its own) the cluster does not answer a join made in a
+    short-lived subprocess: the API process never imports Ray; the fit process joins."""
+    import importlib.util
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec("ray") is None:
+        return f"--ray {address}: Ray is not installed (pip install -e '.[ray]')"
+    if address == "local":
+        return None
+    code = (
+        "import sys\nfrom service.cluster import ClusterError, join\n"
+        "try:\n    join(sys.argv[1])\nexcept ClusterError as e:\n    print(e)\n    sys.exit(2)"
+    )
+    try:
+        out = subprocess.run(
+            [sys.executable, "-c", code, address], capture_output=True, text=True, timeout=120
+        )
+    except subprocess.TimeoutExpired:
+        return f"the Ray cluster at {address!r} did not answer within 120 s"
+    if out.returncode == 0:
+        return None
+    lines = (out.stdout or out.stderr).strip().splitlines()
+    return lines[-1] if lines else f"the Ray cluster at {address!r} cannot be reached"
 
 
 def _tune_gc() -> None:

@@ -12,6 +12,7 @@ imported (and need not be installed).
 from __future__ import annotations
 
 import re
+import socket
 from typing import Any
 
 LOCAL, AUTO = "local", "auto"
@@ -43,6 +44,7 @@ def join(address: str) -> None:
             f"--ray {address}: Ray is not installed (pip install -e '.[ray]')"
         ) from None
     if not ray.is_initialized():
+        _answers(address)
         try:
             if address == LOCAL:
                 from solver.decompose import available_cores
@@ -57,6 +59,18 @@ def join(address: str) -> None:
                 ray.init(address=address, log_to_driver=False)
         except (ConnectionError, RuntimeError, ValueError, TimeoutError) as e:
             raise ClusterError(f"the Ray cluster at {address!r} cannot be reached: {e}") from e
+
+
+def _answers(address: str, timeout_s: float = 5.0) -> None:
+    """A host:port head accepts a TCP connection within ``timeout_s`` (Ray itself retries a
+    silent address for minutes); ClusterError naming it otherwise."""
+    if address in (LOCAL, AUTO):
+        return
+    host, _, port = address.removeprefix("ray://").rpartition(":")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=timeout_s).close()
+    except OSError as e:
+        raise ClusterError(f"the Ray cluster at {address!r} cannot be reached: {e}") from None
 
 
 def connect(address: str) -> Any:

@@ -116,3 +116,15 @@ def test_serve_with_ray_but_without_the_extra_stops_naming_the_address(tmp_path:
         out, _ = proc.communicate(timeout=60.0)
     assert proc.returncode != 0
     assert "--ray local: Ray is not installed" in out, out
+
+
+def test_serve_with_an_unreachable_cluster_stops_naming_the_address() -> None:
+    with socket.socket() as s:  # a port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("TAS_")}
+    cmd = [sys.executable, "-m", "tas.cli", "serve", "--no-scenario", "--no-persist",
+           "--port", "0", "--ray", f"127.0.0.1:{port}"]  # fmt: skip
+    out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    assert f"tas serve: the Ray cluster at '127.0.0.1:{port}' cannot be reached" in out.stderr
