@@ -16,8 +16,8 @@ def test_json_line_is_json_dumps_of_to_dict(rng: np.random.Generator) -> None:
         lead = rng.random() < 0.6
         o = Observation(
             str(rng.choice(ids)),
-            float(rng.normal(0, 1e3)),
-            float(abs(rng.normal(25, 10))) * float(rng.choice([1.0, 1e-9, 1e9])),
+            float(rng.normal(0, 1e3)) * float(rng.choice([1.0, 1e6])),  # within t's bounds
+            float(abs(rng.normal(25, 10))) * float(rng.choice([1.0, 1e-9, 1e-3])),
             int(rng.integers(0, 5)),
             None if rng.random() < 0.3 else float(rng.normal()),
             str(rng.choice(ids)) if lead else None,
