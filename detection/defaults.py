@@ -1,10 +1,11 @@
 """The project's default pipeline and detector settings, shared by `tas detect`, the service and
-the benchmarks (the paper's case study B states, 27, which ``PAPER_PIPELINE`` names for
-`tas detect --paper`), and ``CHI2_PIPELINE`` / ``CHI2_DETECTOR``, the robust chi-square score.
+the benchmarks (on the paper's case study B states, 27), and ``CHI2_PIPELINE`` /
+``CHI2_DETECTOR``, the robust chi-square score.
 """
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 from detection.pipeline import PipelineConfig
@@ -30,8 +31,6 @@ DEFAULT_PIPELINE = PipelineConfig(
     alpha=0.0,
 )
 
-PAPER_PIPELINE = PipelineConfig(disc=Discretization(), min_state_samples=5)
-
 # Keyword arguments of solver.JointIRLDetector; callers override single keys. Beyond the
 # solver's defaults (docs/case-b.md, "The ladder"): the regret under R_0 as the detection
 # measure, shared action costs in the reward, a margin of 0.01, the unvisited-state rows for every
@@ -50,5 +49,5 @@ DEFAULT_DETECTOR: dict[str, Any] = {
 # (solver.occupancy; two-sided, where the regret is linear in the occupancy) on the headway
 # states: higher than the default on the benchmark's 150 s subset (docs/results.md), measured
 # there as "IRL chi2"; `tas detect --score chi2` runs it.
-CHI2_PIPELINE = PipelineConfig(disc=HEADWAY_DISCRETIZATION, min_state_samples=5)
+CHI2_PIPELINE = replace(DEFAULT_PIPELINE, disc=HEADWAY_DISCRETIZATION)
 CHI2_DETECTOR: dict[str, Any] = {**DEFAULT_DETECTOR, "score": "chi2"}

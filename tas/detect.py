@@ -270,7 +270,7 @@ def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_detect(args: argparse.Namespace) -> int:
-    from detection.defaults import CHI2_PIPELINE, DEFAULT_PIPELINE, PAPER_PIPELINE
+    from detection.defaults import CHI2_PIPELINE, DEFAULT_PIPELINE
     from detection.pipeline import fit_model, load_model
     from detection.result import detect_tracks, human_table, label_line, label_scores, result_object
     from detection.tracks import ObservationFileError, read_tracks
@@ -302,9 +302,9 @@ def run_detect(args: argparse.Namespace) -> int:
                 )
             model = replace(model, cfg=cfg)  # --prior/--alpha may override the file's
         else:
-            chi2 = args.score == "chi2"  # on its own states, the headway ones
-            start = PAPER_PIPELINE if args.paper else (CHI2_PIPELINE if chi2 else None)
-            cfg = config_from_args(args, start)
+            # chi2 on its own states, the headway ones; --paper keeps the paper's
+            chi2 = args.score == "chi2" and not args.paper
+            cfg = config_from_args(args, CHI2_PIPELINE if chi2 else None)
         labels = read_labels(args.labels) if args.labels else {}
         recorded: dict[str, bool] = {}
         tracks = read_tracks(args.file, args.format, import_options(args), recorded)

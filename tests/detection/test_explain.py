@@ -1,5 +1,4 @@
-"""detection.explain: the states behind the regret and the paper's distance, in words that follow
-the cuts (the default score's explanation: test_explain_chi2)."""
+"""detection.explain: the states behind an agent's score, in words that follow the cuts."""
 
 from __future__ import annotations
 
@@ -11,7 +10,7 @@ import numpy as np
 import pytest
 from detection_synth import gap_keepers
 
-from detection.defaults import PAPER_PIPELINE
+from detection.defaults import DEFAULT_PIPELINE
 from detection.explain import score_contributions
 from detection.pipeline import fit_model
 from detection.result import Detection, detect_tracks, result_object
@@ -19,7 +18,6 @@ from detection.words import state_parts, state_words
 from solver.discretize import Discretization
 
 LONG = {3, 11}  # the long-gap drivers of the pool
-REGRET = {"score": "regret"}  # the project's program, scored by the regret on the paper's states
 
 
 @pytest.fixture(scope="module")
@@ -28,8 +26,8 @@ def pool() -> Detection:
     detector does not flag exactly them on every seed of this toy pool (7 of 12 seeds; the
     SUMO test below is the real case); the tests assert the premise on this seed."""
     rng = np.random.default_rng(1)
-    model = fit_model(gap_keepers(rng, 20, 300, set()), PAPER_PIPELINE)
-    return detect_tracks(gap_keepers(rng, 20, 300, LONG), model, PAPER_PIPELINE, REGRET)
+    model = fit_model(gap_keepers(rng, 20, 300, set()), DEFAULT_PIPELINE)
+    return detect_tracks(gap_keepers(rng, 20, 300, LONG), model, DEFAULT_PIPELINE)
 
 
 def _pct(x: float) -> str:
@@ -102,8 +100,8 @@ def test_the_result_object_carries_every_explanation_as_json(pool: Detection) ->
 def test_the_paper_distance_is_explained_by_its_largest_state_term() -> None:
     rng = np.random.default_rng(8)
     tracks = gap_keepers(rng, 12, 200, {2})
-    model = fit_model(tracks, PAPER_PIPELINE)
-    det = detect_tracks(tracks, model, PAPER_PIPELINE, {"score": "distance"})
+    model = fit_model(tracks, DEFAULT_PIPELINE)
+    det = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"score": "distance"})
     assert det.detector.metric_ == "linf_visited"
     c = score_contributions(det.detector, det.P, det.counts)
     np.testing.assert_allclose(c.max(axis=1), det.detector.scores_, atol=1e-9)
