@@ -19,7 +19,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Self
 
 import numpy as np
 
@@ -62,7 +62,48 @@ class SimulationStats:
         return self.sim_seconds / self.wall_seconds if self.wall_seconds > 0 else float("inf")
 
 
-class Simulation:
+class OpenSumo:
+    """What every libsumo run of this process shares: at most one is open at a time (libsumo
+    holds one simulation per process), it is a context manager, and ``close`` stops SUMO and
+    removes the run's files once. A subclass calls ``_claim`` before starting SUMO and
+    ``_opened`` once it runs, and sets ``_ls`` (libsumo) and ``_tmp`` (its directory)."""
+
+    _ls: Any
+    _tmp: tempfile.TemporaryDirectory[str]
+
+    @staticmethod
+    def _claim() -> None:
+        if _active:
+            raise ScenarioError("a SUMO simulation is already open in this process (libsumo)")
+
+    def _opened(self) -> None:
+        _active.append(self)
+        self._open = True
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Stop SUMO and remove the run's files; safe to call more than once."""
+        if not getattr(self, "_open", False):
+            return
+        self._open = False
+        try:
+            self._ls.close()
+        finally:
+            _active.remove(self)
+            self._tmp.cleanup()
+
+
+class Simulation(OpenSumo):
     """A running SUMO scenario; iterate ``steps()`` for observations. Context manager."""
 
     def __init__(
@@ -74,8 +115,7 @@ class Simulation:
     ):
         """Start SUMO. ``work_dir``: where the run's temporary files go (default: the system's
         temporary directory); ``lanechange_output``: a file for SUMO's lane-change log."""
-        if _active:
-            raise ScenarioError("a SUMO simulation is already open in this process (libsumo)")
+        self._claim()
         import libsumo
 
         self.config = config
@@ -100,8 +140,7 @@ class Simulation:
         except BaseException:
             self._tmp.cleanup()
             raise
-        _active.append(self)
-        self._open = True
+        self._opened()
         self._init_state()
 
     def _start_sumo(self, lanechange_output: str | Path | None) -> None:
@@ -140,28 +179,6 @@ class Simulation:
         self._counts = dict(steps=0, vehicle_steps=0, collisions=0, teleports=0, commanded=0,
                             executed=0)  # fmt: skip
         self._wall_s = 0.0
-
-    def __enter__(self) -> Simulation:
-        return self
-
-    def __exit__(
-        self,
-        exc_type: type[BaseException] | None,
-        exc: BaseException | None,
-        tb: TracebackType | None,
-    ) -> None:
-        self.close()
-
-    def close(self) -> None:
-        """Stop SUMO and remove the run's files; safe to call more than once."""
-        if not getattr(self, "_open", False):
-            return
-        self._open = False
-        try:
-            self._ls.close()
-        finally:
-            _active.remove(self)
-            self._tmp.cleanup()
 
     def take_labels(self) -> dict[str, bool]:
         """Labels not yet handed out: none, the ring's are known from the start (``labels``)."""

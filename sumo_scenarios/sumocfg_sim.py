@@ -20,14 +20,13 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from types import TracebackType
 from typing import Any
 
 from observations.record import Observation
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.extract import observation_from_record
 from sumo_scenarios.reading import ScenarioError, read_record, start_sumo
-from sumo_scenarios.simulation import Simulation, SimulationStats, _active
+from sumo_scenarios.simulation import OpenSumo, Simulation, SimulationStats
 from sumo_scenarios.sumocfg import SumocfgConfig
 
 StepHook = Callable[[Any, int], None]  # (libsumo, step number) after every step
@@ -38,7 +37,7 @@ def _odometer(veh: Any, v: str) -> float:
     return float(veh.getDistance(v))
 
 
-class SumocfgSimulation:
+class SumocfgSimulation(OpenSumo):
     """A running ``.sumocfg``; iterate ``steps()`` for observations. Context manager.
 
     ``on_step`` and ``pos_of`` let a generated configuration keep its own per-step actions and
@@ -54,8 +53,7 @@ class SumocfgSimulation:
         on_step: StepHook | None = None,
         pos_of: PosOf = _odometer,
     ) -> None:
-        if _active:
-            raise ScenarioError("a SUMO simulation is already open in this process (libsumo)")
+        self._claim()
         import libsumo
 
         self.config = config
@@ -82,26 +80,7 @@ class SumocfgSimulation:
         except BaseException:
             self._tmp.cleanup()
             raise
-        _active.append(self)
-        self._open = True
-
-    def __enter__(self) -> SumocfgSimulation:
-        return self
-
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:  # fmt: skip
-        self.close()
-
-    def close(self) -> None:
-        """Stop SUMO and remove the run's files; safe to call more than once."""
-        if not getattr(self, "_open", False):
-            return
-        self._open = False
-        try:
-            self._ls.close()
-        finally:
-            _active.remove(self)
-            self._tmp.cleanup()
+        self._opened()
 
     def take_labels(self) -> dict[str, bool]:
         """Labels of the vehicles observed since the last call (empty without a pattern)."""
