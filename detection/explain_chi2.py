@@ -65,7 +65,7 @@ def explain_chi2(
 ) -> list[dict[str, Any]]:
     """One explanation per agent of a detector fitted with ``score="chi2"``."""
     feats, fit = det.features_, det.chi2_
-    contrib = fit.contributions(feats.X) if fit is not None else np.zeros_like(feats.X)
+    contrib = fit.contributions(feats.X)  # a chi2 fit always sets features_ and chi2_
     centre = np.median(feats.X, axis=0)
     centre[fit.used] = fit.location
     words = share_words(disc, feats.labels)
