@@ -158,10 +158,11 @@ def threshold_regret(
     anyway (30 of 80 agents of the low-density example in docs/detect.md, ROC AUC 0.53);
     ``eps`` or ``contamination`` are the way out there.
 
-    Until session 10 a first split with no majority below went straight to the fence, which
-    on recorded families cells flagged nobody in 22 of 254 (every one of them: F1 0, among them
-    a cell ranked at AUC 0.96); splitting the upper part again raised the mean F1 on 6 of the
-    24 families of the choice cells and lowered it on none (docs/families.md, "Session 10").
+    Why split again rather than take the fence at once: where Otsu's first cut lies below the
+    median (a clump of zero regrets splits off first), the fence flagged nobody in 22 of 254
+    recorded families cells (F1 0 in each, one ranked at AUC 0.96); splitting the upper part
+    again raises the mean F1 on 6 of the 24 families of the choice cells and lowers it on none
+    (docs/results.md, "Threshold rules for the regret").
     """
     s = _scores(regret)
     if s.size < 3:
