@@ -155,7 +155,7 @@ def threshold_regret(
     groups of regrets overlap (screen and measurements in docs/case-b.md), and a test of 2.5
     pooled standard deviations halved the aggressive profile's F1 (0.61 to 0.37). The price:
     where the regret carries no signal but spreads widely, the upper cluster is flagged
-    anyway (30 of 80 agents of the low-density example in docs/detect.md, ROC AUC 0.53);
+    anyway (18 of 80 agents of the low-density example in docs/detect.md, ROC AUC 0.38);
     ``eps`` or ``contamination`` are the way out there.
 
     Why split again rather than take the fence at once: where Otsu's first cut lies below the
