@@ -90,7 +90,7 @@ def _set_algorithm(h: Any, lp: LinearProgram, solver: str, warm: bool) -> str:
     algo = solver
     if solver == "auto":
         # a carried-over basis only helps simplex; cold, interior point is far faster on this
-        # program (200 synthetic agents: 5.7 s vs 43.7 s for dual simplex, docs/solver.md)
+        # program (200 synthetic agents: 7.0 s, dual simplex over 30 s; docs/solver.md, "Speed")
         algo = "simplex" if warm else "ipm"
     h.setOptionValue("solver", algo)
     if algo == "ipm":
