@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from experiments.case_a_data import paper_mdp
+from experiments.case_a.data import paper_mdp
 from solver import JointIRLDetector, SolveFailedError, policy_iteration
 
 IntArray = NDArray[np.int64]

@@ -58,7 +58,7 @@ def add_parser(sub: Any) -> None:
         help="families only: keep each cell's recording in DIR and read it from there when "
         "it is kept (a detector variant added later then costs its solves, not the "
         "simulations; about 1.3 MB per cell, 280 MB for a full run). A kept recording is "
-        "reused as it is: after a change to a simulator or to experiments.families_data, "
+        "reused as it is: after a change to a simulator or to experiments.families.data, "
         "give a new DIR",
     )
     p.add_argument(
@@ -77,13 +77,13 @@ def _run(args: argparse.Namespace) -> int:
         print(f"tas reproduce {args.case}: --ray runs the families benchmark only", file=sys.stderr)
         return 2
     if args.case == "case-a":
-        from experiments import case_a
+        from experiments.case_a import reproduce
 
-        return case_a.main(args)
+        return reproduce.main(args)
     if args.case == "families":
-        from experiments import families
+        from experiments.families import benchmark
 
-        return families.main(args)
-    from experiments import case_b
+        return benchmark.main(args)
+    from experiments.case_b import reproduce as case_b
 
     return case_b.main(args)

@@ -61,3 +61,56 @@ def test_only_the_ray_modules_import_ray() -> None:
         if "ray" in _imports(p)
     }
     assert found == RAY_IMPORTERS
+
+
+# experiments/: one subpackage per study, the pieces they share beside them
+STUDIES = {"case_a", "case_b", "families"}
+SHARED = {"__init__.py", "baselines.py", "cli.py", "plotting.py", "ray_tasks.py"}
+
+
+def _modules(path: Path) -> set[str]:
+    """Every module ``path`` imports (also inside functions), ``from P import m`` as ``P.m``."""
+    out: set[str] = set()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            base = ROOT.joinpath(*node.module.split("."))
+            subs = {a.name for a in node.names if (base / f"{a.name}.py").is_file()}
+            out |= {f"{node.module}.{s}" for s in subs} if subs else {node.module}
+    return out
+
+
+def _study(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 2 and parts[0] == "experiments" else None
+
+
+def test_experiments_is_one_subpackage_per_study_and_the_shared_pieces() -> None:
+    top = ROOT / "experiments"
+    assert {p.name for p in top.iterdir() if p.suffix == ".py"} == SHARED
+    packages = {p.name for p in top.iterdir() if (p / "__init__.py").is_file()}
+    assert packages == STUDIES
+    assert not list(top.glob("*/*/*.py"))  # one level of subpackages
+
+
+@pytest.mark.parametrize("study", sorted(STUDIES))
+def test_a_study_imports_no_other_study(study: str) -> None:
+    bad = {
+        f"{p.relative_to(ROOT)}: {m}"
+        for p in (ROOT / "experiments" / study).rglob("*.py")
+        for m in _modules(p)
+        if _study(m) not in (None, study)
+    }
+    assert not bad
+
+
+def test_the_shared_experiment_modules_import_no_study() -> None:
+    # the CLI dispatches to the studies' entry points; nothing else shared depends on a study
+    bad = {
+        f"{name}: {m}"
+        for name in SHARED - {"cli.py"}
+        for m in _modules(ROOT / "experiments" / name)
+        if _study(m) is not None
+    }
+    assert not bad

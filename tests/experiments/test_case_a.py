@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.case_a_data import (
+from experiments.case_a.data import (
     NORMAL_MEAN,
     all_policies,
     batched_policy_iteration,
@@ -21,9 +21,9 @@ from experiments.case_a_data import (
     reward_grid,
     sample_rewards,
 )
-from experiments.case_a_metrics import accuracy, f1_score, nc1, nc2, oracle_policy_labels
-from experiments.case_a_report import average, sweep_threshold
-from experiments.case_a_runs import RunResult, RunTask
+from experiments.case_a.metrics import accuracy, f1_score, nc1, nc2, oracle_policy_labels
+from experiments.case_a.report import average, sweep_threshold
+from experiments.case_a.runs import RunResult, RunTask
 from solver import policy_iteration
 
 
@@ -145,7 +145,7 @@ def test_average_is_over_runs_then_settings_and_sweep_finds_the_separating_eps()
 
 @pytest.mark.slow
 def test_quick_reproduction_writes_valid_outputs(tmp_path: Path) -> None:
-    from experiments import case_a
+    from experiments.case_a import reproduce as case_a
 
     args = argparse.Namespace(
         runs=None, seed=0, out=str(tmp_path), quick=True, anomaly_profile="all", jobs=1
@@ -194,7 +194,7 @@ def test_quick_reproduction_writes_valid_outputs(tmp_path: Path) -> None:
 
 
 def test_reproduce_rejects_a_non_positive_run_count(tmp_path: Path) -> None:
-    from experiments import case_a
+    from experiments.case_a import reproduce as case_a
 
     args = argparse.Namespace(
         runs=0, seed=0, out=str(tmp_path), quick=True, anomaly_profile="all", jobs=1

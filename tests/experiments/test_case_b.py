@@ -17,8 +17,8 @@ from experiments.baselines import (
     raw_series,
     summary_statistics,
 )
-from experiments.case_b_data import Bank, draw_selection
-from experiments.case_b_report import Outcome, aggregate, markdown_table
+from experiments.case_b.data import Bank, draw_selection
+from experiments.case_b.report import Outcome, aggregate, markdown_table
 
 
 def track(
@@ -68,8 +68,8 @@ def test_models_carry_the_training_dwelling_unless_the_variant_opts_out(
 ) -> None:
     from dataclasses import replace
 
-    from experiments.case_b_eval import models_for
-    from experiments.case_b_variants import REFERENCE_NAME, TERM_NAME, variants
+    from experiments.case_b.evaluate import models_for
+    from experiments.case_b.variants import REFERENCE_NAME, TERM_NAME, variants
 
     train = [track(f"t{k}", 40.0 if k < 6 else 80.0, 60, rng) for k in range(8)]
     by_name = {v.name: v for v in variants()}
@@ -83,8 +83,8 @@ def test_models_carry_the_training_dwelling_unless_the_variant_opts_out(
 
 
 def test_only_keeps_the_matching_rungs_and_the_default() -> None:
-    from experiments.case_b import select_variants
-    from experiments.case_b_variants import DEFAULT_NAME, REFERENCE_NAME, TERM_NAME, variants
+    from experiments.case_b.reproduce import select_variants
+    from experiments.case_b.variants import DEFAULT_NAME, REFERENCE_NAME, TERM_NAME, variants
 
     vs = variants()
     assert select_variants(vs, None) == vs and select_variants(vs, " , ") == vs
@@ -115,7 +115,7 @@ def test_summary_statistics_and_isolation_forest_find_an_obvious_outlier(
 @pytest.mark.sumo
 @pytest.mark.slow
 def test_quick_case_b_writes_table_results_and_figure(tmp_path: Path) -> None:
-    from experiments import case_b
+    from experiments.case_b import reproduce as case_b
 
     args = argparse.Namespace(runs=1, seed=3, out=str(tmp_path), quick=True,
                               anomaly_profile="cautious", jobs=2)  # fmt: skip

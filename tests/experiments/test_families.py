@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from experiments.baselines import accuracy_f1, roc_auc
-from experiments.families import DEFAULT, Cell, methods, score_cell
-from experiments.families_data import Family, all_families, quick_families
-from experiments.families_report import leave_one_out, markdown, per_family, per_rate
+from experiments.families.benchmark import DEFAULT, Cell, methods, score_cell
+from experiments.families.data import Family, all_families, quick_families
+from experiments.families.report import leave_one_out, markdown, per_family, per_rate
 from solver.thresholds import threshold_regret
 
 
@@ -76,7 +76,7 @@ def test_leave_one_source_out_chooses_on_the_other_sources() -> None:
 def test_the_printed_command_reruns_the_same_cells() -> None:
     import argparse
 
-    from experiments.families import _command
+    from experiments.families.benchmark import _command
 
     args = argparse.Namespace(seed=2, quick=False, runs=None, sources="ring")
     assert _command(args) == "tas reproduce families --seed 2 --sources ring"
@@ -87,7 +87,7 @@ def test_the_printed_command_reruns_the_same_cells() -> None:
 def test_threshold_rules_are_measured_on_recorded_cells(tmp_path: Path) -> None:
     import json
 
-    from experiments.families_thresholds import RULES, f1_of, load_cells, min_error_split
+    from experiments.families.thresholds import RULES, f1_of, load_cells, min_error_split
 
     rng = np.random.default_rng(0)
     y = np.r_[np.zeros(90, int), np.ones(10, int)]
@@ -107,7 +107,7 @@ def test_threshold_rules_are_measured_on_recorded_cells(tmp_path: Path) -> None:
 
 
 def test_leave_one_family_out_chooses_on_the_other_families() -> None:
-    from experiments.families_thresholds import leave_one_out as rules_out
+    from experiments.families.thresholds import leave_one_out as rules_out
 
     rows = []
     for rate in (0.1, 0.3):
@@ -137,8 +137,8 @@ def test_leave_one_family_out_chooses_on_the_other_families() -> None:
 def test_a_kept_recording_is_read_back_instead_of_recorded_again(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    import experiments.families_data as fd
-    from experiments.families import recorded
+    import experiments.families.data as fd
+    from experiments.families.benchmark import recorded
     from observations.record import Observation
 
     calls: list[int] = []

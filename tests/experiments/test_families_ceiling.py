@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from detection.tracks import AgentTrack
-from experiments.families_ceiling import FEATURES, ceiling, features
+from experiments.families.ceiling import FEATURES, ceiling, features
 
 pytest.importorskip("sklearn")
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from experiments.case_a_data import paper_mdp
+from experiments.case_a.data import paper_mdp
 from solver import policy_iteration
 
 # P[a, s, s2], states (slow,slow), (slow,fast), (fast,slow), (fast,fast); the paper's four matrices

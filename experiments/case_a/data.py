@@ -294,7 +294,7 @@ def ceiling_replications(
     that flags exactly the agents whose policy no normal agent has (the ceiling of any detector
     that sees policies). Returns (replications, 2): averaged (accuracy, F1) per replication.
     """
-    from experiments.case_a_metrics import oracle_policy_labels, score
+    from experiments.case_a.metrics import oracle_policy_labels, score
 
     P = paper_mdp()
     out = np.empty((replications, 2))

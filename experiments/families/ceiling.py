@@ -1,6 +1,6 @@
 """Are the benchmark's anomalies in the data at all? A supervised ceiling per family.
 
-``python3 -m experiments.families_ceiling --seed 0 --rate 0.2`` records one cell of every
+``python3 -m experiments.families.ceiling --seed 0 --rate 0.2`` records one cell of every
 quick family (and the dense and sparse ring) and prints, per cell:
 
 - the 5-fold cross-validated ROC AUC of a logistic regression *trained on the labels* over
@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from experiments.baselines import accel_of
-from experiments.families_data import Family
+from experiments.families.data import Family
 
 FOLLOW_GAP_M = 150.0  # a leader nearer than this counts as followed
 FEATURES = (
@@ -44,7 +44,7 @@ FEATURES = (
 
 def cells() -> list[Family]:
     """The quick families plus the dense (160) and sparse (60) ring at 150 s."""
-    from experiments.families_data import KINDS, quick_families
+    from experiments.families.data import KINDS, quick_families
 
     extra = [Family("ring", k, 150.0, {"n": n}) for n in (160, 60) for k in KINDS]
     return quick_families() + extra
@@ -82,8 +82,8 @@ def record_cell(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """Features (N, len(FEATURES)) and labels (N,) of one recording (a worker's entry point)."""
     from detection.tracks import tracks_from_observations
-    from experiments.families import MIN_SAMPLES
-    from experiments.families_data import record
+    from experiments.families.benchmark import MIN_SAMPLES
+    from experiments.families.data import record
 
     obs, labels = record(family, seed, rate)
     tracks = [t for t in tracks_from_observations(obs) if len(t) >= MIN_SAMPLES]

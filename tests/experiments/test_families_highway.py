@@ -11,7 +11,7 @@ import pytest
 
 pytest.importorskip("highway_env")
 
-from experiments.family_highway import record  # noqa: E402
+from experiments.families.highway import record  # noqa: E402
 from observations.record import Observation, observation_from_dict  # noqa: E402
 
 pytestmark = pytest.mark.slow

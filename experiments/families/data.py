@@ -7,7 +7,7 @@ A *family* is one source of traffic and one kind of anomalous driver:
 - ``open-road``: SUMO's own driver models (IDM + LC2013, Krauss + SL2015) on a motorway with on-
   and off-ramps, so drivers enter and leave mid-recording (``sumo_scenarios.open_road``);
 - ``highway-env``: an independent simulator's IDM and MOBIL vehicles
-  (``experiments.family_highway``).
+  (``experiments.families.highway``).
 
 Anomaly kinds everywhere: ``cautious``, ``aggressive`` and ``erratic`` (normal gaps and erratic
 speed keeping, with eager lane changes on the ring and the open road: neither of the other
@@ -98,7 +98,7 @@ def record(family: Family, seed: int, rate: float) -> tuple[list[Observation], d
         )
         return record_open_road(road)
     if family.source == "highway-env":
-        from experiments.family_highway import record as record_highway
+        from experiments.families.highway import record as record_highway
 
         return record_highway(seed, rate, family.kind, seconds=family.seconds)
     raise ValueError(f"unknown source {family.source!r}; expected one of {SOURCES}")

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.case_b_data import (
+from experiments.case_b.data import (
     Bank,
     SimResult,
     SimSpec,
@@ -31,9 +31,9 @@ from experiments.case_b_data import (
     run_simulations,
     training_tracks,
 )
-from experiments.case_b_eval import Task, TaskResult, Variant, models_for, run_task
-from experiments.case_b_report import aggregate, figure, markdown_table, write_outputs
-from experiments.case_b_variants import DEFAULT_NAME, variants
+from experiments.case_b.evaluate import Task, TaskResult, Variant, models_for, run_task
+from experiments.case_b.report import aggregate, figure, markdown_table, write_outputs
+from experiments.case_b.variants import DEFAULT_NAME, variants
 
 RATES = (0.1, 0.2, 0.3, 0.4)
 BASELINES = ["NC1", "NC2", "NC3", "NC4", "k-Shape", "KKM", "IsolationForest"]

@@ -22,8 +22,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from experiments.case_a_data import N_NORMAL_SETTINGS
-from experiments.case_a_runs import RunResult, RunTask, run_task
+from experiments.case_a.data import N_NORMAL_SETTINGS
+from experiments.case_a.runs import RunResult, RunTask, run_task
 
 ABLATIONS: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = (
     ("all fixes (default)", ()),
@@ -153,7 +153,7 @@ def _select(results: Iterable[RunResult], **match: Any) -> list[RunResult]:
 
 def main(args: argparse.Namespace) -> int:
     """Entry point of `tas reproduce case-a`; returns the exit code."""
-    from experiments import case_a_output
+    from experiments.case_a import output as case_a_output
 
     seed = int(getattr(args, "seed", 0) or 0)
     cfg = CaseAConfig.quick(seed) if getattr(args, "quick", False) else CaseAConfig(seed=seed)

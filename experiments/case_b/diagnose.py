@@ -1,6 +1,6 @@
 """Why the policy-based detector is weak on the SUMO ring: where the evidence is.
 
-``python -m experiments.case_b_diagnose [--seed S] [--seconds T]`` runs one test simulation per
+``python -m experiments.case_b.diagnose [--seed S] [--seconds T]`` runs one test simulation per
 anomaly profile (rate 0.4, the case-B test setting) and prints, for the paper's discretisation:
 
 - the states both groups visit at least 50 times, and on how many of them the pooled argmax
@@ -35,7 +35,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detection.pipeline import PipelineConfig, agent_counts
-from experiments.case_b_data import SimSpec, run_simulations
+from experiments.case_b.data import SimSpec, run_simulations
 from solver.discretize import Discretization
 
 # Headway cuts from the driver profiles (sumo_scenarios/config.py), not from any evaluation pool:

@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from experiments.case_a_data import AgentData, generate_agents, paper_mdp
-from experiments.case_a_metrics import oracle_policy_labels, score
+from experiments.case_a.data import AgentData, generate_agents, paper_mdp
+from experiments.case_a.metrics import oracle_policy_labels, score
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

@@ -13,8 +13,8 @@ from numpy.typing import NDArray
 from detection.pipeline import PipelineConfig, TransitionModel, fit_model
 from detection.tracks import AgentTrack
 from experiments.baselines import CLUSTERING, NAIVE, accuracy_f1
-from experiments.case_b_data import Selection
-from experiments.case_b_report import Outcome, ScoreTrace
+from experiments.case_b.data import Selection
+from experiments.case_b.report import Outcome, ScoreTrace
 
 EPS = (0.05, 0.1, 0.15)
 

@@ -1,6 +1,6 @@
 """`tas reproduce families`: the detection benchmark over traffic families.
 
-Every cell is one recording (family, seed, anomaly rate; ``experiments.families_data``) scored by
+Every cell is one recording (family, seed, anomaly rate; ``experiments.families.data``) scored by
 the detector variants and the baselines on the same drivers: those with at least
 ``MIN_SAMPLES`` samples (a driver seen for less than that is scored by nobody). The detector runs
 exactly as ``tas detect FILE`` does (transition model and majority dwelling from the recording
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from experiments.families_data import RATES, Family, all_families, quick_families
+from experiments.families.data import RATES, Family, all_families, quick_families
 from solver.thresholds import mad_fence
 
 MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
@@ -92,7 +92,7 @@ def recorded(cell: Cell, keep: Path | None = None) -> tuple[list[Any], dict[str,
     """The cell's observations and labels: read from ``keep`` when a previous run kept them
     there, else recorded (and kept there when ``keep`` is given). The file is named by the
     cell alone: a recording kept before a change to a simulator is reused as it is."""
-    from experiments.families_data import record
+    from experiments.families.data import record
 
     if keep is None:
         return record(cell.family, cell.seed, cell.rate)
@@ -227,7 +227,7 @@ def run_cells(
 
 
 def main(args: argparse.Namespace) -> int:
-    from experiments.families_report import write_outputs
+    from experiments.families.report import write_outputs
 
     fams = quick_families() if args.quick else all_families()
     if args.sources:

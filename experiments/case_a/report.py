@@ -13,8 +13,8 @@ from typing import Any
 
 import numpy as np
 
-from experiments.case_a_metrics import nc1, nc2, score
-from experiments.case_a_runs import RunResult
+from experiments.case_a.metrics import nc1, nc2, score
+from experiments.case_a.runs import RunResult
 
 # Table I of the paper (accuracy, F1), for side-by-side reading.
 PAPER_TABLE_I: dict[str, tuple[float, float]] = {

@@ -6,7 +6,7 @@ ranking is the detector's own: only the cut moves), chooses a rule by leave one 
 by leave one family out on the ``--choose`` directories, and reports every rule, and the chosen
 one, on the ``--report`` directories (cells no choice used):
 
-    python3 -m experiments.families_thresholds --choose out/a out/b --report out/c out/d
+    python3 -m experiments.families.thresholds --choose out/a out/b --report out/c out/d
 
 Every rule sees the regrets alone (no labels), flags nobody at or below ``REGRET_FLOOR``, and
 keeps the paper's |M^c| > |M| (the cluster below the cut holds the majority; where a split
@@ -40,8 +40,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from experiments.baselines import accuracy_f1
-from experiments.families import DEFAULT
-from experiments.families_report import choose_left_out
+from experiments.families.benchmark import DEFAULT
+from experiments.families.report import choose_left_out
 from solver.thresholds import REGRET_FLOOR, mad_fence, threshold_regret, two_cluster_split
 
 FloatArray = NDArray[np.float64]

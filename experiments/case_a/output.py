@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from experiments import case_a_report as rep
-from experiments.case_a_data import (
+from experiments.case_a import report as rep
+from experiments.case_a.data import (
     NORMAL_MEAN,
     ceiling_replications,
     equivalence_classes,
@@ -18,10 +18,10 @@ from experiments.case_a_data import (
     policy_label,
     reward_grid,
 )
-from experiments.case_a_runs import RunResult, milp_slack_penalty
+from experiments.case_a.runs import RunResult, milp_slack_penalty
 
 if TYPE_CHECKING:
-    from experiments.case_a import CaseAConfig
+    from experiments.case_a.reproduce import CaseAConfig
 
 MAIN_METHODS = (
     "eps=0.01",
@@ -186,7 +186,7 @@ def _ceiling_spread(cfg: CaseAConfig) -> str:
 
 
 def _ablation(results: list[RunResult]) -> tuple[str, list[dict[str, Any]]]:
-    from experiments.case_a import ABLATIONS
+    from experiments.case_a.reproduce import ABLATIONS
 
     rows, json_rows = [], []
     for name, _ in ABLATIONS:

@@ -107,7 +107,7 @@ Speed: 150 s with 60 vehicles take about 10-13 s of wall time on one core; ``_St
 answers highway-env's neighbour query and collision pre-check with numpy on the straight lanes
 (identical observations to ``Road``'s loops on 40 s runs, about twice as fast).
 
-    python -m experiments.family_highway --seed 0 --anomaly-rate 0.2 --kind cautious \
+    python -m experiments.families.highway --seed 0 --anomaly-rate 0.2 --kind cautious \
         --out obs.jsonl --labels labels.json
 """
 

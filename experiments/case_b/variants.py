@@ -11,7 +11,7 @@ from dataclasses import replace
 
 from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
 from detection.pipeline import PipelineConfig
-from experiments.case_b_eval import EPS, Variant, with_detector, with_pipeline
+from experiments.case_b.evaluate import EPS, Variant, with_detector, with_pipeline
 from solver.discretize import Discretization
 
 AS_PRINTED = Variant(
