@@ -66,8 +66,6 @@ from solver.result import SolveInfo
 ROOT = Path(__file__).resolve().parents[1]
 JSON_OUT = ROOT / "out" / "bench_scale.json"
 PNG_OUT = ROOT / "docs" / "figures" / "scale.png"
-OBJ_TOL = 1e-6  # relative objective gap that counts as the same optimum
-R0_TOL = 1e-4  # max |R_0 - R_0^ipm| reported as the same R_0 (degenerate optima may differ)
 METHODS = ("simplex", "ipm", "pdlp", "service")
 Row = dict[str, Any]
 

@@ -114,3 +114,42 @@ def test_the_shared_experiment_modules_import_no_study() -> None:
         if _study(m) is not None
     }
     assert not bad
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str]:
+    """One import circle in ``graph`` (module -> modules it imports), or [] when there is none."""
+    done: set[str] = set()
+
+    def visit(node: str, path: list[str]) -> list[str]:
+        if node in path:
+            return path[path.index(node) :] + [node]
+        if node in done:
+            return []
+        for nxt in sorted(graph.get(node, ())):
+            found = visit(nxt, [*path, node])
+            if found:
+                return found
+        done.add(node)
+        return []
+
+    for start in sorted(graph):
+        found = visit(start, [])
+        if found:
+            return found
+    return []
+
+
+def test_cycle_finds_a_circle_and_only_a_circle() -> None:
+    assert _cycle({"a": {"b"}, "b": {"c"}, "c": {"a"}}) == ["a", "b", "c", "a"]
+    assert _cycle({"a": {"b", "c"}, "b": {"c"}, "c": set()}) == []
+
+
+def test_no_import_circle_in_experiments() -> None:
+    # lazy imports and TYPE_CHECKING imports count: a circle is a circle in the design
+    graph = {
+        ".".join(p.relative_to(ROOT).with_suffix("").parts): {
+            m for m in _modules(p) if m.startswith("experiments.")
+        }
+        for p in (ROOT / "experiments").rglob("*.py")
+    }
+    assert _cycle(graph) == []

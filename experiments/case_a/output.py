@@ -5,11 +5,12 @@ from __future__ import annotations
 import json
 from dataclasses import asdict
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 
 from experiments.case_a import report as rep
+from experiments.case_a.config import ABLATIONS, CaseAConfig
 from experiments.case_a.data import (
     NORMAL_MEAN,
     ceiling_replications,
@@ -19,9 +20,6 @@ from experiments.case_a.data import (
     reward_grid,
 )
 from experiments.case_a.runs import RunResult, milp_slack_penalty
-
-if TYPE_CHECKING:
-    from experiments.case_a.reproduce import CaseAConfig
 
 MAIN_METHODS = (
     "eps=0.01",
@@ -186,8 +184,6 @@ def _ceiling_spread(cfg: CaseAConfig) -> str:
 
 
 def _ablation(results: list[RunResult]) -> tuple[str, list[dict[str, Any]]]:
-    from experiments.case_a.reproduce import ABLATIONS
-
     rows, json_rows = [], []
     for name, _ in ABLATIONS:
         sel = (

@@ -16,75 +16,14 @@ import json
 import os
 import sys
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from experiments.case_a.data import N_NORMAL_SETTINGS
+from experiments.case_a.config import ABLATIONS, CaseAConfig
 from experiments.case_a.runs import RunResult, RunTask, run_task
-
-ABLATIONS: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = (
-    ("all fixes (default)", ()),
-    ("elastic=False", (("elastic", False),)),
-    ("drop_uninformative=False", (("drop_uninformative", False),)),
-    ("normalize=False", (("normalize", False),)),
-    ('beta_mode="variable" (floor = beta)', (("beta_mode", "variable"),)),
-    (
-        'beta_mode="variable", beta_floor=0 (as printed)',
-        (("beta_mode", "variable"), ("beta_floor", 0.0)),
-    ),
-    (
-        "as printed: variable beta >= 0, no fixes",
-        (
-            ("beta_mode", "variable"),
-            ("beta_floor", 0.0),
-            ("elastic", False),
-            ("drop_uninformative", False),
-            ("normalize", False),
-        ),
-    ),
-)
-
-
-@dataclass(frozen=True)
-class CaseAConfig:
-    """Everything a case-A reproduction depends on."""
-
-    runs: int = 10
-    seed: int = 0
-    gamma: float = 0.9
-    sigma: float = 0.05
-    lam: float = 10.0
-    eps: tuple[float, ...] = (0.01, 0.1, 0.5)
-    settings: tuple[int, ...] = N_NORMAL_SETTINGS
-    milp_time_limit_s: float = 20.0
-    grid_points: int = 21
-    sensitivity_gammas: tuple[float, ...] = (0.1, 0.3, 0.5, 0.7, 0.9, 0.95)
-    sensitivity_sigmas: tuple[float, ...] = (0.02, 0.05, 0.1, 0.2)
-    sensitivity_runs: int = 10
-    ablation_runs: int = 10
-    equivalence_gammas: tuple[float, ...] = (0.5, 0.7, 0.9, 0.95, 0.99)
-    ceiling_samples: int = 50000
-    ceiling_replications: int = 100
-
-    @classmethod
-    def quick(cls, seed: int = 0) -> CaseAConfig:
-        """A reduced run (under a minute) that still exercises every table and figure."""
-        return cls(
-            runs=1,
-            seed=seed,
-            milp_time_limit_s=2.0,
-            grid_points=7,
-            sensitivity_gammas=(0.7, 0.9),
-            sensitivity_sigmas=(0.05, 0.1),
-            sensitivity_runs=1,
-            ablation_runs=1,
-            equivalence_gammas=(0.9,),
-            ceiling_samples=2000,
-            ceiling_replications=2,
-        )
 
 
 def _task(cfg: CaseAConfig, kind: str, n_normal: int, run: int, **kw: Any) -> RunTask:
@@ -145,10 +84,6 @@ def run_tasks(tasks: Sequence[RunTask], jobs: int) -> list[RunResult]:
     finally:
         bar.close()
     return out
-
-
-def _select(results: Iterable[RunResult], **match: Any) -> list[RunResult]:
-    return [r for r in results if all(getattr(r.task, k) == v for k, v in match.items())]
 
 
 def main(args: argparse.Namespace) -> int:
