@@ -31,18 +31,13 @@ from typing import Any
 
 import httpx
 
-from experiments.baselines import roc_auc
+from detection.metrics import f1, roc_auc
 
 
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def f1(flagged: set[str], truth: set[str]) -> float:
-    tp = len(flagged & truth)
-    return 2 * tp / (len(flagged) + len(truth)) if flagged or truth else 1.0
 
 
 def _wait_ready(c: httpx.Client, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
@@ -123,6 +118,14 @@ def watch(args: argparse.Namespace, extra_env: dict[str, str], quiet: bool) -> d
     return {"rows": rows, "delays": d}
 
 
+def _poll_f1(flags: dict[str, bool], truth: set[str]) -> float:
+    """F1 of one poll's flags; 1 when there is nothing to find and nothing is flagged (a
+    perfect poll, where F1 itself has no true positive to count)."""
+    if not truth and not any(flags.values()):
+        return 1.0
+    return f1([a in truth for a in flags], list(flags.values()))
+
+
 def _row(got: dict[str, Any], prev: dict[str, bool] | None, minute: float) -> dict[str, Any]:
     agents, labels = got["agents"], got["labels"]
     flags = {a["agent_id"]: bool(a["flagged"]) for a in agents}
@@ -133,7 +136,7 @@ def _row(got: dict[str, Any], prev: dict[str, bool] | None, minute: float) -> di
     return {
         "min": minute, "agents": len(flags),
         "flagged": sum(flags.values()), "anomalous": len(truth),
-        "f1": f1({a for a, v in flags.items() if v}, truth),
+        "f1": _poll_f1(flags, truth),
         "auc": roc_auc([bool(labels.get(a["agent_id"])) for a in agents],
                        [a.get("score", a["distance"]) for a in agents]),
         "persist": persist,

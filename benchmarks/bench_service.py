@@ -22,7 +22,7 @@ from typing import Any
 
 import httpx
 
-from experiments.baselines import roc_auc
+from detection.metrics import roc_auc
 from observations.record import Observation
 from service.app import create_app
 from service.results import SolveSummary

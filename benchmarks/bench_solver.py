@@ -37,6 +37,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from detection.metrics import accuracy_f1, f1_columns
 from experiments.case_a.data import paper_mdp
 from solver import JointIRLDetector, SolveFailedError, policy_iteration
 
@@ -196,13 +197,6 @@ def score_sets(seed: int) -> dict[str, list[tuple[NDArray[np.float64], IntArray]
             pis = trajectory_policies(rng, P, rewards(rng, rng.random(27), 50, n_anom, 0.05), 60)
             out["trajectory"].append((JointIRLDetector().fit(P, pis).scores_, y))
     return out
-
-
-def accuracy_f1(y: IntArray, flagged: IntArray) -> tuple[float, float]:
-    tp = int(np.sum((y == 1) & (flagged == 1)))
-    fp = int(np.sum((y == 0) & (flagged == 1)))
-    fn = int(np.sum((y == 1) & (flagged == 0)))
-    return float(np.mean(y == flagged)), (2 * tp / (2 * tp + fp + fn) if tp else 0.0)
 
 
 def threshold_table(seed: int) -> None:
@@ -374,8 +368,8 @@ def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> N
             d = det.detector
             y = np.array([int(labels[a]) for a in det.agent_ids], dtype=np.int64)
             acc, f1 = accuracy_f1(y, d.labels_)
-            best = max(accuracy_f1(y, (d.scores_ > t).astype(np.int64))[1]
-                       for t in np.r_[0.0, np.unique(d.scores_)])  # fmt: skip
+            cuts = np.r_[0.0, np.unique(d.scores_)]
+            best = float(f1_columns(y, np.asarray(d.scores_)[:, None] > cuts[None, :]).max())
             print(
                 f"| {seed} | {y.size} | {mode} | {acc:.3f} / {f1:.3f} | {best:.3f} "
                 f"| {d.solve_.seconds:.2f} | {disagreement(tracks, labels)} |",

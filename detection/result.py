@@ -149,20 +149,24 @@ def human_table(det: Detection) -> str:
 def label_scores(det: Detection, labels: dict[str, bool]) -> dict[str, Any]:
     """Flags against ground truth (agent id -> anomalous), over the scored agents that have a
     label: counts, precision, recall and F1 (None where a ratio has no denominator)."""
+    from detection.metrics import precision_recall_f1  # sklearn.metrics: about 1 s to import
+
     d = det.detector
     flagged = np.asarray(d.scores_) > d.threshold_
-    pairs = [
-        (labels[a], bool(f)) for a, f in zip(det.agent_ids, flagged, strict=True) if a in labels
-    ]
-    tp = sum(1 for y, f in pairs if y and f)
-    fp = sum(1 for y, f in pairs if not y and f)
-    fn = sum(1 for y, f in pairs if y and not f)
-    precision = tp / (tp + fp) if tp + fp else None
-    recall = tp / (tp + fn) if tp + fn else None
-    f1 = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None
-    return {"labelled": len(pairs), "anomalous": tp + fn, "true_positives": tp,
-            "false_positives": fp, "false_negatives": fn, "precision": precision,
-            "recall": recall, "f1": f1}  # fmt: skip
+    known = [k for k, a in enumerate(det.agent_ids) if a in labels]
+    y = np.array([labels[det.agent_ids[k]] for k in known], dtype=bool)
+    f = flagged[known].astype(bool)
+    precision, recall, f1 = precision_recall_f1(y, f)
+    return {
+        "labelled": len(known),
+        "anomalous": int(y.sum()),
+        "true_positives": int(np.sum(y & f)),
+        "false_positives": int(np.sum(~y & f)),
+        "false_negatives": int(np.sum(y & ~f)),
+        "precision": precision,
+        "recall": recall,
+        "f1": f1,
+    }
 
 
 def label_line(scores: dict[str, Any]) -> str:

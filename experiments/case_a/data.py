@@ -294,7 +294,8 @@ def ceiling_replications(
     that flags exactly the agents whose policy no normal agent has (the ceiling of any detector
     that sees policies). Returns (replications, 2): averaged (accuracy, F1) per replication.
     """
-    from experiments.case_a.metrics import oracle_policy_labels, score
+    from detection.metrics import f1_columns
+    from experiments.case_a.metrics import oracle_policy_labels
 
     P = paper_mdp()
     out = np.empty((replications, 2))
@@ -302,13 +303,12 @@ def ceiling_replications(
         draws = [sample_rewards(n, rng, sigma=sigma) for n in settings for _ in range(runs)]
         pi, _ = batched_policy_iteration(P, np.vstack([r for r, _ in draws]), gamma)
         pi = pi.reshape(len(draws), N_AGENTS, -1)
-        scores = np.array(
-            [
-                (s.accuracy, s.f1)
-                for (_, mask), p in zip(draws, pi, strict=True)
-                for s in [score(mask.astype(np.int64), oracle_policy_labels(p, mask))]
-            ]
-        )
+        Y = np.stack([mask for _, mask in draws], axis=1)  # (N_AGENTS, draws)
+        F = np.stack(
+            [oracle_policy_labels(p, mask) for (_, mask), p in zip(draws, pi, strict=True)],
+            axis=1,
+        ).astype(bool)
         # equal runs per setting: the mean over runs then settings is the overall mean
+        scores = np.column_stack([(Y == F).mean(axis=0), f1_columns(Y, F)])  # (draws, 2)
         out[k] = scores.mean(axis=0)
     return out

@@ -3,7 +3,8 @@
 Labels are 0/1 arrays with 1 = anomalous (the positive class). Accuracy is the fraction of agents
 classified correctly. F1 = 2 / (1/precision + 1/recall), precision = TP / predicted anomalies,
 recall = TP / actual anomalies; F1 is 0 when nothing is flagged (precision undefined) or when no
-flag is right (TP = 0), the usual convention and the one that gives NC1 its 0 in Table I.
+flag is right (TP = 0), the usual convention and the one that gives NC1 its 0 in Table I. Both
+are ``detection.metrics``'s; this module checks the labels first (a case-A label is 0 or 1).
 """
 
 from __future__ import annotations
@@ -12,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from detection import metrics
 
 IntArray = NDArray[np.int64]
 
@@ -36,19 +39,12 @@ def _pair(y_true: ArrayLike, y_pred: ArrayLike) -> tuple[NDArray[np.bool_], NDAr
 
 def accuracy(y_true: ArrayLike, y_pred: ArrayLike) -> float:
     """Fraction of agents whose predicted label equals the true one."""
-    t, p = _pair(y_true, y_pred)
-    return float(np.mean(t == p))
+    return metrics.accuracy_f1(*_pair(y_true, y_pred))[0]
 
 
 def f1_score(y_true: ArrayLike, y_pred: ArrayLike) -> float:
     """F1 of the anomalous class; 0 when nothing is flagged or no flag is correct."""
-    t, p = _pair(y_true, y_pred)
-    tp = int(np.sum(t & p))
-    if tp == 0:
-        return 0.0
-    precision = tp / int(p.sum())
-    recall = tp / int(t.sum())
-    return 2.0 / (1.0 / precision + 1.0 / recall)
+    return metrics.f1(*_pair(y_true, y_pred))
 
 
 @dataclass(frozen=True)
@@ -60,7 +56,8 @@ class Score:
 
 
 def score(y_true: ArrayLike, y_pred: ArrayLike) -> Score:
-    return Score(accuracy=accuracy(y_true, y_pred), f1=f1_score(y_true, y_pred))
+    acc, f1 = metrics.accuracy_f1(*_pair(y_true, y_pred))
+    return Score(accuracy=acc, f1=f1)
 
 
 def nc1(n_agents: int) -> IntArray:

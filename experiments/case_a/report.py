@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from detection import metrics
 from experiments.case_a.metrics import nc1, nc2, score
 from experiments.case_a.runs import RunResult
 
@@ -85,19 +86,25 @@ def sweep_threshold(
     smallest and largest such eps and the score. This looks at the ground truth: it is a
     ceiling for the fixed-eps rules, not a method."""
     scored_by_eps: list[tuple[tuple[float, float], float, Averaged]] = []
-    for eps in values:
-        scored = []
-        for r in results:
-            d = r.d_paper if use == "raw" else r.scores
-            if d.size == 0:
-                continue
-            s = score(r.anomalous.astype(np.int64), (d > eps).astype(np.int64))
-            scored.append(_with_metric(r, "sweep", (s.accuracy, s.f1)))
+    runs = [(r, r.d_paper if use == "raw" else r.scores) for r in results]
+    # every eps of a run in one call: (accuracy, F1) arrays over ``values``
+    swept = [(r, _at_every_eps(r.anomalous, d, values)) for r, d in runs if d.size]
+    for k, eps in enumerate(values):
+        scored = [_with_metric(r, "sweep", (float(a[k]), float(f[k]))) for r, (a, f) in swept]
         avg = average(scored, "sweep")
         scored_by_eps.append(((round(avg.f1, 12), round(avg.accuracy, 12)), float(eps), avg))
     best_key = max(k for k, _, _ in scored_by_eps)
     best = [(e, a) for k, e, a in scored_by_eps if k == best_key]
     return best[0][0], best[-1][0], best[0][1]
+
+
+def _at_every_eps(
+    y: np.ndarray, d: np.ndarray, values: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Accuracy and F1 (each (len(values),)) of flagging ``d > eps`` for every eps."""
+    flags = d[:, None] > values[None, :]  # (N, k)
+    y = np.asarray(y, dtype=bool)
+    return (flags == y[:, None]).mean(axis=0), metrics.f1_columns(y, flags)
 
 
 def fmt(x: float) -> str:

@@ -34,6 +34,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
+from detection.metrics import best_f1, f1, roc_auc
 from detection.pipeline import PipelineConfig, agent_counts
 from experiments.case_b.data import SimSpec, run_simulations
 from solver.discretize import Discretization
@@ -123,16 +124,6 @@ REGRET_SCREEN: dict[str, dict[str, object]] = {
 dwelling from the model (the majority's dwelling is then estimated from the pool)."""
 
 
-def f1_score(y: NDArray[np.bool_], flagged: NDArray[np.bool_]) -> float:
-    tp = float(np.sum(y & flagged))
-    return 2 * tp / max(2 * tp + float(np.sum(~y & flagged)) + float(np.sum(y & ~flagged)), 1.0)
-
-
-def best_f1(y: NDArray[np.bool_], score: NDArray[np.float64]) -> float:
-    """F1 at the best threshold (chosen with the labels: an upper bound for any rule)."""
-    return max([f1_score(y, score > t) for t in np.unique(score)] + [f1_score(y, score >= -np.inf)])
-
-
 def regret_screen(seed: int, jobs: int, match: str = "") -> None:
     """Print the ``--regret`` table (see the module docstring) for the configurations whose
     name contains ``match``."""
@@ -175,21 +166,11 @@ def regret_screen(seed: int, jobs: int, match: str = "") -> None:
                 sc = np.asarray(det.detector.scores_, dtype=np.float64)
                 if kw.get("score") == "regret":
                     sc = np.asarray(det.detector.regret_, dtype=np.float64)
-                aucs.append(auc(yy, sc))
+                aucs.append(roc_auc(yy, sc))
                 best.append(best_f1(yy, sc))
-                auto.append(f1_score(yy, det.detector.labels_ == 1))
+                auto.append(f1(yy, det.detector.labels_ == 1))
             print(f"| {name} | {prof} | {np.mean(aucs):.2f} | {np.mean(best):.2f} | "
                   f"{np.mean(auto):.2f} |")  # fmt: skip
-
-
-def auc(y: NDArray[np.bool_], score: NDArray[np.float64]) -> float:
-    """ROC AUC of ``score`` for the positive class ``y`` (ties count one half)."""
-    pos, neg = score[y], score[~y]
-    if pos.size == 0 or neg.size == 0:
-        return float("nan")
-    greater = (pos[:, None] > neg[None, :]).mean()
-    ties = (pos[:, None] == neg[None, :]).mean()
-    return float(greater + 0.5 * ties)
 
 
 def policy_disagreement(Q: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -219,9 +200,9 @@ def diagnose(tracks: list, anomalous: NDArray[np.bool_], cfg: PipelineConfig) ->
     return {
         "shared_states": float(shared.sum()),
         "shared_states_with_different_action": float(differ.sum()),
-        "auc_policy_disagreement": auc(y, policy_disagreement(Q)),
-        "auc_median_gap": auc(y, gaps),
-        "auc_share_of_normal_top_state": auc(y, -share_top),
+        "auc_policy_disagreement": roc_auc(y, policy_disagreement(Q)),
+        "auc_median_gap": roc_auc(y, gaps),
+        "auc_share_of_normal_top_state": roc_auc(y, -share_top),
     }
 
 

@@ -10,9 +10,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from detection.metrics import accuracy_f1
 from detection.pipeline import PipelineConfig, TransitionModel, fit_model
 from detection.tracks import AgentTrack
-from experiments.baselines import CLUSTERING, NAIVE, accuracy_f1
+from experiments.baselines import CLUSTERING, NAIVE
 from experiments.case_b.data import Selection
 from experiments.case_b.report import Outcome, ScoreTrace
 

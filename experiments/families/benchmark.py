@@ -69,7 +69,7 @@ def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
 
 def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
          pred: NDArray[np.int64], **extra: Any) -> dict[str, Any]:  # fmt: skip
-    from experiments.baselines import accuracy_f1, best_f1, roc_auc
+    from detection.metrics import accuracy_f1, best_f1, roc_auc
 
     acc, f1 = accuracy_f1(y, pred)
     ranking = [float(v) if np.isfinite(v) else None for v in np.asarray(s, dtype=np.float64)]

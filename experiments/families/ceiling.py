@@ -99,7 +99,7 @@ def ceiling(X: NDArray[np.float64], y: NDArray[np.int64], seed: int) -> float:
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
 
-    from experiments.baselines import roc_auc
+    from detection.metrics import roc_auc
 
     clf = make_pipeline(StandardScaler(), LogisticRegression(max_iter=2000))
     folds = StratifiedKFold(5, shuffle=True, random_state=seed)
@@ -108,7 +108,7 @@ def ceiling(X: NDArray[np.float64], y: NDArray[np.int64], seed: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from experiments.baselines import roc_auc
+    from detection.metrics import roc_auc
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from experiments.baselines import accuracy_f1
+from detection import metrics
 from experiments.families.benchmark import DEFAULT
 from experiments.families.report import choose_left_out
 from solver.thresholds import REGRET_FLOOR, mad_fence, threshold_regret, two_cluster_split
@@ -126,7 +126,7 @@ def f1_of(row: dict[str, Any], rule: Rule) -> float:
     flags = np.zeros(reg.size, dtype=np.int64)
     if ok.any():
         flags[ok] = reg[ok] > rule(reg[ok])
-    return accuracy_f1(np.array(row["y"], dtype=np.int64), flags)[1]
+    return metrics.f1(np.array(row["y"], dtype=np.int64), flags)
 
 
 def family_means(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:

@@ -134,19 +134,3 @@ def test_streaming_every_kth_sample(tracks: list[AgentTrack]) -> None:
     assert s.shape == (31,) and int(np.argmax(s)) == 30
 
 
-def test_roc_auc_counts_ties_half_and_needs_both_classes() -> None:
-    from experiments.baselines import roc_auc
-
-    assert roc_auc([1, 0, 0, 1], [0.9, 0.1, 0.5, 0.5]) == 0.875
-    assert roc_auc([0, 1], [1.0, 0.0]) == 0.0
-    assert np.isnan(roc_auc([1, 1], [0.1, 0.2]))
-
-
-def test_best_f1_is_the_best_cut_of_the_ranking_and_keeps_ties_together() -> None:
-    from experiments.baselines import best_f1
-
-    # cuts after 1, 2, 3, 4 agents: F1 2/3, 1/2, 4/5, 2/3
-    assert best_f1([1, 0, 1, 0], [0.9, 0.8, 0.7, 0.1]) == pytest.approx(0.8)
-    # the two tied agents are flagged together or not at all: 2/3, not 1
-    assert best_f1([1, 0, 0], [0.5, 0.5, 0.1]) == pytest.approx(2 / 3)
-    assert best_f1([0, 0], [0.3, 0.1]) == 0.0

@@ -12,7 +12,6 @@ import pytest
 from detection.tracks import AgentTrack
 from experiments.baselines import (
     _larger_is_normal,
-    accuracy_f1,
     isolation_forest,
     raw_series,
     summary_statistics,
@@ -30,13 +29,6 @@ def track(
     speed = 28.0 + rng.normal(0, 0.3, n)
     return AgentTrack(agent, t, speed, np.full(n, np.nan), lane, speed + rng.normal(0, 0.2, n),
                       gap + rng.normal(0, 2.0, n))  # fmt: skip
-
-
-def test_accuracy_and_f1_known_values() -> None:
-    y = np.array([0, 0, 1, 1, 1])
-    assert accuracy_f1(y, np.array([0, 1, 1, 1, 0])) == (0.6, pytest.approx(2 / 3))
-    assert accuracy_f1(y, np.zeros(5, dtype=np.int64)) == (0.4, 0.0)
-    assert accuracy_f1(np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.int64)) == (1.0, 0.0)
 
 
 def test_selection_has_exact_anomaly_count_and_no_repeats(rng: np.random.Generator) -> None:

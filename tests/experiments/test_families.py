@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.baselines import accuracy_f1, roc_auc
+from detection.metrics import accuracy_f1, roc_auc
 from experiments.families.benchmark import DEFAULT, Cell, methods, score_cell
 from experiments.families.data import Family, all_families, quick_families
 from experiments.families.report import leave_one_out, markdown, per_family, per_rate

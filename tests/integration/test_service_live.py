@@ -20,7 +20,7 @@ from typing import Any
 import httpx
 import pytest
 
-from experiments.baselines import roc_auc
+from detection.metrics import roc_auc
 from service.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings

@@ -16,7 +16,7 @@ from typing import Any
 import httpx
 import pytest
 
-from experiments.baselines import roc_auc
+from detection.metrics import roc_auc
 from sumo_scenarios.configs import write_motorway
 from sumo_scenarios.routes import lane_shapes
 

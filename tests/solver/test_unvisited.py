@@ -6,13 +6,8 @@ import numpy as np
 import pytest
 from solver_cases import partial_agents, random_model
 
+from detection.metrics import f1
 from solver import JointIRLDetector
-
-
-def f1(y: np.ndarray, flagged: np.ndarray) -> float:
-    tp = int(np.sum((y == 1) & (flagged == 1)))
-    wrong = int(np.sum(y != flagged))
-    return 2 * tp / (2 * tp + wrong) if tp else 0.0
 
 
 def violation(det: JointIRLDetector, P: np.ndarray, pis: np.ndarray, mode: str) -> float:
