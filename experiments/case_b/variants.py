@@ -40,8 +40,8 @@ def variants() -> list[Variant]:
     v5 = with_detector(v4, "+ fixed margin", beta_mode="fixed", beta_floor=None)
     v6 = with_pipeline(v5, DISTANCE_NAME, min_state_samples=DEFAULT_PIPELINE.min_state_samples)
     *beyond, last = beyond_policy(v6)
-    # fixed thresholds are reported for the method as printed, the last distance rung (the
-    # default until the regret rungs) and the default only
+    # fixed thresholds are reported for the method as printed, the last rung that scores the
+    # distance and the default only
     quiet = [replace(v, eps=()) for v in (v1, v2, v3, v4, v5, *beyond)]
     ladder = [v0, *quiet[:5], v6, *quiet[5:], last]
     if last.pipeline != DEFAULT_PIPELINE or _params(last.detector) != _params(DEFAULT_DETECTOR):
@@ -85,10 +85,10 @@ def beyond_policy(v: Variant) -> list[Variant]:
     states it spends its time in (``score="regret"``), which sees *where* drivers settle, the
     difference the distance cannot see (docs/case-b.md). Then the margin 0.01 (rewards at a
     scale where the regret's floor of 1 % of R_0's range is not dominated by the tie-break
-    terms) and the unvisited-state rows for every action (the minority can no longer set R_0
-    on the states only it visits). Last, the majority-dwelling term: R_0 must also make the
+    terms) and the unvisited-state rows for every action (with them, the minority cannot
+    set R_0 on the states only it visits). Last, the majority-dwelling term: R_0 must also make the
     states where the majority (the larger occupancy cluster) spends its time the best reachable ones
-    (``dwell_weight``), so that which group R_0 follows on the shared states is no longer left
+    (``dwell_weight``), so that which group R_0 follows on the shared states is not left
     to the policies, which both groups share there. That rung estimates the majority's
     dwelling from the pool alone (``reference=False``); the default takes it from the training
     trajectories instead (``TransitionModel.dwelling``, their larger occupancy cluster): at 40 %

@@ -11,7 +11,8 @@ from typing import Any
 
 import numpy as np
 
-METRICS = ("auc", "accuracy", "f1", "f1_best")  # f1_best: rows since session 9
+# a row of a kept cells.jsonl without one of them (``f1_best``) counts as NaN in the means
+METRICS = ("auc", "accuracy", "f1", "f1_best")
 
 
 def _mean(xs: list[float]) -> float:

@@ -15,8 +15,8 @@ in the default, which first splits the part above the cut again):
 
 - ``otsu (the default)``: ``threshold_regret`` (Otsu's split of the regrets clipped at 0,
   split again above the cut while the drivers above it are no minority);
-- ``otsu, then the fence``: the default until session 10, the fence wherever Otsu's first
-  split leaves no majority below;
+- ``otsu, then the fence``: Otsu's split of the regrets clipped at 0, and the fence wherever
+  that split leaves no majority below (no second split above the cut);
 - ``otsu, log``: Otsu's split of log(regret + floor);
 - ``min error``: Kittler and Illingworth's minimum-error split (two Gaussians of their own
   weights and spreads; Otsu's criterion assumes equal spreads, so a small and wide anomalous
@@ -95,8 +95,8 @@ def _otsu(y: FloatArray) -> float:
 
 RULES: dict[str, Rule] = {
     "otsu (the default)": threshold_regret,
-    # the default until session 10: the fence wherever Otsu's first split leaves no majority
-    "otsu, then the fence (until session 10)": _with_majority(_otsu, log=False),
+    # the default's first split alone: the fence wherever it leaves no majority below
+    "otsu, then the fence": _with_majority(_otsu, log=False),
     "otsu, log": _with_majority(_otsu, log=True),
     "min error": _with_majority(min_error_split, log=False),
     "min error, log": _with_majority(min_error_split, log=True),
