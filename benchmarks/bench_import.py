@@ -34,10 +34,12 @@ import numpy as np
 FRAME_RATE_HZ = 25.0
 ROAD_M = 420.0
 LANE_SPEEDS_MPS = (24.0, 30.0, 36.0)  # rightmost to leftmost, both carriageways
-TRACKS_HEADER = ("frame,id,x,y,width,height,xVelocity,yVelocity,xAcceleration,yAcceleration,"
-                 "frontSightDistance,backSightDistance,dhw,thw,ttc,precedingXVelocity,"
-                 "precedingId,followingId,leftPrecedingId,leftAlongsideId,leftFollowingId,"
-                 "rightPrecedingId,rightAlongsideId,rightFollowingId,laneId")  # fmt: skip
+TRACKS_HEADER = (
+    "frame,id,x,y,width,height,xVelocity,yVelocity,xAcceleration,yAcceleration,"
+    "frontSightDistance,backSightDistance,dhw,thw,ttc,precedingXVelocity,"
+    "precedingId,followingId,leftPrecedingId,leftAlongsideId,leftFollowingId,"
+    "rightPrecedingId,rightAlongsideId,rightFollowingId,laneId"
+)
 
 
 def _vehicles(frames: int, rows: int, rng: np.random.Generator) -> dict[str, np.ndarray]:
@@ -55,8 +57,9 @@ def _vehicles(frames: int, rows: int, rng: np.random.Generator) -> dict[str, np.
             out["dir"].append(np.full(start.size, direction))
             out["v"].append(np.full(start.size, LANE_SPEEDS_MPS[k]))
             truck = rng.random(start.size) < (0.3 if k == 0 else 0.0)
-            out["length"].append(np.where(truck, rng.uniform(12, 16, start.size),
-                                          rng.uniform(4, 5, start.size)))  # fmt: skip
+            out["length"].append(
+                np.where(truck, rng.uniform(12, 16, start.size), rng.uniform(4, 5, start.size))
+            )
     cat = {k: np.concatenate(v) for k, v in out.items()}
     order = np.lexsort((cat["lane"], cat["start"]))  # ids in order of entry
     return {k: v[order] for k, v in cat.items()}
@@ -100,8 +103,10 @@ def write_recording(directory: Path, frames: int, rows: int, seed: int = 0) -> P
         fh.write("id,width,height,initialFrame,finalFrame,numFrames,class,drivingDirection\n")
         for k in range(n):
             cls = "Truck" if veh["length"][k] > 10 else "Car"
-            fh.write(f"{ids[k]},{veh['length'][k]:.2f},2.00,{veh['start'][k] + 1},"
-                     f"{end[k] + 1},{counts[k]},{cls},{veh['dir'][k]}\n")  # fmt: skip
+            fh.write(
+                f"{ids[k]},{veh['length'][k]:.2f},2.00,{veh['start'][k] + 1},"
+                f"{end[k] + 1},{counts[k]},{cls},{veh['dir'][k]}\n"
+            )
     (directory / "01_recordingMeta.csv").write_text(
         "id,frameRate,locationId,speedLimit,duration,upperLaneMarkings,lowerLaneMarkings\n"
         f"1,{FRAME_RATE_HZ:g},1,-1,{frames / FRAME_RATE_HZ:.2f},7.0;11.0;15.0;19.0,"
@@ -121,8 +126,13 @@ def _child(argv: list[str], env: dict[str, str] | None = None) -> tuple[float, f
     """Wall time [s], CPU time [s] and peak resident memory [MiB] of one command, run under a
     small Python parent of its own (Linux: ``ru_maxrss`` in KiB of its only child)."""
     t0 = time.perf_counter()
-    done = subprocess.run([sys.executable, "-c", _MEASURE, *argv], check=True, env=env,
-                          stdout=subprocess.PIPE, text=True)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-c", _MEASURE, *argv],
+        check=True,
+        env=env,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
     wall = time.perf_counter() - t0
     cpu, peak_kib = done.stdout.split()[-2:]
     return wall, float(cpu), int(peak_kib) / 1024.0
@@ -170,13 +180,45 @@ print(f"iterparse: {n} vehicles", file=sys.stderr)
 def sumo_fcd(directory: Path, seconds: float) -> Path:
     """FCD of a SUMO run: a 3 km three-lane road, three vehicle types, ``seconds`` long."""
     net, routes, fcd = directory / "net.net.xml", directory / "r.rou.xml", directory / "fcd.xml"
-    subprocess.run(["netgenerate", "--grid", "--grid.x-number", "2", "--grid.y-number", "1",
-                    "--grid.length", "3000", "--default.lanenumber", "3", "--default.speed",
-                    "36", "--output-file", str(net)], check=True, capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            "netgenerate",
+            "--grid",
+            "--grid.x-number",
+            "2",
+            "--grid.y-number",
+            "1",
+            "--grid.length",
+            "3000",
+            "--default.lanenumber",
+            "3",
+            "--default.speed",
+            "36",
+            "--output-file",
+            str(net),
+        ],
+        check=True,
+        capture_output=True,
+    )
     routes.write_text(ROUTES.format(end=seconds))
-    subprocess.run(["sumo", "-n", str(net), "-r", str(routes), "--end", str(seconds),
-                    "--seed", "1", "--no-step-log", "--no-warnings", "--fcd-output", str(fcd)],
-                   check=True)  # fmt: skip
+    subprocess.run(
+        [
+            "sumo",
+            "-n",
+            str(net),
+            "-r",
+            str(routes),
+            "--end",
+            str(seconds),
+            "--seed",
+            "1",
+            "--no-step-log",
+            "--no-warnings",
+            "--fcd-output",
+            str(fcd),
+        ],
+        check=True,
+    )
     return fcd
 
 
@@ -191,12 +233,25 @@ def bench_fcd(work: Path, durations: list[float]) -> None:
         d.mkdir(parents=True, exist_ok=True)
         fcd = sumo_fcd(d, seconds)
         samples = fcd.read_bytes().count(b"<vehicle ")
-        cmd = [sys.executable, "-m", "tas.cli", "import", "fcd", str(fcd), "-o",
-               str(d / "obs.jsonl"), "--vtypes", str(d / "r.rou.xml"), "--quiet"]  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "tas.cli",
+            "import",
+            "fcd",
+            str(fcd),
+            "-o",
+            str(d / "obs.jsonl"),
+            "--vtypes",
+            str(d / "r.rou.xml"),
+            "--quiet",
+        ]
         w, c, m = _child(cmd)
         iw, ic, im = _child([sys.executable, "-c", ITERPARSE_SCRIPT, str(fcd)])
-        print(f"| {seconds:g} s | {samples} | {fcd.stat().st_size / 2**20:.0f} | {w:.1f} / "
-              f"{c:.1f} | {m:.0f} | {iw:.1f} / {ic:.1f} | {im:.0f} |")  # fmt: skip
+        print(
+            f"| {seconds:g} s | {samples} | {fcd.stat().st_size / 2**20:.0f} | {w:.1f} / "
+            f"{c:.1f} | {m:.0f} | {iw:.1f} / {ic:.1f} | {im:.0f} |"
+        )
 
 
 def main() -> None:
@@ -205,8 +260,14 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=100_000)
     ap.add_argument("--dir", default=None, help="keep the recording and output here")
     ap.add_argument("--lxd-io", default=None, metavar="DIR", help="lxd-io installed in DIR")
-    ap.add_argument("--fcd", type=float, nargs="+", default=None, metavar="SECONDS",
-                    help="instead: tas import fcd on SUMO runs of these lengths [s]")  # fmt: skip
+    ap.add_argument(
+        "--fcd",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="SECONDS",
+        help="instead: tas import fcd on SUMO runs of these lengths [s]",
+    )
     args = ap.parse_args()
     work = Path(args.dir or tempfile.mkdtemp(prefix="bench_import_"))
     work.mkdir(parents=True, exist_ok=True)
@@ -219,15 +280,21 @@ def main() -> None:
     tracks = write_recording(data, args.frames, args.rows)
     n_rows = sum(1 for _ in open(tracks)) - 1
     size_mib = tracks.stat().st_size / 2**20
-    print(f"recording: {n_rows} rows, {args.frames} frames, {size_mib:.0f} MiB "
-          f"(written in {time.perf_counter() - t0:.1f} s)")  # fmt: skip
+    print(
+        f"recording: {n_rows} rows, {args.frames} frames, {size_mib:.0f} MiB "
+        f"(written in {time.perf_counter() - t0:.1f} s)"
+    )
     out = work / "obs.jsonl"
     cmd = [sys.executable, "-m", "tas.cli", "import", "highd", str(tracks), "-o", str(out)]
-    print(f"load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())} "
-          f"({os.cpu_count()} cores)")  # fmt: skip
+    print(
+        f"load average before: {' '.join(f'{x:.1f}' for x in os.getloadavg())} "
+        f"({os.cpu_count()} cores)"
+    )
     wall, cpu, peak = _child(cmd)
-    print("| tool | rows | wall [s] | CPU [s] | peak memory [MiB] |\n|---|---|---|---|---|\n"
-          f"| tas import highd | {n_rows} | {wall:.1f} | {cpu:.1f} | {peak:.0f} |")  # fmt: skip
+    print(
+        "| tool | rows | wall [s] | CPU [s] | peak memory [MiB] |\n|---|---|---|---|---|\n"
+        f"| tas import highd | {n_rows} | {wall:.1f} | {cpu:.1f} | {peak:.0f} |"
+    )
     if args.lxd_io:
         (data / "01_highway.png").write_bytes(b"")  # lxd-io lists a recording with its image only
         path = os.pathsep.join([args.lxd_io, os.environ.get("PYTHONPATH", "")])

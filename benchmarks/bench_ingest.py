@@ -59,12 +59,16 @@ def traffic(agents: int, n: int, seed: int = 0) -> list[Observation]:
             has = gap[k] < 140.0
             out.append(
                 Observation(
-                    f"veh{k}", t, round(float(speed[k]), 2), int(lane[k]),
-                    round(float(acc[k]), 2), f"veh{k + 1}" if has else None,
+                    f"veh{k}",
+                    t,
+                    round(float(speed[k]), 2),
+                    int(lane[k]),
+                    round(float(acc[k]), 2),
+                    f"veh{k + 1}" if has else None,
                     round(float(speed[k] + 1.0), 2) if has else None,
                     round(float(gap[k]), 2) if has else None,
                 )
-            )  # fmt: skip
+            )
         speed = np.clip(speed + acc, 15.0, 40.0)
         gap = np.clip(gap + rng.normal(0.0, 3.0, agents), 2.0, 160.0)
         t += 1.0
@@ -154,8 +158,17 @@ def bench_http(bodies: list[bytes], size: int, persist: bool) -> tuple[float, fl
     port = _free_port()
     with tempfile.TemporaryDirectory() as d:
         env = dict(os.environ, TAS_DATA_DIR=d, TAS_SOLVER__PERIOD_S="3600")
-        cmd = [sys.executable, "-m", "tas.cli", "serve", "--no-scenario", "--port", str(port),
-               "--log-level", "warning"] + ([] if persist else ["--no-persist"])  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "tas.cli",
+            "serve",
+            "--no-scenario",
+            "--port",
+            str(port),
+            "--log-level",
+            "warning",
+        ] + ([] if persist else ["--no-persist"])
         proc = subprocess.Popen(cmd, env=env)
         try:
             with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=60.0) as c:

@@ -92,8 +92,10 @@ def watch(args: argparse.Namespace, extra_env: dict[str, str], quiet: bool) -> d
             t0 = time.monotonic()
             prev: dict[str, bool] | None = None
             if not quiet:
-                print("| wall min | window end [s] | agents | flagged | anomalous | F1 | AUC "
-                      "| persist |\n|---|---|---|---|---|---|---|---|")  # fmt: skip
+                print(
+                    "| wall min | window end [s] | agents | flagged | anomalous | F1 | AUC "
+                    "| persist |\n|---|---|---|---|---|---|---|---|"
+                )
             while time.monotonic() - t0 < args.minutes * 60:
                 time.sleep(args.poll)
                 got = poll(c)
@@ -103,9 +105,12 @@ def watch(args: argparse.Namespace, extra_env: dict[str, str], quiet: bool) -> d
                 prev = {a["agent_id"]: bool(a["flagged"]) for a in got["agents"]}
                 rows.append(row)
                 if not quiet:
-                    print(f"| {row['min']:.1f} | {row['end']:.0f} | {row['agents']} "
-                          f"| {row['flagged']} | {row['anomalous']} | {row['f1']:.2f} "
-                          f"| {row['auc']:.2f} | {row['persist']:.3f} |", flush=True)  # fmt: skip
+                    print(
+                        f"| {row['min']:.1f} | {row['end']:.0f} | {row['agents']} "
+                        f"| {row['flagged']} | {row['anomalous']} | {row['f1']:.2f} "
+                        f"| {row['auc']:.2f} | {row['persist']:.3f} |",
+                        flush=True,
+                    )
             d = delays(c)
     finally:
         proc.terminate()
@@ -131,17 +136,24 @@ def _row(got: dict[str, Any], prev: dict[str, bool] | None, minute: float) -> di
     flags = {a["agent_id"]: bool(a["flagged"]) for a in agents}
     truth = {a for a in flags if labels.get(a)}
     common = [a for a in flags if prev is not None and a in prev]
-    persist = (sum(flags[a] == prev[a] for a in common) / len(common)
-               if prev is not None and common else float("nan"))  # fmt: skip
+    persist = (
+        sum(flags[a] == prev[a] for a in common) / len(common)
+        if prev is not None and common
+        else float("nan")
+    )
     return {
-        "min": minute, "agents": len(flags),
-        "flagged": sum(flags.values()), "anomalous": len(truth),
+        "min": minute,
+        "agents": len(flags),
+        "flagged": sum(flags.values()),
+        "anomalous": len(truth),
         "f1": _poll_f1(flags, truth),
-        "auc": roc_auc([bool(labels.get(a["agent_id"])) for a in agents],
-                       [a.get("score", a["distance"]) for a in agents]),
+        "auc": roc_auc(
+            [bool(labels.get(a["agent_id"])) for a in agents],
+            [a.get("score", a["distance"]) for a in agents],
+        ),
         "persist": persist,
         "end": max((a["last_t"] for a in agents), default=float("nan")),
-    }  # fmt: skip
+    }
 
 
 def summary(rows: list[dict[str, Any]], from_min: float) -> dict[str, float] | None:
@@ -166,27 +178,42 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=8.0, help="wall minutes to watch")
     ap.add_argument("--poll", type=float, default=15.0, help="wall seconds between polls")
     ap.add_argument("--from-min", type=float, default=3.0, help="polls counted from this minute")
-    ap.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
-                    help="a setting for tas serve (repeatable)")  # fmt: skip
-    ap.add_argument("--matrix", action="store_true",
-                    help="every anomaly profile at 105 and 160 vehicles, one row each")  # fmt: skip
+    ap.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a setting for tas serve (repeatable)",
+    )
+    ap.add_argument(
+        "--matrix",
+        action="store_true",
+        help="every anomaly profile at 105 and 160 vehicles, one row each",
+    )
     args = ap.parse_args()
     env = dict(e.split("=", 1) for e in args.env)
     if args.matrix:
-        print("| profile | vehicles | polls | F1 >= 0.75 | median F1 | median AUC "
-              "| persistence >= 0.95 | mean persistence |")  # fmt: skip
+        print(
+            "| profile | vehicles | polls | F1 >= 0.75 | median F1 | median AUC "
+            "| persistence >= 0.95 | mean persistence |"
+        )
         print("|---|---|---|---|---|---|---|---|")
         for profile in PROFILES:
             for n in DENSITIES:
-                run_env = {**env, "TAS_SCENARIO__ANOMALY_PROFILE": profile,
-                           "TAS_SCENARIO__N_VEHICLES": str(n)}  # fmt: skip
+                run_env = {
+                    **env,
+                    "TAS_SCENARIO__ANOMALY_PROFILE": profile,
+                    "TAS_SCENARIO__N_VEHICLES": str(n),
+                }
                 s = summary(watch(args, run_env, quiet=True)["rows"], args.from_min)
                 if s is None:
                     print(f"| {profile} | {n} | 0 | | | | | |", flush=True)
                     continue
-                print(f"| {profile} | {n} | {s['polls']} | {s['f1_ok']:.0%} | {s['f1']:.2f} "
-                      f"| {s['auc']:.2f} | {s['persist_ok']:.0%} | {s['persist']:.3f} |",
-                      flush=True)  # fmt: skip
+                print(
+                    f"| {profile} | {n} | {s['polls']} | {s['f1_ok']:.0%} | {s['f1']:.2f} "
+                    f"| {s['auc']:.2f} | {s['persist_ok']:.0%} | {s['persist']:.3f} |",
+                    flush=True,
+                )
         return 0
     got = watch(args, env, quiet=False)
     rows, d = got["rows"], got["delays"]

@@ -43,16 +43,21 @@ def record(args: argparse.Namespace) -> tuple[list[list[Observation]], dict[str,
     truth: dict[str, bool] = {}
     for k in range(args.rings):
         cfg = ScenarioConfig(
-            seconds=args.seconds, seed=args.seed + k, anomaly_rate=0.1, anomaly_profile="mixed",
+            seconds=args.seconds,
+            seed=args.seed + k,
+            anomaly_rate=0.1,
+            anomaly_profile="mixed",
             n_vehicles=args.vehicles,
-        )  # fmt: skip
+        )
         with ScenarioProcess(cfg, batch_seconds=args.step) as proc:
             truth.update({f"{k}.{a}": bad for a, bad in proc.labels().items()})
             runs.append([[replace(o, agent_id=f"{k}.{o.agent_id}") for o in b] for b in proc])
     batches = [[o for run in runs for o in run[i]] for i in range(min(map(len, runs)))]
     n = sum(map(len, batches))
-    print(f"recorded {n} observations of {args.rings} x {args.vehicles} vehicles, "
-          f"{args.seconds:g} s simulated, in {time.perf_counter() - t0:.1f} s wall")  # fmt: skip
+    print(
+        f"recorded {n} observations of {args.rings} x {args.vehicles} vehicles, "
+        f"{args.seconds:g} s simulated, in {time.perf_counter() - t0:.1f} s wall"
+    )
     return batches, truth
 
 
@@ -118,8 +123,10 @@ def sliding(args: argparse.Namespace, batches: list[list[Observation]]) -> Solve
         secs = sorted(s.seconds for s in ss)
         p90 = secs[min(len(secs) - 1, int(0.9 * len(secs)))]
         its = statistics.median(s.iterations for s in ss)
-        print(f"| {name} | {statistics.median(secs):.3f} | {p90:.3f} | {its:.0f} |"
-              f" {sum(s.warm_start for s in ss)}/{len(ss)} |")  # fmt: skip
+        print(
+            f"| {name} | {statistics.median(secs):.3f} | {p90:.3f} | {its:.0f} |"
+            f" {sum(s.warm_start for s in ss)}/{len(ss)} |"
+        )
     print(f"largest relative objective difference warm vs cold simplex: {worst:.1e}")
     return warm
 

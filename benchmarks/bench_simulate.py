@@ -37,8 +37,10 @@ from sumo_scenarios.process import ScenarioCrashed, ScenarioProcess
 from sumo_scenarios.simulation import SimulationStats
 from sumo_scenarios.sumocfg import SumocfgConfig
 
-_HEADER = ("| scenario | vehicles | step [s] | sim [s] | loop wall [s] | speed-up | end-to-end [s] "
-           "| vehicles/step | lane changes | collisions | teleports |")  # fmt: skip
+_HEADER = (
+    "| scenario | vehicles | step [s] | sim [s] | loop wall [s] | speed-up | end-to-end [s] "
+    "| vehicles/step | lane changes | collisions | teleports |"
+)
 
 
 def run_one(
@@ -92,8 +94,10 @@ def sumocfg_rows(base: ScenarioConfig, vehicles: list[int]) -> None:
         with tempfile.TemporaryDirectory(prefix="bench-sumocfg-") as tmp:
             ring = write_ring(Path(tmp) / "ring", dataclasses.replace(base, n_vehicles=n))
             motorway = write_motorway(Path(tmp) / "motorway", n, seed=base.seed)
-            for name, path in (("ring .sumocfg (SUMO's LC2013)", ring),
-                               ("motorway .sumocfg", motorway)):  # fmt: skip
+            for name, path in (
+                ("ring .sumocfg (SUMO's LC2013)", ring),
+                ("motorway .sumocfg", motorway),
+            ):
                 cfg = SumocfgConfig(sumocfg=str(path), seconds=base.warmup_s + base.seconds)
                 _run_row(name, n, cfg)
 
@@ -115,19 +119,29 @@ def coverage(config: ScenarioConfig) -> None:
     accel = np.array([o.accel for o in obs], dtype=float)
     has = ~np.isnan(gap)
     n_agents = len({o.agent_id for o in obs})
-    print(f"\n{len(obs)} observations, {n_agents} agents, mean speed {speed.mean():.2f} m/s, "
-          f"leader within range {100 * has.mean():.1f} %")  # fmt: skip
+    print(
+        f"\n{len(obs)} observations, {n_agents} agents, mean speed {speed.mean():.2f} m/s, "
+        f"leader within range {100 * has.mean():.1f} %"
+    )
     print("speed  :", _hist(speed, disc.speed_cuts_mps, ["<27", "27..31", ">=31"]))
-    print("dv     :", _hist((lead - speed)[has], disc.dv_cuts_mps, ["<-4", "-4..4", ">=4"]),
-          "(samples with a leader)")  # fmt: skip
-    print("gap    :", _hist(gap[has], disc.gap_cuts_m, ["<50", "50..100", ">=100"]),
-          "(samples with a leader)")  # fmt: skip
+    print(
+        "dv     :",
+        _hist((lead - speed)[has], disc.dv_cuts_mps, ["<-4", "-4..4", ">=4"]),
+        "(samples with a leader)",
+    )
+    print(
+        "gap    :",
+        _hist(gap[has], disc.gap_cuts_m, ["<50", "50..100", ">=100"]),
+        "(samples with a leader)",
+    )
     print("accel  :", _hist(accel, disc.accel_cuts_mps2, ["decel", "keep", "accel"]))
     states = disc.states(speed, lead, gap)
     counts = Counter(states.tolist())
     labels = disc.state_labels()
-    print(f"states visited: {len(counts)} of {disc.n_states}; with >= 0.1 % of samples: "
-          f"{sum(c >= 0.001 * len(obs) for c in counts.values())}")  # fmt: skip
+    print(
+        f"states visited: {len(counts)} of {disc.n_states}; with >= 0.1 % of samples: "
+        f"{sum(c >= 0.001 * len(obs) for c in counts.values())}"
+    )
     print("| state | samples | share |")
     print("|---|---|---|")
     for s, c in sorted(counts.items(), key=lambda kv: -kv[1]):
@@ -136,8 +150,10 @@ def coverage(config: ScenarioConfig) -> None:
     for o, s in zip(obs, states.tolist(), strict=True):
         by_agent.setdefault(o.agent_id, set()).add(s)
     sizes = np.array([len(v) for v in by_agent.values()])
-    print(f"states visited per agent: median {np.median(sizes):.0f}, min {sizes.min()}, "
-          f"max {sizes.max()}")  # fmt: skip
+    print(
+        f"states visited per agent: median {np.median(sizes):.0f}, min {sizes.min()}, "
+        f"max {sizes.max()}"
+    )
 
 
 def by_kind(config: ScenarioConfig) -> None:
@@ -158,15 +174,19 @@ def by_kind(config: ScenarioConfig) -> None:
         last_lane[o.agent_id] = o.lane
     hours = cfg.seconds / 3600.0
     print(f"\nmixed run, anomaly rate 0.4, {cfg.seconds:g} s, seed {cfg.seed}")
-    print("| kind | agents | median gap [m] | gap p10..p90 [m] | mean speed [m/s] "
-          "| lane changes per agent-hour |")  # fmt: skip
+    print(
+        "| kind | agents | median gap [m] | gap p10..p90 [m] | mean speed [m/s] "
+        "| lane changes per agent-hour |"
+    )
     print("|---|---|---|---|---|---|")
     for k in ("normal", "cautious", "aggressive"):
         agents = sum(1 for v in kind.values() if v == k)
         g, v = np.array(rows[k]["gap"]), np.array(rows[k]["speed"])
         p10, p50, p90 = np.percentile(g, [10, 50, 90])
-        print(f"| {k} | {agents} | {p50:.1f} | {p10:.1f}..{p90:.1f} | {v.mean():.2f} "
-              f"| {changes[k] / agents / hours:.1f} |")  # fmt: skip
+        print(
+            f"| {k} | {agents} | {p50:.1f} | {p10:.1f}..{p90:.1f} | {v.mean():.2f} "
+            f"| {changes[k] / agents / hours:.1f} |"
+        )
 
 
 def main() -> int:
@@ -177,12 +197,16 @@ def main() -> int:
     ap.add_argument("--steps", type=float, nargs="+", default=[0.5])
     ap.add_argument("--coverage", action="store_true", help="bin histograms of the default run")
     ap.add_argument("--sumocfg", action="store_true", help="also rows through --sumocfg's path")
-    ap.add_argument("--anomaly-profile", choices=ANOMALY_PROFILES, default="cautious",
-                    help="the anomalous drivers (cautious ones keep 20 m: a dense ring cannot "
-                    "insert them)")  # fmt: skip
+    ap.add_argument(
+        "--anomaly-profile",
+        choices=ANOMALY_PROFILES,
+        default="cautious",
+        help="the anomalous drivers (cautious ones keep 20 m: a dense ring cannot insert them)",
+    )
     args = ap.parse_args()
-    base = ScenarioConfig(seconds=args.seconds, seed=args.seed, anomaly_rate=0.2,
-                          anomaly_profile=args.anomaly_profile)  # fmt: skip
+    base = ScenarioConfig(
+        seconds=args.seconds, seed=args.seed, anomaly_rate=0.2, anomaly_profile=args.anomaly_profile
+    )
     speed_table(base, args.vehicles, args.steps)
     if args.sumocfg:
         sumocfg_rows(base, args.vehicles)

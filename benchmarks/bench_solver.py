@@ -348,15 +348,31 @@ def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> N
     from detection.result import detect_tracks
     from detection.tracks import read_tracks
 
-    print("| seed | agents | unvisited | auto acc / F1 | best-eps F1 | solve [s] "
-          "| disagreement normal / anomalous |")  # fmt: skip
+    print(
+        "| seed | agents | unvisited | auto acc / F1 | best-eps F1 | solve [s] "
+        "| disagreement normal / anomalous |"
+    )
     print("|---|---|---|---|---|---|---|")
     for seed in seeds:
         with tempfile.TemporaryDirectory() as tmp:
             obs, lab = Path(tmp) / "obs.jsonl", Path(tmp) / "labels.json"
-            cmd = [sys.executable, "-m", "tas.cli", "simulate", "--seconds", f"{seconds:g}",
-                   "--seed", str(seed), "--anomaly-rate", f"{rate:g}", "--out", str(obs),
-                   "--labels", str(lab), "--quiet"]  # fmt: skip
+            cmd = [
+                sys.executable,
+                "-m",
+                "tas.cli",
+                "simulate",
+                "--seconds",
+                f"{seconds:g}",
+                "--seed",
+                str(seed),
+                "--anomaly-rate",
+                f"{rate:g}",
+                "--out",
+                str(obs),
+                "--labels",
+                str(lab),
+                "--quiet",
+            ]
             subprocess.run(cmd, check=True, capture_output=True)
             labels = json.loads(lab.read_text())
             tracks = read_tracks(obs)
@@ -430,8 +446,10 @@ def main() -> None:
     if args.coupling:
         coupling_table(args.seed)
         return
-    print("| agents | run | merged | HiGHS | blocks | rows | nonzeros | assembly [s] "
-          "| solve [s] | status |")  # fmt: skip
+    print(
+        "| agents | run | merged | HiGHS | blocks | rows | nonzeros | assembly [s] "
+        "| solve [s] | status |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for N in args.agents:
         merges = [True] if args.no_unmerged or N > args.unmerged_max else [True, False]

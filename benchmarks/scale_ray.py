@@ -85,8 +85,11 @@ def bench_ray(pool: Pool, N: int, runs: int, kw: dict[str, Any]) -> list[Row]:
             for phase, inp in (("cold", base), ("warm, 10 % churn", held)):
                 m = _measure(det, inp)
                 got.setdefault((backend, phase), []).append(m)
-                print(f"  N={N} {backend} {phase}: {m['status']} in {m['wall_s']:.2f} s "
-                      f"({m['rounds']} rounds)", flush=True)  # fmt: skip
+                print(
+                    f"  N={N} {backend} {phase}: {m['status']} in {m['wall_s']:.2f} s "
+                    f"({m['rounds']} rounds)",
+                    flush=True,
+                )
             if placement is not None:
                 placement.close()
     return [_row(N, b, p, ms, got[("threads", p)]) for (b, p), ms in got.items()]
@@ -97,16 +100,25 @@ def _row(N: int, backend: str, phase: str, ms: list[dict[str, Any]], ref: list[A
         return float(statistics.median(m[k] for m in ms))
 
     rounds = med("rounds")
-    row: Row = {"N": N, "backend": backend, "phase": phase, "runs": len(ms),
-                "status": ",".join(sorted({m["status"] for m in ms})),
-                "solver": ms[-1]["solver"], "blocks": ms[-1]["blocks"], "rounds": rounds,
-                "load": os.getloadavg()[0]}  # fmt: skip
+    row: Row = {
+        "N": N,
+        "backend": backend,
+        "phase": phase,
+        "runs": len(ms),
+        "status": ",".join(sorted({m["status"] for m in ms})),
+        "solver": ms[-1]["solver"],
+        "blocks": ms[-1]["blocks"],
+        "rounds": rounds,
+        "load": os.getloadavg()[0],
+    }
     for k in ("wall_s", "master_s", "sub_s", "transfer_s", "shipped", "sub_cpu_s", "master_cpu_s"):
         row[k] = med(k)
     for k in ("master_s", "sub_s", "transfer_s"):
         row[k.replace("_s", "_per_round_s")] = row[k] / max(rounds, 1.0)
-    gaps = [abs(m["objective"] - r["objective"]) / max(1.0, abs(r["objective"]))
-            for m, r in zip(ms, ref, strict=True)]  # fmt: skip
+    gaps = [
+        abs(m["objective"] - r["objective"]) / max(1.0, abs(r["objective"]))
+        for m, r in zip(ms, ref, strict=True)
+    ]
     row["obj_gap"] = max(gaps)
     diffs = [int(np.sum(m["labels"] != r["labels"])) for m, r in zip(ms, ref, strict=True)]
     row["flags_diff"] = max(diffs)
@@ -122,9 +134,11 @@ def _cpu(r: Row) -> str:
 
 
 def table(rows: list[Row]) -> str:
-    head = ("| N | backend | solve | wall [s] | rounds | master [s] | subproblems [s] | "
-            "transfer [s] | per round m / s / t [ms] | CPU sub / master [s] | shipped | "
-            "vs threads | obj gap | flags diff |")  # fmt: skip
+    head = (
+        "| N | backend | solve | wall [s] | rounds | master [s] | subproblems [s] | "
+        "transfer [s] | per round m / s / t [ms] | CPU sub / master [s] | shipped | "
+        "vs threads | obj gap | flags diff |"
+    )
     out = [head, "|" + "---|" * 14]
     wall = {(r["N"], r["phase"]): r["wall_s"] for r in rows if r["backend"] == "threads"}
     for r in sorted(rows, key=lambda r: (r["N"], r["phase"], BACKENDS.index(r["backend"]))):
@@ -151,6 +165,8 @@ def run(pool: Pool, sizes: list[int], runs: int, kw: dict[str, Any], address: st
             rows[f"{N}|{r['backend']}|{r['phase']}"] = r
         JSON_OUT.parent.mkdir(parents=True, exist_ok=True)
         JSON_OUT.write_text(json.dumps(rows, indent=1))
-    print(f"\nload average {', '.join(f'{x:.1f}' for x in os.getloadavg())} on "
-          f"{os.cpu_count()} cores (shared)\n")  # fmt: skip
+    print(
+        f"\nload average {', '.join(f'{x:.1f}' for x in os.getloadavg())} on "
+        f"{os.cpu_count()} cores (shared)\n"
+    )
     print(table(list(rows.values())))

@@ -276,4 +276,3 @@ CLUSTERING: dict[str, Callable[[list[AgentTrack], int], IntArray]] = {
     "KKM": kernel_kmeans,
     "IsolationForest": isolation_forest,
 }
-

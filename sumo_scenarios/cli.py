@@ -21,34 +21,56 @@ def add_parser(sub: Any) -> None:
         "of your own (--sumocfg), in a child process and writes one observation per vehicle "
         "per sample period.",
     )
-    p.add_argument("--sumocfg", metavar="FILE",
-                   help="run this SUMO configuration (.sumocfg) instead of the ring")  # fmt: skip
-    p.add_argument("--anomalous-vtype", metavar="PATTERN",
-                   help="with --sumocfg: vehicles whose vType id matches this glob (e.g. "
-                   "'aggr*') are the anomalous ones of --labels")  # fmt: skip
-    p.add_argument("--seconds", type=float, default=None,
-                   help=f"recorded simulated seconds [s] (ring: {d.seconds:g}; --sumocfg: until "
-                   "the configuration ends)")  # fmt: skip
-    p.add_argument("--seed", type=int, default=None,
-                   help=f"random seed, same seed same output (ring: {d.seed}; --sumocfg: the "
-                   "configuration's own)")  # fmt: skip
+    p.add_argument(
+        "--sumocfg",
+        metavar="FILE",
+        help="run this SUMO configuration (.sumocfg) instead of the ring",
+    )
+    p.add_argument(
+        "--anomalous-vtype",
+        metavar="PATTERN",
+        help="with --sumocfg: vehicles whose vType id matches this glob (e.g. "
+        "'aggr*') are the anomalous ones of --labels",
+    )
+    p.add_argument(
+        "--seconds",
+        type=float,
+        default=None,
+        help=f"recorded simulated seconds [s] (ring: {d.seconds:g}; --sumocfg: until "
+        "the configuration ends)",
+    )
+    p.add_argument(
+        "--seed",
+        type=int,
+        default=None,
+        help=f"random seed, same seed same output (ring: {d.seed}; --sumocfg: the "
+        "configuration's own)",
+    )
     p.add_argument(
         "--anomaly-rate",
         type=float,
         default=None,
         help=f"ring: fraction of anomalous drivers in [0, 1] ({d.anomaly_rate:g})",
     )
-    p.add_argument("--anomaly-profile", choices=ANOMALY_PROFILES, default=None,
-                   help=f"ring: kind of anomalous drivers ({d.anomaly_profile})")  # fmt: skip
+    p.add_argument(
+        "--anomaly-profile",
+        choices=ANOMALY_PROFILES,
+        default=None,
+        help=f"ring: kind of anomalous drivers ({d.anomaly_profile})",
+    )
     p.add_argument("--out", metavar="FILE.jsonl", help="observations as JSON lines ('-': stdout)")
     p.add_argument("--labels", metavar="FILE.json", help="ground truth: agent_id -> anomalous")
     p.add_argument("--post", metavar="URL", help="stream batches to POST URL/v1/observations")
     p.add_argument("--token", help="bearer token for --post (default: env TAS_API_TOKEN)")
-    p.add_argument("--vehicles", type=int, default=None,
-                   help=f"ring: vehicles on the ring ({d.n_vehicles})")  # fmt: skip
-    p.add_argument("--step-length", type=float, default=None,
-                   help=f"SUMO step [s] (ring: {d.step_length_s:g}; --sumocfg: the "
-                   "configuration's)")  # fmt: skip
+    p.add_argument(
+        "--vehicles", type=int, default=None, help=f"ring: vehicles on the ring ({d.n_vehicles})"
+    )
+    p.add_argument(
+        "--step-length",
+        type=float,
+        default=None,
+        help=f"SUMO step [s] (ring: {d.step_length_s:g}; --sumocfg: the configuration's)",
+    )
     p.add_argument(
         "--sample-period",
         type=float,
@@ -61,8 +83,12 @@ def add_parser(sub: Any) -> None:
         default=None,
         help=f"unrecorded warm-up [s] (ring: {d.warmup_s:g}; --sumocfg: 0)",
     )
-    p.add_argument("--batch-seconds", type=float, default=10.0,
-                   help="simulated seconds per batch (queue and POST) [s]")  # fmt: skip
+    p.add_argument(
+        "--batch-seconds",
+        type=float,
+        default=10.0,
+        help="simulated seconds per batch (queue and POST) [s]",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     p.set_defaults(func=run)
 
@@ -72,13 +98,20 @@ _RING_ONLY = ("anomaly_rate", "anomaly_profile", "vehicles")
 
 def _given(args: argparse.Namespace, **names: str) -> dict[str, Any]:
     """The options given on the command line, under the config's field names."""
-    return {field: getattr(args, opt) for field, opt in names.items()
-            if getattr(args, opt) is not None}  # fmt: skip
+    return {
+        field: getattr(args, opt) for field, opt in names.items() if getattr(args, opt) is not None
+    }
 
 
 def _config(args: argparse.Namespace) -> ScenarioConfig | SumocfgConfig:
-    common = _given(args, seconds="seconds", seed="seed", sample_period_s="sample_period",
-                    warmup_s="warmup", step_length_s="step_length")  # fmt: skip
+    common = _given(
+        args,
+        seconds="seconds",
+        seed="seed",
+        sample_period_s="sample_period",
+        warmup_s="warmup",
+        step_length_s="step_length",
+    )
     if args.sumocfg is not None:
         ring_only = [f"--{o.replace('_', '-')}" for o in _RING_ONLY if getattr(args, o) is not None]
         if ring_only:
@@ -86,8 +119,9 @@ def _config(args: argparse.Namespace) -> ScenarioConfig | SumocfgConfig:
         return SumocfgConfig(sumocfg=args.sumocfg, anomalous_vtype=args.anomalous_vtype, **common)
     if args.anomalous_vtype is not None:
         raise ValueError("--anomalous-vtype needs --sumocfg (the ring labels its own drivers)")
-    ring = _given(args, anomaly_rate="anomaly_rate", anomaly_profile="anomaly_profile",
-                  n_vehicles="vehicles")  # fmt: skip
+    ring = _given(
+        args, anomaly_rate="anomaly_rate", anomaly_profile="anomaly_profile", n_vehicles="vehicles"
+    )
     period = common.get("sample_period_s", ScenarioConfig.sample_period_s)
     step = common.get("step_length_s", ScenarioConfig.step_length_s)
     return ScenarioConfig(**common, **ring, lane_change_period_s=max(period, step))
@@ -101,8 +135,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"tas simulate: {exc}", file=sys.stderr)
         return 2
     if args.labels and isinstance(config, SumocfgConfig) and config.anomalous_vtype is None:
-        print("tas simulate: --labels with --sumocfg needs --anomalous-vtype PATTERN",
-              file=sys.stderr)  # fmt: skip
+        print(
+            "tas simulate: --labels with --sumocfg needs --anomalous-vtype PATTERN", file=sys.stderr
+        )
         return 2
     if not (args.out or args.post):
         print("tas simulate: give --out FILE.jsonl (or '-') and/or --post URL", file=sys.stderr)
@@ -117,14 +152,19 @@ def run(args: argparse.Namespace) -> int:
         on_batch = poster.post if poster is not None else None
         if args.out:
             stats = simulate_to_files(
-                config, args.out, args.labels, progress=progress, on_batch=on_batch,
+                config,
+                args.out,
+                args.labels,
+                progress=progress,
+                on_batch=on_batch,
                 batch_seconds=args.batch_seconds,
-            )  # fmt: skip
+            )
         else:
             assert on_batch is not None
             labels: dict[str, bool] = {}
-            stats = stream(config, on_batch, batch_seconds=args.batch_seconds, progress=progress,
-                           labels=labels)  # fmt: skip
+            stats = stream(
+                config, on_batch, batch_seconds=args.batch_seconds, progress=progress, labels=labels
+            )
             if args.labels:
                 write_labels(labels, args.labels)
     except BrokenPipeError:  # the reader of stdout went away (`| head`): stop quietly

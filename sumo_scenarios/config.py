@@ -76,14 +76,26 @@ class DriverProfile:
     speed_noise_tau_s: float | None = None
 
     def __post_init__(self) -> None:
-        positive = ("accel_mps2", "decel_mps2", "tau_s", "min_gap_m", "delta", "speed_factor",
-                    "b_safe_mps2", "length_m")  # fmt: skip
+        positive = (
+            "accel_mps2",
+            "decel_mps2",
+            "tau_s",
+            "min_gap_m",
+            "delta",
+            "speed_factor",
+            "b_safe_mps2",
+            "length_m",
+        )
         for name in positive:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"DriverProfile.{name} must be a finite number > 0, got {value}")
-        for name in ("speed_factor_spread", "politeness_spread", "threshold_mps2",
-                     "bias_right_mps2"):  # fmt: skip
+        for name in (
+            "speed_factor_spread",
+            "politeness_spread",
+            "threshold_mps2",
+            "bias_right_mps2",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"DriverProfile.{name} must be a finite number >= 0, got {value}")
@@ -92,8 +104,9 @@ class DriverProfile:
         if not math.isfinite(self.politeness):
             raise ValueError("DriverProfile.politeness must be finite")
         if self.speed_noise is not None and not 0.0 <= self.speed_noise <= 0.5:
-            raise ValueError(f"DriverProfile.speed_noise must be None or in [0, 0.5], got "
-                             f"{self.speed_noise}")  # fmt: skip
+            raise ValueError(
+                f"DriverProfile.speed_noise must be None or in [0, 0.5], got {self.speed_noise}"
+            )
         tau = self.speed_noise_tau_s
         if tau is not None and not (math.isfinite(tau) and tau > 0):
             raise ValueError(f"DriverProfile.speed_noise_tau_s must be None or > 0, got {tau}")
@@ -115,8 +128,9 @@ AGGRESSIVE = DriverProfile(
     b_safe_mps2=5.0,
     bias_right_mps2=0.0,
 )
-ERRATIC = DriverProfile(name="erratic", threshold_mps2=0.02, speed_noise=0.15,
-                        speed_noise_tau_s=8.0)  # fmt: skip
+ERRATIC = DriverProfile(
+    name="erratic", threshold_mps2=0.02, speed_noise=0.15, speed_noise_tau_s=8.0
+)
 
 
 @dataclass(frozen=True)
@@ -170,15 +184,24 @@ class ScenarioConfig:
         check("seconds", math.isfinite(self.seconds) and self.seconds > 0, "must be > 0")
         check("seed", isinstance(self.seed, int) and 0 <= self.seed < 2**31, "must be in [0, 2^31)")
         check("anomaly_rate", 0.0 <= self.anomaly_rate <= 1.0, "must be in [0, 1]")
-        check("anomaly_profile", self.anomaly_profile in ANOMALY_PROFILES,
-              f"must be one of {', '.join(ANOMALY_PROFILES)}")  # fmt: skip
-        check("n_vehicles", isinstance(self.n_vehicles, int) and 1 <= self.n_vehicles <= 2000,
-              "must be an integer in [1, 2000]")  # fmt: skip
+        check(
+            "anomaly_profile",
+            self.anomaly_profile in ANOMALY_PROFILES,
+            f"must be one of {', '.join(ANOMALY_PROFILES)}",
+        )
+        check(
+            "n_vehicles",
+            isinstance(self.n_vehicles, int) and 1 <= self.n_vehicles <= 2000,
+            "must be an integer in [1, 2000]",
+        )
         check("step_length_s", 0.01 <= self.step_length_s <= 2.0, "must be in [0.01, 2] s")
         for name in ("sample_period_s", "lane_change_period_s"):
             ratio = getattr(self, name) / self.step_length_s
-            check(name, ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6,
-                  "must be a positive multiple of step_length_s")  # fmt: skip
+            check(
+                name,
+                ratio >= 1 - 1e-9 and abs(ratio - round(ratio)) < 1e-6,
+                "must be a positive multiple of step_length_s",
+            )
         check("speed_noise", 0.0 <= self.speed_noise <= 0.5, "must be in [0, 0.5]")
         check("speed_noise_tau_s", self.speed_noise_tau_s > 0, "must be > 0")
         check("warmup_s", math.isfinite(self.warmup_s) and self.warmup_s >= 0, "must be >= 0")
@@ -216,8 +239,10 @@ class ScenarioConfig:
         limits = [base] * n_edges
         if self.slow_zone_speed_mps is not None:
             if not 0 <= self.slow_zone_edge < n_edges:
-                raise ValueError(f"ScenarioConfig.slow_zone_edge {self.slow_zone_edge}: the ring "
-                                 f"has {n_edges} edges")  # fmt: skip
+                raise ValueError(
+                    f"ScenarioConfig.slow_zone_edge {self.slow_zone_edge}: the ring "
+                    f"has {n_edges} edges"
+                )
             if zone_active:
                 limits[self.slow_zone_edge] = self.slow_zone_speed_mps
         return limits

@@ -100,11 +100,23 @@ def motorway_network(directory: Path, segments: int = 4, segment_m: float = 1000
     """The two-way motorway from netgenerate; returns the ``.net.xml``."""
     net = directory / "motorway.net.xml"
     cmd = [
-        _binary("netgenerate"), "--grid", "--grid.x-number", str(segments + 1),
-        "--grid.y-number", "1", "--grid.x-length", f"{segment_m:g}",
-        "--default.lanenumber", str(N_LANES), "--default.speed", f"{SPEED_LIMIT_MPS:g}",
-        "--no-turnarounds", "true", "--output-file", str(net),
-    ]  # fmt: skip
+        _binary("netgenerate"),
+        "--grid",
+        "--grid.x-number",
+        str(segments + 1),
+        "--grid.y-number",
+        "1",
+        "--grid.x-length",
+        f"{segment_m:g}",
+        "--default.lanenumber",
+        str(N_LANES),
+        "--default.speed",
+        f"{SPEED_LIMIT_MPS:g}",
+        "--no-turnarounds",
+        "true",
+        "--output-file",
+        str(net),
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, env=sumo_env(), check=False)
     if done.returncode != 0 or not net.exists():
         raise RuntimeError(f"netgenerate failed ({done.returncode}): {done.stderr.strip()}")
@@ -146,16 +158,29 @@ def write_motorway(
     ET.SubElement(root, "route", id="east", edges=" ".join(east))
     ET.SubElement(root, "route", id="west", edges=" ".join(west))
     for k in range(n_vehicles):
-        ET.SubElement(root, "vehicle", {
-            "id": f"m{k}", "type": "aggressive" if aggressive[k] else "normal",
-            "route": "east" if eastbound[k] else "west", "depart": f"{departs[k]:.2f}",
-            "departLane": "free", "departSpeed": "desired",
-        })  # fmt: skip
+        ET.SubElement(
+            root,
+            "vehicle",
+            {
+                "id": f"m{k}",
+                "type": "aggressive" if aggressive[k] else "normal",
+                "route": "east" if eastbound[k] else "west",
+                "depart": f"{departs[k]:.2f}",
+                "departLane": "free",
+                "departSpeed": "desired",
+            },
+        )
     ET.indent(root)
     routes = directory / "motorway.rou.xml"
     ET.ElementTree(root).write(routes, encoding="utf-8", xml_declaration=True)
-    return write_sumocfg(directory / "motorway.sumocfg", net, [routes], end_s=end_s,
-                         step_length_s=STEP_LENGTH_S, options=options)  # fmt: skip
+    return write_sumocfg(
+        directory / "motorway.sumocfg",
+        net,
+        [routes],
+        end_s=end_s,
+        step_length_s=STEP_LENGTH_S,
+        options=options,
+    )
 
 
 def write_ring(directory: str | Path, config: ScenarioConfig | None = None) -> Path:
@@ -173,14 +198,18 @@ def write_ring(directory: str | Path, config: ScenarioConfig | None = None) -> P
     limits = config.edge_speed_limits(len(ring.edges), ring.speed_limit_mps)
     write_routes(routes, drivers, config, ring, limits, type_ids="kind")
     end_s = config.warmup_s + config.seconds
-    options = {"seed": str(config.seed), "collision.action": "warn",
-               "collision.mingap-factor": "0"}  # fmt: skip
+    options = {"seed": str(config.seed), "collision.action": "warn", "collision.mingap-factor": "0"}
     if config.slow_zone_speed_mps is not None:
         zone = _slow_zone(directory / "ring.add.xml", config, ring.edges, ring.n_lanes, end_s)
         options["additional-files"] = zone.name
-    return write_sumocfg(directory / "ring.sumocfg", Path(config.net_file), [routes],
-                         end_s=end_s, step_length_s=config.step_length_s,
-                         options=options)  # fmt: skip
+    return write_sumocfg(
+        directory / "ring.sumocfg",
+        Path(config.net_file),
+        [routes],
+        end_s=end_s,
+        step_length_s=config.step_length_s,
+        options=options,
+    )
 
 
 def _slow_zone(
@@ -205,8 +234,9 @@ def _slow_zone(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python3 -m sumo_scenarios.configs",
-                                 description=__doc__.split("\n\n")[0])  # fmt: skip
+    ap = argparse.ArgumentParser(
+        prog="python3 -m sumo_scenarios.configs", description=__doc__.split("\n\n")[0]
+    )
     ap.add_argument("kind", choices=["motorway", "ring"])
     ap.add_argument("directory")
     ap.add_argument("--vehicles", type=int, default=None, help="vehicles (motorway: inserted)")
@@ -217,8 +247,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         path = write_motorway(args.directory, args.vehicles or 300, seed=args.seed)
     else:
         n = args.vehicles or ScenarioConfig.n_vehicles
-        path = write_ring(args.directory, ScenarioConfig(seed=args.seed, n_vehicles=n,
-                                                         seconds=args.seconds))  # fmt: skip
+        path = write_ring(
+            args.directory, ScenarioConfig(seed=args.seed, n_vehicles=n, seconds=args.seconds)
+        )
     print(path)
     return 0
 

@@ -34,8 +34,12 @@ def _anomaly_kinds(config: ScenarioConfig) -> list[str]:
 
 
 def _profile(config: ScenarioConfig, kind: str) -> DriverProfile:
-    profiles = {"normal": config.normal, "cautious": config.cautious,
-                "aggressive": config.aggressive, "erratic": config.erratic}  # fmt: skip
+    profiles = {
+        "normal": config.normal,
+        "cautious": config.cautious,
+        "aggressive": config.aggressive,
+        "erratic": config.erratic,
+    }
     return profiles[kind]
 
 

@@ -97,11 +97,13 @@ def _accel_behind(follower: Car | None, leader: Car | None, ring_length_m: float
     if follower is None:
         return 0.0
     if leader is None or leader is follower:
-        return idm_acceleration(follower.idm, follower.speed_mps, follower.desired_speed_mps,
-                                NO_GAP, 0.0)  # fmt: skip
+        return idm_acceleration(
+            follower.idm, follower.speed_mps, follower.desired_speed_mps, NO_GAP, 0.0
+        )
     gap = ring_gap(follower, leader, ring_length_m)
-    return idm_acceleration(follower.idm, follower.speed_mps, follower.desired_speed_mps, gap,
-                            leader.speed_mps)  # fmt: skip
+    return idm_acceleration(
+        follower.idm, follower.speed_mps, follower.desired_speed_mps, gap, leader.speed_mps
+    )
 
 
 def ring_gap(follower: Car, leader: Car, ring_length_m: float) -> float:
@@ -168,8 +170,15 @@ def incentive(ego: Car, target_lane: int, lanes: Lanes, mobil: MobilParams) -> f
     if new_follower is not None:
         if ring_gap(new_follower, ego, L) > L - ego.length_m - new_follower.length_m:
             return None  # the new follower overlaps the ego
-    moved = Car(ego.vehicle_id, target_lane, ego.x_m, ego.speed_mps, ego.desired_speed_mps,
-                ego.length_m, ego.idm)  # fmt: skip
+    moved = Car(
+        ego.vehicle_id,
+        target_lane,
+        ego.x_m,
+        ego.speed_mps,
+        ego.desired_speed_mps,
+        ego.length_m,
+        ego.idm,
+    )
     a_n_new = lanes.accel(new_follower, moved)
     if new_follower is not None and a_n_new < -mobil.b_safe_mps2:
         return None

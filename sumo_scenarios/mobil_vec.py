@@ -45,12 +45,18 @@ def _arrays(cars: Sequence[Car]) -> _Arrays:
     rank = np.empty(len(ids), dtype=np.int64)
     rank[sorted(range(len(ids)), key=ids.__getitem__)] = np.arange(len(ids))
     return _Arrays(
-        lane=np.array([c.lane for c in cars], dtype=np.int64), x=col(lambda c: c.x_m),
-        v=col(lambda c: c.speed_mps), v0=col(lambda c: c.desired_speed_mps),
-        length=col(lambda c: c.length_m), a=col(lambda c: c.idm.accel_mps2),
-        b=col(lambda c: c.idm.decel_mps2), tau=col(lambda c: c.idm.tau_s),
-        s0=col(lambda c: c.idm.min_gap_m), delta=col(lambda c: c.idm.delta), id_rank=rank,
-    )  # fmt: skip
+        lane=np.array([c.lane for c in cars], dtype=np.int64),
+        x=col(lambda c: c.x_m),
+        v=col(lambda c: c.speed_mps),
+        v0=col(lambda c: c.desired_speed_mps),
+        length=col(lambda c: c.length_m),
+        a=col(lambda c: c.idm.accel_mps2),
+        b=col(lambda c: c.idm.decel_mps2),
+        tau=col(lambda c: c.idm.tau_s),
+        s0=col(lambda c: c.idm.min_gap_m),
+        delta=col(lambda c: c.idm.delta),
+        id_rank=rank,
+    )
 
 
 class _Lanes:

@@ -164,8 +164,14 @@ class Kind:
     lc: dict[str, float]  # lane-change attributes
 
 
-_DEFAULT_LC = {"lcStrategic": 1.0, "lcCooperative": 1.0, "lcSpeedGain": 1.0, "lcKeepRight": 1.0,
-               "lcAssertive": 1.0, "lcSpeedGainRight": 0.1}  # fmt: skip
+_DEFAULT_LC = {
+    "lcStrategic": 1.0,
+    "lcCooperative": 1.0,
+    "lcSpeedGain": 1.0,
+    "lcKeepRight": 1.0,
+    "lcAssertive": 1.0,
+    "lcSpeedGainRight": 0.1,
+}
 # Kind(accel, decel, tau, min_gap, speed_factor, sigma, lc): the docstring's table
 # fmt: off
 KINDS: dict[str, Kind] = {
@@ -218,19 +224,26 @@ class OpenRoadConfig:
             if not ok:
                 raise ValueError(f"OpenRoadConfig: {what}")
 
-        for name, allowed in (("anomaly_kind", ANOMALY_KINDS), ("car_follow", CAR_FOLLOW_MODELS),
-                              ("lane_change", LANE_CHANGE_MODELS)):  # fmt: skip
+        for name, allowed in (
+            ("anomaly_kind", ANOMALY_KINDS),
+            ("car_follow", CAR_FOLLOW_MODELS),
+            ("lane_change", LANE_CHANGE_MODELS),
+        ):
             check(getattr(self, name) in allowed, f"{name} must be one of {allowed}")
         check(0.0 <= self.anomaly_rate <= 1.0, "anomaly_rate must be in [0, 1]")
         check(math.isfinite(self.seconds) and self.seconds > 0, "seconds must be > 0")
         check(0.01 <= self.step_length_s <= 1.0, "step_length_s must be in [0.01, 1]")
         for name in ("sample_period_s", "warmup_s"):
             ratio = getattr(self, name) / self.step_length_s
-            check(ratio >= 1 and abs(ratio - round(ratio)) < 1e-9,
-                  f"{name} must be a positive multiple of step_length_s")  # fmt: skip
+            check(
+                ratio >= 1 and abs(ratio - round(ratio)) < 1e-9,
+                f"{name} must be a positive multiple of step_length_s",
+            )
         check(self.demand_vph >= 0 and self.ramp_vph >= 0, "demands must be >= 0")
-        check(0 <= self.exit_share <= 1 and 0 <= self.ramp_exit_share <= 1,
-              "exit shares must be in [0, 1]")  # fmt: skip
+        check(
+            0 <= self.exit_share <= 1 and 0 <= self.ramp_exit_share <= 1,
+            "exit shares must be in [0, 1]",
+        )
         check(self.leader_range_m > 0, "leader_range_m must be > 0")
         check(self.lateral_resolution_m > 0, "lateral_resolution_m must be > 0")
         check(self.erratic_redraw_s >= self.step_length_s, "erratic_redraw_s must be >= a step")
@@ -277,20 +290,27 @@ def write_network_sources(directory: Path) -> tuple[Path, Path, Path]:
     """Write the plain node, edge and connection files of the road into ``directory``."""
     nod = ['<?xml version="1.0" encoding="UTF-8"?>', "<nodes>"]
     for nid, (x, y) in _NODES.items():
-        nod.append(f'    <node id="{nid}" x="{x:.1f}" y="{y:.1f}" '
-                   f'type="{_NODE_TYPES.get(nid, "priority")}"/>')  # fmt: skip
+        nod.append(
+            f'    <node id="{nid}" x="{x:.1f}" y="{y:.1f}" '
+            f'type="{_NODE_TYPES.get(nid, "priority")}"/>'
+        )
     edg = ['<?xml version="1.0" encoding="UTF-8"?>', "<edges>"]
     for eid, a, b in MAIN_EDGES:
-        edg.append(f'    <edge id="{eid}" from="{a}" to="{b}" numLanes="{N_LANES}" '
-                   f'speed="{SPEED_LIMIT_MPS}" priority="3"/>')  # fmt: skip
+        edg.append(
+            f'    <edge id="{eid}" from="{a}" to="{b}" numLanes="{N_LANES}" '
+            f'speed="{SPEED_LIMIT_MPS}" priority="3"/>'
+        )
     for eid, a, b in (ON_RAMP, OFF_RAMP):
-        edg.append(f'    <edge id="{eid}" from="{a}" to="{b}" numLanes="1" '
-                   f'speed="{RAMP_SPEED_MPS}" priority="1"/>')  # fmt: skip
+        edg.append(
+            f'    <edge id="{eid}" from="{a}" to="{b}" numLanes="1" '
+            f'speed="{RAMP_SPEED_MPS}" priority="1"/>'
+        )
     con = ['<?xml version="1.0" encoding="UTF-8"?>', "<connections>"]
     for (up, _, _), (down, _, _) in zip(MAIN_EDGES, MAIN_EDGES[1:], strict=False):
         for lane in range(N_LANES):  # straight through, lane by lane
-            con.append(f'    <connection from="{up}" to="{down}" fromLane="{lane}" '
-                       f'toLane="{lane}"/>')  # fmt: skip
+            con.append(
+                f'    <connection from="{up}" to="{down}" fromLane="{lane}" toLane="{lane}"/>'
+            )
     con.append('    <connection from="on" to="m2" fromLane="0" toLane="0"/>')
     con.append('    <connection from="m2" to="off" fromLane="0" toLane="0"/>')
     nod.append("</nodes>")
@@ -310,10 +330,20 @@ def build_network(directory: str | Path) -> Path:
     nod, edg, con = write_network_sources(directory)
     net = directory / "road.net.xml"
     cmd = [
-        sumolib.checkBinary("netconvert"), "--node-files", str(nod), "--edge-files", str(edg),
-        "--connection-files", str(con), "--output-file", str(net),
-        "--no-turnarounds", "true", "--no-warnings", "true",
-    ]  # fmt: skip
+        sumolib.checkBinary("netconvert"),
+        "--node-files",
+        str(nod),
+        "--edge-files",
+        str(edg),
+        "--connection-files",
+        str(con),
+        "--output-file",
+        str(net),
+        "--no-turnarounds",
+        "true",
+        "--no-warnings",
+        "true",
+    ]
     done = subprocess.run(cmd, capture_output=True, text=True, env=_sumo_env(), check=False)
     if done.returncode != 0 or not net.exists():
         raise RuntimeError(f"netconvert failed ({done.returncode}): {done.stderr.strip()}")
@@ -337,9 +367,13 @@ def draw_vehicles(cfg: OpenRoadConfig) -> list[Vehicle]:
     plan: list[tuple[float, tuple[str, ...], str | None]] = []  # depart, route, prefill edge
     if cfg.prefill:
         flow_main = cfg.demand_vph / 3600.0
-        flows = {"in": flow_main, "m1": flow_main, "m2": flow_main + cfg.ramp_vph / 3600.0,
-                 "m3": flow_main * (1 - cfg.exit_share)
-                 + cfg.ramp_vph / 3600.0 * (1 - cfg.ramp_exit_share)}  # fmt: skip
+        flows = {
+            "in": flow_main,
+            "m1": flow_main,
+            "m2": flow_main + cfg.ramp_vph / 3600.0,
+            "m3": flow_main * (1 - cfg.exit_share)
+            + cfg.ramp_vph / 3600.0 * (1 - cfg.ramp_exit_share),
+        }
         for eid, flow in flows.items():
             n = int(round(flow / PREFILL_SPEED_MPS * _edge_length(eid)))
             tail = ROUTES["main"][ROUTES["main"].index(eid) :]
@@ -348,9 +382,10 @@ def draw_vehicles(cfg: OpenRoadConfig) -> list[Vehicle]:
                 if eid != "m3" and rng.random() < cfg.exit_share:
                     route = (*tail[:-1], "off")
                 plan.append((0.0, route, eid))
-    for vph, share, through, exiting in ((cfg.demand_vph, cfg.exit_share, "main", "main_exit"),
-                                         (cfg.ramp_vph, cfg.ramp_exit_share, "ramp",
-                                          "ramp_exit")):  # fmt: skip
+    for vph, share, through, exiting in (
+        (cfg.demand_vph, cfg.exit_share, "main", "main_exit"),
+        (cfg.ramp_vph, cfg.ramp_exit_share, "ramp", "ramp_exit"),
+    ):
         if vph <= 0:
             continue
         t = float(rng.exponential(3600.0 / vph))
@@ -364,13 +399,18 @@ def draw_vehicles(cfg: OpenRoadConfig) -> list[Vehicle]:
         kind = cfg.anomaly_kind if rng.random() < cfg.anomaly_rate else "normal"
         k = KINDS[kind]
         mean, dev, lo, hi = k.speed_factor
-        out.append(Vehicle(
-            vehicle_id=f"{cfg.id_prefix}{n}", kind=kind, depart_s=depart, route=route,
-            tau_s=round(float(rng.uniform(*k.tau)), 3),
-            min_gap_m=round(float(rng.uniform(*k.min_gap)), 3),
-            speed_factor=round(float(np.clip(rng.normal(mean, dev), lo, hi)), 4),
-            prefill_edge=edge,
-        ))  # fmt: skip
+        out.append(
+            Vehicle(
+                vehicle_id=f"{cfg.id_prefix}{n}",
+                kind=kind,
+                depart_s=depart,
+                route=route,
+                tau_s=round(float(rng.uniform(*k.tau)), 3),
+                min_gap_m=round(float(rng.uniform(*k.min_gap)), 3),
+                speed_factor=round(float(np.clip(rng.normal(mean, dev), lo, hi)), 4),
+                prefill_edge=edge,
+            )
+        )
     return out
 
 
@@ -382,23 +422,35 @@ def write_routes(path: Path, vehicles: Sequence[Vehicle], cfg: OpenRoadConfig) -
     for v in vehicles:
         k = KINDS[v.kind]
         attrs = {
-            "id": f"t_{v.vehicle_id}", "vClass": "passenger", "length": VEHICLE_LENGTH_M,
-            "carFollowModel": cfg.car_follow, "laneChangeModel": cfg.lane_change,
-            "accel": k.accel, "decel": k.decel, "tau": v.tau_s, "minGap": v.min_gap_m,
-            "speedFactor": v.speed_factor, "speedDev": 0.0, **k.lc,
-        }  # fmt: skip
+            "id": f"t_{v.vehicle_id}",
+            "vClass": "passenger",
+            "length": VEHICLE_LENGTH_M,
+            "carFollowModel": cfg.car_follow,
+            "laneChangeModel": cfg.lane_change,
+            "accel": k.accel,
+            "decel": k.decel,
+            "tau": v.tau_s,
+            "minGap": v.min_gap_m,
+            "speedFactor": v.speed_factor,
+            "speedDev": 0.0,
+            **k.lc,
+        }
         if cfg.car_follow == "Krauss":
             attrs["sigma"] = k.sigma
         lines.append("    <vType " + " ".join(f'{a}="{x}"' for a, x in attrs.items()) + "/>")
     for v in vehicles:
         common = f'id="{v.vehicle_id}" type="t_{v.vehicle_id}" depart="{v.depart_s:.1f}"'
         if v.prefill_edge is None:
-            lines.append(f'    <vehicle {common} departLane="free" departSpeed="desired">'
-                         f'<route edges="{" ".join(v.route)}"/></vehicle>')  # fmt: skip
+            lines.append(
+                f'    <vehicle {common} departLane="free" departSpeed="desired">'
+                f'<route edges="{" ".join(v.route)}"/></vehicle>'
+            )
         else:
-            lines.append(f'    <vehicle {common} departLane="random" departPos="random_free" '
-                         f'departSpeed="max"><route edges="{" ".join(v.route)}"/>'
-                         "</vehicle>")  # fmt: skip
+            lines.append(
+                f'    <vehicle {common} departLane="random" departPos="random_free" '
+                f'departSpeed="max"><route edges="{" ".join(v.route)}"/>'
+                "</vehicle>"
+            )
     lines.append("</routes>")
     path.write_text("\n".join(lines) + "\n")
 
@@ -407,8 +459,19 @@ def write_routes(path: Path, vehicles: Sequence[Vehicle], cfg: OpenRoadConfig) -
 
 
 def _observation_tuple(o: Observation) -> tuple[Any, ...]:
-    return (o.agent_id, o.t, o.speed, o.lane, o.accel, o.leader_id, o.leader_speed, o.gap, o.x,
-            o.y, o.pos)  # fmt: skip
+    return (
+        o.agent_id,
+        o.t,
+        o.speed,
+        o.lane,
+        o.accel,
+        o.leader_id,
+        o.leader_speed,
+        o.gap,
+        o.x,
+        o.y,
+        o.pos,
+    )
 
 
 Rows = list[tuple[Any, ...]]  # observation tuples, in Observation's field order
@@ -436,8 +499,9 @@ def write_sumocfg(directory: Path, vehicles: Sequence[Vehicle], cfg: OpenRoadCon
     options = {"collision.action": "warn", "time-to-teleport": "300"}
     if cfg.lane_change == "SL2015":
         options["lateral-resolution"] = f"{cfg.lateral_resolution_m:g}"
-    return write_config(directory / "road.sumocfg", net, [routes],
-                        step_length_s=cfg.step_length_s, options=options)  # fmt: skip
+    return write_config(
+        directory / "road.sumocfg", net, [routes], step_length_s=cfg.step_length_s, options=options
+    )
 
 
 class _Hooks:
@@ -489,10 +553,13 @@ def run_here(cfg: OpenRoadConfig, positions: bool = False) -> ChildResult:
     with tempfile.TemporaryDirectory(prefix="tas-open-road-") as tmp:
         path = write_sumocfg(Path(tmp), vehicles, cfg)
         run = SumocfgConfig(
-            sumocfg=str(path), seconds=cfg.seconds, seed=cfg.seed,
-            sample_period_s=cfg.sample_period_s, warmup_s=cfg.warmup_s,
+            sumocfg=str(path),
+            seconds=cfg.seconds,
+            seed=cfg.seed,
+            sample_period_s=cfg.sample_period_s,
+            warmup_s=cfg.warmup_s,
             leader_range_m=cfg.leader_range_m,
-        )  # fmt: skip
+        )
         os.environ.setdefault("SUMO_HOME", _sumo_env()["SUMO_HOME"])
         wall_setup = time.perf_counter() - wall0
         with SumocfgSimulation(run, work_dir=tmp, on_step=hooks.step, pos_of=hooks.pos) as sim:
@@ -501,12 +568,17 @@ def run_here(cfg: OpenRoadConfig, positions: bool = False) -> ChildResult:
     observed = sorted({r[0] for r in rows}, key=lambda v: int(v[len(cfg.id_prefix) :]))
     labels = {v: by_id[v].anomalous for v in observed}
     stats = {
-        "teleports": float(st.teleports), "collisions": float(st.collisions),
-        "wall_loop_s": st.wall_seconds, "sim_seconds": st.sim_seconds,
-        "insertion_backlog": float(backlog), "wall_s": time.perf_counter() - wall0,
-        "wall_setup_s": wall_setup, "vehicles_loaded": len(by_id),
-        "vehicles_observed": len(observed), "anomalous_observed": sum(labels.values()),
-    }  # fmt: skip
+        "teleports": float(st.teleports),
+        "collisions": float(st.collisions),
+        "wall_loop_s": st.wall_seconds,
+        "sim_seconds": st.sim_seconds,
+        "insertion_backlog": float(backlog),
+        "wall_s": time.perf_counter() - wall0,
+        "wall_setup_s": wall_setup,
+        "vehicles_loaded": len(by_id),
+        "vehicles_observed": len(observed),
+        "anomalous_observed": sum(labels.values()),
+    }
     return ChildResult(rows, labels, stats, hooks.positions or {})
 
 
@@ -529,19 +601,23 @@ def record_open_road(cfg: OpenRoadConfig) -> tuple[list[Observation], dict[str, 
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python3 -m sumo_scenarios.open_road",
-                                description=__doc__.split("\n\n")[0])  # fmt: skip
+    p = argparse.ArgumentParser(
+        prog="python3 -m sumo_scenarios.open_road", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("--out", required=True, help="observations (.jsonl)")
     p.add_argument("--labels", required=True, help="ground truth agent_id -> anomalous (.json)")
     for f in dataclasses.fields(OpenRoadConfig):
         flag = "--" + f.name.replace("_", "-")
         default = f.default if f.default is not dataclasses.MISSING else 0
         if isinstance(default, bool):
-            p.add_argument(flag, type=lambda s: s.lower() in ("1", "true", "yes"),
-                           default=default, help=f"(default {default})")  # fmt: skip
+            p.add_argument(
+                flag,
+                type=lambda s: s.lower() in ("1", "true", "yes"),
+                default=default,
+                help=f"(default {default})",
+            )
         else:
-            p.add_argument(flag, type=type(default), default=default,
-                           help=f"(default {default})")  # fmt: skip
+            p.add_argument(flag, type=type(default), default=default, help=f"(default {default})")
     return p
 
 
@@ -560,9 +636,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     n = len(run.observations)
     Path(ns.labels).write_text(json.dumps(run.labels, indent=0, sort_keys=True) + "\n")
     s = run.stats
-    print(f"{n} observations of {len(run.labels)} vehicles ({int(s['anomalous_observed'])} "
-          f"anomalous) in {s['wall_s']:.1f} s wall; teleports {int(s['teleports'])}, "
-          f"collisions {int(s['collisions'])}", file=sys.stderr)  # fmt: skip
+    print(
+        f"{n} observations of {len(run.labels)} vehicles ({int(s['anomalous_observed'])} "
+        f"anomalous) in {s['wall_s']:.1f} s wall; teleports {int(s['teleports'])}, "
+        f"collisions {int(s['collisions'])}",
+        file=sys.stderr,
+    )
     return 0
 
 

@@ -102,8 +102,15 @@ def _put(q: Any, item: tuple[str, Any], stop: Any) -> bool:
     return False
 
 
-def _child_main(config: AnyConfig, batch_seconds: float, pace: float | None, q: Any,
-                stop: Any, lanechange_output: str | None, work_dir: str) -> None:  # fmt: skip
+def _child_main(
+    config: AnyConfig,
+    batch_seconds: float,
+    pace: float | None,
+    q: Any,
+    stop: Any,
+    lanechange_output: str | None,
+    work_dir: str,
+) -> None:
     """Entry point of the child process (``stop``: the read end of the parent's stop pipe)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     die_with_parent()
@@ -111,8 +118,7 @@ def _child_main(config: AnyConfig, batch_seconds: float, pace: float | None, q: 
     from sumo_scenarios.sumocfg_sim import open_simulation
 
     try:
-        with open_simulation(config, lanechange_output=lanechange_output,
-                             work_dir=work_dir) as sim:  # fmt: skip
+        with open_simulation(config, lanechange_output=lanechange_output, work_dir=work_dir) as sim:
             wall0 = time.monotonic()
             samples = itertools.takewhile(lambda _: not stop.is_set(), sim.steps())
             for batch in batches(samples, batch_seconds, config.sample_period_s):
@@ -132,8 +138,19 @@ def _child_main(config: AnyConfig, batch_seconds: float, pace: float | None, q: 
 
 
 def _as_tuple(o: Observation) -> tuple[Any, ...]:
-    return (o.agent_id, o.t, o.speed, o.lane, o.accel, o.leader_id, o.leader_speed, o.gap, o.x,
-            o.y, o.pos)  # fmt: skip
+    return (
+        o.agent_id,
+        o.t,
+        o.speed,
+        o.lane,
+        o.accel,
+        o.leader_id,
+        o.leader_speed,
+        o.gap,
+        o.x,
+        o.y,
+        o.pos,
+    )
 
 
 def check_stream(batch_seconds: float, pace: float | None) -> None:
@@ -153,9 +170,15 @@ class ScenarioProcess:
     a file for SUMO's own lane-change log (for verification).
     """
 
-    def __init__(self, config: AnyConfig, batch_seconds: float = 10.0, *,
-                 pace: float | None = None, max_batches: int = 256,
-                 lanechange_output: str | None = None) -> None:  # fmt: skip
+    def __init__(
+        self,
+        config: AnyConfig,
+        batch_seconds: float = 10.0,
+        *,
+        pace: float | None = None,
+        max_batches: int = 256,
+        lanechange_output: str | None = None,
+    ) -> None:
         check_stream(batch_seconds, pace)
         self.config = config
         # the ring's labels are known from the start; a .sumocfg's arrive with the batches
@@ -170,10 +193,18 @@ class ScenarioProcess:
         stop_reader, self._stop = ctx.Pipe(duplex=False)  # closing _stop tells the child to stop
         self._proc: BaseProcess = ctx.Process(
             target=_child_main,
-            args=(config, batch_seconds, pace, self._queue, stop_reader, lanechange_output,
-                  self._work_dir),
-            name=f"tas-scenario-seed{config.seed}", daemon=True,
-        )  # fmt: skip
+            args=(
+                config,
+                batch_seconds,
+                pace,
+                self._queue,
+                stop_reader,
+                lanechange_output,
+                self._work_dir,
+            ),
+            name=f"tas-scenario-seed{config.seed}",
+            daemon=True,
+        )
         try:
             self._proc.start()
         except BaseException:
@@ -294,6 +325,10 @@ class ScenarioProcess:
     def __enter__(self) -> ScenarioProcess:
         return self
 
-    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
-                 tb: TracebackType | None) -> None:  # fmt: skip
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
         self.close()

@@ -55,7 +55,16 @@ def read_record(
         lspeed = speeds[lid] if lid in speeds else float(veh.getSpeed(lid))
     x, y = veh.getPosition(v)
     return VehicleRecord(
-        vehicle_id=v, t_s=t_s, speed_mps=speeds[v], accel_mps2=veh.getAcceleration(v),
-        lane=lane, min_gap_m=min_gap_m, leader_id=lid, leader_gap_sumo_m=lgap,
-        leader_speed_mps=lspeed, x_m=x, y_m=y, pos_m=pos_m,
-    )  # fmt: skip
+        vehicle_id=v,
+        t_s=t_s,
+        speed_mps=speeds[v],
+        accel_mps2=veh.getAcceleration(v),
+        lane=lane,
+        min_gap_m=min_gap_m,
+        leader_id=lid,
+        leader_gap_sumo_m=lgap,
+        leader_speed_mps=lspeed,
+        x_m=x,
+        y_m=y,
+        pos_m=pos_m,
+    )

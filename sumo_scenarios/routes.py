@@ -149,16 +149,29 @@ def write_routes(
     horizon_s = config.warmup_s + config.seconds
     laps = math.ceil(horizon_s * MAX_SPEED_BOUND_MPS / ring.length_m) + 2
     root = ET.Element("routes")
-    type_of = {d.vehicle_id: f"{'t' if type_ids == 'vehicle' else d.kind}_{d.vehicle_id}"
-               for d in drivers}  # fmt: skip
+    type_of = {
+        d.vehicle_id: f"{'t' if type_ids == 'vehicle' else d.kind}_{d.vehicle_id}" for d in drivers
+    }
     for d in drivers:
-        ET.SubElement(root, "vType", {
-            "id": type_of[d.vehicle_id], "carFollowModel": "IDM", "laneChangeModel": "LC2013",
-            "accel": f"{d.idm.accel_mps2:g}", "decel": f"{d.idm.decel_mps2:g}",
-            "emergencyDecel": "9", "tau": f"{d.idm.tau_s:g}", "minGap": f"{d.idm.min_gap_m:g}",
-            "delta": f"{d.idm.delta:g}", "speedFactor": f"{d.speed_factor:g}", "speedDev": "0",
-            "length": f"{d.length_m:g}", "maxSpeed": f"{MAX_SPEED_BOUND_MPS:g}",
-        })  # fmt: skip
+        ET.SubElement(
+            root,
+            "vType",
+            {
+                "id": type_of[d.vehicle_id],
+                "carFollowModel": "IDM",
+                "laneChangeModel": "LC2013",
+                "accel": f"{d.idm.accel_mps2:g}",
+                "decel": f"{d.idm.decel_mps2:g}",
+                "emergencyDecel": "9",
+                "tau": f"{d.idm.tau_s:g}",
+                "minGap": f"{d.idm.min_gap_m:g}",
+                "delta": f"{d.idm.delta:g}",
+                "speedFactor": f"{d.speed_factor:g}",
+                "speedDev": "0",
+                "length": f"{d.length_m:g}",
+                "maxSpeed": f"{MAX_SPEED_BOUND_MPS:g}",
+            },
+        )
     n_e = len(ring.edges)
     for j in range(n_e):
         lap = [ring.edges[(j + i) % n_e] for i in range(n_e)]
@@ -172,10 +185,18 @@ def write_routes(
     for k, (d, x) in enumerate(zip(drivers, start_positions(n, ring), strict=True)):
         edge, pos = ring.locate(x)
         pos = min(max(pos, d.length_m + 0.1), ring.lengths_m[edge] - 0.1)
-        ET.SubElement(root, "vehicle", {
-            "id": d.vehicle_id, "type": type_of[d.vehicle_id], "route": f"r{edge}", "depart": "0",
-            "departPos": f"{pos:.2f}", "departLane": str(k % ring.n_lanes),
-            "departSpeed": f"{min(depart, 0.8 * d.speed_factor * slowest, spacing_speed):.2f}",
-        })  # fmt: skip
+        ET.SubElement(
+            root,
+            "vehicle",
+            {
+                "id": d.vehicle_id,
+                "type": type_of[d.vehicle_id],
+                "route": f"r{edge}",
+                "depart": "0",
+                "departPos": f"{pos:.2f}",
+                "departLane": str(k % ring.n_lanes),
+                "departSpeed": f"{min(depart, 0.8 * d.speed_factor * slowest, spacing_speed):.2f}",
+            },
+        )
     ET.indent(root)
     ET.ElementTree(root).write(path, encoding="utf-8", xml_declaration=True)

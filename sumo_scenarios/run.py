@@ -144,9 +144,13 @@ def simulate_to_files(
                 on_batch(batch)
 
         stats = stream(
-            config, write, batch_seconds=batch_seconds, in_process=in_process, progress=progress,
+            config,
+            write,
+            batch_seconds=batch_seconds,
+            in_process=in_process,
+            progress=progress,
             labels=labels,
-        )  # fmt: skip
+        )
     if labels_path is not None:
         write_labels(labels, labels_path)
     return stats

@@ -149,12 +149,26 @@ class Simulation(OpenSumo):
         write_routes(routes, self.drivers, config, self.ring, self._edge_limits)
         errors = Path(self._tmp.name) / "errors.log"
         args = [
-            "sumo", "-n", str(config.net_file), "-r", str(routes),
-            "--step-length", f"{config.step_length_s:g}", "--seed", str(config.seed),
-            "--no-step-log", "true", "--no-warnings", "true",
-            "--error-log", str(errors),
-            "--collision.action", "warn", "--collision.mingap-factor", "0",
-        ]  # fmt: skip
+            "sumo",
+            "-n",
+            str(config.net_file),
+            "-r",
+            str(routes),
+            "--step-length",
+            f"{config.step_length_s:g}",
+            "--seed",
+            str(config.seed),
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+            "--error-log",
+            str(errors),
+            "--collision.action",
+            "warn",
+            "--collision.mingap-factor",
+            "0",
+        ]
         if lanechange_output is not None:
             args += ["--lanechange-output", str(lanechange_output)]
         start_sumo(self._ls, args, errors)
@@ -176,8 +190,9 @@ class Simulation(OpenSumo):
         self._lanes: dict[str, int] = {}  # lane of every vehicle, read every step
         self._state: dict[str, tuple[str, float, float]] = {}
         self._state_step = -1
-        self._counts = dict(steps=0, vehicle_steps=0, collisions=0, teleports=0, commanded=0,
-                            executed=0)  # fmt: skip
+        self._counts = dict(
+            steps=0, vehicle_steps=0, collisions=0, teleports=0, commanded=0, executed=0
+        )
         self._wall_s = 0.0
 
     def take_labels(self) -> dict[str, bool]:
@@ -187,11 +202,15 @@ class Simulation(OpenSumo):
     def stats(self) -> SimulationStats:
         c = self._counts
         return SimulationStats(
-            steps=c["steps"], sim_seconds=c["steps"] * self.config.step_length_s,
-            wall_seconds=self._wall_s, vehicle_steps=c["vehicle_steps"], collisions=c["collisions"],
-            teleports=c["teleports"], lane_changes_commanded=c["commanded"],
+            steps=c["steps"],
+            sim_seconds=c["steps"] * self.config.step_length_s,
+            wall_seconds=self._wall_s,
+            vehicle_steps=c["vehicle_steps"],
+            collisions=c["collisions"],
+            teleports=c["teleports"],
+            lane_changes_commanded=c["commanded"],
             lane_changes_executed=c["executed"],
-        )  # fmt: skip
+        )
 
     def _step(self) -> list[str]:
         ls = self._ls
@@ -240,8 +259,9 @@ class Simulation(OpenSumo):
         step = self._counts["steps"]
         if self._state_step != step:
             veh = self._ls.vehicle
-            self._state = {v: (veh.getRoadID(v), veh.getLanePosition(v), veh.getSpeed(v))
-                           for v in ids}  # fmt: skip
+            self._state = {
+                v: (veh.getRoadID(v), veh.getLanePosition(v), veh.getSpeed(v)) for v in ids
+            }
             self._state_step = step
         return self._state
 
@@ -253,11 +273,17 @@ class Simulation(OpenSumo):
             if road not in self._offsets:
                 continue  # not on a normal edge of the ring (cannot happen without internal links)
             d = self._by_id[v]
-            cars.append(Car(
-                vehicle_id=v, lane=self._lanes[v], x_m=self._offsets[road] + pos, speed_mps=speed,
-                desired_speed_mps=self._factor[self._index[v]] * self._limits[road],
-                length_m=d.length_m, idm=d.idm,
-            ))  # fmt: skip
+            cars.append(
+                Car(
+                    vehicle_id=v,
+                    lane=self._lanes[v],
+                    x_m=self._offsets[road] + pos,
+                    speed_mps=speed,
+                    desired_speed_mps=self._factor[self._index[v]] * self._limits[road],
+                    length_m=d.length_m,
+                    idm=d.idm,
+                )
+            )
         return cars
 
     def _fluctuate_speeds(self) -> None:
@@ -271,11 +297,18 @@ class Simulation(OpenSumo):
         dt_s = cfg.lane_change_period_s
         # the whole vector with the scenario's noise first: runs without own-noise drivers draw
         # and compute exactly as before the profiles had their own
-        factor = ou_step(self._factor, self._factor_mean, cfg.speed_noise, cfg.speed_noise_tau_s,
-                         dt_s, z)  # fmt: skip
+        factor = ou_step(
+            self._factor, self._factor_mean, cfg.speed_noise, cfg.speed_noise_tau_s, dt_s, z
+        )
         if own.any():
-            wander = ou_step(self._factor[own], self._factor_mean[own], self._own_noise,
-                             self._own_tau_s, dt_s, z[own])  # fmt: skip
+            wander = ou_step(
+                self._factor[own],
+                self._factor_mean[own],
+                self._own_noise,
+                self._own_tau_s,
+                dt_s,
+                z[own],
+            )
             # a factor near 0 would stop the car (and SUMO refuses negative ones)
             factor[own] = np.maximum(wander, _MIN_SPEED_FACTOR)
         self._factor = factor
@@ -301,11 +334,18 @@ class Simulation(OpenSumo):
         for v in ids:
             road, lane_pos, _ = state[v]
             offset = self._offsets.get(road)  # None off the ring's normal edges (never here)
-            out.append(read_record(
-                self._ls.vehicle, v, t_s, lane=self._lanes[v],
-                min_gap_m=self._by_id[v].idm.min_gap_m, leader_range_m=self.config.leader_range_m,
-                speeds=speeds, pos_m=None if offset is None else offset + lane_pos,
-            ))  # fmt: skip
+            out.append(
+                read_record(
+                    self._ls.vehicle,
+                    v,
+                    t_s,
+                    lane=self._lanes[v],
+                    min_gap_m=self._by_id[v].idm.min_gap_m,
+                    leader_range_m=self.config.leader_range_m,
+                    speeds=speeds,
+                    pos_m=None if offset is None else offset + lane_pos,
+                )
+            )
         return out
 
     def steps(self) -> Iterator[list[Observation]]:

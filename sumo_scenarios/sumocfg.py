@@ -131,18 +131,27 @@ class SumocfgConfig:
         seed = self.seed
         check("seed", seed is None or 0 <= seed < 2**31, "must be None or in [0, 2^31)")
         pattern = self.anomalous_vtype
-        check("anomalous_vtype", pattern is None or 1 <= len(pattern) <= 200,
-              "must be None or a glob of 1-200 characters")  # fmt: skip
+        check(
+            "anomalous_vtype",
+            pattern is None or 1 <= len(pattern) <= 200,
+            "must be None or a glob of 1-200 characters",
+        )
         check("warmup_s", math.isfinite(self.warmup_s) and self.warmup_s >= 0, "must be >= 0")
         check("leader_range_m", self.leader_range_m > 0, "must be > 0")
         step = self.step_length_s
-        check("step_length_s", step is None or 0.001 <= step <= 60.0, "must be None or in "
-              "[0.001, 60] s")  # fmt: skip
+        check(
+            "step_length_s",
+            step is None or 0.001 <= step <= 60.0,
+            "must be None or in [0.001, 60] s",
+        )
         step = self.step_s
         for name in ("sample_period_s", "warmup_s"):
             ratio = getattr(self, name) / step
-            check(name, abs(ratio - round(ratio)) < 1e-6 and (ratio >= 1 - 1e-9 or name ==
-                  "warmup_s"), f"must be a multiple of the step length ({step:g} s)")  # fmt: skip
+            check(
+                name,
+                abs(ratio - round(ratio)) < 1e-6 and (ratio >= 1 - 1e-9 or name == "warmup_s"),
+                f"must be a multiple of the step length ({step:g} s)",
+            )
 
     @property
     def files(self) -> SumocfgFiles:

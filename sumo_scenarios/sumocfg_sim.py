@@ -67,8 +67,18 @@ class SumocfgSimulation(OpenSumo):
         self._wall_s = 0.0
         self._tmp = tempfile.TemporaryDirectory(prefix="tas-sumocfg-", dir=work_dir)
         errors = Path(self._tmp.name) / "errors.log"
-        args = ["sumo", "-c", str(self.files.path), "--no-step-log", "true",
-                "--no-warnings", "true", "--error-log", str(errors), *extra_args]  # fmt: skip
+        args = [
+            "sumo",
+            "-c",
+            str(self.files.path),
+            "--no-step-log",
+            "true",
+            "--no-warnings",
+            "true",
+            "--error-log",
+            str(errors),
+            *extra_args,
+        ]
         if config.seed is not None:
             args += ["--seed", str(config.seed)]
         if config.step_length_s is not None:
@@ -94,10 +104,15 @@ class SumocfgSimulation(OpenSumo):
     def stats(self) -> SimulationStats:
         c = self._counts
         return SimulationStats(
-            steps=c["steps"], sim_seconds=c["steps"] * self._step_s, wall_seconds=self._wall_s,
-            vehicle_steps=c["vehicle_steps"], collisions=c["collisions"],
-            teleports=c["teleports"], lane_changes_commanded=0, lane_changes_executed=c["executed"],
-        )  # fmt: skip
+            steps=c["steps"],
+            sim_seconds=c["steps"] * self._step_s,
+            wall_seconds=self._wall_s,
+            vehicle_steps=c["vehicle_steps"],
+            collisions=c["collisions"],
+            teleports=c["teleports"],
+            lane_changes_commanded=0,
+            lane_changes_executed=c["executed"],
+        )
 
     @property
     def _step_s(self) -> float:
@@ -162,9 +177,15 @@ class SumocfgSimulation(OpenSumo):
             if v not in self._seen:
                 self._see(v)
             rec = read_record(
-                veh, v, t_s, lane=lane, min_gap_m=float(veh.getMinGap(v)),
-                leader_range_m=cfg.leader_range_m, speeds=speeds, pos_m=self._pos_of(veh, v),
-            )  # fmt: skip
+                veh,
+                v,
+                t_s,
+                lane=lane,
+                min_gap_m=float(veh.getMinGap(v)),
+                leader_range_m=cfg.leader_range_m,
+                speeds=speeds,
+                pos_m=self._pos_of(veh, v),
+            )
             out.append(observation_from_record(rec, cfg.leader_range_m))
         return out, now
 

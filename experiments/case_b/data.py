@@ -148,7 +148,8 @@ def draw_selection(
             f"the test bank has {normal.size} normal and {anom.size} anomalous agents; "
             f"a pool of {pool} at rate {rate} needs {pool - k} and {k}"
         )
-    idx = np.concatenate([rng.choice(normal, pool - k, replace=False),
-                          rng.choice(anom, k, replace=False)])  # fmt: skip
+    idx = np.concatenate(
+        [rng.choice(normal, pool - k, replace=False), rng.choice(anom, k, replace=False)]
+    )
     y = np.concatenate([np.zeros(pool - k, dtype=np.int64), np.ones(k, dtype=np.int64)])
     return Selection(rate, run, idx.astype(np.int64), y)

@@ -49,61 +49,95 @@ CANDIDATES: dict[str, PipelineConfig] = {
     "headway 1.1/1.9 s, 5 samples": PipelineConfig(disc=HEADWAY, min_state_samples=5),
     "headway 1.1/1.9 s, 1 sample": PipelineConfig(disc=HEADWAY),
     "headway + accel +-0.2, dv +-1, 5 samples": PipelineConfig(
-        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9),
-                            dv_cuts_mps=(-1.0, 1.0), accel_cuts_mps2=(-0.2, 0.2)),
-        min_state_samples=5),
+        disc=Discretization(
+            gap_mode="headway",
+            headway_cuts_s=(1.1, 1.9),
+            dv_cuts_mps=(-1.0, 1.0),
+            accel_cuts_mps2=(-0.2, 0.2),
+        ),
+        min_state_samples=5,
+    ),
     "headway + accel +-0.2, 5 samples": PipelineConfig(
-        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9),
-                            accel_cuts_mps2=(-0.2, 0.2)),
-        min_state_samples=5),
+        disc=Discretization(
+            gap_mode="headway", headway_cuts_s=(1.1, 1.9), accel_cuts_mps2=(-0.2, 0.2)
+        ),
+        min_state_samples=5,
+    ),
     "headway 1.1/1.9/3 s, 5 samples": PipelineConfig(
-        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 3.0)),
-        min_state_samples=5),
+        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 3.0)), min_state_samples=5
+    ),
     "headway 1.1/1.9/3 s + accel +-0.2, 5 samples": PipelineConfig(
-        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 3.0),
-                            accel_cuts_mps2=(-0.2, 0.2)),
-        min_state_samples=5),
+        disc=Discretization(
+            gap_mode="headway", headway_cuts_s=(1.1, 1.9, 3.0), accel_cuts_mps2=(-0.2, 0.2)
+        ),
+        min_state_samples=5,
+    ),
     "headway 1.1/1.9/3 s + accel +-0.2, 2 samples": PipelineConfig(
-        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 3.0),
-                            accel_cuts_mps2=(-0.2, 0.2)),
-        min_state_samples=2),
-    "paper, first 3 s of each stay, 5 samples": PipelineConfig(min_state_samples=5,
-                                                                entry_window=3),
-    "paper, first 3 s of each stay, 2 samples": PipelineConfig(min_state_samples=2,
-                                                                entry_window=3),
+        disc=Discretization(
+            gap_mode="headway", headway_cuts_s=(1.1, 1.9, 3.0), accel_cuts_mps2=(-0.2, 0.2)
+        ),
+        min_state_samples=2,
+    ),
+    "paper, first 3 s of each stay, 5 samples": PipelineConfig(min_state_samples=5, entry_window=3),
+    "paper, first 3 s of each stay, 2 samples": PipelineConfig(min_state_samples=2, entry_window=3),
     "headway, first 3 s of each stay, 5 samples": PipelineConfig(
-        disc=HEADWAY, min_state_samples=5, entry_window=3),
+        disc=HEADWAY, min_state_samples=5, entry_window=3
+    ),
     "headway, first 3 s of each stay, 2 samples": PipelineConfig(
-        disc=HEADWAY, min_state_samples=2, entry_window=3),
+        disc=HEADWAY, min_state_samples=2, entry_window=3
+    ),
     "headway + accel +-0.2, first 3 s, 2 samples": PipelineConfig(
-        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9),
-                            accel_cuts_mps2=(-0.2, 0.2)),
-        min_state_samples=2, entry_window=3),
+        disc=Discretization(
+            gap_mode="headway", headway_cuts_s=(1.1, 1.9), accel_cuts_mps2=(-0.2, 0.2)
+        ),
+        min_state_samples=2,
+        entry_window=3,
+    ),
     "headway 1.1/1.9/2.6 s, first 3 s, 5 samples": PipelineConfig(
         disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 2.6)),
-        min_state_samples=5, entry_window=3),
+        min_state_samples=5,
+        entry_window=3,
+    ),
     "headway 1.1/1.9/2.6/3.5 s, first 3 s, 5 samples": PipelineConfig(
         disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9, 2.6, 3.5)),
-        min_state_samples=5, entry_window=3),
+        min_state_samples=5,
+        entry_window=3,
+    ),
     "headway 1.1/1.9 s, first 2 s, 3 samples": PipelineConfig(
-        disc=HEADWAY, min_state_samples=3, entry_window=2),
+        disc=HEADWAY, min_state_samples=3, entry_window=2
+    ),
     "headway 1.1/1.9 s, first 5 s, 5 samples": PipelineConfig(
-        disc=HEADWAY, min_state_samples=5, entry_window=5),
+        disc=HEADWAY, min_state_samples=5, entry_window=5
+    ),
     "headway + dv +-1, first 3 s, 5 samples": PipelineConfig(
         disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9), dv_cuts_mps=(-1.0, 1.0)),
-        min_state_samples=5, entry_window=3),
+        min_state_samples=5,
+        entry_window=3,
+    ),
     "headway + dv +-1 + accel +-0.2, first 3 s, 5 samples": PipelineConfig(
-        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9), dv_cuts_mps=(-1.0, 1.0),
-                            accel_cuts_mps2=(-0.2, 0.2)),
-        min_state_samples=5, entry_window=3),
+        disc=Discretization(
+            gap_mode="headway",
+            headway_cuts_s=(1.1, 1.9),
+            dv_cuts_mps=(-1.0, 1.0),
+            accel_cuts_mps2=(-0.2, 0.2),
+        ),
+        min_state_samples=5,
+        entry_window=3,
+    ),
     "headway + dv +-1 + accel +-0.2, 5 samples": PipelineConfig(
-        disc=Discretization(gap_mode="headway", headway_cuts_s=(1.1, 1.9), dv_cuts_mps=(-1.0, 1.0),
-                            accel_cuts_mps2=(-0.2, 0.2)),
-        min_state_samples=5),
+        disc=Discretization(
+            gap_mode="headway",
+            headway_cuts_s=(1.1, 1.9),
+            dv_cuts_mps=(-1.0, 1.0),
+            accel_cuts_mps2=(-0.2, 0.2),
+        ),
+        min_state_samples=5,
+    ),
     "paper + accel +-0.2, dv +-1, 5 samples": PipelineConfig(
         disc=Discretization(dv_cuts_mps=(-1.0, 1.0), accel_cuts_mps2=(-0.2, 0.2)),
-        min_state_samples=5),
-}  # fmt: skip
+        min_state_samples=5,
+    ),
+}
 
 
 REGRET_SCREEN: dict[str, dict[str, object]] = {
@@ -112,14 +146,33 @@ REGRET_SCREEN: dict[str, dict[str, object]] = {
     "+ action costs, regret": {"action_cost": True, "score": "regret"},
     "+ action costs, regret, margin 0.01": {"action_cost": True, "score": "regret", "beta": 0.01},
     "+ action costs, regret, margin 0.01, unvisited all": {
-        "action_cost": True, "score": "regret", "beta": 0.01, "unvisited": "all"},
-    **{f"+ ..., unvisited all, majority dwelling term {w:g}": {
-        "action_cost": True, "score": "regret", "beta": 0.01, "unvisited": "all",
-        "dwell_weight": w, "reference": False} for w in (100.0, 300.0, 1000.0)},
-    **{f"+ ..., unvisited all, training dwelling, term {w:g}{' (default)' if w == 1000 else ''}": {
-        "action_cost": True, "score": "regret", "beta": 0.01, "unvisited": "all",
-        "dwell_weight": w} for w in (300.0, 1000.0)},
-}  # fmt: skip
+        "action_cost": True,
+        "score": "regret",
+        "beta": 0.01,
+        "unvisited": "all",
+    },
+    **{
+        f"+ ..., unvisited all, majority dwelling term {w:g}": {
+            "action_cost": True,
+            "score": "regret",
+            "beta": 0.01,
+            "unvisited": "all",
+            "dwell_weight": w,
+            "reference": False,
+        }
+        for w in (100.0, 300.0, 1000.0)
+    },
+    **{
+        f"+ ..., unvisited all, training dwelling, term {w:g}{' (default)' if w == 1000 else ''}": {
+            "action_cost": True,
+            "score": "regret",
+            "beta": 0.01,
+            "unvisited": "all",
+            "dwell_weight": w,
+        }
+        for w in (300.0, 1000.0)
+    },
+}
 """Detector settings per screened configuration; ``"reference": False`` drops the training
 dwelling from the model (the majority's dwelling is then estimated from the pool)."""
 
@@ -152,7 +205,7 @@ def regret_screen(seed: int, jobs: int, match: str = "") -> None:
                         rng.choice(np.flatnonzero(~y), 50 - na, replace=False),
                     ]
                 )
-                pools.append(([sim.tracks[j] for j in sel], y[sel]))  # fmt: skip
+                pools.append(([sim.tracks[j] for j in sel], y[sel]))
         for name, kw in REGRET_SCREEN.items():
             if match not in name:
                 continue
@@ -169,8 +222,10 @@ def regret_screen(seed: int, jobs: int, match: str = "") -> None:
                 aucs.append(roc_auc(yy, sc))
                 best.append(best_f1(yy, sc))
                 auto.append(f1(yy, det.detector.labels_ == 1))
-            print(f"| {name} | {prof} | {np.mean(aucs):.2f} | {np.mean(best):.2f} | "
-                  f"{np.mean(auto):.2f} |")  # fmt: skip
+            print(
+                f"| {name} | {prof} | {np.mean(aucs):.2f} | {np.mean(best):.2f} | "
+                f"{np.mean(auto):.2f} |"
+            )
 
 
 def policy_disagreement(Q: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -193,8 +248,13 @@ def diagnose(tracks: list, anomalous: NDArray[np.bool_], cfg: PipelineConfig) ->
     qn, qa = Q[~y].sum(axis=0), Q[y].sum(axis=0)  # (n, m) pooled counts per group
     shared = (qn.sum(axis=1) >= 50) & (qa.sum(axis=1) >= 50)
     differ = shared & (qn.argmax(axis=1) != qa.argmax(axis=1))
-    gaps = np.array([np.nanmedian(np.where(np.isnan(t.gap_m), 150.0, t.gap_m))
-                     for t, k in zip(tracks, keep, strict=True) if k])  # fmt: skip
+    gaps = np.array(
+        [
+            np.nanmedian(np.where(np.isnan(t.gap_m), 150.0, t.gap_m))
+            for t, k in zip(tracks, keep, strict=True)
+            if k
+        ]
+    )
     top = int(qn.sum(axis=1).argmax())
     share_top = Q[:, top].sum(axis=1) / np.maximum(Q.sum(axis=(1, 2)), 1)
     return {
@@ -230,31 +290,41 @@ def main(argv: list[str] | None = None) -> int:
     if a.regret:
         regret_screen(a.family, a.jobs, a.match)
         return 0
-    specs = [SimSpec(a.seed + off, a.seconds, 0.4, prof, 105, f"{prof[0]}x")
-             for prof, off in (("cautious", 0), ("aggressive", 500))]  # fmt: skip
+    specs = [
+        SimSpec(a.seed + off, a.seconds, 0.4, prof, 105, f"{prof[0]}x")
+        for prof, off in (("cautious", 0), ("aggressive", 500))
+    ]
     sims = run_simulations(specs, jobs=2)
     cfg = PipelineConfig()
-    print("| profile | shared states | with a different group action | AUC policy disagreement "
-          "| AUC median gap | AUC share of the normal drivers' top state |")  # fmt: skip
+    print(
+        "| profile | shared states | with a different group action | AUC policy disagreement "
+        "| AUC median gap | AUC share of the normal drivers' top state |"
+    )
     print("|---|---|---|---|---|---|")
     for r in sims:
         d = diagnose(r.tracks, r.anomalous, cfg)
-        print(f"| {r.spec.anomaly_profile} (seed {r.spec.seed}) | {d['shared_states']:.0f} | "
-              f"{d['shared_states_with_different_action']:.0f} | "
-              f"{d['auc_policy_disagreement']:.2f} | {d['auc_median_gap']:.2f} | "
-              f"{d['auc_share_of_normal_top_state']:.2f} |")  # fmt: skip
+        print(
+            f"| {r.spec.anomaly_profile} (seed {r.spec.seed}) | {d['shared_states']:.0f} | "
+            f"{d['shared_states_with_different_action']:.0f} | "
+            f"{d['auc_policy_disagreement']:.2f} | {d['auc_median_gap']:.2f} | "
+            f"{d['auc_share_of_normal_top_state']:.2f} |"
+        )
     if a.candidates:
         print()
-        print("| candidate | profile | states | shared states | with a different group action "
-              "| AUC policy disagreement |")  # fmt: skip
+        print(
+            "| candidate | profile | states | shared states | with a different group action "
+            "| AUC policy disagreement |"
+        )
         print("|---|---|---|---|---|---|")
         for name, c in CANDIDATES.items():
             for r in sims:
                 d = diagnose(r.tracks, r.anomalous, c)
-                print(f"| {name} | {r.spec.anomaly_profile} | {c.disc.n_states} | "
-                      f"{d['shared_states']:.0f} | "
-                      f"{d['shared_states_with_different_action']:.0f} | "
-                      f"{d['auc_policy_disagreement']:.2f} |")  # fmt: skip
+                print(
+                    f"| {name} | {r.spec.anomaly_profile} | {c.disc.n_states} | "
+                    f"{d['shared_states']:.0f} | "
+                    f"{d['shared_states_with_different_action']:.0f} | "
+                    f"{d['auc_policy_disagreement']:.2f} |"
+                )
     return 0
 
 

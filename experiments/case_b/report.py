@@ -59,14 +59,16 @@ def aggregate(outcomes: list[Outcome]) -> list[dict[str, Any]]:
         rows.append(row)
         per_method[(profile, method)].append(row)
     for (profile, method), rs in per_method.items():
-        rows.append({
-            "profile": profile,
-            "method": method,
-            "anomaly_rate": None,
-            "accuracy": round(float(np.mean([r["accuracy"] for r in rs])), 4),
-            "f1": round(float(np.mean([r["f1"] for r in rs])), 4),
-            "runs": int(sum(r["runs"] for r in rs)),
-        })  # fmt: skip
+        rows.append(
+            {
+                "profile": profile,
+                "method": method,
+                "anomaly_rate": None,
+                "accuracy": round(float(np.mean([r["accuracy"] for r in rs])), 4),
+                "f1": round(float(np.mean([r["f1"] for r in rs])), 4),
+                "runs": int(sum(r["runs"] for r in rs)),
+            }
+        )
     return rows
 
 
@@ -75,8 +77,9 @@ def _cell(rows: dict[tuple[str, float | None], dict[str, Any]], m: str, r: float
     return "-" if row is None else f"({row['accuracy']:.2f}, {row['f1']:.2f})"
 
 
-def markdown_table(rows: list[dict[str, Any]], profile: str, methods: list[str],
-                   rates: list[float]) -> str:  # fmt: skip
+def markdown_table(
+    rows: list[dict[str, Any]], profile: str, methods: list[str], rates: list[float]
+) -> str:
     """Rows r_a and the average, one column per method, cells (accuracy, F1)."""
     index = {(r["method"], r["anomaly_rate"]): r for r in rows if r["profile"] == profile}
     head = "| (accuracy, F1) | " + " | ".join(methods) + " |"
@@ -88,8 +91,9 @@ def markdown_table(rows: list[dict[str, Any]], profile: str, methods: list[str],
     return "\n".join(lines)
 
 
-def write_outputs(out: Path, rows: list[dict[str, Any]], tables: dict[str, str],
-                  header: str) -> None:  # fmt: skip
+def write_outputs(
+    out: Path, rows: list[dict[str, Any]], tables: dict[str, str], header: str
+) -> None:
     """table.md (one section per profile) and results.json."""
     out.mkdir(parents=True, exist_ok=True)
     parts = [header]
@@ -112,8 +116,9 @@ def figure(traces: list[ScoreTrace], path: Path, title: str) -> None:
     import matplotlib.pyplot as plt
 
     rates = sorted({t.rate for t in traces})
-    fig, axes = plt.subplots(1, max(len(rates), 1), figsize=(4.0 * max(len(rates), 1), 3.4),
-                             sharey=True, squeeze=False)  # fmt: skip
+    fig, axes = plt.subplots(
+        1, max(len(rates), 1), figsize=(4.0 * max(len(rates), 1), 3.4), sharey=True, squeeze=False
+    )
     for ax, rate in zip(axes[0], rates, strict=False):
         ts = [t for t in traces if t.rate == rate]
         S = np.stack([t.scores for t in ts])  # (runs, pool)
@@ -121,10 +126,22 @@ def figure(traces: list[ScoreTrace], path: Path, title: str) -> None:
         x = np.arange(S.shape[1])
         for cls, colour in ((0, "tab:blue"), (1, "tab:red")):
             cols = np.flatnonzero(y == cls)
-            ax.scatter(np.repeat(x[cols][None], S.shape[0], 0).ravel(), S[:, cols].ravel(),
-                       s=6, c=colour, alpha=0.35, linewidths=0)  # fmt: skip
-            ax.scatter(x[cols], np.nanmean(S[:, cols], axis=0), s=22, c=colour,
-                       edgecolors="k", linewidths=0.4)  # fmt: skip
+            ax.scatter(
+                np.repeat(x[cols][None], S.shape[0], 0).ravel(),
+                S[:, cols].ravel(),
+                s=6,
+                c=colour,
+                alpha=0.35,
+                linewidths=0,
+            )
+            ax.scatter(
+                x[cols],
+                np.nanmean(S[:, cols], axis=0),
+                s=22,
+                c=colour,
+                edgecolors="k",
+                linewidths=0.4,
+            )
         ax.axhline(float(np.mean([t.threshold for t in ts])), color="k", ls="--", lw=0.8)
         ax.set_title(f"r_a = {rate:g}")
         ax.set_xlabel("agent index in the pool")

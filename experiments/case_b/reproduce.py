@@ -59,13 +59,18 @@ QUICK = Settings(runs=2, seconds=150.0, test_runs=1)
 def _specs(profile: str, seed: int, st: Settings) -> list[SimSpec]:
     base = seed * 1000 + (0 if profile == "cautious" else 500)
     train = SimSpec(base + 1, st.seconds, st.train_rate, profile, st.n_vehicles, f"{profile[0]}t")
-    tests = [SimSpec(base + 11 + k, st.seconds, st.test_rate, profile, st.n_vehicles,
-                     f"{profile[0]}{k}v") for k in range(st.test_runs)]  # fmt: skip
+    tests = [
+        SimSpec(
+            base + 11 + k, st.seconds, st.test_rate, profile, st.n_vehicles, f"{profile[0]}{k}v"
+        )
+        for k in range(st.test_runs)
+    ]
     return [train, *tests]
 
 
-def _tasks(profile: str, sims: list[SimResult], vs: list[Variant], seed: int,
-           st: Settings) -> tuple[list[Task], Bank]:  # fmt: skip
+def _tasks(
+    profile: str, sims: list[SimResult], vs: list[Variant], seed: int, st: Settings
+) -> tuple[list[Task], Bank]:
     rng = np.random.default_rng([seed, 0 if profile == "cautious" else 1])
     train = training_tracks(sims[0], st.train_trajectories, rng)
     bank = make_bank(sims[1:], min_samples=2)
@@ -136,9 +141,14 @@ def main(args: argparse.Namespace) -> int:
     print(
         f"case-b: {len(specs)} SUMO runs of {st.seconds:g} s on {jobs} processes", file=sys.stderr
     )
-    sims = run_simulations(specs, jobs, on_done=lambda r: print(
-        f"  simulated seed {r.spec.seed} ({r.spec.anomaly_profile}) in {r.seconds_wall:.0f} s",
-        file=sys.stderr))  # fmt: skip
+    sims = run_simulations(
+        specs,
+        jobs,
+        on_done=lambda r: print(
+            f"  simulated seed {r.spec.seed} ({r.spec.anomaly_profile}) in {r.seconds_wall:.0f} s",
+            file=sys.stderr,
+        ),
+    )
     per = len(specs) // len(profiles)
     tasks: list[Task] = []
     banks: dict[str, Bank] = {}
@@ -155,9 +165,14 @@ def main(args: argparse.Namespace) -> int:
         tables[f"{p}: automatic threshold, one change at a time"] = markdown_table(
             rows, p, ladder, list(RATES)
         )
-        traces = [r.trace for t, r in zip(tasks, results, strict=True)
-                  if r.trace is not None and t.profile == p
-                  and t.variant is not None and t.variant.name == DEFAULT_NAME]  # fmt: skip
+        traces = [
+            r.trace
+            for t, r in zip(tasks, results, strict=True)
+            if r.trace is not None
+            and t.profile == p
+            and t.variant is not None
+            and t.variant.name == DEFAULT_NAME
+        ]
         if traces:
             figure(traces, out / f"fig5_{p}.png", f"case B, {p} anomalies: {DEFAULT_NAME}")
     failed: dict[str, int] = {}
@@ -167,9 +182,20 @@ def main(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     header = _header(args, st, jobs, banks, wall, failed)
     write_outputs(out, rows, tables, header)
-    (out / "settings.json").write_text(json.dumps({"settings": asdict(st), "jobs": jobs,
-        "seed": int(args.seed), "variants": [v.name for v in vs], "wall_s": round(wall, 1)},
-        indent=1) + "\n", encoding="utf-8")  # fmt: skip
+    (out / "settings.json").write_text(
+        json.dumps(
+            {
+                "settings": asdict(st),
+                "jobs": jobs,
+                "seed": int(args.seed),
+                "variants": [v.name for v in vs],
+                "wall_s": round(wall, 1),
+            },
+            indent=1,
+        )
+        + "\n",
+        encoding="utf-8",
+    )
     print((out / "table.md").read_text(encoding="utf-8"))
     print(
         f"case-b: wrote {out}/table.md, results.json, fig5_*.png in {wall:.0f} s", file=sys.stderr
@@ -177,8 +203,14 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-def _header(args: argparse.Namespace, st: Settings, jobs: int, banks: dict[str, Bank],
-            wall: float, failed: dict[str, int]) -> str:  # fmt: skip
+def _header(
+    args: argparse.Namespace,
+    st: Settings,
+    jobs: int,
+    banks: dict[str, Bank],
+    wall: float,
+    failed: dict[str, int],
+) -> str:
     cmd = (
         "tas reproduce case-b"
         + (" --quick" if args.quick else "")

@@ -67,20 +67,36 @@ def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
     }
 
 
-def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
-         pred: NDArray[np.int64], **extra: Any) -> dict[str, Any]:  # fmt: skip
+def _row(
+    cell: Cell,
+    method: str,
+    y: NDArray[np.int64],
+    s: NDArray[np.float64],
+    pred: NDArray[np.int64],
+    **extra: Any,
+) -> dict[str, Any]:
     from detection.metrics import accuracy_f1, best_f1, roc_auc
 
     acc, f1 = accuracy_f1(y, pred)
     ranking = [float(v) if np.isfinite(v) else None for v in np.asarray(s, dtype=np.float64)]
     return {
-        "family": cell.family.name, "source": cell.family.source, "kind": cell.family.kind,
-        "seconds": cell.family.seconds, "seed": cell.seed, "method": method,
-        "anomaly_rate": cell.rate, "auc": roc_auc(y, s), "accuracy": acc, "f1": f1,
+        "family": cell.family.name,
+        "source": cell.family.source,
+        "kind": cell.family.kind,
+        "seconds": cell.family.seconds,
+        "seed": cell.seed,
+        "method": method,
+        "anomaly_rate": cell.rate,
+        "auc": roc_auc(y, s),
+        "accuracy": acc,
+        "f1": f1,
         "f1_best": best_f1(y, s),
-        "agents": int(y.size), "anomalous": int(y.sum()),
-        "y": y.astype(int).tolist(), "score": ranking, **extra,
-    }  # fmt: skip
+        "agents": int(y.size),
+        "anomalous": int(y.sum()),
+        "y": y.astype(int).tolist(),
+        "score": ranking,
+        **extra,
+    }
 
 
 def methods() -> list[str]:
@@ -149,14 +165,27 @@ def score_cell(
             reg = np.asarray(d.regret_)[at]
             active = (idx >= 0) & (np.asarray(d.block_of_)[at] >= 0)
             extra["regret"] = [float(v) if a else None for v, a in zip(reg, active, strict=True)]
-        rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
-                         solve_s=time.perf_counter() - t1, sim_s=sim_s, **extra))  # fmt: skip
+        rows.append(
+            _row(
+                cell,
+                name,
+                y,
+                s,
+                pred.astype(np.int64),
+                status=str(d.solve_.status),
+                solve_s=time.perf_counter() - t1,
+                sim_s=sim_s,
+                **extra,
+            )
+        )
     seed = cell.seed * 7919 + int(round(cell.rate * 100))
     if "IsolationForest" not in skip:
         s_if = bl.isolation_forest_scores(tracks, seed)
         rows.append(_row(cell, "IsolationForest", y, s_if, bl.isolation_forest(tracks, seed)))
-    for name, f in (("occupancy distance", bl.occupancy_distance_scores),
-                    ("PySAD HST", bl.streaming_scores)):  # fmt: skip
+    for name, f in (
+        ("occupancy distance", bl.occupancy_distance_scores),
+        ("PySAD HST", bl.streaming_scores),
+    ):
         if name in skip:
             continue
         s = np.asarray(f(tracks, seed), dtype=np.float64)
@@ -251,8 +280,11 @@ def main(args: argparse.Namespace) -> int:
     try:
         rows = run_cells(cells, out, args.jobs or mp.cpu_count(), keep, ray=address is not None)
     except CellsFailed as e:
-        print(f"tas reproduce families: cells failed (the others are in {out}/cells.jsonl; "
-              f"a rerun with the same --out retries them): {e}", file=sys.stderr)  # fmt: skip
+        print(
+            f"tas reproduce families: cells failed (the others are in {out}/cells.jsonl; "
+            f"a rerun with the same --out retries them): {e}",
+            file=sys.stderr,
+        )
         return 1
     write_outputs(rows, out, command=_command(args), seconds=time.perf_counter() - t0)
     print((out / "table.md").read_text(encoding="utf-8"))

@@ -285,8 +285,9 @@ class HighwayRun:
     lane_changes: int  # lane changes seen between consecutive samples
 
 
-def _make_vehicle(kind: str, road: Road, position: np.ndarray, speed: float,
-                  target: float) -> IDMVehicle:  # fmt: skip
+def _make_vehicle(
+    kind: str, road: Road, position: np.ndarray, speed: float, target: float
+) -> IDMVehicle:
     v: IDMVehicle
     if kind == "normal":
         v = IDMVehicle(road, position, speed=speed, target_speed=target)
@@ -306,8 +307,9 @@ def _make_vehicle(kind: str, road: Road, position: np.ndarray, speed: float,
     return v
 
 
-def _roster(rng: np.random.Generator, anomaly_rate: float, anomaly_kind: str, n_vehicles: int,
-            t_last: float) -> list[Driver]:  # fmt: skip
+def _roster(
+    rng: np.random.Generator, anomaly_rate: float, anomaly_kind: str, n_vehicles: int, t_last: float
+) -> list[Driver]:
     """Every driver of the run: Poisson arrivals from -WARMUP_S to ``t_last - ARRIVAL_STOP_S``,
     exactly ``round(anomaly_rate * n)`` of them anomalous (drawn without replacement)."""
     q = n_vehicles * V_REF_MPS / ROAD_LENGTH_M  # [veh/s]
@@ -331,8 +333,14 @@ def _roster(rng: np.random.Generator, anomaly_rate: float, anomaly_kind: str, n_
     ]
 
 
-def run(seed: int, anomaly_rate: float, anomaly_kind: str, *, seconds: float = 150.0,
-        n_vehicles: int = 60) -> HighwayRun:  # fmt: skip
+def run(
+    seed: int,
+    anomaly_rate: float,
+    anomaly_kind: str,
+    *,
+    seconds: float = 150.0,
+    n_vehicles: int = 60,
+) -> HighwayRun:
     """``record`` with the roster and the run's bookkeeping (crashes, vehicles on the road)."""
     if anomaly_kind not in KINDS:
         raise ValueError(f"anomaly_kind must be one of {KINDS}, got {anomaly_kind!r}")
@@ -347,8 +355,9 @@ def run(seed: int, anomaly_rate: float, anomaly_kind: str, *, seconds: float = 1
     t_last = (n_samples - 1) * DT_S * STEPS_PER_SAMPLE
     rng = np.random.default_rng([seed, 0x48574159])
     drivers = _roster(rng, anomaly_rate, anomaly_kind, n_vehicles, t_last)
-    net = RoadNetwork.straight_road_network(lanes=N_LANES, length=ROAD_LENGTH_M,
-                                            speed_limit=SPEED_LIMIT_MPS)  # fmt: skip
+    net = RoadNetwork.straight_road_network(
+        lanes=N_LANES, length=ROAD_LENGTH_M, speed_limit=SPEED_LIMIT_MPS
+    )
     road = _StraightRoad(network=net, np_random=np.random.default_rng([seed, 0x524F4144]))
     lanes = [net.get_lane(("0", "1", j)) for j in range(N_LANES)]
     ids: dict[int, str] = {}  # id(vehicle) -> agent_id
@@ -373,8 +382,9 @@ def run(seed: int, anomaly_rate: float, anomaly_kind: str, *, seconds: float = 1
             if entry is None:
                 break
             lane_id, speed = entry
-            v = _make_vehicle(d.kind, road, lanes[lane_id].position(0.0, 0.0), speed,
-                              d.target_speed_mps)  # fmt: skip
+            v = _make_vehicle(
+                d.kind, road, lanes[lane_id].position(0.0, 0.0), speed, d.target_speed_mps
+            )
             road.vehicles.append(v)
             ids[id(v)] = d.agent_id
             queue.pop(0)
@@ -399,8 +409,9 @@ def run(seed: int, anomaly_rate: float, anomaly_kind: str, *, seconds: float = 1
         road.vehicles = keep
     labels = {d.agent_id: d.anomalous for d in drivers}
     unobserved = [d.agent_id for d in drivers if d.agent_id not in seen]
-    return HighwayRun(observations, labels, drivers, crashed, unobserved,
-                      on_road / n_samples, lane_changes)  # fmt: skip
+    return HighwayRun(
+        observations, labels, drivers, crashed, unobserved, on_road / n_samples, lane_changes
+    )
 
 
 def _entry(road: Road, lanes: Sequence[Any], target: float) -> tuple[int, float] | None:
@@ -434,8 +445,9 @@ def _r(x: float) -> float:
     return round(float(x), DECIMALS) + 0.0
 
 
-def _sample(road: Road, ids: dict[int, str], t: float,
-            last_lane: dict[str, int]) -> tuple[list[Observation], int]:  # fmt: skip
+def _sample(
+    road: Road, ids: dict[int, str], t: float, last_lane: dict[str, int]
+) -> tuple[list[Observation], int]:
     """One observation per vehicle on the road at ``t``, and the lane changes since the last."""
     vs = road.vehicles
     xs = np.array([v.position[0] for v in vs])
@@ -460,15 +472,30 @@ def _sample(road: Road, ids: dict[int, str], t: float,
             if agent in last_lane and last_lane[agent] != lane_obs:
                 changes += 1
             last_lane[agent] = lane_obs
-            out.append(Observation(agent, t, _r(max(v.speed, 0.0)), lane_obs,
-                                   _r(v.action["acceleration"]), leader_id, leader_speed,
-                                   gap))  # fmt: skip
+            out.append(
+                Observation(
+                    agent,
+                    t,
+                    _r(max(v.speed, 0.0)),
+                    lane_obs,
+                    _r(v.action["acceleration"]),
+                    leader_id,
+                    leader_speed,
+                    gap,
+                )
+            )
     out.sort(key=lambda o: int(o.agent_id[2:]))
     return out, changes
 
 
-def record(seed: int, anomaly_rate: float, anomaly_kind: str, *, seconds: float = 150.0,
-           n_vehicles: int = 60) -> tuple[list[Observation], dict[str, bool]]:  # fmt: skip
+def record(
+    seed: int,
+    anomaly_rate: float,
+    anomaly_kind: str,
+    *,
+    seconds: float = 150.0,
+    n_vehicles: int = 60,
+) -> tuple[list[Observation], dict[str, bool]]:
     """Labelled observations of one highway-env run (see the module docstring).
 
     Returns the observations (time-major: every vehicle on the road at t = 0, then at t = 1, ...)
@@ -493,15 +520,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     p.add_argument("--out", default="obs.jsonl", help="observations file (default obs.jsonl)")
     p.add_argument("--labels", default="labels.json", help="labels file (default labels.json)")
     args = p.parse_args(argv)
-    r = run(args.seed, args.anomaly_rate, args.kind, seconds=args.seconds,
-            n_vehicles=args.n_vehicles)  # fmt: skip
+    r = run(
+        args.seed, args.anomaly_rate, args.kind, seconds=args.seconds, n_vehicles=args.n_vehicles
+    )
     n = write_observations(args.out, r.observations)
     with open(args.labels, "w", encoding="utf-8") as fh:
         json.dump(r.labels, fh, indent=0, sort_keys=False)
         fh.write("\n")
-    print(f"{n} observations of {len(r.labels)} drivers ({sum(r.labels.values())} {args.kind}), "
-          f"{r.mean_on_road:.1f} on the road on average, {len(r.crashed)} crashed -> "
-          f"{args.out}, {args.labels}", file=sys.stderr)  # fmt: skip
+    print(
+        f"{n} observations of {len(r.labels)} drivers ({sum(r.labels.values())} {args.kind}), "
+        f"{r.mean_on_road:.1f} on the road on average, {len(r.crashed)} crashed -> "
+        f"{args.out}, {args.labels}",
+        file=sys.stderr,
+    )
     return 0
 
 

@@ -27,12 +27,18 @@ def per_rate(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
         groups[(r["family"], r["method"], r["anomaly_rate"])].append(r)
     out = []
     for (family, method, rate), rs in sorted(groups.items()):
-        out.append({
-            "family": family, "source": rs[0]["source"], "kind": rs[0]["kind"], "method": method,
-            "anomaly_rate": rate,
-            **{k: round(_mean([r.get(k, float("nan")) for r in rs]), 4) for k in METRICS},
-            "seeds": len(rs), "agents": round(_mean([r["agents"] for r in rs]), 1),
-        })  # fmt: skip
+        out.append(
+            {
+                "family": family,
+                "source": rs[0]["source"],
+                "kind": rs[0]["kind"],
+                "method": method,
+                "anomaly_rate": rate,
+                **{k: round(_mean([r.get(k, float("nan")) for r in rs]), 4) for k in METRICS},
+                "seeds": len(rs),
+                "agents": round(_mean([r["agents"] for r in rs]), 1),
+            }
+        )
     return out
 
 
@@ -71,23 +77,33 @@ def leave_one_out(
     f1 = {c: {f: v["f1"] for (f, m), v in fam.items() if m == c} for c in candidates}
 
     def score(c: str, held: str, inside: bool, metric: str) -> float:
-        return _mean([v[metric] for (f, m), v in fam.items()
-                      if m == c and (group[f] == held) == inside])  # fmt: skip
+        return _mean(
+            [v[metric] for (f, m), v in fam.items() if m == c and (group[f] == held) == inside]
+        )
 
-    return [{
-        "held_out": held, "chosen": chosen, "f1_chosen_on": score(chosen, held, False, "f1"),
-        "f1": score(chosen, held, True, "f1"), "auc": score(chosen, held, True, "auc"),
-    } for held, chosen in choose_left_out(f1, group.__getitem__)]  # fmt: skip
+    return [
+        {
+            "held_out": held,
+            "chosen": chosen,
+            "f1_chosen_on": score(chosen, held, False, "f1"),
+            "f1": score(chosen, held, True, "f1"),
+            "auc": score(chosen, held, True, "auc"),
+        }
+        for held, chosen in choose_left_out(f1, group.__getitem__)
+    ]
 
 
 def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> str:
     fam = per_family(rate_rows)
     families = sorted({f for f, _ in fam}, key=lambda f: (f.split("/")[0], f))
     methods = sorted({m for _, m in fam}, key=_method_order)
-    lines = [f"Command: `{command}` ({seconds:.0f} s). Cells: F1 (AUC), averaged over the anomaly "
-             "rates 10-40 % and the seeds; F1 at each method's own label-free threshold.", "",
-             "| family | " + " | ".join(methods) + " |",
-             "|---" * (len(methods) + 1) + "|"]  # fmt: skip
+    lines = [
+        f"Command: `{command}` ({seconds:.0f} s). Cells: F1 (AUC), averaged over the anomaly "
+        "rates 10-40 % and the seeds; F1 at each method's own label-free threshold.",
+        "",
+        "| family | " + " | ".join(methods) + " |",
+        "|---" * (len(methods) + 1) + "|",
+    ]
     for f in families:
         cells = [_fmt(fam.get((f, m))) for m in methods]
         lines.append(f"| {f} | " + " | ".join(cells) + " |")
@@ -99,45 +115,77 @@ def markdown(rate_rows: list[dict[str, Any]], command: str, seconds: float) -> s
             lines.append(f"| **{label} {g}** | " + " | ".join(cells) + " |")
     cells = [_fmt(_avg([fam[(f, m)] for f in families if (f, m) in fam])) for m in methods]
     lines.append("| **all families** | " + " | ".join(cells) + " |")
-    lines += ["", "F1 at the best threshold for each ranking (a ceiling on what any threshold rule "
-              "could reach, not a result; chosen with the labels), against the F1 at the method's "
-              "own threshold:", "", "| group | " + " | ".join(methods) + " |",
-              "|---" * (len(methods) + 1) + "|"]  # fmt: skip
+    lines += [
+        "",
+        "F1 at the best threshold for each ranking (a ceiling on what any threshold rule "
+        "could reach, not a result; chosen with the labels), against the F1 at the method's "
+        "own threshold:",
+        "",
+        "| group | " + " | ".join(methods) + " |",
+        "|---" * (len(methods) + 1) + "|",
+    ]
     rows = [(f"source {g}", fs) for g, fs in sorted(by_source.items())]
     for g, fs in [*rows, ("all families", families)]:
         vs = [_avg([fam[(f, m)] for f in fs if (f, m) in fam]) for m in methods]
         cells = ["-" if v is None else f"{v['f1_best']:.2f} (own {v['f1']:.2f})" for v in vs]
         lines.append(f"| {g} | " + " | ".join(cells) + " |")
-    lines += ["", "By anomaly rate: F1 (AUC) over the families of each source at that rate:", "",
-              "| source | rate | " + " | ".join(methods) + " |",
-              "|---" * (len(methods) + 2) + "|"]  # fmt: skip
+    lines += [
+        "",
+        "By anomaly rate: F1 (AUC) over the families of each source at that rate:",
+        "",
+        "| source | rate | " + " | ".join(methods) + " |",
+        "|---" * (len(methods) + 2) + "|",
+    ]
     for g, fs in [*rows, ("all families", families)]:
         for rate in sorted({r["anomaly_rate"] for r in rate_rows}):
-            vs = [_avg([r for r in rate_rows if r["method"] == m and r["anomaly_rate"] == rate
-                        and r["family"] in fs]) for m in methods]  # fmt: skip
-            lines.append(f"| {g.removeprefix('source ')} | {rate:.0%} | "
-                         + " | ".join(_fmt(v) for v in vs) + " |")  # fmt: skip
+            vs = [
+                _avg(
+                    [
+                        r
+                        for r in rate_rows
+                        if r["method"] == m and r["anomaly_rate"] == rate and r["family"] in fs
+                    ]
+                )
+                for m in methods
+            ]
+            lines.append(
+                f"| {g.removeprefix('source ')} | {rate:.0%} | "
+                + " | ".join(_fmt(v) for v in vs)
+                + " |"
+            )
     irl = [m for m in methods if m.startswith("IRL")]
     if len(irl) > 1:
-        lines += ["", "Leave one source out (choose among the IRL variants on the other sources):",
-                  "", "| held out | chosen | F1 where chosen | F1 held out | AUC held out |",
-                  "|---|---|---|---|---|"]  # fmt: skip
+        lines += [
+            "",
+            "Leave one source out (choose among the IRL variants on the other sources):",
+            "",
+            "| held out | chosen | F1 where chosen | F1 held out | AUC held out |",
+            "|---|---|---|---|---|",
+        ]
         for r in leave_one_out(rate_rows, irl):
-            lines.append(f"| {r['held_out']} | {r['chosen']} | {r['f1_chosen_on']:.2f} | "
-                         f"{r['f1']:.2f} | {r['auc']:.2f} |")  # fmt: skip
+            lines.append(
+                f"| {r['held_out']} | {r['chosen']} | {r['f1_chosen_on']:.2f} | "
+                f"{r['f1']:.2f} | {r['auc']:.2f} |"
+            )
         folds = leave_one_out(rate_rows, irl, by="family")
         chosen = Counter(r["chosen"] for r in folds)
-        lines += ["", "Leave one family out (choose on the other families, report on the one "
-                  f"left out; {len(folds)} folds): held-out F1 (AUC) "
-                  f"{_mean([r['f1'] for r in folds]):.2f} ({_mean([r['auc'] for r in folds]):.2f}) "
-                  "averaged over the families; chosen: "
-                  + ", ".join(f"{m} in {k}" for m, k in chosen.most_common()) + "."]  # fmt: skip
+        lines += [
+            "",
+            "Leave one family out (choose on the other families, report on the one "
+            f"left out; {len(folds)} folds): held-out F1 (AUC) "
+            f"{_mean([r['f1'] for r in folds]):.2f} ({_mean([r['auc'] for r in folds]):.2f}) "
+            "averaged over the families; chosen: "
+            + ", ".join(f"{m} in {k}" for m, k in chosen.most_common())
+            + ".",
+        ]
         usual = chosen.most_common(1)[0][0]
         changed = [r for r in folds if r["chosen"] != usual]
         if changed:
             lines += ["", "| held out | chosen | F1 held out | AUC held out |", "|---|---|---|---|"]
-            lines += [f"| {r['held_out']} | {r['chosen']} | {r['f1']:.2f} | {r['auc']:.2f} |"
-                      for r in changed]  # fmt: skip
+            lines += [
+                f"| {r['held_out']} | {r['chosen']} | {r['f1']:.2f} | {r['auc']:.2f} |"
+                for r in changed
+            ]
     return "\n".join(lines) + "\n"
 
 

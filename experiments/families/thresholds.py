@@ -154,14 +154,20 @@ def by_source(means: dict[str, float]) -> dict[str, float]:
 def table(title: str, rows: list[dict[str, Any]]) -> tuple[str, dict[str, dict[str, float]]]:
     fm = family_means(rows)
     sources = sorted({_source(r["family"]) for r in rows})
-    lines = [f"{title} ({len(rows)} cells, {len(next(iter(fm.values())))} families): mean F1", "",
-             "| rule | " + " | ".join(sources) + " | all families | f1 ceiling |",
-             "|---|" + "---|" * (len(sources) + 2)]  # fmt: skip
+    lines = [
+        f"{title} ({len(rows)} cells, {len(next(iter(fm.values())))} families): mean F1",
+        "",
+        "| rule | " + " | ".join(sources) + " | all families | f1 ceiling |",
+        "|---|" + "---|" * (len(sources) + 2),
+    ]
     ceiling = float(np.mean([r["f1_best"] for r in rows]))
     for name, means in fm.items():
         src = by_source(means)
-        lines.append(f"| {name} | " + " | ".join(f"{src[s]:.3f}" for s in sources)
-                     + f" | {np.mean(list(means.values())):.3f} | {ceiling:.3f} |")  # fmt: skip
+        lines.append(
+            f"| {name} | "
+            + " | ".join(f"{src[s]:.3f}" for s in sources)
+            + f" | {np.mean(list(means.values())):.3f} | {ceiling:.3f} |"
+        )
     return "\n".join(lines), fm
 
 
@@ -194,9 +200,11 @@ def main() -> None:
     folds = leave_one_out(fm, lambda f: f)
     if folds:
         chosen = Counter(best for _, best, _ in folds)
-        print(f"\nLeave one family out ({len(folds)} folds): held-out F1 "
-              f"{np.mean([f1 for *_, f1 in folds]):.3f} averaged over the families; chosen: "
-              + ", ".join(f"{name} in {k}" for name, k in chosen.most_common()))  # fmt: skip
+        print(
+            f"\nLeave one family out ({len(folds)} folds): held-out F1 "
+            f"{np.mean([f1 for *_, f1 in folds]):.3f} averaged over the families; chosen: "
+            + ", ".join(f"{name} in {k}" for name, k in chosen.most_common())
+        )
         usual = chosen.most_common(1)[0][0]
         for held, best, f1 in folds:
             if best != usual:

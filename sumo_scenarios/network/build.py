@@ -59,13 +59,19 @@ def netconvert_command() -> list[str]:
 
     return [
         str(Path(sumo.SUMO_HOME) / "bin" / "netconvert"),
-        "--node-files", "ring.nod.xml",
-        "--edge-files", "ring.edg.xml",
-        "--no-internal-links", "true",
-        "--no-turnarounds", "true",
-        "--junctions.corner-detail", "0",
-        "--output-file", "ring.net.xml",
-    ]  # fmt: skip
+        "--node-files",
+        "ring.nod.xml",
+        "--edge-files",
+        "ring.edg.xml",
+        "--no-internal-links",
+        "true",
+        "--no-turnarounds",
+        "true",
+        "--junctions.corner-detail",
+        "0",
+        "--output-file",
+        "ring.net.xml",
+    ]
 
 
 def main() -> int:

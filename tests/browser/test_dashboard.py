@@ -30,9 +30,15 @@ CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
 # as the machine notes say: without the background-networking flags chromium keeps trying hosts
 # this machine cannot reach
 FLAGS = [
-    "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync",
-]  # fmt: skip
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
 N_VEHICLES = int(os.environ.get("TAS_BROWSER_VEHICLES", "60"))
 SCREENSHOT = os.environ.get("TAS_SCREENSHOT")
 
@@ -74,8 +80,19 @@ def service(
         TAS_SCENARIO__SEED="1",
         TAS_WINDOW__LENGTH_S="120",
     )
-    cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--no-persist",
-           "--period", "2", "--log-level", "warning"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "tas.cli",
+        "serve",
+        "--port",
+        str(port),
+        "--no-persist",
+        "--period",
+        "2",
+        "--log-level",
+        "warning",
+    ]
     log = (work / "serve.log").open("w")
     proc = subprocess.Popen(cmd, cwd=work, env=env, stdout=log, stderr=subprocess.STDOUT, text=True)
     url = f"http://127.0.0.1:{port}"

@@ -37,10 +37,17 @@ def gap_keepers(
             if rng.random() < 0.01:
                 lane = (lane + 1) % 3
             rows.append(
-                {"agent_id": f"veh{i}", "t": k * dt, "speed": round(v, 3), "accel": acc,
-                 "lane": lane, "leader_id": f"lead{i}", "leader_speed": round(lead_v, 3),
-                 "gap": round(gap, 3)}
-            )  # fmt: skip
+                {
+                    "agent_id": f"veh{i}",
+                    "t": k * dt,
+                    "speed": round(v, 3),
+                    "accel": acc,
+                    "lane": lane,
+                    "leader_id": f"lead{i}",
+                    "leader_speed": round(lead_v, 3),
+                    "gap": round(gap, 3),
+                }
+            )
             v = max(0.0, v + acc * dt)
             gap = float(np.clip(gap + (lead_v - v) * dt, 2.0, 400.0))
     return tracks_from_observations(observation_from_dict(r) for r in rows)

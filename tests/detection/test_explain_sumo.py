@@ -22,9 +22,27 @@ from detection.words import gap_words, state_parts
 def test_flagged_cautious_drivers_are_explained_by_their_longer_gaps(tmp_path: Path) -> None:
     obs, labels = tmp_path / "obs.jsonl", tmp_path / "labels.json"
     # the ring at 160 vehicles, where the families benchmark says the regret has a signal
-    cmd = [sys.executable, "-m", "tas.cli", "simulate", "--seconds", "150", "--seed", "1",
-           "--vehicles", "160", "--anomaly-rate", "0.2", "--anomaly-profile", "cautious",
-           "--out", str(obs), "--labels", str(labels), "--quiet"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "tas.cli",
+        "simulate",
+        "--seconds",
+        "150",
+        "--seed",
+        "1",
+        "--vehicles",
+        "160",
+        "--anomaly-rate",
+        "0.2",
+        "--anomaly-profile",
+        "cautious",
+        "--out",
+        str(obs),
+        "--labels",
+        str(labels),
+        "--quiet",
+    ]
     subprocess.run(cmd, check=True, timeout=600)
     cautious = json.loads(labels.read_text())
     tracks = read_tracks(obs)

@@ -36,8 +36,15 @@ def track(
     """``n`` samples at 1 Hz near 28 m/s behind a leader of about the same speed at ``gap_m``."""
     t = t0 + np.arange(n, dtype=np.float64)
     speed = 28.0 + rng.normal(0, 0.3, n)
-    return AgentTrack(agent, t, speed, np.full(n, np.nan), np.zeros(n, dtype=np.int64),
-                      speed + rng.normal(0, 0.2, n), gap_m + rng.normal(0, 2.0, n))  # fmt: skip
+    return AgentTrack(
+        agent,
+        t,
+        speed,
+        np.full(n, np.nan),
+        np.zeros(n, dtype=np.int64),
+        speed + rng.normal(0, 0.2, n),
+        gap_m + rng.normal(0, 2.0, n),
+    )
 
 
 def empty(agent: str) -> AgentTrack:
@@ -132,5 +139,3 @@ def test_sample_features_and_the_live_feed_order(rng: np.random.Generator) -> No
 def test_streaming_every_kth_sample(tracks: list[AgentTrack]) -> None:
     s = streaming_scores(tracks, 0, every=3)
     assert s.shape == (31,) and int(np.argmax(s)) == 30
-
-

@@ -27,8 +27,15 @@ def track(
     lane = np.zeros(n, dtype=np.int64)
     lane[n // 2 : n // 2 + lane_changes] = 1
     speed = 28.0 + rng.normal(0, 0.3, n)
-    return AgentTrack(agent, t, speed, np.full(n, np.nan), lane, speed + rng.normal(0, 0.2, n),
-                      gap + rng.normal(0, 2.0, n))  # fmt: skip
+    return AgentTrack(
+        agent,
+        t,
+        speed,
+        np.full(n, np.nan),
+        lane,
+        speed + rng.normal(0, 0.2, n),
+        gap + rng.normal(0, 2.0, n),
+    )
 
 
 def test_selection_has_exact_anomaly_count_and_no_repeats(rng: np.random.Generator) -> None:
@@ -44,8 +51,11 @@ def test_selection_has_exact_anomaly_count_and_no_repeats(rng: np.random.Generat
 
 
 def test_aggregate_average_is_the_mean_of_rate_means() -> None:
-    outs = [Outcome("cautious", "m", 0.1, 0, 1.0, 0.5), Outcome("cautious", "m", 0.1, 1, 0.0, 0.1),
-            Outcome("cautious", "m", 0.2, 0, 0.5, 0.9)]  # fmt: skip
+    outs = [
+        Outcome("cautious", "m", 0.1, 0, 1.0, 0.5),
+        Outcome("cautious", "m", 0.1, 1, 0.0, 0.1),
+        Outcome("cautious", "m", 0.2, 0, 0.5, 0.9),
+    ]
     rows = {(r["method"], r["anomaly_rate"]): r for r in aggregate(outs)}
     assert rows[("m", 0.1)]["accuracy"] == 0.5 and rows[("m", 0.1)]["f1"] == 0.3
     assert rows[("m", None)]["accuracy"] == 0.5 and rows[("m", None)]["f1"] == 0.6
@@ -109,8 +119,9 @@ def test_summary_statistics_and_isolation_forest_find_an_obvious_outlier(
 def test_quick_case_b_writes_table_results_and_figure(tmp_path: Path) -> None:
     from experiments.case_b import reproduce as case_b
 
-    args = argparse.Namespace(runs=1, seed=3, out=str(tmp_path), quick=True,
-                              anomaly_profile="cautious", jobs=2)  # fmt: skip
+    args = argparse.Namespace(
+        runs=1, seed=3, out=str(tmp_path), quick=True, anomaly_profile="cautious", jobs=2
+    )
     assert case_b.main(args) == 0
     table = (tmp_path / "table.md").read_text()
     for rate in ("r_a = 0.1", "r_a = 0.2", "r_a = 0.3", "r_a = 0.4", "avg. rates"):

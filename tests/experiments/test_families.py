@@ -45,8 +45,17 @@ def test_a_dense_ring_cell_finds_the_cautious_drivers() -> None:
 
 
 def _row(family: str, source: str, method: str, rate: float, f1: float) -> dict[str, object]:
-    return {"family": family, "source": source, "kind": "cautious", "method": method,
-            "anomaly_rate": rate, "auc": f1, "accuracy": f1, "f1": f1, "agents": 10}  # fmt: skip
+    return {
+        "family": family,
+        "source": source,
+        "kind": "cautious",
+        "method": method,
+        "anomaly_rate": rate,
+        "auc": f1,
+        "accuracy": f1,
+        "f1": f1,
+        "agents": 10,
+    }
 
 
 def test_leave_one_source_out_chooses_on_the_other_sources() -> None:
@@ -54,10 +63,14 @@ def test_leave_one_source_out_chooses_on_the_other_sources() -> None:
     for rate in (0.1, 0.3):
         # A wins on ring and open-road, B on highway-env: held-out highway-env gets A
         rows += [_row("r/c", "ring", "IRL A", rate, 0.8), _row("r/c", "ring", "IRL B", rate, 0.2)]
-        rows += [_row("o/c", "open-road", "IRL A", rate, 0.6),
-                 _row("o/c", "open-road", "IRL B", rate, 0.4)]  # fmt: skip
-        rows += [_row("h/c", "highway-env", "IRL A", rate, 0.1),
-                 _row("h/c", "highway-env", "IRL B", rate, 0.9)]  # fmt: skip
+        rows += [
+            _row("o/c", "open-road", "IRL A", rate, 0.6),
+            _row("o/c", "open-road", "IRL B", rate, 0.4),
+        ]
+        rows += [
+            _row("h/c", "highway-env", "IRL A", rate, 0.1),
+            _row("h/c", "highway-env", "IRL B", rate, 0.9),
+        ]
     rr = per_rate(rows)
     assert per_family(rr)[("r/c", "IRL A")]["f1"] == pytest.approx(0.8)
     out = {r["held_out"]: r for r in leave_one_out(rr, ["IRL A", "IRL B"])}
@@ -92,8 +105,14 @@ def test_threshold_rules_are_measured_on_recorded_cells(tmp_path: Path) -> None:
     rng = np.random.default_rng(0)
     y = np.r_[np.zeros(90, int), np.ones(10, int)]
     regret = np.r_[rng.normal(0.02, 0.01, 90), rng.normal(0.3, 0.05, 10)]
-    row = {"family": "ring-105/cautious/150s", "method": DEFAULT, "anomaly_rate": 0.1,
-           "y": y.tolist(), "regret": [*regret[:-1].tolist(), None], "f1_best": 1.0}  # fmt: skip
+    row = {
+        "family": "ring-105/cautious/150s",
+        "method": DEFAULT,
+        "anomaly_rate": 0.1,
+        "y": y.tolist(),
+        "regret": [*regret[:-1].tolist(), None],
+        "f1_best": 1.0,
+    }
     (tmp_path / "cells.jsonl").write_text(json.dumps({"key": "k", "rows": [row]}) + "\n")
     (got,) = load_cells([tmp_path])
     # two groups 14 standard deviations apart: Otsu's cut and the minimum-error cut both find
@@ -114,8 +133,10 @@ def test_leave_one_family_out_chooses_on_the_other_families() -> None:
         # two ring families and one open-road family: A wins on r/a and o/c, B on r/c
         rows += [_row("r/a", "ring", "IRL A", rate, 0.9), _row("r/a", "ring", "IRL B", rate, 0.5)]
         rows += [_row("r/c", "ring", "IRL A", rate, 0.2), _row("r/c", "ring", "IRL B", rate, 0.8)]
-        rows += [_row("o/c", "open-road", "IRL A", rate, 0.6),
-                 _row("o/c", "open-road", "IRL B", rate, 0.5)]  # fmt: skip
+        rows += [
+            _row("o/c", "open-road", "IRL A", rate, 0.6),
+            _row("o/c", "open-road", "IRL B", rate, 0.5),
+        ]
     rr = per_rate(rows)
     out = {r["held_out"]: r for r in leave_one_out(rr, ["IRL A", "IRL B"], by="family")}
     assert set(out) == {"r/a", "r/c", "o/c"}
@@ -128,8 +149,10 @@ def test_leave_one_family_out_chooses_on_the_other_families() -> None:
     text = markdown(rr, "cmd", 1.0)
     assert "Leave one family out" in text and "| r/c | IRL A | 0.20 | 0.20 |" in text
     # the threshold screen's folds over per-family means, the same way
-    fm = {"otsu (the default)": {"r/a": 0.9, "r/c": 0.2, "o/c": 0.6},
-          "fence": {"r/a": 0.5, "r/c": 0.8, "o/c": 0.5}}  # fmt: skip
+    fm = {
+        "otsu (the default)": {"r/a": 0.9, "r/c": 0.2, "o/c": 0.6},
+        "fence": {"r/a": 0.5, "r/c": 0.8, "o/c": 0.5},
+    }
     folds = {held: (best, f1) for held, best, f1 in rules_out(fm, lambda f: f)}
     assert folds["r/a"] == ("fence", 0.5) and folds["r/c"] == ("otsu (the default)", 0.2)
 

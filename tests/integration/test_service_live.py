@@ -40,9 +40,13 @@ def sumo_batches() -> tuple[list[list[dict[str, Any]]], dict[str, bool]]:
     """A short real SUMO run (120 s recorded, seed 3, 160 vehicles, 20 % cautious drivers) as
     JSON batches."""
     cfg = ScenarioConfig(
-        seconds=120.0, seed=3, anomaly_rate=0.2, anomaly_profile="cautious", warmup_s=30.0,
+        seconds=120.0,
+        seed=3,
+        anomaly_rate=0.2,
+        anomaly_profile="cautious",
+        warmup_s=30.0,
         n_vehicles=160,
-    )  # fmt: skip
+    )
     with ScenarioProcess(cfg, batch_seconds=10.0) as proc:
         truth = proc.labels()
         batches = [[o.to_dict() for o in b] for b in proc]
@@ -176,8 +180,15 @@ def test_the_service_and_tas_detect_flag_the_same_agents(
 
 
 def test_error_cases(live: httpx.Client) -> None:
-    ok = {"agent_id": "probe", "t": 1e6, "speed": 30.0, "lane": 1, "leader_id": "x",
-          "leader_speed": 29.0, "gap": 40.0}  # fmt: skip
+    ok = {
+        "agent_id": "probe",
+        "t": 1e6,
+        "speed": 30.0,
+        "lane": 1,
+        "leader_id": "x",
+        "leader_speed": 29.0,
+        "gap": 40.0,
+    }
     assert live.post("/v1/observations", json={"observations": [ok]}).status_code == 401
     bad_token = {"Authorization": "Bearer nope"}
     assert (
@@ -231,9 +242,12 @@ def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops(
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     env = dict(
-        os.environ, TAS_SCENARIO__SPEEDUP="0", TAS_SOLVER__PERIOD_S="1", TAS_SCENARIO__SEED="2",
+        os.environ,
+        TAS_SCENARIO__SPEEDUP="0",
+        TAS_SOLVER__PERIOD_S="1",
+        TAS_SCENARIO__SEED="2",
         TAS_DATA_DIR=str(tmp_path),
-    )  # fmt: skip
+    )
     cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--log-level", "info"]
     proc = subprocess.Popen(
         cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
@@ -282,15 +296,38 @@ def test_tas_simulate_posts_into_the_service_like_docker_compose(tmp_path: Path)
         scenario={"enabled": False}, solver={"period_s": 3600.0}, api_token=TOKEN, data_dir=tmp_path
     )
     with serve_in_thread(create_app(settings)) as url:
-        cmd = [sys.executable, "-m", "tas.cli", "simulate", "--seconds", "40", "--seed", "5",
-               "--vehicles", "30", "--quiet", "--post", url]  # fmt: skip
-        out = subprocess.run(cmd, env=dict(os.environ, TAS_API_TOKEN=TOKEN), capture_output=True,
-                             text=True, timeout=300)  # fmt: skip
+        cmd = [
+            sys.executable,
+            "-m",
+            "tas.cli",
+            "simulate",
+            "--seconds",
+            "40",
+            "--seed",
+            "5",
+            "--vehicles",
+            "30",
+            "--quiet",
+            "--post",
+            url,
+        ]
+        out = subprocess.run(
+            cmd,
+            env=dict(os.environ, TAS_API_TOKEN=TOKEN),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert out.returncode == 0, out.stderr
         solve = httpx.post(f"{url}/v1/solve", headers=AUTH, timeout=120.0).json()
         assert solve["status"] == "optimal" and solve["agents"] == 30
         window = httpx.get(f"{url}/v1/reward").json()["window"]
         assert window["agents"] == 30 and window["end"] == 39.0
-        denied = subprocess.run(cmd, env=dict(os.environ, TAS_API_TOKEN="wrong"),
-                                capture_output=True, text=True, timeout=300)  # fmt: skip
+        denied = subprocess.run(
+            cmd,
+            env=dict(os.environ, TAS_API_TOKEN="wrong"),
+            capture_output=True,
+            text=True,
+            timeout=300,
+        )
         assert denied.returncode != 0 and "401" in denied.stderr

@@ -65,12 +65,26 @@ def test_tas_serve_sumocfg_flags_are_scored_against_the_vtype_labels(tmp_path: P
     # (about 450 s), and its labels stay until its agents leave the window in the next run
     # (about 760 s of simulation, 76 s wall), so the solve read below, which may lag behind
     # the stream on a loaded machine, has them
-    env = dict(os.environ, TAS_SCENARIO__SPEEDUP="10", TAS_SOLVER__PERIOD_S="1",
-               TAS_DATA_DIR=str(tmp_path))  # fmt: skip
-    cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--sumocfg", str(cfg),
-           "--anomalous-vtype", "aggr*", "--seed", "3"]  # fmt: skip
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)  # fmt: skip
+    env = dict(
+        os.environ, TAS_SCENARIO__SPEEDUP="10", TAS_SOLVER__PERIOD_S="1", TAS_DATA_DIR=str(tmp_path)
+    )
+    cmd = [
+        sys.executable,
+        "-m",
+        "tas.cli",
+        "serve",
+        "--port",
+        str(port),
+        "--sumocfg",
+        str(cfg),
+        "--anomalous-vtype",
+        "aggr*",
+        "--seed",
+        "3",
+    ]
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     try:
         reward = _wait_for_solve(url, proc, 250.0)
         assert reward["solve"]["status"] == "optimal"
@@ -102,7 +116,12 @@ def test_tas_serve_sumocfg_flags_are_scored_against_the_vtype_labels(tmp_path: P
 def test_tas_serve_names_a_missing_sumocfg_and_exits(tmp_path: Path) -> None:
     missing = tmp_path / "nowhere.sumocfg"
     cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", "0", "--sumocfg", str(missing)]
-    out = subprocess.run(cmd, env=dict(os.environ, TAS_DATA_DIR=str(tmp_path)), capture_output=True,
-                         text=True, timeout=120)  # fmt: skip
+    out = subprocess.run(
+        cmd,
+        env=dict(os.environ, TAS_DATA_DIR=str(tmp_path)),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert out.returncode == 2
     assert "TAS_SCENARIO__SUMOCFG" in out.stderr and str(missing) in out.stderr

@@ -10,19 +10,27 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-HIGHD_TRACKS = ("frame,id,x,y,width,height,xVelocity,yVelocity,xAcceleration,yAcceleration,"
-                "frontSightDistance,backSightDistance,dhw,thw,ttc,precedingXVelocity,precedingId,"
-                "followingId,leftPrecedingId,leftAlongsideId,leftFollowingId,rightPrecedingId,"
-                "rightAlongsideId,rightFollowingId,laneId").split(",")  # fmt: skip
-HIGHD_TRACKS_META = ("id,width,height,initialFrame,finalFrame,numFrames,class,drivingDirection,"
-                     "traveledDistance,minXVelocity,maxXVelocity,meanXVelocity,minDHW,minTHW,"
-                     "minTTC,numLaneChanges").split(",")  # fmt: skip
-HIGHD_RECORDING_META = ("id,frameRate,locationId,speedLimit,month,weekDay,startTime,duration,"
-                        "totalDrivenDistance,totalDrivenTime,numVehicles,numCars,numTrucks,"
-                        "upperLaneMarkings,lowerLaneMarkings").split(",")  # fmt: skip
-NGSIM_CSV = ("Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,"
-             "v_Length,v_Width,v_Class,v_Vel,v_Acc,Lane_ID,Preceding,Following,Space_Headway,"
-             "Time_Headway").split(",")  # fmt: skip
+HIGHD_TRACKS = (
+    "frame,id,x,y,width,height,xVelocity,yVelocity,xAcceleration,yAcceleration,"
+    "frontSightDistance,backSightDistance,dhw,thw,ttc,precedingXVelocity,precedingId,"
+    "followingId,leftPrecedingId,leftAlongsideId,leftFollowingId,rightPrecedingId,"
+    "rightAlongsideId,rightFollowingId,laneId"
+).split(",")
+HIGHD_TRACKS_META = (
+    "id,width,height,initialFrame,finalFrame,numFrames,class,drivingDirection,"
+    "traveledDistance,minXVelocity,maxXVelocity,meanXVelocity,minDHW,minTHW,"
+    "minTTC,numLaneChanges"
+).split(",")
+HIGHD_RECORDING_META = (
+    "id,frameRate,locationId,speedLimit,month,weekDay,startTime,duration,"
+    "totalDrivenDistance,totalDrivenTime,numVehicles,numCars,numTrucks,"
+    "upperLaneMarkings,lowerLaneMarkings"
+).split(",")
+NGSIM_CSV = (
+    "Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,"
+    "v_Length,v_Width,v_Class,v_Vel,v_Acc,Lane_ID,Preceding,Following,Space_Headway,"
+    "Time_Headway"
+).split(",")
 
 
 def write_csv(path: Path, columns: Sequence[str], rows: Sequence[dict[str, Any]]) -> Path:
@@ -45,9 +53,15 @@ def write_highd(
 ) -> Path:
     """One recording's three files; returns the tracks file."""
     stem = f"{recording_id:02d}"
-    rec = {"id": recording_id, "frameRate": frame_rate, "locationId": 2, "speedLimit": -1,
-           "upperLaneMarkings": upper, "lowerLaneMarkings": lower,
-           "numVehicles": len(vehicles)}  # fmt: skip
+    rec = {
+        "id": recording_id,
+        "frameRate": frame_rate,
+        "locationId": 2,
+        "speedLimit": -1,
+        "upperLaneMarkings": upper,
+        "lowerLaneMarkings": lower,
+        "numVehicles": len(vehicles),
+    }
     write_csv(directory / f"{stem}_recordingMeta.csv", HIGHD_RECORDING_META, [rec])
     meta_cols = [*HIGHD_TRACKS_META, *meta_extra]
     meta_rows = [{"class": "Car", **v} for v in vehicles]
@@ -57,9 +71,11 @@ def write_highd(
 
 def write_fcd(path: Path, steps: Sequence[tuple[float, Sequence[dict[str, Any]]]]) -> Path:
     """An ``<fcd-export>`` with one ``<timestep>`` per (time, vehicles' attributes)."""
-    out = ['<?xml version="1.0" encoding="UTF-8"?>',
-           '<fcd-export xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" '
-           'xsi:noNamespaceSchemaLocation="http://sumo.dlr.de/xsd/fcd_file.xsd">']  # fmt: skip
+    out = [
+        '<?xml version="1.0" encoding="UTF-8"?>',
+        '<fcd-export xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" '
+        'xsi:noNamespaceSchemaLocation="http://sumo.dlr.de/xsd/fcd_file.xsd">',
+    ]
     for t, vehicles in steps:
         out.append(f'    <timestep time="{t:.2f}">')
         for v in vehicles:

@@ -15,17 +15,39 @@ from observations.recorded import RecordingError
 def _v(
     vid: str, vtype: str, lane: str, pos: float, speed: float, **more: object
 ) -> dict[str, object]:
-    return {"id": vid, "x": pos, "y": -1.6 * lane_index(lane), "angle": 90.0, "type": vtype,
-            "speed": speed, "pos": pos, "lane": lane, "slope": 0.0, **more}  # fmt: skip
+    return {
+        "id": vid,
+        "x": pos,
+        "y": -1.6 * lane_index(lane),
+        "angle": 90.0,
+        "type": vtype,
+        "speed": speed,
+        "pos": pos,
+        "lane": lane,
+        "slope": 0.0,
+        **more,
+    }
 
 
 # t=0: b follows a on E0_0, c drives alone on E0_1; t=1: b has changed to E0_1 behind c
 STEPS = [
-    (0.0, [_v("a", "car", "E0_0", 50.0, 30.0), _v("b", "aggr1", "E0_0", 20.0, 32.0),
-           _v("c", "car", "E0_1", 31.0, 25.0)]),
-    (1.0, [_v("a", "car", "E0_0", 80.0, 30.0), _v("b", "aggr1", "E0_1", 52.0, 31.0),
-           _v("c", "car", "E0_1", 60.0, 29.0, acceleration=0.5)]),
-]  # fmt: skip
+    (
+        0.0,
+        [
+            _v("a", "car", "E0_0", 50.0, 30.0),
+            _v("b", "aggr1", "E0_0", 20.0, 32.0),
+            _v("c", "car", "E0_1", 31.0, 25.0),
+        ],
+    ),
+    (
+        1.0,
+        [
+            _v("a", "car", "E0_0", 80.0, 30.0),
+            _v("b", "aggr1", "E0_1", 52.0, 31.0),
+            _v("c", "car", "E0_1", 60.0, 29.0, acceleration=0.5),
+        ],
+    ),
+]
 
 
 def _agents(obs: list[Observation]) -> dict[str, list[Observation]]:
@@ -37,8 +59,9 @@ def _agents(obs: list[Observation]) -> dict[str, list[Observation]]:
 
 def test_leaders_from_positions_on_the_same_lane(tmp_path: Path) -> None:
     labels: dict[str, bool] = {}
-    obs = list(read_fcd(write_fcd(tmp_path / "fcd.xml", STEPS), anomalous_vtype="aggr*",
-                        labels=labels))  # fmt: skip
+    obs = list(
+        read_fcd(write_fcd(tmp_path / "fcd.xml", STEPS), anomalous_vtype="aggr*", labels=labels)
+    )
     a = _agents(obs)
     b = a["b"]
     assert [o.leader_id for o in b] == ["a", "c"]
@@ -54,8 +77,10 @@ def test_leaders_from_positions_on_the_same_lane(tmp_path: Path) -> None:
 
 def test_vtype_lengths_from_a_route_file(tmp_path: Path) -> None:
     routes = tmp_path / "r.rou.xml"
-    routes.write_text('<routes>\n  <vType id="car" length="4.0"/>\n  <vType id="aggr1"/>\n'
-                      '  <vType id="truck" length="12.5" accel="1.0"/>\n</routes>\n')  # fmt: skip
+    routes.write_text(
+        '<routes>\n  <vType id="car" length="4.0"/>\n  <vType id="aggr1"/>\n'
+        '  <vType id="truck" length="12.5" accel="1.0"/>\n</routes>\n'
+    )
     lengths = vtype_lengths(routes)
     assert lengths == {"car": 4.0, "truck": 12.5}
     obs = list(read_fcd(write_fcd(tmp_path / "fcd.xml", STEPS), vtype_length_m=lengths))
@@ -64,9 +89,15 @@ def test_vtype_lengths_from_a_route_file(tmp_path: Path) -> None:
 
 def test_sumo_leader_attributes_are_taken_as_written(tmp_path: Path) -> None:
     no = {"leaderID": "", "leaderSpeed": -1.0, "leaderGap": -1.0}
-    steps = [(0.0, [_v("a", "car", "E0_0", 50.0, 30.0, **no),
-                    _v("b", "car", "E0_0", 20.0, 32.0, leaderID="a", leaderSpeed=30.0,
-                       leaderGap=24.75)])]  # fmt: skip
+    steps = [
+        (
+            0.0,
+            [
+                _v("a", "car", "E0_0", 50.0, 30.0, **no),
+                _v("b", "car", "E0_0", 20.0, 32.0, leaderID="a", leaderSpeed=30.0, leaderGap=24.75),
+            ],
+        )
+    ]
     a = _agents(list(read_fcd(write_fcd(tmp_path / "fcd.xml", steps))))
     assert (a["b"][0].leader_id, a["b"][0].leader_speed, a["b"][0].gap) == ("a", 30.0, 24.75)
     assert (a["a"][0].leader_id, a["a"][0].leader_speed, a["a"][0].gap) == (None, None, None)

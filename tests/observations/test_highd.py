@@ -19,11 +19,29 @@ from observations.recorded import RecordingError
 # in the top lane (laneId 2); x is the box's left edge, so the front of a vehicle going left is x.
 
 
-def _row(frame: int, vid: int, x: float, y: float, length: float, breadth: float, vx: float,
-         lane: int, **more: float) -> dict[str, Any]:  # fmt: skip
+def _row(
+    frame: int,
+    vid: int,
+    x: float,
+    y: float,
+    length: float,
+    breadth: float,
+    vx: float,
+    lane: int,
+    **more: float,
+) -> dict[str, Any]:
     """One tracks row; highD's ``width`` is the length along x and ``height`` the width."""
-    return {"frame": frame, "id": vid, "x": x, "y": y, "width": length, "height": breadth,
-            "xVelocity": vx, "laneId": lane, **more}  # fmt: skip
+    return {
+        "frame": frame,
+        "id": vid,
+        "x": x,
+        "y": y,
+        "width": length,
+        "height": breadth,
+        "xVelocity": vx,
+        "laneId": lane,
+        **more,
+    }
 
 
 FOLLOW_2 = {"xAcceleration": 0.2, "precedingId": 1, "precedingXVelocity": 30.0}
@@ -58,8 +76,9 @@ def _by_agent(obs: list[Observation]) -> dict[str, list[Observation]]:
 
 def test_gaps_speeds_lanes_and_directions_are_the_hand_computed_ones(tmp_path: Path) -> None:
     labels: dict[str, bool] = {}
-    obs = list(read_highd(write_highd(tmp_path, TRACKS, VEHICLES, meta_extra=["anomalous"]),
-                          labels=labels))  # fmt: skip
+    obs = list(
+        read_highd(write_highd(tmp_path, TRACKS, VEHICLES, meta_extra=["anomalous"]), labels=labels)
+    )
     assert [o.t for o in obs] == sorted(o.t for o in obs)  # frame by frame
     a = _by_agent(obs)
     f2 = a["h01-2"]

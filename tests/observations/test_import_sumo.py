@@ -36,15 +36,44 @@ def run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A 3 km three-lane road (netgenerate) and 250 s of three vehicle types: FCD written with
     and without SUMO's leader attributes."""
     d = tmp_path_factory.mktemp("sumo")
-    subprocess.run(["netgenerate", "--grid", "--grid.x-number", "2", "--grid.y-number", "1",
-                    "--grid.length", "3000", "--default.lanenumber", "3", "--default.speed",
-                    "36", "--output-file", str(d / "net.net.xml")], check=True,
-                   capture_output=True)  # fmt: skip
+    subprocess.run(
+        [
+            "netgenerate",
+            "--grid",
+            "--grid.x-number",
+            "2",
+            "--grid.y-number",
+            "1",
+            "--grid.length",
+            "3000",
+            "--default.lanenumber",
+            "3",
+            "--default.speed",
+            "36",
+            "--output-file",
+            str(d / "net.net.xml"),
+        ],
+        check=True,
+        capture_output=True,
+    )
     (d / "r.rou.xml").write_text(ROUTES)
-    base = ["sumo", "-n", str(d / "net.net.xml"), "-r", str(d / "r.rou.xml"), "--end", "250",
-            "--seed", "1", "--no-step-log", "--no-warnings"]  # fmt: skip
-    subprocess.run([*base, "--fcd-output", str(d / "lead.xml"),
-                    "--fcd-output.max-leader-distance", "300"], check=True)  # fmt: skip
+    base = [
+        "sumo",
+        "-n",
+        str(d / "net.net.xml"),
+        "-r",
+        str(d / "r.rou.xml"),
+        "--end",
+        "250",
+        "--seed",
+        "1",
+        "--no-step-log",
+        "--no-warnings",
+    ]
+    subprocess.run(
+        [*base, "--fcd-output", str(d / "lead.xml"), "--fcd-output.max-leader-distance", "300"],
+        check=True,
+    )
     subprocess.run([*base, "--fcd-output", str(d / "fcd.xml")], check=True)
     return d
 
@@ -66,16 +95,46 @@ def test_import_then_detect_scores_the_vtype_labels(
     run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out, labels = tmp_path / "obs.jsonl", tmp_path / "labels.json"
-    assert tas(["import", "fcd", str(run / "fcd.xml"), "-o", str(out), "--labels", str(labels),
-                "--vtypes", str(run / "r.rou.xml"), "--anomalous-vtype", "aggr*"]) == 0  # fmt: skip
+    assert (
+        tas(
+            [
+                "import",
+                "fcd",
+                str(run / "fcd.xml"),
+                "-o",
+                str(out),
+                "--labels",
+                str(labels),
+                "--vtypes",
+                str(run / "r.rou.xml"),
+                "--anomalous-vtype",
+                "aggr*",
+            ]
+        )
+        == 0
+    )
     truth = json.loads(labels.read_text())
     assert sum(truth.values()) > 3 and all(v == k.startswith("a.") for k, v in truth.items())
     capsys.readouterr()
     assert tas(["detect", str(out), "--json", "--labels", str(labels)]) == 0
     via_file = json.loads(capsys.readouterr().out)
     assert via_file["labels"]["labelled"] == len(via_file["agents"]) > 20
-    assert tas(["detect", str(run / "fcd.xml"), "--format", "fcd", "--json", "--vtypes",
-                str(run / "r.rou.xml"), "--anomalous-vtype", "aggr*"]) == 0  # fmt: skip
+    assert (
+        tas(
+            [
+                "detect",
+                str(run / "fcd.xml"),
+                "--format",
+                "fcd",
+                "--json",
+                "--vtypes",
+                str(run / "r.rou.xml"),
+                "--anomalous-vtype",
+                "aggr*",
+            ]
+        )
+        == 0
+    )
     direct = json.loads(capsys.readouterr().out)
     assert direct["labels"] == via_file["labels"]
     assert [a["distance"] for a in direct["agents"]] == [a["distance"] for a in via_file["agents"]]
@@ -87,11 +146,23 @@ def test_import_post_replays_into_the_real_service(run: Path, tmp_path: Path) ->
     from service.server import serve_in_thread
     from service.settings import Settings
 
-    settings = Settings(scenario={"enabled": False}, solver={"period_s": 3600.0},
-                        api_token="tok", data_dir=tmp_path)  # fmt: skip
+    settings = Settings(
+        scenario={"enabled": False}, solver={"period_s": 3600.0}, api_token="tok", data_dir=tmp_path
+    )
     with serve_in_thread(create_app(settings)) as url, httpx.Client(base_url=url) as client:
-        argv = ["import", "fcd", str(run / "fcd.xml"), "--post", url, "--token", "tok",
-                "--batch-seconds", "10", "-o", str(tmp_path / "obs.jsonl")]  # fmt: skip
+        argv = [
+            "import",
+            "fcd",
+            str(run / "fcd.xml"),
+            "--post",
+            url,
+            "--token",
+            "tok",
+            "--batch-seconds",
+            "10",
+            "-o",
+            str(tmp_path / "obs.jsonl"),
+        ]
         assert tas(argv) == 0
         n_obs = len((tmp_path / "obs.jsonl").read_text().splitlines())
         solve = client.post("/v1/solve", headers={"Authorization": "Bearer tok"}, timeout=300)

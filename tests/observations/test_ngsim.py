@@ -15,13 +15,31 @@ from observations.recorded import RecordingError
 FT = 0.3048  # [m]
 
 
-def _row(vid: int, frame: int, y_ft: float, length_ft: float, vel_fps: float, lane: int,
-         preceding: int = 0, headway_ft: float = 0.0,
-         acc_fps2: float = 0.0) -> dict[str, Any]:  # fmt: skip
-    return {"Vehicle_ID": vid, "Frame_ID": frame, "Local_X": 6.0 + 12.0 * (lane - 1),
-            "Local_Y": y_ft, "v_Length": length_ft, "v_Width": 6.0, "v_Class": 2,
-            "v_Vel": vel_fps, "v_Acc": acc_fps2, "Lane_ID": lane, "Preceding": preceding,
-            "Space_Headway": headway_ft}  # fmt: skip
+def _row(
+    vid: int,
+    frame: int,
+    y_ft: float,
+    length_ft: float,
+    vel_fps: float,
+    lane: int,
+    preceding: int = 0,
+    headway_ft: float = 0.0,
+    acc_fps2: float = 0.0,
+) -> dict[str, Any]:
+    return {
+        "Vehicle_ID": vid,
+        "Frame_ID": frame,
+        "Local_X": 6.0 + 12.0 * (lane - 1),
+        "Local_Y": y_ft,
+        "v_Length": length_ft,
+        "v_Width": 6.0,
+        "v_Class": 2,
+        "v_Vel": vel_fps,
+        "v_Acc": acc_fps2,
+        "Lane_ID": lane,
+        "Preceding": preceding,
+        "Space_Headway": headway_ft,
+    }
 
 
 # vehicle 11 (14 ft) follows 10 (15 ft) in Lane_ID 2 and changes to Lane_ID 3 with no one ahead;
@@ -66,8 +84,10 @@ def test_units_gap_lanes_and_a_reused_id_are_the_hand_computed_ones(tmp_path: Pa
 
 
 def test_spellings_of_the_columns_and_a_lane_count_given(tmp_path: Path) -> None:
-    cols = [{"Preceding": "Preceeding", "Space_Headway": "Space_Hdwy", "v_Length": "v_length"}
-            .get(c, c) for c in NGSIM_CSV]  # fmt: skip
+    cols = [
+        {"Preceding": "Preceeding", "Space_Headway": "Space_Hdwy", "v_Length": "v_length"}.get(c, c)
+        for c in NGSIM_CSV
+    ]
     rows = [{cols[NGSIM_CSV.index(k)]: v for k, v in r.items()} for r in ROWS]
     obs = list(read_ngsim(write_csv(tmp_path / "i80.csv", cols, rows), lanes=7))
     f = _agents(obs)["i80-11"]

@@ -26,14 +26,42 @@ _VALUES: list[Any] = [
     10**10, -1e10, 1.5e10, 2**63, 1e308, -1e308,
 ]  # fmt: skip
 _BASES: list[dict[str, Any]] = [
-    {"agent_id": "veh1", "t": 3.0, "speed": 29.5, "accel": -0.25, "lane": 1,
-     "leader_id": "veh2", "leader_speed": 28.0, "gap": 41.5},
+    {
+        "agent_id": "veh1",
+        "t": 3.0,
+        "speed": 29.5,
+        "accel": -0.25,
+        "lane": 1,
+        "leader_id": "veh2",
+        "leader_speed": 28.0,
+        "gap": 41.5,
+    },
     {"agent_id": "veh1", "t": 4, "speed": 0, "lane": 0, "leader_id": None},
-    {"agent_id": "veh1", "t": -2.0, "speed": 31.0, "lane": 2, "leader_id": None,
-     "leader_speed": None, "gap": None, "accel": None},
-]  # fmt: skip
-_KEYS = ["agent_id", "t", "speed", "accel", "lane", "leader_id", "leader_speed", "gap", "x", "y",
-         "pos", "z"]  # fmt: skip
+    {
+        "agent_id": "veh1",
+        "t": -2.0,
+        "speed": 31.0,
+        "lane": 2,
+        "leader_id": None,
+        "leader_speed": None,
+        "gap": None,
+        "accel": None,
+    },
+]
+_KEYS = [
+    "agent_id",
+    "t",
+    "speed",
+    "accel",
+    "lane",
+    "leader_id",
+    "leader_speed",
+    "gap",
+    "x",
+    "y",
+    "pos",
+    "z",
+]
 
 
 def _outcome(d: Any) -> tuple[Any, ...]:
@@ -84,9 +112,19 @@ def test_the_fast_path_shares_bounds_as_it_assumes() -> None:
 
 @pytest.mark.parametrize("field", sorted(BOUNDS))
 def test_each_bound_is_inclusive_and_a_value_beyond_it_names_the_field(field: str) -> None:
-    base = {"agent_id": "veh1", "t": 3.0, "speed": 29.5, "accel": -0.25, "lane": 1,
-            "leader_id": "veh2", "leader_speed": 28.0, "gap": 41.5, "x": 1.0, "y": 2.0,
-            "pos": 3.0}  # fmt: skip
+    base = {
+        "agent_id": "veh1",
+        "t": 3.0,
+        "speed": 29.5,
+        "accel": -0.25,
+        "lane": 1,
+        "leader_id": "veh2",
+        "leader_speed": 28.0,
+        "gap": 41.5,
+        "x": 1.0,
+        "y": 2.0,
+        "pos": 3.0,
+    }
     lo, hi = BOUNDS[field]
     for ok in (lo, hi):
         assert getattr(observation_from_dict(dict(base, **{field: ok})), field) == ok

@@ -31,8 +31,9 @@ def test_batches_cover_batch_seconds_and_wait_for_their_last_sample() -> None:
     clock = FakeClock()
     times = [0.0, 0.5, 1.0, 1.9, 2.0, 7.0]
     got = []
-    for b in paced_batches(_obs(times), batch_seconds=1.0, pace=2.0, clock=clock,
-                           sleep=clock.sleep):  # fmt: skip
+    for b in paced_batches(
+        _obs(times), batch_seconds=1.0, pace=2.0, clock=clock, sleep=clock.sleep
+    ):
         got.append(([o.t for o in b], clock.now))
     # each batch leaves when its last sample is due: (t_last - 0) / 2 after the start
     assert got == [([0.0, 0.5], 100.25), ([1.0, 1.9], 100.95), ([2.0], 101.0), ([7.0], 103.5)]

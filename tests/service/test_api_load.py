@@ -171,8 +171,10 @@ def test_the_window_caps_count_what_they_drop(rng: np.random.Generator) -> None:
     # one agent starts the store here: the caps, not the clock's quorum, are under test
     window = {"max_agent_samples": 30, "max_agents": 5, "clock_quorum": 1}
     with _serve(window=window) as (c, app):
-        fast = [{"agent_id": "fast", "t": 0.1 * k, "speed": 30.0, "lane": 0, "leader_id": None}
-                for k in range(100)]  # fmt: skip
+        fast = [
+            {"agent_id": "fast", "t": 0.1 * k, "speed": 30.0, "lane": 0, "leader_id": None}
+            for k in range(100)
+        ]
         others = [dict(o, agent_id=f"o{k}", t=10.0 + k) for k, o in enumerate(fast[:6])]
         for batch in (fast, others):
             r = c.post("/v1/observations", json={"observations": batch}, headers=AUTH)

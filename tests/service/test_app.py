@@ -90,8 +90,14 @@ def test_reward_agents_anomalies(solved: ApiClient) -> None:
     )
     assert rw["window"]["transitions"] == 23 * 59
     solve = rw["solve"]
-    for key, kind in [("status", str), ("seconds", float), ("iterations", int),
-                      ("warm_start", bool), ("method", str), ("agents", int)]:  # fmt: skip
+    for key, kind in [
+        ("status", str),
+        ("seconds", float),
+        ("iterations", int),
+        ("warm_start", bool),
+        ("method", str),
+        ("agents", int),
+    ]:
         assert isinstance(solve[key], kind), key
     assert rw["stale"] is False
 
@@ -165,15 +171,30 @@ def test_body_limit_and_token(solved: ApiClient) -> None:
 
 def test_metrics_and_openapi(solved: ApiClient) -> None:
     text = solved.get("/metrics").text
-    for name in ("tas_solve_seconds_bucket", "tas_solves_total", "tas_program_agents",
-                 "tas_window_transitions", "tas_ingest_rate", "tas_flagged_agents",
-                 "tas_last_solve_iterations", "tas_observations_total"):  # fmt: skip
+    for name in (
+        "tas_solve_seconds_bucket",
+        "tas_solves_total",
+        "tas_program_agents",
+        "tas_window_transitions",
+        "tas_ingest_rate",
+        "tas_flagged_agents",
+        "tas_last_solve_iterations",
+        "tas_observations_total",
+    ):
         assert name in text, name
     assert 'tas_solves_total{start="cold",status="optimal"} 1.0' in text
     assert 'tas_observations_total{source="http"} 1380.0' in text
     paths = solved.get("/openapi.json").json()["paths"]
-    for p in ("/healthz", "/v1/reward", "/v1/agents", "/v1/agents/{agent_id}", "/v1/anomalies",
-              "/v1/observations", "/v1/solve", "/metrics"):  # fmt: skip
+    for p in (
+        "/healthz",
+        "/v1/reward",
+        "/v1/agents",
+        "/v1/agents/{agent_id}",
+        "/v1/anomalies",
+        "/v1/observations",
+        "/v1/solve",
+        "/metrics",
+    ):
         assert p in paths, p
 
 

@@ -125,20 +125,30 @@ def test_health_is_degraded_while_clock_refusals_go_on(
     [
         (b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1, "lane": 3000000000}]}', "lane"),
         (b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1, "lane": %d}]}' % 2**63, "lane"),
-        (b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1, "lane": 1%s}]}' % (b"0" * 5000),
-         "lane"),
-        (b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1%s, "lane": 0}]}' % (b"0" * 5000),
-         "speed"),
+        (
+            b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1, "lane": 1%s}]}'
+            % (b"0" * 5000),
+            "lane",
+        ),
+        (
+            b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1%s, "lane": 0}]}'
+            % (b"0" * 5000),
+            "speed",
+        ),
         (b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1e308, "lane": 0}]}', "speed"),
-        (b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1, "lane": 0, "x": -1e308}]}',
-         "x"),
-        (b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1, "lane": 0, "accel": 1e9}]}',
-         "accel"),
-        (b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1, "lane": 0, "leader_id": "b",'
-         b' "leader_speed": 1, "gap": 1e308}]}', "gap"),
+        (b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1, "lane": 0, "x": -1e308}]}', "x"),
+        (
+            b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1, "lane": 0, "accel": 1e9}]}',
+            "accel",
+        ),
+        (
+            b'{"observations": [{"agent_id": "a", "t": 1, "speed": 1, "lane": 0, "leader_id": "b",'
+            b' "leader_speed": 1, "gap": 1e308}]}',
+            "gap",
+        ),
         (b'{"observations": [{"agent_id": "a", "t": NaN, "speed": 1, "lane": 0}]}', "t"),
     ],
-)  # fmt: skip
+)
 def test_numbers_out_of_range_are_a_422_naming_the_field(
     tmp_path: Path, raw: bytes, field: str
 ) -> None:

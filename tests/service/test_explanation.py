@@ -34,8 +34,9 @@ def solved(rng: np.random.Generator) -> Iterator[httpx.Client]:
             obs, _ = fleet(20, 3, 60, rng)
             items = [o.to_dict() for o in obs]
             for k in range(0, len(items), 500):
-                r = c.post("/v1/observations", json={"observations": items[k : k + 500]},
-                           headers=AUTH)  # fmt: skip
+                r = c.post(
+                    "/v1/observations", json={"observations": items[k : k + 500]}, headers=AUTH
+                )
                 assert r.status_code == 202
             assert c.post("/v1/solve", headers=AUTH).json()["status"] == "optimal"
             yield c

@@ -19,8 +19,14 @@ from service.settings import Settings
 
 def test_the_restart_pause_doubles_up_to_its_cap() -> None:
     assert [restart_pause_s(k, 1.0, 60.0) for k in (1, 2, 3, 4, 7, 8, 1000)] == [
-        1.0, 2.0, 4.0, 8.0, 60.0, 60.0, 60.0
-    ]  # fmt: skip
+        1.0,
+        2.0,
+        4.0,
+        8.0,
+        60.0,
+        60.0,
+        60.0,
+    ]
 
 
 def _until(cond: Any, timeout_s: float, every_s: float = 0.05) -> bool:

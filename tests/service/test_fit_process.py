@@ -51,8 +51,9 @@ def _gone(pid: int, timeout_s: float = 5.0) -> bool:
 def _answer(worker: SolveWorker) -> list[tuple[Any, ...]]:
     res = worker.state.result
     assert res is not None
-    return [(a.agent_id, a.distance, a.flagged, a.reward, a.slack, a.explanation)
-            for a in res.agents]  # fmt: skip
+    return [
+        (a.agent_id, a.distance, a.flagged, a.reward, a.slack, a.explanation) for a in res.agents
+    ]
 
 
 def test_the_child_gives_the_in_process_answer_first_and_warm(
@@ -66,8 +67,13 @@ def test_the_child_gives_the_in_process_answer_first_and_warm(
             a, b = child.run_once(), here.run_once()
             assert a.status == b.status == "optimal" and a.warm_start == b.warm_start == (step > 0)
             assert (a.iterations, a.objective, a.agents, a.method, a.solver, a.blocks) == (
-                b.iterations, b.objective, b.agents, b.method, b.solver, b.blocks
-            )  # fmt: skip
+                b.iterations,
+                b.objective,
+                b.agents,
+                b.method,
+                b.solver,
+                b.blocks,
+            )
             assert _answer(child) == _answer(here)
             rc, rh = child.state.result, here.state.result
             assert rc is not None and rh is not None
@@ -91,8 +97,16 @@ def test_the_fitted_attributes_come_back_and_hyperparameters_go_out() -> None:
     try:
         assert det.fit(P, policies, counts=Q) is det
         ref = JointIRLDetector(**kw).fit(P, policies, counts=Q)
-        for name in ("scores_", "rewards_", "slack_", "r0_", "action_costs_", "block_of_",
-                     "regret_", "extended_rewards_"):  # fmt: skip
+        for name in (
+            "scores_",
+            "rewards_",
+            "slack_",
+            "r0_",
+            "action_costs_",
+            "block_of_",
+            "regret_",
+            "extended_rewards_",
+        ):
             np.testing.assert_array_equal(getattr(det, name), getattr(ref, name), err_msg=name)
         for name in ("threshold_", "metric_", "score_scale_", "problem_", "distance_"):
             assert getattr(det, name) == getattr(ref, name), name

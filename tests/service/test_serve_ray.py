@@ -33,10 +33,20 @@ def _serve(args: list[str], env: dict[str, str]) -> Iterator[tuple[str, subproce
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    cmd = [sys.executable, "-m", "tas.cli", "serve", "--no-scenario", "--no-persist",
-           "--port", str(port), *args]  # fmt: skip
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                            text=True)  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "tas.cli",
+        "serve",
+        "--no-scenario",
+        "--no-persist",
+        "--port",
+        str(port),
+        *args,
+    ]
+    proc = subprocess.Popen(
+        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     url = f"http://127.0.0.1:{port}"
     try:
         deadline = time.monotonic() + 120.0
@@ -123,8 +133,18 @@ def test_serve_with_an_unreachable_cluster_stops_naming_the_address() -> None:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     env = {k: v for k, v in os.environ.items() if not k.startswith("TAS_")}
-    cmd = [sys.executable, "-m", "tas.cli", "serve", "--no-scenario", "--no-persist",
-           "--port", "0", "--ray", f"127.0.0.1:{port}"]  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "tas.cli",
+        "serve",
+        "--no-scenario",
+        "--no-persist",
+        "--port",
+        "0",
+        "--ray",
+        f"127.0.0.1:{port}",
+    ]
     out = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=120)
     assert out.returncode == 2
     assert f"tas serve: the Ray cluster at '127.0.0.1:{port}' cannot be reached" in out.stderr

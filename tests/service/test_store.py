@@ -113,8 +113,9 @@ def test_max_agent_samples_keeps_the_newest_and_the_counts_exact(
     fast = [_obs("fast", 0.1 * k, rng) for k in range(100)]  # 10 Hz: 100 samples in 10 s
     slow = [_obs("slow", float(k), rng) for k in range(10)]
     for k in range(0, 100, 7):
-        store.add(sorted(fast[k : k + 7] + [o for o in slow if k <= o.t * 10 < k + 7],
-                         key=lambda o: o.t))  # fmt: skip
+        store.add(
+            sorted(fast[k : k + 7] + [o for o in slow if k <= o.t * 10 < k + 7], key=lambda o: o.t)
+        )
     snap = store.snapshot()
     kept = {"fast": fast[-30:], "slow": slow}
     assert dict(zip(snap.agent_ids, snap.samples.tolist(), strict=True)) == {"fast": 30, "slow": 10}

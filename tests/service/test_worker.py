@@ -203,19 +203,25 @@ def test_a_dwelling_model_file_reaches_the_dwelling_term(
     kw: dict[str, Any] = {}
     worker = SolveWorker(store, _settings(**kw, dwelling_model=str(path)))
     assert worker.run_once().status == "optimal"
-    np.testing.assert_allclose(worker.detector.dwelling_, [0.75 if s == 4 else 0.25 if s == 13
-                                                          else 0.0 for s in range(27)])  # fmt: skip
+    np.testing.assert_allclose(
+        worker.detector.dwelling_, [0.75 if s == 4 else 0.25 if s == 13 else 0.0 for s in range(27)]
+    )
     plain = SolveWorker(store, _settings(**kw))
     assert plain.dwelling is None and plain.run_once().status == "optimal"
     assert not np.allclose(plain.detector.dwelling_, worker.detector.dwelling_)
     # bad files are refused at construction, naming the setting
     save_model(replace(model, dwelling=None), tmp_path / "old.json")
-    other = TransitionModel(PipelineConfig(Discretization(gap_cuts_m=(40.0, 90.0))),
-                            counts, 10, d / d.sum())  # fmt: skip
+    other = TransitionModel(
+        PipelineConfig(Discretization(gap_cuts_m=(40.0, 90.0))), counts, 10, d / d.sum()
+    )
     save_model(other, tmp_path / "other.json")
     (tmp_path / "bad.json").write_text("{")
-    for name, msg in (("old.json", "has no dwelling"), ("other.json", "not the service's"),
-                      ("bad.json", "invalid JSON"), ("none.json", "no such file")):  # fmt: skip
+    for name, msg in (
+        ("old.json", "has no dwelling"),
+        ("other.json", "not the service's"),
+        ("bad.json", "invalid JSON"),
+        ("none.json", "no such file"),
+    ):
         with pytest.raises(ValueError, match=f"TAS_SOLVER__DWELLING_MODEL: .*{name}: .*{msg}"):
             SolveWorker(store, _settings(**kw, dwelling_model=str(tmp_path / name)))
 
@@ -227,8 +233,13 @@ def test_serve_refuses_a_bad_dwelling_model_before_starting(tmp_path: Path) -> N
 
     env = {**os.environ, "TAS_SOLVER__DWELLING_MODEL": str(tmp_path / "none.json")}
     code = "import sys; from tas.cli import main; sys.exit(main())"
-    r = subprocess.run([sys.executable, "-c", code, "serve", "--no-scenario", "--port", "0"],
-                       capture_output=True, text=True, timeout=60, env=env)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-c", code, "serve", "--no-scenario", "--port", "0"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=env,
+    )
     assert r.returncode == 2
     assert "TAS_SOLVER__DWELLING_MODEL" in r.stderr and "no such file" in r.stderr
     assert "Traceback" not in r.stderr

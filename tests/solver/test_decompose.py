@@ -17,9 +17,13 @@ from solver.subproblems import LocalBatches, batch_of, batch_ranges, solve_batch
 # the default program; these MDPs come from no discretisation, so the score is the regret
 PROGRAM = {**DEFAULT_DETECTOR, "score": "regret"}
 DEFAULT_OPTS = ProgramOptions(
-    beta=0.01, form="partial", distance="linf", unvisited="all", action_cost=True,
+    beta=0.01,
+    form="partial",
+    distance="linf",
+    unvisited="all",
+    action_cost=True,
     dwell_weight=1000.0,
-)  # fmt: skip
+)
 
 
 def _pool(
@@ -74,8 +78,9 @@ def test_one_batch_call_equals_one_call_per_block(
     lp = _program(*data)
     split = split_program(lp, penalty=1e6)
     K = lp.layout.K
-    y = np.clip(np.full(split.shared.size, 0.3), lp.col_lower[split.shared],
-                lp.col_upper[split.shared])  # fmt: skip
+    y = np.clip(
+        np.full(split.shared.size, 0.3), lp.col_lower[split.shared], lp.col_upper[split.shared]
+    )
     together = LocalBatches([batch_of(split, 0, K)]).solve(y)[0]
     apart = LocalBatches([batch_of(split, k0, k1) for k0, k1 in batch_ranges(K, 1)]).solve(y)
     np.testing.assert_allclose(together.q, np.concatenate([r.q for r in apart]), atol=1e-7)
@@ -176,8 +181,12 @@ def test_the_rule_decomposes_large_lps_only(
     assert not use_benders("auto", lp) and use_benders("benders", lp)
     assert not use_benders("ipm", lp)
     P, pis, occ = data
-    mip = build_program(P, np.unique(pis, axis=0), np.ones(len(np.unique(pis, axis=0))),
-                        ProgramOptions(form="partial", milp=True))  # fmt: skip
+    mip = build_program(
+        P,
+        np.unique(pis, axis=0),
+        np.ones(len(np.unique(pis, axis=0))),
+        ProgramOptions(form="partial", milp=True),
+    )
     assert not use_benders("benders", mip)
 
 

@@ -86,8 +86,14 @@ def test_majority_dwelling_is_the_larger_clusters_median_share() -> None:
 
 def test_majority_dwelling_resists_a_tight_minority_the_coordinate_median_follows() -> None:
     # six agents spread over states 0-2, four settled in state 1 (40 %, as in case B)
-    spread = [[0.5, 0.1, 0.4], [0.45, 0.25, 0.3], [0.2, 0.3, 0.5], [0.4, 0.35, 0.25],
-              [0.3, 0.15, 0.55], [0.25, 0.3, 0.45]]  # fmt: skip
+    spread = [
+        [0.5, 0.1, 0.4],
+        [0.45, 0.25, 0.3],
+        [0.2, 0.3, 0.5],
+        [0.4, 0.35, 0.25],
+        [0.3, 0.15, 0.55],
+        [0.25, 0.3, 0.45],
+    ]
     tight = [[0.05, 0.7, 0.25], [0.05, 0.75, 0.2], [0.1, 0.7, 0.2], [0.05, 0.72, 0.23]]
     occ = 100.0 * np.array(spread + tight)
     assert int(np.argmax(np.median(occ, axis=0))) == 1  # the median weighs the minority's most
@@ -99,9 +105,14 @@ def test_majority_dwelling_resists_a_tight_minority_the_coordinate_median_follow
 def test_w_bounds_the_optimal_value_of_r0_and_meets_it_where_the_majority_dwells() -> None:
     P, pis, occ, _ = same_policy_two_places()
     opts = ProgramOptions(
-        beta=0.01, form="partial", distance="linf", unvisited="all", action_cost=True,
-        null_action=KEEP, dwell_weight=300.0,
-    )  # fmt: skip
+        beta=0.01,
+        form="partial",
+        distance="linf",
+        unvisited="all",
+        action_cost=True,
+        null_action=KEEP,
+        dwell_weight=300.0,
+    )
     d = majority_dwelling(occ)
     lp = build_program(P, pis[:1], np.array([20.0]), opts, d)
     assert lp.rows.slice("dwelling").stop - lp.rows.slice("dwelling").start == 5 * 3

@@ -32,8 +32,12 @@ def test_the_shares_are_the_drivers_fractions_with_one_left_out_per_block() -> N
     Q[0, 1 * 4 + 3, 5] = 1  # free, speed up, change lane
     f = occupancy_features(Q, DISC)
     assert f.labels == (
-        "following at thw<1", "following at thw1..2", "accel decel", "accel accel", "lane change",
-    )  # fmt: skip
+        "following at thw<1",
+        "following at thw1..2",
+        "accel decel",
+        "accel accel",
+        "lane change",
+    )
     # following: 9 samples, 6 under 1 s, none at 1-2 s; accel over all 10; lane 1 of 10
     np.testing.assert_allclose(f.X[0], [6 / 9, 0.0, 3 / 10, 1 / 10, 1 / 10])
 

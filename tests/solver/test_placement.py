@@ -11,8 +11,16 @@ from solver.subproblems import SubproblemBatch, batch_of, solve_batch, split_pro
 
 
 def _same(a: SubproblemBatch, b: SubproblemBatch) -> None:
-    for f in ("c", "row_lower", "row_upper", "col_lower", "col_upper", "row_block",
-              "col_block", "artificial"):  # fmt: skip
+    for f in (
+        "c",
+        "row_lower",
+        "row_upper",
+        "col_lower",
+        "col_upper",
+        "row_block",
+        "col_block",
+        "artificial",
+    ):
         np.testing.assert_array_equal(getattr(a, f), getattr(b, f), err_msg=f)
     assert (a.A != b.A).nnz == 0 and (a.G != b.G).nnz == 0 and a.n_blocks == b.n_blocks
 

@@ -145,8 +145,14 @@ def test_the_bellman_bound_rows_are_v_minus_gamma_p_v_on_the_nonzeros(
     P = rng.random((m, n, n)) * (rng.random((m, n, n)) < 0.4)  # many exact zeros
     P[:, :, 0] += 1e-3  # every row sums to more than 0
     P /= P.sum(axis=2, keepdims=True)
-    layout = VariableLayout(n=n, K=1, entries=Entries.from_visited(np.ones((1, n), bool)),
-                            z_per_entry=True, n_costs=0, n_dwell=n)  # fmt: skip
+    layout = VariableLayout(
+        n=n,
+        K=1,
+        entries=Entries.from_visited(np.ones((1, n), bool)),
+        z_per_entry=True,
+        n_costs=0,
+        n_dwell=n,
+    )
     states, actions = rng.integers(0, n, 40), rng.integers(0, m, 40)
     W = layout.start("W")
     r, c, v = _bellman_bound(P, states, actions, lambda rows, s2: W + s2, layout, gamma)

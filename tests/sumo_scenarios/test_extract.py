@@ -11,10 +11,17 @@ from sumo_scenarios.extract import VehicleRecord, observation_from_record, to_js
 
 
 def rec(**kw: object) -> VehicleRecord:
-    base: dict[str, object] = dict(vehicle_id="veh3", t_s=12.0, speed_mps=29.81234,
-                                   accel_mps2=-0.31,
-                                   lane=1, min_gap_m=2.5, leader_id="veh9", leader_gap_sumo_m=39.5,
-                                   leader_speed_mps=27.1)  # fmt: skip
+    base: dict[str, object] = dict(
+        vehicle_id="veh3",
+        t_s=12.0,
+        speed_mps=29.81234,
+        accel_mps2=-0.31,
+        lane=1,
+        min_gap_m=2.5,
+        leader_id="veh9",
+        leader_gap_sumo_m=39.5,
+        leader_speed_mps=27.1,
+    )
     base.update(kw)
     return VehicleRecord(**base)  # type: ignore[arg-type]
 
@@ -42,8 +49,10 @@ def test_leader_without_gap_is_an_error_naming_the_vehicle() -> None:
 
 
 def test_clamps_and_signed_zero() -> None:
-    obs = observation_from_record(rec(speed_mps=-1e-12, accel_mps2=-1e-9, leader_gap_sumo_m=-2.6,
-                                      leader_speed_mps=-0.0), 200.0)  # fmt: skip
+    obs = observation_from_record(
+        rec(speed_mps=-1e-12, accel_mps2=-1e-9, leader_gap_sumo_m=-2.6, leader_speed_mps=-0.0),
+        200.0,
+    )
     assert obs.speed == 0.0 and obs.gap == 0.0 and obs.leader_speed == 0.0
     assert "-0.0" not in to_json_line(obs)
 

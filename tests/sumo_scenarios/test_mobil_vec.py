@@ -15,13 +15,31 @@ def snapshot(rng: np.random.Generator, n: int) -> tuple[list[Car], dict[str, Mob
     cars, params = [], {}
     for k in range(n):
         u = rng.uniform
-        idm = IdmParams(float(u(1, 2.5)), float(u(1.5, 3)), float(u(0.6, 1.8)),
-                        float(rng.choice([1.0, 2.0, 20.0])), 4.0)  # fmt: skip
+        idm = IdmParams(
+            float(u(1, 2.5)),
+            float(u(1.5, 3)),
+            float(u(0.6, 1.8)),
+            float(rng.choice([1.0, 2.0, 20.0])),
+            4.0,
+        )
         vid = f"veh{k}"
-        cars.append(Car(vid, int(rng.integers(0, 3)), float(u(0, RING)), float(u(0, 38)),
-                        float(u(22, 40)), 5.0, idm))  # fmt: skip
-        params[vid] = MobilParams(float(rng.uniform(-0.1, 0.6)), float(rng.uniform(0, 0.3)),
-                                  float(rng.uniform(1, 6)), float(rng.uniform(0, 0.3)))  # fmt: skip
+        cars.append(
+            Car(
+                vid,
+                int(rng.integers(0, 3)),
+                float(u(0, RING)),
+                float(u(0, 38)),
+                float(u(22, 40)),
+                5.0,
+                idm,
+            )
+        )
+        params[vid] = MobilParams(
+            float(rng.uniform(-0.1, 0.6)),
+            float(rng.uniform(0, 0.3)),
+            float(rng.uniform(1, 6)),
+            float(rng.uniform(0, 0.3)),
+        )
     return cars, params
 
 
@@ -42,9 +60,18 @@ def test_dense_platoon_cases_agree(rng: np.random.Generator) -> None:
     # realistic spacing (no overlaps), many cars per lane: the simulation's regime
     for _ in range(20):
         cars, params = snapshot(rng, 90)
-        cars = [Car(c.vehicle_id, k % 3, (k * 33.3 + float(rng.uniform(0, 8))) % RING,
-                    c.speed_mps, c.desired_speed_mps, c.length_m, c.idm)
-                for k, c in enumerate(cars)]  # fmt: skip
+        cars = [
+            Car(
+                c.vehicle_id,
+                k % 3,
+                (k * 33.3 + float(rng.uniform(0, 8))) % RING,
+                c.speed_mps,
+                c.desired_speed_mps,
+                c.length_m,
+                c.idm,
+            )
+            for k, c in enumerate(cars)
+        ]
         ref = decide(cars, params, 3, RING)
         assert [(c.vehicle_id, c.to_lane) for c in decide_vec(cars, params, 3, RING)] == [
             (c.vehicle_id, c.to_lane) for c in ref

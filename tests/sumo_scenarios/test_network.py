@@ -73,10 +73,15 @@ def test_start_positions_space_each_lane_evenly(n: int) -> None:
 
 @pytest.mark.parametrize(
     ("text", "needle"),
-    [("<net", "not a SUMO network"), ("<net/>", "no edges"),
-     ('<net><edge id="a" from="x" to="y"><lane id="a_0" length="9" speed="3"/></edge></net>',
-      "not a ring")],
-)  # fmt: skip
+    [
+        ("<net", "not a SUMO network"),
+        ("<net/>", "no edges"),
+        (
+            '<net><edge id="a" from="x" to="y"><lane id="a_0" length="9" speed="3"/></edge></net>',
+            "not a ring",
+        ),
+    ],
+)
 def test_bad_network_is_named(tmp_path: Path, text: str, needle: str) -> None:
     path = tmp_path / "bad.net.xml"
     path.write_text(text)

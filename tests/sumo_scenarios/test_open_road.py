@@ -46,8 +46,9 @@ def test_network_has_the_road(tmp_path: Path) -> None:
         lanes = edges[eid].findall("lane")
         assert len(lanes) == 3
         assert {float(lane.get("speed", "0")) for lane in lanes} == {open_road.SPEED_LIMIT_MPS}
-    main_length = sum(float(edges[e].findall("lane")[0].get("length", "0")) for e in
-                      ("in", "m1", "m2", "m3"))  # fmt: skip
+    main_length = sum(
+        float(edges[e].findall("lane")[0].get("length", "0")) for e in ("in", "m1", "m2", "m3")
+    )
     assert 4000 <= main_length <= 6000
     assert len(edges["on"].findall("lane")) == len(edges["off"].findall("lane")) == 1
 
@@ -146,8 +147,14 @@ def test_cautious_drivers_keep_longer_gaps(run: OpenRoadRun) -> None:
     [("erratic", "Krauss", "SL2015"), ("aggressive", "IDM", "LC2013")],
 )
 def test_other_models_and_kinds_run(kind: str, car_follow: str, lane_change: str) -> None:
-    cfg = OpenRoadConfig(seed=2, seconds=20.0, warmup_s=10.0, anomaly_kind=kind,
-                         car_follow=car_follow, lane_change=lane_change)  # fmt: skip
+    cfg = OpenRoadConfig(
+        seed=2,
+        seconds=20.0,
+        warmup_s=10.0,
+        anomaly_kind=kind,
+        car_follow=car_follow,
+        lane_change=lane_change,
+    )
     obs, labels = record_open_road(cfg)
     assert obs and set(labels) == {o.agent_id for o in obs}
     for o in obs:
@@ -156,9 +163,22 @@ def test_other_models_and_kinds_run(kind: str, car_follow: str, lane_change: str
 
 def test_command_line_writes_files(tmp_path: Path) -> None:
     out, lab = tmp_path / "obs.jsonl", tmp_path / "labels.json"
-    code = open_road.main(["--seed", "3", "--seconds", "10", "--warmup-s", "5",
-                           "--anomaly-kind", "aggressive", "--out", str(out),
-                           "--labels", str(lab)])  # fmt: skip
+    code = open_road.main(
+        [
+            "--seed",
+            "3",
+            "--seconds",
+            "10",
+            "--warmup-s",
+            "5",
+            "--anomaly-kind",
+            "aggressive",
+            "--out",
+            str(out),
+            "--labels",
+            str(lab),
+        ]
+    )
     assert code == 0
     rows = [json.loads(line) for line in out.read_text().splitlines()]
     labels = json.loads(lab.read_text())
@@ -189,8 +209,17 @@ def test_the_open_road_is_a_sumocfg_that_tas_simulate_runs_alike(
     path = open_road.write_sumocfg(tmp_path, open_road.draw_vehicles(CFG), CFG)
     out = tmp_path / "obs.jsonl"
     times = ["--seconds", f"{CFG.seconds:g}", "--warmup", f"{CFG.warmup_s:g}"]
-    argv = ["simulate", "--sumocfg", str(path), "--seed", str(CFG.seed), *times, "--out", str(out),
-            "--quiet"]  # fmt: skip
+    argv = [
+        "simulate",
+        "--sumocfg",
+        str(path),
+        "--seed",
+        str(CFG.seed),
+        *times,
+        "--out",
+        str(out),
+        "--quiet",
+    ]
     assert main(argv) == 0
     again = [observation_from_dict(json.loads(line)) for line in out.read_text().splitlines()]
     assert [dataclasses.replace(o, pos=None) for o in again] == [

@@ -15,8 +15,12 @@ OBS = [Observation(f"veh{k}", 1.0, 30.0, 1, 0.1, "veh99", 29.0, 40.0) for k in r
 
 def poster(handler: object, **kw: object) -> tuple[ObservationPoster, list[float]]:
     sleeps: list[float] = []
-    p = ObservationPoster("http://svc:8000/", transport=httpx.MockTransport(handler),  # type: ignore[arg-type]
-                          sleep=sleeps.append, **kw)  # type: ignore[arg-type]  # fmt: skip
+    p = ObservationPoster(
+        "http://svc:8000/",
+        transport=httpx.MockTransport(handler),  # type: ignore[arg-type]
+        sleep=sleeps.append,
+        **kw,
+    )  # type: ignore[arg-type]
     return p, sleeps
 
 

@@ -21,10 +21,17 @@ from sumo_scenarios.drivers import labels, sample_drivers
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("seconds", 0.0), ("anomaly_rate", 1.5), ("anomaly_profile", "sleepy"), ("n_vehicles", 0),
-     ("sample_period_s", 0.7), ("step_length_s", 5.0), ("leader_range_m", -1.0),
-     ("slow_zone_duty", 0.0)],
-)  # fmt: skip
+    [
+        ("seconds", 0.0),
+        ("anomaly_rate", 1.5),
+        ("anomaly_profile", "sleepy"),
+        ("n_vehicles", 0),
+        ("sample_period_s", 0.7),
+        ("step_length_s", 5.0),
+        ("leader_range_m", -1.0),
+        ("slow_zone_duty", 0.0),
+    ],
+)
 def test_bad_config_names_the_field(field: str, value: object) -> None:
     with pytest.raises(ValueError, match=field):
         ScenarioConfig(**{field: value})  # type: ignore[arg-type]
@@ -32,9 +39,14 @@ def test_bad_config_names_the_field(field: str, value: object) -> None:
 
 @pytest.mark.parametrize(
     ("field", "value"),
-    [("min_gap_m", 0.0), ("speed_noise", -0.1), ("speed_noise", 0.6),
-     ("speed_noise_tau_s", 0.0), ("speed_noise_tau_s", float("nan"))],
-)  # fmt: skip
+    [
+        ("min_gap_m", 0.0),
+        ("speed_noise", -0.1),
+        ("speed_noise", 0.6),
+        ("speed_noise_tau_s", 0.0),
+        ("speed_noise_tau_s", float("nan")),
+    ],
+)
 def test_bad_profile_names_the_field(field: str, value: float) -> None:
     with pytest.raises(ValueError, match=field):
         DriverProfile(name="x", **{field: value})  # type: ignore[arg-type]

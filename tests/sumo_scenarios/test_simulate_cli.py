@@ -64,13 +64,32 @@ def service() -> Iterator[dict[str, Any]]:
 
 
 @pytest.mark.sumo
-def test_out_labels_and_post(tmp_path: Path, service: dict[str, Any],
-                             capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+def test_out_labels_and_post(
+    tmp_path: Path, service: dict[str, Any], capsys: pytest.CaptureFixture[str]
+) -> None:
     out, labels = tmp_path / "obs.jsonl", tmp_path / "labels.json"
-    code = tas_simulate("--seconds", "30", "--warmup", "10", "--vehicles", "30", "--seed", "4",
-                        "--anomaly-rate", "0.2", "--out", str(out), "--labels", str(labels),
-                        "--post", service["url"], "--token", "tok",
-                        "--batch-seconds", "10")  # fmt: skip
+    code = tas_simulate(
+        "--seconds",
+        "30",
+        "--warmup",
+        "10",
+        "--vehicles",
+        "30",
+        "--seed",
+        "4",
+        "--anomaly-rate",
+        "0.2",
+        "--out",
+        str(out),
+        "--labels",
+        str(labels),
+        "--post",
+        service["url"],
+        "--token",
+        "tok",
+        "--batch-seconds",
+        "10",
+    )
     assert code == 0
     lines = out.read_text().splitlines()
     assert len(lines) == 30 * 30
@@ -87,10 +106,22 @@ def test_out_labels_and_post(tmp_path: Path, service: dict[str, Any],
 
 
 @pytest.mark.sumo
-def test_wrong_token_fails_with_the_status(tmp_path: Path, service: dict[str, Any],
-                                           capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
-    code = tas_simulate("--seconds", "10", "--warmup", "0", "--vehicles", "15",
-                        "--post", service["url"], "--token", "wrong", "--quiet")  # fmt: skip
+def test_wrong_token_fails_with_the_status(
+    tmp_path: Path, service: dict[str, Any], capsys: pytest.CaptureFixture[str]
+) -> None:
+    code = tas_simulate(
+        "--seconds",
+        "10",
+        "--warmup",
+        "0",
+        "--vehicles",
+        "15",
+        "--post",
+        service["url"],
+        "--token",
+        "wrong",
+        "--quiet",
+    )
     assert code == 1
     assert "HTTP 401" in capsys.readouterr().err
 
@@ -98,21 +129,39 @@ def test_wrong_token_fails_with_the_status(tmp_path: Path, service: dict[str, An
 @pytest.mark.sumo
 def test_erratic_profile_is_a_choice(tmp_path: Path) -> None:
     out, labels = tmp_path / "obs.jsonl", tmp_path / "labels.json"
-    assert tas_simulate("--anomaly-profile", "erratic", "--seconds", "10", "--warmup", "5",
-                        "--vehicles", "30", "--out", str(out), "--labels", str(labels),
-                        "--quiet") == 0  # fmt: skip
+    assert (
+        tas_simulate(
+            "--anomaly-profile",
+            "erratic",
+            "--seconds",
+            "10",
+            "--warmup",
+            "5",
+            "--vehicles",
+            "30",
+            "--out",
+            str(out),
+            "--labels",
+            str(labels),
+            "--quiet",
+        )
+        == 0
+    )
     assert sum(json.loads(labels.read_text()).values()) == 6  # default rate 0.2
     assert len(out.read_text().splitlines()) == 30 * 10
 
 
 @pytest.mark.parametrize(
     ("argv", "needle"),
-    [(["--anomaly-rate", "1.5", "--out", "-"], "anomaly_rate"),
-     (["--seconds", "-1", "--out", "-"], "seconds"),
-     (["--sample-period", "0.3", "--out", "-"], "sample_period_s"),
-     ([], "--out")],
-)  # fmt: skip
-def test_bad_arguments_exit_2_naming_them(argv: list[str], needle: str,
-                                          capsys: pytest.CaptureFixture[str]) -> None:  # fmt: skip
+    [
+        (["--anomaly-rate", "1.5", "--out", "-"], "anomaly_rate"),
+        (["--seconds", "-1", "--out", "-"], "seconds"),
+        (["--sample-period", "0.3", "--out", "-"], "sample_period_s"),
+        ([], "--out"),
+    ],
+)
+def test_bad_arguments_exit_2_naming_them(
+    argv: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert tas_simulate(*argv) == 2
     assert needle in capsys.readouterr().err

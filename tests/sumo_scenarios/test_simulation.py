@@ -98,8 +98,9 @@ def test_same_seed_same_bytes_other_seed_differs(tmp_path: Path) -> None:
 
 
 def test_aggressive_drivers_keep_shorter_gaps_in_process() -> None:
-    cfg = ScenarioConfig(seconds=90.0, warmup_s=30.0, seed=5, anomaly_rate=0.3,
-                         anomaly_profile="aggressive")  # fmt: skip
+    cfg = ScenarioConfig(
+        seconds=90.0, warmup_s=30.0, seed=5, anomaly_rate=0.3, anomaly_profile="aggressive"
+    )
     obs, labels = simulate(cfg, in_process=True)
     gaps: dict[bool, list[float]] = defaultdict(list)
     for o in obs:
@@ -112,8 +113,14 @@ def test_erratic_drivers_spread_their_speed_keep_normal_gaps_in_process() -> Non
     """Without the slow zone (whose braking waves dominate everyone's speed spread) erratic
     drivers' speeds spread wider than normal ones' (1.25-2.2x on seeds 1-8; docs/scenario.md),
     at a mean gap within 15 %."""
-    cfg = ScenarioConfig(seconds=150.0, warmup_s=30.0, seed=2, anomaly_rate=0.2,
-                         anomaly_profile="erratic", slow_zone_speed_mps=None)  # fmt: skip
+    cfg = ScenarioConfig(
+        seconds=150.0,
+        warmup_s=30.0,
+        seed=2,
+        anomaly_rate=0.2,
+        anomaly_profile="erratic",
+        slow_zone_speed_mps=None,
+    )
     obs, labels = simulate(cfg, in_process=True)
     speeds: dict[str, list[float]] = defaultdict(list)
     gaps: dict[str, list[float]] = defaultdict(list)

@@ -41,9 +41,12 @@ def test_a_configuration_is_read_with_its_files_and_times(tmp_path: Path) -> Non
     (tmp_path / "n.net.xml").write_text("<net/>")
     (tmp_path / "sub").mkdir()
     (tmp_path / "sub" / "r.rou.xml").write_text("<routes/>")
-    path = _cfg(tmp_path, '<input><net-file value="n.net.xml"/><route-files value="sub/r.rou.xml,'
-                ' n.net.xml"/></input><time><begin value="0:01:00"/><end value="3600"/>'
-                '<step-length value="0.25"/></time>')  # fmt: skip
+    path = _cfg(
+        tmp_path,
+        '<input><net-file value="n.net.xml"/><route-files value="sub/r.rou.xml,'
+        ' n.net.xml"/></input><time><begin value="0:01:00"/><end value="3600"/>'
+        '<step-length value="0.25"/></time>',
+    )
     files = read_sumocfg(path)
     assert files.net_file == tmp_path / "n.net.xml"
     assert files.route_files == (tmp_path / "sub" / "r.rou.xml", tmp_path / "n.net.xml")
@@ -83,8 +86,11 @@ def test_settings_that_do_not_fit_the_configuration_are_refused(tmp_path: Path) 
     assert SumocfgConfig(sumocfg=path, step_length_s=0.5).step_s == 0.5
     cfg = SumocfgConfig(sumocfg=path, step_length_s=0.5, anomalous_vtype="aggr*")
     assert [cfg.is_anomalous(t) for t in ("aggressive", "aggr", "Aggressive", "normal")] == [
-        True, True, False, False,
-    ]  # fmt: skip
+        True,
+        True,
+        False,
+        False,
+    ]
     assert SumocfgConfig(sumocfg=path, step_length_s=0.5).is_anomalous("aggr") is None
 
 
@@ -134,11 +140,23 @@ def motorway(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
     """120 vehicles (about a fifth aggressive) on the 4 km two-way motorway, 240 s recorded,
     with SUMO's own lane-change log."""
     d = tmp_path_factory.mktemp("motorway")
-    cfg = write_motorway(d, 120, seed=4, depart_window_s=120.0,
-                         options={"lanechange-output": "lanechanges.xml"})  # fmt: skip
+    cfg = write_motorway(
+        d, 120, seed=4, depart_window_s=120.0, options={"lanechange-output": "lanechanges.xml"}
+    )
     out, labels = d / "obs.jsonl", d / "labels.json"
-    code = tas_simulate("--sumocfg", str(cfg), "--anomalous-vtype", "aggr*", "--seconds", "240",
-                        "--out", str(out), "--labels", str(labels), "--quiet")  # fmt: skip
+    code = tas_simulate(
+        "--sumocfg",
+        str(cfg),
+        "--anomalous-vtype",
+        "aggr*",
+        "--seconds",
+        "240",
+        "--out",
+        str(out),
+        "--labels",
+        str(labels),
+        "--quiet",
+    )
     assert code == 0
     return {"dir": d, "obs": _read(out), "labels": json.loads(labels.read_text())}
 
@@ -218,8 +236,19 @@ def test_the_rings_network_and_drivers_as_a_sumocfg_pass_the_contract(tmp_path: 
     ring = ScenarioConfig(seconds=60.0, warmup_s=30.0, seed=2, anomaly_rate=0.25)
     cfg = write_ring(tmp_path, ring)
     out, labels = tmp_path / "obs.jsonl", tmp_path / "labels.json"
-    code = tas_simulate("--sumocfg", str(cfg), "--warmup", "30", "--anomalous-vtype", "cautious_*",
-                        "--out", str(out), "--labels", str(labels), "--quiet")  # fmt: skip
+    code = tas_simulate(
+        "--sumocfg",
+        str(cfg),
+        "--warmup",
+        "30",
+        "--anomalous-vtype",
+        "cautious_*",
+        "--out",
+        str(out),
+        "--labels",
+        str(labels),
+        "--quiet",
+    )
     assert code == 0
     obs = _read(out)
     _check_contract(obs)

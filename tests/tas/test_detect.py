@@ -168,8 +168,11 @@ def test_model_keeps_where_the_training_traffic_dwells(
     d = json.loads(path.read_text())
     path.write_text(json.dumps({k: v for k, v in d.items() if k != "dwelling"}))
     assert load_model(path).dwelling is None  # a model written before the field still loads
-    for bad, msg in (([1.0, 2.0], "dwelling: shape"), ([-1.0] * 27, "dwelling: must be finite"),
-                     ("x", "dwelling: must be an array")):  # fmt: skip
+    for bad, msg in (
+        ([1.0, 2.0], "dwelling: shape"),
+        ([-1.0] * 27, "dwelling: must be finite"),
+        ("x", "dwelling: must be an array"),
+    ):
         path.write_text(json.dumps({**d, "dwelling": bad}))
         with pytest.raises(ModelFileError, match=msg):
             load_model(path)

@@ -14,22 +14,29 @@ import pytest
 from observations.record import observation_from_dict
 from tas.cli import main as tas
 
-HEADER = ("Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,"
-          "v_Length,v_Width,v_Class,v_Vel,v_Acc,Lane_ID,Preceding,Following,Space_Headway,"
-          "Time_Headway,Anomalous")  # fmt: skip
+HEADER = (
+    "Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,"
+    "v_Length,v_Width,v_Class,v_Vel,v_Acc,Lane_ID,Preceding,Following,Space_Headway,"
+    "Time_Headway,Anomalous"
+)
 
 
 def _ngsim(path: Path, frames: int = 30, bad_line: int | None = None) -> Path:
     """Vehicle 2 follows vehicle 1 in Lane_ID 1 of 2, vehicle 3 drives alone in Lane_ID 2 and
     is labelled anomalous; rows vehicle by vehicle, frame by frame."""
     lines = [HEADER]
-    for vid, lane, y0, lead, anomalous in ((1, 1, 300.0, 0, 0), (2, 1, 200.0, 1, 0),
-                                           (3, 2, 250.0, 0, 1)):  # fmt: skip
+    for vid, lane, y0, lead, anomalous in (
+        (1, 1, 300.0, 0, 0),
+        (2, 1, 200.0, 1, 0),
+        (3, 2, 250.0, 0, 1),
+    ):
         for f in range(frames):
             y = y0 + 4.5 * f
             headway = 100.0 if lead else 0.0
-            lines.append(f"{vid},{f + 1},{frames},0,{6 + 12 * (lane - 1)},{y},0,0,15,6,2,45,0,"
-                         f"{lane},{lead},0,{headway},0,{anomalous}")  # fmt: skip
+            lines.append(
+                f"{vid},{f + 1},{frames},0,{6 + 12 * (lane - 1)},{y},0,0,15,6,2,45,0,"
+                f"{lane},{lead},0,{headway},0,{anomalous}"
+            )
     if bad_line is not None:
         lines[bad_line - 1] = lines[bad_line - 1].replace(",45,", ",fast,", 1)
     path.write_text("\n".join(lines) + "\n")
@@ -103,8 +110,19 @@ def test_post_replays_the_recording_in_time_order(
     tmp_path: Path, service: dict[str, Any], capsys: pytest.CaptureFixture[str]
 ) -> None:
     src = _ngsim(tmp_path / "us101.csv")
-    argv = ["import", "ngsim", str(src), "--post", service["url"], "--token", "tok",
-            "--pace", "100", "--batch-seconds", "1"]  # fmt: skip
+    argv = [
+        "import",
+        "ngsim",
+        str(src),
+        "--post",
+        service["url"],
+        "--token",
+        "tok",
+        "--pace",
+        "100",
+        "--batch-seconds",
+        "1",
+    ]
     assert tas(argv) == 0
     assert "90 observations" in capsys.readouterr().err
     bodies = service["bodies"]
