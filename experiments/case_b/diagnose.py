@@ -36,6 +36,7 @@ from numpy.typing import NDArray
 
 from detection.metrics import best_f1, f1, roc_auc
 from detection.pipeline import PipelineConfig, agent_counts
+from detection.tracks import AgentTrack
 from experiments.case_b.data import SimSpec, run_simulations
 from solver.discretize import Discretization
 
@@ -240,7 +241,9 @@ def policy_disagreement(Q: NDArray[np.int64]) -> NDArray[np.float64]:
     return out
 
 
-def diagnose(tracks: list, anomalous: NDArray[np.bool_], cfg: PipelineConfig) -> dict[str, float]:
+def diagnose(
+    tracks: list[AgentTrack], anomalous: NDArray[np.bool_], cfg: PipelineConfig
+) -> dict[str, float]:
     data = agent_counts(tracks, cfg)
     keep = np.array([t.agent_id in set(data.agent_ids) for t in tracks])
     y = anomalous[keep]
