@@ -31,18 +31,13 @@ from typing import Any
 
 import httpx
 
-from experiments.baselines import roc_auc
+from detection.metrics import f1, roc_auc
 
 
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
-
-
-def f1(flagged: set[str], truth: set[str]) -> float:
-    tp = len(flagged & truth)
-    return 2 * tp / (len(flagged) + len(truth)) if flagged or truth else 1.0
 
 
 def _wait_ready(c: httpx.Client, proc: subprocess.Popen[bytes], timeout_s: float) -> None:
@@ -97,8 +92,10 @@ def watch(args: argparse.Namespace, extra_env: dict[str, str], quiet: bool) -> d
             t0 = time.monotonic()
             prev: dict[str, bool] | None = None
             if not quiet:
-                print("| wall min | window end [s] | agents | flagged | anomalous | F1 | AUC "
-                      "| persist |\n|---|---|---|---|---|---|---|---|")  # fmt: skip
+                print(
+                    "| wall min | window end [s] | agents | flagged | anomalous | F1 | AUC "
+                    "| persist |\n|---|---|---|---|---|---|---|---|"
+                )
             while time.monotonic() - t0 < args.minutes * 60:
                 time.sleep(args.poll)
                 got = poll(c)
@@ -108,9 +105,12 @@ def watch(args: argparse.Namespace, extra_env: dict[str, str], quiet: bool) -> d
                 prev = {a["agent_id"]: bool(a["flagged"]) for a in got["agents"]}
                 rows.append(row)
                 if not quiet:
-                    print(f"| {row['min']:.1f} | {row['end']:.0f} | {row['agents']} "
-                          f"| {row['flagged']} | {row['anomalous']} | {row['f1']:.2f} "
-                          f"| {row['auc']:.2f} | {row['persist']:.3f} |", flush=True)  # fmt: skip
+                    print(
+                        f"| {row['min']:.1f} | {row['end']:.0f} | {row['agents']} "
+                        f"| {row['flagged']} | {row['anomalous']} | {row['f1']:.2f} "
+                        f"| {row['auc']:.2f} | {row['persist']:.3f} |",
+                        flush=True,
+                    )
             d = delays(c)
     finally:
         proc.terminate()
@@ -123,22 +123,37 @@ def watch(args: argparse.Namespace, extra_env: dict[str, str], quiet: bool) -> d
     return {"rows": rows, "delays": d}
 
 
+def _poll_f1(flags: dict[str, bool], truth: set[str]) -> float:
+    """F1 of one poll's flags; 1 when there is nothing to find and nothing is flagged (a
+    perfect poll, where F1 itself has no true positive to count)."""
+    if not truth and not any(flags.values()):
+        return 1.0
+    return f1([a in truth for a in flags], list(flags.values()))
+
+
 def _row(got: dict[str, Any], prev: dict[str, bool] | None, minute: float) -> dict[str, Any]:
     agents, labels = got["agents"], got["labels"]
     flags = {a["agent_id"]: bool(a["flagged"]) for a in agents}
     truth = {a for a in flags if labels.get(a)}
     common = [a for a in flags if prev is not None and a in prev]
-    persist = (sum(flags[a] == prev[a] for a in common) / len(common)
-               if prev is not None and common else float("nan"))  # fmt: skip
+    persist = (
+        sum(flags[a] == prev[a] for a in common) / len(common)
+        if prev is not None and common
+        else float("nan")
+    )
     return {
-        "min": minute, "agents": len(flags),
-        "flagged": sum(flags.values()), "anomalous": len(truth),
-        "f1": f1({a for a, v in flags.items() if v}, truth),
-        "auc": roc_auc([bool(labels.get(a["agent_id"])) for a in agents],
-                       [a.get("score", a["distance"]) for a in agents]),
+        "min": minute,
+        "agents": len(flags),
+        "flagged": sum(flags.values()),
+        "anomalous": len(truth),
+        "f1": _poll_f1(flags, truth),
+        "auc": roc_auc(
+            [bool(labels.get(a["agent_id"])) for a in agents],
+            [a.get("score", a["distance"]) for a in agents],
+        ),
         "persist": persist,
         "end": max((a["last_t"] for a in agents), default=float("nan")),
-    }  # fmt: skip
+    }
 
 
 def summary(rows: list[dict[str, Any]], from_min: float) -> dict[str, float] | None:
@@ -163,27 +178,42 @@ def main() -> int:
     ap.add_argument("--minutes", type=float, default=8.0, help="wall minutes to watch")
     ap.add_argument("--poll", type=float, default=15.0, help="wall seconds between polls")
     ap.add_argument("--from-min", type=float, default=3.0, help="polls counted from this minute")
-    ap.add_argument("--env", action="append", default=[], metavar="NAME=VALUE",
-                    help="a setting for tas serve (repeatable)")  # fmt: skip
-    ap.add_argument("--matrix", action="store_true",
-                    help="every anomaly profile at 105 and 160 vehicles, one row each")  # fmt: skip
+    ap.add_argument(
+        "--env",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a setting for tas serve (repeatable)",
+    )
+    ap.add_argument(
+        "--matrix",
+        action="store_true",
+        help="every anomaly profile at 105 and 160 vehicles, one row each",
+    )
     args = ap.parse_args()
     env = dict(e.split("=", 1) for e in args.env)
     if args.matrix:
-        print("| profile | vehicles | polls | F1 >= 0.75 | median F1 | median AUC "
-              "| persistence >= 0.95 | mean persistence |")  # fmt: skip
+        print(
+            "| profile | vehicles | polls | F1 >= 0.75 | median F1 | median AUC "
+            "| persistence >= 0.95 | mean persistence |"
+        )
         print("|---|---|---|---|---|---|---|---|")
         for profile in PROFILES:
             for n in DENSITIES:
-                run_env = {**env, "TAS_SCENARIO__ANOMALY_PROFILE": profile,
-                           "TAS_SCENARIO__N_VEHICLES": str(n)}  # fmt: skip
+                run_env = {
+                    **env,
+                    "TAS_SCENARIO__ANOMALY_PROFILE": profile,
+                    "TAS_SCENARIO__N_VEHICLES": str(n),
+                }
                 s = summary(watch(args, run_env, quiet=True)["rows"], args.from_min)
                 if s is None:
                     print(f"| {profile} | {n} | 0 | | | | | |", flush=True)
                     continue
-                print(f"| {profile} | {n} | {s['polls']} | {s['f1_ok']:.0%} | {s['f1']:.2f} "
-                      f"| {s['auc']:.2f} | {s['persist_ok']:.0%} | {s['persist']:.3f} |",
-                      flush=True)  # fmt: skip
+                print(
+                    f"| {profile} | {n} | {s['polls']} | {s['f1_ok']:.0%} | {s['f1']:.2f} "
+                    f"| {s['auc']:.2f} | {s['persist_ok']:.0%} | {s['persist']:.3f} |",
+                    flush=True,
+                )
         return 0
     got = watch(args, env, quiet=False)
     rows, d = got["rows"], got["delays"]

@@ -37,7 +37,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from experiments.case_a_data import paper_mdp
+from detection.metrics import accuracy_f1, f1_columns
+from experiments.case_a.data import paper_mdp
 from solver import JointIRLDetector, SolveFailedError, policy_iteration
 
 IntArray = NDArray[np.int64]
@@ -198,13 +199,6 @@ def score_sets(seed: int) -> dict[str, list[tuple[NDArray[np.float64], IntArray]
     return out
 
 
-def accuracy_f1(y: IntArray, flagged: IntArray) -> tuple[float, float]:
-    tp = int(np.sum((y == 1) & (flagged == 1)))
-    fp = int(np.sum((y == 0) & (flagged == 1)))
-    fn = int(np.sum((y == 1) & (flagged == 0)))
-    return float(np.mean(y == flagged)), (2 * tp / (2 * tp + fp + fn) if tp else 0.0)
-
-
 def threshold_table(seed: int) -> None:
     """Accuracy / F1 of threshold rules on the scores of ``score_sets``."""
     from solver.thresholds import mad_fence as fence
@@ -354,15 +348,31 @@ def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> N
     from detection.result import detect_tracks
     from detection.tracks import read_tracks
 
-    print("| seed | agents | unvisited | auto acc / F1 | best-eps F1 | solve [s] "
-          "| disagreement normal / anomalous |")  # fmt: skip
+    print(
+        "| seed | agents | unvisited | auto acc / F1 | best-eps F1 | solve [s] "
+        "| disagreement normal / anomalous |"
+    )
     print("|---|---|---|---|---|---|---|")
     for seed in seeds:
         with tempfile.TemporaryDirectory() as tmp:
             obs, lab = Path(tmp) / "obs.jsonl", Path(tmp) / "labels.json"
-            cmd = [sys.executable, "-m", "tas.cli", "simulate", "--seconds", f"{seconds:g}",
-                   "--seed", str(seed), "--anomaly-rate", f"{rate:g}", "--out", str(obs),
-                   "--labels", str(lab), "--quiet"]  # fmt: skip
+            cmd = [
+                sys.executable,
+                "-m",
+                "tas.cli",
+                "simulate",
+                "--seconds",
+                f"{seconds:g}",
+                "--seed",
+                str(seed),
+                "--anomaly-rate",
+                f"{rate:g}",
+                "--out",
+                str(obs),
+                "--labels",
+                str(lab),
+                "--quiet",
+            ]
             subprocess.run(cmd, check=True, capture_output=True)
             labels = json.loads(lab.read_text())
             tracks = read_tracks(obs)
@@ -374,8 +384,8 @@ def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> N
             d = det.detector
             y = np.array([int(labels[a]) for a in det.agent_ids], dtype=np.int64)
             acc, f1 = accuracy_f1(y, d.labels_)
-            best = max(accuracy_f1(y, (d.scores_ > t).astype(np.int64))[1]
-                       for t in np.r_[0.0, np.unique(d.scores_)])  # fmt: skip
+            cuts = np.r_[0.0, np.unique(d.scores_)]
+            best = float(f1_columns(y, np.asarray(d.scores_)[:, None] > cuts[None, :]).max())
             print(
                 f"| {seed} | {y.size} | {mode} | {acc:.3f} / {f1:.3f} | {best:.3f} "
                 f"| {d.solve_.seconds:.2f} | {disagreement(tracks, labels)} |",
@@ -436,8 +446,10 @@ def main() -> None:
     if args.coupling:
         coupling_table(args.seed)
         return
-    print("| agents | run | merged | HiGHS | blocks | rows | nonzeros | assembly [s] "
-          "| solve [s] | status |")  # fmt: skip
+    print(
+        "| agents | run | merged | HiGHS | blocks | rows | nonzeros | assembly [s] "
+        "| solve [s] | status |"
+    )
     print("|---|---|---|---|---|---|---|---|---|---|")
     for N in args.agents:
         merges = [True] if args.no_unmerged or N > args.unmerged_max else [True, False]

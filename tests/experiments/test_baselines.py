@@ -36,8 +36,15 @@ def track(
     """``n`` samples at 1 Hz near 28 m/s behind a leader of about the same speed at ``gap_m``."""
     t = t0 + np.arange(n, dtype=np.float64)
     speed = 28.0 + rng.normal(0, 0.3, n)
-    return AgentTrack(agent, t, speed, np.full(n, np.nan), np.zeros(n, dtype=np.int64),
-                      speed + rng.normal(0, 0.2, n), gap_m + rng.normal(0, 2.0, n))  # fmt: skip
+    return AgentTrack(
+        agent,
+        t,
+        speed,
+        np.full(n, np.nan),
+        np.zeros(n, dtype=np.int64),
+        speed + rng.normal(0, 0.2, n),
+        gap_m + rng.normal(0, 2.0, n),
+    )
 
 
 def empty(agent: str) -> AgentTrack:
@@ -132,21 +139,3 @@ def test_sample_features_and_the_live_feed_order(rng: np.random.Generator) -> No
 def test_streaming_every_kth_sample(tracks: list[AgentTrack]) -> None:
     s = streaming_scores(tracks, 0, every=3)
     assert s.shape == (31,) and int(np.argmax(s)) == 30
-
-
-def test_roc_auc_counts_ties_half_and_needs_both_classes() -> None:
-    from experiments.baselines import roc_auc
-
-    assert roc_auc([1, 0, 0, 1], [0.9, 0.1, 0.5, 0.5]) == 0.875
-    assert roc_auc([0, 1], [1.0, 0.0]) == 0.0
-    assert np.isnan(roc_auc([1, 1], [0.1, 0.2]))
-
-
-def test_best_f1_is_the_best_cut_of_the_ranking_and_keeps_ties_together() -> None:
-    from experiments.baselines import best_f1
-
-    # cuts after 1, 2, 3, 4 agents: F1 2/3, 1/2, 4/5, 2/3
-    assert best_f1([1, 0, 1, 0], [0.9, 0.8, 0.7, 0.1]) == pytest.approx(0.8)
-    # the two tied agents are flagged together or not at all: 2/3, not 1
-    assert best_f1([1, 0, 0], [0.5, 0.5, 0.1]) == pytest.approx(2 / 3)
-    assert best_f1([0, 0], [0.3, 0.1]) == 0.0

@@ -12,13 +12,12 @@ import pytest
 from detection.tracks import AgentTrack
 from experiments.baselines import (
     _larger_is_normal,
-    accuracy_f1,
     isolation_forest,
     raw_series,
     summary_statistics,
 )
-from experiments.case_b_data import Bank, draw_selection
-from experiments.case_b_report import Outcome, aggregate, markdown_table
+from experiments.case_b.data import Bank, draw_selection
+from experiments.case_b.report import Outcome, aggregate, markdown_table
 
 
 def track(
@@ -28,15 +27,15 @@ def track(
     lane = np.zeros(n, dtype=np.int64)
     lane[n // 2 : n // 2 + lane_changes] = 1
     speed = 28.0 + rng.normal(0, 0.3, n)
-    return AgentTrack(agent, t, speed, np.full(n, np.nan), lane, speed + rng.normal(0, 0.2, n),
-                      gap + rng.normal(0, 2.0, n))  # fmt: skip
-
-
-def test_accuracy_and_f1_known_values() -> None:
-    y = np.array([0, 0, 1, 1, 1])
-    assert accuracy_f1(y, np.array([0, 1, 1, 1, 0])) == (0.6, pytest.approx(2 / 3))
-    assert accuracy_f1(y, np.zeros(5, dtype=np.int64)) == (0.4, 0.0)
-    assert accuracy_f1(np.zeros(3, dtype=np.int64), np.zeros(3, dtype=np.int64)) == (1.0, 0.0)
+    return AgentTrack(
+        agent,
+        t,
+        speed,
+        np.full(n, np.nan),
+        lane,
+        speed + rng.normal(0, 0.2, n),
+        gap + rng.normal(0, 2.0, n),
+    )
 
 
 def test_selection_has_exact_anomaly_count_and_no_repeats(rng: np.random.Generator) -> None:
@@ -52,8 +51,11 @@ def test_selection_has_exact_anomaly_count_and_no_repeats(rng: np.random.Generat
 
 
 def test_aggregate_average_is_the_mean_of_rate_means() -> None:
-    outs = [Outcome("cautious", "m", 0.1, 0, 1.0, 0.5), Outcome("cautious", "m", 0.1, 1, 0.0, 0.1),
-            Outcome("cautious", "m", 0.2, 0, 0.5, 0.9)]  # fmt: skip
+    outs = [
+        Outcome("cautious", "m", 0.1, 0, 1.0, 0.5),
+        Outcome("cautious", "m", 0.1, 1, 0.0, 0.1),
+        Outcome("cautious", "m", 0.2, 0, 0.5, 0.9),
+    ]
     rows = {(r["method"], r["anomaly_rate"]): r for r in aggregate(outs)}
     assert rows[("m", 0.1)]["accuracy"] == 0.5 and rows[("m", 0.1)]["f1"] == 0.3
     assert rows[("m", None)]["accuracy"] == 0.5 and rows[("m", None)]["f1"] == 0.6
@@ -68,8 +70,8 @@ def test_models_carry_the_training_dwelling_unless_the_variant_opts_out(
 ) -> None:
     from dataclasses import replace
 
-    from experiments.case_b_eval import models_for
-    from experiments.case_b_variants import REFERENCE_NAME, TERM_NAME, variants
+    from experiments.case_b.evaluate import models_for
+    from experiments.case_b.variants import REFERENCE_NAME, TERM_NAME, variants
 
     train = [track(f"t{k}", 40.0 if k < 6 else 80.0, 60, rng) for k in range(8)]
     by_name = {v.name: v for v in variants()}
@@ -83,8 +85,8 @@ def test_models_carry_the_training_dwelling_unless_the_variant_opts_out(
 
 
 def test_only_keeps_the_matching_rungs_and_the_default() -> None:
-    from experiments.case_b import select_variants
-    from experiments.case_b_variants import DEFAULT_NAME, REFERENCE_NAME, TERM_NAME, variants
+    from experiments.case_b.reproduce import select_variants
+    from experiments.case_b.variants import DEFAULT_NAME, REFERENCE_NAME, TERM_NAME, variants
 
     vs = variants()
     assert select_variants(vs, None) == vs and select_variants(vs, " , ") == vs
@@ -115,10 +117,11 @@ def test_summary_statistics_and_isolation_forest_find_an_obvious_outlier(
 @pytest.mark.sumo
 @pytest.mark.slow
 def test_quick_case_b_writes_table_results_and_figure(tmp_path: Path) -> None:
-    from experiments import case_b
+    from experiments.case_b import reproduce as case_b
 
-    args = argparse.Namespace(runs=1, seed=3, out=str(tmp_path), quick=True,
-                              anomaly_profile="cautious", jobs=2)  # fmt: skip
+    args = argparse.Namespace(
+        runs=1, seed=3, out=str(tmp_path), quick=True, anomaly_profile="cautious", jobs=2
+    )
     assert case_b.main(args) == 0
     table = (tmp_path / "table.md").read_text()
     for rate in ("r_a = 0.1", "r_a = 0.2", "r_a = 0.3", "r_a = 0.4", "avg. rates"):

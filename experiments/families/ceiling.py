@@ -1,6 +1,6 @@
 """Are the benchmark's anomalies in the data at all? A supervised ceiling per family.
 
-``python3 -m experiments.families_ceiling --seed 0 --rate 0.2`` records one cell of every
+``python3 -m experiments.families.ceiling --seed 0 --rate 0.2`` records one cell of every
 quick family (and the dense and sparse ring) and prints, per cell:
 
 - the 5-fold cross-validated ROC AUC of a logistic regression *trained on the labels* over
@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from experiments.baselines import accel_of
-from experiments.families_data import Family
+from experiments.families.data import Family
 
 FOLLOW_GAP_M = 150.0  # a leader nearer than this counts as followed
 FEATURES = (
@@ -44,7 +44,7 @@ FEATURES = (
 
 def cells() -> list[Family]:
     """The quick families plus the dense (160) and sparse (60) ring at 150 s."""
-    from experiments.families_data import KINDS, quick_families
+    from experiments.families.data import KINDS, quick_families
 
     extra = [Family("ring", k, 150.0, {"n": n}) for n in (160, 60) for k in KINDS]
     return quick_families() + extra
@@ -82,8 +82,8 @@ def record_cell(
 ) -> tuple[NDArray[np.float64], NDArray[np.int64]]:
     """Features (N, len(FEATURES)) and labels (N,) of one recording (a worker's entry point)."""
     from detection.tracks import tracks_from_observations
-    from experiments.families import MIN_SAMPLES
-    from experiments.families_data import record
+    from experiments.families.benchmark import MIN_SAMPLES
+    from experiments.families.data import record
 
     obs, labels = record(family, seed, rate)
     tracks = [t for t in tracks_from_observations(obs) if len(t) >= MIN_SAMPLES]
@@ -99,7 +99,7 @@ def ceiling(X: NDArray[np.float64], y: NDArray[np.int64], seed: int) -> float:
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
 
-    from experiments.baselines import roc_auc
+    from detection.metrics import roc_auc
 
     clf = make_pipeline(StandardScaler(), LogisticRegression(max_iter=2000))
     folds = StratifiedKFold(5, shuffle=True, random_state=seed)
@@ -108,7 +108,7 @@ def ceiling(X: NDArray[np.float64], y: NDArray[np.int64], seed: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from experiments.baselines import roc_auc
+    from detection.metrics import roc_auc
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seed", type=int, default=0)

@@ -1,6 +1,6 @@
 """`tas reproduce families`: the detection benchmark over traffic families.
 
-Every cell is one recording (family, seed, anomaly rate; ``experiments.families_data``) scored by
+Every cell is one recording (family, seed, anomaly rate; ``experiments.families.data``) scored by
 the detector variants and the baselines on the same drivers: those with at least
 ``MIN_SAMPLES`` samples (a driver seen for less than that is scored by nobody). The detector runs
 exactly as ``tas detect FILE`` does (transition model and majority dwelling from the recording
@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from experiments.families_data import RATES, Family, all_families, quick_families
+from experiments.families.data import RATES, Family, all_families, quick_families
 from solver.thresholds import mad_fence
 
 MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
@@ -67,20 +67,36 @@ def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
     }
 
 
-def _row(cell: Cell, method: str, y: NDArray[np.int64], s: NDArray[np.float64],
-         pred: NDArray[np.int64], **extra: Any) -> dict[str, Any]:  # fmt: skip
-    from experiments.baselines import accuracy_f1, best_f1, roc_auc
+def _row(
+    cell: Cell,
+    method: str,
+    y: NDArray[np.int64],
+    s: NDArray[np.float64],
+    pred: NDArray[np.int64],
+    **extra: Any,
+) -> dict[str, Any]:
+    from detection.metrics import accuracy_f1, best_f1, roc_auc
 
     acc, f1 = accuracy_f1(y, pred)
     ranking = [float(v) if np.isfinite(v) else None for v in np.asarray(s, dtype=np.float64)]
     return {
-        "family": cell.family.name, "source": cell.family.source, "kind": cell.family.kind,
-        "seconds": cell.family.seconds, "seed": cell.seed, "method": method,
-        "anomaly_rate": cell.rate, "auc": roc_auc(y, s), "accuracy": acc, "f1": f1,
+        "family": cell.family.name,
+        "source": cell.family.source,
+        "kind": cell.family.kind,
+        "seconds": cell.family.seconds,
+        "seed": cell.seed,
+        "method": method,
+        "anomaly_rate": cell.rate,
+        "auc": roc_auc(y, s),
+        "accuracy": acc,
+        "f1": f1,
         "f1_best": best_f1(y, s),
-        "agents": int(y.size), "anomalous": int(y.sum()),
-        "y": y.astype(int).tolist(), "score": ranking, **extra,
-    }  # fmt: skip
+        "agents": int(y.size),
+        "anomalous": int(y.sum()),
+        "y": y.astype(int).tolist(),
+        "score": ranking,
+        **extra,
+    }
 
 
 def methods() -> list[str]:
@@ -92,7 +108,7 @@ def recorded(cell: Cell, keep: Path | None = None) -> tuple[list[Any], dict[str,
     """The cell's observations and labels: read from ``keep`` when a previous run kept them
     there, else recorded (and kept there when ``keep`` is given). The file is named by the
     cell alone: a recording kept before a change to a simulator is reused as it is."""
-    from experiments.families_data import record
+    from experiments.families.data import record
 
     if keep is None:
         return record(cell.family, cell.seed, cell.rate)
@@ -149,14 +165,27 @@ def score_cell(
             reg = np.asarray(d.regret_)[at]
             active = (idx >= 0) & (np.asarray(d.block_of_)[at] >= 0)
             extra["regret"] = [float(v) if a else None for v, a in zip(reg, active, strict=True)]
-        rows.append(_row(cell, name, y, s, pred.astype(np.int64), status=str(d.solve_.status),
-                         solve_s=time.perf_counter() - t1, sim_s=sim_s, **extra))  # fmt: skip
+        rows.append(
+            _row(
+                cell,
+                name,
+                y,
+                s,
+                pred.astype(np.int64),
+                status=str(d.solve_.status),
+                solve_s=time.perf_counter() - t1,
+                sim_s=sim_s,
+                **extra,
+            )
+        )
     seed = cell.seed * 7919 + int(round(cell.rate * 100))
     if "IsolationForest" not in skip:
         s_if = bl.isolation_forest_scores(tracks, seed)
         rows.append(_row(cell, "IsolationForest", y, s_if, bl.isolation_forest(tracks, seed)))
-    for name, f in (("occupancy distance", bl.occupancy_distance_scores),
-                    ("PySAD HST", bl.streaming_scores)):  # fmt: skip
+    for name, f in (
+        ("occupancy distance", bl.occupancy_distance_scores),
+        ("PySAD HST", bl.streaming_scores),
+    ):
         if name in skip:
             continue
         s = np.asarray(f(tracks, seed), dtype=np.float64)
@@ -227,7 +256,7 @@ def run_cells(
 
 
 def main(args: argparse.Namespace) -> int:
-    from experiments.families_report import write_outputs
+    from experiments.families.report import write_outputs
 
     fams = quick_families() if args.quick else all_families()
     if args.sources:
@@ -251,8 +280,11 @@ def main(args: argparse.Namespace) -> int:
     try:
         rows = run_cells(cells, out, args.jobs or mp.cpu_count(), keep, ray=address is not None)
     except CellsFailed as e:
-        print(f"tas reproduce families: cells failed (the others are in {out}/cells.jsonl; "
-              f"a rerun with the same --out retries them): {e}", file=sys.stderr)  # fmt: skip
+        print(
+            f"tas reproduce families: cells failed (the others are in {out}/cells.jsonl; "
+            f"a rerun with the same --out retries them): {e}",
+            file=sys.stderr,
+        )
         return 1
     write_outputs(rows, out, command=_command(args), seconds=time.perf_counter() - t0)
     print((out / "table.md").read_text(encoding="utf-8"))

@@ -6,7 +6,7 @@ ranking is the detector's own: only the cut moves), chooses a rule by leave one 
 by leave one family out on the ``--choose`` directories, and reports every rule, and the chosen
 one, on the ``--report`` directories (cells no choice used):
 
-    python3 -m experiments.families_thresholds --choose out/a out/b --report out/c out/d
+    python3 -m experiments.families.thresholds --choose out/a out/b --report out/c out/d
 
 Every rule sees the regrets alone (no labels), flags nobody at or below ``REGRET_FLOOR``, and
 keeps the paper's |M^c| > |M| (the cluster below the cut holds the majority; where a split
@@ -15,8 +15,8 @@ in the default, which first splits the part above the cut again):
 
 - ``otsu (the default)``: ``threshold_regret`` (Otsu's split of the regrets clipped at 0,
   split again above the cut while the drivers above it are no minority);
-- ``otsu, then the fence``: the default until session 10, the fence wherever Otsu's first
-  split leaves no majority below;
+- ``otsu, then the fence``: Otsu's split of the regrets clipped at 0, and the fence wherever
+  that split leaves no majority below (no second split above the cut);
 - ``otsu, log``: Otsu's split of log(regret + floor);
 - ``min error``: Kittler and Illingworth's minimum-error split (two Gaussians of their own
   weights and spreads; Otsu's criterion assumes equal spreads, so a small and wide anomalous
@@ -39,9 +39,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from experiments.baselines import accuracy_f1
-from experiments.families import DEFAULT
-from experiments.families_report import choose_left_out
+from detection import metrics
+from experiments.families.benchmark import DEFAULT
+from experiments.families.report import choose_left_out
 from solver.thresholds import REGRET_FLOOR, mad_fence, threshold_regret, two_cluster_split
 
 FloatArray = NDArray[np.float64]
@@ -95,8 +95,8 @@ def _otsu(y: FloatArray) -> float:
 
 RULES: dict[str, Rule] = {
     "otsu (the default)": threshold_regret,
-    # the default until session 10: the fence wherever Otsu's first split leaves no majority
-    "otsu, then the fence (until session 10)": _with_majority(_otsu, log=False),
+    # the default's first split alone: the fence wherever it leaves no majority below
+    "otsu, then the fence": _with_majority(_otsu, log=False),
     "otsu, log": _with_majority(_otsu, log=True),
     "min error": _with_majority(min_error_split, log=False),
     "min error, log": _with_majority(min_error_split, log=True),
@@ -126,7 +126,7 @@ def f1_of(row: dict[str, Any], rule: Rule) -> float:
     flags = np.zeros(reg.size, dtype=np.int64)
     if ok.any():
         flags[ok] = reg[ok] > rule(reg[ok])
-    return accuracy_f1(np.array(row["y"], dtype=np.int64), flags)[1]
+    return metrics.f1(np.array(row["y"], dtype=np.int64), flags)
 
 
 def family_means(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
@@ -154,14 +154,20 @@ def by_source(means: dict[str, float]) -> dict[str, float]:
 def table(title: str, rows: list[dict[str, Any]]) -> tuple[str, dict[str, dict[str, float]]]:
     fm = family_means(rows)
     sources = sorted({_source(r["family"]) for r in rows})
-    lines = [f"{title} ({len(rows)} cells, {len(next(iter(fm.values())))} families): mean F1", "",
-             "| rule | " + " | ".join(sources) + " | all families | f1 ceiling |",
-             "|---|" + "---|" * (len(sources) + 2)]  # fmt: skip
+    lines = [
+        f"{title} ({len(rows)} cells, {len(next(iter(fm.values())))} families): mean F1",
+        "",
+        "| rule | " + " | ".join(sources) + " | all families | f1 ceiling |",
+        "|---|" + "---|" * (len(sources) + 2),
+    ]
     ceiling = float(np.mean([r["f1_best"] for r in rows]))
     for name, means in fm.items():
         src = by_source(means)
-        lines.append(f"| {name} | " + " | ".join(f"{src[s]:.3f}" for s in sources)
-                     + f" | {np.mean(list(means.values())):.3f} | {ceiling:.3f} |")  # fmt: skip
+        lines.append(
+            f"| {name} | "
+            + " | ".join(f"{src[s]:.3f}" for s in sources)
+            + f" | {np.mean(list(means.values())):.3f} | {ceiling:.3f} |"
+        )
     return "\n".join(lines), fm
 
 
@@ -194,9 +200,11 @@ def main() -> None:
     folds = leave_one_out(fm, lambda f: f)
     if folds:
         chosen = Counter(best for _, best, _ in folds)
-        print(f"\nLeave one family out ({len(folds)} folds): held-out F1 "
-              f"{np.mean([f1 for *_, f1 in folds]):.3f} averaged over the families; chosen: "
-              + ", ".join(f"{name} in {k}" for name, k in chosen.most_common()))  # fmt: skip
+        print(
+            f"\nLeave one family out ({len(folds)} folds): held-out F1 "
+            f"{np.mean([f1 for *_, f1 in folds]):.3f} averaged over the families; chosen: "
+            + ", ".join(f"{name} in {k}" for name, k in chosen.most_common())
+        )
         usual = chosen.most_common(1)[0][0]
         for held, best, f1 in folds:
             if best != usual:
