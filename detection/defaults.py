@@ -1,6 +1,6 @@
-"""The project's default pipeline and detector settings, shared by `tas detect`, the service and
-the benchmarks (on the paper's case study B states, 27), and ``CHI2_PIPELINE`` /
-``CHI2_DETECTOR``, the robust chi-square score.
+"""The project's default pipeline, shared by `tas detect`, the service and the benchmarks (on the
+paper's case study B states, 27), and ``CHI2_PIPELINE`` / ``CHI2_DETECTOR``, the robust
+chi-square score. The default detector is ``solver.JointIRLDetector()`` itself.
 """
 
 from __future__ import annotations
@@ -31,23 +31,9 @@ DEFAULT_PIPELINE = PipelineConfig(
     alpha=0.0,
 )
 
-# Keyword arguments of solver.JointIRLDetector; callers override single keys. Beyond the
-# solver's defaults (docs/case-b.md, "The ladder"): the regret under R_0 as the detection
-# measure, shared action costs in the reward, a margin of 0.01, the unvisited-state rows for every
-# action and the majority-dwelling term (with the model's training dwelling when the model
-# has one, detection.pipeline.TransitionModel.dwelling).
-DEFAULT_DETECTOR: dict[str, Any] = {
-    "threshold": "auto",
-    "action_cost": True,
-    "score": "regret",
-    "beta": 0.01,
-    "unvisited": "all",
-    "dwell_weight": 1000.0,  # R_0 makes the majority's dwelling states its peaks (docs/case-b.md)
-}
-
 # The robust chi-square of each driver's shares of headway, acceleration and lane changes
 # (solver.occupancy; two-sided, where the regret is linear in the occupancy) on the headway
 # states: higher than the default on the benchmark's 150 s subset (docs/results.md), measured
 # there as "IRL chi2"; `tas detect --score chi2` runs it.
 CHI2_PIPELINE = replace(DEFAULT_PIPELINE, disc=HEADWAY_DISCRETIZATION)
-CHI2_DETECTOR: dict[str, Any] = {**DEFAULT_DETECTOR, "score": "chi2"}
+CHI2_DETECTOR: dict[str, Any] = {"score": "chi2"}  # keyword arguments of JointIRLDetector

@@ -60,7 +60,7 @@ def score_contributions(det: Any, P: FloatArray, counts: IntArray) -> FloatArray
         out: FloatArray = np.where(active, c / scale, 0.0)
         return out
     diff = np.abs(np.asarray(det.rewards_, dtype=np.float64) - r0[None, :]) / scale  # 0 unvisited
-    if det.distance_ == "l1" and det.normalize:
+    if det.distance_ == "l1" and det.formulation.normalize:
         visited = np.asarray(counts).sum(axis=2) > 0
         diff = diff / np.maximum(visited.sum(axis=1, keepdims=True), 1)
     res: FloatArray = np.where(active, diff, 0.0)

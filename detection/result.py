@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -39,17 +40,13 @@ def detect_tracks(
     tracks: list[AgentTrack],
     model: TransitionModel,
     cfg: PipelineConfig,
-    overrides: dict[str, Any] | None = None,
-    *,
-    base: dict[str, Any] | None = None,
+    params: Mapping[str, Any] | None = None,
 ) -> Detection:
     """Score every agent of ``tracks`` against ``model``; raises ValueError when none qualifies.
 
-    The detector's keyword arguments are ``base`` (default: ``detection.defaults.DEFAULT_DETECTOR``)
-    updated by ``overrides``; ``base={}`` starts from the solver's own defaults, which is what
-    an experiment that spells out every setting of a variant wants.
+    ``params`` are keyword arguments of ``solver.JointIRLDetector`` (none: the project's
+    default detector; ``{**solver.PAPER, ...}`` the paper's configuration).
     """
-    from detection.defaults import DEFAULT_DETECTOR
     from solver import JointIRLDetector
 
     data = agent_counts(tracks, cfg)
@@ -58,9 +55,8 @@ def detect_tracks(
             f"no agent has at least {cfg.min_transitions} transition(s); nothing to score"
         )
     policies, visited = policies_of(data.Q)
-    kw = {**(DEFAULT_DETECTOR if base is None else base), **(overrides or {})}
     P = model.P()
-    det = JointIRLDetector(**kw).fit(
+    det = JointIRLDetector(**(params or {})).fit(
         P, policies, visited, counts=data.Q, dwelling=model.dwelling, disc=cfg.disc
     )
     return Detection(

@@ -24,25 +24,31 @@ from typing import Any
 
 from experiments.case_a_data import N_NORMAL_SETTINGS
 from experiments.case_a_runs import RunResult, RunTask, run_task
+from solver.formulation import Formulation
 
 ABLATIONS: tuple[tuple[str, tuple[tuple[str, Any], ...]], ...] = (
     ("all fixes (default)", ()),
-    ("elastic=False", (("elastic", False),)),
-    ("drop_uninformative=False", (("drop_uninformative", False),)),
-    ("normalize=False", (("normalize", False),)),
-    ('beta_mode="variable" (floor = beta)', (("beta_mode", "variable"),)),
+    ("elastic=False", (("formulation", Formulation(elastic=False)),)),
+    ("drop_uninformative=False", (("formulation", Formulation(drop_uninformative=False)),)),
+    ("normalize=False", (("formulation", Formulation(normalize=False)),)),
+    ('beta_mode="variable" (floor = beta)', (("formulation", Formulation(beta_mode="variable")),)),
     (
         'beta_mode="variable", beta_floor=0 (as printed)',
-        (("beta_mode", "variable"), ("beta_floor", 0.0)),
+        (("formulation", Formulation(beta_mode="variable", beta_floor=0.0)),),
     ),
     (
         "as printed: variable beta >= 0, no fixes",
         (
-            ("beta_mode", "variable"),
-            ("beta_floor", 0.0),
-            ("elastic", False),
-            ("drop_uninformative", False),
-            ("normalize", False),
+            (
+                "formulation",
+                Formulation(
+                    beta_mode="variable",
+                    beta_floor=0.0,
+                    elastic=False,
+                    drop_uninformative=False,
+                    normalize=False,
+                ),
+            ),
         ),
     ),
 )

@@ -75,9 +75,10 @@ def task_rng(task: RunTask) -> np.random.Generator:
 
 
 def _fit(task: RunTask, data: AgentData, **overrides: Any) -> Any:
-    from solver import JointIRLDetector
+    from solver import PAPER, JointIRLDetector
 
     kwargs: dict[str, Any] = {
+        **PAPER,
         "gamma": task.gamma,
         "lam": task.lam,
         "problem": "full",
@@ -192,9 +193,9 @@ def milp_slack_penalty(lam: float) -> float:
     per margin's worth). Explaining an anomalous agent by R_0 needs a slack of the order of
     beta, so at that price the exact MILP prefers slack to flagging (x_i = 0): the row
     "MILP, slack per absolute unit" shows what pricing slack per margin bought."""
-    from solver import JointIRLDetector
+    from solver import PAPER
 
-    return 1000.0 * float(JointIRLDetector().beta) / lam
+    return 1000.0 * float(PAPER["beta"]) / lam
 
 
 def _run_milp(
@@ -203,14 +204,14 @@ def _run_milp(
     """The exact mixed-integer program (time-limited), thresholded by the automatic rule, with
     the detector's default slack penalty ("MILP") and with ``milp_slack_penalty`` ("MILP,
     strong slack")."""
-    from solver import SolveFailedError
+    from solver import Formulation, SolveFailedError
 
-    variants: tuple[tuple[str, str, dict[str, float]], ...] = (
+    variants: tuple[tuple[str, str, dict[str, Any]], ...] = (
         ("milp", "MILP", {}),
         (
             "milp_strong",
             "MILP, slack per absolute unit",
-            {"slack_penalty": milp_slack_penalty(task.lam)},
+            {"formulation": Formulation(slack_penalty=milp_slack_penalty(task.lam))},
         ),
     )
     for key, name, extra in variants:

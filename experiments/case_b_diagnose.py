@@ -106,7 +106,7 @@ CANDIDATES: dict[str, PipelineConfig] = {
 
 
 REGRET_SCREEN: dict[str, dict[str, object]] = {
-    "solver defaults (the paper's distance)": {},
+    "solver.PAPER (the paper's distance)": {},
     "+ action costs (distance)": {"action_cost": True},
     "+ action costs, regret": {"action_cost": True, "score": "regret"},
     "+ action costs, regret, margin 0.01": {"action_cost": True, "score": "regret", "beta": 0.01},
@@ -138,6 +138,7 @@ def regret_screen(seed: int, jobs: int, match: str = "") -> None:
     name contains ``match``."""
     from detection.pipeline import fit_model
     from detection.result import detect_tracks
+    from solver import PAPER
 
     cfg = PipelineConfig(min_state_samples=5)
     print("| configuration | profile | AUC | best-threshold F1 | automatic-threshold F1 |")
@@ -169,7 +170,7 @@ def regret_screen(seed: int, jobs: int, match: str = "") -> None:
             settings = {k: v for k, v in kw.items() if k != "reference"}
             used = model if kw.get("reference", True) else replace(model, dwelling=None)
             for tracks, y in pools:
-                det = detect_tracks(tracks, used, cfg, settings, base={})
+                det = detect_tracks(tracks, used, cfg, {**PAPER, **settings})
                 lab = dict(zip([t.agent_id for t in tracks], y.tolist(), strict=True))
                 yy = np.array([lab[a] for a in det.agent_ids], dtype=bool)
                 sc = np.asarray(det.detector.scores_, dtype=np.float64)

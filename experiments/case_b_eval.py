@@ -86,7 +86,7 @@ def run_variant(t: Task) -> TaskResult:
     v = t.variant
     sel = t.selection
     try:
-        det = detect_tracks(t.tracks, t.model, v.pipeline, dict(v.detector), base={})
+        det = detect_tracks(t.tracks, t.model, v.pipeline, dict(v.detector))
     except SolveFailedError as e:
         zeros = np.zeros(sel.y.size, dtype=np.int64)
         out = [_outcome(t, f"{v.name}, eps={e_:g}", zeros) for e_ in v.eps]
@@ -119,6 +119,10 @@ def run_task(t: Task) -> TaskResult:
 
 def with_detector(v: Variant, name: str, **kw: Any) -> Variant:
     return replace(v, name=name, detector={**v.detector, **kw})
+
+
+def with_formulation(v: Variant, name: str, **kw: Any) -> Variant:
+    return with_detector(v, name, formulation=replace(v.detector["formulation"], **kw))
 
 
 def with_pipeline(v: Variant, name: str, **kw: Any) -> Variant:

@@ -1,7 +1,7 @@
 """The ladder of case study B: the method as printed, then one change at a time.
 
 Each rung keeps everything of the previous one and adds one change, so the table shows what each
-change buys. The last rung is the project default (``detection.defaults``), used by
+change buys. The last rung is the project default (``JointIRLDetector()``), used by
 `tas detect`; the state-design candidates and the tried variants branch off the last distance rung.
 """
 
@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
+from detection.defaults import DEFAULT_PIPELINE
 from detection.pipeline import PipelineConfig
-from experiments.case_b_eval import EPS, Variant, with_detector, with_pipeline
+from experiments.case_b_eval import EPS, Variant, with_detector, with_formulation, with_pipeline
+from solver import PAPER, Formulation, JointIRLDetector
 from solver.discretize import Discretization
 
 AS_PRINTED = Variant(
@@ -20,11 +21,14 @@ AS_PRINTED = Variant(
     # beta a decision variable >= 0, hard margins, every row kept, raw L_inf distance on the
     # visited states: problem (P_relax) of the paper
     detector={
-        "beta_mode": "variable",
-        "beta_floor": 0.0,
-        "elastic": False,
-        "drop_uninformative": False,
-        "normalize": False,
+        **PAPER,
+        "formulation": Formulation(
+            beta_mode="variable",
+            beta_floor=0.0,
+            elastic=False,
+            drop_uninformative=False,
+            normalize=False,
+        ),
     },
     eps=EPS,
 )
@@ -33,19 +37,19 @@ AS_PRINTED = Variant(
 def variants() -> list[Variant]:
     """The rungs, in order; the last one is the default configuration."""
     v0 = AS_PRINTED
-    v1 = with_detector(v0, "+ margin floor", beta_floor=None)
-    v2 = with_detector(v1, "+ elastic margins", elastic=True)
-    v3 = with_detector(v2, "+ drop uninformative rows", drop_uninformative=True)
-    v4 = with_detector(v3, "+ normalised distance", normalize=True)
-    v5 = with_detector(v4, "+ fixed margin", beta_mode="fixed", beta_floor=None)
+    v1 = with_formulation(v0, "+ margin floor", beta_floor=None)
+    v2 = with_formulation(v1, "+ elastic margins", elastic=True)
+    v3 = with_formulation(v2, "+ drop uninformative rows", drop_uninformative=True)
+    v4 = with_formulation(v3, "+ normalised distance", normalize=True)
+    v5 = with_formulation(v4, "+ fixed margin", beta_mode="fixed", beta_floor=None)
     v6 = with_pipeline(v5, DISTANCE_NAME, min_state_samples=DEFAULT_PIPELINE.min_state_samples)
     *beyond, last = beyond_policy(v6)
     # fixed thresholds are reported for the method as printed, the last distance rung (the
     # default until the regret rungs) and the default only
     quiet = [replace(v, eps=()) for v in (v1, v2, v3, v4, v5, *beyond)]
     ladder = [v0, *quiet[:5], v6, *quiet[5:], last]
-    if last.pipeline != DEFAULT_PIPELINE or _params(last.detector) != _params(DEFAULT_DETECTOR):
-        raise AssertionError("the last rung must be the project default (detection.defaults)")
+    if last.pipeline != DEFAULT_PIPELINE or _params(last.detector) != _params({}):
+        raise AssertionError("the last rung must be the project default (JointIRLDetector())")
     return [*ladder, *candidates(v6), *tried(v6)]
 
 
@@ -102,7 +106,7 @@ def beyond_policy(v: Variant) -> list[Variant]:
     v4 = with_detector(v3, "+ every-action unvisited rows", unvisited="all")
     v5 = replace(with_detector(v4, TERM_NAME, dwell_weight=300.0), reference=False)
     v6 = replace(v5, name=REFERENCE_NAME, reference=True)
-    v7 = with_detector(v6, DEFAULT_NAME, dwell_weight=DEFAULT_DETECTOR["dwell_weight"])
+    v7 = with_detector(v6, DEFAULT_NAME, dwell_weight=JointIRLDetector().dwell_weight)
     return [v1, v2, v3, v4, v5, v6, v7]
 
 
@@ -123,8 +127,6 @@ def tried(default: Variant) -> list[Variant]:
 
 def _params(kw: dict[str, object]) -> dict[str, object]:
     """Every hyperparameter of a detector built with ``kw`` (defaults filled in)."""
-    from solver import JointIRLDetector
-
     d = JointIRLDetector(**kw)  # type: ignore[arg-type]
     return {k: v for k, v in vars(d).items() if not k.startswith("_")}
 

@@ -53,17 +53,18 @@ class Cell:
         return f"{self.family.name}|{self.seed}|{self.rate:g}"
 
 
-def variants() -> dict[str, tuple[Any, dict[str, Any] | None]]:
-    """Detector variants scored on every cell: name -> (pipeline config; detector kwargs, or
-    None for ``detection.defaults.DEFAULT_DETECTOR``): the default (the regret under R_0),
+def variants() -> dict[str, tuple[Any, dict[str, Any]]]:
+    """Detector variants scored on every cell: name -> (pipeline config; keyword arguments of
+    ``JointIRLDetector``, {} for its default): the default (the regret under R_0),
     the robust chi-square score on headway states and the paper's distance. Variants that
     lost are gone; their numbers stay in docs/results.md."""
     from detection.defaults import CHI2_DETECTOR, CHI2_PIPELINE, DEFAULT_PIPELINE
+    from solver import PAPER as PAPER_SETTINGS
 
     return {
-        DEFAULT: (DEFAULT_PIPELINE, None),
+        DEFAULT: (DEFAULT_PIPELINE, {}),
         CHI2: (CHI2_PIPELINE, CHI2_DETECTOR),
-        PAPER: (DEFAULT_PIPELINE, {}),
+        PAPER: (DEFAULT_PIPELINE, dict(PAPER_SETTINGS)),
     }
 
 
@@ -134,7 +135,7 @@ def score_cell(
         t1 = time.perf_counter()
         model = fit_model(tracks, pipe)
         try:
-            det = detect_tracks(tracks, model, pipe, base=kw)
+            det = detect_tracks(tracks, model, pipe, kw)
         except SolveFailedError:
             zero = np.zeros(y.size)
             rows.append(_row(cell, name, y, zero, zero.astype(np.int64), status="failed"))

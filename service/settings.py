@@ -177,7 +177,7 @@ class ThresholdSettings(BaseModel):
     def _the_solver_accepts(self) -> ThresholdSettings:
         import numpy as np
 
-        from solver.thresholds import threshold_contamination, threshold_eps, threshold_params
+        from solver.thresholds import threshold_choice, threshold_contamination, threshold_eps
 
         scores = np.zeros(1)
         eps, contamination = self.eps, self.contamination
@@ -190,7 +190,7 @@ class ThresholdSettings(BaseModel):
             )
         _named(
             "TAS_THRESHOLD__EPS, TAS_THRESHOLD__CONTAMINATION",
-            lambda: threshold_params(eps, contamination),
+            lambda: threshold_choice(eps, contamination),
         )
         return self
 

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
+from detection.defaults import DEFAULT_PIPELINE
 from detection.explain import explain_agents
 from detection.pipeline import drop_rare_states, policies_of
 from service.fit_process import ProcessDetector
@@ -46,7 +46,7 @@ from service.results import (
 )
 from service.settings import Settings
 from service.store import StoreSnapshot, TrajectoryStore
-from solver.thresholds import threshold_params
+from solver.thresholds import threshold_choice
 
 log = logging.getLogger("tas.service.worker")
 LOOP_DURATIONS = 5  # solves whose longest duration paces the loop (SolveWorker._loop)
@@ -57,11 +57,10 @@ LOOP_LEAD = 2.0
 
 def detector_kwargs(settings: Settings) -> dict[str, Any]:
     """Keyword arguments of ``JointIRLDetector``: the project's one default
-    (``detection.defaults.DEFAULT_DETECTOR``, as ``tas detect``) on the partial program, with the
+    (``JointIRLDetector()``, as ``tas detect``) on the partial program, with the
     service's HiGHS settings and threshold rule."""
     s, th = settings.solver, settings.threshold
     kw: dict[str, Any] = {
-        **DEFAULT_DETECTOR,
         "gamma": s.gamma,
         "lam": s.lam,
         "problem": "partial",
@@ -69,7 +68,7 @@ def detector_kwargs(settings: Settings) -> dict[str, Any]:
         "warm_start": s.warm_start,
         "solver": s.method,
     }
-    kw.update(threshold_params(th.eps, th.contamination))
+    kw["threshold"] = threshold_choice(th.eps, th.contamination)
     return kw
 
 

@@ -5,7 +5,8 @@ Importing this package does not import highspy; the first ``JointIRLDetector.fit
 
 from __future__ import annotations
 
-from solver.detector import JointIRLDetector
+from solver.detector import PAPER, JointIRLDetector
+from solver.formulation import Formulation
 from solver.mdp import (
     MDPModel,
     dwelling_regret,
@@ -16,8 +17,12 @@ from solver.mdp import (
     policy_iteration,
 )
 from solver.result import SolveFailedError, SolveInfo
+from solver.thresholds import Contamination
 
 __all__ = [
+    "PAPER",
+    "Contamination",
+    "Formulation",
     "JointIRLDetector",
     "MDPModel",
     "SolveFailedError",

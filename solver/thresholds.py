@@ -5,11 +5,16 @@
 - ``threshold_auto``: no tuning; see its docstring for the rule and why.
 - ``threshold_regret``: the automatic rule of the dwelling-regret score (``score="regret"``).
 - ``threshold_chi2``: the automatic rule of the robust chi-square score (``score="chi2"``).
+
+``JointIRLDetector(threshold=...)`` takes one ``Threshold``: "auto" (the automatic rule of its
+score), a number (the paper's eps) or a ``Contamination`` (the share to flag);
+``threshold_choice`` makes one from the user-facing eps and contamination settings.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from dataclasses import dataclass
+from typing import Literal, TypeAlias
 
 import numpy as np
 from numpy.typing import NDArray
@@ -200,13 +205,43 @@ def threshold_chi2(d2: FloatArray, dof: int, quantile: float = CHI2_QUANTILE) ->
     return float(chi2.ppf(quantile, dof)) * max(scale, 0.0)
 
 
-def threshold_params(eps: float | None, contamination: float | None) -> dict[str, Any]:
-    """JointIRLDetector keyword arguments of a threshold choice: a fixed eps, a contamination
-    quantile, or (both None) the automatic rule. Setting both is an error."""
+@dataclass(frozen=True)
+class Contamination:
+    """A threshold choice: flag the ``share`` (in [0, 0.5]) of agents with the largest scores
+    (``threshold_contamination``)."""
+
+    share: float
+
+    def __post_init__(self) -> None:
+        if isinstance(self.share, bool) or not 0.0 <= self.share <= 0.5:
+            raise ValueError(f"contamination: must lie in [0, 0.5], got {self.share!r}")
+
+
+Threshold: TypeAlias = Literal["auto"] | float | Contamination
+
+
+def check_threshold(threshold: object) -> None:
+    """Raise ValueError naming ``threshold`` unless it is a ``Threshold``: "auto", a number
+    >= 0 (may be inf) or a ``Contamination``."""
+    if threshold == "auto" or isinstance(threshold, Contamination):
+        return
+    if (
+        isinstance(threshold, bool)
+        or not isinstance(threshold, int | float)
+        or not threshold >= 0  # also rejects NaN; eps = inf flags nobody
+    ):
+        raise ValueError(
+            f'threshold: must be "auto", a number >= 0 (eps) or a Contamination, got {threshold!r}'
+        )
+
+
+def threshold_choice(eps: float | None, contamination: float | None) -> Threshold:
+    """The ``Threshold`` of the user-facing settings: a fixed eps, a contamination share, or
+    (both None) the automatic rule. Setting both is an error."""
     if eps is not None and contamination is not None:
         raise ValueError("set at most one of eps and contamination")
     if eps is not None:
-        return {"threshold": "eps", "eps": eps}
+        return float(eps)
     if contamination is not None:
-        return {"threshold": "contamination", "contamination": contamination}
-    return {"threshold": "auto"}
+        return Contamination(contamination)
+    return "auto"

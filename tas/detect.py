@@ -25,7 +25,7 @@ from typing import Any
 
 from detection.pipeline import PRIORS, ModelFileError, PipelineConfig
 from observations.formats import RECORDED_FORMATS
-from solver.thresholds import threshold_params
+from solver.thresholds import threshold_choice
 from tas.importing import add_recording_options, import_options, read_labels
 
 DISC_OPTIONS = {
@@ -85,7 +85,7 @@ def _add_pipeline_options(p: argparse.ArgumentParser) -> None:
 
 def add_parsers(sub: Any) -> None:
     """Register `tas detect` and `tas fit-model`."""
-    from detection.defaults import DEFAULT_DETECTOR
+    from solver import JointIRLDetector
 
     d: argparse.ArgumentParser = sub.add_parser(
         "detect",
@@ -149,13 +149,13 @@ def add_parsers(sub: Any) -> None:
         default=None,
         metavar="W",
         help="weight of the majority-dwelling term "
-        f"(default {DEFAULT_DETECTOR['dwell_weight']:g}; 0 turns it off)",
+        f"(default {JointIRLDetector().dwell_weight:g}; 0 turns it off)",
     )
     d.add_argument(
         "--paper",
         action="store_true",
-        help="the paper's states (27), model and measure: no action costs, distance, the "
-        "solver's defaults",
+        help="the paper's states (27), model and measure: no action costs, distance, margin "
+        "0.001, no dwelling term (solver.PAPER)",
     )
     d.add_argument(
         "--ray",
@@ -265,7 +265,7 @@ def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
     if args.dwell_weight is not None:
         kw["dwell_weight"] = args.dwell_weight
     if args.eps is not None or args.contamination is not None:
-        kw.update(threshold_params(args.eps, args.contamination))
+        kw["threshold"] = threshold_choice(args.eps, args.contamination)
     return kw
 
 
@@ -276,7 +276,7 @@ def run_detect(args: argparse.Namespace) -> int:
     from detection.tracks import ObservationFileError, read_tracks
     from observations.recorded import RecordingError
     from service.cluster import ClusterError, is_cluster_lost
-    from solver import SolveFailedError
+    from solver import PAPER, SolveFailedError
 
     t0 = time.perf_counter()
     if args.plot is not None:  # fail before the solve, not after it
@@ -312,14 +312,14 @@ def run_detect(args: argparse.Namespace) -> int:
         if args.model is None:
             model = fit_model(tracks, cfg)
         with _stdout_to_stderr() if args.json else contextlib.nullcontext():
-            # --paper: start from the solver's own defaults instead of detection.defaults
-            det_base: dict[str, Any] | None = {} if args.paper else None
             overrides = _detector_overrides(args)
+            if args.paper:  # the paper's configuration, with the options given on top
+                overrides = {**PAPER, **overrides}
             if args.ray is not None:
                 from service.cluster import connect
 
                 overrides["placement"] = connect(args.ray)
-            det = detect_tracks(tracks, model, cfg, overrides, base=det_base)
+            det = detect_tracks(tracks, model, cfg, overrides)
     except FileNotFoundError as e:
         return _fail("detect", f"{e.filename}: no such file")
     except (ObservationFileError, ModelFileError, RecordingError) as e:

@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 from service_synth import drive, fleet
 
-from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
+from detection.defaults import DEFAULT_PIPELINE
 from service.metrics import ServiceMetrics
 from service.settings import Settings
 from service.store import TrajectoryStore
-from service.worker import SolveWorker
+from service.worker import SolveWorker, detector_kwargs
+from solver import JointIRLDetector
 from solver.discretize import Discretization
 
 
@@ -177,8 +178,9 @@ def test_the_service_runs_the_one_default_detector(store: TrajectoryStore) -> No
     summary = worker.run_once()
     det, res = worker.detector, worker.state.result
     assert summary.status == "optimal" and res is not None
-    for key, value in DEFAULT_DETECTOR.items():  # the same configuration as tas detect
-        assert getattr(det, key) == value, key
+    built, default = JointIRLDetector(**detector_kwargs(worker.settings)), JointIRLDetector()
+    for key in ("score", "action_cost", "beta", "unvisited", "dwell_weight", "formulation"):
+        assert getattr(built, key) == getattr(default, key), key  # the same as tas detect
     assert res.metric == "regret"
     np.testing.assert_allclose(det.scores_, np.maximum(det.regret_, 0.0))
     by_id = {a.agent_id: a.distance for a in res.agents}

@@ -13,6 +13,7 @@ import pytest
 from solver_cases import policy_counts
 
 from solver import JointIRLDetector
+from solver.formulation import Formulation
 from solver.mdp import (
     dwelling_regret,
     optimal_value,
@@ -69,9 +70,9 @@ def test_optimal_value_satisfies_the_bellman_equation_with_costs(
 def test_keeping_everywhere_needs_slack_without_costs_and_none_with_them() -> None:
     P = chain()
     pis = keepers(12, 5)
-    plain = JointIRLDetector(beta=0.01).fit(P, pis)
+    plain = JointIRLDetector.paper(beta=0.01).fit(P, pis)
     assert np.all(plain.slack_ > 0)  # no state reward explains any of them
-    costly = JointIRLDetector(beta=0.01, action_cost=True).fit(P, pis)
+    costly = JointIRLDetector.paper(beta=0.01, action_cost=True).fit(P, pis)
     assert np.all(costly.slack_ < 1e-9)
     c = costly.action_costs_
     assert c[KEEP] == 0.0 and c[UP] > 0 and c[DOWN] > 0
@@ -89,10 +90,10 @@ def test_null_action_defaults_to_the_most_common_policy_action() -> None:
     P = chain()
     pis = keepers(6, 5)
     pis[pis == KEEP] = DOWN  # everybody "moves down" where they act: DOWN is the null action
-    det = JointIRLDetector(beta=0.01, action_cost=True).fit(P, pis)
+    det = JointIRLDetector.paper(beta=0.01, action_cost=True).fit(P, pis)
     assert det.action_costs_[DOWN] == 0.0
     with pytest.raises(ValueError, match="null_action"):
-        JointIRLDetector(action_cost=True, null_action=3).fit(P, pis)
+        JointIRLDetector.paper(action_cost=True, formulation=Formulation(null_action=3)).fit(P, pis)
 
 
 def test_dwelling_regret_hand_solved() -> None:
@@ -150,21 +151,21 @@ def test_regret_score_flags_agents_that_settle_where_the_majority_would_not() ->
     occ = np.zeros((20, n))
     occ[:16, 2], occ[:16, 3:] = 2.0, 20.0
     occ[16:, :2] = 20.0
-    det = JointIRLDetector(beta=0.01, action_cost=True, score="regret")
+    det = JointIRLDetector.paper(beta=0.01, action_cost=True, score="regret")
     det.fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
     truth = np.r_[np.zeros(16), np.ones(4)].astype(int)
     assert np.array_equal(det.labels_, truth)
     assert np.allclose(det.scores_, np.maximum(det.regret_, 0.0))
     assert det.distances_.shape == (20,)
-    by_distance = JointIRLDetector(beta=0.01, action_cost=True).fit(
+    by_distance = JointIRLDetector.paper(beta=0.01, action_cost=True).fit(
         P, pis, counts=policy_counts(pis, occ, P.shape[0])
     )
     assert by_distance.labels_.sum() == 0  # same actions where they act: same reward
-    no_costs = JointIRLDetector(beta=0.01, score="regret").fit(
+    no_costs = JointIRLDetector.paper(beta=0.01, score="regret").fit(
         P, pis, counts=policy_counts(pis, occ, P.shape[0])
     )
     assert not np.array_equal(no_costs.labels_, truth)  # slack-ridden R_0 says little
     with pytest.raises(ValueError, match='counts: required when score="regret"'):
-        JointIRLDetector(score="regret").fit(P, pis)
+        JointIRLDetector.paper(score="regret").fit(P, pis)
     with pytest.raises(ValueError, match="counts: expected shape"):
-        JointIRLDetector().fit(P, pis, counts=np.ones((3, n, 3)))
+        JointIRLDetector.paper().fit(P, pis, counts=np.ones((3, n, 3)))

@@ -6,16 +6,15 @@ import numpy as np
 import pytest
 from solver_cases import partial_agents, policy_counts, random_model
 
-from detection.defaults import DEFAULT_DETECTOR
 from solver import JointIRLDetector
 from solver.decompose import BendersSolver
 from solver.detector import BENDERS_MIN_BLOCKS, majority_dwelling, use_benders
+from solver.formulation import Formulation
 from solver.highs import HighsSession
 from solver.program import LinearProgram, ProgramOptions, build_program
 from solver.subproblems import LocalBatches, batch_of, batch_ranges, solve_batch, split_program
 
-# the default program; these MDPs come from no discretisation, so the score is the regret
-PROGRAM = {**DEFAULT_DETECTOR, "score": "regret"}
+# the program of the default detector (JointIRLDetector()) on these MDPs
 DEFAULT_OPTS = ProgramOptions(
     beta=0.01, form="partial", distance="linf", unvisited="all", action_cost=True,
     dwell_weight=1000.0,
@@ -120,10 +119,8 @@ def test_detector_with_benders_scores_and_flags_as_one_piece(
     data: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
     P, pis, occ = data
-    one = JointIRLDetector(**PROGRAM).fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
-    dec = JointIRLDetector(**{**PROGRAM, "solver": "benders"}).fit(
-        P, pis, counts=policy_counts(pis, occ, P.shape[0])
-    )
+    one = JointIRLDetector().fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
+    dec = JointIRLDetector(solver="benders").fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
     assert one.solve_.solver == "ipm" and dec.solve_.solver == "benders"
     assert dec.solve_.objective == pytest.approx(one.solve_.objective, rel=1e-6)
     np.testing.assert_allclose(dec.r0_, one.r0_, atol=1e-4)
@@ -292,9 +289,11 @@ def test_unmerged_copies_share_one_epigraph_column(
 ) -> None:
     P, pis, occ = data
     twice, occ2 = np.vstack([pis, pis[:10]]), np.vstack([occ, occ[:10]])
-    kw = {**PROGRAM, "merge_identical": False}
-    one = JointIRLDetector(**kw).fit(P, twice, counts=policy_counts(twice, occ2, P.shape[0]))
-    dec = JointIRLDetector(**{**kw, "solver": "benders", "warm_start": True})
+    unmerged = Formulation(merge_identical=False)
+    one = JointIRLDetector(formulation=unmerged).fit(
+        P, twice, counts=policy_counts(twice, occ2, P.shape[0])
+    )
+    dec = JointIRLDetector(formulation=unmerged, solver="benders", warm_start=True)
     dec.fit(P, twice, counts=policy_counts(twice, occ2, P.shape[0]))
     assert dec.solve_.blocks == 46 and dec.solve_.objective == pytest.approx(
         one.solve_.objective, rel=1e-6

@@ -35,9 +35,9 @@ def same_policy_two_places() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nda
 def test_the_term_decides_which_group_r0_follows_where_policies_cannot() -> None:
     # identical policies: one block, the program sees one agent; only where they dwell differs
     P, pis, occ, truth = same_policy_two_places()
-    plain = JointIRLDetector(**REGRET).fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
+    plain = JointIRLDetector.paper(**REGRET).fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
     assert plain.labels_.sum() == 0  # a flat R_0 explains both: nobody forgoes anything
-    det = JointIRLDetector(**REGRET, dwell_weight=300.0).fit(
+    det = JointIRLDetector.paper(**REGRET, dwell_weight=300.0).fit(
         P, pis, counts=policy_counts(pis, occ, P.shape[0])
     )
     assert int(np.argmax(det.r0_)) == 3  # the majority's place is R_0's peak
@@ -51,10 +51,10 @@ def test_a_given_dwelling_decides_who_is_ordinary_even_against_the_pools_majorit
     occ = occ[:, ::-1].copy()  # mirror the chain: the 14 now settle in state 1, the 6 in 3
     truth = np.r_[np.zeros(14), np.ones(6)].astype(int)  # by the pool alone the 6 stand out
     kw = {**REGRET, "dwell_weight": 300.0}
-    own = JointIRLDetector(**kw).fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
+    own = JointIRLDetector.paper(**kw).fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
     assert int(np.argmax(own.r0_)) == 1  # estimated from the pool: the larger group's place
     ref = np.array([0.0, 0.0, 1.0, 8.0, 1.0])  # ordinary traffic dwells in state 3 (not normalised)
-    det = JointIRLDetector(**kw).fit(
+    det = JointIRLDetector.paper(**kw).fit(
         P, pis, counts=policy_counts(pis, occ, P.shape[0]), dwelling=ref
     )
     assert det.dwelling_ == pytest.approx(ref / ref.sum())
@@ -63,12 +63,12 @@ def test_a_given_dwelling_decides_who_is_ordinary_even_against_the_pools_majorit
     # anomalous to be a minority of the pool, so it flags nobody here)
     assert det.regret_[truth == 0].min() > det.regret_[truth == 1].max() + 0.1
     # without counts the term needs the dwelling; the regret still needs the counts
-    JointIRLDetector(**{**kw, "score": "distance"}).fit(P, pis, dwelling=ref)
+    JointIRLDetector.paper(**{**kw, "score": "distance"}).fit(P, pis, dwelling=ref)
     with pytest.raises(ValueError, match="counts: required"):
-        JointIRLDetector(**kw).fit(P, pis, dwelling=ref)
+        JointIRLDetector.paper(**kw).fit(P, pis, dwelling=ref)
     for bad in (ref[:4], -ref, np.zeros(5), np.r_[ref[:4], np.nan]):
         with pytest.raises(ValueError, match="dwelling: expected 5"):
-            JointIRLDetector(**kw).fit(
+            JointIRLDetector.paper(**kw).fit(
                 P, pis, counts=policy_counts(pis, occ, P.shape[0]), dwelling=bad
             )
 
@@ -123,8 +123,10 @@ def test_warm_start_with_the_term_reaches_the_cold_objective(rng: np.random.Gene
     kw = {**REGRET, "dwell_weight": 300.0, "solver": "simplex"}
     second = np.vstack([pis[3:45], pis[45:48]])
     occ2 = np.vstack([occ[3:45], occ[45:48]])
-    cold = JointIRLDetector(**kw).fit(P, second, counts=policy_counts(second, occ2, P.shape[0]))
-    det = JointIRLDetector(**kw, warm_start=True)
+    cold = JointIRLDetector.paper(**kw).fit(
+        P, second, counts=policy_counts(second, occ2, P.shape[0])
+    )
+    det = JointIRLDetector.paper(**kw, warm_start=True)
     det.fit(P, pis[:45], counts=policy_counts(pis[:45], occ[:45], P.shape[0]))
     det.fit(P, second, counts=policy_counts(second, occ2, P.shape[0]))
     assert det.solve_.status == "optimal" and det.solve_.warm_start is True
@@ -135,6 +137,8 @@ def test_warm_start_with_the_term_reaches_the_cold_objective(rng: np.random.Gene
 def test_dwell_weight_is_validated() -> None:
     P, pis, occ, _ = same_policy_two_places()
     with pytest.raises(ValueError, match="dwell_weight"):
-        JointIRLDetector(dwell_weight=-1.0).fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
+        JointIRLDetector.paper(dwell_weight=-1.0).fit(
+            P, pis, counts=policy_counts(pis, occ, P.shape[0])
+        )
     with pytest.raises(ValueError, match="counts: required"):
-        JointIRLDetector(dwell_weight=1.0).fit(P, pis)
+        JointIRLDetector.paper(dwell_weight=1.0).fit(P, pis)

@@ -8,6 +8,7 @@ from scipy.optimize import linprog
 from solver_cases import CASE_A_P, case_a_agents, partial_agents, random_model
 
 from solver import JointIRLDetector, SolveFailedError, policy_evaluation, policy_iteration
+from solver.formulation import Formulation
 from solver.highs import HighsSession
 from solver.program import LinearProgram, ProgramOptions, build_program
 
@@ -92,7 +93,7 @@ def test_hand_solved_single_agent() -> None:
     # V1 - V2 >= beta and 0 <= R = (I - gamma P^pi) V <= 1 gives V = (10, 9) beta at
     # gamma = 0.9, i.e. R = (beta, 0); the objective is 1/2 (R1 + R2) - beta = -beta / 2.
     beta = 0.02
-    det = JointIRLDetector(beta=beta, gamma=0.9).fit(STAY_SWITCH, np.array([[0, 1]]))
+    det = JointIRLDetector.paper(beta=beta, gamma=0.9).fit(STAY_SWITCH, np.array([[0, 1]]))
     np.testing.assert_allclose(det.rewards_[0], [beta, 0.0], atol=1e-9)
     np.testing.assert_allclose(det.r0_, [beta, 0.0], atol=1e-9)
     assert det.solve_.objective == pytest.approx(-beta / 2, abs=1e-9)
@@ -108,7 +109,7 @@ def test_lemma_iii_1_two_state_sign_class(rng: np.random.Generator) -> None:
         P /= P.sum(axis=2, keepdims=True)
         R_true = rng.random(2)
         pi, V_true = policy_iteration(P, R_true, gamma)
-        det = JointIRLDetector(gamma=gamma, beta=0.001).fit(P, pi[None, :])
+        det = JointIRLDetector.paper(gamma=gamma, beta=0.001).fit(P, pi[None, :])
         if det.slack_[0] > 0:
             continue  # only trivial rewards make pi optimal here (the lemma's case 2)
         R = det.rewards_[0]
@@ -126,9 +127,9 @@ def test_example_iii_1_only_trivial_rewards() -> None:
     # policy "switch" in both states: the margins read V2 - V1 >= beta and V1 - V2 >= beta
     pis = np.array([[1, 1]])
     with pytest.raises(SolveFailedError) as err:
-        JointIRLDetector(elastic=False).fit(STAY_SWITCH, pis)
+        JointIRLDetector.paper(formulation=Formulation(elastic=False)).fit(STAY_SWITCH, pis)
     assert err.value.solve.status in ("infeasible", "infeasible_or_unbounded")
-    det = JointIRLDetector(beta=0.05).fit(STAY_SWITCH, pis)
+    det = JointIRLDetector.paper(beta=0.05).fit(STAY_SWITCH, pis)
     assert det.slack_[0] == pytest.approx(0.05, rel=1e-6)  # V1 = V2 and the slack pays beta
     assert np.ptp(det.rewards_[0]) == pytest.approx(0.0, abs=1e-9)  # a trivial reward
 

@@ -61,14 +61,32 @@ def test_auto_does_not_split_the_majority(rng: np.random.Generator) -> None:
     assert (scores > threshold_auto(scores)).sum() == 40
 
 
-def test_threshold_params_name_one_rule() -> None:
-    from solver.thresholds import threshold_params
+def test_threshold_choice_names_one_rule() -> None:
+    from solver.thresholds import Contamination, threshold_choice
 
-    assert threshold_params(None, None) == {"threshold": "auto"}
-    assert threshold_params(0.1, None) == {"threshold": "eps", "eps": 0.1}
-    assert threshold_params(None, 0.2) == {"threshold": "contamination", "contamination": 0.2}
+    assert threshold_choice(None, None) == "auto"
+    assert threshold_choice(0.1, None) == 0.1
+    assert threshold_choice(None, 0.2) == Contamination(0.2)
     with pytest.raises(ValueError, match="at most one"):
-        threshold_params(0.1, 0.2)
+        threshold_choice(0.1, 0.2)
+
+
+@pytest.mark.parametrize("bad", [-0.1, float("nan"), "eps", True, None, [0.1]])
+def test_check_threshold_names_the_argument(bad: object) -> None:
+    from solver.thresholds import check_threshold
+
+    with pytest.raises(ValueError, match="threshold"):
+        check_threshold(bad)
+
+
+def test_check_threshold_accepts_the_three_forms() -> None:
+    from solver.thresholds import Contamination, check_threshold
+
+    for good in ("auto", 0, 0.3, float("inf"), Contamination(0.0), Contamination(0.5)):
+        check_threshold(good)
+    for share in (-0.1, 0.6, float("nan")):
+        with pytest.raises(ValueError, match="contamination"):
+            Contamination(share)
 
 
 def test_threshold_regret_splits_the_regrets_and_keeps_small_ones_unflagged(

@@ -28,8 +28,8 @@ def violation(det: JointIRLDetector, P: np.ndarray, pis: np.ndarray, mode: str) 
 def test_rows_hold_and_matter(rng: np.random.Generator, mode: str) -> None:
     P = random_model(rng, m=6, n=27, k=4)
     pis, y = partial_agents(rng, P, 40, n_anomalous=10, visit_prob=0.4)
-    paper = JointIRLDetector(unvisited="free").fit(P, pis)
-    coupled = JointIRLDetector(unvisited=mode).fit(P, pis)
+    paper = JointIRLDetector.paper(unvisited="free").fit(P, pis)
+    coupled = JointIRLDetector.paper(unvisited=mode).fit(P, pis)
     assert violation(coupled, P, pis, mode) <= 1e-7
     assert violation(paper, P, pis, mode) > 1e-3  # the printed P_relax leaves V free off S_i
     # anomalies can no longer hide behind worthless unvisited alternatives
@@ -41,5 +41,5 @@ def test_rows_hold_and_matter(rng: np.random.Generator, mode: str) -> None:
 def test_all_actions_imply_the_mean_row(rng: np.random.Generator) -> None:
     P = random_model(rng, m=4, n=10)
     pis, _ = partial_agents(rng, P, 12, n_anomalous=3)
-    det = JointIRLDetector(unvisited="all").fit(P, pis)
+    det = JointIRLDetector.paper(unvisited="all").fit(P, pis)
     assert violation(det, P, pis, "mean") <= 1e-7

@@ -24,8 +24,8 @@ def test_warm_start_reaches_cold_objective_in_fewer_iterations(
     data: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
     P, first, second = data
-    cold = JointIRLDetector(solver="simplex").fit(P, second)
-    det = JointIRLDetector(solver="simplex", warm_start=True)
+    cold = JointIRLDetector.paper(solver="simplex").fit(P, second)
+    det = JointIRLDetector.paper(solver="simplex", warm_start=True)
     det.fit(P, first)
     assert det.solve_.warm_start is False  # nothing to start from yet
     det.fit(P, second)
@@ -39,7 +39,7 @@ def test_unchanged_program_needs_no_iterations(
     data: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
     P, first, _ = data
-    det = JointIRLDetector(solver="simplex", warm_start=True).fit(P, first)
+    det = JointIRLDetector.paper(solver="simplex", warm_start=True).fit(P, first)
     objective = det.solve_.objective
     det.fit(P, first)
     assert det.solve_.warm_start is True and det.solve_.iterations == 0
@@ -48,7 +48,7 @@ def test_unchanged_program_needs_no_iterations(
 
 def test_cold_detector_never_reports_warm(data: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
     P, first, _ = data
-    det = JointIRLDetector(solver="simplex")
+    det = JointIRLDetector.paper(solver="simplex")
     det.fit(P, first)
     det.fit(P, first)
     assert det.solve_.warm_start is False and det.solve_.iterations > 0
@@ -79,14 +79,14 @@ def test_map_basis_carries_blocks_by_key(data: tuple[np.ndarray, np.ndarray, np.
 
 
 def test_warm_session_survives_a_change_of_model(rng: np.random.Generator) -> None:
-    det = JointIRLDetector(solver="simplex", warm_start=True)
+    det = JointIRLDetector.paper(solver="simplex", warm_start=True)
     P1 = random_model(rng, m=3, n=6)
     det.fit(P1, partial_agents(rng, P1, 12, n_anomalous=2)[0])
     P2 = random_model(rng, m=4, n=9)  # other states and actions: the basis cannot carry over
     pis, _ = partial_agents(rng, P2, 12, n_anomalous=2)
     det.fit(P2, pis)
     assert det.solve_.status == "optimal" and det.solve_.warm_start is False
-    cold = JointIRLDetector(solver="simplex").fit(P2, pis)
+    cold = JointIRLDetector.paper(solver="simplex").fit(P2, pis)
     assert det.solve_.objective == pytest.approx(cold.solve_.objective, rel=1e-6)
 
 
@@ -96,7 +96,7 @@ def test_failed_warm_start_falls_back_to_cold(
     import solver.highs as highs
 
     P, first, second = data
-    det = JointIRLDetector(warm_start=True).fit(P, first)
+    det = JointIRLDetector.paper(warm_start=True).fit(P, first)
     real_run = highs._run
     budgets: list[float] = []
 
@@ -110,7 +110,7 @@ def test_failed_warm_start_falls_back_to_cold(
     det.fit(P, second)
     assert len(budgets) == 2 and budgets[0] <= budgets[1]  # the warm try was capped
     assert det.solve_.status == "optimal" and det.solve_.warm_start is False
-    cold = JointIRLDetector().fit(P, second)
+    cold = JointIRLDetector.paper().fit(P, second)
     assert det.solve_.objective == pytest.approx(cold.solve_.objective, rel=1e-6)
 
 

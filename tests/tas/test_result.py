@@ -5,27 +5,29 @@ from __future__ import annotations
 import numpy as np
 from tas_synth import synth_lines
 
-from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
+from detection.defaults import DEFAULT_PIPELINE
 from detection.pipeline import fit_model
 from detection.result import detect_tracks
 from detection.tracks import observation_from_dict, tracks_from_observations
+from solver import PAPER, JointIRLDetector
 
 
-def test_defaults_apply_unless_the_caller_starts_from_the_solver_defaults(
+def test_the_default_detector_applies_unless_the_caller_names_settings(
     rng: np.random.Generator,
 ) -> None:
     obs = [observation_from_dict(r) for r in synth_lines(rng, 10, 60, anomalous={3})]
     tracks = tracks_from_observations(obs)
     model = fit_model(tracks, DEFAULT_PIPELINE)
     det = detect_tracks(tracks, model, DEFAULT_PIPELINE).detector
-    for key, value in DEFAULT_DETECTOR.items():
-        assert getattr(det, key) == value
+    default = JointIRLDetector()
+    for key in ("score", "action_cost", "beta", "unvisited", "dwell_weight", "formulation"):
+        assert getattr(det, key) == getattr(default, key), key
     assert det.score == "regret" and det.regret_.shape == (len(tracks),)
-    # an experiment's variant spells out its settings against the solver's defaults: nothing
-    # of detection.defaults may leak into it (the case-B ladder's earlier rungs depend on this)
-    plain = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"lam": 5.0}, base={}).detector
+    # an experiment's variant spells out its settings on the paper's preset: nothing of the
+    # default may leak into it (the case-B ladder's earlier rungs depend on this)
+    plain = detect_tracks(tracks, model, DEFAULT_PIPELINE, {**PAPER, "lam": 5.0}).detector
     assert plain.score == "distance" and not plain.action_cost and plain.unvisited == "mean"
-    assert plain.lam == 5.0 and plain.beta == 0.001
+    assert plain.lam == 5.0 and plain.beta == 0.001 and plain.dwell_weight == 0.0
 
 
 def test_the_models_training_dwelling_reaches_the_dwelling_term(rng: np.random.Generator) -> None:
