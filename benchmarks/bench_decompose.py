@@ -1,6 +1,6 @@
 """The decomposition (solver.decompose) against the one-piece solve, on pools of distinct drivers.
 
-For each pool size N: the default detector (``detection.defaults.DEFAULT_DETECTOR``) fitted
+For each pool size N: the default detector (``solver.JointIRLDetector()``) fitted
 with the one-piece cold interior point, cold dual simplex (up to ``--simplex-max`` drivers) and
 the Benders decomposition; then 10 % of the drivers are replaced and the program re-solved by
 a warm detector (kept cuts and bases) and by a cold one-piece interior point. Same optimum
@@ -30,7 +30,6 @@ from numpy.typing import NDArray
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "solver")]
 
-from detection.defaults import DEFAULT_DETECTOR  # noqa: E402
 from solver import JointIRLDetector, SolveFailedError  # noqa: E402
 
 FloatArray = NDArray[np.float64]
@@ -72,7 +71,7 @@ def fit(data: Fit, det: JointIRLDetector) -> tuple[JointIRLDetector, float]:
 
 
 def detector(solver: str, **kw: Any) -> JointIRLDetector:
-    return JointIRLDetector(**{**DEFAULT_DETECTOR, "solver": solver, "time_limit_s": 900.0, **kw})
+    return JointIRLDetector(**{"solver": solver, "time_limit_s": 900.0, **kw})
 
 
 def same(a: JointIRLDetector, b: JointIRLDetector) -> str:

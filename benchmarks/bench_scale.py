@@ -1,7 +1,7 @@
 """Seconds per solve of the default detector from 100 to 5000 distinct SUMO drivers.
 
 The program is the one ``tas serve`` solves (``service.worker.detector_kwargs`` of the default
-``Settings``: ``detection.defaults.DEFAULT_DETECTOR`` on the partial program, P estimated from
+``Settings``: ``solver.JointIRLDetector()`` on the partial program, P estimated from
 the drivers' own transitions as the worker does), on the first N drivers of a long open-road
 run (``benchmarks/scale_pool.py``: SUMO's own driver models, every driver distinct; identical
 policies still merge into one block, the table says how many blocks remain). Per N:

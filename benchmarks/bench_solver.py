@@ -14,8 +14,8 @@ Synthetic data shaped like case study B: 27 states, 6 actions, a random model P 
 (s, a) row reaches 4 next states; 80 % normal agents that share one reward's optimal policy and
 visit one of 20 state patterns (a discretised highway makes normal drivers coincide), 20 %
 anomalous agents with uniform random rewards and random visited sets (about 40 % of the
-states). Partial program (P_relax with the default unvisited="mean" rows, L-infinity distance), LP
-relaxation.
+states). Partial program (P_relax with the paper's unvisited="mean" rows, L-infinity
+distance), LP relaxation: the detectors are ``JointIRLDetector.paper``.
 
 Rows: ``cold`` solves from scratch; ``warm`` re-solves after 1 % of the agents were replaced,
 starting from the previous basis (``JointIRLDetector(warm_start=True)``, solver "auto": the
@@ -38,7 +38,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from experiments.case_a_data import paper_mdp
-from solver import JointIRLDetector, SolveFailedError, policy_iteration
+from solver import PAPER, Formulation, JointIRLDetector, SolveFailedError, policy_iteration
 
 IntArray = NDArray[np.int64]
 
@@ -123,19 +123,20 @@ def bench(N: int, seed: int, time_limit: float, merges: list[bool], solvers: lis
     changed = np.vstack([data.policies[k:], data.spare])  # the first k agents left, k arrived
     for merge in merges:
         for solver in solvers:
-            kw = dict(merge_identical=merge, time_limit_s=time_limit, problem="partial")
-            det, wall, err = fit(JointIRLDetector(solver=solver, **kw), data, data.policies)
+            kw = dict(formulation=Formulation(merge_identical=merge), time_limit_s=time_limit,
+                      problem="partial")  # fmt: skip
+            det, wall, err = fit(JointIRLDetector.paper(solver=solver, **kw), data, data.policies)
             print(row(N, f"cold {solver}", merge, det, wall, err), flush=True)
         # warm start as the service runs it (solver="auto": interior point + crossover cold,
         # then dual simplex from the carried basis) vs a cold solve of the changed set
-        warm = JointIRLDetector(solver="auto", warm_start=True, **kw)
+        warm = JointIRLDetector.paper(solver="auto", warm_start=True, **kw)
         first, wall, err = fit(warm, data, data.policies)
         if first is None:
             print(row(N, "warm (first fit)", merge, None, wall, err), flush=True)
             continue
         det, wall, err = fit(warm, data, changed)
         print(row(N, f"warm, {k} replaced", merge, det, wall, err), flush=True)
-        det, wall, err = fit(JointIRLDetector(solver="ipm", **kw), data, changed)
+        det, wall, err = fit(JointIRLDetector.paper(solver="ipm", **kw), data, changed)
         print(row(N, "cold* ipm", merge, det, wall, err), flush=True)
 
 
@@ -183,7 +184,7 @@ def score_sets(seed: int) -> dict[str, list[tuple[NDArray[np.float64], IntArray]
             R = rewards(rng, mean, 100, 100 - n_normal, 0.1)
             pis = np.array([policy_iteration(CASE_A_P, r, 0.9)[0] for r in R])
             y = (np.arange(100) >= n_normal).astype(np.int64)
-            out["case A"].append((JointIRLDetector().fit(CASE_A_P, pis).scores_, y))
+            out["case A"].append((JointIRLDetector.paper().fit(CASE_A_P, pis).scores_, y))
     for rate in (0.1, 0.2, 0.3, 0.4):
         for _ in range(3):
             n_anom = int(50 * rate)
@@ -191,10 +192,10 @@ def score_sets(seed: int) -> dict[str, list[tuple[NDArray[np.float64], IntArray]
             P = random_model(rng)
             R = rewards(rng, rng.random(27), 50, n_anom, 0.05)
             pis = np.array([policy_iteration(P, r, 0.9)[0] for r in R])
-            out["full"].append((JointIRLDetector().fit(P, pis).scores_, y))
+            out["full"].append((JointIRLDetector.paper().fit(P, pis).scores_, y))
             P = random_model(rng, k=3)
             pis = trajectory_policies(rng, P, rewards(rng, rng.random(27), 50, n_anom, 0.05), 60)
-            out["trajectory"].append((JointIRLDetector().fit(P, pis).scores_, y))
+            out["trajectory"].append((JointIRLDetector.paper().fit(P, pis).scores_, y))
     return out
 
 
@@ -257,7 +258,7 @@ def coupling_table(seed: int, runs: int = 3) -> None:
                     pis = np.array([policy_iteration(P, r, 0.9)[0] for r in R])
                     pis[rng.random(pis.shape) >= 0.4] = -1  # each state visited w.p. 0.4
                 for on in ("free", "mean", "all"):
-                    det = JointIRLDetector(unvisited=on).fit(P, pis)
+                    det = JointIRLDetector.paper(unvisited=on).fit(P, pis)
                     best = max(
                         (
                             accuracy_f1(y, (det.scores_ > t).astype(np.int64))
@@ -294,7 +295,7 @@ def margin_table(seed: int, samples: int = 3000) -> None:
     )
     print("|---" * (2 + len(betas)) + "|")
     for pi, c in zip(policies, counts, strict=True):
-        slack = [JointIRLDetector(beta=b).fit(CASE_A_P, pi[None, :]).slack_[0] for b in betas]
+        slack = [JointIRLDetector.paper(beta=b).fit(CASE_A_P, pi[None, :]).slack_[0] for b in betas]
         print(f"| {pi.tolist()} | {c} | " + " | ".join(f"{x:.4f}" for x in slack) + " |")
 
 
@@ -307,9 +308,9 @@ def steady_table(seed: int, agents: list[int], steps: int = 5) -> None:
         data = make_data(seed, N)
         extra = make_agents(np.random.default_rng(seed + 1), data.P, steps * max(1, N // 100))
         pis = data.policies
-        warm = JointIRLDetector(warm_start=True, problem="partial")
+        warm = JointIRLDetector.paper(warm_start=True, problem="partial")
         for step in range(steps):
-            cold = JointIRLDetector(problem="partial").fit(data.P, pis)
+            cold = JointIRLDetector.paper(problem="partial").fit(data.P, pis)
             warm.fit(data.P, pis)
             w, c = warm.solve_, cold.solve_
             print(
@@ -368,9 +369,9 @@ def sumo_table(seeds: list[int], seconds: float = 600.0, rate: float = 0.2) -> N
             tracks = read_tracks(obs)
         model = fit_model(tracks, DEFAULT_PIPELINE)
         for mode in ("free", "mean", "all"):
-            # the solver's own detector (the distance), as docs/solver.md measured it; the
-            # project default of detection.defaults would measure the regret instead
-            det = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"unvisited": mode}, base={})
+            # the paper's configuration (the distance), as docs/solver.md measured it; the
+            # project default would measure the regret instead
+            det = detect_tracks(tracks, model, DEFAULT_PIPELINE, {**PAPER, "unvisited": mode})
             d = det.detector
             y = np.array([int(labels[a]) for a in det.agent_ids], dtype=np.int64)
             acc, f1 = accuracy_f1(y, d.labels_)
