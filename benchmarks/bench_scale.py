@@ -1,6 +1,6 @@
 """Seconds per solve of the default detector from 100 to 5000 distinct SUMO drivers.
 
-The program is the one ``tas serve`` solves (``service.worker.detector_kwargs`` of the default
+The program is the one ``tas serve`` solves (``service.solve.detector_kwargs`` of the default
 ``Settings``: ``detection.defaults.DEFAULT_DETECTOR`` on the partial program, P estimated from
 the drivers' own transitions as the worker does), on the first N drivers of a long open-road
 run (``benchmarks/scale_pool.py``: SUMO's own driver models, every driver distinct; identical
@@ -56,7 +56,7 @@ import numpy as np
 
 from benchmarks.scale_pool import Inputs, Pool, load_pool
 from service.settings import Settings
-from service.worker import detector_kwargs
+from service.solve import detector_kwargs
 from solver import JointIRLDetector, SolveFailedError
 from solver.decompose import available_cores
 from solver.highs import _STATUS, HighsSession, _new_highs, _pass_model
@@ -379,8 +379,8 @@ def live_window(seconds: float, skip_s: float) -> Row:
                         "status": s.status,
                         "warm": s.warm_start,
                         "agents": s.agents,
-                        "blocks": s.blocks,
-                        "solver": s.solver,
+                        "blocks": s.info.blocks if s.info else 0,
+                        "solver": s.info.solver if s.info else "",
                         "lag_s": lag,
                     }
                 )

@@ -105,8 +105,9 @@ def sliding(args: argparse.Namespace, batches: list[list[Observation]]) -> Solve
             o = [float(x) for x in objs if x is not None]
             diff = max(abs(x - o[2]) for x in o) / max(1.0, abs(o[2]))
             worst = max(worst, diff) if k >= fill else worst
+        blocks = w.info.blocks if w.info else 0
         print(
-            f"{k:>4} {w.agents:>6} {w.blocks:>6} | {w.seconds:7.3f} {w.iterations:>6} |"
+            f"{k:>4} {w.agents:>6} {blocks:>6} | {w.seconds:7.3f} {w.iterations:>6} |"
             f" {c_ipm.seconds:7.3f} {c_ipm.iterations:>5} | {c_spx.seconds:7.3f}"
             f" {c_spx.iterations:>6} | {diff:.1e}{'' if w.warm_start else ' (cold)'}"
         )

@@ -325,8 +325,7 @@ def disagreement(tracks: Any, labels: dict[str, bool]) -> str:
     """How often an agent's policy (eq. 3) differs from the normal agents' most common action,
     over the states it visited; mean over normal and over anomalous agents."""
     from detection.defaults import DEFAULT_PIPELINE
-    from detection.pipeline import agent_counts
-    from detection.result import policies_of
+    from detection.pipeline import agent_counts, policies_of
 
     data = agent_counts(tracks, DEFAULT_PIPELINE)
     pis, vis = policies_of(data.Q)

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from detection.result import Detection
+from detection.fitting import Detection
 from detection.words import bin_ranges, gap_cuts_of
 from solver.discretize import Discretization
 

@@ -15,6 +15,7 @@ so the file holds data, not a derived matrix.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any, cast
@@ -104,12 +105,14 @@ def transition_counts(
 
 @dataclass(frozen=True)
 class AgentData:
-    """Per-agent action counts of the scored agents. Q has shape (N, n, m)."""
+    """Per-agent action counts of the scored agents (``scored_agents``). Q has shape (N, n, m),
+    rare states dropped."""
 
     agent_ids: list[str]
     Q: NDArray[np.int64]
     n_transitions: IntArray  # (N,)
-    skipped: list[str]  # agents with fewer than min_transitions transitions
+    skipped: list[str]  # agents the rule left out (scored_agents)
+    rows: NDArray[np.intp]  # (N,) each scored agent's index among the agents given
 
 
 def stay_position(s: IntArray, s2: IntArray) -> IntArray:
@@ -128,28 +131,46 @@ def stay_position(s: IntArray, s2: IntArray) -> IntArray:
 
 
 def agent_counts(tracks: list[AgentTrack], cfg: PipelineConfig) -> AgentData:
-    """Q_s^(i)(a) of every agent with at least ``cfg.min_transitions`` transitions.
-
-    Rows of states the agent visited fewer than ``cfg.min_state_samples`` times are zeroed.
-    """
+    """Q_s^(i)(a) of every agent of ``tracks`` that ``scored_agents`` keeps."""
     n, m = cfg.disc.n_states, cfg.disc.n_actions
-    ids: list[str] = []
     qs: list[NDArray[np.int64]] = []
     ks: list[int] = []
-    skipped: list[str] = []
     for tr in tracks:
         s, a, s2 = track_transitions(tr, cfg)
-        if s.size < cfg.min_transitions:
-            skipped.append(tr.agent_id)
-            continue
-        ids.append(tr.agent_id)
+        ks.append(int(s.size))
         if cfg.entry_window is not None:
             keep = stay_position(s, s2) < cfg.entry_window
             s, a = s[keep], a[keep]
-        qs.append(drop_rare_states(count_actions(s, a, n, m), cfg.min_state_samples))
-        ks.append(int(s.size))
+        qs.append(count_actions(s, a, n, m))
     Q = np.stack(qs) if qs else np.zeros((0, n, m), dtype=np.int64)
-    return AgentData(ids, Q, np.asarray(ks, dtype=np.int64), skipped)
+    return scored_agents([tr.agent_id for tr in tracks], Q, np.asarray(ks, dtype=np.int64), cfg)
+
+
+def scored_agents(
+    agent_ids: Sequence[str], Q: NDArray[np.int64], n_transitions: IntArray, cfg: PipelineConfig
+) -> AgentData:
+    """The one rule of who is scored, offline and in the service: an agent with at least
+    ``cfg.min_transitions`` transitions and a visited state, one seen at least
+    ``cfg.min_state_samples`` times (its rarer states are dropped first: ``drop_rare_states``).
+    An agent without a visited state has no policy to learn a reward from.
+
+    Q (N, n, m): every agent's action counts; n_transitions (N,): its transitions (with
+    ``cfg.entry_window`` Q counts fewer)."""
+    Q = drop_rare_states(np.asarray(Q, dtype=np.int64), cfg.min_state_samples)
+    k = np.asarray(n_transitions, dtype=np.int64)
+    keep = (k >= cfg.min_transitions) & (Q.sum(axis=(1, 2)) > 0)
+    rows = np.flatnonzero(keep)
+    ids = [agent_ids[i] for i in rows.tolist()]
+    skipped = [a for a, kept in zip(agent_ids, keep.tolist(), strict=True) if not kept]
+    return AgentData(ids, Q[rows], k[rows], skipped, rows)
+
+
+def rule_text(cfg: PipelineConfig) -> str:
+    """``scored_agents``'s rule in words, for the messages of an empty selection."""
+    return (
+        f"at least {cfg.min_transitions} transition(s) and a state seen "
+        f"{cfg.min_state_samples} time(s)"
+    )
 
 
 def drop_rare_states(Q: NDArray[np.int64], min_state_samples: int) -> NDArray[np.int64]:
@@ -206,8 +227,8 @@ class TransitionModel:
 
 
 def fit_model(tracks: list[AgentTrack], cfg: PipelineConfig) -> TransitionModel:
-    """Count the training transitions of all tracks; the majority's dwelling of the agents with
-    at least ``cfg.min_transitions`` transitions (None when none has)."""
+    """Count the training transitions of all tracks; the majority's dwelling of the agents
+    ``scored_agents`` keeps (None when it keeps none)."""
     from solver.detector import majority_dwelling
 
     D, _ = transition_counts(tracks, cfg)

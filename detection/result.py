@@ -2,37 +2,13 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from detection.pipeline import PipelineConfig, TransitionModel, agent_counts, policies_of
+from detection.fitting import Detection, detector_kwargs, fit_counts
+from detection.pipeline import PipelineConfig, TransitionModel, agent_counts, rule_text
 from detection.tracks import AgentTrack
-from solver.discretize import Discretization
-
-
-@dataclass(frozen=True)
-class Detection:
-    """A fitted detector and the agents it scored; ``visited`` has shape (N, n)."""
-
-    agent_ids: list[str]
-    visited: NDArray[np.bool_]
-    n_transitions: NDArray[np.int64]  # (N,)
-    state_labels: list[str]
-    detector: Any  # solver.JointIRLDetector, fitted
-    metric: str
-    skipped: list[str]  # agents with too few transitions, not scored
-    counts: NDArray[np.int64]  # (N, n, m) action counts Q_i, rare states dropped
-    P: NDArray[np.float64]  # (m, n, n) the transition model the detector was fitted on
-    disc: Discretization  # the states' and actions' cuts
-
-    def explanations(self) -> list[dict[str, Any]]:
-        """Every agent's explanation (``detection.explain``), in agent order."""
-        from detection.explain import explain_agents
-
-        return explain_agents(self.detector, self.P, self.counts, self.disc)
 
 
 def detect_tracks(
@@ -43,38 +19,20 @@ def detect_tracks(
     *,
     base: dict[str, Any] | None = None,
 ) -> Detection:
-    """Score every agent of ``tracks`` against ``model``; raises ValueError when none qualifies.
+    """Score every agent of ``tracks`` that ``cfg``'s rule selects against ``model``
+    (``detection.fitting``, the service's path too); raises ValueError when none qualifies.
 
     The detector's keyword arguments are ``base`` (default: ``detection.defaults.DEFAULT_DETECTOR``)
     updated by ``overrides``; ``base={}`` starts from the solver's own defaults, which is what
     an experiment that spells out every setting of a variant wants.
     """
-    from detection.defaults import DEFAULT_DETECTOR
     from solver import JointIRLDetector
 
     data = agent_counts(tracks, cfg)
     if not data.agent_ids:
-        raise ValueError(
-            f"no agent has at least {cfg.min_transitions} transition(s); nothing to score"
-        )
-    policies, visited = policies_of(data.Q)
-    kw = {**(DEFAULT_DETECTOR if base is None else base), **(overrides or {})}
-    P = model.P()
-    det = JointIRLDetector(**kw).fit(
-        P, policies, visited, counts=data.Q, dwelling=model.dwelling, disc=cfg.disc
-    )
-    return Detection(
-        data.agent_ids,
-        visited,
-        data.n_transitions,
-        cfg.disc.state_labels(),
-        det,
-        det.metric_,
-        data.skipped,
-        data.Q,
-        P,
-        cfg.disc,
-    )
+        raise ValueError(f"no agent has {rule_text(cfg)}; nothing to score")
+    det = JointIRLDetector(**detector_kwargs(overrides, base=base))
+    return fit_counts(data, model.P(), det, cfg.disc, dwelling=model.dwelling)
 
 
 def _f(x: Any) -> float:

@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"tas serve: invalid settings:{lines}", file=sys.stderr)
         return 2
     if settings.solver.dwelling_model is not None:  # fail here, not in the app's startup
-        from service.worker import reference_dwelling
+        from service.solve import reference_dwelling
 
         states = tuple(settings.window.discretization().state_labels())
         try:

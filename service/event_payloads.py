@@ -90,7 +90,7 @@ def timeline_entry(st: WorkerState, wall_s: float) -> dict[str, Any]:
         "seconds": None if s is None else round(s.seconds, 4),
         "warm_start": None if s is None else s.warm_start,
         "method": None if s is None else s.method,
-        "solver": None if s is None else s.solver,
+        "solver": None if s is None else "" if s.info is None else s.info.solver,
         "agents": None if s is None else s.agents,
         "flagged": None if res is None else len(res.flagged()),
         "stale": st.stale,

@@ -171,18 +171,19 @@ class ServiceMetrics:
         self.agents.set(summary.agents)
         if flagged is not None:
             self.flagged.set(flagged)
-        if summary.backend:  # a decomposed solve
+        info = summary.info
+        if info is not None and info.backend:  # a decomposed solve
             for phase, value in (
-                ("master", summary.master_seconds),
-                ("subproblems", summary.subproblem_seconds),
-                ("transfer", summary.transfer_seconds),
+                ("master", info.master_seconds),
+                ("subproblems", info.subproblem_seconds),
+                ("transfer", info.transfer_seconds),
             ):
                 self.phase_seconds.labels(phase=phase).set(value)
-            self.retried.inc(summary.retried_batches)
+            self.retried.inc(info.retried_batches)
             self.backend.clear()
-            self.backend.labels(backend=summary.backend).set(1.0)
-            self.cluster_nodes.set(summary.nodes)
-            self.cluster_cpus.set(summary.cpus)
+            self.backend.labels(backend=info.backend).set(1.0)
+            self.cluster_nodes.set(info.nodes)
+            self.cluster_cpus.set(info.cpus)
 
     def observe_cluster(self, info: dict[str, Any]) -> None:
         """The cluster joined at start (``service.cluster.describe``)."""

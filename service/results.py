@@ -10,40 +10,73 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from solver.result import SolveInfo
+
+# the fields of the solver's SolveInfo the solve object serves, after the contract's six
+# (service.schemas.Solve), and those of them rounded to the microsecond [s]
+SERVED_INFO = (
+    "solver",
+    "blocks",
+    "backend",
+    "nodes",
+    "cpus",
+    "rounds",
+    "master_seconds",
+    "subproblem_seconds",
+    "transfer_seconds",
+    "retried_batches",
+)
+ROUNDED_INFO = frozenset({"master_seconds", "subproblem_seconds", "transfer_seconds"})
+
 
 @dataclass(frozen=True)
 class SolveSummary:
-    """What one solve did: the contract's ``solve`` object plus extras.
+    """What one solve did: the solver's own account (``info``) and the service's around it.
 
     ``status`` is the detector's (``optimal``, ``time_limit``, ``infeasible``, ``error``, ...) or
-    ``no_data`` when no agent had enough samples to enter the program.
+    ``no_data`` when no agent had enough samples to enter the program. ``info`` is None when no
+    program was solved (no data, or an error before HiGHS answered).
     """
 
     status: str
     seconds: float  # wall time of the whole solve (model estimate + program + HiGHS) [s]
-    iterations: int
-    warm_start: bool
-    method: str  # "lp" or "milp"
     agents: int  # agents in the program
-    solver_seconds: float | None = None  # HiGHS's own time when the detector reports it [s]
-    objective: float | None = None
     transitions: int = 0  # transitions in the window that estimated P
     message: str | None = None  # why a solve failed
-    solver: str = ""  # HiGHS algorithm the detector used ("simplex", "ipm", ...)
-    blocks: int = 0  # distinct agent blocks in the program after merging identical agents
-    # the decomposition's account (solver.result.SolveInfo): where its subproblems ran, on how
-    # many nodes and CPUs, its rounds, the time [s] in the master, the subproblems, transfer,
-    # and the batches sent again after a worker was lost
-    backend: str = ""
-    nodes: int = 0
-    cpus: float = 0.0
-    rounds: int = 0
-    master_seconds: float = 0.0
-    subproblem_seconds: float = 0.0
-    transfer_seconds: float = 0.0
-    retried_batches: int = 0
+    info: SolveInfo | None = None  # the detector's solve_ (HiGHS's time, phases, backend)
+
+    @classmethod
+    def of(
+        cls, info: SolveInfo, seconds: float, transitions: int, message: str | None = None
+    ) -> SolveSummary:
+        """The summary of a solve that ran the program and reported ``info``."""
+        return cls(str(info.status), seconds, int(info.agents), transitions, message, info)
+
+    @property
+    def iterations(self) -> int:
+        return 0 if self.info is None else int(self.info.iterations)
+
+    @property
+    def warm_start(self) -> bool:
+        return False if self.info is None else bool(self.info.warm_start)
+
+    @property
+    def method(self) -> str:
+        return "lp" if self.info is None else str(self.info.method)
+
+    @property
+    def objective(self) -> float | None:
+        obj = None if self.info is None else self.info.objective
+        return None if obj is None else float(obj)
 
     def to_dict(self) -> dict[str, Any]:
+        """The contract's ``solve`` object with the extras (``service.schemas.Solve``)."""
+        info = (
+            SolveInfo(self.status, 0.0, 0, False, "lp", self.agents)
+            if self.info is None
+            else self.info
+        )
+        extra = {k: getattr(info, k) for k in SERVED_INFO}
         return {
             "status": self.status,
             "seconds": round(self.seconds, 6),
@@ -51,22 +84,11 @@ class SolveSummary:
             "warm_start": self.warm_start,
             "method": self.method,
             "agents": self.agents,
-            "solver_seconds": None
-            if self.solver_seconds is None
-            else round(self.solver_seconds, 6),
+            "solver_seconds": None if self.info is None else round(float(info.seconds), 6),
             "objective": self.objective,
             "transitions": self.transitions,
             "message": self.message,
-            "solver": self.solver,
-            "blocks": self.blocks,
-            "backend": self.backend,
-            "nodes": self.nodes,
-            "cpus": self.cpus,
-            "rounds": self.rounds,
-            "master_seconds": round(self.master_seconds, 6),
-            "subproblem_seconds": round(self.subproblem_seconds, 6),
-            "transfer_seconds": round(self.transfer_seconds, 6),
-            "retried_batches": self.retried_batches,
+            **{k: round(float(v), 6) if k in ROUNDED_INFO else v for k, v in extra.items()},
         }
 
 

@@ -19,6 +19,7 @@ from service.clock import DEFAULT_QUORUM
 from sumo_scenarios.config import AnomalyProfile
 
 if TYPE_CHECKING:
+    from detection.pipeline import PipelineConfig
     from solver.discretize import Discretization
     from sumo_scenarios.config import ScenarioConfig
     from sumo_scenarios.sumocfg import SumocfgConfig
@@ -50,10 +51,12 @@ class WindowSettings(BaseModel):
         description="a longer step between two samples splits a trajectory [s]",
     )
     min_samples: int = Field(
-        default=10,
+        default=2,
         ge=2,
         le=100_000,
-        description="samples an agent needs in the window to enter the program",
+        description="samples an agent needs in the window to enter the program: min_samples - 1 "
+        "transitions (steps of at most max_step_s), as `tas detect --min-transitions`, and a "
+        "state seen 5 times",
     )
     max_agent_samples: int = Field(
         default=5_000,
@@ -90,6 +93,18 @@ class WindowSettings(BaseModel):
         from detection.defaults import DEFAULT_PIPELINE
 
         return dataclasses.replace(DEFAULT_PIPELINE.disc, max_step_s=self.max_step_s)
+
+    def pipeline(self) -> PipelineConfig:
+        """The detection pipeline of the window: ``tas detect``'s default on ``discretization()``,
+        scoring the agents with ``min_samples - 1`` transitions (``detection.pipeline``'s one
+        rule of who is scored)."""
+        import dataclasses
+
+        from detection.defaults import DEFAULT_PIPELINE
+
+        return dataclasses.replace(
+            DEFAULT_PIPELINE, disc=self.discretization(), min_transitions=self.min_samples - 1
+        )
 
     @model_validator(mode="after")
     def _the_discretization_accepts(self) -> WindowSettings:

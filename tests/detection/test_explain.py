@@ -12,8 +12,9 @@ from detection_synth import gap_keepers
 
 from detection.defaults import DEFAULT_PIPELINE
 from detection.explain import score_contributions
+from detection.fitting import Detection
 from detection.pipeline import fit_model
-from detection.result import Detection, detect_tracks, result_object
+from detection.result import detect_tracks, result_object
 from detection.words import state_parts, state_words
 from solver.discretize import Discretization
 

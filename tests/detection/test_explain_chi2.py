@@ -9,8 +9,9 @@ import pytest
 from detection_synth import gap_keepers
 
 from detection.defaults import CHI2_DETECTOR, CHI2_PIPELINE
+from detection.fitting import Detection
 from detection.pipeline import fit_model
-from detection.result import Detection, detect_tracks, result_object
+from detection.result import detect_tracks, result_object
 
 LONG = {3, 11}  # drivers of the pool that keep long gaps
 

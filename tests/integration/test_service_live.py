@@ -150,29 +150,56 @@ def test_solve_and_every_endpoint(
     assert again["status"] == "optimal" and again["warm_start"] is True
 
 
+def _short_agents(batches: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """Two drivers in mid-run, alone in one state: "probe-steady" with 8 samples (7 transitions,
+    scored by the rule of detection.pipeline.scored_agents) and "probe-brief" with 4 (no state
+    seen 5 times: left out)."""
+    times = [o["t"] for b in batches for o in b]
+    t_mid = (min(times) + max(times)) / 2  # [s]
+    one = {"speed": 30.0, "accel": 0.0, "lane": 0, "leader_id": None, "leader_speed": None,
+           "gap": None}  # fmt: skip
+    return [
+        {"agent_id": aid, "t": t_mid + k, **one}
+        for aid, n in (("probe-steady", 8), ("probe-brief", 4))
+        for k in range(n)
+    ]
+
+
 def test_the_service_and_tas_detect_flag_the_same_agents(
     sumo_batches: tuple[list[list[dict[str, Any]]], dict[str, bool]], tmp_path: Path
 ) -> None:
-    """Online and offline: the same observations posted and solved, and through `tas detect`."""
+    """Online and offline: the same observations posted and solved, and through `tas detect`:
+    the same agents scored and left out, the same R_0, threshold, scores, flags and rewards."""
     batches, truth = sumo_batches
+    batches = [*batches, _short_agents(batches)]
     path = tmp_path / "obs.jsonl"
     path.write_text("".join(json.dumps(o) + "\n" for b in batches for o in b))
     cmd = [sys.executable, "-m", "tas.cli", "detect", str(path), "--json"]
     out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert out.returncode == 0, out.stderr
-    offline = {a["agent_id"]: a for a in json.loads(out.stdout)["agents"]}
+    result = json.loads(out.stdout)
+    offline = {a["agent_id"]: a for a in result["agents"]}
     settings = Settings(scenario={"enabled": False}, solver={"period_s": 3600.0}, data_dir=tmp_path)
     with serve_in_thread(create_app(settings)) as url, httpx.Client(base_url=url) as c:
         for batch in batches:
             assert c.post("/v1/observations", json={"observations": batch}).status_code == 202
         assert c.post("/v1/solve", timeout=300.0).json()["status"] == "optimal"
-        online = {a["agent_id"]: a for a in c.get("/v1/agents").json()["agents"]}
-    assert set(online) == set(offline) == set(truth)
+        served = c.get("/v1/agents").json()
+        reward = c.get("/v1/reward").json()
+    online = {a["agent_id"]: a for a in served["agents"]}
+    assert set(online) == set(offline) == set(truth) | {"probe-steady"}
+    assert result["skipped_agents"] == ["probe-brief"]
+    assert reward["states"] == result["states"]
+    assert reward["r0"] == pytest.approx(result["r0"], abs=1e-6)
+    assert served["threshold"] == pytest.approx(result["threshold"], abs=1e-6)
     assert {a for a, v in online.items() if v["flagged"]} == {
         a for a, v in offline.items() if v["flagged"]
     }
     for aid, a in online.items():
-        assert a["distance"] == pytest.approx(offline[aid]["distance"], abs=1e-6)
+        b = offline[aid]
+        assert a["distance"] == pytest.approx(b["distance"], abs=1e-6)
+        assert a["visited_states"] == b["visited_states"] and a["transitions"] == b["transitions"]
+        assert a["reward"] == pytest.approx(b["reward"], abs=1e-6), aid
 
 
 def test_error_cases(live: httpx.Client) -> None:

@@ -17,8 +17,9 @@ from service_synth import drive, fleet
 
 from service.fit_process import NICENESS, FitProcessDied, ProcessDetector, RemoteTraceback
 from service.settings import Settings
+from service.solve import detector_kwargs
 from service.store import TrajectoryStore
-from service.worker import SolveWorker, detector_kwargs
+from service.worker import SolveWorker
 from solver import JointIRLDetector, SolveFailedError
 from solver.discretize import Discretization
 
@@ -65,9 +66,11 @@ def test_the_child_gives_the_in_process_answer_first_and_warm(
         for step in range(2):  # a cold solve, then a warm re-solve with one more driver
             a, b = child.run_once(), here.run_once()
             assert a.status == b.status == "optimal" and a.warm_start == b.warm_start == (step > 0)
-            assert (a.iterations, a.objective, a.agents, a.method, a.solver, a.blocks) == (
-                b.iterations, b.objective, b.agents, b.method, b.solver, b.blocks
+            assert a.info is not None and b.info is not None
+            assert (a.iterations, a.objective, a.agents, a.method) == (
+                b.iterations, b.objective, b.agents, b.method
             )  # fmt: skip
+            assert (a.info.solver, a.info.blocks) == (b.info.solver, b.info.blocks)
             assert _answer(child) == _answer(here)
             rc, rh = child.state.result, here.state.result
             assert rc is not None and rh is not None

@@ -6,6 +6,7 @@ from prometheus_client import REGISTRY, generate_latest
 
 from service.metrics import ServiceMetrics
 from service.results import SolveSummary
+from solver.result import SolveInfo
 
 
 def test_each_app_has_its_own_registry() -> None:
@@ -20,8 +21,8 @@ def test_each_app_has_its_own_registry() -> None:
 
 def test_solve_counts_by_start_and_status() -> None:
     m = ServiceMetrics()
-    warm = SolveSummary("optimal", 0.2, 120, True, "lp", 40, transitions=900)
-    cold = SolveSummary("time_limit", 1.5, 3000, False, "lp", 41, transitions=910)
+    warm = SolveSummary.of(SolveInfo("optimal", 0.15, 120, True, "lp", 40), 0.2, 900)
+    cold = SolveSummary.of(SolveInfo("time_limit", 1.4, 3000, False, "lp", 41), 1.5, 910)
     m.observe_solve(warm, window_agents=45, flagged=3, stale=False)
     m.observe_solve(cold, window_agents=46, flagged=None, stale=True)
     text = generate_latest(m.registry).decode()

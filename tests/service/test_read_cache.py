@@ -34,6 +34,7 @@ from service.results import (
 )
 from service.server import serve_in_thread
 from service.settings import Settings
+from solver.result import SolveInfo
 
 STATES = ("s0", "s1", "s2", "s3")
 
@@ -66,7 +67,9 @@ def _result(rng: np.random.Generator, n_agents: int = 30) -> DetectionResult:
         metric="regret",
         agents=agents,
         window=WindowInfo(0.0, 60.0, n_agents, 1500),
-        solve=SolveSummary("optimal", 1.25, 300, True, "lp", n_agents, solver="ipm", blocks=9),
+        solve=SolveSummary.of(
+            SolveInfo("optimal", 1.0, 300, True, "lp", n_agents, solver="ipm", blocks=9), 1.25, 1500
+        ),
     )
 
 

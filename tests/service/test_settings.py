@@ -290,3 +290,15 @@ def test_a_sumocfg_scenario_is_read_at_start_and_named_when_missing(
     run = Settings().scenario.config(run=2)
     assert run == SumocfgConfig(sumocfg=str(cfg), seconds=3600.0, seed=2, anomalous_vtype="aggr*")
     assert run.net_file == str(tmp_path / "n.net.xml")
+
+
+def test_the_window_scores_agents_as_tas_detect_does() -> None:
+    """The service's default pipeline is tas detect's on the window's states: the same rule of
+    who is scored (min_samples 2: one transition), the same prior and state filter."""
+    from dataclasses import replace
+
+    from detection.defaults import DEFAULT_PIPELINE
+
+    w = Settings().window
+    assert w.pipeline() == replace(DEFAULT_PIPELINE, disc=w.discretization())
+    assert Settings(window={"min_samples": 12}).window.pipeline().min_transitions == 11

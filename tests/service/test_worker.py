@@ -11,6 +11,7 @@ import pytest
 from service_synth import drive, fleet
 
 from detection.defaults import DEFAULT_DETECTOR, DEFAULT_PIPELINE
+from observations.record import Observation
 from service.metrics import ServiceMetrics
 from service.settings import Settings
 from service.store import TrajectoryStore
@@ -101,15 +102,35 @@ def test_failed_solve_keeps_the_last_answer_and_marks_it_stale(
 
 def test_no_agent_with_enough_samples_gives_no_data(rng: np.random.Generator) -> None:
     st = TrajectoryStore(Discretization(), window_s=300.0)
-    st.add(drive("short", "normal", 0.0, 5, rng))  # fewer than min_samples (10)
+    st.add(drive("short", "normal", 0.0, 5, rng))  # 4 transitions: no state seen 5 times
     metrics = ServiceMetrics()
     worker = SolveWorker(st, _settings(), metrics)
     summary = worker.run_once()
     assert summary.status == "no_data" and summary.agents == 0
     state = worker.state
     assert state.result is None and state.stale  # nothing served describes this window
-    assert state.reason is not None and "no data" in state.reason and "10 samples" in state.reason
+    assert state.reason is not None and "no data" in state.reason
+    assert "a state seen 5 time(s)" in state.reason
     assert metrics.stale._value.get() == 1.0
+
+
+def test_min_samples_selects_the_agents_as_tas_detect_min_transitions(
+    store: TrajectoryStore,
+) -> None:
+    """The window's agents go through tas detect's rule (detection.pipeline.scored_agents): an
+    agent of 8 samples in one state is scored by default and left out with min_samples 10."""
+    steady = [Observation("steady", 100.0 + k, 30.0, 1, accel=0.0) for k in range(8)]
+    store.add(steady)
+    default = SolveWorker(store, _settings())
+    assert default.pipeline.min_transitions == 1
+    assert default.run_once().status == "optimal"
+    assert default.state.result is not None and default.state.result.agent("steady") is not None
+    ten = SolveWorker(store, Settings(scenario={"enabled": False}, window={"min_samples": 10}))
+    assert ten.pipeline.min_transitions == 9
+    assert ten.run_once().status == "optimal"
+    res = ten.state.result
+    assert res is not None and res.agent("steady") is None
+    assert len(res.agents) == len(default.state.result.agents) - 1
 
 
 def test_a_no_data_solve_marks_the_served_answer_stale(
