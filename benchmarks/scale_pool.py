@@ -3,8 +3,10 @@
 The open road (``sumo_scenarios.open_road``: SUMO's own IDM + LC2013 drivers, each with a vType
 of its own, 4000 + 600 veh/h, vehicles entering and leaving) is recorded for ``seconds``
 simulated seconds per seed. Every observed vehicle is one driver; none is a copy of another.
-Drivers qualify as the service's worker admits them (``service.worker``): at least
-``TAS_WINDOW__MIN_SAMPLES`` (10) samples and a visited state after ``drop_rare_states``.
+Drivers qualify with at least ``MIN_SAMPLES`` (10) samples and a visited state after
+``drop_rare_states``: a stricter bar than the service's default (``TAS_WINDOW__MIN_SAMPLES=2``,
+the rule of ``detection.pipeline.scored_agents``), so that every driver of the pool enters the
+service's program at either setting.
 They are kept in order of entry, so ``take(N)`` is the first N drivers of the road and
 ``churn(N, 0.1)`` replaces the oldest 10 % of them by the next drivers on the road, none of
 which is in the pool (a sliding window's turnover).
@@ -35,7 +37,7 @@ from observations.record import Observation
 from solver.discretize import count_actions, count_transitions
 
 CACHE = Path(__file__).resolve().parents[1] / "out" / "scale-pool"
-MIN_SAMPLES = 10  # service.settings.WindowSettings.min_samples default
+MIN_SAMPLES = 10  # samples a driver of the pool has at least
 DEFAULT_SECONDS = 4800.0  # about 6000 qualifying drivers at 4600 veh/h
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
