@@ -142,7 +142,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         disc = cfg.window.discretization()
         metrics = ServiceMetrics()
-        db = persist.open_log(cfg)  # every accepted batch is committed here before the 202
+        # every accepted batch is committed here before the 202
+        db = persist.open_log(cfg.data_dir) if cfg.persist else None
         store = TrajectoryStore(
             disc,
             cfg.window.length_s,

@@ -128,12 +128,10 @@ def run(args: argparse.Namespace) -> int:
         from service.persist import PersistError, open_log
 
         try:
-            db = open_log(settings)
+            open_log(settings.data_dir).close()
         except PersistError as e:
             print(f"tas serve: {e}", file=sys.stderr)
             return 2
-        assert db is not None
-        db.close()
     logging.basicConfig(
         level=settings.log_level.upper(), format="%(asctime)s %(levelname)s %(name)s: %(message)s"
     )

@@ -38,7 +38,6 @@ from observations.record import Observation
 from service.clock import EVIDENCE_BATCHES, Evidence
 
 if TYPE_CHECKING:
-    from service.settings import Settings
     from service.store import TrajectoryStore
 
 log = logging.getLogger("tas.service.persist")
@@ -304,14 +303,13 @@ class Pruner:
             self._conn = None
 
 
-def open_log(settings: Settings) -> ObservationLog | None:
-    """The settings' database (None with ``persist`` off); ``PersistError`` naming the setting."""
-    if not settings.persist:
-        return None
+def open_log(data_dir: Path) -> ObservationLog:
+    """The observation database in ``data_dir`` (``TAS_DATA_DIR``): ``data_dir``/``DB_FILE``;
+    ``PersistError`` naming the setting."""
     try:
-        return ObservationLog(settings.database_path())
+        return ObservationLog(data_dir / DB_FILE)
     except PersistError as e:
-        raise PersistError(f"TAS_DATA_DIR={settings.data_dir}: {e}") from e
+        raise PersistError(f"TAS_DATA_DIR={data_dir}: {e}") from e
 
 
 def restore(store: TrajectoryStore, db: ObservationLog) -> int:

@@ -340,12 +340,6 @@ class Settings(BaseSettings):
         default="info", description="log level"
     )
 
-    def database_path(self) -> Path:
-        """The observation database: ``data_dir``/tas-observations.sqlite3."""
-        from service.persist import DB_FILE
-
-        return self.data_dir / DB_FILE
-
     @model_validator(mode="after")
     def _token_not_empty(self) -> Settings:
         if self.api_token is not None and not self.api_token.get_secret_value():
