@@ -40,8 +40,9 @@ import httpx
 import numpy as np
 
 from observations.record import Observation
+from service.batches import Journal
 from service.persist import ObservationLog, Synchronous
-from service.store import Journal, TrajectoryStore
+from service.store import TrajectoryStore
 from solver.discretize import Discretization
 
 

@@ -31,12 +31,13 @@ from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 
 from service import event_payloads, events, persist, schemas
+from service.batches import BatchError
 from service.feeder import ScenarioFeeder
 from service.metrics import ServiceMetrics
 from service.read_cache import ReadBodies, Served, agents_body, anomalies_body, dumps
 from service.results import DetectionResult, WorkerState
 from service.settings import Settings
-from service.store import BatchError, TrajectoryStore
+from service.store import TrajectoryStore
 from service.worker import SolveWorker
 
 log = logging.getLogger("tas.service")

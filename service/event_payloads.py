@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from service.results import AgentResult, DetectionResult, SolveSummary, WorkerState
-from service.store import AgentPosition
+from service.window_counts import AgentPosition
 from solver.discretize import Discretization
 
 TIMELINE = 120  # solves kept in the timeline

@@ -37,7 +37,7 @@ from service.event_payloads import (
     timeline_entry,
 )
 from service.results import DetectionResult, WorkerState
-from service.store import AgentPosition
+from service.window_counts import AgentPosition
 
 log = logging.getLogger("tas.service.events")
 

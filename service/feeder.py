@@ -29,10 +29,11 @@ from collections.abc import Sequence
 from typing import Any
 
 from observations.record import Observation
+from service.batches import BatchError
 from service.metrics import ServiceMetrics
 from service.persist import PersistError
 from service.settings import ScenarioSettings
-from service.store import BatchError, TrajectoryStore
+from service.store import TrajectoryStore
 
 log = logging.getLogger("tas.service.feeder")
 

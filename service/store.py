@@ -1,11 +1,10 @@
 """The windowed trajectory store: the last W seconds of every agent, with counts kept incrementally.
 
 Per agent the store keeps its time-ordered samples with ``t >= now - W``, where *now* is the
-newest sample time seen (simulation time). Each sample k remembers the transition it starts
-(s_k, a_k, s_{k+1}); that transition is counted when sample k+1 arrives (the lane part and, without
-``accel``, the acceleration of a_k need it) and uncounted when sample k leaves the window. So the
-transition counts ``D`` (n, m, n) and every agent's action counts ``Q_i`` (n, m) always equal a
-recount of the window from scratch (``solver.discretize``), and a solve never rescans history.
+newest sample time seen (simulation time), in ``service.window_counts.WindowCounts``: the
+transition counts ``D`` (n, m, n) and every agent's action counts ``Q_i`` (n, m) are kept as the
+samples arrive and leave, and always equal a recount of the window from scratch, so a solve
+never rescans history.
 
 A batch is validated entirely before anything is applied: a bad item raises ``BatchError`` naming
 its index and field and leaves the store untouched. One lock serialises writers and snapshots, so
@@ -29,66 +28,21 @@ import logging
 import math
 import threading
 import time
-from collections import deque
-from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field
-from typing import Any, Protocol
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from observations.record import Observation, ObservationError, observation_from_dict
+from observations.record import Observation
+from service.batches import BatchError, ClockRefusals, Journal, validate_batch
 from service.clock import DEFAULT_QUORUM, ClockRule, Evidence, stream_gap
+from service.window_counts import AgentPosition, WindowCounts
 from solver.discretize import Discretization
 
 IntArray = NDArray[np.int64]
 log = logging.getLogger("tas.service.store")
-
-
-class Journal(Protocol):
-    """Where accepted batches are made durable before they are applied (``ObservationLog``),
-    and the batches refused for the clock are kept as the clock rule's evidence."""
-
-    def append(self, batch: Sequence[Observation]) -> None: ...
-
-    def append_refusal(self, evidence: Evidence) -> None: ...
-
-
-REASONS = ("field", "time_order", "clock")  # why a batch was refused (metrics label)
-
-
-class BatchError(ValueError):
-    """Item ``index`` of a batch is invalid in ``field``; nothing of the batch was stored.
-    ``reason``: one of ``REASONS``."""
-
-    def __init__(self, index: int, field: str, message: str, reason: str = "field") -> None:
-        super().__init__(f"observations[{index}].{field}: {message}")
-        self.index = index
-        self.field = field
-        self.message = message
-        self.reason = reason
-
-
-@dataclass(frozen=True)
-class ClockRefusals:
-    """Batches refused for the clock: how many since start, and the latest (for ``/healthz``)."""
-
-    count: int = 0
-    last_wall_s: float | None = None  # time.monotonic() of the latest
-    last_message: str = ""
-
-
-def validate_batch(items: Sequence[Any]) -> list[Observation]:
-    """Parse every item with the contract's validation; ``BatchError`` at the first bad one."""
-    out: list[Observation] = []
-    for i, item in enumerate(items):
-        if not isinstance(item, Mapping):
-            raise BatchError(i, "observation", "must be a JSON object")
-        try:
-            out.append(observation_from_dict(item))
-        except ObservationError as e:
-            raise BatchError(i, e.field, e.message) from None
-    return out
 
 
 @dataclass(frozen=True)
@@ -116,39 +70,6 @@ class StoreSnapshot:
         return len(self.agent_ids)
 
 
-@dataclass(frozen=True)
-class AgentPosition:
-    """An agent's newest sample that carried a position (``x``/``y`` or ``pos``), for the page."""
-
-    agent_id: str
-    t: float  # [s] time of that sample
-    lane: int
-    speed: float  # [m/s]
-    x: float | None  # [m] in the road's plane
-    y: float | None  # [m]
-    pos: float | None  # [m] along the road
-
-
-@dataclass
-class _Track:
-    """One agent's window: parallel deques, one entry per sample."""
-
-    Q: IntArray  # (n, m)
-    t: deque[float] = field(default_factory=deque)
-    state: deque[int] = field(default_factory=deque)
-    lane: deque[int] = field(default_factory=deque)
-    speed: deque[float] = field(default_factory=deque)
-    accel: deque[float] = field(default_factory=deque)  # NaN where the sample had none
-    # flat index (s * m + a) * n + s2 of the transition this sample starts; -1 while unknown/none
-    trans: deque[int] = field(default_factory=deque)
-    Qf: IntArray = field(init=False)  # (n * m,) a flat view of Q
-    # newest sample with a position: (t, lane, speed, x, y, pos); kept while the track lives
-    where: tuple[float, int, float, float | None, float | None, float | None] | None = None
-
-    def __post_init__(self) -> None:
-        self.Qf = self.Q.reshape(-1)
-
-
 class TrajectoryStore:
     """Windowed per-agent samples with incrementally maintained D and Q_i (thread-safe)."""
 
@@ -167,26 +88,30 @@ class TrajectoryStore:
             raise ValueError("window_s must be > 0")
         self.disc = discretization
         self.window_s = float(window_s)
-        self.max_agents = int(max_agents)
-        self.max_agent_samples = int(max_agent_samples)  # per agent, oldest dropped first
-        self.dropped_samples = 0  # samples dropped by the per-agent cap
-        self.dropped_agents = 0  # agents dropped by the agent cap
         self.max_skew_s = max_skew_s  # None: any t ahead of the clock is accepted
         self.clock = None if max_skew_s is None else ClockRule(max_skew_s, clock_quorum)
         self.clock_refusals = ClockRefusals()
         self.journal = journal
         self._n = discretization.n_states
         self._m = discretization.n_actions
-        self._D = np.zeros(self._n * self._m * self._n, dtype=np.int64)  # flat (n, m, n)
-        self._tracks: dict[str, _Track] = {}
+        self._counts = WindowCounts(discretization, max_agents, max_agent_samples)
+        self._tracks = self._counts.tracks  # the same dict, read under the lock
         self._now: float | None = None
         self._now_arrived: float | None = None  # time.monotonic() when _now last advanced
         self._last_gap: tuple[float, float] | None = None  # StoreSnapshot.last_gap
         self._version = 0
-        self._n_samples = 0
-        self._n_transitions = 0
         self._accepted_total = 0
         self._lock = threading.Lock()
+
+    @property
+    def dropped_samples(self) -> int:
+        """Samples dropped by the per-agent cap since start."""
+        return self._counts.dropped_samples
+
+    @property
+    def dropped_agents(self) -> int:
+        """Agents dropped by the agent cap since start."""
+        return self._counts.dropped_agents
 
     # ---- writing -------------------------------------------------------------------------------
 
@@ -241,12 +166,12 @@ class TrajectoryStore:
             if self.max_skew_s is not None:
                 hole = stream_gap(self._now, t, self.max_skew_s)
                 self._last_gap = hole if hole is not None else self._last_gap
-            self._append(batch, states)
+            self._counts.append(batch, states)
             now = max(self._now if self._now is not None else -math.inf, float(t.max()))
             if self._now is None or now > self._now:
                 self._now_arrived = time.monotonic()
             self._now = now
-            self._evict()
+            self._counts.evict(self._now - self.window_s)
             self._version += 1
             if not replay:
                 self._accepted_total += len(batch)
@@ -285,89 +210,6 @@ class TrajectoryStore:
                 )
             last[o.agent_id] = o.t
 
-    def _append(self, batch: Sequence[Observation], states: IntArray) -> None:
-        """Append samples; count the transitions (k, k+1) that the new samples complete."""
-        # transitions the batch completes: (track, index of k, s_k, accel_k, lane change, s_k+1)
-        # (indices are stable here: nothing is evicted before the batch is fully appended)
-        pend_track: list[_Track] = []
-        pend_idx: list[int] = []
-        pend_s: list[int] = []
-        pend_acc: list[float] = []
-        pend_change: list[bool] = []
-        pend_s2: list[int] = []
-        tracks, max_step_s, isnan = self._tracks, self.disc.max_step_s, math.isnan  # hot loop
-        for o, s in zip(batch, states.tolist(), strict=True):
-            tr = tracks.get(o.agent_id)
-            if tr is None:
-                tr = _Track(Q=np.zeros((self._n, self._m), dtype=np.int64))
-                tracks[o.agent_id] = tr
-            elif (dt := o.t - tr.t[-1]) <= max_step_s:
-                acc = tr.accel[-1]
-                if isnan(acc):
-                    acc = (o.speed - tr.speed[-1]) / dt
-                pend_track.append(tr)
-                pend_idx.append(len(tr.t) - 1)
-                pend_s.append(tr.state[-1])
-                pend_acc.append(acc)
-                pend_change.append(o.lane != tr.lane[-1])
-                pend_s2.append(s)
-            tr.t.append(o.t)
-            tr.state.append(s)
-            tr.lane.append(o.lane)
-            tr.speed.append(o.speed)
-            tr.accel.append(math.nan if o.accel is None else o.accel)
-            tr.trans.append(-1)
-            if o.x is not None or o.pos is not None:
-                tr.where = (o.t, o.lane, o.speed, o.x, o.y, o.pos)
-        self._n_samples += len(batch)
-        if not pend_track:
-            return
-        a = self.disc.actions(np.array(pend_acc), np.array(pend_change, dtype=bool))
-        sa = np.array(pend_s, dtype=np.int64) * self._m + a  # flat (s, a) into Q_i
-        flat = sa * self._n + np.array(pend_s2, dtype=np.int64)  # flat (s, a, s2) into D
-        np.add.at(self._D, flat, 1)
-        self._n_transitions += len(pend_track)
-        for tr, idx, k_sa, k_flat in zip(
-            pend_track, pend_idx, sa.tolist(), flat.tolist(), strict=True
-        ):
-            tr.trans[idx] = k_flat
-            tr.Qf[k_sa] += 1
-
-    def _evict(self) -> None:
-        assert self._now is not None
-        cutoff = self._now - self.window_s
-        gone: list[str] = []
-        for agent, tr in self._tracks.items():
-            while tr.t and tr.t[0] < cutoff:
-                self._pop_oldest(tr)
-            while len(tr.t) > self.max_agent_samples:
-                self._pop_oldest(tr)
-                self.dropped_samples += 1
-            if not tr.t:
-                gone.append(agent)
-        for agent in gone:
-            del self._tracks[agent]
-        if len(self._tracks) > self.max_agents:
-            by_age = sorted(self._tracks, key=lambda k: self._tracks[k].t[-1])
-            for agent in by_age[: len(self._tracks) - self.max_agents]:
-                tr = self._tracks.pop(agent)
-                self.dropped_agents += 1
-                while tr.t:
-                    self._pop_oldest(tr)
-
-    def _pop_oldest(self, tr: _Track) -> None:
-        tr.t.popleft()
-        tr.state.popleft()
-        tr.lane.popleft()
-        tr.speed.popleft()
-        tr.accel.popleft()
-        flat = tr.trans.popleft()
-        self._n_samples -= 1
-        if flat >= 0:
-            self._D[flat] -= 1
-            tr.Qf[flat // self._n] -= 1
-            self._n_transitions -= 1
-
     # ---- reading -------------------------------------------------------------------------------
 
     def snapshot(self) -> StoreSnapshot:
@@ -389,14 +231,14 @@ class TrajectoryStore:
                 window_start=start,
                 window_end=self._now,
                 end_arrived=self._now_arrived,
-                D=self._D.reshape(self._n, self._m, self._n).copy(),
+                D=self._counts.D.reshape(self._n, self._m, self._n).copy(),
                 agent_ids=ids,
                 Q=Q,
                 samples=samples,
                 last_t=last_t,
                 first_t=first_t,
-                n_samples=self._n_samples,
-                n_transitions=self._n_transitions,
+                n_samples=self._counts.n_samples,
+                n_transitions=self._counts.n_transitions,
                 accepted_total=self._accepted_total,
                 last_gap=self._last_gap,
             )

@@ -21,7 +21,7 @@ from service.app import create_app
 from service.results import WorkerState
 from service.server import serve_in_thread
 from service.settings import Settings
-from service.store import AgentPosition
+from service.window_counts import AgentPosition
 from solver.discretize import Discretization
 
 

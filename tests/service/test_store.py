@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from observations.record import Observation
-from service.store import BatchError, TrajectoryStore, validate_batch
+from service.batches import BatchError, validate_batch
+from service.store import TrajectoryStore
 from solver.discretize import Discretization, count_actions, count_transitions
 
 
