@@ -8,7 +8,7 @@ process (``spawn``: the API process has threads) that keeps one ``JointIRLDetect
 lifetime, so the warm-start state (the HiGHS session's basis, the decomposition's cuts and bases)
 carries over between solves as it does in-process. ``call(fn, ...)`` runs any other function of
 the fitted detector there too (the worker's explanations: ``detection.explain.explain_agents``,
-a tenth of a second of Python at 1500 drivers that competed with the reads for the GIL). The
+a tenth of a second of Python at 1500 drivers that would compete with the reads for the GIL). The
 protocol, one pipe, one request at a time::
 
     parent -> child   (hyperparameters, fn, args, kwargs)     fn(detector, *args, **kwargs)
@@ -56,7 +56,7 @@ T = TypeVar("T")
 SHUTDOWN_S = 2.0  # how long an ending child gets before it is terminated, then killed [s]
 # the child's CPU priority below the API process's (os.nice): the solve is background work and
 # may use every core, and a request that waits for a core waits as long as one waiting for
-# the GIL (bench_reads, 2 cores: at nice 0 the requests sent as a solve began took 30-90 ms)
+# the GIL (bench_reads, 2 cores: at nice 0 the requests sent as a solve begins take 30-90 ms)
 NICENESS = 10
 
 

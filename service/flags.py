@@ -133,5 +133,8 @@ class FlagTracker:
         """Detection delays [s] (first flag minus first sample) of the anomalous agents in the
         window that have been flagged; ``labels`` maps agent id -> anomalous."""
         with self._lock:
-            return [st.first_flag_t - st.first_t for aid, st in self._agents.items()
-                    if labels.get(aid) and st.first_flag_t is not None]  # fmt: skip
+            return [
+                st.first_flag_t - st.first_t
+                for aid, st in self._agents.items()
+                if labels.get(aid) and st.first_flag_t is not None
+            ]

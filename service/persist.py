@@ -5,8 +5,8 @@ One row per accepted batch, in acceptance order (``seq``). The batch's fields ar
 float64 with NaN for null, ``lane`` as int32; ``agent_id`` and ``leader_id`` as JSON arrays), so a
 batch of 5000 is one INSERT instead of 5000 (measured in ``benchmarks/bench_ingest.py``), and
 ``t_min``/``t_max`` let replay and pruning skip whole batches. The optional positions ``x``, ``y``,
-``pos`` are packed float64 columns too, NULL for a batch without any (a database written before
-they existed gains the columns at open). SQLite runs in WAL mode with
+``pos`` are packed float64 columns too, NULL for a batch without any (a database without those
+columns gains them at open). SQLite runs in WAL mode with
 ``synchronous=FULL``: a commit (and so a 202) survives a crash of the process *and* of the machine
 (``docs/service.md``, "Persistence", has the measurements behind the choice).
 
@@ -59,16 +59,14 @@ CREATE TABLE IF NOT EXISTS clock_refusals (seq INTEGER PRIMARY KEY, t BLOB NOT N
 _COLUMNS = (
     "t_min, t_max, n, t, speed, accel, lane, leader_speed, gap, agent_id, leader_id, x, y, pos"
 )
-_POSITION_COLUMNS = ("x", "y", "pos")  # added after the first schema: NULL-able BLOBs
+_POSITION_COLUMNS = ("x", "y", "pos")  # optional: NULL-able BLOBs
 _INSERT = f"INSERT INTO batches ({_COLUMNS}) VALUES ({', '.join('?' * 14)})"
 _F8, _I4 = np.dtype("<f8"), np.dtype("<i4")
 Synchronous = Literal["NORMAL", "FULL"]
 # t_min, t_max, n, then the packed columns: t, speed, accel, lane, leader_speed, gap, ids,
 # and x, y, pos (None when no sample of the batch has a position)
-Row = tuple[
-    float, float, int, bytes, bytes, bytes, bytes, bytes, bytes, str, str,
-    bytes | None, bytes | None, bytes | None,
-]  # fmt: skip
+_Opt = bytes | None
+Row = tuple[float, float, int, bytes, bytes, bytes, bytes, bytes, bytes, str, str, _Opt, _Opt, _Opt]
 
 
 class PersistError(RuntimeError):
@@ -140,7 +138,7 @@ def decode(row: Row, t_min: float = -math.inf) -> list[Observation]:
 
 
 def _add_position_columns(conn: sqlite3.Connection) -> None:
-    """Give a database written before positions existed their (NULL) columns."""
+    """Give a database without the position columns those columns (NULL in its rows)."""
     have = {str(r[1]) for r in conn.execute("PRAGMA table_info(batches)")}
     for col in _POSITION_COLUMNS:
         if col not in have:

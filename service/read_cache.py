@@ -6,17 +6,16 @@ The worker replaces its ``WorkerState`` as a whole at every publish and builds t
 together, so a reader gets both from one attribute read and never sees an answer with another
 answer's bodies, and no read pays for the serialisation. A publish that keeps the same result
 (a failed or stopped solve, a window without data: only the stale fields change) reuses the
-agent objects already serialised. What a route sends is byte for byte the JSON the route built
-before (``service.app``; compact separators, ``allow_nan=False`` as FastAPI's
+agent objects already serialised. What a route sends is byte for byte the JSON FastAPI would
+build from the same dict (``service.app``; compact separators, ``allow_nan=False`` as FastAPI's
 ``JSONResponse``), and the same dict validates against its ``service.schemas`` model (tested).
-Re-thresholded reads (``?eps=``) change every agent's ``flagged`` and are built per request, as
-before.
+Re-thresholded reads (``?eps=``) change every agent's ``flagged`` and are built per request.
 
 Why (measured in ``benchmarks/bench_reads.py``): FastAPI validated and encoded every agent
 object of every response through pydantic, per request; at a thousand agents that is tens of
 milliseconds of CPU held under the GIL, and 200 clients queue behind it while a solve's
 assembly competes for the same interpreter. Built on the first read after a publish instead,
-the 1-4 requests that arrived in that moment waited 80-160 ms for the 1500-2000 agent objects.
+the 1-4 requests that arrive in that moment wait 80-160 ms for the 1500-2000 agent objects.
 """
 
 from __future__ import annotations
@@ -32,7 +31,7 @@ from service.results import DetectionResult, WorkerState
 log = logging.getLogger("tas.service.read_cache")
 # A thread serialising in pure Python loses the GIL to a waiting thread only every switch
 # interval (5 ms), and a request needs it several times in the server's event loop: built in
-# one go next to the reads (40-70 ms at 1500-2000 agents) the requests of that moment took
+# one go next to the reads (40-70 ms at 1500-2000 agents) the requests of that moment take
 # 20-47 ms. The worker's build sleeps every PAUSE_EVERY agents (about 1 ms of work) instead.
 PAUSE_EVERY = 32
 PUBLISH_PAUSE_S = 0.0002  # [s]

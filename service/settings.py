@@ -299,8 +299,10 @@ class ScenarioSettings(BaseModel):
         if self.enabled and self.sumocfg is not None:  # read now: a missing file stops the start
             _named("TAS_SCENARIO__SUMOCFG", self.config)
         elif self.anomalous_vtype is not None:
-            raise ValueError("TAS_SCENARIO__ANOMALOUS_VTYPE: needs TAS_SCENARIO__SUMOCFG (the "
-                             "ring labels its own drivers)")  # fmt: skip
+            raise ValueError(
+                "TAS_SCENARIO__ANOMALOUS_VTYPE: needs TAS_SCENARIO__SUMOCFG (the "
+                "ring labels its own drivers)"
+            )
         _named("TAS_SCENARIO__BATCH_SECONDS", lambda: check_stream(self.batch_seconds, None))
         _named("TAS_SCENARIO__SPEEDUP", lambda: check_stream(1.0, self.pace()))
         return self

@@ -9,9 +9,9 @@ window. A failed or time-limited solve keeps the last good answer and marks it s
 does a solve without data; nothing stops the loop but its Event. The loop runs in a thread, and
 so does each solve requested over HTTP (``request_solve``: concurrent requests share one solve,
 ``service.flight``). The fit itself runs in a persistent child process (``service.fit_process``),
-which keeps the detector, and with it the warm start, between solves: in a thread it held the
-GIL in short HiGHS and numpy calls and the reads waited. A detector passed in (tests) is fitted
-in the calling thread instead.
+which keeps the detector, and with it the warm start, between solves: in a thread it would hold
+the GIL in short HiGHS and numpy calls and the reads would wait. A detector passed in (tests) is
+fitted in the calling thread instead.
 """
 
 from __future__ import annotations
@@ -185,7 +185,7 @@ class SolveWorker:
         served = self._served
         st = WorkerState(result, summary, stale, reason, served.state.solves + 1, snap.last_gap)
         # the read bodies are serialised here, before the swap, not by the first read after it
-        # (1-4 requests then waited 80-160 ms); the state and its bodies change as one value
+        # (1-4 requests would then wait 80-160 ms); the state and its bodies change as one value
         self._served = served.then(st)
         if self.metrics is not None:
             flagged = None if result is None else len(result.flagged())
@@ -241,8 +241,8 @@ class SolveWorker:
 
         A solve started at t0 publishes at t0 + d (d: its duration) an answer about the window
         as it was at t0, whose newest data arrived a moment w before t0 (a feed posts in
-        batches: up to 0.5 s at the scenario's pace); waiting a full period *after* it (the
-        loop before) served answers up to period + d + w old. Here the next solve starts at
+        batches: up to 0.5 s at the scenario's pace); waiting a full period *after* it would serve
+        answers up to period + d + w old. Here the next solve starts at
         t0 - w + period - 2 d_est, with d_est the longest of the last few durations, so that it
         is out within one period of that data's arrival even if it takes twice as long as any
         of them (solves come a little more often than once a period); never closer than a
