@@ -24,11 +24,11 @@ from fastapi.responses import (
     JSONResponse,
     PlainTextResponse,
     Response,
-    StreamingResponse,
 )
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
+from sse_starlette import EventSourceResponse
 
 from service import event_payloads, events, persist, schemas
 from service.batches import BatchError
@@ -42,6 +42,7 @@ from service.worker import SolveWorker
 
 log = logging.getLogger("tas.service")
 STATIC_DIR = Path(__file__).parent / "static"  # the live page (GET /)
+HEARTBEAT_S = 15.0  # [s] between comment lines on an event stream: proxies keep it open
 
 _OBSERVATIONS_SCHEMA: dict[str, Any] = schemas.OBSERVATIONS_BODY
 _BEARER = HTTPBearer(auto_error=False, description="TAS_API_TOKEN (POST endpoints only)")
@@ -214,11 +215,11 @@ def _add_page_routes(app: FastAPI) -> None:
         return FileResponse(STATIC_DIR / "index.html", headers={"Cache-Control": "no-cache"})
 
     @app.get("/v1/events", include_in_schema=False)
-    async def event_stream(request: Request) -> StreamingResponse:
+    async def event_stream(request: Request) -> EventSourceResponse:
         """Server-sent events: road, solve, positions (docs/service.md, "The live page")."""
-        return StreamingResponse(
-            events.stream(request.is_disconnected, request.app.state.events),
-            media_type="text/event-stream",
+        return EventSourceResponse(
+            events.stream(request.app.state.events),
+            ping=HEARTBEAT_S,
             headers={"Cache-Control": "no-cache", "X-Accel-Buffering": "no"},
         )
 

@@ -13,8 +13,10 @@ another client. Events (``docs/service.md``, "The live page"):
                (score, flag, history; the explanation of each flagged one) and the timeline
 ``positions``  every ``period_s``: each agent's newest position with its current score and flag
 
-A connection gets the road, the last solve and the last positions at once, then live events.
-The payloads themselves are built by ``service.event_payloads``.
+A connection gets the road, the last solve and the last positions at once, then live events,
+through ``sse_starlette.EventSourceResponse`` (``service.app``): it sends the heartbeat
+comments and ends the stream when the client goes away or uvicorn is asked to exit. The
+payloads themselves are built by ``service.event_payloads``.
 """
 
 from __future__ import annotations
@@ -22,7 +24,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import signal
 import time
 from collections import deque
 from collections.abc import AsyncIterator, Callable
@@ -179,42 +180,18 @@ class EventBroker:
                 await task
 
 
-def server_exiting() -> bool:
-    """True once uvicorn (``tas serve``) was asked to exit: its SIGINT handler is a method of
-    the server, whose ``should_exit`` it sets. Open event streams end then, or uvicorn would
-    wait for them forever before it shuts the app down."""
-    handler = signal.getsignal(signal.SIGINT)
-    server = getattr(handler, "__self__", None)
-    return bool(getattr(server, "should_exit", False))
-
-
-async def stream(
-    is_disconnected: Callable[[], Any],
-    broker: EventBroker,
-    *,
-    max_s: float = 60.0,
-    heartbeat_s: float = 15.0,
-    tick_s: float = 0.5,
-) -> AsyncIterator[bytes]:
-    """One client's ``text/event-stream`` body. It ends when the client goes away, when the
-    server exits, or after ``max_s`` (the browser reconnects after ``retry`` ms and gets the
-    current state at once: a bound on how long a shutdown can wait for a stream)."""
+async def stream(broker: EventBroker, *, max_s: float = 60.0) -> AsyncIterator[bytes]:
+    """One client's events, the body of an ``sse_starlette.EventSourceResponse`` (which sends the
+    heartbeat comments and ends the stream when the client goes away or uvicorn is asked to
+    exit). It ends by itself after ``max_s``: the browser reconnects after ``retry`` ms and gets
+    the current state at once."""
     sub = broker.subscribe()
     try:
         yield b"retry: 1000\n\n"
         deadline = time.monotonic() + max_s
-        quiet_s = 0.0
-        while time.monotonic() < deadline and not server_exiting():
-            item = await sub.get(tick_s)
+        while (left_s := deadline - time.monotonic()) > 0:
+            item = await sub.get(left_s)
             if item is not None:
-                quiet_s = 0.0
                 yield item
-                continue
-            if await is_disconnected():
-                return
-            quiet_s += tick_s
-            if quiet_s >= heartbeat_s:  # a comment line: proxies keep the connection open
-                quiet_s = 0.0
-                yield b": ping\n\n"
     finally:
         broker.unsubscribe(sub)
