@@ -3,37 +3,13 @@
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from detection.pipeline import PipelineConfig, TransitionModel, agent_counts, policies_of
+from detection.fitting import Detection, detector_kwargs, fit_counts
+from detection.pipeline import PipelineConfig, TransitionModel, agent_counts, rule_text
 from detection.tracks import AgentTrack
-from solver.discretize import Discretization
-
-
-@dataclass(frozen=True)
-class Detection:
-    """A fitted detector and the agents it scored; ``visited`` has shape (N, n)."""
-
-    agent_ids: list[str]
-    visited: NDArray[np.bool_]
-    n_transitions: NDArray[np.int64]  # (N,)
-    state_labels: list[str]
-    detector: Any  # solver.JointIRLDetector, fitted
-    metric: str
-    skipped: list[str]  # agents with too few transitions, not scored
-    counts: NDArray[np.int64]  # (N, n, m) action counts Q_i, rare states dropped
-    P: NDArray[np.float64]  # (m, n, n) the transition model the detector was fitted on
-    disc: Discretization  # the states' and actions' cuts
-
-    def explanations(self) -> list[dict[str, Any]]:
-        """Every agent's explanation (``detection.explain``), in agent order."""
-        from detection.explain import explain_agents
-
-        return explain_agents(self.detector, self.P, self.counts, self.disc)
 
 
 def detect_tracks(
@@ -42,7 +18,8 @@ def detect_tracks(
     cfg: PipelineConfig,
     params: Mapping[str, Any] | None = None,
 ) -> Detection:
-    """Score every agent of ``tracks`` against ``model``; raises ValueError when none qualifies.
+    """Score every agent of ``tracks`` that ``cfg``'s rule selects against ``model``
+    (``detection.fitting``, the service's path too); raises ValueError when none qualifies.
 
     ``params`` are keyword arguments of ``solver.JointIRLDetector`` (none: the project's
     default detector; ``{**solver.PAPER, ...}`` the paper's configuration).
@@ -51,26 +28,9 @@ def detect_tracks(
 
     data = agent_counts(tracks, cfg)
     if not data.agent_ids:
-        raise ValueError(
-            f"no agent has at least {cfg.min_transitions} transition(s); nothing to score"
-        )
-    policies, visited = policies_of(data.Q)
-    P = model.P()
-    det = JointIRLDetector(**(params or {})).fit(
-        P, policies, visited, counts=data.Q, dwelling=model.dwelling, disc=cfg.disc
-    )
-    return Detection(
-        data.agent_ids,
-        visited,
-        data.n_transitions,
-        cfg.disc.state_labels(),
-        det,
-        det.metric_,
-        data.skipped,
-        data.Q,
-        P,
-        cfg.disc,
-    )
+        raise ValueError(f"no agent has {rule_text(cfg)}; nothing to score")
+    det = JointIRLDetector(**detector_kwargs(params))
+    return fit_counts(data, model.P(), det, cfg.disc, dwelling=model.dwelling)
 
 
 def _f(x: Any) -> float:
@@ -145,24 +105,20 @@ def human_table(det: Detection) -> str:
 def label_scores(det: Detection, labels: dict[str, bool]) -> dict[str, Any]:
     """Flags against ground truth (agent id -> anomalous), over the scored agents that have a
     label: counts, precision, recall and F1 (None where a ratio has no denominator)."""
-    from detection.metrics import precision_recall_f1  # sklearn.metrics: about 1 s to import
-
     d = det.detector
     flagged = np.asarray(d.scores_) > d.threshold_
-    known = [k for k, a in enumerate(det.agent_ids) if a in labels]
-    y = np.array([labels[det.agent_ids[k]] for k in known], dtype=bool)
-    f = flagged[known].astype(bool)
-    precision, recall, f1 = precision_recall_f1(y, f)
-    return {
-        "labelled": len(known),
-        "anomalous": int(y.sum()),
-        "true_positives": int(np.sum(y & f)),
-        "false_positives": int(np.sum(~y & f)),
-        "false_negatives": int(np.sum(y & ~f)),
-        "precision": precision,
-        "recall": recall,
-        "f1": f1,
-    }
+    pairs = [
+        (labels[a], bool(f)) for a, f in zip(det.agent_ids, flagged, strict=True) if a in labels
+    ]
+    tp = sum(1 for y, f in pairs if y and f)
+    fp = sum(1 for y, f in pairs if not y and f)
+    fn = sum(1 for y, f in pairs if y and not f)
+    precision = tp / (tp + fp) if tp + fp else None
+    recall = tp / (tp + fn) if tp + fn else None
+    f1 = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None
+    return {"labelled": len(pairs), "anomalous": tp + fn, "true_positives": tp,
+            "false_positives": fp, "false_negatives": fn, "precision": precision,
+            "recall": recall, "f1": f1}  # fmt: skip
 
 
 def label_line(scores: dict[str, Any]) -> str:

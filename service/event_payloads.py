@@ -12,7 +12,7 @@ from collections.abc import Iterable
 from typing import Any
 
 from service.results import AgentResult, DetectionResult, SolveSummary, WorkerState
-from service.store import AgentPosition
+from service.window_counts import AgentPosition
 from solver.discretize import Discretization
 
 TIMELINE = 120  # solves kept in the timeline
@@ -90,7 +90,7 @@ def timeline_entry(st: WorkerState, wall_s: float) -> dict[str, Any]:
         "seconds": None if s is None else round(s.seconds, 4),
         "warm_start": None if s is None else s.warm_start,
         "method": None if s is None else s.method,
-        "solver": None if s is None else s.solver,
+        "solver": None if s is None else "" if s.info is None else s.info.solver,
         "agents": None if s is None else s.agents,
         "flagged": None if res is None else len(res.flagged()),
         "stale": st.stale,
