@@ -1,18 +1,17 @@
 """Why an agent scores what it scores under the robust chi-square score (``score="chi2"``).
 
 The score is d2_i = sum_k c_ik with c_ik = (x_i - mu)_k (S^-1 (x_i - mu))_k over the agent's
-shares x_i (``solver.occupancy``): its time headway while following, its acceleration and its
-lane changes, against the majority's robust centre mu. The explanation lists the shares that
-add most, each with the agent's value and the majority's, and their contributions, which sum
-exactly to the score (a contribution is negative where the shares' correlation takes some
-back). Words come from the ``Discretization`` cuts (``detection.words``).
+features x_i (``solver.occupancy``): the short end of its time headway while following and how
+often it accelerates or brakes, against the majority's robust centre mu. The explanation lists
+the features, largest contribution first, each with the agent's value and the majority's; the
+contributions sum exactly to the score (one is negative where the features' correlation takes
+some back). Words come from the ``Discretization`` cuts (``detection.words``).
 
 Explanation shape (JSON-able): ``{"summary": str, "metric": "chi2", "score": float,
 "shares": [{"share": label, "text": str, "value": float, "majority_value": float,
-"contribution": float}], "states": [...]}``, where every share carries its contribution
-(``shares`` lists all of them, largest first) and ``states`` the states the agent spends
-most time in, as ``detection.explain`` words them, with contribution 0 (the score is not a
-sum over states).
+"contribution": float}], "states": [...]}``, where ``shares`` holds every feature with its
+contribution and ``states`` the states the agent spends most time in, as ``detection.explain``
+words them, with contribution 0 (the score is not a sum over states).
 """
 
 from __future__ import annotations
@@ -23,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detection.explain import _agent_states, _Majority
-from detection.words import action_words, bin_ranges, gap_cuts_of, vocabulary
+from detection.words import gap_cuts_of, vocabulary
 from solver.discretize import Discretization
 
 FloatArray = NDArray[np.float64]
@@ -35,24 +34,33 @@ def _pct(x: float) -> str:
     return "under 1 %" if 0 < x < 0.005 else f"{100.0 * x:.0f} %"
 
 
-def share_words(disc: Discretization, labels: tuple[str, ...]) -> list[tuple[str, str]]:
-    """(what the share measures, of what) for each share label of ``solver.occupancy``."""
-    heads = bin_ranges(gap_cuts_of(disc), "s")
-    n_acc = disc.n_accel_bins
-    mid = 1 if n_acc == 3 else n_acc // 2
-    out: list[tuple[str, str]] = []
-    k_gap = k_acc = 0
-    for lab in labels:
-        if lab.startswith("following at"):
-            out.append((f"follows at a time headway of {heads[k_gap][0]}", "of its following time"))
-            k_gap += 1
-        elif lab.startswith("accel"):
-            a = k_acc if k_acc < mid else k_acc + 1
-            out.append((action_words(disc, a).split(" and ")[0], "of its time"))
-            k_acc += 1
-        else:
-            out.append(("changes lane", "of its samples"))
-    return out
+def feature_text(disc: Discretization, label: str, value: float, majority: float) -> str:
+    """What feature ``label`` of ``solver.occupancy`` says of a driver, with the majority's."""
+    if label == "headway q10":
+        cuts = gap_cuts_of(disc)
+        unit = "s" if disc.gap_mode == "headway" else "m"
+        what = "a time headway" if unit == "s" else "a gap"
+        if value >= cuts[-1]:
+            return (
+                f"hardly ever follows anyone closer than {_g(cuts[-1])} {unit} "
+                f"(most drivers: {what} of {_g(majority)} {unit} or less in a tenth of "
+                "their following time)"
+            )
+        return (
+            f"keeps {what} of {_g(value)} {unit} or less in a tenth of its following time "
+            f"(most drivers: {_g(majority)} {unit})"
+        )
+    cuts = disc.accel_cuts_mps2
+    mid = disc.n_accel_bins // 2
+    lo, hi = cuts[mid - 1], cuts[mid]
+    return (
+        f"accelerates or brakes (outside {_g(lo)} to {_g(hi)} m/s^2) in {_pct(value)} of "
+        f"its time (most drivers: {_pct(majority)})"
+    )
+
+
+def _g(x: float) -> str:
+    return f"{x:.2g}" if abs(x) < 10 else f"{x:.0f}"
 
 
 def explain_chi2(
@@ -68,7 +76,6 @@ def explain_chi2(
     contrib = fit.contributions(feats.X)  # a chi2 fit always sets features_ and chi2_
     centre = np.median(feats.X, axis=0)
     centre[fit.used] = fit.location
-    words = share_words(disc, feats.labels)
     voc = vocabulary(disc)
     counts = np.asarray(counts, dtype=np.int64)
     occ = counts.sum(axis=2).astype(np.float64)
@@ -83,8 +90,7 @@ def explain_chi2(
         shares = [
             {
                 "share": feats.labels[k],
-                "text": f"{words[k][0]} in {_pct(float(feats.X[i, k]))} {words[k][1]} "
-                f"(most drivers: {_pct(float(centre[k]))})",
+                "text": feature_text(disc, feats.labels[k], float(feats.X[i, k]), float(centre[k])),
                 "value": round(float(feats.X[i, k]), 6),
                 "majority_value": round(float(centre[k]), 6),
                 "contribution": round(float(contrib[i, k]), 12),
@@ -93,24 +99,41 @@ def explain_chi2(
         ]
         # where it drives, worded as the regret's explanation words states (no contribution:
         # the score is a sum over shares, not states)
-        states, _ = _agent_states(voc, no_contribution, share[i], acts[i], *majority.of(i),
-                                  top=TOP_STATES, scored=bool(tot[i] > 0))  # fmt: skip
+        states, _ = _agent_states(
+            voc,
+            no_contribution,
+            share[i],
+            acts[i],
+            *majority.of(i),
+            top=TOP_STATES,
+            scored=bool(tot[i] > 0),
+        )
         score = float(scores[i])
         compared = score if avg is None else float(avg[i])
         what = f"chi-square {compared:.3g}" + (
             "" if avg is None else f" (averaged; {score:.3g} now)"
         )
-        out.append({
-            "summary": _summary(what, compared, thr, bool(flags[i]), shares, score, tot[i] > 0),
-            "metric": "chi2", "score": round(score, 12), "shares": shares, "states": states,
-        })  # fmt: skip
+        out.append(
+            {
+                "summary": _summary(what, compared, thr, bool(flags[i]), shares, score, tot[i] > 0),
+                "metric": "chi2",
+                "score": round(score, 12),
+                "shares": shares,
+                "states": states,
+            }
+        )
     return out
 
 
 def _summary(
-    what: str, score: float, thr: float, flagged: bool, shares: list[dict[str, Any]],
-    d2: float, scored: bool,
-) -> str:  # fmt: skip
+    what: str,
+    score: float,
+    thr: float,
+    flagged: bool,
+    shares: list[dict[str, Any]],
+    d2: float,
+    scored: bool,
+) -> str:
     if not scored:
         return f"Not scored: no state visited often enough ({what})."
     if not flagged and score <= thr:

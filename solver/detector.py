@@ -37,6 +37,13 @@ Beyond the paper, for data whose drivers "keep" nearly everywhere (case study B)
   both are explained by the same reward), the regret does. The automatic threshold is then
   ``solver.thresholds.threshold_regret``. ``distances_`` keeps d(R_0, R_i) and ``regret_``
   the signed regret (whenever counts are given).
+- ``score="chi2"`` (the default): the detection measure is the robust chi-square of each
+  agent's driving features (``solver.occupancy``: the short end of its time headway while
+  following, and how often it accelerates or brakes) against the majority's minimum covariance
+  determinant centre. Two-sided, where the regret is linear in the occupancy; it needs
+  ``fit(..., counts=..., disc=...)``. The automatic threshold is
+  ``solver.thresholds.threshold_chi2``; ``features_`` and ``chi2_`` keep the features and the
+  robust fit (``regret_`` is still set), and R_0 and the R_i are learned as for any score.
 - ``dwell_weight`` > 0: the majority-dwelling term (``solver.program``): R_0 makes the
   states where the majority dwells (given to ``fit``, or ``majority_dwelling``) its peaks.
 
@@ -189,7 +196,7 @@ class JointIRLDetector:
         gamma: float = 0.9,
         lam: float = 10.0,
         beta: float = 0.01,  # the margin (PAPER: 0.001)
-        score: str = "regret",  # "regret" | "distance" (the paper's) | "chi2"
+        score: str = "chi2",  # "chi2" | "regret" | "distance" (the paper's)
         threshold: Threshold = "auto",
         action_cost: bool = True,
         unvisited: str = "all",  # "free" (the paper's P_relax) | "mean" | "all"
@@ -395,7 +402,7 @@ class JointIRLDetector:
 
     def _score(self, data: FitInputs) -> FloatArray:
         """The detection measure (N,) of ``score``: d(R_0, R_i), the regret under R_0 clipped
-        at 0, or the robust chi-square of the agents' shares."""
+        at 0, or the robust chi-square of the agents' features."""
         scores = self.distances_.copy()
         if data.q is not None:
             reg = regret(data.P, self.r0_, float(self.gamma), data.q, self.action_costs_)
@@ -413,7 +420,7 @@ class JointIRLDetector:
         """The robust chi-square score (``solver.occupancy``) of every agent: the majority is
         estimated on the agents with visits; the others score 0."""
         feats = occupancy_features(q, disc)
-        fit = robust_chi2(feats.X[active], feats.samples[active])
+        fit = robust_chi2(feats.X[active])
         d2 = np.zeros(q.shape[0])
         d2[active] = fit.d2
         self.features_, self.chi2_ = feats, fit

@@ -29,14 +29,13 @@ from solver.thresholds import threshold_choice
 from tas.importing import add_recording_options, import_options, read_labels
 
 DISC_OPTIONS = {
-    "speed_cuts": ("speed_cuts_mps", "ego speed cuts [m/s] (default 27,31; chi2: none)"),
+    "speed_cuts": ("speed_cuts_mps", "ego speed cuts [m/s] (default none; the paper's: 27,31)"),
     "dv_cuts": ("dv_cuts_mps", "relative speed (leader - ego) cuts [m/s] (default -4,4)"),
     "headway_cuts": (
         "headway_cuts_s",
-        "time headway cuts [s] instead of the gap (chi2's: 0.75,1,1.5,2,3,4.5,6; the top bin "
-        "is free driving)",
+        "time headway cuts [s] (default 0.75,1,1.5,2,3,4.5,6; the top bin is free driving)",
     ),
-    "gap_cuts": ("gap_cuts_m", "distance gap cuts [m] (default 50,100)"),
+    "gap_cuts": ("gap_cuts_m", "distance gap cuts [m] instead of headway (the paper's: 50,100)"),
     "accel_cuts": ("accel_cuts_mps2", "acceleration cuts [m/s^2] (default -0.5,0.5)"),
 }
 
@@ -139,9 +138,10 @@ def add_parsers(sub: Any) -> None:
         "--score",
         choices=("chi2", "regret", "distance"),
         default=None,
-        help="detection measure: the regret under R_0 of where a driver dwells and what it does "
-        "there (default), the robust chi-square of the driver's shares of headway, acceleration "
-        "and lane changes on headway states (chi2), or the paper's d(R_0, R_i)",
+        help="detection measure: the robust chi-square of the driver's short headways while "
+        "following and how often it accelerates or brakes (chi2, the default), the regret under "
+        "R_0 of where a driver dwells and what it does there, on the paper's 27 states (regret), "
+        "or the paper's d(R_0, R_i)",
     )
     d.add_argument(
         "--dwell-weight",
@@ -270,7 +270,7 @@ def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run_detect(args: argparse.Namespace) -> int:
-    from detection.defaults import CHI2_PIPELINE, DEFAULT_PIPELINE
+    from detection.defaults import DEFAULT_PIPELINE, PAPER_STATES_PIPELINE
     from detection.pipeline import fit_model, load_model
     from detection.result import detect_tracks, human_table, label_line, label_scores, result_object
     from detection.tracks import ObservationFileError, read_tracks
@@ -302,9 +302,9 @@ def run_detect(args: argparse.Namespace) -> int:
                 )
             model = replace(model, cfg=cfg)  # --prior/--alpha may override the file's
         else:
-            # chi2 on its own states, the headway ones; --paper keeps the paper's
-            chi2 = args.score == "chi2" and not args.paper
-            cfg = config_from_args(args, CHI2_PIPELINE if chi2 else None)
+            # the regret and the paper's configuration on the states they were designed on
+            paper_states = args.paper or args.score in ("regret", "distance")
+            cfg = config_from_args(args, PAPER_STATES_PIPELINE if paper_states else None)
         labels = read_labels(args.labels) if args.labels else {}
         recorded: dict[str, bool] = {}
         tracks = read_tracks(args.file, args.format, import_options(args), recorded)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from detection.defaults import DEFAULT_PIPELINE
+from detection.defaults import DEFAULT_PIPELINE, HEADWAY_DISCRETIZATION
 from detection.pipeline import PipelineConfig
 from experiments.case_b.evaluate import EPS, Variant, with_detector, with_formulation, with_pipeline
 from solver import PAPER, Formulation, JointIRLDetector
@@ -97,8 +97,10 @@ def beyond_policy(v: Variant) -> list[Variant]:
     dwelling from the pool alone (``reference=False``); the default takes it from the training
     trajectories instead (``TransitionModel.dwelling``, their larger occupancy cluster): at 40 %
     anomalous the pool's larger cluster can be the anomalous one, the training traffic's (20 %)
-    is the ordinary one. Last, the term's weight 1000 instead of 300 (screened with the
-    training dwelling, docs/case-b.md).
+    is the ordinary one. Then the term's weight 1000 instead of 300 (screened with the
+    training dwelling, docs/case-b.md). Last, the robust chi-square score on the headway states
+    (``solver.occupancy``): two-sided in the drivers' short headways and speed changes, where
+    the regret is linear in the occupancy.
     """
     v1 = with_detector(v, "+ action costs", action_cost=True)
     v2 = with_detector(v1, "+ regret score (dwelling and actions)", score="regret")
@@ -106,8 +108,11 @@ def beyond_policy(v: Variant) -> list[Variant]:
     v4 = with_detector(v3, "+ every-action unvisited rows", unvisited="all")
     v5 = replace(with_detector(v4, TERM_NAME, dwell_weight=300.0), reference=False)
     v6 = replace(v5, name=REFERENCE_NAME, reference=True)
-    v7 = with_detector(v6, DEFAULT_NAME, dwell_weight=JointIRLDetector().dwell_weight)
-    return [v1, v2, v3, v4, v5, v6, v7]
+    v7 = with_detector(v6, WEIGHT_NAME, dwell_weight=JointIRLDetector().dwell_weight)
+    v8 = with_pipeline(
+        with_detector(v7, "", score="chi2"), DEFAULT_NAME, disc=HEADWAY_DISCRETIZATION
+    )
+    return [v1, v2, v3, v4, v5, v6, v7, v8]
 
 
 def tried(default: Variant) -> list[Variant]:
@@ -134,4 +139,5 @@ def _params(kw: dict[str, object]) -> dict[str, object]:
 DISTANCE_NAME = "+ 5 samples per visited state"
 TERM_NAME = "+ majority dwelling term"
 REFERENCE_NAME = "+ dwelling of the training traffic"
-DEFAULT_NAME = "+ dwelling weight 1000 (default)"
+WEIGHT_NAME = "+ dwelling weight 1000"
+DEFAULT_NAME = "+ chi-square score on headway states (default)"

@@ -37,8 +37,8 @@ from solver.thresholds import mad_fence
 
 MIN_SAMPLES = 20  # samples a driver needs to be scored by any method [samples of 1 s]
 DEFAULT = "IRL default"
+REGRET = "IRL regret"  # the regret under R_0 on the paper's states
 PAPER = "paper's distance"
-CHI2 = "IRL chi2"  # the robust chi-square score on headway states (solver.occupancy)
 BASELINES = ("IsolationForest", "occupancy distance", "PySAD HST")
 
 
@@ -55,16 +55,16 @@ class Cell:
 
 def variants() -> dict[str, tuple[Any, dict[str, Any]]]:
     """Detector variants scored on every cell: name -> (pipeline config; keyword arguments of
-    ``JointIRLDetector``, {} for its default): the default (the regret under R_0),
-    the robust chi-square score on headway states and the paper's distance. Variants that
-    lost are gone; their numbers stay in docs/results.md."""
-    from detection.defaults import CHI2_DETECTOR, CHI2_PIPELINE, DEFAULT_PIPELINE
+    ``JointIRLDetector``, {} for its default): the default (the robust chi-square score on
+    headway states), the regret under R_0 and the paper's distance, both on the paper's
+    states. Variants that lost are gone; their numbers stay in docs/results.md."""
+    from detection.defaults import DEFAULT_PIPELINE, PAPER_STATES_PIPELINE
     from solver import PAPER as PAPER_SETTINGS
 
     return {
         DEFAULT: (DEFAULT_PIPELINE, {}),
-        CHI2: (CHI2_PIPELINE, CHI2_DETECTOR),
-        PAPER: (DEFAULT_PIPELINE, dict(PAPER_SETTINGS)),
+        REGRET: (PAPER_STATES_PIPELINE, {"score": "regret"}),
+        PAPER: (PAPER_STATES_PIPELINE, dict(PAPER_SETTINGS)),
     }
 
 
@@ -161,7 +161,7 @@ def score_cell(
         d, at = det.detector, np.maximum(idx, 0)
         s = np.where(idx >= 0, np.asarray(d.scores_)[at], -np.inf)
         pred = np.where(idx >= 0, np.asarray(d.labels_)[at], 0)
-        extra: dict[str, Any] = {}
+        extra: dict[str, Any] = {"threshold": float(d.threshold_)}  # re-thresholds without a solve
         if getattr(d, "regret_", None) is not None:  # the signed regret its threshold reads
             reg = np.asarray(d.regret_)[at]
             active = (idx >= 0) & (np.asarray(d.block_of_)[at] >= 0)

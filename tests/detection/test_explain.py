@@ -1,4 +1,5 @@
-"""detection.explain: the states behind an agent's score, in words that follow the cuts."""
+"""detection.explain: the states behind an agent's regret or distance, in words that follow the cuts
+(on the paper's states, which those scores were designed on)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 import pytest
 from detection_synth import gap_keepers
 
-from detection.defaults import DEFAULT_PIPELINE
+from detection.defaults import PAPER_STATES_PIPELINE as PIPELINE
 from detection.explain import score_contributions
 from detection.fitting import Detection
 from detection.pipeline import fit_model
@@ -27,8 +28,8 @@ def pool() -> Detection:
     detector does not flag exactly them on every seed of this toy pool (7 of 12 seeds; the
     SUMO test below is the real case); the tests assert the premise on this seed."""
     rng = np.random.default_rng(1)
-    model = fit_model(gap_keepers(rng, 20, 300, set()), DEFAULT_PIPELINE)
-    return detect_tracks(gap_keepers(rng, 20, 300, LONG), model, DEFAULT_PIPELINE)
+    model = fit_model(gap_keepers(rng, 20, 300, set()), PIPELINE)
+    return detect_tracks(gap_keepers(rng, 20, 300, LONG), model, PIPELINE, {"score": "regret"})
 
 
 def _pct(x: float) -> str:
@@ -101,8 +102,8 @@ def test_the_result_object_carries_every_explanation_as_json(pool: Detection) ->
 def test_the_paper_distance_is_explained_by_its_largest_state_term() -> None:
     rng = np.random.default_rng(8)
     tracks = gap_keepers(rng, 12, 200, {2})
-    model = fit_model(tracks, DEFAULT_PIPELINE)
-    det = detect_tracks(tracks, model, DEFAULT_PIPELINE, {"score": "distance"})
+    model = fit_model(tracks, PIPELINE)
+    det = detect_tracks(tracks, model, PIPELINE, {"score": "distance"})
     assert det.detector.metric_ == "linf_visited"
     c = score_contributions(det.detector, det.P, det.counts)
     np.testing.assert_allclose(c.max(axis=1), det.detector.scores_, atol=1e-9)

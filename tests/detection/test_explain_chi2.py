@@ -1,4 +1,4 @@
-"""detection.explain_chi2: the chi-square score's explanation, share by share, sums to the score."""
+"""detection.explain_chi2: the chi-square explanation, feature by feature, sums to the score."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from detection_synth import gap_keepers
 
-from detection.defaults import CHI2_DETECTOR, CHI2_PIPELINE
+from detection.defaults import DEFAULT_PIPELINE
 from detection.fitting import Detection
 from detection.pipeline import fit_model
 from detection.result import detect_tracks, result_object
@@ -20,7 +20,7 @@ LONG = {3, 11}  # drivers of the pool that keep long gaps
 def pool() -> Detection:
     rng = np.random.default_rng(1)
     tracks = gap_keepers(rng, 20, 300, LONG)
-    return detect_tracks(tracks, fit_model(tracks, CHI2_PIPELINE), CHI2_PIPELINE, CHI2_DETECTOR)
+    return detect_tracks(tracks, fit_model(tracks, DEFAULT_PIPELINE), DEFAULT_PIPELINE)
 
 
 def test_the_long_gap_drivers_are_flagged_for_their_headway(pool: Detection) -> None:
@@ -33,7 +33,7 @@ def test_the_long_gap_drivers_are_flagged_for_their_headway(pool: Detection) -> 
         ex = why[pool.agent_ids.index(f"veh{k}")]
         assert ex["summary"].startswith("Flagged")
         top = ex["shares"][0]
-        assert top["share"].startswith("following at") and top["contribution"] > 0
+        assert top["share"] == "headway q10" and top["contribution"] > 0
         assert "time headway" in ex["summary"]
 
 
@@ -44,7 +44,7 @@ def test_contributions_sum_exactly_to_the_score(pool: Detection) -> None:
         assert ex["score"] == pytest.approx(det.scores_[i], abs=1e-12)
         total = sum(e["contribution"] for e in ex["shares"])
         assert total == pytest.approx(det.scores_[i], rel=1e-9, abs=1e-9)
-        for e in ex["shares"]:  # the listed values are the driver's own shares
+        for e in ex["shares"]:  # the listed values are the driver's own features
             k = feats.labels.index(e["share"])
             assert e["value"] == pytest.approx(feats.X[i, k], abs=1e-6)
         cs = [e["contribution"] for e in ex["shares"]]

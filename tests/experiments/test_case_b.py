@@ -86,13 +86,19 @@ def test_models_carry_the_training_dwelling_unless_the_variant_opts_out(
 
 def test_only_keeps_the_matching_rungs_and_the_default() -> None:
     from experiments.case_b.reproduce import select_variants
-    from experiments.case_b.variants import DEFAULT_NAME, REFERENCE_NAME, TERM_NAME, variants
+    from experiments.case_b.variants import (
+        DEFAULT_NAME,
+        REFERENCE_NAME,
+        TERM_NAME,
+        WEIGHT_NAME,
+        variants,
+    )
 
     vs = variants()
     assert select_variants(vs, None) == vs and select_variants(vs, " , ") == vs
     names = [v.name for v in select_variants(vs, "dwelling, as printed")]
     regret = "+ regret score (dwelling and actions)"
-    assert names == ["as printed", regret, TERM_NAME, REFERENCE_NAME, DEFAULT_NAME]
+    assert names == ["as printed", regret, TERM_NAME, REFERENCE_NAME, WEIGHT_NAME, DEFAULT_NAME]
     assert [v.name for v in select_variants(vs, "no such rung")] == [DEFAULT_NAME]
 
 

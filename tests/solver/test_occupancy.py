@@ -1,4 +1,4 @@
-"""solver.occupancy and threshold_chi2: the robust chi-square score of the drivers' shares."""
+"""solver.occupancy and threshold_chi2: the robust chi-square score of the drivers' features."""
 
 from __future__ import annotations
 
@@ -25,21 +25,25 @@ def _counts(rng: np.random.Generator, headway_p: list[float], n: int, T: int = 3
     return Q
 
 
-def test_the_shares_are_the_drivers_fractions_with_one_left_out_per_block() -> None:
+def test_the_features_are_the_short_headway_quantile_and_the_share_changing_speed() -> None:
     Q = np.zeros((1, DISC.n_states, DISC.n_actions))
     Q[0, 0 * 4 + 0, 1] = 6  # dv<-4, thw<1, hold, keep lane
     Q[0, 1 * 4 + 2, 0] = 3  # dv-4..4, thw2..3, brake
     Q[0, 1 * 4 + 3, 5] = 1  # free, speed up, change lane
     f = occupancy_features(Q, DISC)
-    assert f.labels == (
-        "following at thw<1",
-        "following at thw1..2",
-        "accel decel",
-        "accel accel",
-        "lane change",
-    )
-    # following: 9 samples, 6 under 1 s, none at 1-2 s; accel over all 10; lane 1 of 10
-    np.testing.assert_allclose(f.X[0], [6 / 9, 0.0, 3 / 10, 1 / 10, 1 / 10])
+    assert f.labels == ("headway q10", "accelerating or braking") and f.gap_unit == "s"
+    # following: 9 samples, 6 of them in [0, 1) s: the 10th percentile lies 0.1 / (6/9) of
+    # the way into that bin; 4 of the 10 samples brake or speed up
+    np.testing.assert_allclose(f.X[0], [0.1 / (6 / 9), 0.4])
+
+
+def test_a_driver_who_never_follows_reads_as_the_top_cut() -> None:
+    Q = np.zeros((2, DISC.n_states, DISC.n_actions))
+    Q[0, 1 * 4 + 3, 1] = 10  # free driving only
+    Q[1, 1 * 4 + 1, 1] = 10  # following at 1-2 s only
+    f = occupancy_features(Q, DISC)
+    np.testing.assert_allclose(f.X[:, 0], [3.0, 1.1])
+    assert f.X[0, 1] == 0.0
 
 
 def test_drivers_who_only_reweight_the_majoritys_states_stand_out(
@@ -63,9 +67,9 @@ def test_contributions_sum_to_the_score(rng: np.random.Generator) -> None:
     np.testing.assert_allclose(fit.contributions(f.X).sum(axis=1), fit.d2, rtol=1e-10)
 
 
-def test_a_share_without_spread_is_left_out_and_few_drivers_still_score() -> None:
+def test_a_feature_without_spread_is_left_out_and_few_drivers_still_score() -> None:
     X = np.array([[0.1, 0.5], [0.2, 0.5], [0.15, 0.5], [0.9, 0.5]])
-    fit = robust_chi2(X)  # 4 drivers, 1 informative share: the robust spread per share
+    fit = robust_chi2(X)  # 4 drivers, 1 informative feature: the robust spread per feature
     assert fit.dof == 1 and fit.used.tolist() == [True, False]
     assert int(np.argmax(fit.d2)) == 3
     same = robust_chi2(np.ones((5, 3)))

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from tas_synth import synth_lines
 
+from detection.defaults import DEFAULT_PIPELINE
 from detection.pipeline import ModelFileError, PipelineConfig, fit_model, load_model, save_model
 from solver.discretize import Discretization
 
@@ -39,10 +40,10 @@ def test_json_output_is_the_contract_object_and_nothing_else(obs_file: Path) -> 
     r = tas("detect", str(obs_file), "--json")
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)  # stdout holds exactly one JSON document
-    labels = Discretization().state_labels()
+    labels = DEFAULT_PIPELINE.disc.state_labels()
     assert d["states"] == labels
-    assert len(d["r0"]) == 27 and all(isinstance(x, float) for x in d["r0"])
-    assert isinstance(d["threshold"], float) and d["metric"] == "regret"  # the default
+    assert len(d["r0"]) == 24 and all(isinstance(x, float) for x in d["r0"])
+    assert isinstance(d["threshold"], float) and d["metric"] == "chi2"  # the default
     assert {a["agent_id"] for a in d["agents"]} == {f"veh{i}" for i in range(12)}
     for a in d["agents"]:
         assert set(a) >= {"agent_id", "distance", "flagged", "visited_states", "reward"}
@@ -65,7 +66,7 @@ def test_paper_and_score_switch_the_measure(obs_file: Path) -> None:
 def test_dwell_weight_switches_the_majority_dwelling_term(obs_file: Path) -> None:
     default = json.loads(tas("detect", str(obs_file), "--json").stdout)
     off = json.loads(tas("detect", str(obs_file), "--json", "--dwell-weight", "0").stdout)
-    assert off["metric"] == default["metric"] == "regret"
+    assert off["metric"] == default["metric"] == "chi2"
     assert off["r0"] != default["r0"]  # the term moves R_0's peaks
     bad = tas("detect", str(obs_file), "--dwell-weight", "-1")
     assert bad.returncode == 2 and "dwell_weight" in bad.stderr and "Traceback" not in bad.stderr
@@ -117,7 +118,7 @@ def test_fit_model_then_detect_with_model(
     assert m["discretization"]["gap_cuts_m"] == [40.0, 90.0]
     assert np.asarray(m["counts"]).sum() == m["n_transitions"] == 20 * 79
     d = json.loads(tas("detect", str(obs_file), "--model", str(model), "--json").stdout)
-    assert "v<27|dv-4..4|gap40..90" in d["states"]
+    assert "dv-4..4|gap40..90" in d["states"]  # the default's states, cut by distance
     r = tas("detect", str(obs_file), "--model", str(model), "--gap-cuts", "50,100")
     assert r.returncode != 0 and "conflict" in r.stderr
 
@@ -178,13 +179,16 @@ def test_model_keeps_where_the_training_traffic_dwells(
             load_model(path)
 
 
-def test_score_chi2_runs_on_the_headway_states_and_explains_by_shares(obs_file: Path) -> None:
-    from detection.defaults import CHI2_PIPELINE
-
+def test_the_default_chi2_runs_on_the_headway_states_and_explains_by_features(
+    obs_file: Path,
+) -> None:
     r = tas("detect", str(obs_file), "--json", "--score", "chi2")
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
-    assert d["metric"] == "chi2" and d["states"] == CHI2_PIPELINE.disc.state_labels()
+    assert d == json.loads(tas("detect", str(obs_file), "--json").stdout) | {"solve": d["solve"]}
+    assert d["metric"] == "chi2" and d["states"] == DEFAULT_PIPELINE.disc.state_labels()
+    regret = json.loads(tas("detect", str(obs_file), "--json", "--score", "regret").stdout)
+    assert regret["metric"] == "regret" and regret["states"] == Discretization().state_labels()
     for a in d["agents"]:
         ex = a["explanation"]
         assert a["flagged"] == (a["distance"] > d["threshold"])

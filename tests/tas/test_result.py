@@ -22,7 +22,8 @@ def test_the_default_detector_applies_unless_the_caller_names_settings(
     default = JointIRLDetector()
     for key in ("score", "action_cost", "beta", "unvisited", "dwell_weight", "formulation"):
         assert getattr(det, key) == getattr(default, key), key
-    assert det.score == "regret" and det.regret_.shape == (len(tracks),)
+    assert det.score == "chi2" and det.features_ is not None
+    assert det.regret_.shape == (len(tracks),)  # the regret under R_0 is kept beside it
     # an experiment's variant spells out its settings on the paper's preset: nothing of the
     # default may leak into it (the case-B ladder's earlier rungs depend on this)
     plain = detect_tracks(tracks, model, DEFAULT_PIPELINE, {**PAPER, "lam": 5.0}).detector
