@@ -1,5 +1,6 @@
-"""Explanations on a real (short) SUMO run: cautious drivers (s0 = 20 m) are explained by the
-longer gaps they keep than the majority at the same speed."""
+"""The regret's explanations on a real (short) SUMO run: cautious drivers (s0 = 20 m) are
+explained by the longer gaps they keep than the majority at the same speed (the regret on the
+paper's states, ``tas detect --score regret``)."""
 
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from detection.defaults import DEFAULT_PIPELINE
+from detection.defaults import PAPER_STATES_PIPELINE as PIPELINE
 from detection.pipeline import fit_model
 from detection.result import detect_tracks
 from detection.tracks import read_tracks
@@ -46,7 +47,7 @@ def test_flagged_cautious_drivers_are_explained_by_their_longer_gaps(tmp_path: P
     subprocess.run(cmd, check=True, timeout=600)
     cautious = json.loads(labels.read_text())
     tracks = read_tracks(obs)
-    det = detect_tracks(tracks, fit_model(tracks, DEFAULT_PIPELINE), DEFAULT_PIPELINE)
+    det = detect_tracks(tracks, fit_model(tracks, PIPELINE), PIPELINE, {"score": "regret"})
     disc, why = det.disc, det.explanations()
     caught = [i for i, a in enumerate(det.agent_ids) if det.detector.labels_[i] and cautious[a]]
     assert len(caught) >= 10  # the premise: the detector finds cautious drivers here

@@ -1,0 +1,148 @@
+"""Screen the chi-square score's features on kept recordings, without a solve.
+
+``python3 -m experiments.families.features --cells DIR/cells.jsonl --recordings REC`` reads the
+cells a ``tas reproduce families --recordings REC --out DIR`` run scored, counts every cell's
+drivers on the default states (``detection.defaults.DEFAULT_PIPELINE``), scores each candidate
+feature set with the robust chi-square of ``solver.occupancy`` and its automatic threshold, and
+prints each family's mean ROC AUC / F1 per candidate beside the stored rows of the benchmark's
+own methods, then which candidate leave one family out picks. The candidates are built from the
+same counts the detector sees: the headway quantiles while following
+(``solver.occupancy.headway_quantile``), the share of samples accelerating or braking, and the
+share changing lane.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from detection.metrics import f1, roc_auc
+from solver.occupancy import headway_quantile, robust_chi2
+from solver.thresholds import CHI2_QUANTILE, threshold_chi2
+
+FloatArray = NDArray[np.float64]
+COLUMNS = ("headway q10", "headway median", "accelerating or braking", "lane change")
+# name -> (the COLUMNS it reads, the chi-square quantile of its threshold)
+CANDIDATES: dict[str, tuple[tuple[int, ...], float]] = {
+    "q10 + accel (default)": ((0, 2), CHI2_QUANTILE),
+    "q10 + accel @0.95": ((0, 2), 0.95),
+    "q10 + accel @0.99": ((0, 2), 0.99),
+    "q10": ((0,), CHI2_QUANTILE),
+    "accel": ((2,), CHI2_QUANTILE),
+    "q10 + accel + lane": ((0, 2, 3), CHI2_QUANTILE),
+    "q10 + median + accel": ((0, 1, 2), CHI2_QUANTILE),
+}
+STORED = ("IRL default", "IRL regret", "IsolationForest")
+
+
+def columns(counts: FloatArray, disc: Any) -> FloatArray:
+    """(N, 4) the ``COLUMNS`` of every driver from counts (N, n, m) on ``disc``'s states."""
+    Q = np.asarray(counts, dtype=np.float64)
+    N = Q.shape[0]
+    n_v, n_dv, n_g = disc.shape
+    n_acc = disc.n_accel_bins
+    cuts = disc.headway_cuts_s if disc.gap_mode == "headway" else disc.gap_cuts_m
+    follow = Q.sum(axis=2).reshape(N, n_v * n_dv, n_g).sum(axis=1)[:, :-1]
+    acts = Q.sum(axis=1).reshape(N, 2, n_acc)  # (N, lane part, acceleration part)
+    total = np.maximum(acts.sum(axis=(1, 2)), 1.0)
+    accel = 1.0 - acts[:, :, n_acc // 2].sum(axis=1) / total
+    lane = acts[:, 1].sum(axis=1) / total
+    q10 = headway_quantile(follow, cuts, 0.1)
+    q50 = headway_quantile(follow, cuts, 0.5)
+    return np.column_stack([q10, q50, accel, lane])
+
+
+def cell_columns(key: str, recordings: Path) -> tuple[list[str], FloatArray]:
+    """The drivers (as the benchmark scores them) and their ``columns``, from the kept recording."""
+    from detection.defaults import DEFAULT_PIPELINE
+    from detection.pipeline import agent_counts
+    from detection.tracks import tracks_from_observations
+    from experiments.families.benchmark import MIN_SAMPLES, Cell, recorded
+    from experiments.families.data import all_families
+
+    fam, seed, rate = key.split("|")
+    family = next(f for f in all_families() if f.name == fam)
+    obs, _ = recorded(Cell(family, int(seed), float(rate)), recordings)
+    tracks = [t for t in tracks_from_observations(obs) if len(t) >= MIN_SAMPLES]
+    data = agent_counts(tracks, DEFAULT_PIPELINE)
+    pos = {a: k for k, a in enumerate(data.agent_ids)}
+    cols = columns(data.Q.astype(np.float64), DEFAULT_PIPELINE.disc)
+    rows = [pos.get(t.agent_id, -1) for t in tracks]  # -1: not scored, reads as the median
+    X = np.array([cols[r] if r >= 0 else np.median(cols, axis=0) for r in rows])
+    return [t.agent_id for t in tracks], X
+
+
+def score(X: FloatArray, quantile: float) -> tuple[FloatArray, float]:
+    """The robust chi-square of the rows of X and its threshold at ``quantile``."""
+    fit = robust_chi2(X)
+    return fit.d2, threshold_chi2(fit.d2, fit.dof, quantile)
+
+
+def screen(cells: Path, recordings: Path) -> dict[str, dict[str, list[tuple[float, float]]]]:
+    """candidate or stored method -> family -> [(AUC, F1) per cell]."""
+    out: dict[str, dict[str, list[tuple[float, float]]]] = defaultdict(lambda: defaultdict(list))
+    latest = {}
+    for line in cells.read_text(encoding="utf-8").splitlines():
+        r = json.loads(line)
+        latest[r["key"]] = r
+    for key, r in latest.items():
+        rows = {x["method"]: x for x in r["rows"]}
+        first = next(iter(rows.values()))
+        y = np.asarray(first["y"], dtype=np.int64)
+        if y.sum() in (0, y.size):
+            continue
+        fam = first["family"]
+        _, X = cell_columns(key, recordings)
+        for name, (cols, quantile) in CANDIDATES.items():
+            d2, thr = score(X[:, list(cols)], quantile)
+            out[name][fam].append((roc_auc(y, d2), f1(y, d2 > thr)))
+        for m in STORED:
+            if m in rows:
+                out[m][fam].append((float(rows[m]["auc"] or 0.5), float(rows[m]["f1"])))
+    return out
+
+
+def report(res: dict[str, dict[str, list[tuple[float, float]]]]) -> str:
+    """The per-family table (mean AUC / F1 over a family's cells) and leave one family out."""
+    names = list(res)
+    fams = sorted({f for d in res.values() for f in d})
+    mean = {n: {f: np.mean(res[n][f], axis=0) for f in fams if res[n][f]} for n in names}
+    lines = ["| family | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
+    for f in fams:
+        vals = [f"{mean[n][f][0]:.2f} / {mean[n][f][1]:.2f}" if f in mean[n] else "" for n in names]
+        lines.append(f"| {f} | " + " | ".join(vals) + " |")
+    means = [np.mean(list(mean[n].values()), axis=0) for n in names]
+    lines.append("| mean | " + " | ".join(f"{m[0]:.2f} / {m[1]:.2f}" for m in means) + " |")
+    picks: dict[str, int] = defaultdict(int)
+    held = []
+    for f in fams:
+        best = max(CANDIDATES, key=lambda n: np.mean([mean[n][g][1] for g in fams if g != f]))
+        picks[best] += 1
+        held.append(mean[best][f][1])
+    lines.append("")
+    lines.append(
+        f"leave one family out ({len(fams)} families): held-out F1 {np.mean(held):.2f}; "
+        + ", ".join(f"{n} picked {k}x" for n, k in picks.items())
+    )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(
+        prog="python3 -m experiments.families.features", description=__doc__
+    )
+    p.add_argument("--cells", type=Path, required=True, help="a benchmark run's cells.jsonl")
+    p.add_argument("--recordings", type=Path, required=True, help="its --recordings directory")
+    args = p.parse_args(argv)
+    print(report(screen(args.cells, args.recordings)))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
