@@ -184,7 +184,9 @@ def threshold_regret(
     return float(max(floor, t))
 
 
-CHI2_QUANTILE = 0.975  # the majority's share below the chi-square rule's threshold
+# the majority's share below the chi-square rule's threshold (chosen by leave one family out on
+# seed 0 of the families benchmark over 0.95, 0.975 and 0.99: docs/results.md)
+CHI2_QUANTILE = 0.95
 
 
 def threshold_chi2(d2: FloatArray, dof: int, quantile: float = CHI2_QUANTILE) -> float:

@@ -31,7 +31,7 @@ COLUMNS = ("headway q10", "headway median", "accelerating or braking", "lane cha
 # name -> (the COLUMNS it reads, the chi-square quantile of its threshold)
 CANDIDATES: dict[str, tuple[tuple[int, ...], float]] = {
     "q10 + accel (default)": ((0, 2), CHI2_QUANTILE),
-    "q10 + accel @0.95": ((0, 2), 0.95),
+    "q10 + accel @0.975": ((0, 2), 0.975),
     "q10 + accel @0.99": ((0, 2), 0.99),
     "q10": ((0,), CHI2_QUANTILE),
     "accel": ((2,), CHI2_QUANTILE),

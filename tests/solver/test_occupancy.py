@@ -8,7 +8,7 @@ from scipy import stats
 
 from solver.discretize import Discretization
 from solver.occupancy import occupancy_features, robust_chi2
-from solver.thresholds import threshold_chi2
+from solver.thresholds import CHI2_QUANTILE, threshold_chi2
 
 DISC = Discretization(speed_cuts_mps=(), gap_mode="headway", headway_cuts_s=(1.0, 2.0, 3.0))
 
@@ -78,5 +78,7 @@ def test_a_feature_without_spread_is_left_out_and_few_drivers_still_score() -> N
 
 def test_the_threshold_is_the_scaled_chi_square_quantile() -> None:
     d2 = stats.chi2.ppf(np.linspace(0.01, 0.99, 99), 4)
-    assert threshold_chi2(d2, 4) == pytest.approx(stats.chi2.ppf(0.975, 4), rel=1e-9)
-    assert threshold_chi2(2 * d2, 4) == pytest.approx(2 * stats.chi2.ppf(0.975, 4), rel=1e-9)
+    at = stats.chi2.ppf(CHI2_QUANTILE, 4)
+    assert threshold_chi2(d2, 4) == pytest.approx(at, rel=1e-9)
+    assert threshold_chi2(2 * d2, 4) == pytest.approx(2 * at, rel=1e-9)
+    assert threshold_chi2(d2, 4, 0.99) == pytest.approx(stats.chi2.ppf(0.99, 4), rel=1e-9)
