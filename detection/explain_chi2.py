@@ -147,7 +147,7 @@ def _summary(
         return head + "."
     parts = [f"{_pct(e['contribution'] / d2)} of it because it {e['text']}" for e in pos]
     back = (
-        " (the correlated shares take some back)"
+        " (the correlated features take some back)"
         if sum(e["contribution"] for e in pos) > d2
         else ""
     )
