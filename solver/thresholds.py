@@ -172,16 +172,22 @@ def threshold_regret(
     s = _scores(regret)
     if s.size < 3:
         return float(max(floor, mad_fence(s, k))) if s.size else float(floor)
-    c = np.maximum(s, 0.0)
+    return float(max(floor, majority_cut(np.maximum(s, 0.0), s, k)))
+
+
+def majority_cut(c: FloatArray, s: FloatArray, k: float = AUTO_K) -> float:
+    """Otsu's split of c (``two_cluster_split``), split again above the cut while the values
+    above it are not a minority (the paper's |M^c| < |M|); where no split leaves the majority
+    below, ``mad_fence`` of s (step 2 of ``threshold_regret``)."""
     t, _ = two_cluster_split(c)
     upper = c[c > t]
     # each split of the values above t lies within them, so ``upper`` shrinks every round
-    while np.count_nonzero(c <= t) <= s.size / 2 and upper.size >= 3:
+    while np.count_nonzero(c <= t) <= c.size / 2 and upper.size >= 3:
         t, _ = two_cluster_split(upper)
         upper = upper[upper > t]
-    if np.count_nonzero(c <= t) <= s.size / 2:
+    if np.count_nonzero(c <= t) <= c.size / 2:
         t = mad_fence(s, k)
-    return float(max(floor, t))
+    return float(t)
 
 
 # the majority's share below the chi-square rule's threshold (chosen by leave one family out on
@@ -197,14 +203,28 @@ def threshold_chi2(d2: FloatArray, dof: int, quantile: float = CHI2_QUANTILE) ->
     split, ``threshold_auto``, prefers two groups of like size). The shares are bounded and
     skewed, so the chi-square law is scaled to the drivers' own median of d2 first (the
     median is the majority's whenever it holds more than half the drivers).
+
+    Never below the majority's cut of log d2 (``majority_cut``: Otsu's split, again above
+    while the drivers above are not a minority): where the two groups lie apart, as on dense
+    traffic recorded for minutes, the normal drivers' d2 has a longer tail than the law says
+    and the quantile alone flags some of them; the gap between the groups is where the cut
+    falls. Chosen by leave one family out on seed 0 of the families benchmark (picked in 20
+    of 21 folds; docs/results.md, "The chi-square score's features and threshold").
     """
     from scipy.stats import chi2
 
     d2 = _scores(d2)
     if dof <= 0 or d2.size == 0:
-        return 0.0  # no share varies: nobody stands out
+        return 0.0  # no feature varies: nobody stands out
     scale = float(np.median(d2)) / float(chi2.ppf(0.5, dof))
-    return float(chi2.ppf(quantile, dof)) * max(scale, 0.0)
+    law = float(chi2.ppf(quantile, dof)) * max(scale, 0.0)
+    if d2.size < 3:
+        return law
+    log_d2 = np.log(d2 + _LOG_OFFSET)
+    return max(law, float(np.exp(majority_cut(log_d2, log_d2))) - _LOG_OFFSET)
+
+
+_LOG_OFFSET = 1e-9  # d2 = 0 (a driver at the centre) has a finite log
 
 
 @dataclass(frozen=True)

@@ -28,17 +28,18 @@ from solver.thresholds import CHI2_QUANTILE, threshold_chi2
 
 FloatArray = NDArray[np.float64]
 COLUMNS = ("headway q10", "headway median", "accelerating or braking", "lane change")
-# name -> (the COLUMNS it reads, the chi-square quantile of its threshold, whether the
-# chi-square law is scaled to the drivers' median score as threshold_chi2 does)
-CANDIDATES: dict[str, tuple[tuple[int, ...], float, bool]] = {
-    "q10 + accel (default)": ((0, 2), CHI2_QUANTILE, True),
-    "q10 + accel @0.975": ((0, 2), 0.975, True),
-    "q10 + accel @0.99": ((0, 2), 0.99, True),
-    "q10 + accel, unscaled": ((0, 2), CHI2_QUANTILE, False),
-    "q10": ((0,), CHI2_QUANTILE, True),
-    "accel": ((2,), CHI2_QUANTILE, True),
-    "q10 + accel + lane": ((0, 2, 3), CHI2_QUANTILE, True),
-    "q10 + median + accel": ((0, 1, 2), CHI2_QUANTILE, True),
+# name -> (the COLUMNS it reads, the chi-square quantile of its threshold, the rule: "default"
+# threshold_chi2 itself, "scaled" the law scaled to the median alone, "law" the chi-square law)
+CANDIDATES: dict[str, tuple[tuple[int, ...], float, str]] = {
+    "q10 + accel (default)": ((0, 2), CHI2_QUANTILE, "default"),
+    "q10 + accel, scaled law only": ((0, 2), CHI2_QUANTILE, "scaled"),
+    "q10 + accel, scaled law @0.975": ((0, 2), 0.975, "scaled"),
+    "q10 + accel, scaled law @0.99": ((0, 2), 0.99, "scaled"),
+    "q10 + accel, law": ((0, 2), CHI2_QUANTILE, "law"),
+    "q10": ((0,), CHI2_QUANTILE, "default"),
+    "accel": ((2,), CHI2_QUANTILE, "default"),
+    "q10 + accel + lane": ((0, 2, 3), CHI2_QUANTILE, "default"),
+    "q10 + median + accel": ((0, 1, 2), CHI2_QUANTILE, "default"),
 }
 STORED = ("IRL default", "IRL regret", "IsolationForest")
 
@@ -80,13 +81,16 @@ def cell_columns(key: str, recordings: Path) -> tuple[list[str], FloatArray]:
     return [t.agent_id for t in tracks], X
 
 
-def score(X: FloatArray, quantile: float, scaled: bool) -> tuple[FloatArray, float]:
-    """The robust chi-square of the rows of X and its threshold at ``quantile``."""
+def score(X: FloatArray, quantile: float, rule: str) -> tuple[FloatArray, float]:
+    """The robust chi-square of the rows of X and its threshold at ``quantile`` by ``rule``."""
     from scipy.stats import chi2
 
     fit = robust_chi2(X)
-    if not scaled:
-        return fit.d2, float(chi2.ppf(quantile, fit.dof))
+    law = float(chi2.ppf(quantile, fit.dof))
+    if rule == "law":
+        return fit.d2, law
+    if rule == "scaled":
+        return fit.d2, law * float(np.median(fit.d2)) / float(chi2.ppf(0.5, fit.dof))
     return fit.d2, threshold_chi2(fit.d2, fit.dof, quantile)
 
 
@@ -105,8 +109,8 @@ def screen(cells: Path, recordings: Path) -> dict[str, dict[str, list[tuple[floa
             continue
         fam = first["family"]
         _, X = cell_columns(key, recordings)
-        for name, (cols, quantile, scaled) in CANDIDATES.items():
-            d2, thr = score(X[:, list(cols)], quantile, scaled)
+        for name, (cols, quantile, rule) in CANDIDATES.items():
+            d2, thr = score(X[:, list(cols)], quantile, rule)
             out[name][fam].append((roc_auc(y, d2), f1(y, d2 > thr)))
         for m in STORED:
             if m in rows:

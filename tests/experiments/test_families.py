@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from detection.metrics import accuracy_f1, roc_auc
-from experiments.families.benchmark import DEFAULT, Cell, methods, score_cell
+from experiments.families.benchmark import DEFAULT, REGRET, Cell, methods, score_cell
 from experiments.families.data import Family, all_families, quick_families
 from experiments.families.report import leave_one_out, markdown, per_family, per_rate
 from solver.thresholds import threshold_regret
@@ -32,16 +32,21 @@ def test_a_dense_ring_cell_finds_the_cautious_drivers() -> None:
     assert all(r["agents"] == 160 and r["anomalous"] == 32 for r in rows)
     assert by[DEFAULT]["auc"] >= 0.8 and by[DEFAULT]["f1"] >= 0.6
     # every row keeps its per-driver labels and ranking (a new threshold rule is measured on
-    # them without re-solving): they give back the row's AUC, and the default's signed regret
-    # gives back its own flags under its own rule
+    # them without re-solving): they give back the row's AUC, and the stored threshold gives
+    # back the row's own flags; the regret row's signed regret gives back its flags under the
+    # regret's rule
     for r in rows:
         s = np.array([-np.inf if v is None else v for v in r["score"]])
         assert len(r["y"]) == s.size == 160
         assert roc_auc(np.array(r["y"]), s) == pytest.approx(r["auc"])
-    reg = np.array([np.nan if v is None else v for v in by[DEFAULT]["regret"]])
+    d = by[DEFAULT]
+    s = np.array([-np.inf if v is None else v for v in d["score"]])
+    _, f1 = accuracy_f1(np.array(d["y"]), (s > d["threshold"]).astype(np.int64))
+    assert f1 == pytest.approx(d["f1"])
+    reg = np.array([np.nan if v is None else v for v in by[REGRET]["regret"]])
     flags = reg > threshold_regret(reg[np.isfinite(reg)])
-    _, f1 = accuracy_f1(np.array(by[DEFAULT]["y"]), flags.astype(np.int64))
-    assert f1 == pytest.approx(by[DEFAULT]["f1"])
+    _, f1 = accuracy_f1(np.array(by[REGRET]["y"]), flags.astype(np.int64))
+    assert f1 == pytest.approx(by[REGRET]["f1"])
 
 
 def _row(family: str, source: str, method: str, rate: float, f1: float) -> dict[str, object]:

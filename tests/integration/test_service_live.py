@@ -20,11 +20,11 @@ from typing import Any
 import httpx
 import pytest
 
+from detection.defaults import DEFAULT_PIPELINE
 from detection.metrics import roc_auc
 from service.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings
-from solver.discretize import Discretization
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.process import ScenarioProcess
 
@@ -32,7 +32,7 @@ pytestmark = [pytest.mark.integration, pytest.mark.sumo]
 
 TOKEN = "integration-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-STATES = Discretization().state_labels()
+STATES = DEFAULT_PIPELINE.disc.state_labels()
 
 
 @pytest.fixture(scope="module")

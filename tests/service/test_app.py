@@ -15,10 +15,10 @@ import pytest
 from fastapi import FastAPI
 from service_synth import fleet
 
+from detection.defaults import DEFAULT_PIPELINE
 from service.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings
-from solver.discretize import Discretization
 
 TOKEN = "t0ken"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -79,7 +79,7 @@ def test_before_the_first_solve(client: ApiClient) -> None:
 
 
 def test_reward_agents_anomalies(solved: ApiClient) -> None:
-    states = Discretization().state_labels()
+    states = DEFAULT_PIPELINE.disc.state_labels()
     rw = solved.get("/v1/reward").json()
     assert rw["states"] == states and len(rw["r0"]) == len(states)
     assert dt.datetime.fromisoformat(rw["solved_at"]).tzinfo is not None

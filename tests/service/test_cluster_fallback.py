@@ -35,7 +35,7 @@ def lost_cluster_detector(
     Q = np.zeros((N, n, m), dtype=np.int64)
     i, s = np.nonzero(pis >= 0)
     Q[i, s, pis[i, s]] = rng.integers(1, 20, i.size)
-    det = JointIRLDetector(solver="benders", placement=LostCluster())
+    det = JointIRLDetector(score="regret", solver="benders", placement=LostCluster())
     return det, (P, pis, Q)
 
 
@@ -44,7 +44,7 @@ def test_a_lost_cluster_refits_in_process_and_keeps_the_reason(rng: np.random.Ge
     _fit(det, *args[:2], counts=args[2])
     assert det.placement is None and det.solve_.backend == "threads"
     assert "Ray cluster lost during a round" in det.cluster_lost_
-    local = JointIRLDetector(solver="benders")
+    local = JointIRLDetector(score="regret", solver="benders")
     local.fit(*args[:2], counts=args[2])
     np.testing.assert_array_equal(det.labels_, local.labels_)
 

@@ -47,7 +47,7 @@ def test_every_agent_object_explains_its_score(solved: httpx.Client) -> None:
     assert len(page["agents"]) == 23
     for a in page["agents"]:
         ex = a["explanation"]
-        assert ex["metric"] == "regret"
+        assert ex["metric"] == "chi2"
         assert ex["score"] == pytest.approx(a["distance"], abs=1e-9)  # this solve's score
         # first solve: the averaged score and threshold are the raw ones
         head = "Flagged" if a["flagged"] else "Drives like the majority"
@@ -56,8 +56,10 @@ def test_every_agent_object_explains_its_score(solved: httpx.Client) -> None:
         for st in ex["states"]:
             assert KEYS <= set(st) and st["state"] in a["visited_states"]
             assert 0 < st["share"] <= 1 and 0 <= st["majority_share"] <= 1
-        if a["distance"] > 0:  # the listed states are those adding to the score
-            assert ex["states"][0]["contribution"] > 0
+        # the features' contributions add up to the score, the largest first
+        assert sum(e["contribution"] for e in ex["shares"]) == pytest.approx(a["distance"])
+        if a["distance"] > 0:
+            assert ex["shares"][0]["contribution"] > 0
     one = page["agents"][0]
     assert solved.get(f"/v1/agents/{one['agent_id']}").json()["explanation"] == one["explanation"]
     for a in solved.get("/v1/anomalies").json()["agents"]:

@@ -78,7 +78,7 @@ def test_the_child_gives_the_in_process_answer_first_and_warm(
             assert _answer(child) == _answer(here)
             rc, rh = child.state.result, here.state.result
             assert rc is not None and rh is not None
-            assert rc.threshold == rh.threshold and rc.metric == rh.metric == "regret"
+            assert rc.threshold == rh.threshold and rc.metric == rh.metric == "chi2"
             np.testing.assert_array_equal(rc.r0, rh.r0)
             assert child.detector.pid is not None
             if step == 0:
@@ -88,7 +88,7 @@ def test_the_child_gives_the_in_process_answer_first_and_warm(
 
 
 def test_the_fitted_attributes_come_back_and_hyperparameters_go_out() -> None:
-    kw = detector_kwargs(SETTINGS)
+    kw = {**detector_kwargs(SETTINGS), "score": "regret"}  # no discretisation on this MDP
     det = ProcessDetector(**kw)
     rng = np.random.default_rng(3)
     P = rng.random((2, 3, 3))

@@ -160,7 +160,7 @@ def test_results_follow_the_detector(store: TrajectoryStore) -> None:
     snap = store.snapshot()
     assert res.window.agents == len(res.agents) == snap.n_agents
     assert res.window.transitions == snap.n_transitions
-    assert res.metric == "regret" and res.threshold == det.threshold_
+    assert res.metric == "chi2" and res.threshold == det.threshold_
     np.testing.assert_allclose(res.r0, det.r0_)
     flagged = res.flagged()
     assert [a.distance for a in flagged] == sorted((a.distance for a in flagged), reverse=True)
@@ -202,8 +202,8 @@ def test_the_service_runs_the_one_default_detector(store: TrajectoryStore) -> No
     built, default = JointIRLDetector(**detector_kwargs(worker.settings)), JointIRLDetector()
     for key in ("score", "action_cost", "beta", "unvisited", "dwell_weight", "formulation"):
         assert getattr(built, key) == getattr(default, key), key  # the same as tas detect
-    assert res.metric == "regret"
-    np.testing.assert_allclose(det.scores_, np.maximum(det.regret_, 0.0))
+    assert res.metric == "chi2" and det.chi2_ is not None
+    np.testing.assert_allclose(det.scores_[det.block_of_ >= 0], det.chi2_.d2)
     by_id = {a.agent_id: a.distance for a in res.agents}
     ids = store.snapshot().agent_ids
     assert by_id[ids[0]] == pytest.approx(float(det.scores_[0]))

@@ -124,8 +124,10 @@ def test_detector_with_benders_scores_and_flags_as_one_piece(
     data: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
     P, pis, occ = data
-    one = JointIRLDetector().fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
-    dec = JointIRLDetector(solver="benders").fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
+    # the regret: these MDPs have no discretisation for the chi-square's features
+    one = JointIRLDetector(score="regret").fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
+    dec = JointIRLDetector(score="regret", solver="benders")
+    dec.fit(P, pis, counts=policy_counts(pis, occ, P.shape[0]))
     assert one.solve_.solver == "ipm" and dec.solve_.solver == "benders"
     assert dec.solve_.objective == pytest.approx(one.solve_.objective, rel=1e-6)
     np.testing.assert_allclose(dec.r0_, one.r0_, atol=1e-4)
@@ -299,10 +301,10 @@ def test_unmerged_copies_share_one_epigraph_column(
     P, pis, occ = data
     twice, occ2 = np.vstack([pis, pis[:10]]), np.vstack([occ, occ[:10]])
     unmerged = Formulation(merge_identical=False)
-    one = JointIRLDetector(formulation=unmerged).fit(
+    one = JointIRLDetector(score="regret", formulation=unmerged).fit(
         P, twice, counts=policy_counts(twice, occ2, P.shape[0])
     )
-    dec = JointIRLDetector(formulation=unmerged, solver="benders", warm_start=True)
+    dec = JointIRLDetector(score="regret", formulation=unmerged, solver="benders", warm_start=True)
     dec.fit(P, twice, counts=policy_counts(twice, occ2, P.shape[0]))
     assert dec.solve_.blocks == 46 and dec.solve_.objective == pytest.approx(
         one.solve_.objective, rel=1e-6

@@ -101,8 +101,12 @@ def test_bad_hyperparameters_name_the_field(kwargs: dict[str, object], field: st
 def test_the_bare_class_is_the_project_default_and_paper_the_papers() -> None:
     det, paper = JointIRLDetector(), JointIRLDetector.paper()
     assert (det.score, det.action_cost, det.beta, det.unvisited, det.dwell_weight) == (
-        "regret", True, 0.01, "all", 1000.0
-    )  # fmt: skip
+        "chi2",
+        True,
+        0.01,
+        "all",
+        1000.0,
+    )
     assert det.threshold == "auto" and det.formulation == Formulation()
     assert dict(PAPER) == {
         "score": "distance", "action_cost": False, "beta": 0.001, "unvisited": "mean",

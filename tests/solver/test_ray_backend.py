@@ -46,7 +46,7 @@ def test_ray_gives_the_local_optimum_cold_and_after_churn(
     N: int, placement: RayPlacement, rng: np.random.Generator
 ) -> None:
     P, pis, occ = _pool(rng, N + N // 10)
-    kw: dict[str, Any] = {"solver": "benders", "warm_start": True}
+    kw: dict[str, Any] = {"solver": "benders", "warm_start": True, "score": "regret"}
     here, there = JointIRLDetector(**kw), JointIRLDetector(**kw, placement=placement)
     for part in (slice(0, N), slice(N // 10, N + N // 10)):  # cold, then 10 % replaced
         for det in (here, there):
