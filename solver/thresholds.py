@@ -190,26 +190,27 @@ def majority_cut(c: FloatArray, s: FloatArray, k: float = AUTO_K) -> float:
     return float(t)
 
 
-# the majority's share below the chi-square rule's threshold (chosen by leave one family out on
-# seed 0 of the families benchmark over 0.95, 0.975 and 0.99: docs/results.md)
-CHI2_QUANTILE = 0.95
+CHI2_QUANTILE = 0.95  # the chi-square law's quantile that the threshold never goes below
 
 
 def threshold_chi2(d2: FloatArray, dof: int, quantile: float = CHI2_QUANTILE) -> float:
-    """The automatic threshold of the robust chi-square score (``solver.occupancy``).
+    """The automatic threshold of the robust chi-square score (``solver.occupancy``): the larger
+    of two cuts.
 
-    For the majority d2 is about chi-square with ``dof`` degrees of freedom, so its
-    ``quantile`` is the threshold: no assumption on how many drivers are anomalous (Otsu's
-    split, ``threshold_auto``, prefers two groups of like size). The shares are bounded and
-    skewed, so the chi-square law is scaled to the drivers' own median of d2 first (the
-    median is the majority's whenever it holds more than half the drivers).
+    1. The majority's cut of d2^(1/3): the cube root of a chi-square variable is close to
+       normal (Wilson and Hilferty), so there the majority is one symmetric cluster and the
+       anomalous drivers lie above it; ``majority_cut`` (Otsu's split, again above while the
+       drivers above are not a minority) falls between them, with no assumption on how many
+       are anomalous beyond their being fewer than half.
+    2. The chi-square law's ``quantile`` with ``dof`` degrees of freedom, scaled to the drivers'
+       median d2 (the majority's whenever it holds more than half the drivers): a split
+       always finds two groups, also in traffic where nobody is anomalous, and the law keeps
+       it from flagging the upper half of one group.
 
-    Never below the majority's cut of log d2 (``majority_cut``: Otsu's split, again above
-    while the drivers above are not a minority): where the two groups lie apart, as on dense
-    traffic recorded for minutes, the normal drivers' d2 has a longer tail than the law says
-    and the quantile alone flags some of them; the gap between the groups is where the cut
-    falls. Chosen by leave one family out on seed 0 of the families benchmark (picked in 20
-    of 21 folds; docs/results.md, "The chi-square score's features and threshold").
+    Chosen by leave one family out on seed 0 of the families benchmark over the law alone (at
+    the 95, 97.5 and 99 % quantiles), the cut of log d2 and the cut alone (docs/results.md,
+    "The chi-square score's features and threshold"): the law alone flags normal drivers in the
+    tail, which is longer than the law's wherever the features are known precisely.
     """
     from scipy.stats import chi2
 
@@ -220,11 +221,8 @@ def threshold_chi2(d2: FloatArray, dof: int, quantile: float = CHI2_QUANTILE) ->
     law = float(chi2.ppf(quantile, dof)) * max(scale, 0.0)
     if d2.size < 3:
         return law
-    log_d2 = np.log(d2 + _LOG_OFFSET)
-    return max(law, float(np.exp(majority_cut(log_d2, log_d2))) - _LOG_OFFSET)
-
-
-_LOG_OFFSET = 1e-9  # d2 = 0 (a driver at the centre) has a finite log
+    r = np.cbrt(d2)
+    return max(law, float(majority_cut(r, r)) ** 3)
 
 
 @dataclass(frozen=True)

@@ -24,22 +24,25 @@ from numpy.typing import NDArray
 
 from detection.metrics import f1, roc_auc
 from solver.occupancy import headway_quantile, robust_chi2
-from solver.thresholds import CHI2_QUANTILE, threshold_chi2
+from solver.thresholds import majority_cut, threshold_chi2
 
 FloatArray = NDArray[np.float64]
 COLUMNS = ("headway q10", "headway median", "accelerating or braking", "lane change")
-# name -> (the COLUMNS it reads, the chi-square quantile of its threshold, the rule: "default"
-# threshold_chi2 itself, "scaled" the law scaled to the median alone, "law" the chi-square law)
-CANDIDATES: dict[str, tuple[tuple[int, ...], float, str]] = {
-    "q10 + accel (default)": ((0, 2), CHI2_QUANTILE, "default"),
-    "q10 + accel, scaled law only": ((0, 2), CHI2_QUANTILE, "scaled"),
-    "q10 + accel, scaled law @0.975": ((0, 2), 0.975, "scaled"),
-    "q10 + accel, scaled law @0.99": ((0, 2), 0.99, "scaled"),
-    "q10 + accel, law": ((0, 2), CHI2_QUANTILE, "law"),
-    "q10": ((0,), CHI2_QUANTILE, "default"),
-    "accel": ((2,), CHI2_QUANTILE, "default"),
-    "q10 + accel + lane": ((0, 2, 3), CHI2_QUANTILE, "default"),
-    "q10 + median + accel": ((0, 1, 2), CHI2_QUANTILE, "default"),
+# name -> (the COLUMNS it reads, the threshold rule: "default" is threshold_chi2 itself, the
+# larger of the chi-square law's 95 % quantile (scaled to the drivers' median d2) and the
+# majority's cut of d2^(1/3); "law Q" the law's quantile Q alone; "log cut" the majority's cut
+# of log d2 with the law; "cut" the cut of d2^(1/3) alone)
+CANDIDATES: dict[str, tuple[tuple[int, ...], str]] = {
+    "q10 + accel (default)": ((0, 2), "default"),
+    "q10 + accel, law 0.95": ((0, 2), "law 0.95"),
+    "q10 + accel, law 0.975": ((0, 2), "law 0.975"),
+    "q10 + accel, law 0.99": ((0, 2), "law 0.99"),
+    "q10 + accel, log cut": ((0, 2), "log cut"),
+    "q10 + accel, cut": ((0, 2), "cut"),
+    "q10": ((0,), "default"),
+    "accel": ((2,), "default"),
+    "q10 + accel + lane": ((0, 2, 3), "default"),
+    "q10 + median + accel": ((0, 1, 2), "default"),
 }
 STORED = ("IRL default", "IRL regret", "IsolationForest")
 
@@ -81,17 +84,23 @@ def cell_columns(key: str, recordings: Path) -> tuple[list[str], FloatArray]:
     return [t.agent_id for t in tracks], X
 
 
-def score(X: FloatArray, quantile: float, rule: str) -> tuple[FloatArray, float]:
-    """The robust chi-square of the rows of X and its threshold at ``quantile`` by ``rule``."""
+def score(X: FloatArray, rule: str) -> tuple[FloatArray, float]:
+    """The robust chi-square of the rows of X and its threshold by ``rule`` (``CANDIDATES``)."""
     from scipy.stats import chi2
 
     fit = robust_chi2(X)
-    law = float(chi2.ppf(quantile, fit.dof))
-    if rule == "law":
-        return fit.d2, law
-    if rule == "scaled":
-        return fit.d2, law * float(np.median(fit.d2)) / float(chi2.ppf(0.5, fit.dof))
-    return fit.d2, threshold_chi2(fit.d2, fit.dof, quantile)
+    d2 = fit.d2
+    if rule == "default" or fit.dof == 0:
+        return d2, threshold_chi2(d2, fit.dof)
+    if rule == "cut":
+        r = np.cbrt(d2)
+        return d2, float(majority_cut(r, r)) ** 3
+    q = 0.95 if rule == "log cut" else float(rule.split()[1])
+    law = float(chi2.ppf(q, fit.dof)) * float(np.median(d2)) / float(chi2.ppf(0.5, fit.dof))
+    if rule == "log cut":
+        log_d2 = np.log(d2 + 1e-9)
+        return d2, max(law, float(np.exp(majority_cut(log_d2, log_d2))))
+    return d2, law
 
 
 def screen(cells: Path, recordings: Path) -> dict[str, dict[str, list[tuple[float, float]]]]:
@@ -109,8 +118,8 @@ def screen(cells: Path, recordings: Path) -> dict[str, dict[str, list[tuple[floa
             continue
         fam = first["family"]
         _, X = cell_columns(key, recordings)
-        for name, (cols, quantile, rule) in CANDIDATES.items():
-            d2, thr = score(X[:, list(cols)], quantile, rule)
+        for name, (cols, rule) in CANDIDATES.items():
+            d2, thr = score(X[:, list(cols)], rule)
             out[name][fam].append((roc_auc(y, d2), f1(y, d2 > thr)))
         for m in STORED:
             if m in rows:

@@ -3,12 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
-import pytest
 from scipy import stats
 
 from solver.discretize import Discretization
 from solver.occupancy import occupancy_features, robust_chi2
-from solver.thresholds import CHI2_QUANTILE, threshold_chi2
+from solver.thresholds import threshold_chi2
 
 DISC = Discretization(speed_cuts_mps=(), gap_mode="headway", headway_cuts_s=(1.0, 2.0, 3.0))
 
@@ -76,9 +75,13 @@ def test_a_feature_without_spread_is_left_out_and_few_drivers_still_score() -> N
     assert same.dof == 0 and np.all(same.d2 == 0) and threshold_chi2(same.d2, 0) == 0.0
 
 
-def test_the_threshold_is_the_scaled_chi_square_quantile() -> None:
-    d2 = stats.chi2.ppf(np.linspace(0.01, 0.99, 99), 4)
-    at = stats.chi2.ppf(CHI2_QUANTILE, 4)
-    assert threshold_chi2(d2, 4) == pytest.approx(at, rel=1e-9)
-    assert threshold_chi2(2 * d2, 4) == pytest.approx(2 * at, rel=1e-9)
-    assert threshold_chi2(d2, 4, 0.99) == pytest.approx(stats.chi2.ppf(0.99, 4), rel=1e-9)
+def test_the_threshold_is_the_majoritys_cut_of_the_cube_roots(rng: np.random.Generator) -> None:
+    normal = stats.chi2.rvs(2, size=80, random_state=1)
+    far = stats.chi2.rvs(2, size=20, random_state=2) + 60.0
+    thr = threshold_chi2(np.r_[normal, far], 2)
+    assert normal.max() < thr < far.min()  # the gap between the groups
+    # nobody anomalous: the split finds two groups anyway, the law keeps the flags to its tail
+    assert (normal > threshold_chi2(normal, 2)).sum() <= 8
+    law = stats.chi2.ppf(0.95, 2) * np.median(normal) / stats.chi2.ppf(0.5, 2)
+    assert threshold_chi2(normal, 2) >= law
+    assert threshold_chi2(np.zeros(3), 0) == 0.0
