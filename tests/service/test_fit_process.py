@@ -162,7 +162,13 @@ def _inputs(worker: SolveWorker) -> dict[str, Any]:
     snap = worker.store.snapshot()
     P = TransitionModel(DEFAULT_PIPELINE, snap.D, snap.n_agents).P()
     policies, visited = policies_of(snap.Q)
-    return {"P": P, "policies": policies, "visited": visited, "counts": snap.Q}
+    return {
+        "P": P,
+        "policies": policies,
+        "visited": visited,
+        "counts": snap.Q,
+        "disc": worker.store.disc,
+    }
 
 
 def test_a_child_killed_between_solves_is_replaced_cold(
