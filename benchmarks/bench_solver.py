@@ -124,8 +124,11 @@ def bench(N: int, seed: int, time_limit: float, merges: list[bool], solvers: lis
     changed = np.vstack([data.policies[k:], data.spare])  # the first k agents left, k arrived
     for merge in merges:
         for solver in solvers:
-            kw = dict(formulation=Formulation(merge_identical=merge), time_limit_s=time_limit,
-                      problem="partial")  # fmt: skip
+            kw = dict(
+                formulation=Formulation(merge_identical=merge),
+                time_limit_s=time_limit,
+                problem="partial",
+            )
             det, wall, err = fit(JointIRLDetector.paper(solver=solver, **kw), data, data.policies)
             print(row(N, f"cold {solver}", merge, det, wall, err), flush=True)
         # warm start as the service runs it (solver="auto": interior point + crossover cold,

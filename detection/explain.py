@@ -111,9 +111,14 @@ def _state_entry(
 
 
 def _summary(
-    what: str, score: float, thr: float, flagged: bool, top: dict[str, Any] | None,
-    contrib: FloatArray, dwell: dict[str, Any] | None,
-) -> str:  # fmt: skip
+    what: str,
+    score: float,
+    thr: float,
+    flagged: bool,
+    top: dict[str, Any] | None,
+    contrib: FloatArray,
+    dwell: dict[str, Any] | None,
+) -> str:
     """One sentence: flagged or not, the score (``what``: named, with its value) against the
     threshold, and the state that adds most (flagged, or over the threshold) or where the agent
     spends most time (otherwise)."""
@@ -188,12 +193,14 @@ def explain_agents(
         if avg is not None:
             compared = float(avg[i])
             what = f"{_metric_words(metric)} {compared:.3g} (averaged over solves; {score:.3g} now)"
-        out.append({
-            "summary": _summary(what, compared, thr, bool(flags[i]), first, contrib[i], dwell),
-            "metric": metric,
-            "score": round(score, 12),
-            "states": states,
-        })  # fmt: skip
+        out.append(
+            {
+                "summary": _summary(what, compared, thr, bool(flags[i]), first, contrib[i], dwell),
+                "metric": metric,
+                "score": round(score, 12),
+                "states": states,
+            }
+        )
     return out
 
 
@@ -215,9 +222,15 @@ def _agent_states(
 
     def entry(s: int) -> dict[str, Any]:
         return _state_entry(
-            voc, s, float(contrib[s]), float(share[s]), float(maj_share[s]), int(acts[s]),
-            int(maj_a[s]), int(gap_of_v[voc.parts[s][0]]),
-        )  # fmt: skip
+            voc,
+            s,
+            float(contrib[s]),
+            float(share[s]),
+            float(maj_share[s]),
+            int(acts[s]),
+            int(maj_a[s]),
+            int(gap_of_v[voc.parts[s][0]]),
+        )
 
     states = [entry(s) for s in _pick_states(contrib, share, top)]
     return states, entry(int(np.argmax(share))) if scored else None

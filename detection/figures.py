@@ -40,16 +40,26 @@ def require_matplotlib() -> Any:
 
 
 def _scores_panel(
-    ax: Any, ids: list[str], scores: FloatArray, threshold: float, flagged: NDArray[np.bool_],
+    ax: Any,
+    ids: list[str],
+    scores: FloatArray,
+    threshold: float,
+    flagged: NDArray[np.bool_],
     metric: str,
-) -> None:  # fmt: skip
+) -> None:
     order = np.argsort(-scores, kind="stable")
     x = np.arange(scores.size)
     colors = np.where(flagged[order], "tab:red", "tab:gray")
     ax.bar(x, scores[order], color=colors, width=0.85)
     ax.axhline(threshold, color="black", linestyle="--", linewidth=1.0)
-    ax.text(x[-1] if x.size else 0, threshold, f" threshold {threshold:.3g}", va="bottom",
-            ha="right", fontsize=8)  # fmt: skip
+    ax.text(
+        x[-1] if x.size else 0,
+        threshold,
+        f" threshold {threshold:.3g}",
+        va="bottom",
+        ha="right",
+        fontsize=8,
+    )
     n_flag = int(flagged.sum())
     ax.set_title(f"{metric}: {n_flag} of {scores.size} agents flagged (red)", fontsize=10)
     ax.set_ylabel(metric.replace("_", " "))
@@ -72,14 +82,27 @@ def _r0_panels(
     lo, hi = float(r0.min()), float(r0.max())
     image = None
     for k, ax in enumerate(axes):
-        image = ax.imshow(grid[k], cmap="viridis", vmin=lo, vmax=hi if hi > lo else lo + 1e-9,
-                          origin="lower", aspect="auto")  # fmt: skip
+        image = ax.imshow(
+            grid[k],
+            cmap="viridis",
+            vmin=lo,
+            vmax=hi if hi > lo else lo + 1e-9,
+            origin="lower",
+            aspect="auto",
+        )
         for i in range(shape[1]):
             for j in range(shape[2]):
                 if not vis[k, i, j]:
                     ax.add_patch(_hatch(j, i))
-                ax.text(j, i, f"{grid[k, i, j]:.2g}", ha="center", va="center", fontsize=7,
-                        color="white" if grid[k, i, j] < (lo + hi) / 2 else "black")  # fmt: skip
+                ax.text(
+                    j,
+                    i,
+                    f"{grid[k, i, j]:.2g}",
+                    ha="center",
+                    va="center",
+                    fontsize=7,
+                    color="white" if grid[k, i, j] < (lo + hi) / 2 else "black",
+                )
         ax.set_xticks(range(shape[2]), [t for t, _, _ in g_bins], fontsize=7)
         ax.set_xlabel("time headway" if headway else "gap to the leader")
         ax.set_yticks(range(shape[1]), [t for t, _, _ in dv_bins], fontsize=7)
@@ -93,8 +116,9 @@ def _r0_panels(
 def _hatch(j: int, i: int) -> Any:
     from matplotlib.patches import Rectangle
 
-    return Rectangle((j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///", edgecolor="white",
-                     linewidth=0)  # fmt: skip
+    return Rectangle(
+        (j - 0.5, i - 0.5), 1, 1, fill=False, hatch="///", edgecolor="white", linewidth=0
+    )
 
 
 def plot_detection(
@@ -114,8 +138,14 @@ def plot_detection(
     n_v = len(disc.speed_cuts_mps) + 1
     fig = plt.figure(figsize=(max(9.0, 3.2 * n_v), 8.0), layout="constrained")
     top, bottom = fig.subfigures(2, 1, height_ratios=[1.0, 1.1])
-    _scores_panel(top.subplots(), agent_ids, np.asarray(scores, dtype=np.float64),
-                  float(threshold), np.asarray(flagged, dtype=bool), metric)  # fmt: skip
+    _scores_panel(
+        top.subplots(),
+        agent_ids,
+        np.asarray(scores, dtype=np.float64),
+        float(threshold),
+        np.asarray(flagged, dtype=bool),
+        metric,
+    )
     axes = list(np.atleast_1d(bottom.subplots(1, n_v, sharey=True)))
     _r0_panels(bottom, axes, np.asarray(r0, dtype=np.float64), disc, np.asarray(seen, bool))
     out = Path(path)

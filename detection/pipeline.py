@@ -75,9 +75,13 @@ def track_transitions(
     disc = cfg.disc
     if not cfg.sample_period_s:
         return disc.transitions(
-            track.t_s, track.speed_mps, track.accel_mps2, track.lane, track.leader_speed_mps,
+            track.t_s,
+            track.speed_mps,
+            track.accel_mps2,
+            track.lane,
+            track.leader_speed_mps,
             track.gap_m,
-        )  # fmt: skip
+        )
     inner = replace(disc, max_step_s=float("inf"))
     parts = []
     for seg in track.segments(disc.max_step_s):

@@ -116,9 +116,16 @@ def label_scores(det: Detection, labels: dict[str, bool]) -> dict[str, Any]:
     precision = tp / (tp + fp) if tp + fp else None
     recall = tp / (tp + fn) if tp + fn else None
     f1 = 2 * tp / (2 * tp + fp + fn) if tp + fp + fn else None
-    return {"labelled": len(pairs), "anomalous": tp + fn, "true_positives": tp,
-            "false_positives": fp, "false_negatives": fn, "precision": precision,
-            "recall": recall, "f1": f1}  # fmt: skip
+    return {
+        "labelled": len(pairs),
+        "anomalous": tp + fn,
+        "true_positives": tp,
+        "false_positives": fp,
+        "false_negatives": fn,
+        "precision": precision,
+        "recall": recall,
+        "f1": f1,
+    }
 
 
 def label_line(scores: dict[str, Any]) -> str:

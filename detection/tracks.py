@@ -69,9 +69,14 @@ class AgentTrack:
     def piece(self, idx: slice) -> AgentTrack:
         """The samples in ``idx``."""
         return AgentTrack(
-            self.agent_id, self.t_s[idx], self.speed_mps[idx], self.accel_mps2[idx],
-            self.lane[idx], self.leader_speed_mps[idx], self.gap_m[idx],
-        )  # fmt: skip
+            self.agent_id,
+            self.t_s[idx],
+            self.speed_mps[idx],
+            self.accel_mps2[idx],
+            self.lane[idx],
+            self.leader_speed_mps[idx],
+            self.gap_m[idx],
+        )
 
     def subsample(self, period_s: float) -> AgentTrack:
         """Keep the samples that start a new period of ``period_s`` seconds (greedy, in time order).

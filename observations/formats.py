@@ -38,8 +38,13 @@ def read_recording(
         if not o.length_m > 0:
             raise ValueError(f"--length must be > 0, got {o.length_m:g}")
         lengths = vtype_lengths(o.vtypes) if o.vtypes else None
-        return read_fcd(path, length_m=o.length_m, vtype_length_m=lengths,
-                        anomalous_vtype=o.anomalous_vtype, labels=labels)  # fmt: skip
+        return read_fcd(
+            path,
+            length_m=o.length_m,
+            vtype_length_m=lengths,
+            anomalous_vtype=o.anomalous_vtype,
+            labels=labels,
+        )
     if fmt == "highd":
         return read_highd(path, labels=labels)
     if fmt == "ngsim":

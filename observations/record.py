@@ -18,8 +18,19 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
-FIELDS = ("agent_id", "t", "speed", "accel", "lane", "leader_id", "leader_speed", "gap", "x", "y",
-          "pos")  # fmt: skip
+FIELDS = (
+    "agent_id",
+    "t",
+    "speed",
+    "accel",
+    "lane",
+    "leader_id",
+    "leader_speed",
+    "gap",
+    "x",
+    "y",
+    "pos",
+)
 POSITION_FIELDS = ("x", "y", "pos")  # optional, never used by the detector
 
 # The closed range [lo, hi] of every numeric field. lane: an index that fits any packed integer

@@ -130,9 +130,15 @@ def _numeric_columns(
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")  # numpy warns on an empty file
-            data = np.loadtxt(path, dtype=np.float64, delimiter=None if whitespace else ",",
-                              skiprows=first_line - 1, usecols=use,
-                              ndmin=2, encoding="utf-8")  # fmt: skip
+            data = np.loadtxt(
+                path,
+                dtype=np.float64,
+                delimiter=None if whitespace else ",",
+                skiprows=first_line - 1,
+                usecols=use,
+                ndmin=2,
+                encoding="utf-8",
+            )
     except (ValueError, UserWarning):
         return None
     n = data.shape[0]

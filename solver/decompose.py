@@ -235,16 +235,28 @@ class BendersSolver:
             status = "iteration_limit"
         remote = [run.backend, *self._parts]  # what a placement's backends counted
         self.stats = BendersStats(
-            run.rounds, len(run.master.cut_of_row), reused, float(run.lb), float(run.ub),
-            run.t_sub, run.t_master, t_split, run.it_sub, run.it_master, warm_blocks,
-            sample_rounds, new_rounds, self._backend_name(),
+            run.rounds,
+            len(run.master.cut_of_row),
+            reused,
+            float(run.lb),
+            float(run.ub),
+            run.t_sub,
+            run.t_master,
+            t_split,
+            run.it_sub,
+            run.it_master,
+            warm_blocks,
+            sample_rounds,
+            new_rounds,
+            self._backend_name(),
             sum(float(getattr(b, "transfer_s", 0.0)) for b in remote),
             sum(int(getattr(b, "retried", 0)) for b in remote),
             sum(int(getattr(b, "shipped", 0)) for b in remote),
             sum(float(getattr(b, "cpu_s", 0.0)) for b in remote)
-            if self.placement is not None else run.cpu_sub,
+            if self.placement is not None
+            else run.cpu_sub,
             run.cpu_master,
-        )  # fmt: skip
+        )
         info = SolveInfo(
             status=status,
             seconds=time.perf_counter() - t0,
@@ -295,10 +307,14 @@ class BendersSolver:
         idx = np.arange(0, K, self.sample)
         sub = _sub_program(lp, idx)
         inner = BendersSolver(
-            gap=self.gap, batch_size=self.batch_size, penalty=self.penalty,
-            max_rounds=self.max_rounds, sample=self.sample, threads=self.threads,
+            gap=self.gap,
+            batch_size=self.batch_size,
+            penalty=self.penalty,
+            max_rounds=self.max_rounds,
+            sample=self.sample,
+            threads=self.threads,
             placement=self.placement,
-        )  # fmt: skip
+        )
         inner._thread_pool = self._threads()  # shared, so closed by this solver only
         # the inner solve prunes its pool and book to the sample's blocks: give it copies
         inner.pool = self.pool.subset(set(fingerprints(sub)))
@@ -336,10 +352,17 @@ class BendersSolver:
         ns = split.shared.size
         y = np.clip(np.zeros(ns) if self._y is None or self._y.size != ns else self._y, lo, hi)
         run = _Run(
-            split, backend, groups, inverse, keys,
-            np.unique(theta_of_block, return_index=True)[1], weight, master, y,
+            split,
+            backend,
+            groups,
+            inverse,
+            keys,
+            np.unique(theta_of_block, return_index=True)[1],
+            weight,
+            master,
+            y,
             np.full(len(keys), -np.inf),
-        )  # fmt: skip
+        )
         if all(k in self.pool.a for k in keys):  # every block has cuts: start at the master's
             self._master_step(run)
         return run, reused, warm_blocks

@@ -110,8 +110,9 @@ def fit_inputs(
     (N, n), m = pi.shape, P.shape[0]
     q = None if counts is None else _counts(counts, (N, n, m))
     if disc is not None and (disc.n_states, disc.n_actions) != (n, m):
-        raise ValueError(f"disc: has {disc.n_states} states and {disc.n_actions} actions, "
-                         f"the model {n} and {m}")  # fmt: skip
+        raise ValueError(
+            f"disc: has {disc.n_states} states and {disc.n_actions} actions, the model {n} and {m}"
+        )
     ref = None if dwelling is None else _dwelling(dwelling, n)
     if not np.any(pi >= 0):
         raise ValueError("policies: no agent visited any state")

@@ -76,8 +76,9 @@ class Formulation:
         if not (np.isfinite(rho) and rho > 0):
             raise ValueError(f"formulation.slack_penalty: must be a finite number > 0, got {rho}")
         null = self.null_action
-        if null is not None and (isinstance(null, bool) or not isinstance(null, int | np.integer)
-                                 or null < 0):  # fmt: skip
+        if null is not None and (
+            isinstance(null, bool) or not isinstance(null, int | np.integer) or null < 0
+        ):
             raise ValueError(f"formulation.null_action: must be an integer >= 0, got {null!r}")
         for name in ("elastic", "drop_uninformative", "normalize", "merge_identical"):
             if not isinstance(getattr(self, name), bool | np.bool_):

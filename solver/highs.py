@@ -318,15 +318,22 @@ class LPHandle:
         self._h = _new_highs()
         n_row, n_col = A.shape
         status = self._h.passModel(
-            n_col, n_row, int(A.nnz), 1, 1, 0.0,
+            n_col,
+            n_row,
+            int(A.nnz),
+            1,
+            1,
+            0.0,
             np.ascontiguousarray(c, dtype=np.float64),
             np.ascontiguousarray(col_lower, dtype=np.float64),
             np.ascontiguousarray(col_upper, dtype=np.float64),
             np.ascontiguousarray(row_lower, dtype=np.float64),
             np.ascontiguousarray(row_upper, dtype=np.float64),
-            A.indptr.astype(np.int32), A.indices.astype(np.int32), A.data.astype(np.float64),
+            A.indptr.astype(np.int32),
+            A.indices.astype(np.int32),
+            A.data.astype(np.float64),
             np.zeros(n_col, dtype=np.int32),
-        )  # fmt: skip
+        )
         if int(status) < 0:
             raise ValueError(f"HiGHS rejected the model (passModel status {status})")
         self._h.setOptionValue("solver", "simplex")
@@ -348,10 +355,14 @@ class LPHandle:
         """Append rows (``rows`` CSR with ``n_cols`` columns); they enter basic."""
         k = int(rows.shape[0])
         self._h.addRows(
-            k, np.ascontiguousarray(lower, float), np.ascontiguousarray(upper, float),
-            int(rows.nnz), rows.indptr[:-1].astype(np.int32), rows.indices.astype(np.int32),
+            k,
+            np.ascontiguousarray(lower, float),
+            np.ascontiguousarray(upper, float),
+            int(rows.nnz),
+            rows.indptr[:-1].astype(np.int32),
+            rows.indices.astype(np.int32),
             rows.data.astype(np.float64),
-        )  # fmt: skip
+        )
         self.n_rows += k
 
     def set_basis(self, cols: IntArray, rows: IntArray) -> bool:

@@ -86,9 +86,12 @@ class Master:
         if k == 0:
             return
         rows = sparse.hstack(
-            [sparse.csr_array(-g), sparse.csr_array((np.ones(k), (np.arange(k), j)),
-                                                    shape=(k, self.J))], format="csr"
-        )  # fmt: skip
+            [
+                sparse.csr_array(-g),
+                sparse.csr_array((np.ones(k), (np.arange(k), j)), shape=(k, self.J)),
+            ],
+            format="csr",
+        )
         self.h.add_rows(a, np.full(k, np.inf), sparse.csr_array(rows))
         self.cut_of_row.extend(zip(j.tolist(), index, strict=True))
 

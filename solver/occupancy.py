@@ -109,6 +109,7 @@ class RobustFit:
 
 def robust_chi2(X: FloatArray, seed: int = 0) -> RobustFit:
     """Minimum covariance determinant fit of the features X (N, p); d2 of every row."""
+    from scipy.stats import median_abs_deviation
     from sklearn.covariance import MinCovDet
 
     X = np.asarray(X, dtype=np.float64)
@@ -130,7 +131,7 @@ def robust_chi2(X: FloatArray, seed: int = 0) -> RobustFit:
             mcd = None
     if mcd is None:  # too few drivers, or too alike, for a covariance: each feature's robust spread
         loc = np.median(Z, axis=0)
-        S = np.diag((np.median(np.abs(Z - loc), axis=0) * _MAD_SCALE) ** 2)
+        S = np.diag((median_abs_deviation(Z, axis=0) * _MAD_SCALE) ** 2)
     else:
         loc, S = mcd.location_, mcd.covariance_
     var = np.diag(S)

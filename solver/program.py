@@ -329,9 +329,13 @@ def dwelling_rows(P: FloatArray, layout: VariableLayout, gamma: float) -> RowBlo
     W = layout.start("W")
     rows, cols, vals = _bellman_bound(P, ss, aa, lambda r, s2: W + s2, layout, gamma)
     return RowBlock(
-        rows, cols, vals, np.zeros(n_rows), np.full(n_rows, np.inf),
+        rows,
+        cols,
+        vals,
+        np.zeros(n_rows),
+        np.full(n_rows, np.inf),
         np.array([0, n_rows], dtype=np.int64),
-    )  # fmt: skip
+    )
 
 
 def distance_rows(layout: VariableLayout) -> tuple[RowBlock, RowBlock]:

@@ -275,8 +275,9 @@ class RayBatches:
         computing = 0.0
         for _ in range(MAX_RESTARTS + 2):
             order = sorted(pending)
-            refs = [self._p.actors[a].solve.remote(y, [self.keys[i] for i in pending[a]])
-                    for a in order]  # fmt: skip
+            refs = [
+                self._p.actors[a].solve.remote(y, [self.keys[i] for i in pending[a]]) for a in order
+            ]
             again: dict[int, list[int]] = {}
             for a, (res, missing, seconds, cpu) in zip(order, _get(refs, "a round"), strict=True):
                 if missing:

@@ -250,9 +250,13 @@ def split_program(lp: LinearProgram, penalty: float) -> Split:
     A = sparse.hstack([Ar[:, col_order], A_art], format="csr")
     c = np.concatenate([lp.c[col_order] / weight[blk_of_col], np.full(n_art, penalty)])
     srows = np.concatenate(
-        [np.arange(lp.rows.slice(f).start, lp.rows.slice(f).stop) for f in SHARED_ROW_FAMILIES
-         if f in lp.rows.starts] or [np.zeros(0, dtype=np.int64)]
-    ).astype(np.int64)  # fmt: skip
+        [
+            np.arange(lp.rows.slice(f).start, lp.rows.slice(f).stop)
+            for f in SHARED_ROW_FAMILIES
+            if f in lp.rows.starts
+        ]
+        or [np.zeros(0, dtype=np.int64)]
+    ).astype(np.int64)
     As = lp.A.tocsr()[srows]
     return Split(
         shared=shared,

@@ -100,8 +100,9 @@ def mad_fence(s: FloatArray, k: float = AUTO_K) -> float:
     """median + k * 1.4826 * MAD: the robust z-score fence, the textbook label-free outlier rule
     for a score without a threshold of its own (step 3 of ``threshold_auto``, the fallback of
     ``threshold_regret``; the families benchmark's baselines use it too)."""
-    med = float(np.median(s))
-    return med + k * _MAD_SCALE * float(np.median(np.abs(s - med)))
+    from scipy.stats import median_abs_deviation
+
+    return float(np.median(s)) + k * _MAD_SCALE * float(median_abs_deviation(s))
 
 
 def threshold_auto(

@@ -291,8 +291,11 @@ def run_detect(args: argparse.Namespace) -> int:
             model = load_model(args.model)
             # the discretisation, sampling and prior come from the model file; the per-agent
             # filters are detection-time choices with the project defaults
-            base = replace(model.cfg, min_transitions=DEFAULT_PIPELINE.min_transitions,
-                           min_state_samples=DEFAULT_PIPELINE.min_state_samples)  # fmt: skip
+            base = replace(
+                model.cfg,
+                min_transitions=DEFAULT_PIPELINE.min_transitions,
+                min_state_samples=DEFAULT_PIPELINE.min_state_samples,
+            )
             cfg = config_from_args(args, base)
             if cfg.disc != model.cfg.disc or cfg.sample_period_s != model.cfg.sample_period_s:
                 return _fail(

@@ -160,8 +160,14 @@ def _short_agents(batches: list[list[dict[str, Any]]]) -> list[dict[str, Any]]:
     seen 5 times: left out)."""
     times = [o["t"] for b in batches for o in b]
     t_mid = (min(times) + max(times)) / 2  # [s]
-    one = {"speed": 30.0, "accel": 0.0, "lane": 0, "leader_id": None, "leader_speed": None,
-           "gap": None}  # fmt: skip
+    one = {
+        "speed": 30.0,
+        "accel": 0.0,
+        "lane": 0,
+        "leader_id": None,
+        "leader_speed": None,
+        "gap": None,
+    }
     return [
         {"agent_id": aid, "t": t_mid + k, **one}
         for aid, n in (("probe-steady", 8), ("probe-brief", 4))

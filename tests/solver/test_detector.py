@@ -109,9 +109,12 @@ def test_the_bare_class_is_the_project_default_and_paper_the_papers() -> None:
     )
     assert det.threshold == "auto" and det.formulation == Formulation()
     assert dict(PAPER) == {
-        "score": "distance", "action_cost": False, "beta": 0.001, "unvisited": "mean",
+        "score": "distance",
+        "action_cost": False,
+        "beta": 0.001,
+        "unvisited": "mean",
         "dwell_weight": 0.0,
-    }  # fmt: skip
+    }
     assert all(getattr(paper, k) == v for k, v in PAPER.items())
     # the preset holds only what differs; everything else is the bare class's
     same = {k: v for k, v in vars(det).items() if k not in PAPER and not k.startswith("_")}
