@@ -208,10 +208,11 @@ def threshold_chi2(d2: FloatArray, dof: int, quantile: float = CHI2_QUANTILE) ->
        always finds two groups, also in traffic where nobody is anomalous, and the law keeps
        it from flagging the upper half of one group.
 
-    Chosen by leave one family out on seed 0 of the families benchmark over the law alone (at
-    the 95, 97.5 and 99 % quantiles), the cut of log d2 and the cut alone (docs/results.md,
-    "The chi-square score's features and threshold"): the law alone flags normal drivers in the
-    tail, which is longer than the law's wherever the features are known precisely.
+    Measured on seed 0 of the families benchmark (docs/results.md, "The chi-square score's
+    features and threshold"): F1 0.58, against 0.51-0.54 for the law alone (at the 95, 97.5
+    and 99 % quantiles), whose tail flags normal drivers wherever the features are known
+    precisely, and 0.56 for the cut of log d2. The cut alone is 0.01 higher there, on cells
+    that all hold anomalous drivers; in traffic with none it flags close to half.
     """
     from scipy.stats import chi2
 
