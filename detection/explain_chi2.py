@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detection.explain import _agent_states, _Majority
-from detection.words import gap_cuts_of, vocabulary
+from detection.words import vocabulary
 from solver.discretize import Discretization
 
 FloatArray = NDArray[np.float64]
@@ -37,7 +37,7 @@ def _pct(x: float) -> str:
 def feature_text(disc: Discretization, label: str, value: float, majority: float) -> str:
     """What feature ``label`` of ``solver.occupancy`` says of a driver, with the majority's."""
     if label == "headway q10":
-        cuts = gap_cuts_of(disc)
+        cuts = disc.gap_cuts
         unit = "s" if disc.gap_mode == "headway" else "m"
         what = "a time headway" if unit == "s" else "a gap"
         if value >= cuts[-1]:

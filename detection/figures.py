@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detection.fitting import Detection
-from detection.words import bin_ranges, gap_cuts_of
+from detection.words import bin_ranges
 from solver.discretize import Discretization
 
 FloatArray = NDArray[np.float64]
@@ -76,7 +76,7 @@ def _r0_panels(
     headway = disc.gap_mode == "headway"
     v_bins = bin_ranges(disc.speed_cuts_mps, "m/s")
     dv_bins = bin_ranges(disc.dv_cuts_mps, "m/s")
-    g_bins = bin_ranges(gap_cuts_of(disc), "s" if headway else "m")
+    g_bins = bin_ranges(disc.gap_cuts, "s" if headway else "m")
     shape = (len(v_bins), len(dv_bins), len(g_bins))
     grid, vis = r0.reshape(shape), seen.reshape(shape)
     lo, hi = float(r0.min()), float(r0.max())

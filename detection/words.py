@@ -61,13 +61,8 @@ def _dv_words(lo: float, hi: float) -> str:
 def state_parts(disc: Discretization, s: int) -> tuple[int, int, int]:
     """(speed bin, relative-speed bin, gap bin) of state ``s`` (solver.discretize's order)."""
     n_dv = len(disc.dv_cuts_mps) + 1
-    n_gap = len(gap_cuts_of(disc)) + 1
+    n_gap = len(disc.gap_cuts) + 1
     return s // (n_dv * n_gap), (s // n_gap) % n_dv, s % n_gap
-
-
-def gap_cuts_of(disc: Discretization) -> tuple[float, ...]:
-    """The cuts of the third state dimension: the gap [m], or the time headway [s]."""
-    return disc.headway_cuts_s if disc.gap_mode == "headway" else disc.gap_cuts_m
 
 
 def speed_words(disc: Discretization, i_v: int) -> str:
@@ -81,7 +76,7 @@ def speed_words(disc: Discretization, i_v: int) -> str:
 def gap_words(disc: Discretization, i_gap: int) -> str:
     """The gap bin in words; the top bin also holds the samples without a leader."""
     headway = disc.gap_mode == "headway"
-    bins = bin_ranges(gap_cuts_of(disc), "s" if headway else "m")
+    bins = bin_ranges(disc.gap_cuts, "s" if headway else "m")
     text, lo, hi = bins[i_gap]
     what = "a time headway" if headway else "a gap"
     words = f"{what} {text}" if lo == -np.inf else f"{what} of {text}"
@@ -143,9 +138,9 @@ def vocabulary(disc: Discretization) -> Vocabulary:
         disc.state_labels(),
         disc.action_labels(),
         [state_words(disc, s) for s in range(n)],
-        [gap_words(disc, g) for g in range(len(gap_cuts_of(disc)) + 1)],
+        [gap_words(disc, g) for g in range(len(disc.gap_cuts) + 1)],
         [action_words(disc, a) for a in range(m)],
         [action_words(disc, a, plural=True) for a in range(m)],
         [state_parts(disc, s) for s in range(n)],
-        (len(disc.speed_cuts_mps) + 1, len(disc.dv_cuts_mps) + 1, len(gap_cuts_of(disc)) + 1),
+        (len(disc.speed_cuts_mps) + 1, len(disc.dv_cuts_mps) + 1, len(disc.gap_cuts) + 1),
     )

@@ -79,11 +79,12 @@ class Discretization:
             object.__setattr__(self, name, cuts)
         if not self.max_step_s > 0:
             raise ValueError("max_step_s must be > 0")
-        shape = (len(self.speed_cuts_mps) + 1, len(self.dv_cuts_mps) + 1, len(self._gap_cuts) + 1)
+        shape = (len(self.speed_cuts_mps) + 1, len(self.dv_cuts_mps) + 1, len(self.gap_cuts) + 1)
         object.__setattr__(self, "_shape", shape)
 
     @property
-    def _gap_cuts(self) -> tuple[float, ...]:
+    def gap_cuts(self) -> tuple[float, ...]:
+        """The cuts of the third state dimension: the gap [m], or the time headway [s]."""
         return self.headway_cuts_s if self.gap_mode == "headway" else self.gap_cuts_m
 
     @property
@@ -108,7 +109,7 @@ class Discretization:
 
     def gap_bin_labels(self) -> list[str]:
         """Labels of the gap (or headway) bins, e.g. ``thw1..1.5``."""
-        return _bin_labels("thw" if self.gap_mode == "headway" else "gap", self._gap_cuts)
+        return _bin_labels("thw" if self.gap_mode == "headway" else "gap", self.gap_cuts)
 
     def accel_bin_labels(self) -> list[str]:
         """Labels of the acceleration bins: decel/keep/accel for three, ``a0``... otherwise."""
@@ -143,7 +144,7 @@ class Discretization:
         g = np.nan_to_num(gap)
         if self.gap_mode == "headway":
             g = g / np.maximum(np.nan_to_num(speed), 0.1)
-        cuts = self._gap_cuts
+        cuts = self.gap_cuts
         i_gap = np.where(no_leader, len(cuts), np.digitize(g, cuts))
         _, n_dv, n_gap = self._shape
         index: IntArray = (i_v * (n_dv * n_gap) + i_dv * n_gap + i_gap).astype(np.int64)

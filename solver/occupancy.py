@@ -70,18 +70,24 @@ def headway_quantile(follow: FloatArray, cuts: tuple[float, ...], q: float) -> F
     return out
 
 
-def occupancy_features(counts: FloatArray, disc: Discretization) -> OccupancyFeatures:
-    """The features of the module docstring from counts (N, n, m) on ``disc``'s states."""
+def marginals(counts: FloatArray, disc: Discretization) -> tuple[FloatArray, FloatArray]:
+    """From counts (N, n, m) on ``disc``'s states: the samples (N, bins - 1) per headway (or
+    gap) bin while following (the top bin, no leader or too far, left out) and the samples
+    (N, 2, acceleration bins) per lane part (keep, change) and acceleration bin."""
     Q = np.asarray(counts, dtype=np.float64)
     N = Q.shape[0]
     n_v, n_dv, n_g = disc.shape
-    n_acc = disc.n_accel_bins
-    cuts = disc.headway_cuts_s if disc.gap_mode == "headway" else disc.gap_cuts_m
-    by_gap = Q.sum(axis=2).reshape(N, n_v * n_dv, n_g).sum(axis=1)  # (N, n_g) samples per bin
-    q10 = headway_quantile(by_gap[:, :-1], cuts, HEADWAY_QUANTILE)  # the top bin: not following
-    acts = Q.sum(axis=1).reshape(N, 2, n_acc).sum(axis=1)  # (N, acceleration bins)
-    total = np.maximum(acts.sum(axis=1), 1.0)
-    changing = 1.0 - acts[:, n_acc // 2] / total
+    by_gap = Q.sum(axis=2).reshape(N, n_v * n_dv, n_g).sum(axis=1)  # (N, n_g)
+    return by_gap[:, :-1], Q.sum(axis=1).reshape(N, 2, disc.n_accel_bins)
+
+
+def occupancy_features(counts: FloatArray, disc: Discretization) -> OccupancyFeatures:
+    """The features of the module docstring from counts (N, n, m) on ``disc``'s states."""
+    follow, acts = marginals(counts, disc)
+    q10 = headway_quantile(follow, disc.gap_cuts, HEADWAY_QUANTILE)
+    by_accel = acts.sum(axis=1)  # (N, acceleration bins)
+    total = np.maximum(by_accel.sum(axis=1), 1.0)
+    changing = 1.0 - by_accel[:, disc.n_accel_bins // 2] / total
     unit = "s" if disc.gap_mode == "headway" else "m"
     return OccupancyFeatures(np.column_stack([q10, changing]), LABELS, unit)
 

@@ -214,17 +214,23 @@ def threshold_chi2(d2: FloatArray, dof: int, quantile: float = CHI2_QUANTILE) ->
     precisely, and 0.56 for the cut of log d2. The cut alone is 0.01 higher there, on cells
     that all hold anomalous drivers; in traffic with none it flags close to half.
     """
-    from scipy.stats import chi2
-
     d2 = _scores(d2)
     if dof <= 0 or d2.size == 0:
         return 0.0  # no feature varies: nobody stands out
-    scale = float(np.median(d2)) / float(chi2.ppf(0.5, dof))
-    law = float(chi2.ppf(quantile, dof)) * max(scale, 0.0)
+    law = chi2_law(d2, dof, quantile)
     if d2.size < 3:
         return law
     r = np.cbrt(d2)
     return max(law, float(majority_cut(r, r)) ** 3)
+
+
+def chi2_law(d2: FloatArray, dof: int, quantile: float) -> float:
+    """The chi-square law's ``quantile`` with ``dof`` degrees of freedom, scaled to the median
+    of d2 (step 2 of ``threshold_chi2``)."""
+    from scipy.stats import chi2
+
+    scale = float(np.median(d2)) / float(chi2.ppf(0.5, dof))
+    return float(chi2.ppf(quantile, dof)) * max(scale, 0.0)
 
 
 @dataclass(frozen=True)

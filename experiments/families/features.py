@@ -23,8 +23,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detection.metrics import f1, roc_auc
-from solver.occupancy import headway_quantile, robust_chi2
-from solver.thresholds import majority_cut, threshold_chi2
+from solver.occupancy import headway_quantile, marginals, occupancy_features, robust_chi2
+from solver.thresholds import chi2_law, majority_cut, threshold_chi2
 
 FloatArray = NDArray[np.float64]
 COLUMNS = ("headway q10", "headway median", "accelerating or braking", "lane change")
@@ -48,20 +48,13 @@ STORED = ("IRL default", "IRL regret", "IsolationForest")
 
 
 def columns(counts: FloatArray, disc: Any) -> FloatArray:
-    """(N, 4) the ``COLUMNS`` of every driver from counts (N, n, m) on ``disc``'s states."""
-    Q = np.asarray(counts, dtype=np.float64)
-    N = Q.shape[0]
-    n_v, n_dv, n_g = disc.shape
-    n_acc = disc.n_accel_bins
-    cuts = disc.headway_cuts_s if disc.gap_mode == "headway" else disc.gap_cuts_m
-    follow = Q.sum(axis=2).reshape(N, n_v * n_dv, n_g).sum(axis=1)[:, :-1]
-    acts = Q.sum(axis=1).reshape(N, 2, n_acc)  # (N, lane part, acceleration part)
-    total = np.maximum(acts.sum(axis=(1, 2)), 1.0)
-    accel = 1.0 - acts[:, :, n_acc // 2].sum(axis=1) / total
-    lane = acts[:, 1].sum(axis=1) / total
-    q10 = headway_quantile(follow, cuts, 0.1)
-    q50 = headway_quantile(follow, cuts, 0.5)
-    return np.column_stack([q10, q50, accel, lane])
+    """(N, 4) the ``COLUMNS`` of every driver from counts (N, n, m) on ``disc``'s states: the
+    default's two features (``occupancy_features``) and two more from the same marginals."""
+    default = occupancy_features(counts, disc).X  # headway q10, accelerating or braking
+    follow, acts = marginals(counts, disc)
+    lane = acts[:, 1].sum(axis=1) / np.maximum(acts.sum(axis=(1, 2)), 1.0)
+    q50 = headway_quantile(follow, disc.gap_cuts, 0.5)
+    return np.column_stack([default[:, 0], q50, default[:, 1], lane])
 
 
 def cell_columns(key: str, recordings: Path) -> tuple[list[str], FloatArray]:
@@ -86,8 +79,6 @@ def cell_columns(key: str, recordings: Path) -> tuple[list[str], FloatArray]:
 
 def score(X: FloatArray, rule: str) -> tuple[FloatArray, float]:
     """The robust chi-square of the rows of X and its threshold by ``rule`` (``CANDIDATES``)."""
-    from scipy.stats import chi2
-
     fit = robust_chi2(X)
     d2 = fit.d2
     if rule == "default" or fit.dof == 0:
@@ -95,8 +86,7 @@ def score(X: FloatArray, rule: str) -> tuple[FloatArray, float]:
     if rule == "cut":
         r = np.cbrt(d2)
         return d2, float(majority_cut(r, r)) ** 3
-    q = 0.95 if rule == "log cut" else float(rule.split()[1])
-    law = float(chi2.ppf(q, fit.dof)) * float(np.median(d2)) / float(chi2.ppf(0.5, fit.dof))
+    law = chi2_law(d2, fit.dof, 0.95 if rule == "log cut" else float(rule.split()[1]))
     if rule == "log cut":
         log_d2 = np.log(d2 + 1e-9)
         return d2, max(law, float(np.exp(majority_cut(log_d2, log_d2))))
