@@ -5,13 +5,11 @@ states) ranks near chance."""
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from sumo_runs import simulate
 
 from detection.defaults import DEFAULT_PIPELINE, PAPER_STATES_PIPELINE
 from detection.metrics import roc_auc
@@ -21,15 +19,6 @@ from detection.tracks import read_tracks
 
 # (anomaly kind, vehicles, seconds): a dense, a middle and a sparse ring
 RUNS = [("cautious", 105, 300), ("aggressive", 105, 150), ("erratic", 60, 300)]
-
-
-def _simulate(tmp: Path, kind: str, vehicles: int, seconds: int) -> tuple[Path, dict[str, bool]]:
-    obs, labels = tmp / f"{kind}.jsonl", tmp / f"{kind}.labels.json"
-    cmd = [sys.executable, "-m", "tas.cli", "simulate", "--seed", "5", "--quiet"]
-    cmd += ["--seconds", str(seconds), "--vehicles", str(vehicles), "--anomaly-rate", "0.2"]
-    cmd += ["--anomaly-profile", kind, "--out", str(obs), "--labels", str(labels)]
-    subprocess.run(cmd, check=True, timeout=600)
-    return obs, json.loads(labels.read_text())
 
 
 def _auc(obs: Path, labels: dict[str, bool], cfg: PipelineConfig, **params: str) -> float:
@@ -45,7 +34,7 @@ def _auc(obs: Path, labels: dict[str, bool], cfg: PipelineConfig, **params: str)
 def test_the_default_ranks_every_kind_of_anomalous_driver_high(
     tmp_path: Path, kind: str, vehicles: int, seconds: int
 ) -> None:
-    obs, labels = _simulate(tmp_path, kind, vehicles, seconds)
+    obs, labels = simulate(tmp_path, kind, vehicles, seconds, seed=5)
     assert 0 < sum(labels.values()) < len(labels)
     auc = _auc(obs, labels, DEFAULT_PIPELINE)
     assert auc >= 0.85, f"{kind}: AUC {auc:.2f}"

@@ -4,12 +4,10 @@ paper's states, ``tas detect --score regret``)."""
 
 from __future__ import annotations
 
-import json
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from sumo_runs import simulate
 
 from detection.defaults import PAPER_STATES_PIPELINE as PIPELINE
 from detection.pipeline import fit_model
@@ -21,31 +19,8 @@ from detection.words import gap_words, state_parts
 @pytest.mark.sumo
 @pytest.mark.slow
 def test_flagged_cautious_drivers_are_explained_by_their_longer_gaps(tmp_path: Path) -> None:
-    obs, labels = tmp_path / "obs.jsonl", tmp_path / "labels.json"
     # the ring at 160 vehicles, where the families benchmark says the regret has a signal
-    cmd = [
-        sys.executable,
-        "-m",
-        "tas.cli",
-        "simulate",
-        "--seconds",
-        "150",
-        "--seed",
-        "1",
-        "--vehicles",
-        "160",
-        "--anomaly-rate",
-        "0.2",
-        "--anomaly-profile",
-        "cautious",
-        "--out",
-        str(obs),
-        "--labels",
-        str(labels),
-        "--quiet",
-    ]
-    subprocess.run(cmd, check=True, timeout=600)
-    cautious = json.loads(labels.read_text())
+    obs, cautious = simulate(tmp_path, "cautious", 160, 150, seed=1)
     tracks = read_tracks(obs)
     det = detect_tracks(tracks, fit_model(tracks, PIPELINE), PIPELINE, {"score": "regret"})
     disc, why = det.disc, det.explanations()
