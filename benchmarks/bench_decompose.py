@@ -31,6 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT), str(ROOT / "tests" / "solver")]
 
 from solver import JointIRLDetector, SolveFailedError  # noqa: E402
+from solver.discretize import Discretization  # noqa: E402
 
 FloatArray = NDArray[np.float64]
 
@@ -40,6 +41,7 @@ class Fit:
     P: FloatArray
     policies: NDArray[np.int64]
     counts: NDArray[np.int64]  # (N, n, m)
+    disc: Discretization | None = None  # the states of a recording; None on a random model
 
 
 def synthetic(N: int, churn: float, seed: int) -> tuple[Fit, Fit]:
@@ -61,12 +63,14 @@ def sumo(N: int, churn: float, seed: int) -> tuple[Fit, Fit]:
 
     pool = load_pool(seed)
     a, b = pool.inputs(pool.take(N)), pool.inputs(pool.churn(N, churn))
-    return Fit(a.P, a.policies, a.counts), Fit(b.P, b.policies, b.counts)
+    return Fit(a.P, a.policies, a.counts, a.disc), Fit(b.P, b.policies, b.counts, b.disc)
 
 
 def fit(data: Fit, det: JointIRLDetector) -> tuple[JointIRLDetector, float]:
+    if data.disc is None:  # a random model has no driving features: score the regret (same LP)
+        det.score = "regret"
     t0 = time.perf_counter()
-    det.fit(data.P, data.policies, counts=data.counts)
+    det.fit(data.P, data.policies, counts=data.counts, disc=data.disc)
     return det, time.perf_counter() - t0
 
 

@@ -115,7 +115,7 @@ def main() -> None:
     det._benders = KeepProgram(threads=args.threads)  # noqa: SLF001 - the detector's own slot
     setattr(decompose, "LocalBatches", TimedBatches)  # noqa: B010 - every round, the sample's too
     t0 = time.perf_counter()
-    det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts)
+    det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts, disc=inp.disc)
     wall = time.perf_counter() - t0
     bs = det._benders
     assert bs.stats is not None and bs.lp is not None and bs._y is not None  # noqa: SLF001

@@ -116,7 +116,7 @@ def fit(det: JointIRLDetector, inp: Inputs) -> dict[str, Any]:
     """One fit, timed; the measured numbers and the fitted values to compare."""
     t0 = time.perf_counter()
     try:
-        det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts)
+        det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts, disc=inp.disc)
     except SolveFailedError as e:
         return {
             "wall_s": time.perf_counter() - t0,

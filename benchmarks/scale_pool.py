@@ -34,7 +34,7 @@ from detection.defaults import DEFAULT_PIPELINE
 from detection.pipeline import TransitionModel, drop_rare_states, policies_of, track_transitions
 from detection.tracks import tracks_from_observations
 from observations.record import Observation
-from solver.discretize import count_actions, count_transitions
+from solver.discretize import Discretization, count_actions, count_transitions
 
 CACHE = Path(__file__).resolve().parents[1] / "out" / "scale-pool"
 MIN_SAMPLES = 10  # samples a driver of the pool has at least
@@ -52,6 +52,7 @@ class Inputs:
     policies: IntArray  # (N, n), -1 off the visited states
     visited: NDArray[np.bool_]  # (N, n)
     counts: IntArray  # (N, n, m) samples per visited state and action
+    disc: Discretization  # the states and actions of ``counts`` (the default's score reads them)
 
     @property
     def distinct(self) -> int:
@@ -91,7 +92,7 @@ class Pool:
         P = TransitionModel(DEFAULT_PIPELINE, D, int(idx.size)).P()
         policies, visited = policies_of(Q)
         ids = [self.agent_ids[i] for i in idx.tolist()]
-        return Inputs(ids, P, policies, visited, Q)
+        return Inputs(ids, P, policies, visited, Q, disc)
 
     def take(self, N: int) -> IntArray:
         """The first ``N`` drivers of the road."""

@@ -54,7 +54,7 @@ def _detector(kw: dict[str, Any], backend: str) -> tuple[JointIRLDetector, Any]:
 
 def _measure(det: JointIRLDetector, inp: Inputs) -> dict[str, Any]:
     t0 = time.perf_counter()
-    det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts)
+    det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts, disc=inp.disc)
     s = det.solve_
     stats = det._benders.stats if det._benders is not None else None  # noqa: SLF001
     return {
