@@ -7,8 +7,9 @@ feature set with the robust chi-square of ``solver.occupancy`` and its automatic
 prints each family's mean ROC AUC / F1 per candidate beside the stored rows of the benchmark's
 own methods, then which candidate leave one family out picks. The candidates are built from the
 same counts the detector sees: the headway quantiles while following
-(``solver.occupancy.headway_quantile``), the share of samples accelerating or braking, and the
-share changing lane.
+(``solver.occupancy.headway_quantile``), the share of samples accelerating or braking (also
+split into accelerating and braking, and into following and free driving), and the share
+changing lane; the threshold rules beside the default's are in ``CANDIDATES``.
 """
 
 from __future__ import annotations
@@ -27,11 +28,22 @@ from solver.occupancy import headway_quantile, marginals, occupancy_features, ro
 from solver.thresholds import chi2_law, majority_cut, threshold_chi2
 
 FloatArray = NDArray[np.float64]
-COLUMNS = ("headway q10", "headway median", "accelerating or braking", "lane change")
+COLUMNS = (
+    "headway q10",
+    "headway median",
+    "accelerating or braking",
+    "lane change",
+    "accelerating",
+    "braking",
+    "accelerating or braking while following",
+    "accelerating or braking while free",
+)
 # name -> (the COLUMNS it reads, the threshold rule: "default" is threshold_chi2 itself, the
 # larger of the chi-square law's 95 % quantile (scaled to the drivers' median d2) and the
 # majority's cut of d2^(1/3); "law Q" the law's quantile Q alone; "log cut" the majority's cut
-# of log d2 with the law; "cut" the cut of d2^(1/3) alone)
+# of log d2 with the law; "cut" the cut of d2^(1/3) alone; "mixture": where a two-component
+# Gaussian mixture on d2^(1/3) puts the upper component first, with the law; "law at q25": the
+# law's 95 % quantile scaled at the 25th percentile of d2 instead of the median, with the cut)
 CANDIDATES: dict[str, tuple[tuple[int, ...], str]] = {
     "q10 + accel (default)": ((0, 2), "default"),
     "q10 + accel, law 0.95": ((0, 2), "law 0.95"),
@@ -43,6 +55,10 @@ CANDIDATES: dict[str, tuple[tuple[int, ...], str]] = {
     "accel": ((2,), "default"),
     "q10 + accel + lane": ((0, 2, 3), "default"),
     "q10 + median + accel": ((0, 1, 2), "default"),
+    "q10 + accel, mixture": ((0, 2), "mixture"),
+    "q10 + accel, law at q25": ((0, 2), "law at q25"),
+    "q10 + accelerating + braking": ((0, 4, 5), "default"),
+    "q10 + accel following + accel free": ((0, 6, 7), "default"),
 }
 STORED = ("IRL default", "IRL regret", "IsolationForest")
 
@@ -52,9 +68,33 @@ def columns(counts: FloatArray, disc: Any) -> FloatArray:
     default's two features (``occupancy_features``) and two more from the same marginals."""
     default = occupancy_features(counts, disc).X  # headway q10, accelerating or braking
     follow, acts = marginals(counts, disc)
-    lane = acts[:, 1].sum(axis=1) / np.maximum(acts.sum(axis=(1, 2)), 1.0)
+    total = np.maximum(acts.sum(axis=(1, 2)), 1.0)
+    lane = acts[:, 1].sum(axis=1) / total
     q50 = headway_quantile(follow, disc.gap_cuts, 0.5)
-    return np.column_stack([default[:, 0], q50, default[:, 1], lane])
+    by_accel = acts.sum(axis=1)  # (N, acceleration bins)
+    mid = disc.n_accel_bins // 2
+    braking, accelerating = by_accel[:, :mid].sum(axis=1), by_accel[:, mid + 1 :].sum(axis=1)
+    n_v, n_dv, n_g = disc.shape
+    Q = np.asarray(counts, dtype=np.float64).reshape(counts.shape[0], n_v * n_dv, n_g, -1)
+    by_gap = Q.sum(axis=1).reshape(counts.shape[0], n_g, 2, disc.n_accel_bins).sum(axis=2)
+
+    def changing(part: FloatArray) -> FloatArray:  # (N, acceleration bins) -> share off the middle
+        n = part.sum(axis=1)
+        share = 1.0 - part[:, mid] / np.maximum(n, 1.0)
+        return np.where(n > 0, share, np.median(share[n > 0]) if (n > 0).any() else 0.0)
+
+    return np.column_stack(
+        [
+            default[:, 0],
+            q50,
+            default[:, 1],
+            lane,
+            accelerating / total,
+            braking / total,
+            changing(by_gap[:, :-1].sum(axis=1)),
+            changing(by_gap[:, -1]),
+        ]
+    )
 
 
 def cell_columns(key: str, recordings: Path) -> tuple[list[str], FloatArray]:
@@ -83,14 +123,39 @@ def score(X: FloatArray, rule: str) -> tuple[FloatArray, float]:
     d2 = fit.d2
     if rule == "default" or fit.dof == 0:
         return d2, threshold_chi2(d2, fit.dof)
+    r = np.cbrt(d2)
     if rule == "cut":
-        r = np.cbrt(d2)
         return d2, float(majority_cut(r, r)) ** 3
+    if rule == "law at q25":
+        from scipy.stats import chi2
+
+        scale = float(np.quantile(d2, 0.25)) / float(chi2.ppf(0.25, fit.dof))
+        law = float(chi2.ppf(0.95, fit.dof)) * scale
+        return d2, max(law, float(majority_cut(r, r)) ** 3)
+    if rule == "mixture":
+        return d2, max(chi2_law(d2, fit.dof, 0.95), _mixture_cut(r) ** 3)
     law = chi2_law(d2, fit.dof, 0.95 if rule == "log cut" else float(rule.split()[1]))
     if rule == "log cut":
         log_d2 = np.log(d2 + 1e-9)
         return d2, max(law, float(np.exp(majority_cut(log_d2, log_d2))))
     return d2, law
+
+
+def _mixture_cut(r: FloatArray) -> float:
+    """The smallest r above the lower component's mean where a two-component Gaussian mixture
+    on r gives the upper component the larger posterior (inf where it never does)."""
+    import warnings
+
+    from sklearn.mixture import GaussianMixture
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # a degenerate component on tied scores is reported
+        g = GaussianMixture(2, random_state=0, n_init=3).fit(r.reshape(-1, 1))
+    means = g.means_.ravel()
+    hi = int(np.argmax(means))
+    grid = np.linspace(float(r.min()), float(r.max()), 2000)
+    upper = (g.predict_proba(grid.reshape(-1, 1))[:, hi] > 0.5) & (grid > means[1 - hi])
+    return float(grid[upper][0]) if upper.any() else float("inf")
 
 
 def screen(cells: Path, recordings: Path) -> dict[str, dict[str, list[tuple[float, float]]]]:
