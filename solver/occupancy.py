@@ -19,7 +19,8 @@ The score of driver i is the squared Mahalanobis distance d2_i = (x_i - mu)^T S^
 its features x_i from the majority's, with the location mu and the covariance S estimated by the
 minimum covariance determinant (``sklearn.covariance.MinCovDet``): the half of the drivers who
 are most alike set them, so that up to half anomalous drivers neither move the centre nor inflate
-the spread. For the majority d2 is about chi-square with p degrees of freedom (p features), which
+the spread (from a seeded random 500 of them where there are more, which keeps the cost flat at
+scale). For the majority d2 is about chi-square with p degrees of freedom (p features), which
 sets the threshold (``solver.thresholds.threshold_chi2``).
 
 Unlike the regret under R_0, which is linear in the occupancy (lowest at the majority's mix is
@@ -42,6 +43,10 @@ FloatArray = NDArray[np.float64]
 _MIN_SPREAD = 1e-9  # a feature with less spread over the drivers carries nothing
 _MAD_SCALE = 1.4826  # MAD of a normal distribution times this is its standard deviation
 _RIDGE = 1e-6  # relative ridge on S: a feature nearly constant over the majority stays invertible
+# drivers the location and covariance are estimated from, at most: above 500 rows scikit-learn's
+# FastMCD switches to nested subsets at about ten times the cost (0.05 s at 500 rows, 0.6 s at
+# 1000, 1.6 s at 5000), while two features are estimated as well from a seeded random 500
+_MCD_ROWS = 500
 
 
 HEADWAY_QUANTILE = 0.1  # the share of a driver's following time at or below its ``headway q10``
@@ -132,7 +137,11 @@ def robust_chi2(X: FloatArray, seed: int = 0) -> RobustFit:
                 # a support whose covariance is singular is reported as a warning; the ridge
                 # below makes the precision finite whatever the support
                 warnings.simplefilter("ignore")
-                mcd = MinCovDet(random_state=seed).fit(Z)
+                rows = Z
+                if N > _MCD_ROWS:
+                    pick = np.random.default_rng(seed).choice(N, _MCD_ROWS, replace=False)
+                    rows = Z[pick]
+                mcd = MinCovDet(random_state=seed).fit(rows)
         except ValueError:  # the support's covariance is exactly 0 (the majority all alike)
             mcd = None
     if mcd is None:  # too few drivers, or too alike, for a covariance: each feature's robust spread

@@ -85,3 +85,17 @@ def test_the_threshold_is_the_majoritys_cut_of_the_cube_roots(rng: np.random.Gen
     law = stats.chi2.ppf(0.95, 2) * np.median(normal) / stats.chi2.ppf(0.5, 2)
     assert threshold_chi2(normal, 2) >= law
     assert threshold_chi2(np.zeros(3), 0) == 0.0
+
+
+def test_thousands_of_drivers_are_scored_from_a_seeded_subset_as_well() -> None:
+    """Above 500 drivers the majority is estimated from a seeded random 500 of them: the same
+    drivers stand out, the same seed gives the same scores, and nobody is left unscored."""
+    rng = np.random.default_rng(4)
+    X = rng.normal([1.5, 0.2], [0.1, 0.03], size=(3000, 2))
+    X[:600] = rng.normal([0.9, 0.4], [0.1, 0.03], size=(600, 2))  # 20 % tailgating and jerky
+    fit = robust_chi2(X)
+    assert np.array_equal(fit.d2, robust_chi2(X).d2)
+    assert fit.d2.shape == (3000,)
+    flagged = fit.d2 > threshold_chi2(fit.d2, fit.dof)
+    assert flagged[:600].mean() > 0.99 and flagged[600:].mean() < 0.05
+    assert np.allclose(fit.location, [1.5, 0.2], atol=0.02)
