@@ -1,8 +1,9 @@
 """Why an agent scores what it scores under the robust chi-square score (``score="chi2"``).
 
 The score is d2_i = sum_k c_ik with c_ik = (x_i - mu)_k (S^-1 (x_i - mu))_k over the agent's
-features x_i (``solver.occupancy``): the short end of its time headway while following and how
-often it accelerates or brakes, against the majority's robust centre mu. The explanation lists
+features x_i (``solver.occupancy``, the headway on a log scale): the short end of its time
+headway while following and how often it accelerates or brakes, against the majority's robust
+centre mu (worded in seconds and shares). The explanation lists
 the features, largest contribution first, each with the agent's value and the majority's; the
 contributions sum exactly to the score (one is negative where the features' correlation takes
 some back). Words come from the ``Discretization`` cuts (``detection.words``).
@@ -24,6 +25,7 @@ from numpy.typing import NDArray
 from detection.explain import _agent_states, _Majority
 from detection.words import vocabulary
 from solver.discretize import Discretization
+from solver.occupancy import from_score_space
 
 FloatArray = NDArray[np.float64]
 TOP_SHARES = 3  # shares named in the summary at most
@@ -73,9 +75,10 @@ def explain_chi2(
 ) -> list[dict[str, Any]]:
     """One explanation per agent of a detector fitted with ``score="chi2"``."""
     feats, fit = det.features_, det.chi2_
-    contrib = fit.contributions(feats.X)  # a chi2 fit always sets features_ and chi2_
-    centre = np.median(feats.X, axis=0)
-    centre[fit.used] = fit.location
+    contrib = fit.contributions(feats.Z)  # a chi2 fit always sets features_ and chi2_
+    centre_z = np.median(feats.Z, axis=0)  # a feature without spread: its common value
+    centre_z[fit.used] = fit.location
+    centre = from_score_space(centre_z[None, :])[0]  # in the features' units
     voc = vocabulary(disc)
     counts = np.asarray(counts, dtype=np.int64)
     occ = counts.sum(axis=2).astype(np.float64)

@@ -420,7 +420,7 @@ class JointIRLDetector:
         """The robust chi-square score (``solver.occupancy``) of every agent: the majority is
         estimated on the agents with visits; the others score 0."""
         feats = occupancy_features(q, disc)
-        fit = robust_chi2(feats.X[active])
+        fit = robust_chi2(feats.Z[active])
         d2 = np.zeros(q.shape[0])
         d2[active] = fit.d2
         self.features_, self.chi2_ = feats, fit

@@ -11,6 +11,12 @@ carry what sets drivers apart in car following (``occupancy_features``):
 - ``accelerating or braking``: the share of its samples outside the middle acceleration bin.
   Erratic and aggressive drivers change speed more often than the majority.
 
+The chi-square compares the headway on a log scale (``OccupancyFeatures.Z``): a headway is a
+ratio, so 0.7 s against 1.4 s is as far from the majority as 3 s against 6 s, and the spread of
+ordinary drivers' headways grows with the headway itself; on the benchmark's choice cells the
+logarithm ranks and flags better than the headway in seconds (docs/results.md, "The chi-square
+score's features").
+
 Two strong features rather than many shares: on the benchmark's choice cells every other share
 (each headway bin, each acceleration bin, lane changes) added noise to the sum of squares that
 outweighed its signal (docs/results.md, "The chi-square score's features").
@@ -53,14 +59,38 @@ HEADWAY_QUANTILE = 0.1  # the share of a driver's following time at or below its
 LABELS = ("headway q10", "accelerating or braking")
 
 
+_MIN_HEADWAY = 1e-3  # [s] or [m]: the logarithm's floor (a quantile inside the first bin is > 0)
+
+
 @dataclass(frozen=True)
 class OccupancyFeatures:
-    """The features of every driver: ``X`` (N, p), one label per column (``LABELS``), and the
-    unit of the headway feature ("s" on headway states, "m" on distance states)."""
+    """The features of every driver: ``X`` (N, p) in their own units, one label per column
+    (``LABELS``), and the unit of the headway feature ("s" on headway states, "m" on distance
+    states)."""
 
     X: FloatArray  # (N, p)
     labels: tuple[str, ...]  # (p,)
     gap_unit: str
+
+    @property
+    def Z(self) -> FloatArray:
+        """(N, p) the features as the chi-square compares them: the headway's logarithm."""
+        return to_score_space(self.X)
+
+
+def to_score_space(X: FloatArray) -> FloatArray:
+    """Features (N, p) in their units -> as the chi-square compares them (the first column,
+    the headway, on a log scale)."""
+    Z = np.array(X, dtype=np.float64, copy=True)
+    Z[:, 0] = np.log(np.maximum(Z[:, 0], _MIN_HEADWAY))
+    return Z
+
+
+def from_score_space(Z: FloatArray) -> FloatArray:
+    """The inverse of ``to_score_space`` (the majority's centre in the features' units)."""
+    X = np.array(Z, dtype=np.float64, copy=True)
+    X[:, 0] = np.exp(X[:, 0])
+    return X
 
 
 def headway_quantile(follow: FloatArray, cuts: tuple[float, ...], q: float) -> FloatArray:

@@ -99,9 +99,9 @@ def record_cell(
 def kept_run(cells_path: Path, recordings: Path, method: str = DEFAULT_ROW) -> str:
     """The per-family table of the module docstring for a kept benchmark run."""
     from experiments.families.benchmark import Cell, recorded
-    from experiments.families.data import all_families
+    from experiments.families.data import all_families, quick_families
 
-    families = {f.name: f for f in all_families()}
+    families = {f.name: f for f in all_families() + quick_families()}  # a --quick run too
     latest = {}
     for line in cells_path.read_text(encoding="utf-8").splitlines():
         r = json.loads(line)

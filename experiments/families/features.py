@@ -46,6 +46,7 @@ COLUMNS = (
 # law's 95 % quantile scaled at the 25th percentile of d2 instead of the median, with the cut)
 CANDIDATES: dict[str, tuple[tuple[int, ...], str]] = {
     "q10 + accel (default)": ((0, 2), "default"),
+    "linear q10 + accel": ((0, 2), "default"),
     "q10 + accel, law 0.95": ((0, 2), "law 0.95"),
     "q10 + accel, law 0.975": ((0, 2), "law 0.975"),
     "q10 + accel, law 0.99": ((0, 2), "law 0.99"),
@@ -60,6 +61,7 @@ CANDIDATES: dict[str, tuple[tuple[int, ...], str]] = {
     "q10 + accelerating + braking": ((0, 4, 5), "default"),
     "q10 + accel following + accel free": ((0, 6, 7), "default"),
 }
+LINEAR = "linear"  # a candidate named so compares the headway in seconds, not its logarithm
 STORED = ("IRL default", "IRL regret", "IsolationForest")
 
 
@@ -103,10 +105,10 @@ def cell_columns(key: str, recordings: Path) -> tuple[list[str], FloatArray]:
     from detection.pipeline import agent_counts
     from detection.tracks import tracks_from_observations
     from experiments.families.benchmark import MIN_SAMPLES, Cell, recorded
-    from experiments.families.data import all_families
+    from experiments.families.data import all_families, quick_families
 
     fam, seed, rate = key.split("|")
-    family = next(f for f in all_families() if f.name == fam)
+    family = next(f for f in all_families() + quick_families() if f.name == fam)
     obs, _ = recorded(Cell(family, int(seed), float(rate)), recordings)
     tracks = [t for t in tracks_from_observations(obs) if len(t) >= MIN_SAMPLES]
     data = agent_counts(tracks, DEFAULT_PIPELINE)
@@ -117,8 +119,14 @@ def cell_columns(key: str, recordings: Path) -> tuple[list[str], FloatArray]:
     return [t.agent_id for t in tracks], X
 
 
-def score(X: FloatArray, rule: str) -> tuple[FloatArray, float]:
-    """The robust chi-square of the rows of X and its threshold by ``rule`` (``CANDIDATES``)."""
+LOG_COLUMNS = (0, 1)  # the headway quantiles, compared on a log scale as the default does
+
+
+def score(X: FloatArray, rule: str, log_cols: tuple[int, ...] = ()) -> tuple[FloatArray, float]:
+    """The robust chi-square of the rows of X (the columns ``log_cols`` of X on a log scale)
+    and its threshold by ``rule`` (``CANDIDATES``)."""
+    X = np.array(X, dtype=np.float64, copy=True)
+    X[:, list(log_cols)] = np.log(np.maximum(X[:, list(log_cols)], 1e-3))
     fit = robust_chi2(X)
     d2 = fit.d2
     if rule == "default" or fit.dof == 0:
@@ -174,7 +182,9 @@ def screen(cells: Path, recordings: Path) -> dict[str, dict[str, list[tuple[floa
         fam = first["family"]
         _, X = cell_columns(key, recordings)
         for name, (cols, rule) in CANDIDATES.items():
-            d2, thr = score(X[:, list(cols)], rule)
+            linear = name.startswith(LINEAR)
+            logs = () if linear else tuple(k for k, c in enumerate(cols) if c in LOG_COLUMNS)
+            d2, thr = score(X[:, list(cols)], rule, logs)
             out[name][fam].append((roc_auc(y, d2), f1(y, d2 > thr)))
         for m in STORED:
             if m in rows:
