@@ -12,14 +12,13 @@ carry what sets drivers apart in car following (``occupancy_features``):
   Erratic and aggressive drivers change speed more often than the majority.
 
 The chi-square compares the headway on a log scale (``OccupancyFeatures.Z``): a headway is a
-ratio, so 0.7 s against 1.4 s is as far from the majority as 3 s against 6 s, and the spread of
-ordinary drivers' headways grows with the headway itself; on the benchmark's choice cells the
-logarithm ranks and flags better than the headway in seconds (docs/results.md, "The chi-square
-score's features").
+ratio, so 0.7 s against 1.4 s is as far from the majority as 3 s against 6 s; on the
+benchmark's choice cells the logarithm ranks and flags better than the headway in seconds
+(docs/results.md, "The chi-square score's features and threshold").
 
 Two strong features rather than many shares: on the benchmark's choice cells every other share
 (each headway bin, each acceleration bin, lane changes) added noise to the sum of squares that
-outweighed its signal (docs/results.md, "The chi-square score's features").
+outweighed its signal (the same section).
 
 The score of driver i is the squared Mahalanobis distance d2_i = (x_i - mu)^T S^-1 (x_i - mu) of
 its features x_i from the majority's, with the location mu and the covariance S estimated by the
