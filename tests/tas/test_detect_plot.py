@@ -36,7 +36,12 @@ def tas(*argv: str, prelude: str = "") -> subprocess.CompletedProcess[str]:
 
 @pytest.fixture
 def obs_file(rng: np.random.Generator, write_jsonl: Callable[..., Path]) -> Path:
-    return write_jsonl(synth_lines(rng, 12, 120, anomalous={2, 7}))  # both flagged at 120 steps
+    return write_jsonl(synth_lines(rng, 12, 120, anomalous={2, 7}))
+
+
+# the figure and the table are tested on flagged agents whatever the automatic threshold does
+# with 12 synthetic agents: flag the two highest scores
+FLAG_TWO = ("--contamination", str(2 / 12))
 
 
 def _pct(x: float) -> str:
@@ -53,7 +58,7 @@ def test_plot_writes_a_png_with_the_flagged_agents_in_red(obs_file: Path, tmp_pa
     import matplotlib.image
 
     png = tmp_path / "fig.png"
-    r = tas("detect", str(obs_file), "--json", "--plot", str(png))
+    r = tas("detect", str(obs_file), "--json", "--plot", str(png), *FLAG_TWO)
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)  # --plot leaves stdout to the JSON
     assert png.read_bytes()[:8] == PNG_SIGNATURE
@@ -96,8 +101,8 @@ def test_json_agents_carry_an_explanation_of_their_score(obs_file: Path) -> None
 
 
 def test_the_table_says_why_each_flagged_agent_is_flagged(obs_file: Path) -> None:
-    d = json.loads(tas("detect", str(obs_file), "--json").stdout)
-    r = tas("detect", str(obs_file))
+    d = json.loads(tas("detect", str(obs_file), "--json", *FLAG_TWO).stdout)
+    r = tas("detect", str(obs_file), *FLAG_TWO)
     assert r.returncode == 0, r.stderr
     flagged = {a["agent_id"]: a["explanation"]["summary"] for a in d["agents"] if a["flagged"]}
     assert flagged
