@@ -48,20 +48,7 @@ _BASES: list[dict[str, Any]] = [
         "accel": None,
     },
 ]
-_KEYS = [
-    "agent_id",
-    "t",
-    "speed",
-    "accel",
-    "lane",
-    "leader_id",
-    "leader_speed",
-    "gap",
-    "x",
-    "y",
-    "pos",
-    "z",
-]
+_KEYS = [*FIELDS, "z"]  # every field of the schema and one it does not know
 
 
 def _outcome(d: Any) -> tuple[Any, ...]:
