@@ -75,8 +75,9 @@ def explain_chi2(
 ) -> list[dict[str, Any]]:
     """One explanation per agent of a detector fitted with ``score="chi2"``."""
     feats, fit = det.features_, det.chi2_
-    contrib = fit.contributions(feats.Z)  # a chi2 fit always sets features_ and chi2_
-    centre_z = np.median(feats.Z, axis=0)  # a feature without spread: its common value
+    Z = feats.Z  # a chi2 fit always sets features_ and chi2_
+    contrib = fit.contributions(Z)
+    centre_z = np.median(Z, axis=0)  # a feature without spread: its common value
     centre_z[fit.used] = fit.location
     centre = from_score_space(centre_z[None, :])[0]  # in the features' units
     voc = vocabulary(disc)

@@ -52,13 +52,11 @@ _RIDGE = 1e-6  # relative ridge on S: a feature nearly constant over the majorit
 # FastMCD switches to nested subsets at about ten times the cost (0.05 s at 500 rows, 0.6 s at
 # 1000, 1.6 s at 5000), while two features are estimated as well from a seeded random 500
 _MCD_ROWS = 500
+_MIN_HEADWAY = 1e-3  # [s] or [m]: the logarithm's floor (a quantile inside the first bin is > 0)
 
 
 HEADWAY_QUANTILE = 0.1  # the share of a driver's following time at or below its ``headway q10``
 LABELS = ("headway q10", "accelerating or braking")
-
-
-_MIN_HEADWAY = 1e-3  # [s] or [m]: the logarithm's floor (a quantile inside the first bin is > 0)
 
 
 @dataclass(frozen=True)
@@ -77,11 +75,16 @@ class OccupancyFeatures:
         return to_score_space(self.X)
 
 
+def log_headway(h: FloatArray) -> FloatArray:
+    """Headway quantiles [s] (or gaps [m]) on the log scale the chi-square compares them on."""
+    return np.log(np.maximum(np.asarray(h, dtype=np.float64), _MIN_HEADWAY))
+
+
 def to_score_space(X: FloatArray) -> FloatArray:
     """Features (N, p) in their units -> as the chi-square compares them (the first column,
     the headway, on a log scale)."""
     Z = np.array(X, dtype=np.float64, copy=True)
-    Z[:, 0] = np.log(np.maximum(Z[:, 0], _MIN_HEADWAY))
+    Z[:, 0] = log_headway(Z[:, 0])
     return Z
 
 

@@ -24,7 +24,13 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detection.metrics import f1, roc_auc
-from solver.occupancy import headway_quantile, marginals, occupancy_features, robust_chi2
+from solver.occupancy import (
+    headway_quantile,
+    log_headway,
+    marginals,
+    occupancy_features,
+    robust_chi2,
+)
 from solver.thresholds import chi2_law, majority_cut, threshold_chi2
 
 FloatArray = NDArray[np.float64]
@@ -126,7 +132,7 @@ def score(X: FloatArray, rule: str, log_cols: tuple[int, ...] = ()) -> tuple[Flo
     """The robust chi-square of the rows of X (the columns ``log_cols`` of X on a log scale)
     and its threshold by ``rule`` (``CANDIDATES``)."""
     X = np.array(X, dtype=np.float64, copy=True)
-    X[:, list(log_cols)] = np.log(np.maximum(X[:, list(log_cols)], 1e-3))
+    X[:, list(log_cols)] = log_headway(X[:, list(log_cols)])
     fit = robust_chi2(X)
     d2 = fit.d2
     if rule == "default" or fit.dof == 0:
