@@ -204,15 +204,16 @@ def threshold_chi2(d2: FloatArray, dof: int, quantile: float = CHI2_QUANTILE) ->
        drivers above are not a minority) falls between them, with no assumption on how many
        are anomalous beyond their being fewer than half.
     2. The chi-square law's ``quantile`` with ``dof`` degrees of freedom, scaled to the drivers'
-       median d2 (the majority's whenever it holds more than half the drivers): a split
-       always finds two groups, also in traffic where nobody is anomalous, and the law keeps
-       it from flagging the upper half of one group.
+       median d2 (anomalous drivers above the majority raise that median, so the floor errs
+       high, never low): a split always finds two groups, also in traffic where nobody is
+       anomalous, and the law keeps it from flagging the upper half of one group.
 
     Measured on seed 0 of the families benchmark (docs/results.md, "The chi-square score's
-    features and threshold"): F1 0.58, against 0.51-0.54 for the law alone (at the 95, 97.5
+    features and threshold"): F1 0.56, against 0.50-0.54 for the law alone (at the 95, 97.5
     and 99 % quantiles), whose tail flags normal drivers wherever the features are known
-    precisely, and 0.56 for the cut of log d2. The cut alone is 0.01 higher there, on cells
-    that all hold anomalous drivers; in traffic with none it flags close to half.
+    precisely, 0.55 for the cut of log d2, and 0.56 for a two-component mixture or the law
+    scaled at the 25th percentile. The cut alone is 0.03 higher there, on cells that all hold
+    anomalous drivers; in traffic with none it flags close to half.
     """
     d2 = _scores(d2)
     if dof <= 0 or d2.size == 0:
