@@ -1,4 +1,4 @@
-"""Ingest throughput with and without durable persistence (``service/persist.py``).
+"""Ingest throughput with and without durable persistence (``service/ingest/persist.py``).
 
 Synthetic traffic (``--agents`` vehicles sampled once per simulated second, speeds and gaps
 rounded to 0.01 as a SUMO feed sends them) goes
@@ -40,9 +40,9 @@ import httpx
 import numpy as np
 
 from observations.record import Observation
-from service.batches import Journal
-from service.persist import ObservationLog, Synchronous
-from service.store import TrajectoryStore
+from service.ingest.batches import Journal
+from service.ingest.persist import ObservationLog, Synchronous
+from service.ingest.store import TrajectoryStore
 from solver.discretize import Discretization
 
 

@@ -1,7 +1,7 @@
 """Seconds per solve of the default detector from 100 to 5000 distinct SUMO drivers.
 
-The program is the one ``tas serve`` solves (``service.solve.detector_kwargs`` of the default
-``Settings``: ``solver.JointIRLDetector()`` on the partial program, P estimated from
+The program is the one ``tas serve`` solves (``service.solving.solve.detector_kwargs`` of the
+default ``Settings``: ``solver.JointIRLDetector()`` on the partial program, P estimated from
 the drivers' own transitions as the worker does), on the first N drivers of a long open-road
 run (``benchmarks/scale_pool.py``: SUMO's own driver models, every driver distinct; identical
 policies still merge into one block, the table says how many blocks remain). Per N:
@@ -18,7 +18,7 @@ policies still merge into one block, the table says how many blocks remain). Per
   simplex; Benders: the cuts and bases kept by block fingerprint);
   ``ipm (churned)`` is the cold one-piece IPM of that same program, the reference;
 - ``service warm, 10 % churn, model held``: the same re-solve with P held from the solve
-  before, as the worker does between model refreshes (``service.model_refresh``), against
+  before, as the worker does between model refreshes (``service.solving.model_refresh``), against
   ``ipm (churned, model held)``;
 
 Every row is checked against the one-piece IPM of the same drivers: relative objective gap,
@@ -56,7 +56,7 @@ import numpy as np
 
 from benchmarks.scale_pool import Inputs, Pool, load_pool
 from service.settings import Settings
-from service.solve import detector_kwargs
+from service.solving.solve import detector_kwargs
 from solver import JointIRLDetector, SolveFailedError
 from solver.decompose import available_cores
 from solver.highs import _STATUS, HighsSession, _new_highs, _pass_model
@@ -222,8 +222,9 @@ def bench_size(
             add("service cold", fit(svc, base))
             add("service warm, 10 % churn", fit(svc, churned))
             add("ipm (churned)", fit(JointIRLDetector(**{**one_piece, "solver": "ipm"}), churned))
-            # the worker holds P between refreshes (service.model_refresh): the churned drivers
-            # on the model of the drivers before, as a re-solve inside a refresh period sees them
+            # the worker holds P between refreshes (service.solving.model_refresh): the churned
+            # drivers on the model of the drivers before, as a re-solve inside a refresh period
+            # sees them
             held = replace(churned, P=base.P)
             svc = JointIRLDetector(**kw)
             fit(svc, base)  # the solve before (timed above as "service cold")
@@ -332,16 +333,16 @@ def plot(rows: list[Row]) -> None:
 def live_window(seconds: float, skip_s: float) -> Row:
     """The service's worker loop on the embedded scenario's default window, watched at 20 Hz.
 
-    Store, worker and feeder are built as ``service.app`` builds them from the default
+    Store, worker and feeder are built as ``service.api.app`` builds them from the default
     ``Settings`` (160 vehicles on the ring, speedup 10, 5 s batches, 300 s window, 5 s period),
     without HTTP and without the journal. Recorded: the wall time at which each new stream clock
     value (the window's end) first appeared in the store, and each published solve. Staleness
     of an answer = publish time - arrival of its window's end; served age = now - arrival of
     the served answer's window end, sampled at every poll.
     """
-    from service.feeder import ScenarioFeeder
-    from service.store import TrajectoryStore
-    from service.worker import SolveWorker
+    from service.ingest.feeder import ScenarioFeeder
+    from service.ingest.store import TrajectoryStore
+    from service.solving.worker import SolveWorker
 
     cfg = Settings()
     w = cfg.window

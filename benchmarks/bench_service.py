@@ -24,12 +24,12 @@ import httpx
 
 from detection.metrics import roc_auc
 from observations.record import Observation
-from service.app import create_app
-from service.results import SolveSummary
+from service.api.app import create_app
+from service.ingest.store import TrajectoryStore
 from service.server import serve_in_thread
 from service.settings import Settings
-from service.store import TrajectoryStore
-from service.worker import SolveWorker
+from service.solving.results import SolveSummary
+from service.solving.worker import SolveWorker
 from solver.discretize import Discretization
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.process import ScenarioProcess

@@ -156,7 +156,7 @@ def table(rows: list[Row]) -> str:
 
 def run(pool: Pool, sizes: list[int], runs: int, kw: dict[str, Any], address: str) -> None:
     """Join the cluster at ``address``, measure every size, save and print the rows."""
-    from service.cluster import join
+    from service.solving.cluster import join
 
     join(address)
     rows: dict[str, Row] = json.loads(JSON_OUT.read_text()) if JSON_OUT.exists() else {}

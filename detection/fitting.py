@@ -20,7 +20,7 @@ from detection.pipeline import AgentData, policies_of
 from solver.discretize import Discretization
 
 # keyword arguments of solver.JointIRLDetector that say how the program is solved, not what it
-# computes: the service passes these as its own (service.solve.detector_kwargs)
+# computes: the service passes these as its own (service.solving.solve.detector_kwargs)
 SOLVE_OPTIONS = frozenset({"problem", "time_limit_s", "warm_start", "solver", "placement"})
 
 

@@ -4,7 +4,7 @@
 Ray task (``max_calls=1``: each in a worker process of its own, as libsumo needs one
 simulation per process) and yields ``(index, value)`` as they finish; a call that raised is
 retried ``retries`` times (``retry_exceptions``), as is one whose worker died, and then yields
-``(index, TaskFailed)``: never dropped. The caller connects (``service.cluster.connect``).
+``(index, TaskFailed)``: never dropped. The caller connects (``service.solving.cluster.connect``).
 """
 
 from __future__ import annotations

@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"tas serve: invalid settings:{lines}", file=sys.stderr)
         return 2
     if settings.solver.dwelling_model is not None:  # fail here, not in the app's startup
-        from service.solve import reference_dwelling
+        from service.solving.solve import reference_dwelling
 
         states = tuple(settings.window.discretization().state_labels())
         try:
@@ -125,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
             print(f"tas serve: {problem}", file=sys.stderr)
             return 2
     if settings.persist:  # a data dir that cannot hold the database stops here, naming it
-        from service.persist import PersistError, open_log
+        from service.ingest.persist import PersistError, open_log
 
         try:
             open_log(settings.data_dir).close()
@@ -137,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
     )
     import uvicorn  # only now: invalid settings exit without importing the app
 
-    from service.app import create_app
+    from service.api.app import create_app
 
     _tune_gc()
     # uvicorn turns SIGINT/SIGTERM into a graceful shutdown: the lifespan's finally stops the
@@ -159,7 +159,7 @@ def _cluster_problem(address: str) -> str | None:
     if address == "local":
         return None
     code = (
-        "import sys\nfrom service.cluster import ClusterError, join\n"
+        "import sys\nfrom service.solving.cluster import ClusterError, join\n"
         "try:\n    join(sys.argv[1])\nexcept ClusterError as e:\n    print(e)\n    sys.exit(2)"
     )
     try:

@@ -6,14 +6,15 @@ import threading
 import time
 from collections import deque
 from collections.abc import Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from prometheus_client import CollectorRegistry, Counter, Gauge, Histogram
 from prometheus_client.core import CounterMetricFamily, GaugeMetricFamily, Metric
 from prometheus_client.registry import Collector
 
-from service.results import SolveSummary
+if TYPE_CHECKING:  # ingest counts here too: no import of the solving side at load
+    from service.solving.results import SolveSummary
 
 _SOLVE_BUCKETS = (0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0)
 _RATE_WINDOW_S = 10.0
@@ -128,7 +129,7 @@ class ServiceMetrics:
         self.registry.register(_DroppedCollector(store))
 
     def watch_events(self, broker: Any) -> None:
-        """Export the live page's event stream (``service.events.EventBroker``): clients
+        """Export the live page's event stream (``service.api.events.EventBroker``): clients
         connected, events sent by kind, events dropped from full client queues."""
         self.registry.register(_EventsCollector(broker))
 
@@ -149,7 +150,7 @@ class ServiceMetrics:
             return sum(n for _, n in self._recent) / _RATE_WINDOW_S
 
     def observe_delays(self, delays_s: list[float]) -> None:
-        """The detection delays [s] of the flagged anomalous agents (service.flags)."""
+        """The detection delays [s] of the flagged anomalous agents (service.solving.flags)."""
         self.delayed.set(len(delays_s))
         for q, key in ((0.5, "p50"), (0.9, "p90")):
             value = float(np.quantile(delays_s, q)) if delays_s else float("nan")
@@ -186,7 +187,7 @@ class ServiceMetrics:
             self.cluster_cpus.set(info.cpus)
 
     def observe_cluster(self, info: dict[str, Any]) -> None:
-        """The cluster joined at start (``service.cluster.describe``)."""
+        """The cluster joined at start (``service.solving.cluster.describe``)."""
         self.cluster_nodes.set(float(info["nodes"]))
         self.cluster_cpus.set(float(info["cpus"]))
 

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field, SecretStr, ValidationError, model_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
-from service.clock import DEFAULT_QUORUM
+from service.ingest.clock import DEFAULT_QUORUM
 from sumo_scenarios.config import AnomalyProfile
 
 if TYPE_CHECKING:
@@ -157,7 +157,7 @@ class SolverSettings(BaseModel):
 
     @model_validator(mode="after")
     def _the_solver_accepts(self) -> SolverSettings:
-        from service.cluster import check_address
+        from service.solving.cluster import check_address
         from solver import JointIRLDetector
 
         address = self.ray_address

@@ -275,7 +275,7 @@ def run_detect(args: argparse.Namespace) -> int:
     from detection.result import detect_tracks, human_table, label_line, label_scores, result_object
     from detection.tracks import ObservationFileError, read_tracks
     from observations.recorded import RecordingError
-    from service.cluster import ClusterError, is_cluster_lost
+    from service.solving.cluster import ClusterError, is_cluster_lost
     from solver import PAPER, SolveFailedError
 
     t0 = time.perf_counter()
@@ -319,7 +319,7 @@ def run_detect(args: argparse.Namespace) -> int:
             if args.paper:  # the paper's configuration, with the options given on top
                 overrides = {**PAPER, **overrides}
             if args.ray is not None:
-                from service.cluster import connect
+                from service.solving.cluster import connect
 
                 overrides["placement"] = connect(args.ray)
             det = detect_tracks(tracks, model, cfg, overrides)

@@ -41,7 +41,7 @@ def test_a_package_imports_nothing_above_it(package: str) -> None:
 
 # Ray is an optional extra: only these import it (each only when --ray is given; the
 # service's and the CLI's subprocess tests check that nothing else loads it)
-RAY_IMPORTERS = {"solver/ray_batches.py", "service/cluster.py", "experiments/ray_tasks.py"}
+RAY_IMPORTERS = {"solver/ray_batches.py", "service/solving/cluster.py", "experiments/ray_tasks.py"}
 PACKAGES = (
     "observations",
     "solver",
@@ -79,6 +79,51 @@ def _modules(path: Path) -> set[str]:
             subs = {a.name for a in node.names if (base / f"{a.name}.py").is_file()}
             out |= {f"{node.module}.{s}" for s in subs} if subs else {node.module}
     return out
+
+
+# service/: grouped by role; the API reads the solving side, which reads the ingest side, and
+# never the other way round. The modules at the top (settings, metrics, cli, server) are
+# shared by all three.
+SERVICE_PARTS = {"ingest", "solving", "api"}
+SERVICE_TOP = {"__init__.py", "cli.py", "metrics.py", "server.py", "settings.py"}
+SERVICE_BELOW = {"ingest": set(), "solving": {"ingest"}, "api": {"ingest", "solving"}}
+
+
+def _service_part(module: str) -> str | None:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 and parts[0] == "service" else None
+
+
+def test_service_is_its_three_parts_and_the_shared_modules() -> None:
+    top = ROOT / "service"
+    assert {p.name for p in top.iterdir() if p.suffix == ".py"} == SERVICE_TOP
+    assert {p.name for p in top.iterdir() if (p / "__init__.py").is_file()} == SERVICE_PARTS
+
+
+@pytest.mark.parametrize("part", sorted(SERVICE_PARTS))
+def test_a_service_part_imports_only_the_parts_below_it(part: str) -> None:
+    allowed = SERVICE_BELOW[part] | {part}
+    bad = {
+        f"{p.relative_to(ROOT)}: {m}"
+        for p in (ROOT / "service" / part).rglob("*.py")
+        for m in _modules(p)
+        if _service_part(m) in SERVICE_PARTS - allowed
+    }
+    assert not bad
+
+
+def test_the_shared_service_modules_load_neither_solving_nor_api() -> None:
+    # settings and metrics are imported by every part, ingest included: at module level they
+    # import nothing above ingest (inside a function, or for the type checker only, they may)
+    bad = set()
+    for name in ("settings.py", "metrics.py"):
+        tree = ast.parse((ROOT / "service" / name).read_text(encoding="utf-8"))
+        for node in tree.body:
+            if isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                part = _service_part(node.module)
+                if part in SERVICE_PARTS and part != "ingest":
+                    bad.add(f"{name}: {node.module}")
+    assert not bad
 
 
 def _study(module: str) -> str | None:

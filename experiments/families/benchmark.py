@@ -271,7 +271,7 @@ def main(args: argparse.Namespace) -> int:
     keep = Path(args.recordings) if getattr(args, "recordings", None) else None
     address = getattr(args, "ray", None)
     if address is not None:
-        from service.cluster import ClusterError, join
+        from service.solving.cluster import ClusterError, join
 
         try:
             join(address)

@@ -17,7 +17,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "service"))
 from service_synth import fleet  # noqa: E402
 from test_dashboard import CHROMIUM, FLAGS, _browser_or_skip  # noqa: E402
 
-from service.app import create_app  # noqa: E402
+from service.api.app import create_app  # noqa: E402
 from service.server import serve_in_thread  # noqa: E402
 from service.settings import Settings  # noqa: E402
 

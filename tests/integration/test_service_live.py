@@ -22,7 +22,7 @@ import pytest
 
 from detection.defaults import DEFAULT_PIPELINE
 from detection.metrics import roc_auc
-from service.app import create_app
+from service.api.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings
 from sumo_scenarios.config import ScenarioConfig

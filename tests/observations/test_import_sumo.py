@@ -142,7 +142,7 @@ def test_import_then_detect_scores_the_vtype_labels(
 
 @pytest.mark.integration
 def test_import_post_replays_into_the_real_service(run: Path, tmp_path: Path) -> None:
-    from service.app import create_app
+    from service.api.app import create_app
     from service.server import serve_in_thread
     from service.settings import Settings
 

@@ -19,8 +19,8 @@ import pytest
 from fastapi import FastAPI
 from service_synth import fleet
 
-import service.app
-from service.app import create_app
+import service.api.app
+from service.api.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings
 
@@ -138,14 +138,14 @@ def test_a_solve_without_data_degrades_health(rng: np.random.Generator) -> None:
 
 def test_a_large_body_is_parsed_off_the_event_loop(monkeypatch: pytest.MonkeyPatch) -> None:
     parsing, release = threading.Event(), threading.Event()
-    parse = service.app._parse_json
+    parse = service.api.app._parse_json
 
     def gated_parse(raw: bytes) -> Any:
         parsing.set()
         release.wait(30.0)  # on the event loop this would stall every request meanwhile
         return parse(raw)
 
-    monkeypatch.setattr(service.app, "_parse_json", gated_parse)
+    monkeypatch.setattr(service.api.app, "_parse_json", gated_parse)
     item = {"agent_id": "a", "t": 0.0, "speed": 30.0, "lane": 0, "leader_id": None}
     items = [dict(item, agent_id=f"a{k % 500}", t=float(k // 500)) for k in range(110_000)]
     body = json.dumps({"observations": items}).encode()

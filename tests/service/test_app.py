@@ -16,7 +16,7 @@ from fastapi import FastAPI
 from service_synth import fleet
 
 from detection.defaults import DEFAULT_PIPELINE
-from service.app import create_app
+from service.api.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings
 

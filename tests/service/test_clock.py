@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from observations.record import Observation
-from service.batches import BatchError
-from service.clock import EVIDENCE_BATCHES, ClockRule
-from service.persist import DB_FILE, ObservationLog, restore
-from service.store import TrajectoryStore
+from service.ingest.batches import BatchError
+from service.ingest.clock import EVIDENCE_BATCHES, ClockRule
+from service.ingest.persist import DB_FILE, ObservationLog, restore
+from service.ingest.store import TrajectoryStore
 from solver.discretize import Discretization
 
 

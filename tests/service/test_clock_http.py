@@ -19,8 +19,8 @@ import pytest
 from service_synth import fleet
 
 from observations.record import Observation
-from service import app as app_module
-from service.app import create_app
+from service.api import app as app_module
+from service.api.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings
 

@@ -7,8 +7,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from service.cluster import check_address, is_cluster_lost
-from service.fit_process import _fit
+from service.solving.cluster import check_address, is_cluster_lost
+from service.solving.fit_process import _fit
 from solver import JointIRLDetector
 
 
@@ -50,9 +50,9 @@ def test_a_lost_cluster_refits_in_process_and_keeps_the_reason(rng: np.random.Ge
 
 
 def test_the_worker_reports_the_lost_cluster(rng: np.random.Generator) -> None:
+    from service.ingest.store import TrajectoryStore
     from service.settings import Settings
-    from service.store import TrajectoryStore
-    from service.worker import SolveWorker
+    from service.solving.worker import SolveWorker
     from solver.discretize import Discretization
 
     det, args = lost_cluster_detector(rng)

@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 from service_synth import fleet
 
-from service import event_payloads as payloads
-from service import events
-from service.app import create_app
-from service.results import WorkerState
+from service.api import event_payloads as payloads
+from service.api import events
+from service.api.app import create_app
+from service.ingest.window_counts import AgentPosition
 from service.server import serve_in_thread
 from service.settings import Settings
-from service.window_counts import AgentPosition
+from service.solving.results import WorkerState
 from solver.discretize import Discretization
 
 

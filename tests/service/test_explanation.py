@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from service_synth import fleet
 
-from service.app import create_app
+from service.api.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings
 

@@ -8,9 +8,9 @@ from typing import Any
 import pytest
 
 from observations.record import Observation
-from service.feeder import ScenarioFeeder, _shift
+from service.ingest.feeder import ScenarioFeeder, _shift
+from service.ingest.store import TrajectoryStore
 from service.settings import ScenarioSettings
-from service.store import TrajectoryStore
 from solver.discretize import Discretization
 
 pytestmark = pytest.mark.sumo
@@ -90,7 +90,7 @@ def test_a_crashing_scenario_is_reported_and_stop_ends_it() -> None:
 def test_health_is_degraded_while_the_scenario_fails() -> None:
     import httpx
 
-    from service.app import create_app
+    from service.api.app import create_app
     from service.server import serve_in_thread
     from service.settings import Settings
 

@@ -11,8 +11,8 @@ from typing import Any
 import httpx
 import pytest
 
-from service.app import create_app
-from service.feeder import restart_pause_s
+from service.api.app import create_app
+from service.ingest.feeder import restart_pause_s
 from service.server import serve_in_thread
 from service.settings import Settings
 

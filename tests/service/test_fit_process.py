@@ -1,5 +1,5 @@
-"""The fit in its child process (service.fit_process): the same answers as in-process, the warm
-start kept in the child, failures as the worker expects them, a dead child replaced."""
+"""The fit in its child process (service.solving.fit_process): the same answers as in-process, the
+warm start kept in the child, failures as the worker expects them, a dead child replaced."""
 
 from __future__ import annotations
 
@@ -15,11 +15,11 @@ import numpy as np
 import pytest
 from service_synth import drive, fleet
 
-from service.fit_process import NICENESS, FitProcessDied, ProcessDetector, RemoteTraceback
+from service.ingest.store import TrajectoryStore
 from service.settings import Settings
-from service.solve import detector_kwargs
-from service.store import TrajectoryStore
-from service.worker import SolveWorker
+from service.solving.fit_process import NICENESS, FitProcessDied, ProcessDetector, RemoteTraceback
+from service.solving.solve import detector_kwargs
+from service.solving.worker import SolveWorker
 from solver import JointIRLDetector, SolveFailedError
 from solver.discretize import Discretization
 
@@ -221,7 +221,7 @@ def test_a_child_killed_during_a_solve_fails_that_solve_only(
 def test_stop_ends_the_child_even_during_a_solve(
     store: TrajectoryStore, caplog: pytest.LogCaptureFixture
 ) -> None:
-    caplog.set_level(logging.INFO, logger="tas.service.worker")
+    caplog.set_level(logging.INFO, logger="tas.service.solving.worker")
     worker = SolveWorker(store, Settings(scenario={"enabled": False}, solver={"period_s": 0.1}))
     worker.start()
     pid = worker.detector.pid

@@ -1,11 +1,11 @@
-"""service.flags: averaged scores and threshold with hysteresis keep flags steady."""
+"""service.solving.flags: averaged scores and threshold with hysteresis keep flags steady."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from service.flags import FlagTracker
+from service.solving.flags import FlagTracker
 
 
 def _upd(tr: FlagTracker, scores: dict[str, float], thr: float, t: float):

@@ -21,7 +21,7 @@ from hypothesis import HealthCheck, Phase, given, settings
 from hypothesis import strategies as st
 
 from observations.record import BOUNDS, FIELDS
-from service.app import create_app
+from service.api.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings
 

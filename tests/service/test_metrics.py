@@ -5,7 +5,7 @@ from __future__ import annotations
 from prometheus_client import REGISTRY, generate_latest
 
 from service.metrics import ServiceMetrics
-from service.results import SolveSummary
+from service.solving.results import SolveSummary
 from solver.result import SolveInfo
 
 

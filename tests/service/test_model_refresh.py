@@ -1,4 +1,5 @@
-"""service.model_refresh: when the worker's transition model is re-estimated, and what it is."""
+"""service.solving.model_refresh: when the worker's transition model is re-estimated, and what
+it is."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ import pytest
 
 from detection.defaults import DEFAULT_PIPELINE
 from detection.pipeline import TransitionModel
-from service.model_refresh import ModelRefresh
+from service.solving.model_refresh import ModelRefresh
 
 N, M = DEFAULT_PIPELINE.disc.n_states, DEFAULT_PIPELINE.disc.n_actions
 

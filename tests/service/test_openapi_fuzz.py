@@ -29,8 +29,8 @@ from schemathesis.specs.openapi.checks import (
 from service_synth import fleet
 
 from observations.record import FIELDS
-from service.app import create_app
-from service.schemas import OBSERVATION_PROPERTIES
+from service.api.app import create_app
+from service.api.schemas import OBSERVATION_PROPERTIES
 from service.server import serve_in_thread
 from service.settings import Settings
 

@@ -23,13 +23,13 @@ import pytest
 from service_synth import fleet
 
 from observations.record import Observation
-from service.app import create_app
+from service.api.app import create_app
 from service.cli import _settings, add_parser
-from service.feeder import ScenarioFeeder
-from service.persist import DB_FILE, ObservationLog, Pruner, decode, encode
+from service.ingest.feeder import ScenarioFeeder
+from service.ingest.persist import DB_FILE, ObservationLog, Pruner, decode, encode
+from service.ingest.store import StoreSnapshot, TrajectoryStore
 from service.server import serve_in_thread
 from service.settings import ScenarioSettings, Settings
-from service.store import StoreSnapshot, TrajectoryStore
 from solver.discretize import Discretization
 
 

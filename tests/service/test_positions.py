@@ -20,12 +20,12 @@ from detection.pipeline import fit_model
 from detection.result import detect_tracks, result_object
 from detection.tracks import read_tracks, write_observations
 from observations.record import Observation
-from service.app import create_app
-from service.persist import DB_FILE, ObservationLog, decode, encode
+from service.api.app import create_app
+from service.ingest.persist import DB_FILE, ObservationLog, decode, encode
+from service.ingest.store import TrajectoryStore
 from service.server import serve_in_thread
 from service.settings import Settings
-from service.store import TrajectoryStore
-from service.worker import SolveWorker
+from service.solving.worker import SolveWorker
 from solver.discretize import Discretization
 
 RADIUS_M = 477.5  # a 3 km ring

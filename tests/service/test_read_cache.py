@@ -14,9 +14,11 @@ import pytest
 from pydantic import BaseModel
 from service_synth import fleet
 
-from service import schemas
-from service.app import create_app
-from service.read_cache import (
+from service.api import schemas
+from service.api.app import create_app
+from service.server import serve_in_thread
+from service.settings import Settings
+from service.solving.read_cache import (
     ReadBodies,
     Served,
     agents_body,
@@ -24,7 +26,7 @@ from service.read_cache import (
     dumps,
     reward_body,
 )
-from service.results import (
+from service.solving.results import (
     AgentResult,
     DetectionResult,
     SolveSummary,
@@ -32,8 +34,6 @@ from service.results import (
     WorkerState,
     make_result,
 )
-from service.server import serve_in_thread
-from service.settings import Settings
 from solver.result import SolveInfo
 
 STATES = ("s0", "s1", "s2", "s3")

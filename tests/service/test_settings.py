@@ -82,7 +82,10 @@ def test_empty_token_is_rejected(monkeypatch: pytest.MonkeyPatch) -> None:
 
 def test_importing_the_service_reads_no_settings() -> None:
     env = dict(os.environ, TAS_WINDOW__LENGTH_S="-5")  # invalid: reading settings would raise
-    code = "import service.app, service.cli, service.worker, service.feeder; print('ok')"
+    code = (
+        "import service.api.app, service.cli, service.solving.worker, service.ingest.feeder; "
+        "print('ok')"
+    )
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True)
     assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from observations.record import Observation
-from service.batches import BatchError, validate_batch
-from service.store import TrajectoryStore
+from service.ingest.batches import BatchError, validate_batch
+from service.ingest.store import TrajectoryStore
 from solver.discretize import Discretization, count_actions, count_transitions
 
 

@@ -12,10 +12,10 @@ from service_synth import drive, fleet
 
 from detection.defaults import DEFAULT_PIPELINE
 from observations.record import Observation
+from service.ingest.store import TrajectoryStore
 from service.metrics import ServiceMetrics
 from service.settings import Settings
-from service.store import TrajectoryStore
-from service.worker import SolveWorker, detector_kwargs
+from service.solving.worker import SolveWorker, detector_kwargs
 from solver import JointIRLDetector
 from solver.discretize import Discretization
 
@@ -60,7 +60,7 @@ def test_warm_resolve_matches_a_cold_solve_and_reuses_the_basis(
 def test_the_model_is_held_between_refreshes_and_re_estimated_after(
     store: TrajectoryStore, rng: np.random.Generator
 ) -> None:
-    """service.model_refresh in the worker: a re-solve inside the refresh period fits on the
+    """service.solving.model_refresh in the worker: a re-solve inside the refresh period fits on the
     P of the solve before (so kept cuts and bases stay valid); with model_refresh_s=0 every
     solve estimates P from its window, as tas detect does."""
     held = SolveWorker(store, _settings(model_refresh_s=300.0))
@@ -281,7 +281,7 @@ def test_a_solve_records_how_long_its_newest_data_had_waited(
 
 
 def test_the_loop_starts_early_by_the_solve_time_so_answers_are_a_period_apart() -> None:
-    from service.worker import next_wake
+    from service.solving.worker import next_wake
 
     # a 0.5 s solve started at 10 s: the next starts at 14 s, so its answer is out by 15 s
     # even if it takes twice as long

@@ -1,4 +1,4 @@
-"""The live page's event payloads: what ``service.events`` sends, built from published values.
+"""The live page's event payloads: what ``service.api.events`` sends, built from published values.
 
 Pure functions of the worker's ``WorkerState``, the store's positions and the discretisation;
 the shapes are documented in ``docs/service.md`` ("The event stream").
@@ -11,8 +11,8 @@ import math
 from collections.abc import Iterable
 from typing import Any
 
-from service.results import AgentResult, DetectionResult, SolveSummary, WorkerState
-from service.window_counts import AgentPosition
+from service.ingest.window_counts import AgentPosition
+from service.solving.results import AgentResult, DetectionResult, SolveSummary, WorkerState
 from solver.discretize import Discretization
 
 TIMELINE = 120  # solves kept in the timeline

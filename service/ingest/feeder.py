@@ -29,11 +29,11 @@ from collections.abc import Sequence
 from typing import Any
 
 from observations.record import Observation
-from service.batches import BatchError
+from service.ingest.batches import BatchError
+from service.ingest.persist import PersistError
+from service.ingest.store import TrajectoryStore
 from service.metrics import ServiceMetrics
-from service.persist import PersistError
 from service.settings import ScenarioSettings
-from service.store import TrajectoryStore
 
 log = logging.getLogger("tas.service.feeder")
 

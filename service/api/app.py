@@ -30,15 +30,16 @@ from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from sse_starlette import EventSourceResponse
 
-from service import event_payloads, events, persist, schemas
-from service.batches import BatchError
-from service.feeder import ScenarioFeeder
+from service.api import event_payloads, events, schemas
+from service.ingest import persist
+from service.ingest.batches import BatchError
+from service.ingest.feeder import ScenarioFeeder
+from service.ingest.store import TrajectoryStore
 from service.metrics import ServiceMetrics
-from service.read_cache import ReadBodies, Served, agents_body, anomalies_body, dumps
-from service.results import DetectionResult, WorkerState
 from service.settings import Settings
-from service.store import TrajectoryStore
-from service.worker import SolveWorker
+from service.solving.read_cache import ReadBodies, Served, agents_body, anomalies_body, dumps
+from service.solving.results import DetectionResult, WorkerState
+from service.solving.worker import SolveWorker
 
 log = logging.getLogger("tas.service")
 STATIC_DIR = Path(__file__).parent / "static"  # the live page (GET /)
@@ -248,7 +249,7 @@ def _add_routes(app: FastAPI) -> None:
         return body
 
     # the read bodies are serialised by the worker before it publishes an answer
-    # (service.read_cache); a request joins bytes instead of validating every agent object
+    # (service.solving.read_cache); a request joins bytes instead of validating every agent object
     # through pydantic
     async def bodies(served: Served) -> ReadBodies:
         b = served.bodies

@@ -7,8 +7,8 @@ together, so a reader gets both from one attribute read and never sees an answer
 answer's bodies, and no read pays for the serialisation. A publish that keeps the same result
 (a failed or stopped solve, a window without data: only the stale fields change) reuses the
 agent objects already serialised. What a route sends is byte for byte the JSON FastAPI would
-build from the same dict (``service.app``; compact separators, ``allow_nan=False`` as FastAPI's
-``JSONResponse``), and the same dict validates against its ``service.schemas`` model (tested).
+build from the same dict (``service.api.app``; compact separators, ``allow_nan=False`` as FastAPI's
+``JSONResponse``), and the same dict validates against its ``service.api.schemas`` model (tested).
 Re-thresholded reads (``?eps=``) change every agent's ``flagged`` and are built per request.
 
 Why (measured in ``benchmarks/bench_reads.py``): FastAPI validated and encoded every agent
@@ -26,7 +26,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
-from service.results import DetectionResult, WorkerState
+from service.solving.results import DetectionResult, WorkerState
 
 log = logging.getLogger("tas.service.read_cache")
 # A thread serialising in pure Python loses the GIL to a waiting thread only every switch

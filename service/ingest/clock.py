@@ -12,8 +12,8 @@ of its agents have been seen: in its first batch, or over a few refused one-agen
 
 The decision is a pure function of the clock, the evidence and the batch: no wall time enters
 it, so a replay at any pace meets the same decisions, and a restart that rebuilds the clock
-from the accepted batches and the evidence from its table (``service.persist``) decides as the
-process that wrote them would.
+from the accepted batches and the evidence from its table (``service.ingest.persist``) decides as
+the process that wrote them would.
 """
 
 from __future__ import annotations

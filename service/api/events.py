@@ -14,9 +14,9 @@ another client. Events (``docs/service.md``, "The live page"):
 ``positions``  every ``period_s``: each agent's newest position with its current score and flag
 
 A connection gets the road, the last solve and the last positions at once, then live events,
-through ``sse_starlette.EventSourceResponse`` (``service.app``): it sends the heartbeat
+through ``sse_starlette.EventSourceResponse`` (``service.api.app``): it sends the heartbeat
 comments and ends the stream when the client goes away or uvicorn is asked to exit. The
-payloads themselves are built by ``service.event_payloads``.
+payloads themselves are built by ``service.api.event_payloads``.
 """
 
 from __future__ import annotations
@@ -30,15 +30,15 @@ from collections.abc import AsyncIterator, Callable
 from dataclasses import dataclass
 from typing import Any
 
-from service.event_payloads import (
+from service.api.event_payloads import (
     TIMELINE,
     encode,
     positions_payload,
     solve_payload,
     timeline_entry,
 )
-from service.results import DetectionResult, WorkerState
-from service.window_counts import AgentPosition
+from service.ingest.window_counts import AgentPosition
+from service.solving.results import DetectionResult, WorkerState
 
 log = logging.getLogger("tas.service.events")
 

@@ -1,7 +1,7 @@
 """One solve of the service: the window's counts through ``detection.fitting``, and its answer.
 
-The worker (``service.worker``) decides when to solve and what to publish; here is what one solve
-is: the agents scored by the one rule of ``detection.pipeline.scored_agents`` (the pipeline of
+The worker (``service.solving.worker``) decides when to solve and what to publish; here is what one
+solve is: the agents scored by the one rule of ``detection.pipeline.scored_agents`` (the pipeline of
 ``WindowSettings.pipeline``), the detector's keyword arguments from ``detection.fitting`` with
 the service's solve options, the fit by ``detection.fitting.fit_counts`` (``tas detect``'s path)
 and the published ``DetectionResult`` built from the fitted detector.
@@ -17,10 +17,16 @@ from numpy.typing import NDArray
 
 from detection.fitting import Detection
 from detection.fitting import detector_kwargs as fitting_kwargs
-from service.flags import FlagTracker
-from service.results import AgentResult, DetectionResult, SolveSummary, WindowInfo, make_result
+from service.ingest.store import StoreSnapshot
 from service.settings import Settings
-from service.store import StoreSnapshot
+from service.solving.flags import FlagTracker
+from service.solving.results import (
+    AgentResult,
+    DetectionResult,
+    SolveSummary,
+    WindowInfo,
+    make_result,
+)
 from solver.thresholds import threshold_choice
 
 # explain_agents's signature at the worker: (P, Q, flagged=, threshold=, flag_scores=) -> words

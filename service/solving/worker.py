@@ -1,17 +1,17 @@
 """The background solve: when to solve the window, and what to publish.
 
-Every ``period_s`` the worker takes a snapshot of the store and solves it as ``service.solve``
-says (the agents of ``detection.pipeline.scored_agents``'s rule, the transition model held by
-``service.model_refresh``, ``detection.fitting.fit_counts``: ``tas detect``'s path) with one
-``JointIRLDetector(warm_start=True, problem="partial")`` that it keeps between solves: the
-detector holds the HiGHS session and carries the previous basis over to the agents still in the
-window. A failed or time-limited solve keeps the last good answer and marks it stale, and so
-does a solve without data; nothing stops the loop but its Event. The loop runs in a thread, and
-so does each solve requested over HTTP (``request_solve``: concurrent requests share one solve,
-``service.flight``). The fit itself runs in a persistent child process (``service.fit_process``),
-which keeps the detector, and with it the warm start, between solves: in a thread it would hold
-the GIL in short HiGHS and numpy calls and the reads would wait. A detector passed in (tests) is
-fitted in the calling thread instead.
+Every ``period_s`` the worker takes a snapshot of the store and solves it as
+``service.solving.solve`` says (the agents of ``detection.pipeline.scored_agents``'s rule, the
+transition model held by ``service.solving.model_refresh``, ``detection.fitting.fit_counts``:
+``tas detect``'s path) with one ``JointIRLDetector(warm_start=True, problem="partial")`` that it
+keeps between solves: the detector holds the HiGHS session and carries the previous basis over
+to the agents still in the window. A failed or time-limited solve keeps the last good answer and
+marks it stale, and so does a solve without data; nothing stops the loop but its Event. The loop
+runs in a thread, and so does each solve requested over HTTP (``request_solve``: concurrent
+requests share one solve, ``service.solving.flight``). The fit itself runs in a persistent child
+process (``service.solving.fit_process``), which keeps the detector, and with it the warm start,
+between solves: in a thread it would hold the GIL in short HiGHS and numpy calls and the reads
+would wait. A detector passed in (tests) is fitted in the calling thread instead.
 """
 
 from __future__ import annotations
@@ -28,16 +28,16 @@ from typing import Any
 from detection.explain import explain_agents
 from detection.fitting import fit_counts
 from detection.pipeline import AgentData, rule_text, scored_agents
-from service.fit_process import ProcessDetector
-from service.flags import FlagTracker
-from service.flight import SingleFlight
+from service.ingest.store import StoreSnapshot, TrajectoryStore
 from service.metrics import ServiceMetrics
-from service.model_refresh import ModelRefresh
-from service.read_cache import Served
-from service.results import DetectionResult, SolveSummary, WorkerState
 from service.settings import Settings
-from service.solve import answer, detector_kwargs, reference_dwelling, window_end
-from service.store import StoreSnapshot, TrajectoryStore
+from service.solving.fit_process import ProcessDetector
+from service.solving.flags import FlagTracker
+from service.solving.flight import SingleFlight
+from service.solving.model_refresh import ModelRefresh
+from service.solving.read_cache import Served
+from service.solving.results import DetectionResult, SolveSummary, WorkerState
+from service.solving.solve import answer, detector_kwargs, reference_dwelling, window_end
 
 log = logging.getLogger("tas.service.worker")
 LOOP_DURATIONS = 5  # solves whose longest duration paces the loop (SolveWorker._loop)
@@ -95,7 +95,7 @@ class SolveWorker:
 
     @property
     def served(self) -> Served:
-        """The published state with its read bodies (``service.read_cache``), one value."""
+        """The published state with its read bodies (``service.solving.read_cache``), one value."""
         return self._served
 
     # ---- one solve -----------------------------------------------------------------------------
@@ -133,7 +133,7 @@ class SolveWorker:
         t0 = time.perf_counter()
         prev = self.state.result
         try:
-            # estimated as tas detect does, held between refreshes (service.model_refresh)
+            # estimated as tas detect does, held between refreshes (service.solving.model_refresh)
             P = self.model.P(snap.D, len(agents.agent_ids), window_end(snap))
             found = fit_counts(agents, P, self.detector, self.store.disc, dwelling=self.dwelling)
         except SolveFailedError as e:
@@ -196,12 +196,12 @@ class SolveWorker:
     # ---- the cluster ---------------------------------------------------------------------------
 
     def join_cluster(self) -> dict[str, Any] | None:
-        """The Ray cluster the fits run on (``service.cluster.describe``; None without
-        ``TAS_SOLVER__RAY_ADDRESS``); raises ``service.cluster.ClusterError`` naming the
+        """The Ray cluster the fits run on (``service.solving.cluster.describe``; None without
+        ``TAS_SOLVER__RAY_ADDRESS``); raises ``service.solving.cluster.ClusterError`` naming the
         address when it cannot be reached (the service then does not start)."""
         if self._fitter is None or self._fitter.cluster is None:
             return None
-        from service.fit_process import cluster_of
+        from service.solving.fit_process import cluster_of
 
         info = self._fitter.call(cluster_of)
         if self.metrics is not None and info is not None:
@@ -218,7 +218,7 @@ class SolveWorker:
 
     def request_solve(self) -> Future[SolveSummary]:
         """A solve now, shared by every request that arrives while it runs (single flight,
-        ``service.flight``); the future cannot be cancelled."""
+        ``service.solving.flight``); the future cannot be cancelled."""
         fut, joined = self._on_demand.request()
         if self.metrics is not None:
             self.metrics.solve_requests.labels(flight="joined" if joined else "started").inc()

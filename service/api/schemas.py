@@ -1,8 +1,8 @@
 """The HTTP API's JSON bodies as pydantic models, for the OpenAPI document and response checks.
 
-The routes build plain dicts (``service.results``); FastAPI validates them against these models
-on the way out, so what ``/openapi.json`` declares is what clients get (schemathesis checks it in
-``tests/service/test_openapi_fuzz.py``). Every model allows extra fields: additive fields are
+The routes build plain dicts (``service.solving.results``); FastAPI validates them against these
+models on the way out, so what ``/openapi.json`` declares is what clients get (schemathesis checks
+it in ``tests/service/test_openapi_fuzz.py``). Every model allows extra fields: additive fields are
 part of the contract (``shared/CONTRACT.md``) and must not be dropped by an older model.
 """
 
@@ -46,7 +46,7 @@ class Health(_Open):
 
 
 class Solve(_Open):
-    """The solve summary (``service.results.SolveSummary``)."""
+    """The solve summary (``service.solving.results.SolveSummary``)."""
 
     status: str
     seconds: float
@@ -133,7 +133,7 @@ class Explanation(_Open):
 
 
 class Agent(_Open):
-    """An agent object (``service.results.AgentResult.to_dict``)."""
+    """An agent object (``service.solving.results.AgentResult.to_dict``)."""
 
     agent_id: str
     distance: float

@@ -1,7 +1,7 @@
 """The windowed trajectory store: the last W seconds of every agent, with counts kept incrementally.
 
 Per agent the store keeps its time-ordered samples with ``t >= now - W``, where *now* is the
-newest sample time seen (simulation time), in ``service.window_counts.WindowCounts``: the
+newest sample time seen (simulation time), in ``service.ingest.window_counts.WindowCounts``: the
 transition counts ``D`` (n, m, n) and every agent's action counts ``Q_i`` (n, m) are kept as the
 samples arrive and leave, and always equal a recount of the window from scratch, so a solve
 never rescans history.
@@ -11,12 +11,12 @@ its index and field and leaves the store untouched. One lock serialises writers 
 readers only ever see whole batches.
 
 *The stream's clock* is the newest accepted sample time (``window_end``); only accepted data moves
-it. With ``max_skew_s`` set, ``service.clock.ClockRule`` decides whether a batch may move it: a
-sample more than ``max_skew_s`` ahead of the clock, or the first into an empty store, needs
+it. With ``max_skew_s`` set, ``service.ingest.clock.ClockRule`` decides whether a batch may move
+it: a sample more than ``max_skew_s`` ahead of the clock, or the first into an empty store, needs
 ``clock_quorum`` distinct agents near its time, so one stray ``t`` can neither evict the window
 nor start it, and a stream that resumes after a gap is accepted.
 
-With a ``journal`` (``service.persist.ObservationLog``) every valid batch is committed to it
+With a ``journal`` (``service.ingest.persist.ObservationLog``) every valid batch is committed to it
 under the lock, before it is applied, so the journal holds exactly the accepted batches in the
 order the store applied them; ``restore`` replays them at start. A batch refused for the clock
 is committed to it as evidence (the rule's only other state), so a restart decides alike.
@@ -36,9 +36,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from observations.record import Observation
-from service.batches import BatchError, ClockRefusals, Journal, validate_batch
-from service.clock import DEFAULT_QUORUM, ClockRule, Evidence, stream_gap
-from service.window_counts import AgentPosition, WindowCounts
+from service.ingest.batches import BatchError, ClockRefusals, Journal, validate_batch
+from service.ingest.clock import DEFAULT_QUORUM, ClockRule, Evidence, stream_gap
+from service.ingest.window_counts import AgentPosition, WindowCounts
 from solver.discretize import Discretization
 
 IntArray = NDArray[np.int64]

@@ -5,7 +5,7 @@ when sample k+1 arrives (the lane part and, without ``accel``, the acceleration 
 and uncounted when sample k leaves the window. So the transition counts ``D`` (n, m, n) and every
 agent's action counts ``Q_i`` (n, m) always equal a recount of the window from scratch
 (``solver.discretize``). Not thread-safe: the store's lock guards every call
-(``service.store.TrajectoryStore``).
+(``service.ingest.store.TrajectoryStore``).
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Any, Protocol
 
 from observations.record import Observation, ObservationError, observation_from_dict
-from service.clock import Evidence
+from service.ingest.clock import Evidence
 
 
 class Journal(Protocol):

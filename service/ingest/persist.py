@@ -15,8 +15,8 @@ Replaying the batches newer than the window, oldest first, through the store's o
 the process had. Batches whose newest sample is older than the retention are deleted by a
 background thread (``Pruner``), never on the request path; the same thread checkpoints the WAL.
 
-Table ``clock_refusals`` keeps the clock rule's evidence (``service.clock``): the agents and times
-of the batches refused for the clock since the last accepted batch, at most
+Table ``clock_refusals`` keeps the clock rule's evidence (``service.ingest.clock``): the agents and
+times of the batches refused for the clock since the last accepted batch, at most
 ``EVIDENCE_BATCHES``. An accepted batch empties it in the transaction that inserts the batch, so
 the table always equals the rule's evidence in memory and a restart decides alike.
 """
@@ -35,10 +35,10 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 
 from observations.record import Observation
-from service.clock import EVIDENCE_BATCHES, Evidence
+from service.ingest.clock import EVIDENCE_BATCHES, Evidence
 
 if TYPE_CHECKING:
-    from service.store import TrajectoryStore
+    from service.ingest.store import TrajectoryStore
 
 log = logging.getLogger("tas.service.persist")
 

@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from solver.result import SolveInfo
 
 # the fields of the solver's SolveInfo the solve object serves, after the contract's six
-# (service.schemas.Solve), and those of them rounded to the microsecond [s]
+# (service.api.schemas.Solve), and those of them rounded to the microsecond [s]
 SERVED_INFO = (
     "solver",
     "blocks",
@@ -70,7 +70,7 @@ class SolveSummary:
         return None if obj is None else float(obj)
 
     def to_dict(self) -> dict[str, Any]:
-        """The contract's ``solve`` object with the extras (``service.schemas.Solve``)."""
+        """The contract's ``solve`` object with the extras (``service.api.schemas.Solve``)."""
         info = (
             SolveInfo(self.status, 0.0, 0, False, "lp", self.agents)
             if self.info is None
@@ -116,7 +116,9 @@ class AgentResult:
 
     agent_id: str
     distance: float  # this solve's detection measure (the metric's raw score)
-    flagged: bool  # the stable flag (service.flags): averaged score against averaged threshold
+    flagged: (
+        bool  # the stable flag (service.solving.flags): averaged score against averaged threshold
+    )
     visited: tuple[int, ...]  # state indices the agent visited in the window
     reward: tuple[float, ...]  # (n,)
     slack: float  # elastic margin slack; > 0: no bounded reward explains the behaviour
@@ -153,7 +155,7 @@ class AgentResult:
 @dataclass(frozen=True)
 class DetectionResult:
     """A whole solve's answer; agents sorted by id, ``by_distance`` largest averaged score first;
-    ``threshold`` is the averaged threshold the flags compare with (service.flags)."""
+    ``threshold`` is the averaged threshold the flags compare with (service.solving.flags)."""
 
     states: tuple[str, ...]  # (n,) state labels
     r0: tuple[float, ...]  # (n,) R_0

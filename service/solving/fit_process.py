@@ -27,7 +27,7 @@ traceback as its cause. A child that dies (killed, crashed) fails the call in fl
 finds the child dead: its request goes to a new one).
 
 With ``cluster`` (``TAS_SOLVER__RAY_ADDRESS``) the child joins that Ray cluster at start
-(``service.cluster.connect``) and its detector decomposes on it; a join that fails is the
+(``service.solving.cluster.connect``) and its detector decomposes on it; a join that fails is the
 answer to the first request (the service's start), and a cluster lost during a fit makes
 ``_fit`` fit again in-process, for good, with the reason in ``cluster_lost_``.
 
@@ -102,7 +102,7 @@ def _fit(det: Any, *args: Any, **kwargs: Any) -> None:
     """``det.fit`` as a call of the child (its value, the detector, stays there). A fit whose
     Ray cluster is lost is made again in this process, and so is every later one: the lost
     cluster's message stays in ``cluster_lost_`` (the service's /healthz reports it)."""
-    from service.cluster import is_cluster_lost
+    from service.solving.cluster import is_cluster_lost
 
     try:
         det.fit(*args, **kwargs)
@@ -115,8 +115,9 @@ def _fit(det: Any, *args: Any, **kwargs: Any) -> None:
 
 
 def cluster_of(det: Any) -> dict[str, Any] | None:
-    """The cluster the child's detector solves on (``service.cluster.describe``), or None."""
-    from service.cluster import describe
+    """The cluster the child's detector solves on (``service.solving.cluster.describe``), or
+    None."""
+    from service.solving.cluster import describe
 
     placement = getattr(det, "placement", None)
     address = getattr(det, "cluster_address_", "")
@@ -127,7 +128,7 @@ def _join(det: Any, address: str | None) -> BaseException | None:
     """Put the cluster at ``address`` under ``det`` (None: none asked); the error, if any."""
     if address is None:
         return None
-    from service.cluster import ClusterError, connect
+    from service.solving.cluster import ClusterError, connect
 
     try:
         det.placement = connect(address)
@@ -204,7 +205,8 @@ class _Child:
 
 class ProcessDetector:
     """``solver.JointIRLDetector(**params)`` whose ``fit`` runs in a persistent child process
-    (with ``cluster``, a Ray address: its decomposition on that cluster, ``service.cluster``).
+    (with ``cluster``, a Ray address: its decomposition on that cluster,
+    ``service.solving.cluster``).
 
     The hyperparameters are attributes, as on the detector, sent with every fit (setting one
     here changes the child's detector from the next fit on); the fitted attributes are copied
@@ -213,7 +215,7 @@ class ProcessDetector:
     """
 
     def __init__(self, cluster: str | None = None, **params: Any) -> None:
-        self.cluster = cluster  # a Ray address (service.cluster) the child solves on
+        self.cluster = cluster  # a Ray address (service.solving.cluster) the child solves on
         self._params = tuple(params)
         for k, v in params.items():
             setattr(self, k, v)
