@@ -1,22 +1,36 @@
-"""Why an agent scores what it scores: the states behind its score, in words with units.
+"""Why an agent scores what it scores: its features, its actions against R_0's, in words.
 
-The default score, the robust chi-square (``score="chi2"``), is explained share by share in
-``detection.explain_chi2``; this module explains the regret and the paper's distances.
+The default score, the robust chi-square (``score="chi2"``, ``solver.occupancy``), is explained
+feature by feature: d2_i = sum_k c_ik, with the agent's value of each feature and the majority's
+(``shares``; the contributions sum exactly to the score, one is negative where the features'
+correlation takes some back). The same explanation then says where the agent's actions depart
+from the majority's reward (``actions``): in every state it visits, its actions against the soft
+policy pi_0 of R_0 (``solver.soft_policy``, the reward whose policy best predicts the drivers
+not flagged), as the cells of its action deviance
 
-Per-state contribution (exact). The default score is the regret under R_0
-(``solver.mdp.regret_contributions``, divided by R_0's range ``score_scale_``):
+    G_i = sum_{s, a} 2 Q_i(s, a) log(Q_i(s, a) / (n_i(s) pi_0(a|s))),
+
+whose parts (one per state, each >= 0) sum exactly to G_i; the states with the largest parts are
+worded ("with a time headway of 0.75-1 s, closing on its leader by over 4 m/s, the majority
+brakes ... 62 % of the time; this driver 9 %"). ``departure`` names the states whose value
+R_i(s) - R_0(s) (``agent_rewards_``, in nats) lies furthest from 0: what the agent's reward
+prefers where the majority's does not.
+
+The regret (``score="regret"``) and the paper's distances (``--score distance``) are explained
+state by state (exact). The regret under R_0 (``solver.mdp.regret_contributions``, divided by
+R_0's range ``score_scale_``):
 
     regret_i = sum_s c_i(s),
     c_i(s) = sum_a q_i(s, a) [((1 - gamma) V*(s) - R_0(s)) + (1 - gamma) (V*(s) - Q*(s, a))] / range
 
-with q_i(s, a) the agent's share of samples in s with action a, V* the optimal value of R_0
-minus the action costs and Q* its action values: what dwelling in s forgoes, plus what the
-agent's actions there forgo. The score is max(regret_i, 0). So the contributions c_i(s) sum to
-the agent's signed regret (``regret_``), and to its score whenever that is positive; a
+with q_i(s, a) the agent's share of samples in s with action a, V* the optimal value of the
+program's R_0 minus the action costs and Q* its action values: what dwelling in s forgoes, plus
+what the agent's actions there forgo. The score is max(regret_i, 0). So the contributions c_i(s)
+sum to the agent's signed regret (``regret_``), and to its score whenever that is positive; a
 contribution is negative where P says a state cannot be held that the agent holds. For the
-paper's distances (``--score distance``) the contribution is |R_i(s) - R_0(s)| / range on
-the visited states, divided by their number for "l1" (the contributions then sum to the
-score) and not for "linf" (their maximum is the score).
+paper's distances the contribution is |R_i(s) - R_0(s)| / range on the visited states, divided
+by their number for "l1" (the contributions then sum to the score) and not for "linf" (their
+maximum is the score).
 
 States and actions are worded from the ``Discretization`` cuts (``detection.words``).
 "The majority" of an agent is every unflagged agent but itself (every other agent when none is
@@ -26,7 +40,12 @@ Explanation shape (JSON-able; the live page and ``tas detect --json`` read it):
 ``{"summary": str, "metric": str, "score": float, "states": [{"state": label, "text": str,
 "share": float, "majority_share": float, "contribution": float, "action": label,
 "majority_action": label or "none", "state_index": int, "action_text": str,
-"majority_action_text": str}]}``; shares are fractions of samples in [0, 1].
+"majority_action_text": str}]}``; shares are fractions of samples in [0, 1]. For the chi-square
+score ``states`` are the states of the largest action-deviance parts (``contribution``: the
+part; ``rate`` and ``majority_rate``: how often the agent and pi_0 take ``action`` there), and
+the explanation adds ``shares`` ([{"share": label, "text", "value", "majority_value",
+"contribution"}], every feature), ``actions`` ({"deviance": G_i}) and ``departure``
+([{"state", "text", "value"}]).
 """
 
 from __future__ import annotations
@@ -36,14 +55,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from detection.words import Vocabulary, vocabulary
+from detection.words import Vocabulary, action_words, vocabulary
 from solver.discretize import Discretization
 from solver.mdp import regret_contributions
+from solver.occupancy import from_score_space
+from solver.soft_policy import action_deviance
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 
 TOP_STATES = 3  # states listed for an agent with a positive score
+TOP_SHARES = 3  # features named in the chi-square summary at most
+TOP_DEPARTURES = 3  # states of the largest |R_i - R_0| listed
 TOP_PLAIN = 2  # states listed (by time share) for an agent whose states add nothing
 NO_ACTION = "none"  # majority_action where no other driver was seen
 
@@ -170,9 +193,7 @@ def explain_agents(
     flags = scores > thr if flagged is None else np.asarray(flagged, dtype=bool)
     avg = None if flag_scores is None else np.asarray(flag_scores, dtype=np.float64)
     if det.score == "chi2":
-        from detection.explain_chi2 import explain_chi2
-
-        return explain_chi2(det, counts, disc, flags, thr, avg)
+        return _explain_chi2(det, counts, disc, flags, thr, avg)
     occ = counts.sum(axis=2).astype(np.float64)  # (N, n)
     contrib = score_contributions(det, P, counts)
     tot = occ.sum(axis=1)
@@ -268,3 +289,187 @@ def _pick_states(contrib: FloatArray, share: FloatArray, top: int) -> list[int]:
         return [int(s) for s in order[:top]]
     order = visited[np.lexsort((-contrib[visited], -share[visited]))]
     return [int(s) for s in order[: min(top, TOP_PLAIN)]]
+
+
+def feature_text(disc: Discretization, label: str, value: float, majority: float) -> str:
+    """What feature ``label`` of ``solver.occupancy`` says of a driver, with the majority's."""
+    if label == "headway q10":
+        cuts = disc.gap_cuts
+        unit = "s" if disc.gap_mode == "headway" else "m"
+        what = "a time headway" if unit == "s" else "a gap"
+        if value >= cuts[-1]:
+            return (
+                f"hardly ever follows anyone closer than {_g(cuts[-1])} {unit} "
+                f"(most drivers: {what} of {_g(majority)} {unit} or less in a tenth of "
+                "their following time)"
+            )
+        return (
+            f"keeps {what} of {_g(value)} {unit} or less in a tenth of its following time "
+            f"(most drivers: {_g(majority)} {unit})"
+        )
+    if label == "action spread":
+        return (
+            f"mixes its actions within a state more than most drivers (an entropy of "
+            f"{value:.2f} nats against {majority:.2f})"
+        )
+    cuts = disc.accel_cuts_mps2
+    mid = disc.n_accel_bins // 2
+    lo, hi = cuts[mid - 1], cuts[mid]
+    return (
+        f"accelerates or brakes (outside {_g(lo)} to {_g(hi)} m/s^2) in {_pct(value)} of "
+        f"its time (most drivers: {_pct(majority)})"
+    )
+
+
+def _g(x: float) -> str:
+    return f"{x:.2g}" if abs(x) < 10 else f"{x:.0f}"
+
+
+def _explain_chi2(
+    det: Any,
+    counts: IntArray,
+    disc: Discretization,
+    flags: NDArray[np.bool_],
+    thr: float,
+    avg: FloatArray | None,
+) -> list[dict[str, Any]]:
+    """One explanation per agent of a detector fitted with ``score="chi2"`` (module docstring)."""
+    feats, fit = det.features_, det.chi2_
+    Z = feats.Z  # a chi2 fit always sets features_ and chi2_
+    contrib = fit.contributions(Z)
+    centre_z = np.median(Z, axis=0)  # a feature without spread: its common value
+    two = fit.used.copy()
+    if fit.one_sided is not None:
+        two[fit.one_sided] = False
+        if fit.used[fit.one_sided]:
+            centre_z[fit.one_sided] = fit.centre
+    centre_z[two] = fit.location
+    centre = from_score_space(centre_z[None, :])[0]  # in the features' units
+    voc = vocabulary(disc)
+    occ = counts.sum(axis=2).astype(np.float64)
+    tot = occ.sum(axis=1)
+    share = occ / np.maximum(tot, 1.0)[:, None]
+    majority = _Majority(share, counts, (tot > 0) & ~flags, tot > 0)
+    soft, ind = det.majority_reward_, det.agent_rewards_
+    scores = np.asarray(det.scores_, dtype=np.float64)
+    out = []
+    for i in range(scores.size):
+        shares = [
+            {
+                "share": feats.labels[k],
+                "text": feature_text(disc, feats.labels[k], float(feats.X[i, k]), float(centre[k])),
+                "value": round(float(feats.X[i, k]), 6),
+                "majority_value": round(float(centre[k]), 6),
+                "contribution": round(float(contrib[i, k]), 12),
+            }
+            for k in np.argsort(-contrib[i], kind="stable")
+        ]
+        entry: dict[str, Any] = {"metric": "chi2", "score": round(float(scores[i]), 12)}
+        cells: list[dict[str, Any]] = []
+        if soft is not None and tot[i] > 0:
+            cells, G = _action_cells(voc, disc, counts[i], soft.policy, share[i], majority.of(i)[0])
+            entry["actions"] = {"deviance": round(G, 9)}
+        if ind is not None and tot[i] > 0:
+            entry["departure"] = _departures(voc, ind.departure[i], occ[i] > 0)
+        compared = float(scores[i]) if avg is None else float(avg[i])
+        what = f"chi-square {compared:.3g}" + (
+            "" if avg is None else f" (averaged; {float(scores[i]):.3g} now)"
+        )
+        first = cells[0] if cells else None
+        summary = _summary_chi2(what, compared, thr, bool(flags[i]), shares, first, tot[i] > 0)
+        out.append({"summary": summary, **entry, "shares": shares, "states": cells})
+    return out
+
+
+def _action_cells(
+    voc: Vocabulary,
+    disc: Discretization,
+    q: IntArray,  # (n, m) the agent's counts
+    pi0: FloatArray,  # (n, m) R_0's soft policy
+    share: FloatArray,  # (n,) the agent's share of time per state
+    maj_share: FloatArray,  # (n,) its majority's mean share per state
+) -> tuple[list[dict[str, Any]], float]:
+    """The states of the largest parts of the agent's action deviance against pi0, worded,
+    and the deviance G_i (the sum of all parts)."""
+    dev = action_deviance(q, pi0)
+    part = dev.deviance.sum(axis=1)  # (n,) each state's G-test statistic, >= 0
+    visited = np.flatnonzero(share > 0)
+    order = visited[np.lexsort((-share[visited], -part[visited]))][:TOP_STATES]
+    cells = []
+    for s in order.tolist():
+        own, ref = dev.driver_policy[s], dev.reference[s]
+        a = int(np.argmax(np.abs(own - ref)))  # the action whose rate differs most
+        maj_a = int(np.argmax(ref))
+        verb = action_words(disc, a, plural=True).split(" (")[0]
+        text = (
+            f"with {voc.states[s]}, the majority's reward has drivers {verb} "
+            f"{_pct(float(ref[a]))} of the time; this driver {_pct(float(own[a]))} "
+            f"({_pct(float(share[s]))} of its time is spent there)"
+        )
+        cells.append(
+            {
+                "state": voc.labels[s],
+                "text": text,
+                "share": round(float(share[s]), 6),
+                "majority_share": round(float(maj_share[s]), 6),
+                "contribution": round(float(part[s]), 9),
+                "action": voc.actions[a],
+                "majority_action": voc.actions[maj_a],
+                "state_index": s,
+                "action_text": voc.acts[a],
+                "majority_action_text": voc.acts_plural[maj_a],
+                "rate": round(float(own[a]), 6),
+                "majority_rate": round(float(ref[a]), 6),
+            }
+        )
+    return cells, dev.total
+
+
+def _departures(
+    voc: Vocabulary, delta: FloatArray, visited: NDArray[np.bool_]
+) -> list[dict[str, Any]]:
+    """The visited states whose R_i(s) - R_0(s) lies furthest from the agent's mean departure
+    (R is free up to a constant), worded."""
+    if not visited.any():
+        return []
+    d = delta - float(delta[visited].mean())
+    idx = np.flatnonzero(visited)
+    out = []
+    for s in idx[np.argsort(-np.abs(d[idx]), kind="stable")][:TOP_DEPARTURES].tolist():
+        side = "above" if d[s] > 0 else "below"
+        out.append(
+            {
+                "state": voc.labels[s],
+                "text": f"values {voc.states[s]} {abs(d[s]):.2f} nats {side} the majority",
+                "value": round(float(d[s]), 6),
+            }
+        )
+    return out
+
+
+def _summary_chi2(
+    what: str,
+    score: float,
+    thr: float,
+    flagged: bool,
+    shares: list[dict[str, Any]],
+    cell: dict[str, Any] | None,
+    scored: bool,
+) -> str:
+    if not scored:
+        return f"Not scored: no state visited often enough ({what})."
+    if not flagged and score <= thr:
+        return f"Drives like the majority: {what}, under the threshold {thr:.3g}."
+    pos = [e for e in shares if e["contribution"] > 0][:TOP_SHARES]
+    if flagged and score <= thr:
+        head = f"Still flagged: {what}, under the threshold {thr:.3g} but not far enough"
+    else:
+        head = f"{'Flagged' if flagged else 'Not flagged yet'}: {what} over the threshold {thr:.3g}"
+    d2 = sum(e["contribution"] for e in shares)
+    if not pos or d2 <= 0:
+        return head + "."
+    parts = [f"{_pct(e['contribution'] / d2)} of it because it {e['text']}" for e in pos]
+    over = sum(e["contribution"] for e in pos) > d2
+    back = " (the correlated features take some back)" if over else ""
+    where = "" if cell is None else f" Where it acts least like the majority: {cell['text']}."
+    return f"{head}; " + "; ".join(parts) + back + "." + where

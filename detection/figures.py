@@ -165,7 +165,7 @@ def plot_result(det: Detection, path: str | Path) -> Path:
         threshold=float(d.threshold_),
         flagged=scores > float(d.threshold_),
         metric=det.metric,
-        r0=np.asarray(d.r0_, dtype=np.float64),
+        r0=np.asarray(d.reported_r0_, dtype=np.float64),
         disc=det.disc,
         seen=np.asarray(det.visited.any(axis=0), dtype=bool),
     )

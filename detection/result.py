@@ -53,7 +53,7 @@ def agent_object(
         "distance": _f(d.scores_[i]),
         "flagged": bool(d.scores_[i] > thr),
         "visited_states": [labels[s] for s in idx],
-        "reward": {labels[s]: _f(d.rewards_[i, s]) for s in idx},
+        "reward": {labels[s]: _f(d.reported_rewards_[i, s]) for s in idx},
         "transitions": int(det.n_transitions[i]),
         **({} if explanation is None else {"explanation": explanation}),
     }
@@ -67,7 +67,7 @@ def result_object(det: Detection) -> dict[str, Any]:
         "threshold": _f(d.threshold_),
         "metric": det.metric,
         "states": list(det.state_labels),
-        "r0": [_f(x) for x in d.r0_],
+        "r0": [_f(x) for x in d.reported_r0_],
         "agents": [agent_object(det, i, explanation=why[i]) for i in range(len(det.agent_ids))],
         "skipped_agents": list(det.skipped),
         "solve": d.solve_.to_dict(),

@@ -39,13 +39,25 @@ Beyond the paper, for data whose drivers "keep" nearly everywhere (case study B)
   the signed regret (whenever counts are given).
 - ``score="chi2"`` (the default): the detection measure is the robust chi-square of each
   agent's driving features (``solver.occupancy``: the short end of its time headway while
-  following, and how often it accelerates or brakes) against the majority's minimum covariance
-  determinant centre. Two-sided, where the regret is linear in the occupancy; it needs
+  following and how often it accelerates or brakes, against the majority's minimum covariance
+  determinant centre, and how mixed its actions are within a state, above the majority's).
+  Two-sided, where the regret is linear in the occupancy; it needs
   ``fit(..., counts=..., disc=...)``. The automatic threshold is
   ``solver.thresholds.threshold_chi2``; ``features_`` and ``chi2_`` keep the features and the
   robust fit (``regret_`` is still set), and R_0 and the R_i are learned as for any score.
 - ``dwell_weight`` > 0: the majority-dwelling term (``solver.program``): R_0 makes the
   states where the majority dwells (given to ``fit``, or ``majority_dwelling``) its peaks.
+
+The reward that is reported (whenever ``fit`` gets counts): the program's R_0 has no scale and
+is nearly constant where the majority's actions are explained by the action costs, so after the
+flags ``majority_reward_`` refines it (``solver.soft_policy.fit_soft_reward``) into the reward
+whose soft-optimal policy best predicts the actions of the agents not flagged (the maximum
+causal entropy model, in nats, with the same states, P and gamma), and ``agent_rewards_`` gives
+every agent's reward as its departure from that one (``individual_rewards``: one Newton step
+of its own likelihood from R_0, pulled toward R_0 by ``AGENT_REWARD_LAM``). These are what
+``tas detect``, the service and the explanations report as R_0 and R_i: a flagged driver's
+departure says which states it values above or below the majority, and R_0's soft policy is
+what the majority does in each state. ``r0_`` and ``rewards_`` stay the program's solution.
 
 The distance is L1 in the full form (every agent visits every state, the paper's Problem 1)
 and L-infinity on the visited states in the partial one (P_relax). ``threshold`` is "auto"
@@ -82,10 +94,17 @@ from solver.fit_inputs import Blocks, FitInputs, agent_blocks, fit_inputs
 from solver.formulation import Formulation
 from solver.highs import SOLVERS, HighsSession
 from solver.mdp import regret
-from solver.occupancy import OccupancyFeatures, RobustFit, occupancy_features, robust_chi2
+from solver.occupancy import (
+    SPREAD,
+    OccupancyFeatures,
+    RobustFit,
+    occupancy_features,
+    robust_chi2,
+)
 from solver.placement import Placement
 from solver.program import LinearProgram, ProgramOptions, build_program
 from solver.result import SolveFailedError, SolveInfo
+from solver.soft_policy import IndividualRewards, SoftReward, fit_soft_reward, individual_rewards
 from solver.thresholds import (
     Contamination,
     Threshold,
@@ -116,6 +135,9 @@ FIT_SOLVERS: tuple[str, ...] = (*SOLVERS, "benders")
 # solver="auto" decomposes (solver.decompose) an LP with at least this many blocks; below it
 # the one-piece interior point is as fast (docs/solver.md, "Decomposition")
 BENDERS_MIN_BLOCKS = 100
+# the pull of an agent's reward toward the majority's soft reward (``individual_rewards``): a
+# prior of 1 nat on each state's departure, so that a state seen a few times moves R_i little
+AGENT_REWARD_LAM = 1.0
 
 
 def use_benders(solver: str, lp: LinearProgram) -> bool:
@@ -187,7 +209,10 @@ class JointIRLDetector:
     elastic margin slack; ``solve_`` SolveInfo; ``problem_`` and ``distance_`` as resolved;
     ``metric_`` the contract's name of what ``scores_`` measure; ``block_of_`` (N,) each
     agent's block in the program (-1: no visits); ``dwelling_`` (n,) the majority's dwelling
-    the term used (given to ``fit`` or estimated), None without it.
+    the term used (given to ``fit`` or estimated), None without it; ``majority_reward_`` the
+    majority's soft reward (``solver.soft_policy.SoftReward``: ``r0`` (n,), ``policy`` (n, m))
+    and ``agent_rewards_`` every agent's departure from it (``IndividualRewards``: ``R``
+    (N, n)), both None without counts.
     """
 
     def __init__(
@@ -288,7 +313,28 @@ class JointIRLDetector:
         self.problem_, self.distance_ = form, lp.options.distance
         self.threshold_ = self._threshold(self.scores_)
         self.labels_ = self.predict()
+        self._majority_reward(data)
         return self
+
+    def _majority_reward(self, data: FitInputs) -> None:
+        """The majority's soft reward (``solver.soft_policy``) from the pooled counts of the
+        agents this fit does not flag, started from the program's R_0 and action costs, and
+        every agent's reward as a departure from it: ``majority_reward_`` and
+        ``agent_rewards_`` (None without counts)."""
+        self.majority_reward_: SoftReward | None = None
+        self.agent_rewards_: IndividualRewards | None = None
+        if data.q is None:
+            return
+        ref = data.active & (self.labels_ == 0)
+        if not ref.any():  # everybody flagged: the majority is every agent with visits
+            ref = data.active
+        pooled = data.q[ref].sum(axis=0)
+        if pooled.sum() <= 0:
+            return
+        gamma = float(self.gamma)
+        soft = fit_soft_reward(data.P, pooled, gamma, self.r0_, self.action_costs_)
+        self.majority_reward_ = soft
+        self.agent_rewards_ = individual_rewards(data.P, data.q, gamma, soft, AGENT_REWARD_LAM)
 
     def _inputs(
         self,
@@ -420,7 +466,7 @@ class JointIRLDetector:
         """The robust chi-square score (``solver.occupancy``) of every agent: the majority is
         estimated on the agents with visits; the others score 0."""
         feats = occupancy_features(q, disc)
-        fit = robust_chi2(feats.Z[active])
+        fit = robust_chi2(feats.Z[active], one_sided=SPREAD)
         d2 = np.zeros(q.shape[0])
         d2[active] = fit.d2
         self.features_, self.chi2_ = feats, fit
@@ -448,6 +494,20 @@ class JointIRLDetector:
             assert self.chi2_ is not None
             return threshold_chi2(self.chi2_.d2, self.chi2_.dof)
         return threshold_auto(scores)
+
+    @property
+    def reported_r0_(self) -> FloatArray:
+        """(n,) the R_0 that is reported: the majority's soft reward, or the program's R_0 when
+        ``fit`` got no counts."""
+        soft = self.majority_reward_
+        return self.r0_ if soft is None else soft.r0
+
+    @property
+    def reported_rewards_(self) -> FloatArray:
+        """(N, n) the R_i that are reported: each agent's departure from the majority's soft
+        reward (``agent_rewards_``), or the program's R_i when ``fit`` got no counts."""
+        ind = self.agent_rewards_
+        return self.rewards_ if ind is None else ind.R
 
     @property
     def metric_(self) -> str:

@@ -400,3 +400,71 @@ def action_deviance(counts: FloatArray | NDArray[np.integer], pi0: FloatArray) -
     total = float(Qi.sum())
     share = Qi / total if total > 0 else np.zeros_like(Qi)
     return ActionDeviance(share, own, pi0, dev, float(dev.sum()))
+
+
+@dataclass(frozen=True)
+class IndividualRewards:
+    """Every driver's reward as a departure from the majority's soft reward.
+
+    ``R`` (N, n): R_i = R_0 + ``departure``; ``departure`` (N, n) the state values driver i puts
+    above (> 0) or below R_0's, in nats; ``score`` (N,) the score statistic
+    g_i^T (F_i + lam I)^-1 g_i of "driver i's actions follow R_0's soft policy"; ``lam`` the
+    pull toward R_0 they were made with.
+    """
+
+    R: FloatArray
+    departure: FloatArray
+    score: FloatArray
+    lam: float
+
+
+def policy_jacobian(P: FloatArray, pi: FloatArray, gamma: float) -> FloatArray:
+    """A (n, m, n): d log pi(a|s) / d R(s2) at the soft policy pi (n, m), costs held.
+
+    A change dR of the state reward moves V by dV = (I - gamma P_pi)^-1 dR and Q(s, a) by
+    dR(s) + gamma (P^a dV)(s); the first part is common to every action of s and cancels in
+    log pi = Q - log sum exp Q, so A(s, a) = gamma (P[a, s] - P_pi[s]) (I - gamma P_pi)^-1.
+    """
+    m, n, _ = P.shape
+    P_pi = np.einsum("sa,asj->sj", pi, P)  # (n, n)
+    M = np.linalg.inv(np.eye(n) - gamma * P_pi)
+    D = P.transpose(1, 0, 2) - P_pi[:, None, :]  # (n, m, n): P[a, s, :] - P_pi[s, :]
+    return np.asarray(gamma * D @ M, dtype=np.float64)
+
+
+def individual_rewards(
+    P: FloatArray,
+    counts: FloatArray | NDArray[np.integer],
+    gamma: float,
+    majority: SoftReward,
+    lam: float = 1.0,
+) -> IndividualRewards:
+    """Each driver's state reward R_i = R_0 + delta_i near the majority's soft reward R_0.
+
+    counts (N, n, m) every driver's action counts; ``majority`` the soft reward of the
+    majority (``fit_soft_reward``), whose action costs every driver shares. delta_i is one
+    Newton step from R_0 on the driver's penalised log-likelihood
+    sum_{s, a} Q_i(s, a) log pi_{R_0 + delta}(a|s) - lam / 2 |delta|^2: with A of
+    ``policy_jacobian``, the gradient g_i = sum_{s, a} Q_i(s, a) A(s, a) (n,) and the Fisher
+    information F_i = sum_s n_i(s) sum_a pi(a|s) A(s, a) A(s, a)^T (n, n), delta_i =
+    (F_i + lam I)^-1 g_i. This is the paper's R_i with its distance to R_0 weighted by lam
+    (a Gaussian prior of 1 / sqrt(lam) nats on each state's departure), solved for every driver
+    at once; g_i^T delta_i, the score statistic, is about chi-square for a driver of the
+    majority. A driver that acts as R_0's policy does has delta_i near 0.
+    """
+    P = _check(P, gamma)
+    m, n, _ = P.shape
+    Q = np.asarray(counts, dtype=np.float64)
+    if Q.ndim != 3 or Q.shape[1:] != (n, m):
+        raise ValueError(f"counts: expected shape (N, {n}, {m}), got {Q.shape}")
+    if not (np.isfinite(lam) and lam > 0):
+        raise ValueError(f"lam: must be a finite number > 0, got {lam}")
+    pi = majority.policy
+    A = policy_jacobian(P, pi, gamma)  # (n, m, n)
+    g = np.einsum("isa,sak->ik", Q, A)  # (N, n)
+    K = np.einsum("sa,saj,sak->sjk", pi, A, A)  # (n, n, n) per-state Fisher
+    F = np.einsum("is,sjk->ijk", Q.sum(axis=2), K) + lam * np.eye(n)[None]
+    delta = np.linalg.solve(F, g[:, :, None])[:, :, 0] if Q.shape[0] else np.zeros((0, n))
+    score = np.maximum(np.einsum("ik,ik->i", g, delta), 0.0)
+    R = majority.r0[None, :] + delta
+    return IndividualRewards(np.asarray(R), np.asarray(delta), np.asarray(score), float(lam))

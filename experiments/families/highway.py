@@ -132,6 +132,10 @@ from highway_env.vehicle.kinematics import Vehicle
 from observations.record import Observation
 
 KINDS = ("cautious", "aggressive", "erratic")
+# the paper's own anomaly (case study B): IDM jam distance ten times larger, MOBIL politeness
+# 0.25 against the normal drivers' 0.5; not one of the benchmark's families, a test of the
+# detector on the anomaly the method was designed for
+PAPER_KIND = "paper"
 
 N_LANES = 3
 ROAD_LENGTH_M = 3000.0
@@ -184,6 +188,20 @@ class ErraticIDMVehicle(IDMVehicle):  # type: ignore[misc]
             rng = self.road.np_random
             self.target_speed = float(rng.uniform(*TARGET_SPEED_MPS))
             self.redraw_left_s = float(rng.uniform(*ERRATIC_REDRAW_S))
+
+
+class PoliteIDMVehicle(IDMVehicle):  # type: ignore[misc]
+    """The normal driver of a ``PAPER_KIND`` run: highway-env's IDM/MOBIL, politeness 0.5."""
+
+    POLITENESS = 0.5
+
+
+class PaperJamVehicle(IDMVehicle):  # type: ignore[misc]
+    """The paper's anomalous driver: jam distance 10 x highway-env's 5 m (bumper to bumper),
+    politeness 0.25."""
+
+    DISTANCE_WANTED = 10 * (IDMVehicle.DISTANCE_WANTED - Vehicle.LENGTH) + Vehicle.LENGTH
+    POLITENESS = 0.25
 
 
 class _StraightRoad(Road):  # type: ignore[misc]
@@ -266,7 +284,7 @@ class Driver:
     """One driver of the roster, drawn before the run."""
 
     agent_id: str
-    kind: str  # "normal" or one of KINDS
+    kind: str  # "normal", "paper-normal", one of KINDS or PAPER_KIND
     anomalous: bool
     target_speed_mps: float
     arrival_s: float  # [s] on the observation clock (negative: during the warm-up)
@@ -298,6 +316,12 @@ def _make_vehicle(
     elif kind == "aggressive":
         v = ShortHeadwayAggressiveVehicle(road, position, speed=speed, target_speed=target)
         v.collecting_data = False
+    elif kind == "paper-normal":
+        v = PoliteIDMVehicle(road, position, speed=speed, target_speed=target)
+        v.randomize_behavior()
+    elif kind == PAPER_KIND:
+        v = PaperJamVehicle(road, position, speed=speed, target_speed=target)
+        v.randomize_behavior()
     elif kind == "erratic":
         v = ErraticIDMVehicle(road, position, speed=speed, target_speed=target)
         v.randomize_behavior()
@@ -329,8 +353,14 @@ def _roster(
     return [
         Driver(f"hw{i}", kind, bool(a), float(v), t)
         for i, (a, v, t) in enumerate(zip(anomalous, targets, arrivals, strict=True))
-        for kind in [anomaly_kind if a else "normal"]
+        for kind in [anomaly_kind if a else _normal_kind(anomaly_kind)]
     ]
+
+
+def _normal_kind(anomaly_kind: str) -> str:
+    """The normal drivers' kind in a run of ``anomaly_kind``: politeness 0.5 beside the paper's
+    anomaly (its normal drivers' value), highway-env's defaults otherwise."""
+    return "paper-normal" if anomaly_kind == PAPER_KIND else "normal"
 
 
 def run(
@@ -342,8 +372,8 @@ def run(
     n_vehicles: int = 60,
 ) -> HighwayRun:
     """``record`` with the roster and the run's bookkeeping (crashes, vehicles on the road)."""
-    if anomaly_kind not in KINDS:
-        raise ValueError(f"anomaly_kind must be one of {KINDS}, got {anomaly_kind!r}")
+    if anomaly_kind not in (*KINDS, PAPER_KIND):
+        raise ValueError(f"anomaly_kind must be one of {(*KINDS, PAPER_KIND)}, got {anomaly_kind!r}")
     if not 0.0 <= anomaly_rate <= 1.0:
         raise ValueError(f"anomaly_rate must be in [0, 1], got {anomaly_rate}")
     if not seconds > 0 or n_vehicles < 1:
@@ -514,7 +544,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--anomaly-rate", type=float, default=0.2)
-    p.add_argument("--kind", choices=KINDS, default="cautious")
+    p.add_argument("--kind", choices=(*KINDS, PAPER_KIND), default="cautious")
     p.add_argument("--seconds", type=float, default=150.0, help="recorded seconds (default 150)")
     p.add_argument("--n-vehicles", type=int, default=60)
     p.add_argument("--out", default="obs.jsonl", help="observations file (default obs.jsonl)")

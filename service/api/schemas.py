@@ -114,7 +114,7 @@ class ExplainedState(_Open):
 
 
 class ExplainedShare(_Open):
-    """One share behind the chi-square score (``detection.explain_chi2``)."""
+    """One feature behind the chi-square score (``detection.explain``)."""
 
     share: str
     text: str

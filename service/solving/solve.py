@@ -92,7 +92,7 @@ def answer(
     det = found.detector
     rows = found.rows
     scores = np.asarray(det.scores_, dtype=np.float64)
-    rewards = np.asarray(det.rewards_, dtype=np.float64)
+    rewards = np.asarray(det.reported_rewards_, dtype=np.float64)
     slack = np.asarray(getattr(det, "slack_", np.zeros(len(rows))), dtype=np.float64)
     ids = found.agent_ids
     fl = flags.update(ids, scores, float(det.threshold_), window_end(snap), snap.first_t[rows])
@@ -120,7 +120,7 @@ def answer(
     window = WindowInfo(snap.window_start, snap.window_end, len(rows), snap.n_transitions)
     return make_result(
         states=tuple(found.state_labels),
-        r0=np.asarray(det.r0_),
+        r0=np.asarray(det.reported_r0_),
         threshold=fl.threshold,
         metric=found.metric,  # the agents' "distance" fields carry these scores
         agents=agents,

@@ -161,7 +161,7 @@ def test_results_follow_the_detector(store: TrajectoryStore) -> None:
     assert res.window.agents == len(res.agents) == snap.n_agents
     assert res.window.transitions == snap.n_transitions
     assert res.metric == "chi2" and res.threshold == det.threshold_
-    np.testing.assert_allclose(res.r0, det.r0_)
+    np.testing.assert_allclose(res.r0, det.reported_r0_)  # the majority's soft reward
     flagged = res.flagged()
     assert [a.distance for a in flagged] == sorted((a.distance for a in flagged), reverse=True)
     assert {a.agent_id for a in flagged} == {

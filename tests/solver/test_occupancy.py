@@ -6,7 +6,7 @@ import numpy as np
 from scipy import stats
 
 from solver.discretize import Discretization
-from solver.occupancy import occupancy_features, robust_chi2
+from solver.occupancy import SPREAD, action_spread, occupancy_features, robust_chi2
 from solver.thresholds import threshold_chi2
 
 DISC = Discretization(speed_cuts_mps=(), gap_mode="headway", headway_cuts_s=(1.0, 2.0, 3.0))
@@ -30,10 +30,37 @@ def test_the_features_are_the_short_headway_quantile_and_the_share_changing_spee
     Q[0, 1 * 4 + 2, 0] = 3  # dv-4..4, thw2..3, brake
     Q[0, 1 * 4 + 3, 5] = 1  # free, speed up, change lane
     f = occupancy_features(Q, DISC)
-    assert f.labels == ("headway q10", "accelerating or braking") and f.gap_unit == "s"
+    assert f.labels == ("headway q10", "accelerating or braking", "action spread")
+    assert f.gap_unit == "s"
     # following: 9 samples, 6 of them in [0, 1) s: the 10th percentile lies 0.1 / (6/9) of
-    # the way into that bin; 4 of the 10 samples brake or speed up
-    np.testing.assert_allclose(f.X[0], [0.1 / (6 / 9), 0.4])
+    # the way into that bin; 4 of the 10 samples brake or speed up; one action per state
+    np.testing.assert_allclose(f.X[0], [0.1 / (6 / 9), 0.4, 0.0])
+
+
+def test_the_spread_is_the_entropy_of_actions_within_a_state_with_its_small_sample_bias() -> None:
+    Q = np.zeros((2, DISC.n_states, DISC.n_actions))
+    Q[0, 5, [0, 1]] = [5, 5]  # one state, two actions half and half
+    Q[1, 5, [0, 1]] = [1, 1]  # the same mix seen twice
+    H = action_spread(Q)
+    # plug-in log 2, plus Miller-Madow (k - 1) / (2 n): 1 / 20 and 1 / 4
+    np.testing.assert_allclose(H, [np.log(2) + 0.05, np.log(2) + 0.25])
+
+
+def test_drivers_who_mix_their_actions_stand_out_one_way_only(rng: np.random.Generator) -> None:
+    """Erratic drivers (every action in every state) score on the spread; drivers more
+    consistent than the majority (one action only) do not."""
+    normal = _counts(rng, [0.2, 0.5, 0.2, 0.1], 60)
+    erratic = np.zeros((8, DISC.n_states, DISC.n_actions))
+    for i in range(8):
+        s = rng.choice(DISC.n_states, size=300)
+        np.add.at(erratic[i], (s, rng.choice([0, 1, 2], size=300)), 1)
+    steady = normal[:5].sum(axis=2, keepdims=True) * np.eye(DISC.n_actions)[1][None, None, :]
+    f = occupancy_features(np.vstack([normal, erratic, steady]), DISC)
+    fit = robust_chi2(f.Z, one_sided=SPREAD)
+    part = fit.contributions(f.Z)[:, SPREAD]
+    assert part[60:68].min() > part[:60].max()  # above every ordinary driver's
+    assert (part[68:] == 0.0).all()  # below it: no part of the score
+    np.testing.assert_allclose(fit.contributions(f.Z).sum(axis=1), fit.d2, rtol=1e-10)
 
 
 def test_a_driver_who_never_follows_reads_as_the_top_cut() -> None:
@@ -70,6 +97,7 @@ def test_a_feature_without_spread_is_left_out_and_few_drivers_still_score() -> N
     X = np.array([[0.1, 0.5], [0.2, 0.5], [0.15, 0.5], [0.9, 0.5]])
     fit = robust_chi2(X)  # 4 drivers, 1 informative feature: the robust spread per feature
     assert fit.dof == 1 and fit.used.tolist() == [True, False]
+    assert robust_chi2(X, one_sided=1).dof == 1  # a one-sided feature without spread too
     assert int(np.argmax(fit.d2)) == 3
     same = robust_chi2(np.ones((5, 3)))
     assert same.dof == 0 and np.all(same.d2 == 0) and threshold_chi2(same.d2, 0) == 0.0

@@ -12,8 +12,10 @@ from solver.soft_policy import (
     action_rewards,
     fit_soft_reward,
     fit_temperature,
+    individual_rewards,
     likelihood_gradient,
     log_likelihood,
+    policy_jacobian,
     soft_values,
 )
 
@@ -202,6 +204,41 @@ def test_the_cells_of_the_action_deviance_sum_to_the_g_test(rng: np.random.Gener
     bad[0] = 0.0
     with pytest.raises(ValueError, match="pi0"):
         action_deviance(Qi, bad)
+
+
+def test_the_policy_jacobian_is_the_derivative_of_log_pi(rng: np.random.Generator) -> None:
+    P, R, c = _mdp(rng)
+    _, _, pi = soft_values(P, R, c, GAMMA)
+    A = policy_jacobian(P, pi, GAMMA)
+    for k in range(N_STATES):
+        step = np.zeros(N_STATES)
+        step[k] = 1e-6
+        _, _, pi2 = soft_values(P, R + step, c, GAMMA)
+        assert np.allclose((np.log(pi2) - np.log(pi)) / 1e-6, A[:, :, k], atol=1e-4)
+
+
+def test_an_agents_reward_departs_from_r0_where_its_own_reward_does(
+    rng: np.random.Generator,
+) -> None:
+    """Drivers acting by R_0's soft policy get a departure near 0 and a small score; a driver
+    acting by R_0 + 2 on one state gets its largest departure there, positive, and a score far
+    above theirs."""
+    P, R, c = _mdp(rng)
+    _, _, pi = soft_values(P, R, c, GAMMA)
+    dwell = np.full(N_STATES, 1.0 / N_STATES)
+    majority = fit_soft_reward(P, _draw(rng, pi, 20000, dwell), GAMMA)
+    bump = np.zeros(N_STATES)
+    bump[3] = 2.0
+    _, _, pi_other = soft_values(P, R + bump, c, GAMMA)
+    drivers = [_draw(rng, pi, 2000, dwell) for _ in range(6)]
+    Q = np.stack([*drivers, _draw(rng, pi_other, 2000, dwell)])
+    ind = individual_rewards(P, Q, GAMMA, majority, lam=1.0)
+    assert ind.R.shape == (7, N_STATES)
+    np.testing.assert_allclose(ind.R, majority.r0[None, :] + ind.departure)
+    dep = ind.departure - ind.departure.mean(axis=1, keepdims=True)  # R is free up to a constant
+    assert int(np.argmax(dep[6])) == 3 and dep[6, 3] > 0.5
+    assert np.abs(dep[:6]).max() < 0.5
+    assert ind.score[6] > 5 * ind.score[:6].max()
 
 
 def test_bad_input_is_named(rng: np.random.Generator) -> None:

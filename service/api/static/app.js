@@ -241,7 +241,10 @@ function drawHeatmap() {
       "text-anchor": "middle" });
   for (let iv = 0; iv < nv; iv++) {
     const x0 = left + iv * (pw + gapX);
-    text(svg, x0 + pw / 2, 14, sp.name + " " + binText(sp.bins[iv], sp.unit, true),
+    // states without a speed cut have one speed bin, open at both ends
+    const open = sp.bins[iv][0] === null && sp.bins[iv][1] === null;
+    text(svg, x0 + pw / 2, 14, open ? "every " + sp.name : sp.name + " " +
+      binText(sp.bins[iv], sp.unit, true),
       { "text-anchor": "middle", "font-size": 12, "font-weight": 600 });
     for (let id = 0; id < nd; id++) {
       for (let ig = 0; ig < ng; ig++) {

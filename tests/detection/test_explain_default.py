@@ -1,4 +1,6 @@
-"""detection.explain_chi2: the chi-square explanation, feature by feature, sums to the score."""
+"""detection.explain, the default score: the features' parts sum to the score, the action cells
+against R_0's soft policy sum to the driver's action deviance, R_i departs from R_0 where the
+driver differs."""
 
 from __future__ import annotations
 
@@ -59,3 +61,31 @@ def test_the_result_object_is_json_with_shares_and_states(pool: Detection) -> No
         assert ex["score"] == pytest.approx(a["distance"], abs=1e-9)
         assert ex["shares"] and ex["states"]
         assert all({"state", "text", "share", "majority_share"} <= set(st) for st in ex["states"])
+
+
+def test_the_action_cells_sum_to_the_deviance_against_r0s_soft_policy(pool: Detection) -> None:
+    from solver.soft_policy import action_deviance
+
+    det = pool.detector
+    pi0 = det.majority_reward_.policy
+    for i, ex in enumerate(pool.explanations()):
+        dev = action_deviance(pool.counts[i], pi0)
+        assert ex["actions"]["deviance"] == pytest.approx(dev.total, abs=1e-6)
+        parts = dev.deviance.sum(axis=1)
+        listed = [st["contribution"] for st in ex["states"]]
+        assert listed == sorted(listed, reverse=True)
+        assert listed[0] == pytest.approx(parts.max(), abs=1e-6)  # the largest part comes first
+        for st in ex["states"]:
+            a = pool.disc.action_labels().index(st["action"])
+            assert st["majority_rate"] == pytest.approx(pi0[st["state_index"], a], abs=1e-6)
+
+
+def test_r0_is_informative_and_the_flagged_drivers_reward_departs_from_it(pool: Detection) -> None:
+    det = pool.detector
+    seen = pool.counts[det.labels_ == 0].sum(axis=(0, 2)) > 0
+    assert np.all(det.reported_r0_[seen] != 0.0)  # a value on every state the majority visits
+    res = result_object(pool)
+    assert res["r0"] == pytest.approx(list(det.reported_r0_), abs=1e-9)
+    for k in LONG:
+        ex = pool.explanations()[pool.agent_ids.index(f"veh{k}")]
+        assert ex["departure"] and all("nats" in d["text"] for d in ex["departure"])
