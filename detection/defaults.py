@@ -7,6 +7,7 @@ the paper's configuration (``solver.PAPER``) and the regret score were designed 
 from __future__ import annotations
 
 from dataclasses import replace
+from typing import Any
 
 from detection.pipeline import PipelineConfig
 from solver.discretize import Discretization
@@ -33,3 +34,42 @@ DEFAULT_PIPELINE = PipelineConfig(
 )
 
 PAPER_STATES_PIPELINE = replace(DEFAULT_PIPELINE, disc=Discretization())
+
+
+def pipeline_for(score: str | None = None, *, paper: bool = False) -> PipelineConfig:
+    """The pipeline of a detection that estimates its transition model from the data under test:
+    the default, or the paper's states for the paper's configuration and for the regret and
+    distance scores, which were designed on them."""
+    return PAPER_STATES_PIPELINE if paper or score in ("regret", "distance") else DEFAULT_PIPELINE
+
+
+def with_default_filters(cfg: PipelineConfig) -> PipelineConfig:
+    """A model file's configuration (discretisation, sampling, prior) with the default per-agent
+    filters: who is scored is a choice of the detection, not of the training data."""
+    return replace(
+        cfg,
+        min_transitions=DEFAULT_PIPELINE.min_transitions,
+        min_state_samples=DEFAULT_PIPELINE.min_state_samples,
+    )
+
+
+def detector_choices(
+    *,
+    score: str | None = None,
+    eps: float | None = None,
+    contamination: float | None = None,
+    paper: bool = False,
+    **params: Any,
+) -> dict[str, Any]:
+    """Keyword arguments of ``solver.JointIRLDetector`` for a detection: the paper's
+    configuration (``solver.PAPER``) when ``paper``, overridden by ``params``, the ``score`` and
+    the threshold (a fixed ``eps`` or a ``contamination`` share; neither: the automatic rule)."""
+    from solver import PAPER
+    from solver.thresholds import threshold_choice
+
+    kw = {**(PAPER if paper else {}), **params}
+    if score is not None:
+        kw["score"] = score
+    if eps is not None or contamination is not None:
+        kw["threshold"] = threshold_choice(eps, contamination)
+    return kw

@@ -25,7 +25,6 @@ from typing import Any
 
 from detection.pipeline import PRIORS, ModelFileError, PipelineConfig
 from observations.formats import RECORDED_FORMATS
-from solver.thresholds import threshold_choice
 from tas.importing import add_recording_options, import_options, read_labels
 
 DISC_OPTIONS = {
@@ -253,9 +252,9 @@ def run_fit_model(args: argparse.Namespace) -> int:
 
 
 def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    from detection.defaults import detector_choices
+
     kw: dict[str, Any] = {"time_limit_s": args.time_limit}
-    if args.score is not None:
-        kw["score"] = args.score
     if args.milp:
         kw["milp"] = True
     if args.gamma is not None:
@@ -264,19 +263,19 @@ def _detector_overrides(args: argparse.Namespace) -> dict[str, Any]:
         kw["lam"] = args.lam
     if args.dwell_weight is not None:
         kw["dwell_weight"] = args.dwell_weight
-    if args.eps is not None or args.contamination is not None:
-        kw["threshold"] = threshold_choice(args.eps, args.contamination)
-    return kw
+    return detector_choices(
+        score=args.score, eps=args.eps, contamination=args.contamination, paper=args.paper, **kw
+    )
 
 
 def run_detect(args: argparse.Namespace) -> int:
-    from detection.defaults import DEFAULT_PIPELINE, PAPER_STATES_PIPELINE
+    from detection.defaults import pipeline_for, with_default_filters
     from detection.pipeline import fit_model, load_model
     from detection.result import detect_tracks, human_table, label_line, label_scores, result_object
     from detection.tracks import ObservationFileError, read_tracks
     from observations.recorded import RecordingError
     from service.solving.cluster import ClusterError, is_cluster_lost
-    from solver import PAPER, SolveFailedError
+    from solver import SolveFailedError
 
     t0 = time.perf_counter()
     if args.plot is not None:  # fail before the solve, not after it
@@ -289,14 +288,8 @@ def run_detect(args: argparse.Namespace) -> int:
     try:
         if args.model is not None:
             model = load_model(args.model)
-            # the discretisation, sampling and prior come from the model file; the per-agent
-            # filters are detection-time choices with the project defaults
-            base = replace(
-                model.cfg,
-                min_transitions=DEFAULT_PIPELINE.min_transitions,
-                min_state_samples=DEFAULT_PIPELINE.min_state_samples,
-            )
-            cfg = config_from_args(args, base)
+            # the discretisation, sampling and prior come from the model file
+            cfg = config_from_args(args, with_default_filters(model.cfg))
             if cfg.disc != model.cfg.disc or cfg.sample_period_s != model.cfg.sample_period_s:
                 return _fail(
                     "detect",
@@ -305,9 +298,7 @@ def run_detect(args: argparse.Namespace) -> int:
                 )
             model = replace(model, cfg=cfg)  # --prior/--alpha may override the file's
         else:
-            # the regret and the paper's configuration on the states they were designed on
-            paper_states = args.paper or args.score in ("regret", "distance")
-            cfg = config_from_args(args, PAPER_STATES_PIPELINE if paper_states else None)
+            cfg = config_from_args(args, pipeline_for(args.score, paper=args.paper))
         labels = read_labels(args.labels) if args.labels else {}
         recorded: dict[str, bool] = {}
         tracks = read_tracks(args.file, args.format, import_options(args), recorded)
@@ -315,9 +306,7 @@ def run_detect(args: argparse.Namespace) -> int:
         if args.model is None:
             model = fit_model(tracks, cfg)
         with _stdout_to_stderr() if args.json else contextlib.nullcontext():
-            overrides = _detector_overrides(args)
-            if args.paper:  # the paper's configuration, with the options given on top
-                overrides = {**PAPER, **overrides}
+            overrides = _detector_overrides(args)  # --paper: the paper's, the options on top
             if args.ray is not None:
                 from service.solving.cluster import connect
 
