@@ -79,6 +79,11 @@ class Window(_Open):
     end: float | None
     agents: int
     transitions: int
+    taken_at: str | None = Field(
+        default=None,
+        description="ISO-8601, UTC: when the solve read the window; every batch accepted "
+        "before is in it",
+    )
 
 
 class Stale(_Open):

@@ -24,6 +24,7 @@ is committed to it as evidence (the rule's only other state), so a restart decid
 
 from __future__ import annotations
 
+import datetime as dt
 import logging
 import math
 import threading
@@ -64,6 +65,8 @@ class StoreSnapshot:
     accepted_total: int  # samples accepted since start (monotone; for the ingest rate)
     # (from, to) [s]: the latest hole longer than max_skew_s the clock jumped over; None: none
     last_gap: tuple[float, float] | None = None
+    # wall clock (UTC) when the copy was taken: every batch accepted before is in it
+    taken_at: dt.datetime | None = None
 
     @property
     def n_agents(self) -> int:
@@ -241,6 +244,7 @@ class TrajectoryStore:
                 n_transitions=self._counts.n_transitions,
                 accepted_total=self._accepted_total,
                 last_gap=self._last_gap,
+                taken_at=dt.datetime.now(dt.UTC),
             )
         for arr in (snap.D, snap.Q, snap.samples, snap.last_t, snap.first_t):
             arr.setflags(write=False)

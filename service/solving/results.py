@@ -94,12 +94,14 @@ class SolveSummary:
 
 @dataclass(frozen=True)
 class WindowInfo:
-    """The window a result was computed on (simulation time [s])."""
+    """The window a result was computed on (simulation time [s]), and when the solve read it
+    (wall clock, UTC: every batch accepted before that is in it)."""
 
     start: float | None
     end: float | None
     agents: int  # agents in the program
     transitions: int  # transitions that estimated P
+    taken_at: dt.datetime | None = None
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -107,6 +109,7 @@ class WindowInfo:
             "end": self.end,
             "agents": self.agents,
             "transitions": self.transitions,
+            "taken_at": None if self.taken_at is None else self.taken_at.isoformat(),
         }
 
 

@@ -117,7 +117,9 @@ def answer(
         )
         for k, i in enumerate(rows.tolist())
     ]
-    window = WindowInfo(snap.window_start, snap.window_end, len(rows), snap.n_transitions)
+    window = WindowInfo(
+        snap.window_start, snap.window_end, len(rows), snap.n_transitions, snap.taken_at
+    )
     return make_result(
         states=tuple(found.state_labels),
         r0=np.asarray(det.reported_r0_),
