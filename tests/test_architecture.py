@@ -12,6 +12,8 @@ FORBIDDEN = {
     "solver": {"detection", "service", "tas", "experiments", "sumo_scenarios", "observations"},
     "detection": {"service", "tas", "experiments", "sumo_scenarios"},
     "service": {"tas", "experiments"},
+    # the Python face reads the detection and the record; it starts `tas serve` as a program
+    "traffic_anomaly": {"service", "tas", "experiments", "sumo_scenarios"},
     "sumo_scenarios": {"service", "tas", "experiments", "detection"},
     # the observation record belongs to no source: the simulator, the importers and the service
     # all build it, and the detection reads it
@@ -48,6 +50,7 @@ PACKAGES = (
     "sumo_scenarios",
     "detection",
     "service",
+    "traffic_anomaly",
     "tas",
     "experiments",
 )
@@ -198,3 +201,37 @@ def test_no_import_circle_in_experiments() -> None:
         for p in (ROOT / "experiments").rglob("*.py")
     }
     assert _cycle(graph) == []
+
+
+# traffic_anomaly's client side (the HTTP client, the local service, the pytest plugin) is what
+# producers and the posting tools import: it loads no detector (the package's __init__ loads
+# its names lazily, which tests/traffic_anomaly/test_offline.py checks in a fresh interpreter)
+DETECTOR_SIDE = {"offline.py", "inputs.py"}
+HEAVY = {"detection", "solver", "numpy", "scipy", "pandas", "highspy"}
+
+
+def test_the_client_side_of_traffic_anomaly_loads_no_detector() -> None:
+    top = ROOT / "traffic_anomaly"
+    client_side = {p.name for p in top.glob("*.py")} - DETECTOR_SIDE - {"__init__.py"}
+    assert client_side >= {"client.py", "local.py", "pytest_plugin.py"}
+    bad = {
+        f"{name}: {m}"
+        for name in sorted(client_side)
+        for m in _modules(top / name)
+        if m.split(".")[0] in HEAVY
+        or m in {f"traffic_anomaly.{n.removesuffix('.py')}" for n in DETECTOR_SIDE}
+    }
+    assert not bad
+
+
+def test_outside_traffic_anomaly_only_its_client_side_is_imported() -> None:
+    allowed = {"traffic_anomaly.client", "traffic_anomaly.errors", "traffic_anomaly.responses"}
+    bad = {
+        f"{p.relative_to(ROOT)}: {m}"
+        for package in PACKAGES
+        if package != "traffic_anomaly"
+        for p in (ROOT / package).rglob("*.py")
+        for m in _modules(p)
+        if m.split(".")[0] == "traffic_anomaly" and m not in allowed
+    }
+    assert not bad
