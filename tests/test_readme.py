@@ -1,8 +1,8 @@
 """The README is the user's manual: its commands run, and its tables and links name what exists.
 
-- every fenced ``bash``/``sh`` block runs (in README order, in one scratch directory, with the
-  checkout's ``tas``); a block tagged ``bash long`` (the network, a running service, the user's
-  own files, or minutes) is not run;
+- every fenced ``bash``/``sh`` and ``python`` block runs (in README order, in one scratch
+  directory, with the checkout's ``tas`` and this interpreter); a block tagged ``long`` (the
+  network, a running service, the user's own files, or minutes) is not run;
 - the command-line table names exactly the subcommands ``tas --help`` lists;
 - the settings table names exactly the variables ``service.settings.Settings`` reads, with
   their defaults;
@@ -30,7 +30,8 @@ ROOT = Path(__file__).resolve().parents[1]
 README = ROOT / "README.md"
 FENCE = re.compile(r"^```([^\n`]*)\n(.*?)^```[ \t]*$", re.M | re.S)
 SHELLS = {"bash", "sh"}
-NOT_RUN = "long"  # the one tag that keeps a shell block from running
+RUN = SHELLS | {"python"}
+NOT_RUN = "long"  # the one tag that keeps a block from running
 BLOCK_TIMEOUT_S = 120
 
 
@@ -67,9 +68,9 @@ def readme() -> str:
 # ---- (a) the shell blocks run
 
 
-def test_every_shell_block_is_run_or_tagged() -> None:
+def test_every_shell_and_python_block_is_run_or_tagged() -> None:
     for b in fenced_blocks(readme()):
-        if b.lang in SHELLS:
+        if b.lang in RUN:
             assert b.tags in ((), (NOT_RUN,)), f"README.md:{b.line}: unknown tags {b.tags}"
 
 
@@ -80,9 +81,16 @@ def _tas_shim(bin_dir: Path) -> None:
     shim.chmod(0o755)
 
 
+RUNNERS = {
+    "bash": ["bash", "-euo", "pipefail", "-c"],
+    "sh": ["sh", "-e", "-c"],
+    "python": [sys.executable, "-c"],
+}
+
+
 @pytest.mark.sumo
 def test_the_readme_commands_run(tmp_path: Path) -> None:
-    runnable = [b for b in fenced_blocks(readme()) if b.lang in SHELLS and not b.tags]
+    runnable = [b for b in fenced_blocks(readme()) if b.lang in RUN and not b.tags]
     assert runnable, "README.md: no runnable bash block"
     bin_dir = tmp_path / "bin"
     bin_dir.mkdir()
@@ -92,10 +100,10 @@ def test_the_readme_commands_run(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("TAS_")}
     env["PATH"] = f"{bin_dir}{os.pathsep}{env.get('PATH', '')}"
     env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
+    assert any(b.lang == "python" for b in runnable), "README.md: no runnable python block"
     for b in runnable:
-        shell = ["bash", "-euo", "pipefail", "-c"] if b.lang == "bash" else ["sh", "-e", "-c"]
         out = subprocess.run(
-            [*shell, b.code],
+            [*RUNNERS[b.lang], b.code],
             cwd=work,
             env=env,
             capture_output=True,
