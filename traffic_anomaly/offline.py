@@ -9,7 +9,7 @@ does: the same configuration functions (``detection.defaults``), the same flags.
 There is no estimator with ``fit`` and ``predict`` here: R_0 and every driver's reward come from
 one joint program over all drivers, so a driver outside it has no score to predict. The fitted
 detector itself is ``DetectionResult.detection.detector`` (``solver.JointIRLDetector``'s
-``scores_``, ``threshold_``, ``r0_``, ``rewards_``).
+``scores_``, ``threshold_``, ``reported_r0_``, ``reported_rewards_``).
 """
 
 from __future__ import annotations
@@ -83,8 +83,9 @@ class DetectionResult:
 
     @property
     def r0(self) -> dict[str, float]:
-        """R_0, the majority's reward, by state label."""
-        r0 = np.asarray(self.detection.detector.r0_, dtype=np.float64)
+        """R_0, the majority's reward, by state label: the reward ``tas detect`` reports
+        (``solver.JointIRLDetector.reported_r0_``)."""
+        r0 = np.asarray(self.detection.detector.reported_r0_, dtype=np.float64)
         return dict(zip(self.states, r0.tolist(), strict=True))
 
     @property
