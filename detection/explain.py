@@ -11,8 +11,9 @@ not flagged), as the cells of its action deviance
     G_i = sum_{s, a} 2 Q_i(s, a) log(Q_i(s, a) / (n_i(s) pi_0(a|s))),
 
 whose parts (one per state, each >= 0) sum exactly to G_i; the states with the largest parts are
-worded ("with a time headway of 0.75-1 s, closing on its leader by over 4 m/s, the majority
-brakes ... 62 % of the time; this driver 9 %"). ``departure`` names the states whose value
+worded ("with a time headway of 3-4.5 s, closing on its leader by over 4 m/s, the majority
+(R_0's soft policy) brake (under -0.5 m/s²) and keep their lane 22 % of the time, this driver
+71 %"). ``departure`` names the states whose value
 R_i(s) - R_0(s) (``agent_rewards_``, in nats) lies furthest from 0: what the agent's reward
 prefers where the majority's does not.
 
@@ -55,7 +56,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from detection.words import Vocabulary, action_words, vocabulary
+from detection.words import Vocabulary, vocabulary
 from solver.discretize import Discretization
 from solver.mdp import regret_contributions
 from solver.occupancy import from_score_space
@@ -367,7 +368,7 @@ def _explain_chi2(
         entry: dict[str, Any] = {"metric": "chi2", "score": round(float(scores[i]), 12)}
         cells: list[dict[str, Any]] = []
         if soft is not None and tot[i] > 0:
-            cells, G = _action_cells(voc, disc, counts[i], soft.policy, share[i], majority.of(i)[0])
+            cells, G = _action_cells(voc, counts[i], soft.policy, share[i], majority.of(i)[0])
             entry["actions"] = {"deviance": round(G, 9)}
         if ind is not None and tot[i] > 0:
             entry["departure"] = _departures(voc, ind.departure[i], occ[i] > 0)
@@ -383,7 +384,6 @@ def _explain_chi2(
 
 def _action_cells(
     voc: Vocabulary,
-    disc: Discretization,
     q: IntArray,  # (n, m) the agent's counts
     pi0: FloatArray,  # (n, m) R_0's soft policy
     share: FloatArray,  # (n,) the agent's share of time per state
@@ -400,10 +400,9 @@ def _action_cells(
         own, ref = dev.driver_policy[s], dev.reference[s]
         a = int(np.argmax(np.abs(own - ref)))  # the action whose rate differs most
         maj_a = int(np.argmax(ref))
-        verb = action_words(disc, a, plural=True).split(" (")[0]
         text = (
-            f"with {voc.states[s]}, the majority's reward has drivers {verb} "
-            f"{_pct(float(ref[a]))} of the time; this driver {_pct(float(own[a]))} "
+            f"with {voc.states[s]}, the majority (R_0's soft policy) {voc.acts_plural[a]} "
+            f"{_pct(float(ref[a]))} of the time, this driver {_pct(float(own[a]))} "
             f"({_pct(float(share[s]))} of its time is spent there)"
         )
         cells.append(

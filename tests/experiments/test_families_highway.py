@@ -83,6 +83,19 @@ def test_cautious_keep_larger_gaps_aggressive_smaller() -> None:
     assert _mean_gap(obs, labels, True) < _mean_gap(obs, labels, False) - 5.0
 
 
+def test_the_papers_anomaly_keeps_larger_gaps_and_its_normal_drivers_are_polite() -> None:
+    from experiments.families.highway import PoliteIDMVehicle, run
+
+    r = run(0, 0.3, "paper", seconds=SECONDS, n_vehicles=60)
+    kinds = {d.kind for d in r.drivers}
+    assert kinds == {"paper", "paper-normal"} and PoliteIDMVehicle.POLITENESS == 0.5
+    assert sum(r.labels.values()) == round(0.3 * len(r.labels))
+    # a jam distance of 50 m instead of 5 m: larger gaps at every speed
+    assert (
+        _mean_gap(r.observations, r.labels, True) > _mean_gap(r.observations, r.labels, False) + 5.0
+    )
+
+
 def test_unknown_kind_and_bad_rate_are_refused() -> None:
     with pytest.raises(ValueError, match="anomaly_kind"):
         record(0, 0.2, "mixed", seconds=5.0, n_vehicles=5)
