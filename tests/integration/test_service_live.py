@@ -8,7 +8,6 @@ import datetime as dt
 import json
 import os
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -27,6 +26,7 @@ from service.server import serve_in_thread
 from service.settings import Settings
 from sumo_scenarios.config import ScenarioConfig
 from sumo_scenarios.process import ScenarioProcess
+from traffic_anomaly.local import LocalService
 
 pytestmark = [pytest.mark.integration, pytest.mark.sumo]
 
@@ -271,56 +271,39 @@ def _alive(pid: int) -> bool:
 def test_tas_serve_with_the_embedded_scenario_starts_solves_and_stops(
     sig: signal.Signals, tmp_path: Path
 ) -> None:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    env = dict(
-        os.environ,
-        TAS_SCENARIO__SPEEDUP="0",
-        TAS_SOLVER__PERIOD_S="1",
-        TAS_SCENARIO__SEED="2",
-        TAS_DATA_DIR=str(tmp_path),
-    )
-    cmd = [sys.executable, "-m", "tas.cli", "serve", "--port", str(port), "--log-level", "info"]
-    proc = subprocess.Popen(
-        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
+    env = {
+        "TAS_SCENARIO__SPEEDUP": "0",
+        "TAS_SOLVER__PERIOD_S": "1",
+        "TAS_SCENARIO__SEED": "2",
+        "TAS_LOG_LEVEL": "info",
+    }
+    service = LocalService(scenario=True, env=env, data_dir=tmp_path)
+    client = service.start()
     try:
-        deadline = time.monotonic() + 120.0
-        reward = None
-        while time.monotonic() < deadline and proc.poll() is None:
-            try:
-                r = httpx.get(f"http://127.0.0.1:{port}/v1/reward", timeout=5.0)
-                if r.status_code == 200:
-                    reward = r.json()
-                    break
-            except httpx.TransportError:
-                pass
-            time.sleep(0.5)
-        assert reward is not None, "no solved /v1/reward within 120 s"
-        assert reward["solve"]["status"] == "optimal" and reward["window"]["agents"] > 0
-        assert httpx.get(f"http://127.0.0.1:{port}/healthz").json()["status"] == "ok"
-        scenario = httpx.get(f"http://127.0.0.1:{port}/v1/scenario").json()
-        assert scenario["enabled"] and scenario["settings"]["seed"] == 2
-        agents = httpx.get(f"http://127.0.0.1:{port}/v1/agents").json()["agents"]
-        assert {a["agent_id"] for a in agents} <= set(scenario["labels"])
-        assert sum(scenario["labels"].values()) == round(0.2 * len(scenario["labels"]))
-        children = _children(proc.pid)
+        reward = client.wait_for_solve(timeout_s=120.0)
+        assert reward.solve.status == "optimal" and reward.window.agents > 0
+        assert client.health().status == "ok"
+        scenario = client.scenario()
+        assert scenario.enabled and scenario.settings is not None
+        assert scenario.settings["seed"] == 2
+        agents = client.agents()
+        assert set(agents.ids) <= set(scenario.labels)
+        assert sum(scenario.labels.values()) == round(0.2 * len(scenario.labels))
+        assert service.process is not None
+        children = _children(service.process.pid)
         assert children, "the embedded scenario runs in a child process"
-        proc.send_signal(sig)
-        out, _ = proc.communicate(timeout=60.0)
+        service.process.send_signal(sig)
+        code = service.process.wait(timeout=60.0)
         # uvicorn shuts down gracefully, then re-raises SIGTERM (exit status -15) by design
-        assert proc.returncode in (0, -signal.SIGTERM), out
-        assert "Application shutdown complete" in out, out
+        assert code in (0, -signal.SIGTERM), service.log()
+        assert "Application shutdown complete" in service.log(), service.log()
         time.sleep(0.5)
         assert not [c for c in children if _alive(c)], "orphan scenario process after shutdown"
         with contextlib.closing(sqlite3.connect(tmp_path / "tas-observations.sqlite3")) as db:
             (stored,) = db.execute("SELECT sum(n) FROM batches").fetchone()
-        assert stored >= reward["window"]["agents"]  # the scenario's batches were persisted
+        assert stored >= reward.window.agents  # the scenario's batches were persisted
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        service.stop()
 
 
 def test_tas_simulate_posts_into_the_service_like_docker_compose(tmp_path: Path) -> None:

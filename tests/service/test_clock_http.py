@@ -3,11 +3,7 @@
 from __future__ import annotations
 
 import contextlib
-import os
 import signal
-import socket
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -23,6 +19,7 @@ from service.api import app as app_module
 from service.api.app import create_app
 from service.server import serve_in_thread
 from service.settings import Settings
+from traffic_anomaly.local import LocalService
 
 
 def _settings(data_dir: Path | None, **window: Any) -> Settings:
@@ -166,51 +163,23 @@ def test_a_body_nested_past_the_stack_is_a_422() -> None:
         assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body"]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _serve(data_dir: Path, port: int) -> subprocess.Popen[str]:
-    env = dict(os.environ, TAS_DATA_DIR=str(data_dir), TAS_SOLVER__PERIOD_S="3600")
-    cmd = [sys.executable, "-m", "tas.cli", "serve", "--no-scenario", "--port", str(port)]
-    return subprocess.Popen(
-        cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
-    )
-
-
-def _wait_up(url: str, proc: subprocess.Popen[str]) -> None:
-    deadline = time.monotonic() + 60.0
-    while True:
-        try:
-            httpx.get(f"{url}/healthz", timeout=2.0)
-            return
-        except httpx.TransportError:
-            assert time.monotonic() < deadline and proc.poll() is None, "tas serve not up"
-            time.sleep(0.2)
-
-
 def test_after_sigkill_the_clock_decides_as_before(tmp_path: Path) -> None:
     """Two agents refused after a quiet hour, SIGKILL, restart: the third agent is accepted, as
     without the restart (the evidence survived), and a stray is still refused."""
-    port = _free_port()
-    url = f"http://127.0.0.1:{port}"
-    proc = _serve(tmp_path, port)
+    service = LocalService(env={"TAS_SOLVER__PERIOD_S": "3600"}, data_dir=tmp_path)
+    service.start()
     try:
-        _wait_up(url, proc)
-        with httpx.Client(base_url=url, timeout=30.0) as c:
+        with httpx.Client(base_url=service.url, timeout=30.0) as c:
             _post_all(
                 c, [Observation(f"v{k}", float(t), 30.0, 0) for t in range(100) for k in range(5)]
             )
             _refused_for_the_clock(_post(c, _stray(3700.0, "a")))
             _refused_for_the_clock(_post(c, _stray(3701.0, "b")))
-        proc.send_signal(signal.SIGKILL)
-        proc.communicate(timeout=30.0)
+        assert service.process is not None
+        service.process.send_signal(signal.SIGKILL)
+        service.process.wait(timeout=30.0)
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        service.stop()
     with _running(_settings(tmp_path)) as (c, app):
         assert app.state.store.snapshot().window_end == 99.0
         _refused_for_the_clock(_post(c, _stray(1e9, "z")))  # one agent far from a and b

@@ -6,7 +6,6 @@ import argparse
 import contextlib
 import os
 import signal
-import socket
 import sqlite3
 import subprocess
 import sys
@@ -31,6 +30,7 @@ from service.ingest.store import StoreSnapshot, TrajectoryStore
 from service.server import serve_in_thread
 from service.settings import ScenarioSettings, Settings
 from solver.discretize import Discretization
+from traffic_anomaly.local import LocalService
 
 
 def _settings_for(data_dir: Path, **window: Any) -> Settings:
@@ -194,21 +194,16 @@ def test_an_unwritable_data_dir_stops_tas_serve_naming_the_setting(tmp_path: Pat
     assert "TAS_DATA_DIR" in out and str(blocker) in out and "Traceback" not in out
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def test_sigkill_during_ingest_loses_nothing_that_got_a_202(tmp_path: Path) -> None:
-    port = _free_port()
-    proc = _serve(tmp_path, port, "--window", "86400", "--log-level", "warning")
+    env = {"TAS_SOLVER__PERIOD_S": "3600", "TAS_WINDOW__LENGTH_S": "86400"}
+    service = LocalService(env={**env, "TAS_LOG_LEVEL": "warning"}, data_dir=tmp_path)
+    service.start()
     acked: Counter[str] = Counter()
     in_flight: list[Counter[str]] = []
     stop = threading.Event()
 
     def post_until_killed() -> None:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=30.0) as c:
+        with httpx.Client(base_url=service.url, timeout=30.0) as c:
             t0 = 0.0
             while not stop.is_set():
                 batch = [
@@ -228,29 +223,20 @@ def test_sigkill_during_ingest_loses_nothing_that_got_a_202(tmp_path: Path) -> N
                 t0 += 5.0
 
     try:
-        deadline = time.monotonic() + 60.0
-        while True:  # wait for the server
-            try:
-                httpx.get(f"http://127.0.0.1:{port}/healthz", timeout=2.0)
-                break
-            except httpx.TransportError:
-                assert time.monotonic() < deadline and proc.poll() is None, "tas serve not up"
-                time.sleep(0.2)
         poster = threading.Thread(target=post_until_killed)
         poster.start()
         deadline = time.monotonic() + 60.0
         while sum(acked.values()) < 20_000:  # mid-stream: about 100 batches acknowledged
             assert time.monotonic() < deadline and poster.is_alive()
             time.sleep(0.01)
-        proc.send_signal(signal.SIGKILL)
-        proc.communicate(timeout=30.0)
+        assert service.process is not None
+        service.process.send_signal(signal.SIGKILL)
+        service.process.wait(timeout=30.0)
         stop.set()
         poster.join(30.0)
     finally:
         stop.set()
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        service.stop()
     # restart on the same data dir: every acknowledged batch is there, and at most the one batch
     # in flight at the kill in addition, whole or not at all
     with _running(_settings_for(tmp_path, length_s=86400.0)) as (_, app):
