@@ -15,6 +15,10 @@ The candidates (``CANDIDATES``) are scored from the same counts as the detector:
   actions; ``solver.thresholds.threshold_chi2``). It is the benchmark's "IRL default" row: the
   score needs no solve, so the flags are the same.
 - ``without spread``: the same without the spread term.
+- ``default on gap states`` / ``default on paper's states``: the default's score on counts made
+  on other states: relative speed x the gap in metres (cut at 5, 10, 20, 35, 50, 75, 100 m),
+  and the paper's 27 (speed x relative speed x gap cut at 50, 100 m), where its headway feature
+  reads the gap.
 - ``G-test, all drivers`` / ``G-test, 40 % trimmed`` / ``G-test, larger of 2 groups``: each
   driver's whole state-action table as a deviance against a reference table, its actions given
   its states (``solver.soft_policy.action_deviance``) plus where it dwells, calibrated by its
@@ -32,6 +36,7 @@ from __future__ import annotations
 import argparse
 from collections import defaultdict
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -146,9 +151,33 @@ def _departure(cell: dict[str, Any]) -> Scored:
     return S, S > threshold_chi2(S[act], int((Q.sum(axis=(0, 2)) > 0).sum()))
 
 
+def _on_states(name: str) -> Callable[[dict[str, Any]], Scored]:
+    """The default's score on other states (``STATES``): the counts remade on them."""
+
+    def fn(cell: dict[str, Any]) -> Scored:
+        Q = cell["other"][name]
+        return _default({**cell, "Q": Q, "active": Q.sum(axis=(1, 2)) > 0, "disc": STATES[name]})
+
+    return fn
+
+
+def _states() -> dict[str, Any]:
+    from solver.discretize import Discretization
+
+    return {
+        # the gap in metres instead of the time headway (a jam distance reads in metres)
+        "gap states": Discretization(
+            speed_cuts_mps=(), gap_cuts_m=(5.0, 10.0, 20.0, 35.0, 50.0, 75.0, 100.0)
+        ),
+        "paper's states": Discretization(),  # speed x relative speed x gap (50, 100 m)
+    }
+
+
+STATES = _states()
 CANDIDATES: dict[str, Callable[[dict[str, Any]], Scored]] = {
     "default": _default,
     "without spread": _without_spread,
+    **{f"default on {k}": _on_states(k) for k in STATES},
     "G-test, all drivers": _g_all,
     "G-test, 40 % trimmed": _g_trimmed,
     "G-test, larger of 2 groups": _g_mixture,
@@ -176,7 +205,18 @@ def cell_data(key: str, recordings: Path) -> dict[str, Any]:
     for k, t in enumerate(tracks):  # a driver the detector does not score keeps no counts
         if t.agent_id in pos:
             Q[k] = data.Q[pos[t.agent_id]]
+    other = {}
+    for name, disc in STATES.items():
+        cfg = replace(DEFAULT_PIPELINE, disc=disc)
+        d = agent_counts(tracks, cfg)
+        at = {a: k for k, a in enumerate(d.agent_ids)}
+        Qo = np.zeros((len(tracks), disc.n_states, disc.n_actions))
+        for k, t in enumerate(tracks):
+            if t.agent_id in at:
+                Qo[k] = d.Q[at[t.agent_id]]
+        other[name] = Qo
     return {
+        "other": other,
         "family": fam,
         "source": family.source,
         "y": np.array([int(labels.get(t.agent_id, False)) for t in tracks], dtype=np.int64),
