@@ -460,11 +460,14 @@ def individual_rewards(
     if not (np.isfinite(lam) and lam > 0):
         raise ValueError(f"lam: must be a finite number > 0, got {lam}")
     pi = majority.policy
-    A = policy_jacobian(P, pi, gamma)  # (n, m, n)
-    g = np.einsum("isa,sak->ik", Q, A)  # (N, n)
-    K = np.einsum("sa,saj,sak->sjk", pi, A, A)  # (n, n, n) per-state Fisher
-    F = np.einsum("is,sjk->ijk", Q.sum(axis=2), K) + lam * np.eye(n)[None]
-    delta = np.linalg.solve(F, g[:, :, None])[:, :, 0] if Q.shape[0] else np.zeros((0, n))
+    N = Q.shape[0]
+    # small products, many of them: one BLAS thread (threads only add contention here)
+    with threadpool_limits(1, user_api="blas"):
+        A = policy_jacobian(P, pi, gamma)  # (n, m, n)
+        g = Q.reshape(N, n * m) @ A.reshape(n * m, n)  # (N, n)
+        K = np.einsum("sa,saj,sak->sjk", pi, A, A)  # (n, n, n) per-state Fisher
+        F = (Q.sum(axis=2) @ K.reshape(n, n * n)).reshape(N, n, n) + lam * np.eye(n)[None]
+        delta = np.linalg.solve(F, g[:, :, None])[:, :, 0] if N else np.zeros((0, n))
     score = np.maximum(np.einsum("ik,ik->i", g, delta), 0.0)
     R = majority.r0[None, :] + delta
     return IndividualRewards(np.asarray(R), np.asarray(delta), np.asarray(score), float(lam))
