@@ -104,9 +104,16 @@ def human_table(det: Detection) -> str:
 
 def label_scores(det: Detection, labels: dict[str, bool]) -> dict[str, Any]:
     """Flags against ground truth (agent id -> anomalous), over the scored agents that have a
-    label: counts, precision, recall and F1 (None where a ratio has no denominator)."""
+    label: counts, precision, recall and F1 (None where a ratio has no denominator), and the
+    ROC AUC of the scores (None unless both kinds are labelled)."""
+    from detection.metrics import roc_auc
+
     d = det.detector
     flagged = np.asarray(d.scores_) > d.threshold_
+    have = [k for k, a in enumerate(det.agent_ids) if a in labels]
+    y = np.array([labels[det.agent_ids[k]] for k in have], dtype=np.int64)
+    both = 0 < int(y.sum()) < y.size
+    auc = roc_auc(y, np.asarray(d.scores_)[have]) if both else None
     pairs = [
         (labels[a], bool(f)) for a, f in zip(det.agent_ids, flagged, strict=True) if a in labels
     ]
@@ -125,6 +132,7 @@ def label_scores(det: Detection, labels: dict[str, bool]) -> dict[str, Any]:
         "precision": precision,
         "recall": recall,
         "f1": f1,
+        "auc": None if auc is None else float(auc),
     }
 
 
@@ -136,5 +144,6 @@ def label_line(scores: dict[str, Any]) -> str:
 
     return (
         f"against {scores['labelled']} labelled agents ({scores['anomalous']} anomalous): "
-        f"precision {r(scores['precision'])}, recall {r(scores['recall'])}, F1 {r(scores['f1'])}"
+        f"precision {r(scores['precision'])}, recall {r(scores['recall'])}, F1 {r(scores['f1'])}, "
+        f"ROC AUC {r(scores.get('auc'))}"
     )

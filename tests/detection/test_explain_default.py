@@ -89,3 +89,15 @@ def test_r0_is_informative_and_the_flagged_drivers_reward_departs_from_it(pool: 
     for k in LONG:
         ex = pool.explanations()[pool.agent_ids.index(f"veh{k}")]
         assert ex["departure"] and all("nats" in d["text"] for d in ex["departure"])
+
+
+def test_the_benchmark_screen_scores_the_default_as_the_detector_does(pool: Detection) -> None:
+    """experiments.families.scores reads the default's score without a solve: the same scores
+    and flags as the fitted detector."""
+    from experiments.families.scores import CANDIDATES
+
+    Q = pool.counts.astype(np.float64)
+    cell = {"Q": Q, "active": Q.sum(axis=(1, 2)) > 0, "disc": pool.disc}
+    s, flags = CANDIDATES["default"](cell)
+    np.testing.assert_allclose(s, pool.detector.scores_, rtol=1e-9, atol=1e-9)
+    assert np.array_equal(flags, pool.detector.labels_ == 1)
