@@ -52,13 +52,14 @@ import os
 import time
 from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from solver.bases import BasisBook
+from solver.held import LocalPlacement
 from solver.master import CutPool, Master, shared_feasible
 from solver.placement import Batches, Placement, block_columns
 from solver.program import LinearProgram, build_program
@@ -66,10 +67,8 @@ from solver.result import SolveInfo
 from solver.subproblems import (
     FEAS_TOL,
     BatchResult,
-    LocalBatches,
     PoolBatches,
     Split,
-    SubproblemBatch,
     batch_of,
     batch_ranges,
     fingerprints,
@@ -96,7 +95,6 @@ class BendersStats:
     master_iterations: int
     warm_blocks: int  # blocks whose subproblem started from a kept basis (structure key)
     sample_rounds: int  # rounds of the sampled program solved first (0: none)
-    new_rounds: int  # rounds over the blocks without cuts only, before the full rounds
     backend: str = "threads"  # where the full rounds' batches ran: threads, processes, ray
     transfer_seconds: float = 0.0  # of subproblem_seconds, not solving (a placement's)
     retried_batches: int = 0  # batches sent again after their worker was lost
@@ -106,6 +104,10 @@ class BendersStats:
     # to more cores divides, whatever else the machine runs
     subproblem_cpu_seconds: float = 0.0
     master_cpu_seconds: float = 0.0
+    subproblem_calls: int = 0  # HiGHS runs of subproblem batches (answers without a run: not)
+    master_calls: int = 0  # HiGHS runs of the master
+    # per round: (pivots, the lower bound, the upper bound) after that round's subproblems
+    history: tuple[tuple[int, float, float], ...] = ()
 
 
 @dataclass
@@ -133,6 +135,16 @@ class _Run:
     cpu_master: float = 0.0  # CPU [s] of the master's runs
     it_sub: int = 0
     it_master: int = 0
+    calls_sub: int = 0
+    calls_master: int = 0
+    history: list[tuple[int, float, float]] = field(default_factory=list)
+    # the trust region: y stays within ``delta`` (a share of each y's range) of the centre,
+    # the best point so far by the serious-step test; ``model`` the master's value at y
+    center: FloatArray | None = None
+    f_center: float = np.inf
+    delta: float = 0.05  # BendersSolver.TRUST_START
+    model: float = -np.inf
+    box_active: bool = False
 
 
 class BendersSolver:
@@ -148,6 +160,9 @@ class BendersSolver:
 
     SAMPLE_MIN = 30
     KEEP_LAST = 8  # cuts kept per fingerprint beyond the binding ones
+    SERIOUS = 0.1  # share of the predicted decrease a new centre must reach
+    SAMPLE_GAP = 0.0  # the sample's own gap (its point only starts the full solve)
+    TRUST_START = 0.05  # the trust region's first half-width, a share of each y's range
 
     def __init__(
         self,
@@ -177,6 +192,7 @@ class BendersSolver:
         self.stats: BendersStats | None = None
         self.bases = BasisBook()  # the blocks' last bases, per structure key
         self.placement = placement  # owned by the caller (not closed here)
+        self._local_placement: LocalPlacement | None = None
 
     def close(self) -> None:
         if self._executor is not None:
@@ -198,12 +214,11 @@ class BendersSolver:
         threads that share them."""
         return list(batch_ranges(K, self.batch_size, max(self.threads, 1)))
 
-    def _backend(self, batches: list[SubproblemBatch]) -> Batches:
-        if self.workers > 0:
-            if self._executor is None:
-                self._executor = ProcessPoolExecutor(self.workers)
-            return PoolBatches(batches, self._executor)
-        return LocalBatches(batches, self._threads())
+    def _local(self) -> LocalPlacement:
+        """The placement of the batches in this process (kept from solve to solve)."""
+        if self._local_placement is None:
+            self._local_placement = LocalPlacement(self._threads(), self.threads)
+        return self._local_placement
 
     def solve(
         self, lp: LinearProgram, *, time_limit_s: float = 60.0, agents: int
@@ -214,12 +229,10 @@ class BendersSolver:
         t0 = time.perf_counter()
         if not self.keep_cuts:
             self.pool, self.bases = CutPool(), BasisBook()
-        self._parts: list[Batches] = []  # the arrivals' batches on a placement
         inner = self._solve_sample(lp, time_limit_s)
         sample_rounds = inner.rounds if inner is not None else 0
         run, reused, warm_blocks = self._start(lp)
         t_split = time.perf_counter() - t0
-        new_rounds = self._new_blocks_first(lp, run, deadline=t0 + time_limit_s)
         self._loop(run, deadline=t0 + time_limit_s)  # ends by the gap, a status or the deadline
         self._prune(run.master, run.keys)
         if self.keep_cuts:
@@ -233,7 +246,7 @@ class BendersSolver:
             run.best is None or run.ub - run.lb > self.gap * max(abs(run.ub), 1.0)
         ):
             status = "iteration_limit"
-        remote = [run.backend, *self._parts]  # what a placement's backends counted
+        remote = [run.backend]  # what a placement's backend counted
         self.stats = BendersStats(
             run.rounds,
             len(run.master.cut_of_row),
@@ -247,7 +260,6 @@ class BendersSolver:
             run.it_master,
             warm_blocks,
             sample_rounds,
-            new_rounds,
             self._backend_name(),
             sum(float(getattr(b, "transfer_s", 0.0)) for b in remote),
             sum(int(getattr(b, "retried", 0)) for b in remote),
@@ -256,6 +268,9 @@ class BendersSolver:
             if self.placement is not None
             else run.cpu_sub,
             run.cpu_master,
+            int(getattr(run.backend, "calls", run.calls_sub)),
+            run.calls_master,
+            tuple(run.history),
         )
         info = SolveInfo(
             status=status,
@@ -286,7 +301,7 @@ class BendersSolver:
             "backend": self._backend_name(),
             "nodes": p.nodes if p is not None else 1,
             "cpus": p.cpus if p is not None else float(self.threads),
-            "rounds": sum(s.rounds + s.new_rounds for s in st),
+            "rounds": sum(s.rounds for s in st),
             "master_seconds": sum(s.master_seconds for s in st),
             "subproblem_seconds": sum(s.subproblem_seconds for s in st) - transfer,
             "transfer_seconds": transfer,
@@ -307,7 +322,7 @@ class BendersSolver:
         idx = np.arange(0, K, self.sample)
         sub = _sub_program(lp, idx)
         inner = BendersSolver(
-            gap=self.gap,
+            gap=max(self.gap, self.SAMPLE_GAP),
             batch_size=self.batch_size,
             penalty=self.penalty,
             max_rounds=self.max_rounds,
@@ -316,9 +331,11 @@ class BendersSolver:
             placement=self.placement,
         )
         inner._thread_pool = self._threads()  # shared, so closed by this solver only
+        inner._local_placement = self._local() if self.workers == 0 else None
         # the inner solve prunes its pool and book to the sample's blocks: give it copies
         inner.pool = self.pool.subset(set(fingerprints(sub)))
         inner.bases = self.bases.copy()
+        inner.TRUST_START, inner.SERIOUS = self.TRUST_START, self.SERIOUS
         inner.solve(sub, time_limit_s=time_limit_s, agents=int(idx.size))
         self.pool.update(inner.pool)
         self.bases.update(inner.bases)
@@ -326,20 +343,28 @@ class BendersSolver:
         return inner.stats
 
     def _batches(self, split: Split, K: int) -> tuple[Batches, list[Sequence[int]]]:
-        """The backend of this solve and the blocks of each of its batches."""
-        if self.placement is None:
+        """The backend of this solve and the blocks of each of its batches: worker processes
+        (consecutive ranges of blocks), or the batches a placement keeps (this process's
+        threads by default)."""
+        if self.workers > 0:
+            if self._executor is None:
+                self._executor = ProcessPoolExecutor(self.workers)
             ranges = self._ranges(K)
             batches = [batch_of(split, k0, k1) for k0, k1 in ranges]
-            return self._backend(batches), [range(k0, k1) for k0, k1 in ranges]
-        backend, groups = self.placement.backend(split, self.batch_size, self.penalty)
+            return PoolBatches(batches, self._executor), [range(k0, k1) for k0, k1 in ranges]
+        placement = self.placement if self.placement is not None else self._local()
+        backend, groups = placement.backend(split, self.batch_size, self.penalty)
         return backend, list(groups)
 
     def _start(self, lp: LinearProgram) -> tuple[_Run, int, int]:
         split = split_program(lp, self.penalty)
         backend, groups = self._batches(split, lp.layout.K)
         warm_blocks = self.bases.put(backend, split, groups)
+        warm_blocks += sum(
+            len(g) for i, g in enumerate(groups) if not backend.wants_basis(i)
+        )  # held batches
         inverse = None
-        if self.placement is not None:
+        if self.workers == 0:
             inverse = np.argsort(np.concatenate([np.asarray(g, dtype=np.int64) for g in groups]))
         keys = list(dict.fromkeys(split.fingerprints))  # the master's theta j, one per key
         j_of_key = {k: i for i, k in enumerate(keys)}
@@ -362,76 +387,79 @@ class BendersSolver:
             master,
             y,
             np.full(len(keys), -np.inf),
+            delta=self.TRUST_START,
         )
         if all(k in self.pool.a for k in keys):  # every block has cuts: start at the master's
             self._master_step(run)
         return run, reused, warm_blocks
 
-    def _new_blocks_first(self, lp: LinearProgram, run: _Run, deadline: float) -> int:
-        """A re-solve (some, fewer than half of the blocks without cuts): rounds over those
-        blocks only, the kept cuts standing in for the others, until the master's point is
-        exact for them; then the full rounds certify. Returns the partial rounds."""
-        fps = run.split.fingerprints
-        new = np.array([k for k, f in enumerate(fps) if f not in self.pool.a], dtype=np.int64)
-        if new.size == 0 or new.size >= lp.layout.K / 2:
-            return 0
-        sub = split_program(_sub_program(lp, new), self.penalty)
-        part, inverse = self._part(sub, int(new.size))
-        j_of_key = {k: i for i, k in enumerate(run.keys)}
-        js_all = np.array([j_of_key[f] for f in sub.fingerprints], dtype=np.int64)
-        js_all, first = np.unique(js_all, return_index=True)
-        rounds = 0
-        while rounds < self.max_rounds and time.perf_counter() < deadline:
-            rounds += 1
-            ts, cs = time.perf_counter(), time.process_time()
-            results = part.solve(run.y)
-            run.t_sub += time.perf_counter() - ts
-            run.cpu_sub += time.process_time() - cs
-            run.it_sub += sum(r.iterations for r in results)
-            if any(r.status != "optimal" for r in results):
-                break  # the full rounds will report it
-            q, g, _ = _in_block_order(results, inverse)
-            q, g = q[first], g[first]
-            a = q - g @ run.y
-            viol = np.flatnonzero(q > run.theta[js_all] + 1e-9 * np.maximum(np.abs(q), 1.0))
-            # how far the master underestimates the new blocks at its point: below the gap
-            # tolerance the partial rounds are done (a cut violated by 1e-11 can come back
-            # every round without moving the master: 500 rounds at 5000 drivers before)
-            under = float(run.master.theta_cost[js_all] @ np.maximum(q - run.theta[js_all], 0.0))
-            if viol.size == 0 or (np.isfinite(under) and under <= self.gap * max(abs(run.lb), 1.0)):
-                break
-            index = []
-            for i in viol.tolist():
-                key = run.keys[int(js_all[i])]
-                index.append(len(self.pool.a.get(key, [])))
-                self.pool.add(key, float(a[i]), g[i].copy())
-            run.master.add_cuts(js_all[viol], a[viol], g[viol], index)
-            if not self._master_step(run, deadline - time.perf_counter()):
-                break
-        return rounds
-
-    def _part(self, sub: Split, K: int) -> tuple[Batches, IntArray | None]:
-        """The arrivals' batches (in this process, or on the placement, where the full
-        rounds then find them held) and their blocks' order (None: block order)."""
-        if self.placement is None:
-            ranges = self._ranges(K)
-            return LocalBatches([batch_of(sub, k0, k1) for k0, k1 in ranges], self._threads()), None
-        part, groups = self.placement.backend(sub, self.batch_size, self.penalty)
-        self._parts.append(part)
-        return part, np.argsort(np.concatenate([np.asarray(g, dtype=np.int64) for g in groups]))
-
     def _master_step(self, run: _Run, budget_s: float = 60.0) -> bool:
+        """The master's next point: within the trust region around the centre when there is
+        one. The master's optimum is a lower bound only where the region does not bind (or
+        solved without it, which is done when the region's optimum is within the gap of the
+        upper bound)."""
+        m = run.master
+        box = self._box(run)
+        if box is None:
+            m.clear_box()
+        else:
+            m.set_box(*box)
+        sol = self._run_master(run, budget_s)
+        if sol.status == "infeasible" and box is not None:  # the region misses the shared rows
+            m.clear_box()
+            box, sol = None, self._run_master(run, budget_s)
+        if sol.status != "optimal":
+            run.status = sol.status
+            return False
+        ns = run.split.shared.size
+        y, theta = sol.x[:ns].copy(), sol.x[ns:].copy()
+        run.model = sol.objective
+        run.box_active = box is not None and _at_edge(y, box, m.y_lower, m.y_upper)
+        if not run.box_active:
+            run.lb = max(run.lb, sol.objective)
+        elif run.ub - sol.objective <= self.gap * max(abs(run.ub), 1.0):
+            m.clear_box()  # the region's optimum is near the upper bound: is the model's?
+            full = self._run_master(run, budget_s)
+            if full.status != "optimal":
+                run.status = full.status
+                return False
+            run.lb = max(run.lb, full.objective)
+        run.y, run.theta = y, theta
+        return True
+
+    def _run_master(self, run: _Run, budget_s: float) -> Any:
         tm, cm = time.perf_counter(), time.process_time()
         sol = run.master.run(max(budget_s, 1.0))
         run.t_master += time.perf_counter() - tm
         run.cpu_master += time.process_time() - cm
         run.it_master += sol.iterations
-        if sol.status != "optimal":
-            run.status = sol.status
-            return False
-        ns = run.split.shared.size
-        run.y, run.theta, run.lb = sol.x[:ns].copy(), sol.x[ns:].copy(), sol.objective
-        return True
+        run.calls_master += 1
+        return sol
+
+    def _box(self, run: _Run) -> tuple[FloatArray, FloatArray] | None:
+        """The trust region: y within ``delta`` times its range of the centre (None: none)."""
+        if run.center is None:
+            return None
+        lo, hi = run.master.y_lower, run.master.y_upper
+        span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+        return np.maximum(lo, run.center - run.delta * span), np.minimum(
+            hi, run.center + run.delta * span
+        )
+
+    def _trust(self, run: _Run, value: float) -> None:
+        """Move the centre to y when its value fell by at least ``SERIOUS`` of what the
+        master predicted (widening the region if it bound); else narrow the region."""
+        if run.center is None or not np.isfinite(run.f_center):
+            if np.isfinite(value):
+                run.center, run.f_center = run.y.copy(), value
+            return
+        predicted = run.f_center - run.model
+        if np.isfinite(value) and run.f_center - value >= self.SERIOUS * predicted:
+            run.center, run.f_center = run.y.copy(), value
+            if run.box_active:
+                run.delta *= 2.0
+        else:
+            run.delta *= 0.5
 
     def _loop(self, run: _Run, deadline: float) -> None:
         """Rounds of subproblem solves at the master's point, cuts, master solves."""
@@ -442,21 +470,26 @@ class BendersSolver:
             results = run.backend.solve(run.y)
             run.t_sub += time.perf_counter() - ts
             run.cpu_sub += time.process_time() - cs
-            run.it_sub += sum(r.iterations for r in results)
+            pivots = sum(r.iterations for r in results)
+            run.it_sub += pivots
+            run.calls_sub += len(results)
             bad = [r.status for r in results if r.status != "optimal"]
             if bad:
                 run.status = bad[0]
                 return
             q, g, infeas = _in_block_order(results, run.inverse)
+            value = np.inf
             if infeas.max(initial=0.0) <= FEAS_TOL and shared_feasible(run.split, run.y):
                 value = float(c_y @ run.y + run.weight @ q)
                 if value < run.ub:
                     run.ub, run.best = value, (run.y.copy(), results)
+            run.history.append((pivots, float(run.lb), float(run.ub)))
             if np.isfinite(run.ub) and run.ub - run.lb <= self.gap * max(abs(run.ub), 1.0):
                 return
             if time.perf_counter() > deadline:
                 run.status = "time_limit"
                 return
+            self._trust(run, value)
             qj, gj = q[run.first_block], g[run.first_block]
             aj = qj - gj @ run.y
             js = np.flatnonzero(qj > run.theta + 1e-9 * np.maximum(np.abs(qj), 1.0))
@@ -475,7 +508,8 @@ class BendersSolver:
         cut: 5 rounds and 2.2 s, but a pool that grows with every solve.)"""
         if not self.keep_cuts:
             return
-        sol = master.run(1.0)  # already optimal: no iterations
+        master.clear_box()  # the binding cuts of the model itself, not of the trust region
+        sol = master.run(1.0)
         duals = sol.row_dual[master.n_shared_rows :]
         active: dict[bytes, set[int]] = {}
         for (j, i), d in zip(master.cut_of_row, duals.tolist(), strict=True):
@@ -491,6 +525,16 @@ def available_cores() -> int:
     """The cores this process may run on (its CPU affinity where the OS has one)."""
     affinity = getattr(os, "sched_getaffinity", None)
     return len(affinity(0)) if affinity is not None else (os.cpu_count() or 1)
+
+
+def _at_edge(
+    y: FloatArray, box: tuple[FloatArray, FloatArray], lo: FloatArray, hi: FloatArray
+) -> bool:
+    """Whether y lies on a face of the box that is not one of y's own bounds."""
+    tol = 1e-9 * np.maximum(np.where(np.isfinite(hi - lo), hi - lo, 1.0), 1e-12)
+    lower = (box[0] > lo + tol) & (y <= box[0] + tol)
+    upper = (box[1] < hi - tol) & (y >= box[1] - tol)
+    return bool(np.any(lower | upper))
 
 
 def _sub_program(lp: LinearProgram, idx: IntArray) -> LinearProgram:

@@ -314,6 +314,8 @@ class LPHandle:
         row_upper: FloatArray,
         col_lower: FloatArray,
         col_upper: FloatArray,
+        *,
+        scale: bool = True,
     ) -> None:
         self._h = _new_highs()
         n_row, n_col = A.shape
@@ -342,6 +344,8 @@ class LPHandle:
         # CPU 4.6 s with the defaults, 4.0 s without presolve, 3.2 s with devex pricing too
         self._h.setOptionValue("presolve", "off")
         self._h.setOptionValue("simplex_dual_edge_weight_strategy", 1)  # devex
+        if not scale:
+            self._h.setOptionValue("simplex_scale_strategy", 0)
         self.n_rows, self.n_cols = int(n_row), int(n_col)
 
     def set_row_bounds(self, lower: FloatArray, upper: FloatArray) -> None:
@@ -349,6 +353,16 @@ class LPHandle:
         idx = np.arange(self.n_rows, dtype=np.int32)
         self._h.changeRowsBounds(
             self.n_rows, idx, np.ascontiguousarray(lower, float), np.ascontiguousarray(upper, float)
+        )
+
+    def set_col_bounds(self, cols: IntArray, lower: FloatArray, upper: FloatArray) -> None:
+        """Replace the bounds of the columns ``cols`` (the basis is kept)."""
+        idx = np.ascontiguousarray(cols, dtype=np.int32)
+        self._h.changeColsBounds(
+            int(idx.size),
+            idx,
+            np.ascontiguousarray(lower, float),
+            np.ascontiguousarray(upper, float),
         )
 
     def add_rows(self, lower: FloatArray, upper: FloatArray, rows: Any) -> None:
@@ -402,8 +416,9 @@ class LPHandle:
         rows = np.fromiter((s.value for s in b.row_status), dtype=np.int64, count=self.n_rows)
         return cols, rows
 
-    def run(self, time_limit_s: float = 60.0) -> LPSolution:
-        """Solve from the kept basis; primal values, row duals, reduced costs."""
+    def run(self, time_limit_s: float = 60.0, *, col_dual: bool = True) -> LPSolution:
+        """Solve from the kept basis; primal values, row duals, reduced costs (an empty array
+        without ``col_dual``: the subproblems' cuts need the row duals only)."""
         h = self._h
         h.setOptionValue("time_limit", float(h.getRunTime()) + float(time_limit_s))
         h.run()
@@ -414,7 +429,7 @@ class LPHandle:
             status=_STATUS.get(name, "error"),
             x=np.asarray(sol.col_value, dtype=np.float64),
             row_dual=np.asarray(sol.row_dual, dtype=np.float64),
-            col_dual=np.asarray(sol.col_dual, dtype=np.float64),
+            col_dual=np.asarray(sol.col_dual, dtype=np.float64) if col_dual else np.zeros(0),
             objective=float(info.objective_function_value),
             iterations=_iterations(info),
         )

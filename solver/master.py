@@ -77,6 +77,8 @@ class Master:
         )
         self.n_shared_rows = int(split.master_A.shape[0])
         self.c_y = lp.c[split.shared]
+        self.y_lower = lp.col_lower[split.shared].copy()
+        self.y_upper = lp.col_upper[split.shared].copy()
         self.theta_cost = theta_cost
         self.cut_of_row: list[tuple[int, int]] = []  # (theta j, index in the pool's list)
 
@@ -110,6 +112,14 @@ class Master:
         if js:
             self.add_cuts(np.array(js, dtype=np.int64), np.array(a), np.stack(g), idx)
         return len(js)
+
+    def set_box(self, lower: FloatArray, upper: FloatArray) -> None:
+        """Bound y to [lower, upper] (within its own bounds): the trust region."""
+        self.h.set_col_bounds(np.arange(self.ns), lower, upper)
+
+    def clear_box(self) -> None:
+        """y within its own bounds again."""
+        self.set_box(self.y_lower, self.y_upper)
 
     def run(self, time_limit_s: float) -> LPSolution:
         return self.h.run(time_limit_s)

@@ -1,16 +1,16 @@
 """Where the decomposition's batches live: the backend interface and batches that stay put.
 
-``solver.decompose`` solves its subproblem batches through a *backend*: ``LocalBatches`` and
-``PoolBatches`` (``solver.subproblems``) in this machine's threads or processes, or one that a
-*placement* (``Placement``; ``solver.ray_batches.RayPlacement`` on a Ray cluster) makes per
-solve. A placement outlives the solves and keeps the batches on its workers between fits, so
-its batches are not consecutive ranges of the program's blocks (an arriving block, sorted in
-among the others, would move every later range). ``plan`` keeps each held batch that still has
-enough of its blocks in the program (by fingerprint), ``trim``-med of the blocks that left (a
-worker trims its own copy: nothing is shipped again), and puts the other blocks (new ones,
-and those of batches too small to keep) into new batches. ``batch_key`` names a batch by its
-blocks' fingerprints: equal keys, equal subproblems (costs per unit weight: no weight in it).
-"""
+``solver.decompose`` solves its subproblem batches through a *backend*: ``PoolBatches``
+(``solver.subproblems``) in worker processes, or one that a *placement* (``Placement``:
+``solver.held.LocalPlacement`` in this process's threads, the default;
+``solver.ray_batches.RayPlacement`` on a Ray cluster) makes per solve. A placement outlives the
+solves and keeps the batches on its workers between fits, so its batches are not consecutive
+ranges of the program's blocks (an arriving block, sorted in among the others, would move every
+later range). ``plan`` keeps each held batch that still has enough of its blocks in the program
+(by fingerprint), ``trim``-med of the blocks that left (a worker trims its own copy: nothing is
+shipped again), and puts the other blocks (new ones, and those of batches too small to keep)
+into new batches. ``batch_key`` names a batch by its blocks' fingerprints: equal keys, equal
+subproblems (costs per unit weight: no weight in it). """
 
 from __future__ import annotations
 
@@ -41,6 +41,10 @@ class Batches(Protocol):
     def set_basis(self, i: int, basis: Basis) -> None: ...
 
     def basis(self, i: int) -> Basis | None: ...
+
+    def wants_basis(self, i: int) -> bool:
+        """Whether batch i takes a kept basis (False: it holds its own, at least as warm)."""
+        ...
 
 
 class RemoteBatches(Batches, Protocol):

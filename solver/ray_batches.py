@@ -5,12 +5,13 @@ caller connects first (``ray.init``: the service, ``tas``, the benchmarks) and h
 ``RayPlacement`` to ``BendersSolver``; this module does no connecting of its own.
 
 ``RayPlacement`` starts one ``BatchActor`` per CPU of the cluster (at least one). Each actor
-holds a partition of the batches, each in its own warm ``LPHandle``, as ``LocalBatches`` does
-in-process. A batch is sent once, by its ``placement.batch_key``, to the actor with the fewest
-blocks; per round an actor gets only y and its keys and returns its batches' cuts and primal
-values. The next solve keeps every held batch with enough of its blocks still in the program
-(``placement.plan``; the actor trims the blocks that left from its own copy), so churn ships
-only the batches of the new blocks; a batch the last two solves did not use is dropped.
+holds a partition of the batches, each a warm ``solver.held.WarmBatch``, as
+``solver.held.LocalPlacement`` does in-process. A batch is sent once, by its
+``placement.batch_key``, to the actor with the fewest blocks; per round an actor gets only y
+and its keys and returns its batches' cuts and primal values. The next solve keeps every held
+batch with enough of its blocks still in the program (``placement.plan``; the actor trims the
+blocks that left from its own copy), so churn ships only the batches of the new blocks; a batch
+the last two solves did not use is dropped.
 
 Faults: the actors are declared with ``MAX_RESTARTS`` restarts and as many task retries, so
 Ray restarts an actor whose process (or node) died and re-runs the call in flight. A restarted
@@ -33,9 +34,9 @@ import ray
 from numpy.typing import NDArray
 from ray.exceptions import RayError, RayTaskError
 
-from solver.highs import LPHandle
+from solver.held import WarmBatch
 from solver.placement import batch_key, batch_of_blocks, plan, trim, trim_basis
-from solver.subproblems import BatchResult, Split, SubproblemBatch, _bounds_at, _cuts, _handle
+from solver.subproblems import BatchResult, Split, SubproblemBatch
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -52,11 +53,11 @@ class ClusterLostError(RuntimeError):
 
 
 class BatchActor:
-    """Batches by key, each with its warm ``LPHandle`` (a Ray actor's state: gone when its
+    """Batches by key, each a ``solver.held.WarmBatch`` (a Ray actor's state: gone when its
     process dies; the constructor starts it empty)."""
 
     def __init__(self) -> None:
-        self._held: dict[bytes, tuple[SubproblemBatch, LPHandle]] = {}
+        self._held: dict[bytes, WarmBatch] = {}
 
     def pid(self) -> int:
         return os.getpid()
@@ -73,20 +74,13 @@ class BatchActor:
             got = self._held.get(old)
             if got is None:  # lost with a restart: the driver sends it again
                 continue
-            batch, h = got
-            cut = trim(batch, kept)
-            handle = _handle(cut)
-            basis = h.basis()
-            if basis is not None:
-                handle.set_basis(*trim_basis(batch, kept, basis))
-            self._held[key] = (cut, handle)
+            basis = got.basis()
+            kept_basis = trim_basis(got.batch, kept, basis) if basis is not None else None
+            self._held[key] = WarmBatch(trim(got.batch, kept), kept_basis)
         wanted = set(keep) | {key for key, _, _ in new}
         self._held = {k: v for k, v in self._held.items() if k in wanted}
         for key, batch, basis in new:
-            h = _handle(batch)
-            if basis is not None:
-                h.set_basis(*basis)
-            self._held[key] = (batch, h)
+            self._held[key] = WarmBatch(batch, basis)
         return len(self._held)
 
     def solve(
@@ -98,11 +92,7 @@ class BatchActor:
         if missing:
             return [], missing, 0.0, 0.0
         t0, c0 = time.perf_counter(), time.process_time()
-        out = []
-        for key in keys:
-            batch, h = self._held[key]
-            h.set_row_bounds(*_bounds_at(batch, y))
-            out.append(_cuts(batch, h.run()))
+        out = [self._held[key].solve(y) for key in keys]
         return out, [], time.perf_counter() - t0, time.process_time() - c0
 
     def bases(self, keys: list[bytes]) -> list[Basis | None]:
@@ -110,7 +100,7 @@ class BatchActor:
         out: list[Basis | None] = []
         for key in keys:
             got = self._held.get(key)
-            out.append(None if got is None else got[1].basis())
+            out.append(None if got is None else got.basis())
         return out
 
 
@@ -221,8 +211,11 @@ class RayBatches:
         self.keys.append(key)
         self.batches.append(batch)
 
+    def wants_basis(self, i: int) -> bool:
+        return self.keys[i] not in self._p.where  # a held batch's own basis is at least as warm
+
     def set_basis(self, i: int, basis: Basis) -> None:
-        if self.keys[i] not in self._p.where:  # a held batch's own basis is at least as warm
+        if self.wants_basis(i):
             self._start[i] = basis
 
     def basis(self, i: int) -> Basis | None:

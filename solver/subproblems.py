@@ -4,16 +4,16 @@
 the block part, with two penalised artificial columns per block; ``batch_of`` makes a batch of
 consecutive blocks one block-diagonal LP; ``solve_batch`` solves a batch at a shared point y
 and returns each block's value and cut (a pure function of arrays: it can run in another
-process, or on another machine later). ``LocalBatches`` / ``PoolBatches`` keep the batches
-and their bases in this process (solved on a thread pool: HiGHS releases the GIL while it
-runs) or in worker processes.
+process, or on another machine). ``PoolBatches`` solves them in worker processes; in this
+process they are kept warm by ``solver.held`` (on a thread pool: HiGHS releases the GIL while
+it runs), on a Ray cluster by ``solver.ray_batches``.
 """
 
 from __future__ import annotations
 
 import hashlib
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,9 +78,13 @@ def _bounds_at(batch: SubproblemBatch, y: FloatArray) -> tuple[FloatArray, Float
 def _cuts(batch: SubproblemBatch, sol: LPSolution) -> BatchResult:
     B = batch.n_blocks
     q = np.bincount(batch.col_block, weights=batch.c * sol.x, minlength=B).astype(np.float64)
-    rows = batch.row_block
-    S = sparse.csr_array((sol.row_dual, (rows, np.arange(rows.size))), shape=(B, rows.size))
-    g = -(S @ batch.G).toarray()  # d q_k / d y = -G_k^T lam_k
+    # d q_k / d y = -G_k^T lam_k, summed entry by entry of G (numpy: no sparse product to build)
+    G = batch.G
+    ns = int(G.shape[1])
+    row = np.repeat(np.arange(G.shape[0]), np.diff(G.indptr))
+    where = batch.row_block[row] * ns + G.indices
+    flat = np.bincount(where, weights=G.data * sol.row_dual[row], minlength=B * ns)
+    g = -flat.astype(np.float64).reshape(B, ns)
     art = np.where(batch.artificial, sol.x, 0.0)
     infeas = np.bincount(batch.col_block, weights=art, minlength=B).astype(np.float64)
     return BatchResult(sol.status, q, g, infeas, sol.x, sol.iterations, None)
@@ -88,7 +92,13 @@ def _cuts(batch: SubproblemBatch, sol: LPSolution) -> BatchResult:
 
 def _handle(batch: SubproblemBatch) -> LPHandle:
     return LPHandle(
-        batch.c, batch.A, batch.row_lower, batch.row_upper, batch.col_lower, batch.col_upper
+        batch.c,
+        batch.A,
+        batch.row_lower,
+        batch.row_upper,
+        batch.col_lower,
+        batch.col_upper,
+        scale=False,
     )
 
 
@@ -101,40 +111,11 @@ def solve_batch(
     h.set_row_bounds(lo, hi)
     if basis is not None:
         h.set_basis(*basis)
-    sol = h.run()
+    sol = h.run(col_dual=False)
     res = _cuts(batch, sol)
     return BatchResult(
         res.status, res.q, res.g, res.infeasibility, res.u, res.iterations, h.basis()
     )
-
-
-class LocalBatches:
-    """The batches solved in this process, each kept in its own ``LPHandle`` (warm); with
-    ``threads``, a round's batches run on that pool (one handle per task, so no handle is
-    shared between threads; the results come back in batch order whatever the pool)."""
-
-    def __init__(
-        self, batches: list[SubproblemBatch], threads: ThreadPoolExecutor | None = None
-    ) -> None:
-        self.batches = batches
-        self._handles = [_handle(b) for b in batches]
-        self._threads = threads
-
-    def set_basis(self, i: int, basis: tuple[IntArray, IntArray]) -> None:
-        self._handles[i].set_basis(*basis)
-
-    def basis(self, i: int) -> tuple[IntArray, IntArray] | None:
-        return self._handles[i].basis()
-
-    def solve(self, y: FloatArray) -> list[BatchResult]:
-        def one(i: int) -> BatchResult:
-            b, h = self.batches[i], self._handles[i]
-            h.set_row_bounds(*_bounds_at(b, y))
-            return _cuts(b, h.run())
-
-        if self._threads is None or len(self.batches) < 2:
-            return [one(i) for i in range(len(self.batches))]
-        return list(self._threads.map(one, range(len(self.batches))))
 
 
 class PoolBatches:
@@ -144,6 +125,9 @@ class PoolBatches:
         self.batches = batches
         self._pool = pool
         self._bases: list[tuple[IntArray, IntArray] | None] = [None] * len(batches)
+
+    def wants_basis(self, i: int) -> bool:
+        return True
 
     def set_basis(self, i: int, basis: tuple[IntArray, IntArray]) -> None:
         self._bases[i] = basis

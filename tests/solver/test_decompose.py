@@ -10,9 +10,10 @@ from solver import JointIRLDetector
 from solver.decompose import BendersSolver
 from solver.detector import BENDERS_MIN_BLOCKS, majority_dwelling, use_benders
 from solver.formulation import Formulation
+from solver.held import HeldBatches, WarmBatch
 from solver.highs import HighsSession
 from solver.program import LinearProgram, ProgramOptions, build_program
-from solver.subproblems import LocalBatches, batch_of, batch_ranges, solve_batch, split_program
+from solver.subproblems import batch_of, batch_ranges, solve_batch, split_program
 
 # the program of the default detector (JointIRLDetector()) on these MDPs
 DEFAULT_OPTS = ProgramOptions(
@@ -80,8 +81,8 @@ def test_one_batch_call_equals_one_call_per_block(
     y = np.clip(
         np.full(split.shared.size, 0.3), lp.col_lower[split.shared], lp.col_upper[split.shared]
     )
-    together = LocalBatches([batch_of(split, 0, K)]).solve(y)[0]
-    apart = LocalBatches([batch_of(split, k0, k1) for k0, k1 in batch_ranges(K, 1)]).solve(y)
+    together = WarmBatch(batch_of(split, 0, K)).solve(y)
+    apart = [WarmBatch(batch_of(split, k0, k1)).solve(y) for k0, k1 in batch_ranges(K, 1)]
     np.testing.assert_allclose(together.q, np.concatenate([r.q for r in apart]), atol=1e-7)
 
 
@@ -146,30 +147,10 @@ def test_resolve_after_churn_reuses_cuts_and_reaches_the_cold_optimum(
     values, warm = solver.solve(lp2, agents=40)
     assert solver.stats is not None and solver.stats.cuts_reused > 0
     assert warm.warm_start and solver.stats.warm_blocks >= 30
-    assert solver.stats.new_rounds > 0  # the arrivals were solved first, alone
     _, cold = HighsSession().solve(lp2, solver="ipm", agents=40)
     assert warm.objective == pytest.approx(cold.objective, rel=1e-6)
     again, same = solver.solve(lp2, agents=40)  # nothing changed: one round
     assert solver.stats.rounds == 1 and same.objective == pytest.approx(cold.objective, rel=1e-6)
-
-
-def test_the_arrivals_rounds_stop_at_the_gap_and_the_full_rounds_certify() -> None:
-    """The rounds over the arriving blocks end once the master underestimates them by no more
-    than the gap tolerance (a cut violated by 1e-11 came back every round, 500 rounds, at
-    5000 drivers); stopping there early costs nothing in the answer."""
-    P, pis, occ = _pool(np.random.default_rng(1), 66)
-    first, second = slice(0, 60), slice(6, 66)  # 6 agents left, 6 arrived
-    lp2 = _program(P, pis[second], occ[second])
-    _, cold = HighsSession().solve(lp2, solver="ipm", agents=60)
-    rounds = {}
-    for gap in (1e-7, 1e-2):
-        solver = BendersSolver(batch_size=8, gap=gap)
-        solver.solve(_program(P, pis[first], occ[first]), agents=60)
-        _, warm = solver.solve(lp2, agents=60)
-        assert solver.stats is not None and solver.stats.new_rounds > 0
-        rounds[gap] = solver.stats.new_rounds
-        assert warm.objective == pytest.approx(cold.objective, rel=max(gap, 1e-6))
-    assert rounds[1e-2] < rounds[1e-7]  # the looser gap ends the arrivals' rounds sooner
 
 
 def test_the_rule_decomposes_large_lps_only(
@@ -241,9 +222,10 @@ def test_a_thread_pool_gives_the_batches_serial_results(
     ranges = list(batch_ranges(lp.layout.K, 4, 3))
     assert len(ranges) % 3 == 0 and len(ranges) >= 6
     lo, hi = lp.col_lower[split.shared], lp.col_upper[split.shared]
-    serial = LocalBatches([batch_of(split, k0, k1) for k0, k1 in ranges])
+    serial = HeldBatches([WarmBatch(batch_of(split, k0, k1)) for k0, k1 in ranges])
     with ThreadPoolExecutor(3) as pool:
-        threaded = LocalBatches([batch_of(split, k0, k1) for k0, k1 in ranges], pool)
+        warm = [WarmBatch(batch_of(split, k0, k1)) for k0, k1 in ranges]
+        threaded = HeldBatches(warm, pool, 3)
         for level in (0.3, 0.1, 0.5):
             y = np.clip(np.full(lo.size, level), lo, hi)
             for r0, r1 in zip(serial.solve(y), threaded.solve(y), strict=True):
