@@ -193,6 +193,7 @@ class BendersSolver:
         self.bases = BasisBook()  # the blocks' last bases, per structure key
         self.placement = placement  # owned by the caller (not closed here)
         self._local_placement: LocalPlacement | None = None
+        self._master: Master | None = None  # kept between solves (``Master.refit``)
 
     def close(self) -> None:
         if self._executor is not None:
@@ -228,7 +229,7 @@ class BendersSolver:
             raise ValueError("BendersSolver: the decomposition solves the LP relaxation only")
         t0 = time.perf_counter()
         if not self.keep_cuts:
-            self.pool, self.bases = CutPool(), BasisBook()
+            self.pool, self.bases, self._master = CutPool(), BasisBook(), None
         inner = self._solve_sample(lp, time_limit_s)
         sample_rounds = inner.rounds if inner is not None else 0
         run, reused, warm_blocks = self._start(lp)
@@ -366,13 +367,20 @@ class BendersSolver:
         inverse = None
         if self.workers == 0:
             inverse = np.argsort(np.concatenate([np.asarray(g, dtype=np.int64) for g in groups]))
-        keys = list(dict.fromkeys(split.fingerprints))  # the master's theta j, one per key
+        distinct = list(dict.fromkeys(split.fingerprints))  # one theta per key
+        at = {k: i for i, k in enumerate(distinct)}
+        weight = lp.weights / lp.weights.sum()
+        first = np.array([at[f] for f in split.fingerprints], dtype=np.int64)
+        cost = np.bincount(first, weights=weight, minlength=len(distinct)).astype(np.float64)
+        master = self._master
+        if master is None or not master.refit(lp, split, distinct, cost):
+            master = Master(lp, split, distinct, cost)
+        self._master = master if self.keep_cuts else None
+        master.sync(self.pool)
+        reused = len(master.cut_of_row)  # cuts of earlier solves
+        keys = master.keys  # the master's theta j, in its column order
         j_of_key = {k: i for i, k in enumerate(keys)}
         theta_of_block = np.array([j_of_key[f] for f in split.fingerprints], dtype=np.int64)
-        weight = lp.weights / lp.weights.sum()
-        theta_cost = np.bincount(theta_of_block, weights=weight, minlength=len(keys))
-        master = Master(lp, split, theta_cost.astype(np.float64))
-        reused = master.add_pool(self.pool, keys)
         lo, hi = lp.col_lower[split.shared], lp.col_upper[split.shared]
         ns = split.shared.size
         y = np.clip(np.zeros(ns) if self._y is None or self._y.size != ns else self._y, lo, hi)
@@ -493,11 +501,8 @@ class BendersSolver:
             qj, gj = q[run.first_block], g[run.first_block]
             aj = qj - gj @ run.y
             js = np.flatnonzero(qj > run.theta + 1e-9 * np.maximum(np.abs(qj), 1.0))
-            index = []
-            for j in js.tolist():
-                index.append(len(self.pool.a.get(run.keys[j], [])))
-                self.pool.add(run.keys[j], float(aj[j]), gj[j].copy())
-            run.master.add_cuts(js, aj[js], gj[js], index)
+            ids = [self.pool.add(run.keys[j], float(aj[j]), gj[j].copy()) for j in js.tolist()]
+            run.master.add_cuts(js, aj[js], gj[js], ids)
             if not self._master_step(run, deadline - time.perf_counter()):
                 return
 
@@ -512,13 +517,15 @@ class BendersSolver:
         sol = master.run(1.0)
         duals = sol.row_dual[master.n_shared_rows :]
         active: dict[bytes, set[int]] = {}
-        for (j, i), d in zip(master.cut_of_row, duals.tolist(), strict=True):
+        for (j, cid), d in zip(master.cut_of_row, duals.tolist(), strict=True):
             if abs(d) > 1e-12:
-                active.setdefault(keys[j], set()).add(i)
+                active.setdefault(keys[j], set()).add(cid)
+        keep: dict[bytes, list[int]] = {}
         for key in keys:
-            n = len(self.pool.a.get(key, []))
-            active.setdefault(key, set()).update(range(max(n - self.KEEP_LAST, 0), n))
-        self.pool.keep(set(keys), {k: sorted(v) for k, v in active.items()})
+            ids = self.pool.ids.get(key, [])
+            wanted = active.get(key, set()) | set(ids[-self.KEEP_LAST :])
+            keep[key] = [i for i, cid in enumerate(ids) if cid in wanted]
+        self.pool.keep(set(keys), keep)
 
 
 def available_cores() -> int:

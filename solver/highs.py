@@ -365,6 +365,40 @@ class LPHandle:
             np.ascontiguousarray(upper, float),
         )
 
+    def set_costs(self, cols: IntArray, costs: FloatArray) -> None:
+        """Replace the costs of the columns ``cols`` (the basis is kept)."""
+        idx = np.ascontiguousarray(cols, dtype=np.int32)
+        self._h.changeColsCost(int(idx.size), idx, np.ascontiguousarray(costs, float))
+
+    def add_cols(self, costs: FloatArray, lower: FloatArray, upper: FloatArray) -> None:
+        """Append columns with no entries (they enter nonbasic)."""
+        k = int(costs.size)
+        none = np.zeros(0, dtype=np.int32)
+        self._h.addCols(
+            k,
+            np.ascontiguousarray(costs, float),
+            np.ascontiguousarray(lower, float),
+            np.ascontiguousarray(upper, float),
+            0,
+            np.zeros(k, dtype=np.int32),
+            none,
+            np.zeros(0),
+        )
+        self.n_cols += k
+
+    def delete_rows(self, rows: IntArray) -> None:
+        """Delete rows (the others keep their statuses; HiGHS repairs the basis at the next
+        run)."""
+        idx = np.ascontiguousarray(np.unique(rows), dtype=np.int32)
+        self._h.deleteRows(int(idx.size), idx)
+        self.n_rows -= int(idx.size)
+
+    def delete_cols(self, cols: IntArray) -> None:
+        """Delete columns (as ``delete_rows``)."""
+        idx = np.ascontiguousarray(np.unique(cols), dtype=np.int32)
+        self._h.deleteCols(int(idx.size), idx)
+        self.n_cols -= int(idx.size)
+
     def add_rows(self, lower: FloatArray, upper: FloatArray, rows: Any) -> None:
         """Append rows (``rows`` CSR with ``n_cols`` columns); they enter basic."""
         k = int(rows.shape[0])

@@ -10,7 +10,7 @@ later range). ``plan`` keeps each held batch that still has enough of its blocks
 (by fingerprint), ``trim``-med of the blocks that left (a worker trims its own copy: nothing is
 shipped again), and puts the other blocks (new ones, and those of batches too small to keep)
 into new batches. ``batch_key`` names a batch by its blocks' fingerprints: equal keys, equal
-subproblems (costs per unit weight: no weight in it). """
+subproblems (costs per unit weight: no weight in it)."""
 
 from __future__ import annotations
 
