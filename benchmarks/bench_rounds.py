@@ -1,14 +1,29 @@
-"""Where a cold decomposed solve spends its time: per round, and per HiGHS setting on one batch.
+"""The decomposition's rounds and HiGHS calls, solve by solve, and the fixed cost of a call.
 
-1. The default detector's cold fit (as ``tas serve`` builds it) on the first N drivers of the
-   scale pool (``benchmarks/scale_pool.py``), every round of subproblem solves timed: blocks,
-   dual simplex pivots and seconds; the sampled start's rounds come first, then the full ones.
-2. One batch (about 50 blocks) of that program, at the optimum the fit found, solved cold under
-   HiGHS's simplex settings and its interior point: milliseconds and pivots, then a re-run
-   with nothing to do and one after y moved by 2 %.
+1. ``--sizes``: per N drivers of the scale pool (``benchmarks/scale_pool.py``), the default
+   detector as ``tas serve`` builds it (``warm_start=True``) fits
 
-    python3 -m benchmarks.bench_rounds --size 1000
-    python3 -m benchmarks.bench_rounds --size 1000 --threads 1
+   - ``cold``: a fresh detector;
+   - ``warm``: the same detector after 10 % churn (the oldest drivers leave, as many new ones
+     arrive), P held from the fit before, as the worker does between model refreshes;
+   - ``unchanged``: the same inputs again (answered from the last fit: nothing solved);
+   - ``refresh``: a fresh detector's cold fit, then the churned drivers with P re-estimated
+     from them, as at a model refresh (every block's subproblem changes; bases and the point
+     carry over, cuts do not).
+
+   Per fit: the rounds (the sampled start's, then the full ones), dual simplex pivots, HiGHS
+   runs of the subproblem batches and batch answers without a run (a basis that stayed
+   optimal, ``solver.held``), master runs, wall seconds of the fit; and per full round its
+   pivots and how far its best point is from the optimum the fit ends at (the gap closed per
+   round: (upper bound - optimum) / optimum, "-" before the first feasible point).
+
+2. ``--calls``: one batch size after another, the batches of the first 100 blocks of the
+   1000-driver program solved cold at the optimum's y, then re-run with nothing changed, then
+   after y moved 2 %: CPU per pivot cold, and the CPU of a run with nothing to do per block
+   (the fixed cost of a HiGHS call), against the batch size.
+
+    python3 -m benchmarks.bench_rounds --sizes 500 1000 5000
+    python3 -m benchmarks.bench_rounds --calls
 """
 
 from __future__ import annotations
@@ -16,51 +31,22 @@ from __future__ import annotations
 import argparse
 import os
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-import solver.decompose as decompose
 from benchmarks.bench_scale import service_kwargs
-from benchmarks.scale_pool import load_pool
+from benchmarks.scale_pool import Inputs, Pool, load_pool
 from solver import JointIRLDetector
 from solver.decompose import BendersSolver
-from solver.highs import LPHandle
+from solver.held import WarmBatch
 from solver.program import LinearProgram
-from solver.subproblems import (
-    BatchResult,
-    LocalBatches,
-    SubproblemBatch,
-    batch_of,
-    batch_ranges,
-    split_program,
-)
-
-ROUNDS: list[tuple[int, int, float]] = []  # (blocks, pivots, seconds) per round
-SETTINGS: dict[str, dict[str, Any]] = {
-    "dual simplex, devex (the decomposition's)": {},
-    "dual simplex, HiGHS's default pricing": {"simplex_dual_edge_weight_strategy": -1},
-    "primal simplex": {"simplex_strategy": 4},
-    "dual simplex on the dualised LP": {"simplex_dualize_strategy": 1},
-    "dual simplex, crash basis": {"simplex_crash_strategy": 1},
-    "dual simplex, no scaling": {"simplex_scale_strategy": 0},
-    "interior point (IPX)": {"solver": "ipm"},
-}
-
-
-class TimedBatches(LocalBatches):
-    """``LocalBatches`` that records every round (blocks, pivots, seconds) in ``ROUNDS``."""
-
-    def solve(self, y: np.ndarray[Any, np.dtype[np.float64]]) -> list[BatchResult]:
-        t0 = time.perf_counter()
-        out = super().solve(y)
-        blocks = sum(b.n_blocks for b in self.batches)
-        ROUNDS.append((blocks, sum(r.iterations for r in out), time.perf_counter() - t0))
-        return out
+from solver.subproblems import batch_of, batch_ranges, split_program
 
 
 class KeepProgram(BendersSolver):
-    """A ``BendersSolver`` that keeps the program it solved (the detector builds it)."""
+    """A ``BendersSolver`` that keeps the last program it solved (the detector builds it)."""
 
     lp: LinearProgram | None = None
 
@@ -69,68 +55,103 @@ class KeepProgram(BendersSolver):
         return super().solve(lp, **kw)
 
 
-def handle(b: SubproblemBatch, options: dict[str, Any]) -> LPHandle:
-    h = LPHandle(b.c, b.A, b.row_lower, b.row_upper, b.col_lower, b.col_upper)
-    for k, v in options.items():
-        h._h.setOptionValue(k, v)  # noqa: SLF001 - a benchmark of HiGHS's own settings
-    return h
+def _fit(det: JointIRLDetector, inp: Inputs) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts, disc=inp.disc)
+    wall = time.perf_counter() - t0
+    s = det.solve_
+    row: dict[str, Any] = {"wall_s": wall, "blocks": s.blocks, "cached": s.cached}
+    bs = det._benders  # noqa: SLF001 - the detector's own decomposition
+    if s.cached or bs is None or bs.stats is None:
+        return {**row, "sample": 0, "full": 0, "pivots": 0, "calls": 0, "skipped": 0, "master": 0}
+    st, sample = bs.stats, bs.sample_stats
+    opt = st.upper
+    gaps = [(p, (ub - opt) / max(abs(opt), 1.0)) for p, _, ub in st.history]
+    return {
+        **row,
+        "sample": sample.rounds if sample is not None else 0,
+        "full": st.rounds,
+        "pivots": st.subproblem_iterations + (sample.subproblem_iterations if sample else 0),
+        "calls": st.subproblem_calls + (sample.subproblem_calls if sample else 0),
+        "skipped": st.subproblem_skipped + (sample.subproblem_skipped if sample else 0),
+        "master": st.master_calls + (sample.master_calls if sample else 0),
+        "per_round": gaps,
+    }
 
 
-def settings_table(lp: LinearProgram, y: np.ndarray[Any, np.dtype[np.float64]]) -> str:
-    split = split_program(lp, BendersSolver().penalty)
-    ranges = list(batch_ranges(lp.layout.K, 50))
-    b = batch_of(split, *ranges[len(ranges) // 2])
+def rounds(pool: Pool, sizes: list[int]) -> None:
+    print(
+        "| drivers | blocks | fit | rounds: sample + full | pivots | HiGHS runs (batches) | "
+        "answered without a run | master runs | wall [s] | per full round: pivots (gap to "
+        "the optimum) |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    kw = service_kwargs(300.0)
+    for N in sizes:
+        base, churned = pool.inputs(pool.take(N)), pool.inputs(pool.churn(N, 0.1))
+        held = replace(churned, P=base.P)
+        det = JointIRLDetector(**kw)
+        fits = [("cold", _fit(det, base)), ("warm", _fit(det, held))]
+        fits.append(("unchanged", _fit(det, held)))
+        fresh = JointIRLDetector(**kw)
+        _fit(fresh, base)
+        fits.append(("refresh", _fit(fresh, churned)))
+        for name, r in fits:
+            per = ", ".join(
+                f"{p} ({g:.0e})" if np.isfinite(g) else f"{p} (-)"
+                for p, g in r.get("per_round", [])
+            )
+            print(
+                f"| {N} | {r['blocks']} | {name}{' (cached)' if r['cached'] else ''} | "
+                f"{r['sample']} + {r['full']} | {r['pivots']} | {r['calls']} | {r['skipped']} | "
+                f"{r['master']} | {r['wall_s']:.2f} | {per} |",
+                flush=True,
+            )
+
+
+def calls(pool: Pool) -> None:
+    inp = pool.inputs(pool.take(1000))
+    det = JointIRLDetector(**service_kwargs(300.0))
+    det._benders = KeepProgram()  # noqa: SLF001 - the detector's own slot
+    det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts, disc=inp.disc)
+    bs = det._benders
+    assert bs.lp is not None and bs._y is not None  # noqa: SLF001
+    split = split_program(bs.lp, bs.penalty)
+    y = bs._y  # noqa: SLF001
     moved = np.clip(y * (1 + 0.02 * np.random.default_rng(0).standard_normal(y.size)), 0, None)
-    lines = [
-        f"one batch: {b.n_blocks} blocks, {b.A.shape[0]} rows, {b.A.shape[1]} columns",
-        "",
-        "| HiGHS setting | cold ms (pivots) | re-run, nothing changed, ms "
-        "| y moved 2 %, ms (pivots) |",
-        "|---|---|---|---|",
-    ]
-    for name, options in SETTINGS.items():
-        h = handle(b, options)
-        times, its = [], []
+    print(
+        "| blocks per batch | HiGHS runs | pivots cold | CPU per pivot cold [us] | "
+        "run with nothing to do, CPU per block [ms] | y moved 2 %: pivots, CPU per block [ms] |"
+    )
+    print("|---|---|---|---|---|---|")
+    for size in (1, 2, 5, 10, 20, 50):
+        warm = [WarmBatch(batch_of(split, k0, k1)) for k0, k1 in batch_ranges(100, size)]
+        out = []
         for point in (y, y, moved):
-            shift = b.G @ point
-            h.set_row_bounds(b.row_lower - shift, b.row_upper - shift)
-            t0 = time.perf_counter()
-            sol = h.run()
-            times.append(1e3 * (time.perf_counter() - t0))
-            its.append(sol.iterations)
-        lines.append(
-            f"| {name} | {times[0]:.1f} ({its[0]}) | {times[1]:.1f} | {times[2]:.1f} ({its[2]}) |"
+            c0, piv = time.process_time(), 0
+            for w in warm:
+                w._res = None  # noqa: SLF001 - always HiGHS: the call's cost is measured
+                piv += w.solve(point).iterations
+            out.append((time.process_time() - c0, piv))
+        (cold, pc), (idle, _), (mv, pm) = out
+        print(
+            f"| {size} | {len(warm)} | {pc} | {1e6 * cold / max(pc, 1):.1f} | "
+            f"{1e3 * idle / 100:.3f} | {pm}, {1e3 * mv / 100:.3f} |",
+            flush=True,
         )
-    return "\n".join(lines)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--size", type=int, default=1000, help="drivers (1000)")
-    ap.add_argument("--threads", type=int, default=None, help="default: one per core")
+    ap.add_argument("--sizes", type=int, nargs="*", default=[])
+    ap.add_argument("--calls", action="store_true", help="the fixed cost of a HiGHS call")
     args = ap.parse_args()
     pool = load_pool()
-    inp = pool.inputs(pool.take(args.size))
-    det = JointIRLDetector(**service_kwargs(300.0))
-    det._benders = KeepProgram(threads=args.threads)  # noqa: SLF001 - the detector's own slot
-    setattr(decompose, "LocalBatches", TimedBatches)  # noqa: B010 - every round, the sample's too
-    t0 = time.perf_counter()
-    det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts, disc=inp.disc)
-    wall = time.perf_counter() - t0
-    bs = det._benders
-    assert bs.stats is not None and bs.lp is not None and bs._y is not None  # noqa: SLF001
-    st = bs.stats
-    print(
-        f"{args.size} drivers, {bs.lp.layout.K} blocks, {bs.threads} thread(s), load "
-        f"{os.getloadavg()[0]:.1f}: cold fit {wall:.2f} s (assembly "
-        f"{det.solve_.assembly_seconds:.2f} s, split and sample {st.split_seconds:.2f} s, "
-        f"subproblems {st.subproblem_seconds:.2f} s, master {st.master_seconds:.2f} s)\n"
-    )
-    print("| round | blocks | pivots | seconds |\n|---|---|---|---|")
-    for k, (blocks, pivots, sec) in enumerate(ROUNDS, 1):
-        print(f"| {k} | {blocks} | {pivots} | {sec:.3f} |")
-    print()
-    print(settings_table(bs.lp, bs._y))  # noqa: SLF001
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared)\n")
+    if args.sizes:
+        rounds(pool, args.sizes)
+    if args.calls:
+        calls(pool)
 
 
 if __name__ == "__main__":

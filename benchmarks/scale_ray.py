@@ -1,10 +1,9 @@
-"""``bench_scale.py --ray ADDRESS``: the service's decomposition on threads, processes and Ray.
+"""``bench_scale.py --ray ADDRESS``: the service's decomposition on threads and on Ray.
 
 Per N distinct drivers of the scale pool (``benchmarks/scale_pool.py``) and per backend, the
 service's detector (``bench_scale.service_kwargs``: ``solver="auto"``, the decomposition from
 100 blocks on) solves cold, then re-solves after 10 % churn with P held (as the worker does
-between model refreshes). Backends: ``threads`` (the default: one thread per core), ``processes``
-(``BendersSolver(workers=cores)``) and ``ray`` (``solver.ray_batches.RayPlacement`` on the
+between model refreshes). Backends: ``threads`` (the default: one thread per core) and ``ray`` (``solver.ray_batches.RayPlacement`` on the
 cluster at ADDRESS, one actor per CPU; a new placement per cold solve, its actors started
 before the clock). Per solve: wall time, rounds (the sample's and the arrivals' included),
 the CPU seconds of the subproblems (the threads', or the actors') and of the master (the
@@ -35,7 +34,7 @@ from solver import JointIRLDetector
 from solver.decompose import BendersSolver, available_cores
 
 JSON_OUT = Path(__file__).resolve().parents[1] / "out" / "bench_scale_ray.json"
-BACKENDS = ("threads", "processes", "ray")
+BACKENDS = ("threads", "ray")
 Row = dict[str, Any]
 
 
@@ -46,10 +45,7 @@ def _detector(kw: dict[str, Any], backend: str) -> tuple[JointIRLDetector, Any]:
 
         placement = RayPlacement()  # its actors are up when this returns
         return JointIRLDetector(**kw, placement=placement), placement
-    det = JointIRLDetector(**kw)
-    if backend == "processes":
-        det._benders = BendersSolver(workers=available_cores())  # noqa: SLF001 - its slot
-    return det, None
+    return JointIRLDetector(**kw), None
 
 
 def _measure(det: JointIRLDetector, inp: Inputs) -> dict[str, Any]:

@@ -16,7 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from solver.placement import Batches
-from solver.subproblems import Split
+from solver.subproblems import Index
 
 IntArray = NDArray[np.int64]
 Basis = tuple[IntArray, IntArray]  # (column statuses, row statuses), HiGHS's codes
@@ -25,7 +25,7 @@ Basis = tuple[IntArray, IntArray]  # (column statuses, row statuses), HiGHS's co
 class _Source:
     """A solve's batches and where each structure key's block sits in them."""
 
-    def __init__(self, backend: Batches, split: Split, groups: list[Sequence[int]]) -> None:
+    def __init__(self, backend: Batches, split: Index, groups: list[Sequence[int]]) -> None:
         self.backend = backend
         self.where: dict[bytes, tuple[int, int]] = {}
         for i, group in enumerate(groups):
@@ -80,7 +80,7 @@ class BasisBook:
                 return got
         return None
 
-    def put(self, backend: Batches, split: Split, groups: list[Sequence[int]]) -> int:
+    def put(self, backend: Batches, split: Index, groups: list[Sequence[int]]) -> int:
         """Start each new batch from the bases its blocks' structures ended with last time;
         returns how many blocks had one."""
         if not self.bases and not self._sources:
@@ -109,7 +109,7 @@ class BasisBook:
             found += here
         return found
 
-    def take(self, backend: Batches, split: Split, groups: list[Sequence[int]]) -> None:
+    def take(self, backend: Batches, split: Index, groups: list[Sequence[int]]) -> None:
         """Remember the bases the batches of this solve end with (read when asked for), in
         place of every earlier solve's."""
         self.bases = {}

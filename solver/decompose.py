@@ -29,21 +29,23 @@ under-estimators of q_k, and an upper bound is only taken from iterates whose ar
 all zero. The recovered solution is such an iterate's subproblem solutions: a feasible point
 of the one-piece program whose objective is within ``gap`` of the optimum.
 
-The subproblems are solved in batches (many blocks as one block-diagonal LP per HiGHS call,
-dual simplex from the last basis: between iterations only the row bounds move), in this
-process on a pool of ``threads`` (HiGHS releases the GIL while it solves; default: one per
-core this process may use) or in worker processes (``workers``). ``solve_batch`` is a pure
-function (arrays in, cuts and primal values out); with a ``placement``
-(``solver.placement.Placement``, e.g. ``solver.ray_batches.RayPlacement``) the batches live on
-its workers between solves instead, grouped so that a batch with enough of its blocks still
-in the program stays where it is (``placement.plan``: churn ships only the new blocks'
-batches; the arrivals' rounds, below, run on the placement too, and the full rounds find
-their batches there).
-Cuts are kept by fingerprint across fits (``BendersSolver``): after churn the unchanged blocks'
-cuts are still valid and the master starts nearly right; the blocks' bases are kept by their
-structure (policy and options, not P) and the last optimum's y starts the next solve. A cold
-solve of many blocks starts from the solve of a sample of them. Measurements, and the rule
-that picks this solver (``solver.detector.use_benders``): docs/solver.md, "Decomposition".
+The subproblems are solved in batches (a few blocks as one block-diagonal LP per HiGHS call,
+dual simplex from the last basis: between rounds only the row bounds move), kept warm from
+round to round and from solve to solve by a *placement* (``solver.placement``): in this
+process on a pool of ``threads`` (``solver.held.LocalPlacement``; HiGHS releases the GIL
+while it solves; default: one thread per core this process may use), or on a Ray cluster
+(``placement=solver.ray_batches.RayPlacement(...)``). A batch with enough of its blocks still
+in the program stays where it is (``placement.plan``: churn builds, or ships, only the new
+blocks' batches), and a batch whose basis stays optimal at the next point is answered without
+a HiGHS run (``solver.held.WarmBatch``). ``solve_batch`` is the pure function of one batch
+(arrays in, cuts and primal values out).
+Cuts are kept by fingerprint across fits (``BendersSolver``) and so is the master with them
+(``Master.refit``): after churn the unchanged blocks' cuts are still valid and the master
+starts nearly right; the blocks' bases are kept by their structure (policy and options, not
+P) and the last optimum's y starts the next solve. A cold solve of many blocks starts from
+the solve of a sample of them. The rounds are stabilised by a trust region around the best
+point. Measurements, and the rule that picks this solver (``solver.detector.use_benders``):
+docs/solver.md, "Decomposition".
 """
 
 from __future__ import annotations
@@ -51,7 +53,7 @@ from __future__ import annotations
 import os
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -62,17 +64,15 @@ from solver.bases import BasisBook
 from solver.held import LocalPlacement
 from solver.master import CutPool, Master, shared_feasible
 from solver.placement import Batches, Placement, block_columns
-from solver.program import LinearProgram, build_program
+from solver.program import LinearProgram
 from solver.result import SolveInfo
 from solver.subproblems import (
     FEAS_TOL,
     BatchResult,
-    PoolBatches,
-    Split,
-    batch_of,
-    batch_ranges,
+    BlockSource,
+    Index,
     fingerprints,
-    split_program,
+    sub_program,
 )
 
 FloatArray = NDArray[np.float64]
@@ -104,7 +104,8 @@ class BendersStats:
     # to more cores divides, whatever else the machine runs
     subproblem_cpu_seconds: float = 0.0
     master_cpu_seconds: float = 0.0
-    subproblem_calls: int = 0  # HiGHS runs of subproblem batches (answers without a run: not)
+    subproblem_calls: int = 0  # HiGHS runs of subproblem batches
+    subproblem_skipped: int = 0  # batch answers without a run (the basis stayed optimal)
     master_calls: int = 0  # HiGHS runs of the master
     # per round: (pivots, the lower bound, the upper bound) after that round's subproblems
     history: tuple[tuple[int, float, float], ...] = ()
@@ -114,10 +115,10 @@ class BendersStats:
 class _Run:
     """The state of one decomposed solve."""
 
-    split: Split
+    split: Index
     backend: Batches
     groups: list[Sequence[int]]  # the blocks of each batch
-    inverse: IntArray | None  # each block's place in the batches' concatenation (None: k)
+    inverse: IntArray  # each block's place in the batches' concatenation
     keys: list[bytes]  # distinct fingerprints, theta j of each
     first_block: IntArray  # (J,) a block of each fingerprint
     weight: FloatArray  # (K,) w_k / N
@@ -152,13 +153,20 @@ class BendersSolver:
     solves (``keep_cuts``), so a re-solve after churn starts from a nearly right master.
 
     A cold solve of many blocks (``sample`` > 0, at least ``sample`` times ``SAMPLE_MIN``
-    blocks, fewer than half of them with cuts) first solves the program of every
-    ``sample``-th block, weights scaled to the same total: its point starts the full solve
-    and its cuts (valid: a cut depends on the block's fingerprint, not on its weight) are
-    reused. Measured: 400 blocks, 40 sampled: 49k subproblem iterations in all instead of 100k.
+    blocks, fewer than half of them with cuts, no earlier solve's point) first solves the
+    program of every ``sample``-th block, weights scaled to the same total: its point starts
+    the full solve and its cuts (valid: a cut depends on the block's fingerprint, not on its
+    weight) are reused. Measured on the scale pool (``benchmarks/bench_rounds.py``): 500
+    drivers (213 blocks), 14k pivots in all instead of 42k; after a model refresh the last
+    solve's point starts better than a sample (5000 drivers: 30k pivots against 75k).
+
+    The rounds are stabilised by a trust region (``_box``, ``_trust``): the master's next
+    point stays within ``delta`` times each y's range of the centre, the best point so far
+    by the serious-step test (its value fell by at least ``SERIOUS`` of the master's
+    prediction: the centre moves, and the region doubles if it bound; else it halves).
     """
 
-    SAMPLE_MIN = 30
+    SAMPLE_MIN = 10
     KEEP_LAST = 8  # cuts kept per fingerprint beyond the binding ones
     SERIOUS = 0.1  # share of the predicted decrease a new centre must reach
     SAMPLE_GAP = 0.0  # the sample's own gap (its point only starts the full solve)
@@ -168,8 +176,7 @@ class BendersSolver:
         self,
         *,
         gap: float = 1e-7,
-        batch_size: int = 50,
-        workers: int = 0,
+        batch_size: int = 5,
         penalty: float = 1e6,
         max_rounds: int = 500,
         keep_cuts: bool = True,
@@ -179,7 +186,6 @@ class BendersSolver:
     ) -> None:
         self.gap = gap
         self.batch_size = batch_size
-        self.workers = workers
         self.penalty = penalty
         self.max_rounds = max_rounds
         self.keep_cuts = keep_cuts
@@ -188,17 +194,14 @@ class BendersSolver:
         self._thread_pool: ThreadPoolExecutor | None = None
         self.pool = CutPool()
         self._y: FloatArray | None = None
-        self._executor: ProcessPoolExecutor | None = None
         self.stats: BendersStats | None = None
+        self.sample_stats: BendersStats | None = None  # the last solve's sample's, if any
         self.bases = BasisBook()  # the blocks' last bases, per structure key
         self.placement = placement  # owned by the caller (not closed here)
         self._local_placement: LocalPlacement | None = None
         self._master: Master | None = None  # kept between solves (``Master.refit``)
 
     def close(self) -> None:
-        if self._executor is not None:
-            self._executor.shutdown()
-            self._executor = None
         if self._thread_pool is not None:
             self._thread_pool.shutdown()
             self._thread_pool = None
@@ -209,11 +212,6 @@ class BendersSolver:
         if self._thread_pool is None:
             self._thread_pool = ThreadPoolExecutor(self.threads, thread_name_prefix="benders")
         return self._thread_pool
-
-    def _ranges(self, K: int) -> list[tuple[int, int]]:
-        """The batches of K blocks: at most ``batch_size`` each, as many as a multiple of the
-        threads that share them."""
-        return list(batch_ranges(K, self.batch_size, max(self.threads, 1)))
 
     def _local(self) -> LocalPlacement:
         """The placement of the batches in this process (kept from solve to solve)."""
@@ -230,7 +228,10 @@ class BendersSolver:
         t0 = time.perf_counter()
         if not self.keep_cuts:
             self.pool, self.bases, self._master = CutPool(), BasisBook(), None
+            self._local_placement = None
+        started_warm = self._y is not None  # an earlier solve left its point, cuts and bases
         inner = self._solve_sample(lp, time_limit_s)
+        self.sample_stats = inner
         sample_rounds = inner.rounds if inner is not None else 0
         run, reused, warm_blocks = self._start(lp)
         t_split = time.perf_counter() - t0
@@ -270,6 +271,7 @@ class BendersSolver:
             else run.cpu_sub,
             run.cpu_master,
             int(getattr(run.backend, "calls", run.calls_sub)),
+            int(getattr(run.backend, "skipped", 0)),
             run.calls_master,
             tuple(run.history),
         )
@@ -277,7 +279,7 @@ class BendersSolver:
             status=status,
             seconds=time.perf_counter() - t0,
             iterations=run.it_sub + run.it_master,
-            warm_start=reused > 0 or warm_blocks > 0,
+            warm_start=started_warm and (reused > 0 or warm_blocks > 0),
             method="lp",
             agents=agents,
             objective=run.ub if values is not None else None,
@@ -290,7 +292,7 @@ class BendersSolver:
     def _backend_name(self) -> str:
         if self.placement is not None:
             return self.placement.name
-        return "processes" if self.workers > 0 else "threads"
+        return "threads"
 
     def _split_times(self, inner: BendersStats | None) -> dict[str, Any]:
         """The solve summary's account of this solve (the sample's included): the backend,
@@ -317,11 +319,13 @@ class BendersSolver:
         K = lp.layout.K
         if self.sample < 2 or K < self.sample * self.SAMPLE_MIN:
             return None
+        if self._y is not None:  # the last solve's point starts it better (a model refresh)
+            return None
         known = sum(f in self.pool.a for f in fingerprints(lp))
         if known >= K / 2:
             return None
         idx = np.arange(0, K, self.sample)
-        sub = _sub_program(lp, idx)
+        sub = sub_program(lp, idx)
         inner = BendersSolver(
             gap=max(self.gap, self.SAMPLE_GAP),
             batch_size=self.batch_size,
@@ -332,7 +336,7 @@ class BendersSolver:
             placement=self.placement,
         )
         inner._thread_pool = self._threads()  # shared, so closed by this solver only
-        inner._local_placement = self._local() if self.workers == 0 else None
+        inner._local_placement = self._local()
         # the inner solve prunes its pool and book to the sample's blocks: give it copies
         inner.pool = self.pool.subset(set(fingerprints(sub)))
         inner.bases = self.bases.copy()
@@ -343,30 +347,22 @@ class BendersSolver:
         self._y = inner._y
         return inner.stats
 
-    def _batches(self, split: Split, K: int) -> tuple[Batches, list[Sequence[int]]]:
-        """The backend of this solve and the blocks of each of its batches: worker processes
-        (consecutive ranges of blocks), or the batches a placement keeps (this process's
-        threads by default)."""
-        if self.workers > 0:
-            if self._executor is None:
-                self._executor = ProcessPoolExecutor(self.workers)
-            ranges = self._ranges(K)
-            batches = [batch_of(split, k0, k1) for k0, k1 in ranges]
-            return PoolBatches(batches, self._executor), [range(k0, k1) for k0, k1 in ranges]
+    def _batches(self, source: BlockSource) -> tuple[Batches, list[Sequence[int]]]:
+        """The backend of this solve and the blocks of each of its batches, which a placement
+        keeps (this process's threads by default)."""
         placement = self.placement if self.placement is not None else self._local()
-        backend, groups = placement.backend(split, self.batch_size, self.penalty)
+        backend, groups = placement.backend(source, self.batch_size)
         return backend, list(groups)
 
     def _start(self, lp: LinearProgram) -> tuple[_Run, int, int]:
-        split = split_program(lp, self.penalty)
-        backend, groups = self._batches(split, lp.layout.K)
+        source = BlockSource(lp, self.penalty)
+        split = source.index
+        backend, groups = self._batches(source)
         warm_blocks = self.bases.put(backend, split, groups)
         warm_blocks += sum(
             len(g) for i, g in enumerate(groups) if not backend.wants_basis(i)
         )  # held batches
-        inverse = None
-        if self.workers == 0:
-            inverse = np.argsort(np.concatenate([np.asarray(g, dtype=np.int64) for g in groups]))
+        inverse = np.argsort(np.concatenate([np.asarray(g, dtype=np.int64) for g in groups]))
         distinct = list(dict.fromkeys(split.fingerprints))  # one theta per key
         at = {k: i for i, k in enumerate(distinct)}
         weight = lp.weights / lp.weights.sum()
@@ -486,9 +482,10 @@ class BendersSolver:
                 run.status = bad[0]
                 return
             q, g, infeas = _in_block_order(results, run.inverse)
-            value = np.inf
+            # the value with the artificials at their price: the trust region's measure (the
+            # penalised program has the same optimum); an upper bound only where they are 0
+            value = float(c_y @ run.y + run.weight @ q)
             if infeas.max(initial=0.0) <= FEAS_TOL and shared_feasible(run.split, run.y):
-                value = float(c_y @ run.y + run.weight @ q)
                 if value < run.ub:
                     run.ub, run.best = value, (run.y.copy(), results)
             run.history.append((pivots, float(run.lb), float(run.ub)))
@@ -544,39 +541,23 @@ def _at_edge(
     return bool(np.any(lower | upper))
 
 
-def _sub_program(lp: LinearProgram, idx: IntArray) -> LinearProgram:
-    """The program of blocks ``idx`` with weights scaled to the same total (same options,
-    the same majority dwelling: recovered from the W costs, which are mu (1 - gamma) d)."""
-    w = lp.weights[idx] * (lp.weights.sum() / lp.weights[idx].sum())
-    opts = lp.options
-    dwelling = None
-    if lp.layout.n_dwell:
-        dwelling = lp.c[lp.layout.slice("W")] / (opts.dwell_weight * (1.0 - opts.gamma))
-    return build_program(lp.P, lp.policies[idx], w, opts, dwelling)
-
-
 def _in_block_order(
-    results: list[BatchResult], inverse: IntArray | None
+    results: list[BatchResult], inverse: IntArray
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
     """The batches' q (K,), g (K, ns) and infeasibility (K,) by block (``inverse``: each
-    block's place in the batches' concatenation; None: already in block order)."""
+    block's place in the batches' concatenation)."""
     q = np.concatenate([r.q for r in results])
     g = np.concatenate([r.g for r in results])
     infeas = np.concatenate([r.infeasibility for r in results])
-    if inverse is not None:
-        q, g, infeas = q[inverse], g[inverse], infeas[inverse]
-    return q, g, infeas
+    return q[inverse], g[inverse], infeas[inverse]
 
 
 def _recover(lp: LinearProgram, run: _Run, y: FloatArray, results: list[BatchResult]) -> FloatArray:
     """The program's column values from the shared point and the blocks' solutions."""
     split, batches = run.split, run.backend.batches
-    values = np.zeros(lp.A.shape[1])
+    values = np.zeros(lp.layout.n_cols)
     values[split.shared] = y
     u = np.concatenate([r.u[~b.artificial] for b, r in zip(batches, results, strict=True)])
-    if run.inverse is None:
-        values[split.col_order] = u
-    else:
-        order = np.concatenate([np.asarray(g, dtype=np.int64) for g in run.groups])
-        values[block_columns(split, order)] = u
+    order = np.concatenate([np.asarray(g, dtype=np.int64) for g in run.groups])
+    values[block_columns(split, order)] = u
     return values

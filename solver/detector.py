@@ -78,6 +78,7 @@ its workers; None: in this process.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Mapping
 from dataclasses import replace
@@ -251,6 +252,8 @@ class JointIRLDetector:
         self.formulation = Formulation() if formulation is None else formulation
         self._session: HighsSession | None = None
         self._benders: BendersSolver | None = None
+        self._last_fit: bytes | None = None  # the key of the last optimal fit (_fit_key)
+        self._last_solve: SolveInfo | None = None  # and its summary
 
     @classmethod
     def paper(cls, **params: Any) -> Self:
@@ -302,7 +305,13 @@ class JointIRLDetector:
         from the agents themselves; disc, the states' and actions' cuts the counts were
         made on (needed by score="chi2", whose shares read them)."""
         self._check_params()
+        t_in = time.perf_counter()
         data = self._inputs(P, policies, visited, sample_weight, counts, dwelling, disc)
+        key = self._fit_key(data)
+        if self.warm_start and key == self._last_fit:
+            self.solve_: SolveInfo = self._cached_solve(time.perf_counter() - t_in)
+            return self
+        self._last_fit = None  # a fit that fails leaves no answer to stand for these inputs
         t0 = time.perf_counter()
         form = self._form(data)
         blocks = self._blocks(data)
@@ -314,6 +323,8 @@ class JointIRLDetector:
         self.threshold_ = self._threshold(self.scores_)
         self.labels_ = self.predict()
         self._majority_reward(data)
+        if self.solve_.status == "optimal":
+            self._last_fit, self._last_solve = key, self.solve_
         return self
 
     def _majority_reward(self, data: FitInputs) -> None:
@@ -335,6 +346,43 @@ class JointIRLDetector:
         soft = fit_soft_reward(data.P, pooled, gamma, self.r0_, self.action_costs_)
         self.majority_reward_ = soft
         self.agent_rewards_ = individual_rewards(data.P, data.q, gamma, soft, AGENT_REWARD_LAM)
+
+    def _fit_key(self, data: FitInputs) -> bytes:
+        """A digest of everything a fit reads: the checked inputs and the settings."""
+        h = hashlib.sha1()
+        for a in (data.P, data.pi, data.w, data.q, data.dwelling):
+            if a is None:
+                h.update(b"-")
+            else:
+                h.update(repr((a.shape, a.dtype.str)).encode())
+                h.update(np.ascontiguousarray(a).tobytes())
+        settings = (
+            self.gamma, self.lam, self.beta, self.score, self.threshold, self.action_cost,
+            self.unvisited, self.dwell_weight, self.problem, self.milp, self.solver,
+            self.time_limit_s, self.formulation, data.disc, id(self.placement),
+        )  # fmt: skip
+        h.update(repr(settings).encode())
+        return h.digest()
+
+    def _cached_solve(self, seconds: float) -> SolveInfo:
+        """The summary of a fit whose inputs and settings were the last optimal fit's: its
+        answer, nothing solved."""
+        assert self._last_solve is not None
+        return replace(
+            self._last_solve,
+            seconds=seconds,
+            iterations=0,
+            warm_start=True,
+            assembly_seconds=0.0,
+            rounds=0,
+            master_seconds=0.0,
+            subproblem_seconds=0.0,
+            transfer_seconds=0.0,
+            retried_batches=0,
+            subproblem_cpu_seconds=0.0,
+            master_cpu_seconds=0.0,
+            cached=True,
+        )
 
     def _inputs(
         self,
@@ -424,7 +472,7 @@ class JointIRLDetector:
         else:
             method = "auto" if self.solver == "benders" else self.solver
             values, info = self._highs().solve(lp, solver=method, time_limit_s=limit, agents=N)
-        self.solve_: SolveInfo = replace(info, assembly_seconds=assembly_s)
+        self.solve_ = replace(info, assembly_seconds=assembly_s)
         if values is None:
             raise SolveFailedError(
                 f"HiGHS returned no usable solution ({info.status})", self.solve_

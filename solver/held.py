@@ -21,6 +21,7 @@ only the new blocks' batches are built and cold.
 
 from __future__ import annotations
 
+import hashlib
 import itertools
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
@@ -30,8 +31,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from solver.placement import batch_key, batch_of_blocks, plan, trim, trim_basis
-from solver.subproblems import BatchResult, Split, SubproblemBatch, _bounds_at, _cuts, _handle
+from solver.placement import batch_key, plan, trim, trim_basis
+from solver.subproblems import BatchResult, BlockSource, SubproblemBatch, _bounds_at, _cuts, _handle
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -203,18 +204,20 @@ class LocalPlacement:
         self.generations: deque[set[bytes]] = deque(maxlen=GENERATIONS)
         self.penalty: float | None = None
 
-    def backend(
-        self, split: Split, size: int, penalty: float
-    ) -> tuple[HeldBatches, list[list[int]]]:
+    def backend(self, source: BlockSource, size: int) -> tuple[HeldBatches, list[list[int]]]:
+        penalty = source.penalty
         if penalty != self.penalty:  # the held batches priced their artificials otherwise
             self.held, self.members = {}, {}
             self.penalty = penalty
-        fps = split.fingerprints
-        warm: list[WarmBatch] = []
+        fps = source.fingerprints
+        warm: list[WarmBatch | None] = []
         fresh: list[bool] = []
         keys: list[bytes] = []
         groups: list[list[int]] = []
+        build: list[int] = []  # the batches to build, from the program's blocks
+        taken: set[bytes] = set()
         for pl in plan(self.members, fps, size):
+            wb: WarmBatch | None
             if pl.held is not None and pl.kept is not None and pl.kept.all():
                 key, wb, new = pl.held, self.held[pl.held], False
             elif pl.held is not None and pl.kept is not None:
@@ -222,21 +225,35 @@ class LocalPlacement:
                 basis = old.basis()
                 cut = trim(old.batch, pl.kept)
                 kept_basis = trim_basis(old.batch, pl.kept, basis) if basis is not None else None
-                key, new = batch_key(fps, pl.blocks, penalty), False
+                key, new = self._unique(batch_key(fps, pl.blocks, penalty), taken), False
                 wb = WarmBatch(cut, kept_basis)
             else:
-                key = batch_key(fps, pl.blocks, penalty)
-                got = self.held.get(key)
-                new = got is None
-                wb = got or WarmBatch(batch_of_blocks(split, np.asarray(pl.blocks)))
-            self.held[key] = wb
-            self.members[key] = tuple(fps[k] for k in pl.blocks)
+                key = self._unique(batch_key(fps, pl.blocks, penalty), taken)
+                wb = self.held.get(key)
+                new = wb is None
+                if wb is None:
+                    build.append(len(warm))
             warm.append(wb)
             fresh.append(new)
             keys.append(key)
+            taken.add(key)
             groups.append(pl.blocks)
+        for i, batch in zip(build, source.batches([groups[i] for i in build]), strict=True):
+            warm[i] = WarmBatch(batch)
+        made = [w for w in warm if w is not None]
+        for key, wb, g in zip(keys, made, groups, strict=True):
+            self.held[key] = wb
+            self.members[key] = tuple(fps[k] for k in g)
         self._forget(set(keys))
-        return HeldBatches(warm, self._threads, self._width, fresh), groups
+        return HeldBatches(made, self._threads, self._width, fresh), groups
+
+    @staticmethod
+    def _unique(key: bytes, taken: set[bytes]) -> bytes:
+        """``key``, or a key derived from it when this solve has a batch of that name already
+        (blocks of one fingerprint twice, unmerged copies): a batch is solved by one thread."""
+        while key in taken:
+            key = hashlib.sha1(key).digest()
+        return key
 
     def _forget(self, keys: set[bytes]) -> None:
         """Drop the batches of neither this solve nor the one before."""

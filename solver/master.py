@@ -23,7 +23,7 @@ from scipy import sparse
 
 from solver.highs import LPHandle, LPSolution
 from solver.program import LinearProgram
-from solver.subproblems import Split
+from solver.subproblems import Index
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -83,7 +83,7 @@ class Master:
     ``keys``: the fingerprint of each theta column, in column order."""
 
     def __init__(
-        self, lp: LinearProgram, split: Split, keys: list[bytes], theta_cost: FloatArray
+        self, lp: LinearProgram, split: Index, keys: list[bytes], theta_cost: FloatArray
     ) -> None:
         ns, J = split.shared.size, theta_cost.size
         self.ns, self.J = ns, J
@@ -108,7 +108,7 @@ class Master:
         self.cut_of_row: list[tuple[int, int]] = []  # (theta j, cut id)
 
     def refit(
-        self, lp: LinearProgram, split: Split, keys: list[bytes], theta_cost: FloatArray
+        self, lp: LinearProgram, split: Index, keys: list[bytes], theta_cost: FloatArray
     ) -> bool:
         """Make this the master of the next program, keeping the columns and cuts of the
         fingerprints it keeps; False (nothing changed) when its shared rows differ."""
@@ -199,7 +199,7 @@ class Master:
         return self.h.run(time_limit_s)
 
 
-def shared_feasible(split: Split, y: FloatArray, tol: float = 1e-9) -> bool:
+def shared_feasible(split: Index, y: FloatArray, tol: float = 1e-9) -> bool:
     """Whether y satisfies the shared rows (to ``tol``): an upper bound needs it."""
     if split.master_A.shape[0] == 0:
         return True

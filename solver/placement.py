@@ -1,8 +1,7 @@
 """Where the decomposition's batches live: the backend interface and batches that stay put.
 
-``solver.decompose`` solves its subproblem batches through a *backend*: ``PoolBatches``
-(``solver.subproblems``) in worker processes, or one that a *placement* (``Placement``:
-``solver.held.LocalPlacement`` in this process's threads, the default;
+``solver.decompose`` solves its subproblem batches through a *backend* that a *placement*
+(``Placement``: ``solver.held.LocalPlacement`` in this process's threads, the default;
 ``solver.ray_batches.RayPlacement`` on a Ray cluster) makes per solve. A placement outlives the
 solves and keeps the batches on its workers between fits, so its batches are not consecutive
 ranges of the program's blocks (an arriving block, sorted in among the others, would move every
@@ -23,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import sparse
 
-from solver.subproblems import BatchResult, Split, SubproblemBatch
+from solver.subproblems import BatchResult, BlockSource, Index, SubproblemBatch
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -64,11 +63,10 @@ class Placement(Protocol):
     nodes: int
     cpus: float
 
-    def backend(
-        self, split: Split, size: int, penalty: float
-    ) -> tuple[RemoteBatches, list[list[int]]]:
-        """This solve's batches of ``split`` on the workers (at most ``size`` blocks each,
-        artificials priced at ``penalty``), and the program blocks of each."""
+    def backend(self, source: BlockSource, size: int) -> tuple[Batches, list[list[int]]]:
+        """This solve's batches of the program of ``source`` (at most ``size`` blocks each;
+        the batches it does not hold built by ``source.batches``), and the program blocks of
+        each."""
         ...
 
 
@@ -150,30 +148,7 @@ def _spans(starts: IntArray, blocks: IntArray) -> tuple[IntArray, IntArray]:
     return idx.astype(np.int64), np.repeat(np.arange(blocks.size), n).astype(np.int64)
 
 
-def batch_of_blocks(split: Split, blocks: IntArray) -> SubproblemBatch:
-    """Blocks ``blocks`` (any order) as one block-diagonal LP, as ``subproblems.batch_of``
-    makes of a range (the same batch for ``blocks = arange(k0, k1)``)."""
-    rows, row_block = _spans(split.row_starts, blocks)
-    cols, col_block = _spans(split.col_starts, blocks)
-    arts, art_block = _spans(split.art_starts, blocks)
-    nb = split.n_block_cols
-    allcols = np.concatenate([cols, nb + arts])
-    return SubproblemBatch(
-        c=split.c[allcols],
-        A=sparse.csc_array(split.A[rows][:, allcols]),
-        G=sparse.csr_array(split.G[rows]),
-        row_lower=split.row_lower[rows],
-        row_upper=split.row_upper[rows],
-        col_lower=split.col_lower[allcols],
-        col_upper=split.col_upper[allcols],
-        row_block=row_block,
-        col_block=np.concatenate([col_block, art_block]),
-        artificial=allcols >= nb,
-        n_blocks=int(blocks.size),
-    )
-
-
-def block_columns(split: Split, order: IntArray) -> IntArray:
+def block_columns(split: Index, order: IntArray) -> IntArray:
     """The program columns of the blocks ``order``'s columns, concatenated (the order in which
     the batches of ``order`` hold them, artificials left out)."""
     return split.col_order[_spans(split.col_starts, order)[0]]

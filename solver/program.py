@@ -53,7 +53,8 @@ Changes from the paper, and why:
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from functools import cached_property
 from typing import TypedDict
 
 import numpy as np
@@ -122,10 +123,14 @@ class ProgramSize(TypedDict):
 
 @dataclass(frozen=True)
 class LinearProgram:
-    """min c^T x s.t. row_lower <= A x <= row_upper, col_lower <= x <= col_upper."""
+    """min c^T x s.t. row_lower <= A x <= row_upper, col_lower <= x <= col_upper.
+
+    ``A`` is assembled when first read (``entries``: its (rows, cols, vals) triplets): the
+    decomposition reads only the blocks it has no batch for, from a program of those blocks
+    (``solver.decompose``), and never needs the whole matrix."""
 
     c: FloatArray
-    A: sparse.csc_array
+    entries: tuple[IntArray, IntArray, FloatArray] = field(repr=False, compare=False)
     row_lower: FloatArray
     row_upper: FloatArray
     col_lower: FloatArray
@@ -140,17 +145,27 @@ class LinearProgram:
     P: FloatArray  # (m, n, n) the model the program was built from
     policies: IntArray  # (K, n) the blocks' policies, -1 off the visited states
 
+    @cached_property
+    def A(self) -> sparse.csc_array:
+        """The constraint matrix (rows as ``rows``, columns as ``layout``), CSC."""
+        rows, cols, vals = self.entries
+        shape = (int(self.row_lower.size), self.layout.n_cols)
+        A = sparse.csc_array(sparse.coo_array((vals, (rows, cols)), shape=shape).tocsc())
+        A.sum_duplicates()  # sorts the indices (the entries have no duplicates)
+        return A
+
     @property
     def is_mip(self) -> bool:
         return bool(self.integrality.any())
 
     def size(self) -> ProgramSize:
-        """Blocks, rows, columns, nonzeros and dropped optimality rows (a solve summary's)."""
+        """Blocks, rows, columns, nonzeros (the matrix's entries: no two share a row and a
+        column) and dropped optimality rows (a solve summary's)."""
         return ProgramSize(
             blocks=self.layout.K,
-            rows=int(self.A.shape[0]),
-            cols=int(self.A.shape[1]),
-            nonzeros=int(self.A.nnz),
+            rows=int(self.row_lower.size),
+            cols=self.layout.n_cols,
+            nonzeros=int(self.entries[2].size),
             dropped_rows=self.dropped_rows,
         )
 
@@ -249,15 +264,15 @@ def _bellman_bound(
     mean_cost: bool = False,
 ) -> tuple[IntArray, IntArray, FloatArray]:
     """COO triplets (local rows, columns, values) of V(s) - gamma (P^a V)(s) - R_0(s) [+ c_a],
-    one row per pair (states[i], actions[i]), V(s)'s column twice where P^a(s, s) > 0 (the
-    matrix is their sum, as ``build_program`` makes it); ``value_col(rows, s2)`` gives the
-    column of V(s2) in those rows. With action costs the row carries c_a, or with
-    ``mean_cost`` the mean of the costs (for a P of one averaged action). The Bellman
-    inequality of ``unvisited_rows`` (per block's V) and ``dwelling_rows`` (the shared W)."""
+    one row per pair (states[i], actions[i]), no two sharing a column in a row (V(s)'s entry
+    is 1 - gamma P^a(s, s)); ``value_col(rows, s2)`` gives the column of V(s2) in those rows.
+    With action costs the row carries c_a, or with ``mean_cost`` the mean of the costs (for a
+    P of one averaged action). The Bellman inequality of ``unvisited_rows`` (per block's V)
+    and ``dwelling_rows`` (the shared W)."""
     n_rows, n = states.size, P.shape[1]
     # the transition rows' nonzeros only (P holds about a third of its entries: a dense
-    # (rows, n) array was two thirds of the assembly at 1000 drivers); the +1 of V(s) is an
-    # entry of its own, summed with -gamma P(s, s) when the program's matrix is built
+    # (rows, n) array was two thirds of the assembly at 1000 drivers); the 1 of V(s) joins
+    # -gamma P(s, s) where that is an entry, else it is an entry of its own
     flat = P.reshape(-1, n)
     nz_row, nz_col = np.nonzero(flat)
     indptr = np.searchsorted(nz_row, np.arange(flat.shape[0] + 1))
@@ -265,9 +280,16 @@ def _bellman_bound(
     length = indptr[src + 1] - indptr[src]
     first = np.concatenate([[0], np.cumsum(length)[:-1]])
     pos = np.repeat(indptr[src] - first, length) + np.arange(int(length.sum()))
-    r = np.concatenate([np.repeat(np.arange(n_rows), length), np.arange(n_rows)])
-    s2 = np.concatenate([nz_col[pos], states])
-    coef = np.concatenate([-gamma * flat[nz_row[pos], nz_col[pos]], np.ones(n_rows)])
+    r_nz = np.repeat(np.arange(n_rows), length)
+    s2_nz = nz_col[pos]
+    coef_nz = -gamma * flat[nz_row[pos], s2_nz]
+    diag = s2_nz == states[r_nz]
+    coef_nz[diag] += 1.0
+    alone = np.ones(n_rows, dtype=bool)
+    alone[r_nz[diag]] = False  # rows whose V(s) has an entry already
+    r = np.concatenate([r_nz, np.flatnonzero(alone)])
+    s2 = np.concatenate([s2_nz, states[alone]])
+    coef = np.concatenate([coef_nz, np.ones(int(alone.sum()))])
     rows = [r, np.arange(n_rows)]
     cols = [value_col(r, s2), layout.start("R0") + states]
     vals = [coef, -np.ones(n_rows)]
@@ -494,15 +516,13 @@ def build_program(
     rows = np.concatenate([r for r, _ in parts])
     cols = np.concatenate([b.cols for _, b in parts])
     vals = np.concatenate([b.vals for _, b in parts])
-    A = sparse.coo_array((vals, (rows, cols)), shape=(offset, layout.n_cols)).tocsc()
-    A.sum_duplicates()
     lo, hi = column_bounds(layout, visited, opts)
     integrality = np.zeros(layout.n_cols, dtype=np.int32)
     if opts.milp:
         integrality[layout.slice("x")] = 1
     return LinearProgram(
         c=objective(layout, visited, weights, opts, dwelling if dwell else None),
-        A=A,
+        entries=(rows, cols, vals),
         row_lower=np.concatenate([b.lower for _, b in parts]),
         row_upper=np.concatenate([b.upper for _, b in parts]),
         col_lower=lo,

@@ -35,8 +35,8 @@ from numpy.typing import NDArray
 from ray.exceptions import RayError, RayTaskError
 
 from solver.held import WarmBatch
-from solver.placement import batch_key, batch_of_blocks, plan, trim, trim_basis
-from solver.subproblems import BatchResult, Split, SubproblemBatch
+from solver.placement import batch_key, plan, trim, trim_basis
+from solver.subproblems import BatchResult, BlockSource, SubproblemBatch
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -143,16 +143,15 @@ class RayPlacement:
         self.trims: dict[int, list[tuple[bytes, bytes, BoolArray]]] = {}
         self.pids()  # the actors are up (their processes started, solver imported) or it raises
 
-    def backend(
-        self, split: Split, size: int, penalty: float
-    ) -> tuple[RayBatches, list[list[int]]]:
+    def backend(self, source: BlockSource, size: int) -> tuple[RayBatches, list[list[int]]]:
+        penalty = source.penalty
         if penalty != self.penalty:  # the held batches priced their artificials otherwise
             self.where, self.members, self.batches = {}, {}, {}
             self.penalty = penalty
-        fps = split.fingerprints
-        out = RayBatches(self)
-        groups = []
+        fps = source.fingerprints
+        planned: list[tuple[bytes, SubproblemBatch | None, list[int]]] = []
         for pl in plan(self.members, fps, size):
+            batch: SubproblemBatch | None
             if pl.held is not None and pl.kept is not None and pl.kept.all():
                 key, batch = pl.held, self.batches[pl.held]
             elif pl.held is not None and pl.kept is not None:
@@ -164,11 +163,18 @@ class RayPlacement:
                 self.where[key] = self.where[pl.held]
             else:
                 key = batch_key(fps, pl.blocks, penalty)
-                batch = self.batches.get(key) or batch_of_blocks(split, np.asarray(pl.blocks))
-            self.members[key] = tuple(fps[k] for k in pl.blocks)
+                batch = self.batches.get(key)
+            planned.append((key, batch, pl.blocks))
+        build = [i for i, (_, b, _) in enumerate(planned) if b is None]
+        made = iter(source.batches([planned[i][2] for i in build]))
+        out = RayBatches(self)
+        groups = []
+        for key, got, blocks in planned:
+            batch = got if got is not None else next(made)
+            self.members[key] = tuple(fps[k] for k in blocks)
             self.batches[key] = batch
             out.add(key, batch)
-            groups.append(pl.blocks)
+            groups.append(blocks)
         self._forget(set(out.keys))
         return out, groups
 

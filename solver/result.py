@@ -55,6 +55,9 @@ class SolveInfo:
     retried_batches: int = 0
     subproblem_cpu_seconds: float = 0.0  # CPU [s] solving subproblems, wherever they ran
     master_cpu_seconds: float = 0.0
+    # the fit's inputs and settings were those of the detector's last optimal fit: its answer
+    # stands (nothing assembled or solved; ``JointIRLDetector.fit`` with ``warm_start``)
+    cached: bool = False
 
     def to_dict(self) -> dict[str, Any]:
         """The contract's solve object (status, seconds, iterations, warm_start, method, agents)

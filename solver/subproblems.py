@@ -4,17 +4,16 @@
 the block part, with two penalised artificial columns per block; ``batch_of`` makes a batch of
 consecutive blocks one block-diagonal LP; ``solve_batch`` solves a batch at a shared point y
 and returns each block's value and cut (a pure function of arrays: it can run in another
-process, or on another machine). ``PoolBatches`` solves them in worker processes; in this
-process they are kept warm by ``solver.held`` (on a thread pool: HiGHS releases the GIL while
-it runs), on a Ray cluster by ``solver.ray_batches``.
+process, or on another machine). In this process the batches are kept warm by ``solver.held``
+(on a thread pool: HiGHS releases the GIL while it runs), on a Ray cluster by
+``solver.ray_batches``.
 """
 
 from __future__ import annotations
 
 import hashlib
 from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,7 +21,7 @@ from scipy import sparse
 
 from solver.highs import LPHandle, LPSolution
 from solver.layout import SHARED_FAMILIES, SHARED_ROW_FAMILIES
-from solver.program import LinearProgram
+from solver.program import LinearProgram, build_program
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -118,56 +117,18 @@ def solve_batch(
     )
 
 
-class PoolBatches:
-    """The batches solved by ``solve_batch`` in worker processes; bases travel with the task."""
-
-    def __init__(self, batches: list[SubproblemBatch], pool: ProcessPoolExecutor) -> None:
-        self.batches = batches
-        self._pool = pool
-        self._bases: list[tuple[IntArray, IntArray] | None] = [None] * len(batches)
-
-    def wants_basis(self, i: int) -> bool:
-        return True
-
-    def set_basis(self, i: int, basis: tuple[IntArray, IntArray]) -> None:
-        self._bases[i] = basis
-
-    def basis(self, i: int) -> tuple[IntArray, IntArray] | None:
-        return self._bases[i]
-
-    def solve(self, y: FloatArray) -> list[BatchResult]:
-        futures = [
-            self._pool.submit(solve_batch, b, y, basis)
-            for b, basis in zip(self.batches, self._bases, strict=True)
-        ]
-        out = [f.result() for f in futures]
-        self._bases = [r.basis for r in out]
-        return out
-
-
 @dataclass(frozen=True)
-class Split:
-    """The program cut into the master's part and the blocks' part.
+class Index:
+    """Where a program's blocks and shared parts are, without their subproblems' matrices.
 
-    Block rows (every row family but ``SHARED_ROW_FAMILIES``) and block columns are reordered
-    so that each block's are contiguous: block k owns rows ``row_starts[k]:row_starts[k+1]``,
-    columns ``col_starts[k]:...`` and artificials ``art_starts[k]:...`` (after all the block
-    columns, in ``A``'s column order). ``c`` is per unit weight.
+    Block k's columns, regrouped by block (families ``BLOCK_FAMILIES``), are the program
+    columns ``col_order[col_starts[k]:col_starts[k+1]]``; y is the program columns ``shared``;
+    the master's rows (``SHARED_ROW_FAMILIES``) are ``master_A`` y within the bounds.
     """
 
     shared: IntArray  # (ns,) program columns of y
-    row_order: IntArray  # program row of each block row
     col_order: IntArray  # program column of each block column
-    A: sparse.csr_array  # (block rows, block columns + artificials)
-    G: sparse.csr_array  # (block rows, ns)
-    c: FloatArray
-    row_lower: FloatArray
-    row_upper: FloatArray
-    col_lower: FloatArray
-    col_upper: FloatArray
-    row_starts: IntArray
     col_starts: IntArray
-    art_starts: IntArray
     master_A: sparse.csr_array  # (shared rows, ns)
     master_lower: FloatArray
     master_upper: FloatArray
@@ -177,6 +138,28 @@ class Split:
     @property
     def n_block_cols(self) -> int:
         return int(self.col_order.size)
+
+
+@dataclass(frozen=True)
+class Split(Index):
+    """The program cut into the master's part and the blocks' part.
+
+    Block rows (every row family but ``SHARED_ROW_FAMILIES``) and block columns are reordered
+    so that each block's are contiguous: block k owns rows ``row_starts[k]:row_starts[k+1]``,
+    columns ``col_starts[k]:...`` and artificials ``art_starts[k]:...`` (after all the block
+    columns, in ``A``'s column order). ``c`` is per unit weight.
+    """
+
+    row_order: IntArray = field(default_factory=lambda: np.zeros(0, np.int64))
+    A: sparse.csr_array = field(default_factory=lambda: sparse.csr_array((0, 0)))
+    G: sparse.csr_array = field(default_factory=lambda: sparse.csr_array((0, 0)))
+    c: FloatArray = field(default_factory=lambda: np.zeros(0))
+    row_lower: FloatArray = field(default_factory=lambda: np.zeros(0))
+    row_upper: FloatArray = field(default_factory=lambda: np.zeros(0))
+    col_lower: FloatArray = field(default_factory=lambda: np.zeros(0))
+    col_upper: FloatArray = field(default_factory=lambda: np.zeros(0))
+    row_starts: IntArray = field(default_factory=lambda: np.zeros(1, np.int64))
+    art_starts: IntArray = field(default_factory=lambda: np.zeros(1, np.int64))
 
 
 def _group(starts: dict[str, IntArray], K: int) -> tuple[IntArray, IntArray]:
@@ -202,15 +185,60 @@ def structure_keys(lp: LinearProgram) -> tuple[bytes, ...]:
     return tuple(hashlib.sha1(base + key).digest() for key in lp.block_keys)
 
 
-def split_program(lp: LinearProgram, penalty: float) -> Split:
-    """Cut ``lp`` into the master's rows and the blocks' subproblems (see ``Split``)."""
-    lay, K = lp.layout, lp.layout.K
-    shared = np.concatenate(
+def _shared_columns(lp: LinearProgram) -> IntArray:
+    lay = lp.layout
+    return np.concatenate(
         [np.arange(lay.slice(f).start, lay.slice(f).stop) for f in sorted(SHARED_FAMILIES)]
     ).astype(np.int64)
+
+
+def index_of(lp: LinearProgram) -> Index:
+    """The program's ``Index``, from its layout and its shared rows' entries only."""
+    lay, K = lp.layout, lp.layout.K
+    shared = _shared_columns(lp)
+    col_order, col_starts = _group({f: lay.starts(f) for f in BLOCK_FAMILIES}, K)
+    srows = _shared_rows(lp)
+    rows, cols, vals = lp.entries
+    first = int(srows[0]) if srows.size else int(lp.row_lower.size)
+    take = rows >= first  # the shared row families come last (``build_program``)
+    at = np.full(lp.layout.n_cols, -1, dtype=np.int64)
+    at[shared] = np.arange(shared.size)
+    As = sparse.csr_array(
+        (vals[take], (rows[take] - first, at[cols[take]])), shape=(srows.size, shared.size)
+    )
+    As.sum_duplicates()
+    return Index(
+        shared=shared,
+        col_order=col_order,
+        col_starts=col_starts,
+        master_A=As,
+        master_lower=lp.row_lower[srows],
+        master_upper=lp.row_upper[srows],
+        fingerprints=fingerprints(lp),
+        structure=structure_keys(lp),
+    )
+
+
+def _shared_rows(lp: LinearProgram) -> IntArray:
+    """The program rows of ``SHARED_ROW_FAMILIES`` (the last rows of the program)."""
+    parts = [
+        np.arange(lp.rows.slice(f).start, lp.rows.slice(f).stop)
+        for f in SHARED_ROW_FAMILIES
+        if f in lp.rows.starts
+    ]
+    out = np.concatenate(parts or [np.zeros(0, dtype=np.int64)]).astype(np.int64)
+    if out.size and out[-1] + 1 != lp.row_lower.size:
+        raise ValueError("split: the shared rows must be the program's last rows")
+    return out
+
+
+def split_program(lp: LinearProgram, penalty: float) -> Split:
+    """Cut ``lp`` into the master's rows and the blocks' subproblems (see ``Split``)."""
+    K = lp.layout.K
+    index = index_of(lp)
     row_fams = {f: s for f, s in lp.rows.starts.items() if f not in SHARED_ROW_FAMILIES}
     row_order, row_starts = _group(row_fams, K)
-    col_order, col_starts = _group({f: lay.starts(f) for f in BLOCK_FAMILIES}, K)
+    col_order, col_starts = index.col_order, index.col_starts
     Ar = lp.A.tocsr()[row_order]
     weight = lp.weights / lp.weights.sum()  # (K,) w_k / N
     blk_of_col = np.repeat(np.arange(K), np.diff(col_starts))
@@ -219,7 +247,7 @@ def split_program(lp: LinearProgram, penalty: float) -> Split:
     # artificial columns on the rows that can make a block infeasible, two per block: one
     # with +1 in every such row with a finite lower bound, one with -1 where the upper is
     elastic_fams = set(ELASTIC_ROWS) | ({"bellman"} if lp.options.form == "full" else set())
-    elastic = np.zeros(lp.A.shape[0], dtype=bool)
+    elastic = np.zeros(lp.row_lower.size, dtype=bool)
     for f in elastic_fams & row_fams.keys():
         elastic[lp.rows.slice(f)] = True
     el = elastic[row_order]
@@ -233,35 +261,66 @@ def split_program(lp: LinearProgram, penalty: float) -> Split:
     A_art = sparse.csr_array((art_sign, (art_rows, art_col)), shape=(row_order.size, n_art))
     A = sparse.hstack([Ar[:, col_order], A_art], format="csr")
     c = np.concatenate([lp.c[col_order] / weight[blk_of_col], np.full(n_art, penalty)])
-    srows = np.concatenate(
-        [
-            np.arange(lp.rows.slice(f).start, lp.rows.slice(f).stop)
-            for f in SHARED_ROW_FAMILIES
-            if f in lp.rows.starts
-        ]
-        or [np.zeros(0, dtype=np.int64)]
-    ).astype(np.int64)
-    As = lp.A.tocsr()[srows]
     return Split(
-        shared=shared,
-        row_order=row_order,
+        shared=index.shared,
         col_order=col_order,
+        col_starts=col_starts,
+        master_A=index.master_A,
+        master_lower=index.master_lower,
+        master_upper=index.master_upper,
+        fingerprints=index.fingerprints,
+        structure=index.structure,
+        row_order=row_order,
         A=sparse.csr_array(A),
-        G=sparse.csr_array(Ar[:, shared]),
+        G=sparse.csr_array(Ar[:, index.shared]),
         c=c,
         row_lower=lo,
         row_upper=hi,
         col_lower=np.concatenate([lp.col_lower[col_order], np.zeros(n_art)]),
         col_upper=np.concatenate([lp.col_upper[col_order], np.full(n_art, np.inf)]),
         row_starts=row_starts,
-        col_starts=col_starts,
         art_starts=art_starts.astype(np.int64),
-        master_A=sparse.csr_array(As[:, shared]),
-        master_lower=lp.row_lower[srows],
-        master_upper=lp.row_upper[srows],
-        fingerprints=fingerprints(lp),
-        structure=structure_keys(lp),
     )
+
+
+def sub_program(lp: LinearProgram, idx: IntArray) -> LinearProgram:
+    """The program of blocks ``idx`` with weights scaled to the same total (same options,
+    the same majority dwelling: recovered from the W costs, which are mu (1 - gamma) d). Its
+    blocks' subproblems are those blocks' in ``lp`` (costs per unit weight)."""
+    w = lp.weights[idx] * (lp.weights.sum() / lp.weights[idx].sum())
+    opts = lp.options
+    dwelling = None
+    if lp.layout.n_dwell:
+        dwelling = lp.c[lp.layout.slice("W")] / (opts.dwell_weight * (1.0 - opts.gamma))
+    return build_program(lp.P, lp.policies[idx], w, opts, dwelling)
+
+
+class BlockSource:
+    """A program's ``Index`` and, on demand, batches of its blocks (``batches``): built from a
+    program of just those blocks, so blocks whose batches are held cost nothing."""
+
+    def __init__(self, lp: LinearProgram, penalty: float) -> None:
+        self.lp = lp
+        self.penalty = penalty
+        self.index = index_of(lp)
+
+    @property
+    def fingerprints(self) -> tuple[bytes, ...]:
+        return self.index.fingerprints
+
+    def batches(self, groups: list[list[int]]) -> list[SubproblemBatch]:
+        """One batch per group of blocks (in the group's order)."""
+        if not groups:
+            return []
+        idx = np.concatenate([np.asarray(g, dtype=np.int64) for g in groups])
+        K = self.lp.layout.K
+        same = idx.size == K and np.array_equal(idx, np.arange(K))
+        split = split_program(self.lp if same else sub_program(self.lp, idx), self.penalty)
+        out, at = [], 0
+        for g in groups:
+            out.append(batch_of(split, at, at + len(g)))
+            at += len(g)
+        return out
 
 
 def batch_of(split: Split, k0: int, k1: int) -> SubproblemBatch:

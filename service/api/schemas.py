@@ -72,6 +72,10 @@ class Solve(_Open):
         default=0.0, description="time shipping batches, points and cuts [s]"
     )
     retried_batches: int = Field(default=0, description="batches re-sent after a worker was lost")
+    cached: bool = Field(
+        default=False,
+        description="the window's counts were those of the last optimal fit: its answer stands",
+    )
 
 
 class Window(_Open):

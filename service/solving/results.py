@@ -25,6 +25,7 @@ SERVED_INFO = (
     "subproblem_seconds",
     "transfer_seconds",
     "retried_batches",
+    "cached",
 )
 ROUNDED_INFO = frozenset({"master_seconds", "subproblem_seconds", "transfer_seconds"})
 

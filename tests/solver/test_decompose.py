@@ -195,21 +195,6 @@ def test_a_sampled_start_reaches_the_same_optimum(rng: np.random.Generator) -> N
     assert info.objective == pytest.approx(one.objective, rel=1e-6)
 
 
-def test_worker_processes_give_the_same_optimum(
-    data: tuple[np.ndarray, np.ndarray, np.ndarray],
-) -> None:
-    lp = _program(*data)
-    local, info0 = BendersSolver(batch_size=9).solve(lp, agents=36)
-    solver = BendersSolver(batch_size=9, workers=2)
-    try:
-        pooled, info1 = solver.solve(lp, agents=36)
-    finally:
-        solver.close()
-    assert info1.objective == pytest.approx(info0.objective, rel=1e-9)
-    assert local is not None and pooled is not None  # V_k may differ: optima are not unique
-    assert float(lp.c @ pooled) == pytest.approx(float(lp.c @ local), rel=1e-9)
-
-
 def test_a_thread_pool_gives_the_batches_serial_results(
     data: tuple[np.ndarray, np.ndarray, np.ndarray],
 ) -> None:
@@ -306,6 +291,8 @@ def test_the_sample_keeps_the_other_blocks_cuts(rng: np.random.Generator) -> Non
     solver.SAMPLE_MIN = 4
     solver.solve(_program(P, pis[:12], occ[:12]), agents=12)  # below the sample size
     kept = set(solver.pool.a)
+    assert solver._solve_sample(_program(P, pis, occ), 60.0) is None  # the last point starts it
+    solver._y = None  # a solve that left cuts but no point (it found no feasible one)
     sample = solver._solve_sample(_program(P, pis, occ), 60.0)
     assert sample is not None and sample.rounds > 0  # most blocks are new
     assert kept <= set(solver.pool.a)  # the sample's own pruning left the others alone

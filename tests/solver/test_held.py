@@ -7,9 +7,8 @@ from solver_cases import partial_agents, random_model
 
 from solver.detector import majority_dwelling
 from solver.held import LocalPlacement, WarmBatch
-from solver.placement import batch_of_blocks
 from solver.program import ProgramOptions, build_program
-from solver.subproblems import batch_of, solve_batch, split_program
+from solver.subproblems import BlockSource, batch_of, solve_batch, split_program
 
 OPTS = ProgramOptions(
     beta=0.01, form="partial", distance="linf", unvisited="all", action_cost=True, dwell_weight=1e3
@@ -62,23 +61,23 @@ def test_the_placement_keeps_unchanged_batches_and_trims_the_others() -> None:
     P, blocks, _ = _blocks(2, N=40)
     K = len(blocks)
 
-    def split_of(b: np.ndarray):  # type: ignore[no-untyped-def]
+    def source_of(b: np.ndarray) -> BlockSource:
         d = majority_dwelling(blocks >= 0)
-        return split_program(build_program(P, b, np.ones(len(b)), OPTS, d), 1e6)
+        return BlockSource(build_program(P, b, np.ones(len(b)), OPTS, d), 1e6)
 
     place = LocalPlacement(None, 1)
-    first, groups = place.backend(split_of(blocks), 4, 1e6)
+    first, groups = place.backend(source_of(blocks), 4)
     assert sorted(k for g in groups for k in g) == list(range(K))
-    again, groups2 = place.backend(split_of(blocks), 4, 1e6)
+    again, groups2 = place.backend(source_of(blocks), 4)
     assert all(w is v for w, v in zip(first.warm, again.warm, strict=True))
     assert groups2 == groups and not any(again.wants_basis(i) for i in range(len(groups)))
-    left = split_of(blocks[2:])  # the first batch's first two blocks left
-    third, groups3 = place.backend(left, 4, 1e6)
+    left = source_of(blocks[2:])  # the first batch's first two blocks left
+    third, groups3 = place.backend(left, 4)
     assert sorted(k for g in groups3 for k in g) == list(range(K - 2))
     assert third.warm[0] is not first.warm[0] and third.warm[0].batch.n_blocks == 2
     assert all(w is v for w, v in zip(first.warm[1:], third.warm[1:], strict=True))
     for w, g in zip(third.warm, groups3, strict=True):  # each batch is its blocks' subproblem
-        made = batch_of_blocks(left, np.asarray(g))
+        (made,) = left.batches([g])
         assert (w.batch.A != made.A).nnz == 0
         np.testing.assert_allclose(w.batch.c, made.c, rtol=1e-12)  # per unit weight
         np.testing.assert_array_equal(w.batch.row_lower, made.row_lower)

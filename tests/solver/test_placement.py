@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 from test_decompose import _pool, _program
 
-from solver.placement import batch_key, batch_of_blocks, block_columns, plan, trim, trim_basis
-from solver.subproblems import SubproblemBatch, batch_of, solve_batch, split_program
+from solver.placement import batch_key, block_columns, plan, trim, trim_basis
+from solver.subproblems import BlockSource, SubproblemBatch, batch_of, solve_batch, split_program
 
 
 def _same(a: SubproblemBatch, b: SubproblemBatch) -> None:
+    np.testing.assert_allclose(a.c, b.c, rtol=1e-12)  # per unit weight, from another total
     for f in (
-        "c",
         "row_lower",
         "row_upper",
         "col_lower",
@@ -28,12 +28,14 @@ def _same(a: SubproblemBatch, b: SubproblemBatch) -> None:
 def test_blocks_in_any_order_make_the_batch_of_their_range_and_trim_to_a_subset(
     rng: np.random.Generator,
 ) -> None:
-    split = split_program(_program(*_pool(rng, 40)), penalty=1e6)
-    _same(batch_of_blocks(split, np.arange(3, 17)), batch_of(split, 3, 17))
+    lp = _program(*_pool(rng, 40))
+    split, source = split_program(lp, penalty=1e6), BlockSource(lp, 1e6)
+    (ranged,) = source.batches([list(range(3, 17))])  # from a program of those blocks only
+    _same(ranged, batch_of(split, 3, 17))
     blocks = np.array([12, 2, 30, 7, 21, 5])
     kept = np.array([True, False, True, True, False, True])
-    whole = batch_of_blocks(split, blocks)
-    _same(trim(whole, kept), batch_of_blocks(split, blocks[kept]))
+    whole, part = source.batches([blocks.tolist(), blocks[kept].tolist()])
+    _same(trim(whole, kept), part)
     cols = block_columns(split, blocks)  # where the batch's own columns sit in the program
     assert cols.size == np.count_nonzero(~whole.artificial)
     y = np.zeros(split.shared.size)

@@ -41,9 +41,32 @@ def test_unchanged_program_needs_no_iterations(
     P, first, _ = data
     det = JointIRLDetector.paper(solver="simplex", warm_start=True).fit(P, first)
     objective = det.solve_.objective
-    det.fit(P, first)
+    det.fit(P, first, sample_weight=np.full(len(first), 2.0))  # other inputs, the same program
+    assert not det.solve_.cached
     assert det.solve_.warm_start is True and det.solve_.iterations == 0
     assert det.solve_.objective == pytest.approx(objective, rel=1e-9)
+
+
+def test_the_same_inputs_again_are_answered_from_the_last_fit(
+    data: tuple[np.ndarray, np.ndarray, np.ndarray],
+) -> None:
+    P, first, second = data
+    det = JointIRLDetector.paper(solver="benders", warm_start=True).fit(P, first)
+    r0, labels, solve = det.r0_, det.labels_, det.solve_
+    det.fit(P, first.copy())
+    assert det.solve_.cached and det.solve_.rounds == 0 and det.solve_.iterations == 0
+    assert det.solve_.objective == solve.objective and det.solve_.agents == solve.agents
+    assert det.r0_ is r0 and det.labels_ is labels
+    det.threshold = 0.5  # a setting changed: fitted again
+    det.fit(P, first)
+    assert not det.solve_.cached
+    changed = first.copy()
+    changed[0, np.flatnonzero(changed[0] >= 0)[0]] = -1  # one agent saw one state fewer
+    det.fit(P, changed)
+    assert not det.solve_.cached and det.solve_.objective != pytest.approx(solve.objective)
+    cold = JointIRLDetector.paper(solver="benders")  # without warm_start: fitted every time
+    cold.fit(P, first).fit(P, first)
+    assert not cold.solve_.cached and cold.solve_.rounds > 0
 
 
 def test_cold_detector_never_reports_warm(data: tuple[np.ndarray, np.ndarray, np.ndarray]) -> None:
