@@ -1,44 +1,36 @@
-"""Seconds per solve of the default detector from 100 to 5000 distinct SUMO drivers.
+"""One table: the one-piece interior point against the decomposition on threads and on Ray.
 
 The program is the one ``tas serve`` solves (``service.solving.solve.detector_kwargs`` of the
-default ``Settings``: ``solver.JointIRLDetector()`` on the partial program, P estimated from
-the drivers' own transitions as the worker does), on the first N drivers of a long open-road
-run (``benchmarks/scale_pool.py``: SUMO's own driver models, every driver distinct; identical
+default ``Settings``: ``solver.JointIRLDetector()`` on the partial program, P estimated from the
+drivers' own transitions as the worker does), on the first N drivers of a long open-road run
+(``benchmarks/scale_pool.py``: SUMO's own driver models, every driver distinct; identical
 policies still merge into one block, the table says how many blocks remain). Per N:
 
-- ``simplex`` / ``ipm``: cold one-piece dual simplex / interior point (IPX, with crossover, as
-  ``solver.highs`` runs it);
-- ``pdlp``: HiGHS's first-order PDLP on the same program (tolerances ``--pdlp-tol``), its
-  objective gap to ``ipm``; one run per size (it takes a minute at 100 drivers);
-- ``service cold``: a fresh detector as the worker builds it (``solver="auto"``: before
-  8fa5fda the one-piece IPM; since then the Benders decomposition, ``solver.decompose``, from
-  100 blocks on);
-- ``service warm``: that detector re-solving after the oldest 10 % of the drivers left and as
-  many new ones (not in the pool) arrived (one-piece: HighsSession's mapped basis and dual
-  simplex; Benders: the cuts and bases kept by block fingerprint);
-  ``ipm (churned)`` is the cold one-piece IPM of that same program, the reference;
-- ``service warm, 10 % churn, model held``: the same re-solve with P held from the solve
-  before, as the worker does between model refreshes (``service.solving.model_refresh``), against
-  ``ipm (churned, model held)``;
+- ``one piece (IPM)``: HiGHS's interior point with crossover on the whole program, cold, as
+  ``solver.highs`` runs it below 100 blocks (``solver="ipm"``): on the drivers (``cold``), on
+  the churned drivers with P held (``warm``'s program) and with P re-estimated (``refresh``'s);
+- ``service, threads`` and ``service, Ray``: the service's detector (``warm_start=True``,
+  ``solver="auto"``: the decomposition, ``solver.decompose``, from 100 blocks on; the table's
+  ``solver`` says which ran), its batches on this process's threads (one per core) or on the
+  actors of the Ray cluster at ``--ray`` (one per CPU), fitting in turn
+  ``cold`` (a fresh detector), ``warm`` (after 10 % churn: the oldest drivers leave, as many
+  new ones arrive, P held from the fit before as the worker does between model refreshes),
+  ``unchanged`` (the same inputs again: answered from the last fit), and on a fresh detector
+  ``refresh`` (its cold fit, then the churned drivers with P re-estimated, as at a model
+  refresh).
 
-Every row is checked against the one-piece IPM of the same drivers: relative objective gap,
-max |R_0 - R_0^ipm|, flags that differ. Medians over ``--runs`` repetitions (``--runs-large``
-from 2000 drivers on); every solve has the HiGHS time limit ``--time-limit``; a method that
-did not finish is not repeated at that N and not run at larger N ("not run"). The service's
-rows carry the solver it used (its default: ``solver="auto"``). The decomposition solves its
-batches on one thread per core the process may use; ``--cores K`` pins the benchmark to K
-cores (``os.sched_setaffinity``: a smaller machine, HiGHS included) and names the service's
-rows by it. Rows go to
-``out/bench_scale.json`` (merged with earlier invocations, so sizes can run one at a time) and
-a log-log plot of all rows to ``docs/figures/scale.png``.
+Every sequence runs in a fresh child process (one per method, size and repetition, in turn:
+a burst of load on the machine hits every method), which first fits 100 other drivers once so
+that imports and first use are not counted (the service pays them once, at start). Per fit:
+wall seconds (median, min-max over ``--runs``), the rounds of the decomposition (the sampled
+start's + the full ones), dual simplex pivots, HiGHS runs of subproblem batches, the peak
+resident memory of the child over its sequence (for Ray: the driver, and the largest actor),
+and against the one-piece program of the same drivers: the relative objective gap, the largest
+|R_0 - R_0^IPM| and the flags that differ. Rows go to ``out/bench_scale.json``.
 
-    python3 -m benchmarks.bench_scale --sizes 100 500 1000            # about 10 min
-    python3 -m benchmarks.bench_scale --sizes 2000 --runs-large 1
-    python3 -m benchmarks.bench_scale --sizes 5000 --runs-large 1 --methods ipm service pdlp
-    python3 -m benchmarks.bench_scale --sizes 1000 --methods service --cores 1  # one thread
-    python3 -m benchmarks.bench_scale --plot-only
-    python3 -m benchmarks.bench_scale --live 180                        # the live sliding window
-    python3 -m benchmarks.bench_scale --ray auto --sizes 1000 5000 --runs 2  # scale_ray.py
+    python3 -m benchmarks.bench_scale --sizes 500 1000 5000 --ray local
+    python3 -m benchmarks.bench_scale --sizes 1000                   # threads only
+    python3 -m benchmarks.bench_scale --live 180                     # the live sliding window
 """
 
 from __future__ import annotations
@@ -46,7 +38,10 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import statistics
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -54,57 +49,17 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.scale_pool import Inputs, Pool, load_pool
+from benchmarks.scale_pool import Inputs, load_pool
 from service.settings import Settings
 from service.solving.solve import detector_kwargs
 from solver import JointIRLDetector, SolveFailedError
-from solver.decompose import available_cores
-from solver.highs import _STATUS, HighsSession, _new_highs, _pass_model
-from solver.program import LinearProgram
-from solver.result import SolveInfo
 
 ROOT = Path(__file__).resolve().parents[1]
 JSON_OUT = ROOT / "out" / "bench_scale.json"
-PNG_OUT = ROOT / "docs" / "figures" / "scale.png"
-METHODS = ("simplex", "ipm", "pdlp", "service")
+METHODS = ("ipm", "threads", "ray")
+NAMES = {"ipm": "one piece (IPM)", "threads": "service, threads", "ray": "service, Ray"}
+FITS = ("cold", "warm", "unchanged", "refresh")
 Row = dict[str, Any]
-
-
-class PdlpSession(HighsSession):
-    """HiGHS's PDLP on the one-piece program, in the detector's session slot (HighsSession
-    offers simplex and IPM only; solver/ is not this benchmark's to change). Its point is
-    returned whatever HiGHS's status, so the rows can show how far it is from the optimum."""
-
-    def __init__(self, tol: float) -> None:
-        super().__init__(warm=False)
-        self.tol = tol
-
-    def solve(
-        self, lp: LinearProgram, *, solver: str = "auto", time_limit_s: float = 60.0, agents: int
-    ) -> tuple[np.ndarray[Any, np.dtype[np.float64]] | None, SolveInfo]:
-        h = _new_highs()
-        t0 = time.perf_counter()
-        _pass_model(h, lp)
-        h.setOptionValue("solver", "pdlp")
-        h.setOptionValue("kkt_tolerance", self.tol)  # HiGHS's advice for PDLP: 1e-4
-        h.setOptionValue("time_limit", float(time_limit_s))
-        h.run()
-        name = str(h.getModelStatus()).rsplit(".", 1)[-1]
-        info = h.getInfo()
-        x = np.asarray(h.getSolution().col_value, dtype=np.float64)
-        values = x if x.size == lp.A.shape[1] else None
-        status = _STATUS.get(name, name.removeprefix("k").lower())
-        return values, SolveInfo(
-            status=status,
-            seconds=time.perf_counter() - t0,
-            iterations=int(info.pdlp_iteration_count),
-            warm_start=False,
-            method="lp",
-            agents=agents,
-            solver="pdlp",
-            **lp.size(),
-            objective=float(info.objective_function_value) if values is not None else None,
-        )
 
 
 def service_kwargs(time_limit_s: float) -> dict[str, Any]:
@@ -112,222 +67,187 @@ def service_kwargs(time_limit_s: float) -> dict[str, Any]:
     return {**detector_kwargs(Settings()), "time_limit_s": time_limit_s}
 
 
-def fit(det: JointIRLDetector, inp: Inputs) -> dict[str, Any]:
-    """One fit, timed; the measured numbers and the fitted values to compare."""
+def fit(det: Any, inp: Inputs) -> dict[str, Any]:
+    """One fit, timed: the measured numbers and the fitted values to compare."""
     t0 = time.perf_counter()
     try:
         det.fit(inp.P, inp.policies, inp.visited, counts=inp.counts, disc=inp.disc)
     except SolveFailedError as e:
-        return {
-            "wall_s": time.perf_counter() - t0,
-            "status": e.solve.status,
-            "ok": False,
-            "highs_s": e.solve.seconds,
-            "assembly_s": e.solve.assembly_seconds,
-            "solver": e.solve.solver,
-        }
+        return {"wall_s": time.perf_counter() - t0, "status": e.solve.status}
+    wall = time.perf_counter() - t0
     s = det.solve_
-    return {
-        "wall_s": time.perf_counter() - t0,
+    out: dict[str, Any] = {
+        "wall_s": wall,
         "status": s.status,
-        "ok": s.status == "optimal",
-        "highs_s": s.seconds,
-        "assembly_s": s.assembly_seconds,
-        "iterations": s.iterations,
-        "warm": s.warm_start,
         "solver": s.solver,
         "blocks": s.blocks,
-        "rows": s.rows,
-        "nonzeros": s.nonzeros,
         "objective": s.objective,
-        "r0": np.asarray(det.r0_).copy(),
-        "labels": np.asarray(det.labels_).copy(),
+        "cached": s.cached,
+        "r0": np.asarray(det.r0_).tolist(),
+        "labels": np.asarray(det.labels_).tolist(),
+        "iterations": s.iterations,
     }
+    bs = getattr(det, "_benders", None)
+    if s.solver == "benders" and bs is not None and bs.stats is not None and not s.cached:
+        st, sm = bs.stats, bs.sample_stats
+        out.update(
+            sample_rounds=sm.rounds if sm else 0,
+            full_rounds=st.rounds,
+            pivots=st.subproblem_iterations + (sm.subproblem_iterations if sm else 0),
+            calls=st.subproblem_calls + (sm.subproblem_calls if sm else 0),
+        )
+    return out
 
 
-def compare(m: dict[str, Any], ref: dict[str, Any] | None) -> dict[str, Any]:
-    """Objective gap, R_0 and flag differences of fit ``m`` against the IPM fit ``ref``."""
-    if ref is None or "objective" not in ref or m.get("objective") is None:
-        return {}
-    gap = abs(m["objective"] - ref["objective"]) / max(1.0, abs(ref["objective"]))
-    return {
-        "obj_gap": gap,
-        "r0_diff": float(np.max(np.abs(m["r0"] - ref["r0"]))),
-        "flags_diff": int(np.sum(m["labels"] != ref["labels"])),
-    }
+def _peak_mb(pids: list[int]) -> float:
+    """The largest peak resident memory (VmHWM) of the processes ``pids`` [MB]."""
+    best = 0.0
+    for pid in pids:
+        try:
+            for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+                if line.startswith("VmHWM:"):
+                    best = max(best, float(line.split()[1]) / 1024)
+        except OSError:
+            pass
+    return best
 
 
-def summarise(N: int, name: str, runs: list[dict[str, Any]], ref: list[Any]) -> Row:
-    """The median row of ``runs`` (each compared with the IPM fit of the same repetition)."""
-    ok = all(r["ok"] for r in runs)
-    cmp = [compare(r, f) for r, f in zip(runs, ref[: len(runs)], strict=True)]
-    row: Row = {
-        "N": N,
-        "method": name,
-        "runs": len(runs),
-        "finished": ok,
-        "status": ",".join(sorted({r["status"] for r in runs})),
-    }
-    for k in ("wall_s", "highs_s", "assembly_s", "iterations"):
-        vals = [r[k] for r in runs if k in r]
-        if vals:
-            row[k] = statistics.median(vals)
-    for k in ("blocks", "rows", "nonzeros", "solver", "warm"):
-        if k in runs[-1]:
-            row[k] = runs[-1][k]
-    for k in ("obj_gap", "r0_diff", "flags_diff"):
-        vals = [c[k] for c in cmp if k in c]
-        if vals:
-            row[k] = max(vals)
-    return row
-
-
-def _reference(method: str) -> str:
-    """The one-piece IPM row a method's fits are checked against (the same program)."""
-    if "held" in method:
-        return "ipm (churned, model held)"
-    return "ipm (churned)" if "churn" in method else "ipm"
-
-
-def bench_size(
-    pool: Pool,
-    N: int,
-    runs: int,
-    time_limit: float,
-    methods: list[str],
-    pdlp_tol: float,
-    pinned: bool = False,
-) -> list[Row]:
+def child(N: int, method: str, time_limit: float, address: str | None) -> dict[str, Any]:
+    """The sequence of one method at N drivers (module docstring), in this process."""
+    pool = load_pool()
     base, churned = pool.inputs(pool.take(N)), pool.inputs(pool.churn(N, 0.1))
+    held = replace(churned, P=base.P)
     kw = service_kwargs(time_limit)
-    one_piece = {**kw, "warm_start": False}
-    res: dict[str, list[dict[str, Any]]] = {}
+    placement = None
+    if method == "ray":
+        from service.solving.cluster import connect
 
-    def add(name: str, m: dict[str, Any]) -> None:
-        res.setdefault(name, []).append(m)
-        print(f"  N={N} {name}: {m['status']} in {m['wall_s']:.2f} s", flush=True)
-
-    for rep in range(runs):  # interleaved, so a burst of load on the machine hits every method
-        add("ipm", fit(JointIRLDetector(**{**one_piece, "solver": "ipm"}), base))
-        if "simplex" in methods and all(m["ok"] for m in res.get("simplex", [])):
-            add("simplex", fit(JointIRLDetector(**{**one_piece, "solver": "simplex"}), base))
-        if "pdlp" in methods and rep == 0:  # once: minutes where the others take seconds
-            # solver "ipm" + warm_start: the fit goes through the session slot (never the
-            # decomposition that "auto" may choose)
-            det = JointIRLDetector(**{**kw, "solver": "ipm"})
-            det._session = PdlpSession(pdlp_tol)  # noqa: SLF001 - the detector's own session slot
-            add("pdlp", fit(det, base))
-        if "service" in methods:
-            svc = JointIRLDetector(**kw)
-            add("service cold", fit(svc, base))
-            add("service warm, 10 % churn", fit(svc, churned))
-            add("ipm (churned)", fit(JointIRLDetector(**{**one_piece, "solver": "ipm"}), churned))
-            # the worker holds P between refreshes (service.solving.model_refresh): the churned
-            # drivers on the model of the drivers before, as a re-solve inside a refresh period
-            # sees them
-            held = replace(churned, P=base.P)
-            svc = JointIRLDetector(**kw)
-            fit(svc, base)  # the solve before (timed above as "service cold")
-            add("service warm, 10 % churn, model held", fit(svc, held))
-            ipm = JointIRLDetector(**{**one_piece, "solver": "ipm"})
-            add("ipm (churned, model held)", fit(ipm, held))
-    refs = {name: res[_reference(name)] for name in res}
-    rows = [summarise(N, name, ms, refs[name]) for name, ms in res.items()]
-    cores = available_cores()
-    for r in rows:  # the service's method is named by what it used (its default changes)
-        if r["method"].startswith("service") and r.get("solver"):
-            r["method"] += f" ({r['solver']}{f', {cores} cores' if pinned else ''})"
-        elif pinned:  # not to replace the rows measured on every core
-            r["method"] += f" ({cores} cores)"
-        r["cores"] = cores
-    for r in rows:
-        r["distinct_blocks"] = churned.distinct if "churn" in r["method"] else base.distinct
-        r["time_limit_s"] = time_limit
-        r["load"] = os.getloadavg()[0]
-    return rows
+        assert address is not None
+        placement = connect(address)
+    first = pool.inputs(np.arange(len(pool) - 100, len(pool)))  # 100 drivers not among them
+    fit(JointIRLDetector(**kw, placement=placement), first)  # imports and first use
+    out: dict[str, Any] = {}
+    if method == "ipm":
+        one = {**kw, "solver": "ipm", "warm_start": False}
+        for name, inp in (("cold", base), ("warm", held), ("refresh", churned)):
+            out[name] = fit(JointIRLDetector(**one), inp)
+    else:
+        det = JointIRLDetector(**kw, placement=placement)
+        for name, inp in (("cold", base), ("warm", held), ("unchanged", held)):
+            out[name] = fit(det, inp)
+        fresh = JointIRLDetector(**kw, placement=placement)
+        fit(fresh, base)
+        out["refresh"] = fit(fresh, churned)
+    out["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if placement is not None:
+        out["actor_peak_mb"] = _peak_mb(placement.pids())
+        placement.close()
+    out["load"] = os.getloadavg()[0]
+    return out
 
 
-def load_rows() -> dict[str, Row]:
-    if JSON_OUT.exists():
-        data: dict[str, Row] = json.loads(JSON_OUT.read_text())
-        return data
-    return {}
+def _run_child(N: int, method: str, args: argparse.Namespace) -> dict[str, Any]:
+    cmd = [sys.executable, "-m", "benchmarks.bench_scale", "--child", str(N), method]
+    cmd += ["--time-limit", str(args.time_limit)]
+    if args.ray:
+        cmd += ["--ray", args.ray]
+    t0 = time.perf_counter()
+    proc = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise SystemExit(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
+    got: dict[str, Any] = json.loads(proc.stdout.strip().splitlines()[-1])
+    walls = ", ".join(f"{k} {v['wall_s']:.2f}" for k, v in got.items() if isinstance(v, dict))
+    print(f"  N={N} {method}: {walls} s ({time.perf_counter() - t0:.0f} s in all)", flush=True)
+    return got
 
 
-def save_rows(rows: dict[str, Row]) -> None:
-    JSON_OUT.parent.mkdir(parents=True, exist_ok=True)
-    JSON_OUT.write_text(json.dumps(rows, indent=1, sort_keys=True) + "\n")
+def _compare(m: dict[str, Any], ref: dict[str, Any] | None) -> dict[str, Any]:
+    if ref is None or m.get("objective") is None or ref.get("objective") is None:
+        return {}
+    return {
+        "obj_gap": abs(m["objective"] - ref["objective"]) / max(1.0, abs(ref["objective"])),
+        "r0_diff": float(np.max(np.abs(np.array(m["r0"]) - np.array(ref["r0"])))),
+        "flags_diff": int(np.sum(np.array(m["labels"]) != np.array(ref["labels"]))),
+    }
 
 
-def _cell(r: Row, key: str, fmt: str) -> str:
-    return "-" if r.get(key) is None else format(r[key], fmt)
+def rows_of(N: int, runs: dict[str, list[dict[str, Any]]]) -> list[Row]:
+    """The table's rows at N: per method and fit, medians over the repetitions, each fit
+    compared with the one-piece fit of the same program in the same repetition."""
+    out: list[Row] = []
+    refs = runs.get("ipm", [])
+    for method, seqs in runs.items():
+        for name in FITS:
+            ms = [s[name] for s in seqs if name in s]
+            if not ms:
+                continue
+            ref_name = "warm" if name == "unchanged" else name
+            cmp = [_compare(m, r.get(ref_name)) for m, r in zip(ms, refs, strict=False)]
+            walls = [m["wall_s"] for m in ms]
+            row: Row = {
+                "N": N,
+                "method": method,
+                "fit": name,
+                "runs": len(ms),
+                "status": ",".join(sorted({m["status"] for m in ms})),
+                "wall_s": statistics.median(walls),
+                "wall_min_s": min(walls),
+                "wall_max_s": max(walls),
+                "blocks": ms[-1].get("blocks"),
+                "solver": ms[-1].get("solver"),
+                "cached": all(m.get("cached") for m in ms),
+                "peak_mb": max(s["peak_mb"] for s in seqs),
+                "actor_peak_mb": max(s.get("actor_peak_mb", 0.0) for s in seqs),
+                "load": max(s["load"] for s in seqs),
+            }
+            for k in ("sample_rounds", "full_rounds", "pivots", "calls", "iterations"):
+                vals = [m[k] for m in ms if k in m]
+                if vals:
+                    row[k] = statistics.median(vals)
+            for k in ("obj_gap", "r0_diff", "flags_diff"):
+                vals = [c[k] for c in cmp if k in c]
+                if vals:
+                    row[k] = max(vals)
+            out.append(row)
+    return out
+
+
+def _fmt(r: Row, key: str, spec: str) -> str:
+    return "-" if r.get(key) is None else format(r[key], spec)
 
 
 def table(rows: list[Row]) -> str:
     head = (
-        "| drivers | blocks | method | solver | runs | wall s (median) | HiGHS s | assembly s | "
-        "iterations | status | obj. gap vs IPM | max dR_0 | flags differ |"
+        "| drivers | blocks | method | fit | solver | wall [s] median (min-max) | vs threads | "
+        "rounds (sample + full) | pivots | HiGHS runs | peak memory [MB] | objective gap | "
+        "max dR_0 | flags differ |"
     )
-    lines = [head, "|" + "---|" * 13]
-    for r in sorted(rows, key=lambda r: (r["N"], r["method"])):
-        if not r.get("finished") and r.get("status") == "not run":
-            wall = f"not run ({r.get('note', '')})"
-        elif not r.get("finished") and "time_limit" in r["status"]:
-            wall = f"did not finish ({r['time_limit_s']:g} s limit)"
-        elif not r.get("finished"):
-            wall = f"failed ({r['status']}) after {r.get('wall_s', 0.0):.2f}"
+    lines = [head, "|" + "---|" * 14]
+    wall = {(r["N"], r["fit"]): r["wall_s"] for r in rows if r["method"] == "threads"}
+    order = {m: i for i, m in enumerate(METHODS)}
+    for r in sorted(rows, key=lambda r: (r["N"], FITS.index(r["fit"]), order[r["method"]])):
+        if r["status"] != "optimal":
+            w = f"{r['status']} after {r['wall_s']:.1f}"
         else:
-            wall = _cell(r, "wall_s", ".2f")
+            w = f"{r['wall_s']:.2f} ({r['wall_min_s']:.2f}-{r['wall_max_s']:.2f})"
+        ref = wall.get((r["N"], r["fit"]))
+        rel = "-" if r["method"] == "threads" or not ref else f"{r['wall_s'] / ref:.2f}x"
+        rounds = "-"
+        if "full_rounds" in r:
+            rounds = f"{r['sample_rounds']:.0f} + {r['full_rounds']:.0f}"
+        elif r["cached"]:
+            rounds = "0 (cached)"
+        mem = f"{r['peak_mb']:.0f}"
+        if r["method"] == "ray":
+            mem += f" + actor {r['actor_peak_mb']:.0f}"
         lines.append(
-            f"| {r['N']} | {r.get('blocks', r.get('distinct_blocks', '-'))} | {r['method']} "
-            f"| {r.get('solver', '-')}{' warm' if r.get('warm') else ''} | {r.get('runs', 0)} "
-            f"| {wall} | {_cell(r, 'highs_s', '.2f')} "
-            f"| {_cell(r, 'assembly_s', '.2f')} | {_cell(r, 'iterations', '.0f')} "
-            f"| {r['status']} | {_cell(r, 'obj_gap', '.1e')} | {_cell(r, 'r0_diff', '.1e')} "
-            f"| {_cell(r, 'flags_diff', 'd')} |"
+            f"| {r['N']} | {_fmt(r, 'blocks', 'd')} | {NAMES[r['method']]} | {r['fit']} "
+            f"| {r.get('solver', '-')} | {w} "
+            f"| {rel} | {rounds} | {_fmt(r, 'pivots', '.0f')} | {_fmt(r, 'calls', '.0f')} "
+            f"| {mem} | {_fmt(r, 'obj_gap', '.1e')} | {_fmt(r, 'r0_diff', '.1e')} "
+            f"| {_fmt(r, 'flags_diff', 'd')} |"
         )
     return "\n".join(lines)
-
-
-def plot(rows: list[Row]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(9.5, 4.5))
-    for name in sorted({r["method"] for r in rows}):
-        pts = sorted(
-            (r for r in rows if r["method"] == name and "wall_s" in r), key=lambda r: r["N"]
-        )
-        done = [(r["N"], r["wall_s"]) for r in pts if r["finished"]]
-        dnf = [
-            (r["N"], r["time_limit_s"])
-            for r in pts
-            if not r["finished"] and "time_limit" in r["status"]
-        ]
-        (line,) = (
-            ax.plot(*zip(*done, strict=True), marker="o", label=name) if done else ax.plot([], [])
-        )
-        if dnf:
-            ax.plot(*zip(*dnf, strict=True), marker="x", ls="none", color=line.get_color(), ms=9)
-    ax.axhline(5.0, color="grey", ls=":", lw=1)
-    ax.text(110, 5.3, "5 s (period; 5000-driver target)", color="grey", fontsize=8)
-    ax.axhline(1.0, color="grey", ls="--", lw=0.8)
-    ax.text(110, 1.07, "1 s (1000-driver target)", color="grey", fontsize=8)
-    ax.set(
-        xlim=(70, 7000),
-        xscale="log",
-        yscale="log",
-        xlabel="distinct drivers (open road, SUMO)",
-        ylabel="seconds per solve (wall, median)",
-        title="Default detector: seconds per solve (x: time limit; failed solves omitted)",
-    )
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    PNG_OUT.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
-    fig.savefig(PNG_OUT, dpi=120)
 
 
 def live_window(seconds: float, skip_s: float) -> Row:
@@ -433,29 +353,17 @@ def live_table(r: Row) -> str:
     )
 
 
-def _dnf_before(rows: dict[str, Row], method: str, N: int) -> int | None:
-    """The smallest N' < N at which ``method`` did not finish (then it is not run at N)."""
-    bad = [
-        r["N"]
-        for r in rows.values()
-        if r.get("method") == method
-        and r["N"] < N
-        and not r["finished"]
-        and r["status"] != "not run"
-    ]
-    return min(bad) if bad else None
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sizes", type=int, nargs="+", default=[100, 500, 1000])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[500, 1000, 5000])
     ap.add_argument("--runs", type=int, default=3, help="repetitions below 2000 drivers (3)")
-    ap.add_argument("--runs-large", type=int, default=1, help="repetitions from 2000 on (1)")
+    ap.add_argument("--runs-large", type=int, default=2, help="repetitions from 2000 on (2)")
     ap.add_argument("--time-limit", type=float, default=120.0, help="HiGHS limit per solve [s]")
+    ap.add_argument(
+        "--ipm-limit", type=float, default=None, help="the one piece's limit [s] (--time-limit)"
+    )
     ap.add_argument("--methods", nargs="+", default=list(METHODS), choices=METHODS)
-    ap.add_argument("--pdlp-tol", type=float, default=1e-4, help="PDLP's kkt_tolerance (1e-4)")
-    ap.add_argument("--plot-only", action="store_true")
-    ap.add_argument("--cores", type=int, default=0, help="pin to this many cores (0: all)")
+    ap.add_argument("--ray", default=None, metavar="ADDRESS", help="local, auto or host:port")
     ap.add_argument("--live", type=float, default=0.0, help="wall seconds of the live window")
     ap.add_argument(
         "--live-skip",
@@ -463,61 +371,37 @@ def main() -> None:
         default=60.0,
         help="wall seconds not counted while the window fills (60)",
     )
-    ap.add_argument(
-        "--ray",
-        default=None,
-        metavar="ADDRESS",
-        help="the decomposition on threads, processes and the Ray cluster at ADDRESS "
-        "(benchmarks/scale_ray.py) instead of the methods",
-    )
+    ap.add_argument("--child", nargs=2, metavar=("N", "METHOD"), help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.ray is not None:
-        from benchmarks.scale_ray import run
-
-        run(load_pool(), args.sizes, args.runs, service_kwargs(args.time_limit), args.ray)
+    if args.child:
+        N, method = int(args.child[0]), args.child[1]
+        limit = args.time_limit
+        if method == "ipm" and args.ipm_limit is not None:
+            limit = args.ipm_limit
+        print(json.dumps(child(N, method, limit, args.ray)))
         return
-    if args.cores:
-        os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[: args.cores])
-    rows = load_rows()
     if args.live:
-        rows["live"] = live_window(args.live, args.live_skip)
-        save_rows(rows)
-        print(live_table(rows["live"]))
+        got = live_window(args.live, args.live_skip)
+        JSON_OUT.parent.mkdir(parents=True, exist_ok=True)
+        (JSON_OUT.parent / "bench_scale_live.json").write_text(json.dumps(got, indent=1))
+        print(live_table(got))
         return
-    if not args.plot_only:
-        pool = load_pool()
-        for N in args.sizes:
-            methods = list(args.methods)
-            for m in ("simplex", "pdlp"):
-                first = _dnf_before(rows, m, N)
-                if m in methods and first is not None:
-                    methods.remove(m)
-                    rows[f"{N}|{m}"] = {
-                        "N": N,
-                        "method": m,
-                        "finished": False,
-                        "status": "not run",
-                        "runs": 0,
-                        "note": f"did not finish at {first}",
-                        "time_limit_s": args.time_limit,
-                    }
-            runs = args.runs if N < 2000 else args.runs_large
-            got = bench_size(
-                pool, N, runs, args.time_limit, methods, args.pdlp_tol, bool(args.cores)
-            )
-            for r in got:
-                rows[f"{N}|{r['method']}"] = r
-            save_rows(rows)
-    scale = [r for r in rows.values() if "N" in r]
-    if "live" in rows:
-        print(live_table(rows["live"]))
-    print(
-        f"\nload average {', '.join(f'{x:.1f}' for x in os.getloadavg())} on "
-        f"{os.cpu_count()} cores (shared); HiGHS time limit per solve as in each row\n"
-    )
-    print(table(scale))
-    plot(scale)
-    print(f"\nrows: {JSON_OUT.relative_to(ROOT)}; plot: {PNG_OUT.relative_to(ROOT)}")
+    methods = [m for m in args.methods if m != "ray" or args.ray]
+    rows: list[Row] = []
+    for N in args.sizes:
+        runs: dict[str, list[dict[str, Any]]] = {m: [] for m in methods}
+        for _ in range(args.runs if N < 2000 else args.runs_large):
+            for m in methods:  # in turn: a burst of load hits every method
+                if m == "ipm" and runs["ipm"]:
+                    continue  # once per size: the reference, and minutes at 1000 drivers
+                runs[m].append(_run_child(N, m, args))
+        rows.extend(rows_of(N, runs))
+        JSON_OUT.parent.mkdir(parents=True, exist_ok=True)
+        JSON_OUT.write_text(json.dumps(rows, indent=1) + "\n")
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg())
+    print(f"\nload average {load} on {os.cpu_count()} cores (shared)\n")
+    print(table(rows))
+    print(f"\nrows: {JSON_OUT.relative_to(ROOT)}")
 
 
 if __name__ == "__main__":
