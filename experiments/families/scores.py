@@ -6,7 +6,9 @@ recording from REC (recording it there first when it is missing, as ``tas reprod
 --recordings REC`` does; the same cell has the same file), counts its drivers on the default
 states (``detection.defaults.DEFAULT_PIPELINE``, the drivers the benchmark scores), and prints
 each candidate's mean ROC AUC / F1 per family at its own label-free threshold, the means per
-source, and which candidate leave one family out picks.
+source, and which candidate leave one family out picks; ``--ceiling`` adds the supervised
+ceiling of every family (``experiments.families.ceiling``) and the default's distance to the
+detection targets (AUC within 0.05 of the ceiling, F1 0.75).
 
 The candidates (``CANDIDATES``) are scored from the same counts as the detector:
 
@@ -88,7 +90,11 @@ def cell_data(key: str, recordings: Path) -> dict[str, Any]:
     for k, t in enumerate(tracks):  # a driver the detector does not score keeps no counts
         if t.agent_id in pos:
             Q[k] = data.Q[pos[t.agent_id]]
+    from experiments.families.ceiling import features
+
     return {
+        "raw": np.array([features(t) for t in tracks], dtype=np.float64),
+        "seed": int(seed),
         "family": fam,
         "source": family.source,
         "y": np.array([int(labels.get(t.agent_id, False)) for t in tracks], dtype=np.int64),
@@ -98,8 +104,11 @@ def cell_data(key: str, recordings: Path) -> dict[str, Any]:
     }
 
 
-def screen(keys: list[str], recordings: Path) -> dict[str, dict[str, list[tuple[float, float]]]]:
-    """candidate -> family -> [(AUC, F1) per cell]."""
+def screen(
+    keys: list[str], recordings: Path, ceiling: bool = False
+) -> dict[str, dict[str, list[tuple[float, float]]]]:
+    """candidate -> family -> [(AUC, F1) per cell]; with ``ceiling`` also the supervised
+    ceiling's AUC (``experiments.families.ceiling``) per cell."""
     out: dict[str, dict[str, list[tuple[float, float]]]] = defaultdict(lambda: defaultdict(list))
     for key in keys:
         cell = cell_data(key, recordings)
@@ -109,13 +118,45 @@ def screen(keys: list[str], recordings: Path) -> dict[str, dict[str, list[tuple[
         for name, fn in CANDIDATES.items():
             s, flags = fn(cell)
             out[name][cell["family"]].append((roc_auc(y, s), f1(y, flags.astype(np.int64))))
+        if ceiling:
+            from experiments.families.ceiling import ceiling as supervised
+
+            auc = supervised(cell["raw"], y, cell["seed"])
+            out[CEILING][cell["family"]].append((auc, float("nan")))
     return out
+
+
+CEILING = "supervised ceiling"  # AUC only: a classifier trained on the labels, not a detector
+
+
+def distances(res: dict[str, dict[str, list[tuple[float, float]]]]) -> str:
+    """Per family: the default's AUC and F1, the ceiling's AUC, and how far the default is from
+    the targets (AUC within 0.05 of the ceiling; F1 0.75)."""
+    fams = sorted(res[CEILING])
+    lines = [
+        "| family | ceiling AUC | default AUC | AUC to go | default F1 | F1 to go |",
+        "|---|---|---|---|---|---|",
+    ]
+    rows = []
+    for f in fams:
+        c = float(np.mean([a for a, _ in res[CEILING][f]]))
+        a, b = np.mean(res["default"][f], axis=0)
+        rows.append(
+            (c, float(a), max(c - 0.05 - float(a), 0.0), float(b), max(0.75 - float(b), 0.0))
+        )
+        lines.append(f"| {f} | " + " | ".join(f"{x:.2f}" for x in rows[-1]) + " |")
+    m = np.mean(rows, axis=0)
+    met = sum(r[2] == 0 for r in rows), sum(r[4] == 0 for r in rows)
+    lines.append("| **mean** | " + " | ".join(f"{x:.2f}" for x in m) + " |")
+    lines.append("")
+    lines.append(f"AUC target met on {met[0]} of {len(rows)} families, F1 on {met[1]}")
+    return "\n".join(lines)
 
 
 def report(res: dict[str, dict[str, list[tuple[float, float]]]]) -> str:
     """The per-family table (mean AUC / F1 over a family's cells), by source, and leave one
     family out."""
-    names = list(res)
+    names = [n for n in res if n != CEILING]
     fams = sorted({f for d in res.values() for f in d})
     mean = {n: {f: np.mean(res[n][f], axis=0) for f in fams} for n in names}
     lines = ["| family | " + " | ".join(names) + " |", "|---" * (len(names) + 1) + "|"]
@@ -161,9 +202,18 @@ def main(argv: list[str] | None = None) -> int:
         "--recordings", type=Path, required=True, help="kept recordings (written if missing)"
     )
     p.add_argument("--quick", action="store_true", help="the quick families only")
+    p.add_argument(
+        "--ceiling",
+        action="store_true",
+        help="also the supervised ceiling per family and the default's distance to the targets",
+    )
     args = p.parse_args(argv)
     seeds = [int(s) for s in str(args.seeds).split(",")]
-    print(report(screen(cell_keys(seeds, args.quick), args.recordings)))
+    res = screen(cell_keys(seeds, args.quick), args.recordings, args.ceiling)
+    print(report(res))
+    if args.ceiling:
+        print()
+        print(distances(res))
     return 0
 
 
