@@ -3,7 +3,8 @@
 Synthetic traffic (``--agents`` vehicles sampled once per simulated second, speeds and gaps
 rounded to 0.01 as a SUMO feed sends them) goes
 
-- straight into a ``TrajectoryStore`` (``add`` of validated observations): in memory only, with
+- straight into a ``TrajectoryStore`` (``add`` of validated observations): in memory only (also
+  as a named producer's batches, keyed ``NAME:RUN:ID``: ``service.ingest.producers``), with
   the service's journal (one packed row per batch, WAL, ``synchronous=FULL`` and ``NORMAL``),
   and with a row-per-observation journal (``executemany``, the format not kept) for comparison;
 - over HTTP: ``tas serve --no-scenario`` in a child process on a loopback port, one client
@@ -88,7 +89,7 @@ class RowJournal:
             "leader_id TEXT, leader_speed REAL, gap REAL)"
         )
 
-    def append(self, batch: Sequence[Observation]) -> None:
+    def append(self, batch: Sequence[Observation], opened: object = None) -> None:
         rows = [
             (o.t, o.agent_id, o.speed, o.accel, o.lane, o.leader_id, o.leader_speed, o.gap)
             for o in batch
@@ -105,7 +106,10 @@ def _stats(seconds: list[float], size: int) -> tuple[float, float, float]:
 
 
 def bench_store(
-    obs: list[Observation], size: int, journal: Callable[[Path], Journal | None]
+    obs: list[Observation],
+    size: int,
+    journal: Callable[[Path], Journal | None],
+    source: str | None = None,
 ) -> tuple[float, float, float]:
     with tempfile.TemporaryDirectory() as d:
         j = journal(Path(d) / "db.sqlite3")
@@ -113,7 +117,7 @@ def bench_store(
         times = []
         for k in range(0, len(obs) - size + 1, size):
             t0 = time.perf_counter()
-            store.add(obs[k : k + size])
+            store.add(obs[k : k + size], source=source)
             times.append(time.perf_counter() - t0)
         if isinstance(j, ObservationLog):
             j.close()
@@ -220,6 +224,9 @@ def main() -> None:
         for name, journal in store_rows:
             rows.append((name, size, best(bench_store, obs, size, journal)))
             print(*rows[-1], file=sys.stderr)
+        named = best(bench_store, obs, size, lambda p: None, "bench")
+        rows.append(("store, memory only, a named producer", size, named))
+        print(*rows[-1], file=sys.stderr)
         bodies = [
             json.dumps({"observations": [o.to_dict() for o in obs[k : k + size]]}).encode()
             for k in range(0, len(obs), size)

@@ -194,8 +194,9 @@ class ServiceMetrics:
 
 class _DroppedCollector(Collector):
     """``tas_window_dropped_total{cap}``: samples the per-agent cap (``agent_samples``) and the
-    agent cap (``agents``, counting the agents) removed from the window, and
-    ``tas_stream_clock_seconds``, read from the store at each scrape."""
+    agent cap (``agents``, counting the agents) removed from the window;
+    ``tas_window_producers``, ``tas_window_runs`` and ``tas_stream_clock_seconds``, read from
+    the store at each scrape."""
 
     def __init__(self, store: Any) -> None:
         self.store = store
@@ -210,6 +211,17 @@ class _DroppedCollector(Collector):
         m.add_metric(["agent_samples"], float(self.store.dropped_samples))
         m.add_metric(["agents"], float(self.store.dropped_agents))
         yield m
+        producers, runs = self.store.producer_counts()
+        yield GaugeMetricFamily(
+            "tas_window_producers",
+            "Producers with an agent in the window (the unnamed stream counts as one)",
+            value=float(producers),
+        )
+        yield GaugeMetricFamily(
+            "tas_window_runs",
+            "Runs of producers with an agent in the window (the unnamed stream counts as one)",
+            value=float(runs),
+        )
         now = self.store.snapshot_clock()
         yield GaugeMetricFamily(
             "tas_stream_clock_seconds",

@@ -30,10 +30,12 @@ from fastapi.staticfiles import StaticFiles
 from prometheus_client import CONTENT_TYPE_LATEST, generate_latest
 from sse_starlette import EventSourceResponse
 
+from observations.source import SOURCE_PATTERN
 from service.api import event_payloads, events, schemas
 from service.ingest import persist
 from service.ingest.batches import BatchError
 from service.ingest.feeder import ScenarioFeeder
+from service.ingest.producers import SourceError, agent_key, check_source
 from service.ingest.store import TrajectoryStore
 from service.metrics import ServiceMetrics
 from service.settings import Settings
@@ -49,6 +51,15 @@ _OBSERVATIONS_SCHEMA: dict[str, Any] = schemas.OBSERVATIONS_BODY
 _BEARER = HTTPBearer(auto_error=False, description="TAS_API_TOKEN (POST endpoints only)")
 # ?eps= re-thresholds the stored scores; finite, since JSON has no infinity
 _Eps = Annotated[float | None, Query(ge=0.0, allow_inf_nan=False)]
+_Source = Annotated[
+    str | None,
+    Query(
+        pattern=SOURCE_PATTERN,
+        description="the producer whose vehicle agent_id is (the agent's run: run, else the "
+        "newest run of the producer that has the vehicle in the last solve)",
+    ),
+]
+_Run = Annotated[int | None, Query(ge=1, le=2**62, description="with source: the run")]
 
 
 def _error(status: int, loc: list[str | int], msg: str, kind: str) -> JSONResponse:
@@ -62,12 +73,14 @@ CLOCK_DEGRADED_S = 60.0  # [s] of wall time: /healthz is degraded this long afte
 
 def _clock_refusing(store: TrajectoryStore) -> str | None:
     """Why ``/healthz`` is degraded while batches are refused for the clock; None when none
-    was in the last ``CLOCK_DEGRADED_S`` seconds."""
+    was in the last ``CLOCK_DEGRADED_S`` seconds, or a batch was accepted after the latest
+    (some producer is accepted: one that is refused does not make the service unhealthy)."""
     c = store.clock_refusals
     if c.last_wall_s is None:
         return None
     ago_s = time.monotonic() - c.last_wall_s
-    if ago_s > CLOCK_DEGRADED_S:
+    accepted = store.accepted_wall_s
+    if ago_s > CLOCK_DEGRADED_S or (accepted is not None and accepted > c.last_wall_s):
         return None
     return (
         f"observations refused for the clock ({c.count} batches since start, the latest "
@@ -135,6 +148,26 @@ def _parse_json(raw: bytes) -> Any:
     """The body as JSON; ``ValueError`` (JSONDecodeError, UnicodeDecodeError) or RecursionError
     (nesting deeper than the interpreter's stack) when it is not."""
     return json.loads(raw, parse_int=_parse_int)
+
+
+def _agent_key(
+    store: TrajectoryStore,
+    res: DetectionResult,
+    agent_id: str,
+    source: str | None,
+    run: int | None,
+) -> str:
+    """The window's agent that ``/v1/agents/{agent_id}`` names: ``agent_id`` itself, or with
+    ``source`` that producer's vehicle in run ``run`` (default: its newest run in ``res``)."""
+    if source is None:
+        return agent_id
+    if run is not None:
+        return agent_key(source, run, agent_id)
+    current = store.run_of(source)
+    for k in range(0 if current is None else current.run, 0, -1):
+        if res.agent(key := agent_key(source, k, agent_id)) is not None:
+            return key
+    return agent_key(source, 1, agent_id)  # not in the last solve: the 404 names it
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -281,15 +314,27 @@ def _add_routes(app: FastAPI) -> None:
     @app.get(
         "/v1/agents/{agent_id}", response_model=schemas.Agent, responses=schemas.responses(404, 503)
     )
-    async def agent(request: Request, agent_id: str, eps: _Eps = None) -> Response:
+    async def agent(
+        request: Request,
+        agent_id: str,
+        eps: _Eps = None,
+        source: _Source = None,
+        run: _Run = None,
+    ) -> Response:
+        """One agent: ``agent_id`` as the answers name it (``NAME:RUN:ID`` for a named
+        producer's), or the vehicle's own id with ``?source=NAME`` (and ``&run=K``)."""
+        if run is not None and source is None:
+            return _error(422, ["query", "run"], "run needs source", "missing")
         st, res, served = _result_or_503(request)
-        a = res.agent(agent_id)
+        key = _agent_key(request.app.state.store, res, agent_id, source, run)
+        a = res.agent(key)
         if a is None:
+            of = "" if source is None else f" of producer {source!r}"
             raise HTTPException(
-                status_code=404, detail=f"agent {agent_id!r} is not in the last solve"
+                status_code=404, detail=f"agent {agent_id!r}{of} is not in the last solve"
             )
         if eps is None:
-            return _json((await bodies(served)).agent[agent_id])
+            return _json((await bodies(served)).agent[key])
         return _json(dumps(a.to_dict(res.states, eps)))
 
     @app.get("/v1/anomalies", response_model=schemas.Anomalies, responses=schemas.responses(503))
@@ -327,9 +372,15 @@ def _add_routes(app: FastAPI) -> None:
             return _error(
                 422, ["body", "observations"], 'body must be {"observations": [...]}', "missing"
             )
+        try:
+            source = check_source(body.get("source"))
+        except SourceError as e:
+            metrics.rejected.labels(code="422").inc()
+            metrics.refused.labels(reason="field").inc()
+            return _error(422, ["body", "source"], e.message, "value_error")
         store: TrajectoryStore = request.app.state.store
         try:
-            n = await run_in_threadpool(store.add_dicts, body["observations"])
+            n = await run_in_threadpool(store.add_dicts, body["observations"], source)
         except BatchError as e:
             metrics.rejected.labels(code="422").inc()
             metrics.refused.labels(reason=e.reason).inc()

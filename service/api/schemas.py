@@ -13,6 +13,8 @@ from typing import Any
 from pydantic import BaseModel, ConfigDict, Field
 
 from observations.record import BOUNDS
+from observations.source import SOURCE_MAX, SOURCE_PATTERN
+from service.ingest.producers import EMBEDDED
 
 
 class _Open(BaseModel):
@@ -156,6 +158,10 @@ class Agent(_Open):
     samples: int
     transitions: int
     last_t: float
+    source: str | None = Field(
+        default=None, description="the producer that sent the agent (null: the unnamed stream)"
+    )
+    run: int | None = Field(default=None, description="the producer's run (null: unnamed)")
     explanation: Explanation | None = Field(
         default=None, description="words and numbers behind the score (null: not computed)"
     )
@@ -212,6 +218,18 @@ OBSERVATION_PROPERTIES: dict[str, dict[str, Any]] = {
     "pos": _nullable(_bounded("pos")),
 }
 
+SOURCE: dict[str, Any] = {
+    "anyOf": [
+        {"type": "string", "minLength": 1, "maxLength": SOURCE_MAX, "pattern": SOURCE_PATTERN},
+        {"type": "null"},
+    ],
+    "description": "the producer that sends the batch (docs/service.md, 'Producers, runs and "
+    f"agent ids'): 1-{SOURCE_MAX} letters, digits, '.', '_', '-', starting with a letter or "
+    f"digit; '{EMBEDDED}' is the embedded scenario's. Absent or null: the unnamed stream. Its "
+    "agents are answered as NAME:RUN:ID; a batch in which TAS_WINDOW__CLOCK_QUORUM of its "
+    "agents go back in time starts the producer's next run",
+}
+
 OBSERVATIONS_BODY: dict[str, Any] = {
     "requestBody": {
         "required": True,
@@ -221,6 +239,7 @@ OBSERVATIONS_BODY: dict[str, Any] = {
                     "type": "object",
                     "required": ["observations"],
                     "properties": {
+                        "source": SOURCE,
                         "observations": {
                             "type": "array",
                             "items": {
@@ -233,7 +252,7 @@ OBSERVATIONS_BODY: dict[str, Any] = {
                                 "properties": OBSERVATION_PROPERTIES,
                                 "additionalProperties": False,
                             },
-                        }
+                        },
                     },
                 }
             }

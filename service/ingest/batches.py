@@ -4,17 +4,21 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from observations.record import Observation, ObservationError, observation_from_dict
 from service.ingest.clock import Evidence
 
+if TYPE_CHECKING:
+    from service.ingest.producers import ProducerRun
+
 
 class Journal(Protocol):
     """Where accepted batches are made durable before they are applied (``ObservationLog``),
-    and the batches refused for the clock are kept as the clock rule's evidence."""
+    with the producer's run a batch opens, and the batches refused for the clock are kept as
+    the clock rule's evidence."""
 
-    def append(self, batch: Sequence[Observation]) -> None: ...
+    def append(self, batch: Sequence[Observation], opened: ProducerRun | None = None) -> None: ...
 
     def append_refusal(self, evidence: Evidence) -> None: ...
 

@@ -15,6 +15,12 @@ Replaying the batches newer than the window, oldest first, through the store's o
 the process had. Batches whose newest sample is older than the retention are deleted by a
 background thread (``Pruner``), never on the request path; the same thread checkpoints the WAL.
 
+Table ``producers`` holds every named producer's current run (``service.ingest.producers``):
+its number and time offset, written in the transaction of the batch that opens the run, so a
+producer that posts on after a restart continues its run. The batches hold the samples as the
+store keeps them (agent keys ``NAME:RUN:ID``, times placed), so replay needs nothing else; a
+database from before this table gains it at open, empty.
+
 Table ``clock_refusals`` keeps the clock rule's evidence (``service.ingest.clock``): the agents and
 times of the batches refused for the clock since the last accepted batch, at most
 ``EVIDENCE_BATCHES``. An accepted batch empties it in the transaction that inserts the batch, so
@@ -36,6 +42,7 @@ import numpy as np
 
 from observations.record import Observation
 from service.ingest.clock import EVIDENCE_BATCHES, Evidence
+from service.ingest.producers import ProducerRun
 
 if TYPE_CHECKING:
     from service.ingest.store import TrajectoryStore
@@ -55,7 +62,13 @@ CREATE TABLE IF NOT EXISTS batches (
 CREATE INDEX IF NOT EXISTS batches_t_max ON batches (t_max);
 CREATE TABLE IF NOT EXISTS clock_refusals (seq INTEGER PRIMARY KEY, t BLOB NOT NULL,
     agent_id TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS producers (source TEXT PRIMARY KEY, run INTEGER NOT NULL,
+    offset_s REAL NOT NULL);
 """
+_UPSERT_PRODUCER = (
+    "INSERT INTO producers (source, run, offset_s) VALUES (?, ?, ?) "
+    "ON CONFLICT (source) DO UPDATE SET run = excluded.run, offset_s = excluded.offset_s"
+)
 _COLUMNS = (
     "t_min, t_max, n, t, speed, accel, lane, leader_speed, gap, agent_id, leader_id, x, y, pos"
 )
@@ -167,14 +180,19 @@ class ObservationLog:
         self.t_max: float | None = t_max  # newest sample time in the database [s]
         self._refusals = int(refusals)  # rows in clock_refusals
 
-    def append(self, batch: Sequence[Observation]) -> None:
-        """Commit one batch as one transaction; ``PersistError`` when it could not be written."""
+    def append(self, batch: Sequence[Observation], opened: ProducerRun | None = None) -> None:
+        """Commit one batch as one transaction, with the producer's run it ``opened``;
+        ``PersistError`` when it could not be written."""
         row = encode(batch)
         with self._lock:
             try:
                 self._conn.execute("BEGIN IMMEDIATE")
                 try:
                     self._conn.execute(_INSERT, row)
+                    if opened is not None:
+                        self._conn.execute(
+                            _UPSERT_PRODUCER, (opened.source, opened.run, opened.offset_s)
+                        )
                     if self._refusals:  # the clock rule's evidence starts over
                         self._conn.execute("DELETE FROM clock_refusals")
                     self._conn.execute("COMMIT")
@@ -216,6 +234,12 @@ class ObservationLog:
                 "SELECT t, agent_id FROM clock_refusals ORDER BY seq"
             ).fetchall()
         return [Evidence(tuple(json.loads(a)), np.frombuffer(t, _F8).copy()) for t, a in rows]
+
+    def producers(self) -> list[ProducerRun]:
+        """Every named producer's current run."""
+        with self._lock:
+            rows = self._conn.execute("SELECT source, run, offset_s FROM producers").fetchall()
+        return [ProducerRun(str(s), int(r), float(dt)) for s, r, dt in rows]
 
     def batches(self, window_s: float) -> Iterator[list[Observation]]:
         """The stored batches in acceptance order, restricted to the last ``window_s`` seconds
@@ -312,7 +336,7 @@ def open_log(data_dir: Path) -> ObservationLog:
 
 def restore(store: TrajectoryStore, db: ObservationLog) -> int:
     """Rebuild the store's window from the database (at start, before anything else writes)."""
-    n, skipped = store.restore(db.batches(store.window_s), db.refusals())
+    n, skipped = store.restore(db.batches(store.window_s), db.refusals(), db.producers())
     batches, total = db.count()
     log.info(
         "rebuilt the window from %s: %d observations replayed (%d batches, %d observations "

@@ -16,10 +16,15 @@ it: a sample more than ``max_skew_s`` ahead of the clock, or the first into an e
 ``clock_quorum`` distinct agents near its time, so one stray ``t`` can neither evict the window
 nor start it, and a stream that resumes after a gap is accepted.
 
+A batch may name its producer (``source``): its agents are then keyed by producer, run and id,
+and a producer whose clock goes back opens a new run (``service.ingest.producers``); batches
+without a name are one unnamed stream, keyed by ``agent_id`` as sent.
+
 With a ``journal`` (``service.ingest.persist.ObservationLog``) every valid batch is committed to it
 under the lock, before it is applied, so the journal holds exactly the accepted batches in the
-order the store applied them; ``restore`` replays them at start. A batch refused for the clock
-is committed to it as evidence (the rule's only other state), so a restart decides alike.
+order the store applied them (agents keyed, times placed), and the run a batch opens in the same
+transaction; ``restore`` replays them at start. A batch refused for the clock is committed to it
+as evidence (the rule's only other state), so a restart decides alike.
 """
 
 from __future__ import annotations
@@ -39,6 +44,7 @@ from numpy.typing import NDArray
 from observations.record import Observation
 from service.ingest.batches import BatchError, ClockRefusals, Journal, validate_batch
 from service.ingest.clock import DEFAULT_QUORUM, ClockRule, Evidence, stream_gap
+from service.ingest.producers import ProducerRun, Window, check_unnamed, keyed, plan, split_key
 from service.ingest.window_counts import AgentPosition, WindowCounts
 from solver.discretize import Discretization
 
@@ -104,6 +110,11 @@ class TrajectoryStore:
         self._last_gap: tuple[float, float] | None = None  # StoreSnapshot.last_gap
         self._version = 0
         self._accepted_total = 0
+        self.quorum = int(clock_quorum)  # also the agents going back that make a producer restart
+        self._producers: dict[str, ProducerRun] = {}  # every producer's current run
+        self._agent_run: dict[str, tuple[str, int]] = {}  # a named agent -> (producer, run)
+        self._run_agents: dict[tuple[str, int], int] = {}  # (producer, run) -> agents in window
+        self.accepted_wall_s: float | None = None  # time.monotonic() of the latest acceptance
         self._lock = threading.Lock()
 
     @property
@@ -118,23 +129,41 @@ class TrajectoryStore:
 
     # ---- writing -------------------------------------------------------------------------------
 
-    def add_dicts(self, items: Sequence[Any]) -> int:
-        """Validate and store a batch of JSON objects; returns how many were accepted."""
-        return self.add(validate_batch(items))
+    def add_dicts(self, items: Sequence[Any], source: str | None = None) -> int:
+        """Validate and store a batch of JSON objects (of producer ``source``, None: the unnamed
+        stream); returns how many were accepted."""
+        return self.add(validate_batch(items), source=source)
 
-    def add(self, batch: Sequence[Observation], *, vouched: bool = False) -> int:
+    def add(
+        self,
+        batch: Sequence[Observation],
+        *,
+        source: str | None = None,
+        vouched: bool = False,
+        fresh: bool = False,
+    ) -> int:
         """Store a batch all-or-nothing; raises ``BatchError`` when a sample goes back in time or
-        the clock rule refuses it, and the journal's error when it cannot commit. ``vouched``:
-        the embedded scenario's batches, whose jumps need no quorum."""
-        return self._add(batch, replay=False, vouched=vouched)
+        the clock rule refuses it, and the journal's error when it cannot commit. ``source``:
+        the producer's name (None: the unnamed stream). ``vouched``: the embedded scenario's
+        batches, whose jumps need no quorum; ``fresh``: the batch opens the producer's next
+        run (the embedded scenario's first batch of a simulation)."""
+        if source is None and batch:
+            check_unnamed(batch)
+        return self._add(batch, replay=False, source=source, vouched=vouched, fresh=fresh)
 
     def restore(
-        self, batches: Iterable[Sequence[Observation]], evidence: Iterable[Evidence] = ()
+        self,
+        batches: Iterable[Sequence[Observation]],
+        evidence: Iterable[Evidence] = (),
+        producers: Iterable[ProducerRun] = (),
     ) -> tuple[int, int]:
         """Replay journaled batches (oldest first) through the same checks and discretisation,
         without the skew bound and without journaling them again. Returns (samples, batches
         skipped); a batch that fails the time checks is skipped with a warning. ``evidence``:
-        the journal's batches refused for the clock since the last accepted one."""
+        the journal's batches refused for the clock since the last accepted one; ``producers``:
+        every producer's current run."""
+        with self._lock:
+            self._producers.update((r.source, r) for r in producers)
         n = skipped = 0
         for batch in batches:
             try:
@@ -147,38 +176,88 @@ class TrajectoryStore:
                 self.clock.restore(evidence)
         return n, skipped
 
-    def _add(self, batch: Sequence[Observation], *, replay: bool, vouched: bool = False) -> int:
-        if not batch:
+    def _add(
+        self,
+        sent: Sequence[Observation],
+        *,
+        replay: bool,
+        source: str | None = None,
+        vouched: bool = False,
+        fresh: bool = False,
+    ) -> int:
+        if not sent:
             return 0
         nan = math.nan  # the None test inline: no function call per sample
-        speed = np.array([o.speed for o in batch], dtype=np.float64)
+        speed = np.array([o.speed for o in sent], dtype=np.float64)
         lead = np.array(
-            [nan if o.leader_speed is None else o.leader_speed for o in batch], np.float64
+            [nan if o.leader_speed is None else o.leader_speed for o in sent], np.float64
         )
-        gap = np.array([nan if o.gap is None else o.gap for o in batch], dtype=np.float64)
+        gap = np.array([nan if o.gap is None else o.gap for o in sent], dtype=np.float64)
         states = self.disc.states(speed, lead, gap)
-        t = np.array([o.t for o in batch], dtype=np.float64)
+        t = np.array([o.t for o in sent], dtype=np.float64)
         with self._lock:
-            self._check_times(batch)
+            run, opened, batch = None, False, sent
+            if source is not None:
+                run, opened = plan(self._producers, source, sent, self._view(), fresh=fresh)
+                batch = keyed(sent, run)
+                t = t + run.offset_s
+            self._check_times(batch, sent, run)
             if not replay:
                 self._check_clock(batch, t, vouched)
-                if self.journal is not None:
-                    self.journal.append(batch)  # committed before anything is applied
+                if self.journal is not None:  # committed before anything is applied
+                    self.journal.append(batch, run if opened else None)
                 if self.clock is not None:
                     self.clock.accepted()
+                self.accepted_wall_s = time.monotonic()
+            if run is not None and opened:
+                self._producers[run.source] = run
             if self.max_skew_s is not None:
                 hole = stream_gap(self._now, t, self.max_skew_s)
                 self._last_gap = hole if hole is not None else self._last_gap
+            self._count_new_agents(batch, run)
             self._counts.append(batch, states)
             now = max(self._now if self._now is not None else -math.inf, float(t.max()))
             if self._now is None or now > self._now:
                 self._now_arrived = time.monotonic()
             self._now = now
-            self._counts.evict(self._now - self.window_s)
+            self._forget(self._counts.evict(self._now - self.window_s))
             self._version += 1
             if not replay:
                 self._accepted_total += len(batch)
         return len(batch)
+
+    def _view(self) -> Window:
+        return Window(self._tracks, self._run_agents, self._now, self.max_skew_s, self.quorum)
+
+    def _count_new_agents(self, batch: Sequence[Observation], run: ProducerRun | None) -> None:
+        """Note the producer and run of every agent the batch brings into the window (on replay
+        read from the agent key, for producers the journal knows)."""
+        tracks, owner = self._tracks, self._agent_run
+        for o in batch:
+            key = o.agent_id
+            if key in tracks or key in owner:
+                continue
+            if run is not None:
+                of: tuple[str, int] | None = (run.source, run.run)
+            else:
+                src, k, _ = split_key(key)
+                known = None if src is None else self._producers.get(src)
+                of = None if known is None or k is None or k > known.run else (known.source, k)
+            if of is not None:
+                owner[key] = of
+                self._run_agents[of] = self._run_agents.get(of, 0) + 1
+
+    def _forget(self, gone: list[str]) -> None:
+        """The agents that left the window leave their run's count."""
+        for key in gone:
+            of = self._agent_run.pop(key, None)
+            if of is None:
+                continue
+            left = self._run_agents[of] - 1
+            if left:
+                self._run_agents[of] = left
+            else:
+                del self._run_agents[of]
 
     def _check_clock(
         self, batch: Sequence[Observation], t: NDArray[np.float64], vouched: bool
@@ -198,17 +277,24 @@ class TrajectoryStore:
         self.clock_refusals = ClockRefusals(c.count + 1, time.monotonic(), refused.message)
         raise BatchError(refused.index, "t", refused.message, "clock")
 
-    def _check_times(self, batch: Sequence[Observation]) -> None:
+    def _check_times(
+        self, batch: Sequence[Observation], sent: Sequence[Observation], run: ProducerRun | None
+    ) -> None:
+        """``BatchError`` (``time_order``) at the first sample of ``batch`` (as keyed) not after
+        its agent's previous one, named as ``sent``."""
         last: dict[str, float] = {}
         for i, o in enumerate(batch):
             prev = last.get(o.agent_id)
             if prev is None and o.agent_id in self._tracks:
                 prev = self._tracks[o.agent_id].t[-1]
             if prev is not None and not o.t > prev:
+                s, dt = sent[i], 0.0 if run is None else run.offset_s
+                of = "" if run is None else f" (producer {run.source!r}, run {run.run})"
                 raise BatchError(
                     i,
                     "t",
-                    f"{o.t:g} is not after the previous sample ({prev:g}) of {o.agent_id!r}",
+                    f"{s.t:g} is not after the previous sample ({prev - dt:g}) of "
+                    f"{s.agent_id!r}{of}",
                     "time_order",
                 )
             last[o.agent_id] = o.t
@@ -249,6 +335,20 @@ class TrajectoryStore:
         for arr in (snap.D, snap.Q, snap.samples, snap.last_t, snap.first_t):
             arr.setflags(write=False)
         return snap
+
+    def run_of(self, source: str) -> ProducerRun | None:
+        """Producer ``source``'s current run; None when it has posted nothing accepted."""
+        with self._lock:
+            return self._producers.get(source)
+
+    def producer_counts(self) -> tuple[int, int]:
+        """(producers, runs) with an agent in the window; the unnamed stream counts as one
+        producer with one run."""
+        with self._lock:
+            runs = len(self._run_agents)
+            producers = len({src for src, _ in self._run_agents})
+            unnamed = len(self._tracks) > len(self._agent_run)
+        return producers + unnamed, runs + unnamed
 
     def snapshot_clock(self) -> float | None:
         """The stream's clock [s] (None before the first accepted sample), without a copy."""

@@ -121,8 +121,9 @@ class WindowCounts:
             tr.trans[idx] = k_flat
             tr.Qf[k_sa] += 1
 
-    def evict(self, cutoff: float) -> None:
-        """Drop the samples older than ``cutoff`` [s], then what the caps do not hold."""
+    def evict(self, cutoff: float) -> list[str]:
+        """Drop the samples older than ``cutoff`` [s], then what the caps do not hold; returns
+        the agents that left the window."""
         gone: list[str] = []
         for agent, tr in self.tracks.items():
             while tr.t and tr.t[0] < cutoff:
@@ -139,8 +140,10 @@ class WindowCounts:
             for agent in by_age[: len(self.tracks) - self.max_agents]:
                 tr = self.tracks.pop(agent)
                 self.dropped_agents += 1
+                gone.append(agent)
                 while tr.t:
                     self._pop_oldest(tr)
+        return gone
 
     def _pop_oldest(self, tr: Track) -> None:
         tr.t.popleft()

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from service.ingest.producers import split_key
 from solver.result import SolveInfo
 
 # the fields of the solver's SolveInfo the solve object serves, after the contract's six
@@ -139,6 +140,7 @@ class AgentResult:
         """The contract's agent object; ``threshold`` re-thresholds the flag (``?eps=``) on the
         averaged score."""
         flagged = self.flagged if threshold is None else self.score > threshold
+        source, run, _ = split_key(self.agent_id)
         return {
             "agent_id": self.agent_id,
             "distance": self.distance,
@@ -152,6 +154,8 @@ class AgentResult:
             "samples": self.samples,
             "transitions": self.transitions,
             "last_t": self.last_t,
+            "source": source,
+            "run": run,
             "explanation": None if self.explanation is None else dict(self.explanation),
         }
 
