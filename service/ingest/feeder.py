@@ -6,31 +6,30 @@ child paces itself to ``speedup`` simulated seconds per wall second (0: as fast 
 the window fills in ``length_s / speedup`` wall seconds and the solver is not starved of CPU.
 
 The scenario is the ring or a user's ``.sumocfg`` (``ScenarioSettings.sumocfg``), whose labels
-arrive with its batches (from ``anomalous_vtype``). When a run ends the next one starts with the
-next seed; its agent ids get a run prefix and its
-times an offset, so agents of different runs never collide and time never goes back. A crashed
-run is reported through ``failure`` (the health endpoint shows it) and restarted after a pause
-that doubles with every crash in a row (1 s, 2 s, 4 s, ... at most 60 s).
-A service restarted on a persisted window continues the same way: the first run starts after
-the rebuilt window's clock, with the run number after the highest one in the window (the
-replayed runs' ground truth is not known again: ``labels`` covers the runs of this process).
-The gap between runs stays within the store's ``max_skew_s``, so a new run is never refused;
-its batches are *vouched* (simulated times): the clock rule asks no quorum of them, so a run of
-fewer vehicles than ``TAS_WINDOW__CLOCK_QUORUM`` starts an empty store too.
+arrive with its batches (from ``anomalous_vtype``). Its batches are those of producer
+``scenario`` (``service.ingest.producers.EMBEDDED``), and each simulation is a run of it: when a
+run ends the next one starts with the next seed, and its first batch opens the producer's next
+run (``fresh``), whose agents are new (``scenario:2:veh0``) and whose times the store places
+after the window's clock, so agents of different runs never collide and time never goes back.
+A crashed run is reported through ``failure`` (the health endpoint shows it) and restarted after
+a pause that doubles with every crash in a row (1 s, 2 s, 4 s, ... at most 60 s).
+A service restarted on a persisted window continues the same way: its producer's runs are in
+the database, so the first simulation opens the run after the last one and is placed after the
+rebuilt window's clock, with the seed after it (the replayed runs' ground truth is not known
+again: ``labels`` covers the runs of this process). The batches are *vouched* (simulated
+times): the clock rule asks no quorum of them, so a run of fewer vehicles than
+``TAS_WINDOW__CLOCK_QUORUM`` starts an empty store too.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import logging
-import re
 import threading
-from collections.abc import Sequence
 from typing import Any
 
-from observations.record import Observation
 from service.ingest.batches import BatchError
 from service.ingest.persist import PersistError
+from service.ingest.producers import EMBEDDED, agent_key
 from service.ingest.store import TrajectoryStore
 from service.metrics import ServiceMetrics
 from service.settings import ScenarioSettings
@@ -39,28 +38,11 @@ log = logging.getLogger("tas.service.feeder")
 
 _RESTART_PAUSE_S = 1.0  # pause before restarting a crashed scenario [s] ...
 _MAX_RESTART_PAUSE_S = 60.0  # ... doubled with every crash in a row, up to this [s]
-_RUN_GAP_S = 10.0  # simulated seconds between two runs (at most half the store's max_skew_s)
-_RUN_PREFIX = re.compile(r"r(\d+)\.")
 
 
 def restart_pause_s(crashes: int, first_s: float, max_s: float) -> float:
     """The backoff after ``crashes`` (>= 1) crashes in a row: first_s, 2 first_s, ..., max_s."""
     return float(min(max_s, first_s * 2.0 ** min(crashes - 1, 64)))
-
-
-def _shift(batch: Sequence[Observation], offset_s: float, prefix: str) -> list[Observation]:
-    """The batch with times moved by ``offset_s`` and agent/leader ids prefixed."""
-    if offset_s == 0.0 and not prefix:
-        return list(batch)
-    return [
-        dataclasses.replace(
-            o,
-            t=o.t + offset_s,
-            agent_id=prefix + o.agent_id,
-            leader_id=None if o.leader_id is None else prefix + o.leader_id,
-        )
-        for o in batch
-    ]
 
 
 class ScenarioFeeder:
@@ -80,7 +62,7 @@ class ScenarioFeeder:
         self.restart_pause_s = restart_pause_s  # (first, largest) pause after a crash [s]
         self.failure: str | None = None  # last scenario failure, cleared by the next batch
         self.crashes = 0  # crashes in a row (since the last accepted batch)
-        self.runs = 0
+        self.runs = 0  # simulations started before the current one (its seed is seed + runs)
         # ground truth per run still in the store's window: agent_id -> anomalous
         self._run_labels: dict[int, dict[str, bool]] = {}
         self._stop = threading.Event()
@@ -126,25 +108,16 @@ class ScenarioFeeder:
         if proc is not None:
             proc.close()
 
-    def _gap_s(self) -> float:
-        skew = self.store.max_skew_s
-        return _RUN_GAP_S if skew is None else min(_RUN_GAP_S, skew / 2)
-
-    def _resume(self) -> float:
-        """The first run's time offset: 0 on an empty store; on a rebuilt window, a gap after its
-        clock, and ``runs`` moves past the run numbers in it (ids never collide)."""
-        snap = self.store.snapshot()
-        if snap.window_end is None:
-            return 0.0
-        found = [int(m.group(1)) for a in snap.agent_ids if (m := _RUN_PREFIX.match(a))]
-        self.runs = max(found, default=0) + 1
-        return snap.window_end + self._gap_s()
+    def _resume(self) -> None:
+        """On a rebuilt window the seeds go on after the runs the database holds."""
+        known = self.store.run_of(EMBEDDED)
+        self.runs = 0 if known is None else known.run
 
     def _loop(self) -> None:
-        offset_s = self._resume()
+        self._resume()
         while not self._stop.is_set():
             try:
-                end_s = self._run_one(offset_s)
+                self._run_one()
             except Exception as e:  # ScenarioCrashed or a failure to start
                 if self._stop.is_set():
                     break
@@ -154,10 +127,7 @@ class ScenarioFeeder:
                 log.error("%s; restarting in %.1f s", self.failure, pause)
                 if self._stop.wait(pause):
                     break
-                end_s = None
             self.runs += 1
-            last = self.store.snapshot().window_end
-            offset_s = max(offset_s, end_s or 0.0, last or 0.0) + self._gap_s()
 
     @property
     def pid(self) -> int | None:
@@ -166,28 +136,24 @@ class ScenarioFeeder:
             proc = self._proc
         return None if proc is None else proc.pid
 
-    def _run_one(self, offset_s: float) -> float | None:
-        """One simulation run into the store; returns the last (shifted) sample time."""
+    def _run_one(self) -> None:
+        """One simulation into the store, as the next run of producer ``scenario``."""
         from sumo_scenarios.process import ScenarioProcess
 
-        prefix = f"r{self.runs}." if self.runs else ""
         s = self.settings
         proc = ScenarioProcess(s.config(self.runs), s.batch_seconds, pace=s.pace())
         with self._proc_lock:
             self._proc = proc
         self._forget_runs_that_left_the_store()
-        run = self.runs
-        self._run_labels[run] = {prefix + k: v for k, v in proc.labels().items()}
-        last_t: float | None = None
+        run: int | None = None  # the store's run number, once the first batch is accepted
         try:
             for batch in proc:
                 if self._stop.is_set():
                     break
                 if not batch:
                     continue
-                shifted = _shift(batch, offset_s, prefix)
-                try:
-                    n = self.store.add(shifted, vouched=True)  # simulated times: no quorum
+                try:  # simulated times: no quorum; the first accepted batch opens the run
+                    n = self.store.add(batch, source=EMBEDDED, vouched=True, fresh=run is None)
                 except (BatchError, PersistError) as e:  # must not stop the service
                     if self.metrics is not None and isinstance(e, BatchError):
                         self.metrics.refused.labels(reason=e.reason).inc()
@@ -195,21 +161,23 @@ class ScenarioFeeder:
                     log.error(self.failure)
                     continue
                 self.failure, self.crashes = None, 0
-                last_t = max(o.t for o in shifted)
-                self._add_labels(run, prefix, proc.labels())
+                current = self.store.run_of(EMBEDDED)  # the run the batch went to
+                assert current is not None
+                run = current.run
+                self._add_labels(run, proc.labels())
                 if self.metrics is not None:
                     self.metrics.observe_ingest(n, "scenario")
         finally:
             with self._proc_lock:
                 self._proc = None
             proc.close()
-        if last_t is None and proc.finished:  # e.g. a configuration without traffic
+        if run is None and proc.finished:  # e.g. a configuration without traffic
             raise RuntimeError("the scenario run ended without a single observation")
-        return last_t
 
-    def _add_labels(self, run: int, prefix: str, labels: dict[str, bool]) -> None:
-        """Labels that arrive with the batches (a .sumocfg's); the dict is replaced, not
-        changed, so that ``labels()`` in another thread never sees it change size."""
+    def _add_labels(self, run: int, labels: dict[str, bool]) -> None:
+        """The run's labels under its agent keys (a .sumocfg's arrive with the batches); the
+        dict is replaced, not changed, so that ``labels()`` in another thread never sees it
+        change size."""
         known = self._run_labels.get(run, {})
         if len(labels) != len(known):
-            self._run_labels[run] = {**known, **{prefix + k: v for k, v in labels.items()}}
+            self._run_labels[run] = {agent_key(EMBEDDED, run, k): v for k, v in labels.items()}

@@ -7,8 +7,7 @@ from typing import Any
 
 import pytest
 
-from observations.record import Observation
-from service.ingest.feeder import ScenarioFeeder, _shift
+from service.ingest.feeder import ScenarioFeeder
 from service.ingest.store import TrajectoryStore
 from service.settings import ScenarioSettings
 from solver.discretize import Discretization
@@ -25,16 +24,21 @@ def _wait(cond: object, timeout_s: float) -> bool:
     return False
 
 
+def _run(k: int) -> str:
+    """The agent keys' prefix of the embedded scenario's run ``k`` (from 1)."""
+    return f"scenario:{k}:"
+
+
 def _feed_until_run(
     run: int, timeout_s: float, **scenario: Any
 ) -> tuple[TrajectoryStore, ScenarioFeeder]:
-    """Feed a store with a 1000 s window until agents of run ``run`` (prefix "r<run>.")
+    """Feed a store with a 1000 s window until agents of run ``run`` (keys "scenario:<run>:")
     arrive, then stop the feeder; asserts that they did within ``timeout_s``."""
     store = TrajectoryStore(Discretization(), window_s=1000.0)
     feeder = ScenarioFeeder(store, ScenarioSettings(speedup=0.0, **scenario))
     feeder.start()
     try:
-        prefix = f"r{run}."
+        prefix = _run(run)
         assert _wait(
             lambda: any(a.startswith(prefix) for a in store.snapshot().agent_ids), timeout_s
         )
@@ -43,33 +47,26 @@ def _feed_until_run(
     return store, feeder
 
 
-def test_shift_prefixes_ids_and_moves_times() -> None:
-    o = Observation("veh1", 3.0, 30.0, 1, None, "veh2", 29.0, 40.0)
-    (s,) = _shift([o], 100.0, "r2.")
-    assert (s.agent_id, s.leader_id, s.t) == ("r2.veh1", "r2.veh2", 103.0)
-    assert _shift([o], 0.0, "") == [o]
-
-
 def test_runs_follow_each_other_without_time_going_back() -> None:
-    store, feeder = _feed_until_run(1, 120.0, seconds=20.0, n_vehicles=30, seed=4)
+    store, feeder = _feed_until_run(2, 120.0, seconds=20.0, n_vehicles=30, seed=4)
     snap = store.snapshot()
-    first = [i for i, a in enumerate(snap.agent_ids) if not a.startswith("r")]
-    second = [i for i, a in enumerate(snap.agent_ids) if a.startswith("r1.")]
-    assert len(first) == 30 and second
+    first = [i for i, a in enumerate(snap.agent_ids) if a.startswith(_run(1))]
+    second = [i for i, a in enumerate(snap.agent_ids) if a.startswith(_run(2))]
+    assert len(first) == 30 and second and len(first) + len(second) == snap.n_agents
     assert max(snap.last_t[i] for i in first) < min(
         store.agent_samples(snap.agent_ids[i])[0][0] for i in second
     )
     labels = feeder.labels()
     assert set(snap.agent_ids) <= set(labels) and feeder.failure is None
-    assert sum(labels[a] for a in snap.agent_ids if not a.startswith("r")) == 6  # 20 % of 30
+    assert sum(labels[snap.agent_ids[i]] for i in first) == 6  # 20 % of 30
 
 
 def test_labels_cover_every_run_the_window_still_holds() -> None:
     # three short runs inside one long window: the first run's agents are still in the store
     # when the third starts, so their ground truth must still be there
-    store, feeder = _feed_until_run(2, 180.0, seconds=10.0, n_vehicles=20, seed=5)
+    store, feeder = _feed_until_run(3, 180.0, seconds=10.0, n_vehicles=20, seed=5)
     ids = set(store.snapshot().agent_ids)
-    assert any(not a.startswith("r") for a in ids)  # run 0 is still in the window
+    assert any(a.startswith(_run(1)) for a in ids)  # the first run is still in the window
     assert ids <= set(feeder.labels()) and feeder.failure is None
 
 
@@ -111,11 +108,12 @@ def test_a_sumocfg_runs_labels_arrive_with_its_batches(tmp_path_factory: Any) ->
     from sumo_scenarios.configs import write_motorway
 
     cfg = write_motorway(tmp_path_factory.mktemp("mw"), 40, seed=2, depart_window_s=20.0)
-    store, feeder = _feed_until_run(1, 120.0, sumocfg=cfg, anomalous_vtype="aggr*", seconds=30.0)
+    store, feeder = _feed_until_run(2, 120.0, sumocfg=cfg, anomalous_vtype="aggr*", seconds=30.0)
     ids = set(store.snapshot().agent_ids)
     labels = feeder.labels()
     assert ids <= set(labels) and feeder.failure is None
-    assert {a for a in labels if a.startswith("r1.")} and {a for a in labels if a[0] == "m"}
+    assert {a for a in labels if a.startswith(_run(2))}
+    assert {a for a in labels if a.startswith(_run(1) + "m")}
     assert 0 < sum(labels.values()) < len(labels)
 
 

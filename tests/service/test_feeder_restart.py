@@ -64,5 +64,6 @@ def test_a_killed_sumo_child_is_restarted_and_health_recovers() -> None:
         assert "scenario failed" in seen["reason"] and "signal 9" in seen["reason"], seen
         assert _until(lambda: health()["status"] == "ok", 120.0), health()
         assert feeder.pid not in (None, pid) and feeder.crashes == 0  # a new child feeds again
-        assert any(a.startswith("r1.") for a in store.snapshot().agent_ids)  # the next run
+        # the next run of the embedded producer
+        assert any(a.startswith("scenario:2:") for a in store.snapshot().agent_ids)
         assert c.get("/v1/scenario").json()["failure"] is None

@@ -26,6 +26,7 @@ from service.api.app import create_app
 from service.cli import _settings, add_parser
 from service.ingest.feeder import ScenarioFeeder
 from service.ingest.persist import DB_FILE, ObservationLog, Pruner, decode, encode
+from service.ingest.producers import EMBEDDED, ProducerRun
 from service.ingest.store import StoreSnapshot, TrajectoryStore
 from service.server import serve_in_thread
 from service.settings import ScenarioSettings, Settings
@@ -249,7 +250,13 @@ def test_sigkill_during_ingest_loses_nothing_that_got_a_202(tmp_path: Path) -> N
 def test_the_feeder_continues_after_a_rebuilt_window() -> None:
     store = TrajectoryStore(Discretization(), window_s=300.0, max_skew_s=4.0)
     feeder = ScenarioFeeder(store, ScenarioSettings())
-    assert feeder._resume() == 0.0 and feeder.runs == 0  # an empty store: run 0 from t = 0
-    store.restore([[Observation("veh3", 98.0, 30.0, 0), Observation("r2.veh1", 100.0, 30.0, 0)]])
-    assert feeder._resume() == 102.0  # after the clock, within the skew
-    assert feeder.runs == 3  # after the highest run in the window: ids never collide
+    feeder._resume()
+    assert feeder.runs == 0  # an empty store: the first seed
+    replayed = [Observation("scenario:3:veh1", 100.0, 30.0, 0), Observation("veh3", 98.0, 30, 0)]
+    store.restore([replayed], producers=[ProducerRun(EMBEDDED, 3, 60.0)])
+    feeder._resume()
+    assert feeder.runs == 3  # the seed after the runs the database holds
+    first = [Observation("veh1", 0.0, 30.0, 0), Observation("veh2", 0.0, 30.0, 0)]
+    store.add(first, source=EMBEDDED, vouched=True, fresh=True)  # the next simulation's start
+    assert store.run_of(EMBEDDED) == ProducerRun(EMBEDDED, 4, 102.0)  # 2 s after the clock
+    assert {"scenario:4:veh1", "scenario:3:veh1"} <= set(store.snapshot().agent_ids)
