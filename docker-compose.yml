@@ -27,7 +27,9 @@ services:
       api:
         condition: service_healthy
     command: ["tas", "simulate", "--seconds", "3600", "--seed", "1", "--anomaly-rate", "0.1",
-              "--anomaly-profile", "mixed", "--post", "http://api:8000"]
+              "--anomaly-profile", "mixed", "--post", "http://api:8000",
+              "--source", "compose-scenario"]
     # environment:
     #   TAS_API_TOKEN: "change-me"
+    # a restart posts from t = 0 again: the same --source makes it the next run of this producer
     restart: on-failure

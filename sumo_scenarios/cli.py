@@ -63,6 +63,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--post", metavar="URL", help="stream batches to POST URL/v1/observations")
     p.add_argument("--token", help="bearer token for --post (default: env TAS_API_TOKEN)")
     p.add_argument(
+        "--source",
+        metavar="NAME",
+        help="--post as producer NAME (default: sim-<8 random hex digits>, a new producer on "
+        "every run); the same NAME again starts its next run",
+    )
+    p.add_argument(
         "--vehicles", type=int, default=None, help=f"ring: vehicles on the ring ({d.n_vehicles})"
     )
     p.add_argument(
@@ -142,12 +148,17 @@ def run(args: argparse.Namespace) -> int:
     if not (args.out or args.post):
         print("tas simulate: give --out FILE.jsonl (or '-') and/or --post URL", file=sys.stderr)
         return 2
+    try:
+        source = _source(args.source, "sim")
+    except ValueError as exc:
+        print(f"tas simulate: --source: {exc}", file=sys.stderr)
+        return 2
     from sumo_scenarios.post import ObservationPoster, PostError
     from sumo_scenarios.process import ScenarioCrashed
     from sumo_scenarios.run import simulate_to_files, stream, write_labels
 
     progress = not args.quiet and sys.stderr.isatty()
-    poster = ObservationPoster(args.post, token=args.token) if args.post else None
+    poster = ObservationPoster(args.post, token=args.token, source=source) if args.post else None
     try:
         on_batch = poster.post if poster is not None else None
         if args.out:
@@ -180,7 +191,11 @@ def run(args: argparse.Namespace) -> int:
         if poster is not None:
             poster.close()
     if not args.quiet and stats is not None:
-        posted = f", {poster.accepted} accepted by {args.post}" if poster is not None else ""
+        posted = (
+            f", {poster.accepted} accepted by {args.post} from source {source}"
+            if poster is not None
+            else ""
+        )
         print(
             f"tas simulate: {stats.sim_seconds:g} s simulated in {stats.wall_seconds:.2f} s "
             f"({stats.speedup:.0f}x real time), {stats.vehicles_per_step:.1f} vehicles/step, "
@@ -190,6 +205,13 @@ def run(args: argparse.Namespace) -> int:
             file=sys.stderr,
         )
     return 0
+
+
+def _source(given: str | None, prefix: str) -> str:
+    """The producer name ``--source`` gives, or a fresh one (``prefix-`` and random hex)."""
+    from observations.source import check_source_name, fresh_source
+
+    return fresh_source(prefix) if given is None else check_source_name(given)
 
 
 def _decided_by(config: ScenarioConfig | SumocfgConfig, commanded: int) -> str:

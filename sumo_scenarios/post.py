@@ -2,7 +2,10 @@
 
 Transient failures (connection errors, timeouts, 429, 5xx) are retried with exponential backoff
 (honouring ``Retry-After``); a 413 splits the batch in two; any other 4xx (401 wrong token,
-422 invalid item) is an error that names the status and the service's answer.
+422 invalid item) is an error that names the status and the service's answer. With ``source``
+every batch names its producer (``{"source": NAME, "observations": [...]}``), so the service
+keeps this stream's vehicles apart from every other producer's and starts a new run of it when
+its time goes back (a restart).
 """
 
 from __future__ import annotations
@@ -32,6 +35,7 @@ class ObservationPoster:
         url: str,
         *,
         token: str | None = None,
+        source: str | None = None,
         max_retries: int = 6,
         backoff_s: float = 0.5,
         timeout_s: float = 30.0,
@@ -39,6 +43,7 @@ class ObservationPoster:
         sleep: Callable[[float], None] = time.sleep,
     ) -> None:
         self.endpoint = url.rstrip("/") + "/v1/observations"
+        self.source = source  # the producer's name in every batch; None: the unnamed stream
         token = token if token is not None else os.environ.get(TOKEN_ENV) or None
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self._client = httpx.Client(headers=headers, timeout=timeout_s, transport=transport)
@@ -52,7 +57,9 @@ class ObservationPoster:
         """Post one batch (split on 413); returns the number the service accepted."""
         if not observations:
             return 0
-        body = {"observations": [o.to_dict() for o in observations]}
+        body: dict[str, Any] = {"observations": [o.to_dict() for o in observations]}
+        if self.source is not None:
+            body["source"] = self.source
         response = self._send(body)
         if response.status_code == 413 and len(observations) > 1:
             half = len(observations) // 2

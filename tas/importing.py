@@ -3,8 +3,9 @@
 ``-o FILE.jsonl`` writes them ('-': stdout), ``--labels FILE.json`` the recording's labels
 (agent_id -> anomalous) where it has some, ``--post URL`` replays them into a running service in
 batches of recorded time, at ``--pace`` times real time (default: as fast as the service takes
-them). A bad row stops the import with its file and line; every observation converted before it
-is written (and posted) first.
+them), as producer ``--source NAME`` (default: a new name on every run). A bad row stops the
+import with its file and line; every observation converted before it is written (and posted)
+first.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from typing import IO, Any
 from observations.formats import RECORDED_FORMATS, ImportOptions
 from observations.jsonl import json_line
 from observations.record import Observation
+from observations.source import check_source_name, fresh_source
 
 
 def add_recording_options(p: argparse.ArgumentParser) -> None:
@@ -99,6 +101,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--post", metavar="URL", help="replay into POST URL/v1/observations")
     p.add_argument("--token", help="bearer token for --post (default: env TAS_API_TOKEN)")
     p.add_argument(
+        "--source",
+        metavar="NAME",
+        help="--post as producer NAME (default: FORMAT-<8 random hex digits>, a new producer "
+        "on every run); the same NAME again starts its next run",
+    )
+    p.add_argument(
         "--pace",
         type=float,
         default=None,
@@ -144,7 +152,7 @@ def _pump(
     from observations.replay import paced_batches
     from sumo_scenarios.post import ObservationPoster
 
-    with ObservationPoster(args.post, token=args.token) as poster:
+    with ObservationPoster(args.post, token=args.token, source=args.source) as poster:
         for batch in paced_batches(stream, batch_seconds=args.batch_seconds, pace=args.pace):
             poster.post(batch)
         return poster.accepted
@@ -160,6 +168,13 @@ def run(args: argparse.Namespace) -> int:
         return _fail("give -o FILE.jsonl (or '-') and/or --post URL")
     if args.pace is not None and not args.pace > 0:
         return _fail(f"--pace must be > 0, got {args.pace:g}")
+    if args.post:
+        try:
+            args.source = (
+                fresh_source(args.format) if args.source is None else check_source_name(args.source)
+            )
+        except ValueError as e:
+            return _fail(f"--source: {e}")
     t0 = time.perf_counter()
     labels: dict[str, bool] = {}
     count = [0]
@@ -181,7 +196,8 @@ def run(args: argparse.Namespace) -> int:
     _write_labels(args, labels)
     if not args.quiet:
         agents = len(labels) if labels else None
-        posted = f", {accepted} accepted by {args.post}" if args.post else ""
+        posted = f", {accepted} accepted by {args.post} from source {args.source}"
+        posted = posted if args.post else ""
         where = f" to {args.out}" if args.out and not to_stdout else ""
         who = f" ({agents} labelled agents)" if agents else ""
         print(

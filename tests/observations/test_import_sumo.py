@@ -160,6 +160,8 @@ def test_import_post_replays_into_the_real_service(run: Path, tmp_path: Path) ->
             "tok",
             "--batch-seconds",
             "10",
+            "--source",
+            "replay",
             "-o",
             str(tmp_path / "obs.jsonl"),
         ]
@@ -170,6 +172,7 @@ def test_import_post_replays_into_the_real_service(run: Path, tmp_path: Path) ->
         reward = client.get("/v1/reward").json()
         agents = client.get("/v1/agents", params={"limit": 1000}).json()["agents"]
     assert reward["window"]["agents"] == len({a["agent_id"] for a in agents}) > 20
-    assert n_obs > 5000 and {a["agent_id"] for a in agents} <= {
+    assert {(a["source"], a["run"]) for a in agents} == {("replay", 1)}  # the producer's run
+    assert n_obs > 5000 and {a["agent_id"].removeprefix("replay:1:") for a in agents} <= {
         o.agent_id for o in read_fcd(run / "fcd.xml")
     }

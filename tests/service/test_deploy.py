@@ -36,6 +36,8 @@ def test_services_and_their_commands_are_real_tas_commands(compose: dict[str, An
     assert sim.command == "simulate"
     post = sim.post
     assert post == f"http://api:{api.port}", "the scenario must post to the api service's port"
+    # restarted on failure, it posts from t = 0 again: one fixed name makes that its next run
+    assert services["scenario"]["restart"] == "on-failure" and sim.source
 
 
 def test_api_port_healthcheck_and_dependency(compose: dict[str, Any]) -> None:
