@@ -59,7 +59,7 @@ def test_every_method_against_a_live_service(live: Client, short_run: Run) -> No
 
     everyone = c.agents()
     assert everyone.total == len(everyone) == reward.window.agents
-    assert set(short_run.labels) <= set(everyone.ids)
+    assert {"short-run:1:" + a for a in short_run.labels} <= set(everyone.ids)  # NAME:RUN:ID
     for a in everyone:
         assert a.flagged is (a.score > everyone.threshold)
         assert set(a.reward) == set(a.visited_states) <= set(reward.states)

@@ -42,7 +42,10 @@ def test_my_producer(tas_service):
     reward = tas_service.wait_for_solve()
     assert reward.solve.status == "optimal"
     flagged = tas_service.anomalies()
-    assert flagged.ids and set(flagged.ids) <= {{o["agent_id"] for o in observations}}
+    # a named producer's vehicles are answered as NAME:RUN:ID
+    assert flagged.ids and set(flagged.ids) <= {{
+        "my-producer:1:" + o["agent_id"] for o in observations
+    }}
 
 
 def test_a_body_that_raises(tas_service):
