@@ -23,6 +23,7 @@ COPY detection ./detection
 COPY service ./service
 COPY experiments ./experiments
 COPY tas ./tas
+COPY traffic_anomaly ./traffic_anomaly
 RUN pip install .
 
 RUN useradd --create-home --uid 10001 tas

@@ -158,7 +158,7 @@ def test_the_detector_ignores_positions(tmp_path: Path, traffic: list[Observatio
         assert worker.run_once().status == "optimal"
         res = worker.state.result
         assert res is not None
-        online.append(
-            (res.r0, res.threshold, [a.to_dict(res.states) for a in res.agents], res.window)
-        )
+        # the window as the solve saw it; taken_at is the wall time it was read, not its data
+        window = dataclasses.replace(res.window, taken_at=None)
+        online.append((res.r0, res.threshold, [a.to_dict(res.states) for a in res.agents], window))
     assert online[0] == online[1]
