@@ -3,10 +3,13 @@ one agent going back is refused, and the runs survive a restart from the databas
 
 from __future__ import annotations
 
+import contextlib
 import sqlite3
 from pathlib import Path
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from observations.record import Observation
 from observations.source import check_source_name, fresh_source, is_source
@@ -224,3 +227,46 @@ def test_keys_split_back_into_producer_run_and_id() -> None:
     assert split_key("cam:0:veh7") == (None, None, "cam:0:veh7")  # runs count from 1
     a, b = fresh_source("sim"), fresh_source("sim")
     assert a != b and is_source(a) and a.startswith("sim-")
+
+
+_PRODUCERS = st.sampled_from([None, "a", "b", "c"])
+_BATCH = st.tuples(
+    _PRODUCERS,
+    st.sampled_from([0.0, 5.0, 20.0, 100.0]),  # [s] the batch's start: restarts and resumptions
+    st.integers(1, 6),  # vehicles
+    st.integers(1, 4),  # seconds
+)
+
+
+@settings(max_examples=40, deadline=None, database=None)
+@given(batches=st.lists(_BATCH, min_size=1, max_size=25))
+def test_runs_and_their_counts_hold_for_any_sequence_of_batches(
+    batches: list[tuple[str | None, float, int, int]], tmp_path_factory: pytest.TempPathFactory
+) -> None:
+    """Whatever producers post and restart: an agent's samples only go forward in time, the
+    counts of producers and runs are those of the window's agents, and a restart from the
+    database rebuilds the window, the runs and the counts."""
+    path = tmp_path_factory.mktemp("db") / "db.sqlite3"
+    db = ObservationLog(path, synchronous="NORMAL")
+    store = TrajectoryStore(Discretization(), 60.0, max_skew_s=SKEW_S, clock_quorum=1, journal=db)
+    for source, t0, vehicles, seconds in batches:
+        with contextlib.suppress(BatchError):  # the unnamed stream going back: refused
+            store.add(_traffic(t0, seconds, vehicles), source=source)
+    snap = store.snapshot()
+    runs = {split_key(a)[:2] for a in snap.agent_ids}
+    assert store.producer_counts() == (len({s for s, _ in runs}), len(runs))
+    for key in snap.agent_ids:
+        t = [s[0] for s in store.agent_samples(key)]
+        assert t == sorted(set(t))
+        source, run, _ = split_key(key)
+        if source is not None:
+            current = store.run_of(source)
+            assert current is not None and run is not None and run <= current.run
+    db.close()
+    db = ObservationLog(path)
+    again = TrajectoryStore(Discretization(), 60.0, max_skew_s=SKEW_S, clock_quorum=1)
+    restore(again, db)
+    db.close()
+    assert set(again.snapshot().agent_ids) == set(snap.agent_ids)
+    assert again.producer_counts() == store.producer_counts()
+    assert all(again.run_of(s) == store.run_of(s) for s in ("a", "b", "c"))
