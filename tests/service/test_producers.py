@@ -80,6 +80,16 @@ def test_two_producers_with_the_same_ids_are_kept_apart() -> None:
     assert store.producer_counts() == (2, 2)
 
 
+def test_the_live_pages_positions_name_the_producers_agents() -> None:
+    store = _store()
+    at = [Observation(f"veh{i}", 0.0, 30.0, 0, x=float(i), y=0.0) for i in range(3)]
+    store.add(at, source="north")
+    store.add(at, source="south")
+    assert sorted(p.agent_id for p in store.positions()) == [
+        f"{s}:1:veh{i}" for s in ("north", "south") for i in range(3)
+    ]
+
+
 def test_a_restart_opens_the_next_run_after_the_clock() -> None:
     store = _store()
     store.add(_traffic(0.0, 30), source="sim")

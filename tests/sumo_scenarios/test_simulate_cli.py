@@ -27,7 +27,7 @@ def tas_simulate(*argv: str) -> int:
 @pytest.fixture
 def service() -> Iterator[dict[str, Any]]:
     """A stand-in for POST /v1/observations that wants a token and fails its first request."""
-    state: dict[str, Any] = {"bodies": [], "auth": [], "calls": 0}
+    state: dict[str, Any] = {"bodies": [], "sources": [], "auth": [], "calls": 0}
 
     class Handler(BaseHTTPRequestHandler):
         def do_POST(self) -> None:  # noqa: N802 (http.server's name)
@@ -43,6 +43,7 @@ def service() -> Iterator[dict[str, Any]]:
             else:
                 items = json.loads(body)["observations"]
                 state["bodies"].append(items)
+                state["sources"].append(json.loads(body).get("source"))
                 code, answer = 202, {"accepted": len(items)}
             data = json.dumps(answer).encode()
             self.send_response(code)
@@ -103,6 +104,13 @@ def test_out_labels_and_post(
     assert len(lab) == 30 and sum(lab.values()) == 6
     err = capsys.readouterr().err
     assert "real time" in err and "900 accepted" in err
+    (source,) = set(service["sources"])  # one producer, named for this run
+    assert source.startswith("sim-") and f"from source {source}" in err
+
+
+def test_a_bad_source_is_an_error_naming_the_option(capsys: pytest.CaptureFixture[str]) -> None:
+    assert tas_simulate("--post", "http://127.0.0.1:9", "--source", "two words") == 2
+    assert "--source: must be 1-64 letters" in capsys.readouterr().err
 
 
 @pytest.mark.sumo

@@ -79,7 +79,7 @@ def test_a_missing_file_and_no_output_are_errors(
 @pytest.fixture
 def service() -> Iterator[dict[str, Any]]:
     """A stand-in for POST /v1/observations that wants a token."""
-    state: dict[str, Any] = {"bodies": []}
+    state: dict[str, Any] = {"bodies": [], "sources": []}
 
     class Handler(BaseHTTPRequestHandler):
         def do_POST(self) -> None:  # noqa: N802 (http.server's name)
@@ -87,6 +87,7 @@ def service() -> Iterator[dict[str, Any]]:
             ok = self.headers.get("Authorization") == "Bearer tok"
             if ok:
                 state["bodies"].append(body["observations"])
+                state["sources"].append(body.get("source"))
             data = json.dumps({"accepted": len(body["observations"])} if ok else {}).encode()
             self.send_response(202 if ok else 401)
             self.send_header("Content-Type", "application/json")
@@ -129,6 +130,19 @@ def test_post_replays_the_recording_in_time_order(
     assert len(bodies) == 3  # 3 s of recording at 10 Hz, one batch a recorded second
     times = [o["t"] for b in bodies for o in b]
     assert times == sorted(times) and len(times) == 90
+    (source,) = set(service["sources"])  # one producer, named for this run
+    assert source.startswith("ngsim-")
+    assert tas([*argv, "--source", "us101-a"]) == 0
+    assert service["sources"][-1] == "us101-a"
+
+
+def test_a_bad_source_is_refused_before_anything_is_read(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    src = _ngsim(tmp_path / "us101.csv")
+    argv = ["import", "ngsim", str(src), "--post", "http://127.0.0.1:9", "--source", "a:b"]
+    assert tas(argv) == 2
+    assert "--source: must be 1-64 letters" in capsys.readouterr().err
 
 
 def test_detect_reads_a_recording_and_names_its_bad_line(
