@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import os
 import sys
 from typing import Any
@@ -153,14 +154,20 @@ def run(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"tas simulate: --source: {exc}", file=sys.stderr)
         return 2
-    from sumo_scenarios.post import ObservationPoster, PostError
     from sumo_scenarios.process import ScenarioCrashed
     from sumo_scenarios.run import simulate_to_files, stream, write_labels
+    from traffic_anomaly.client import Client, token_from_env
+    from traffic_anomaly.errors import ServiceError
 
     progress = not args.quiet and sys.stderr.isatty()
-    poster = ObservationPoster(args.post, token=args.token, source=source) if args.post else None
+    # the one path to the service: traffic_anomaly's client (batches, retries, 413 splits)
+    client = Client(args.post, token_from_env(args.token)) if args.post else None
     try:
-        on_batch = poster.post if poster is not None else None
+        on_batch = (
+            functools.partial(client.post_observations, source=source)
+            if client is not None
+            else None
+        )
         if args.out:
             stats = simulate_to_files(
                 config,
@@ -181,19 +188,22 @@ def run(args: argparse.Namespace) -> int:
     except BrokenPipeError:  # the reader of stdout went away (`| head`): stop quietly
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 0
-    except (ScenarioCrashed, PostError, OSError) as exc:
+    except ServiceError as exc:
+        print(f"tas simulate: {args.post}: {exc}", file=sys.stderr)
+        return 1
+    except (ScenarioCrashed, OSError) as exc:
         print(f"tas simulate: {exc}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         print("tas simulate: interrupted", file=sys.stderr)
         return 130
     finally:
-        if poster is not None:
-            poster.close()
+        if client is not None:
+            client.close()
     if not args.quiet and stats is not None:
         posted = (
-            f", {poster.accepted} accepted by {args.post} from source {source}"
-            if poster is not None
+            f", {client.accepted} accepted by {args.post} from source {source}"
+            if client is not None
             else ""
         )
         print(

@@ -150,19 +150,20 @@ def _pump(
             pass
         return 0
     from observations.replay import paced_batches
-    from sumo_scenarios.post import ObservationPoster
+    from traffic_anomaly.client import Client, token_from_env
 
-    with ObservationPoster(args.post, token=args.token, source=args.source) as poster:
+    # the one path to the service: traffic_anomaly's client (batches, retries, 413 splits)
+    with Client(args.post, token_from_env(args.token)) as client:
         for batch in paced_batches(stream, batch_seconds=args.batch_seconds, pace=args.pace):
-            poster.post(batch)
-        return poster.accepted
+            client.post_observations(batch, source=args.source)
+        return client.accepted
 
 
 def run(args: argparse.Namespace) -> int:
     """Run `tas import`; returns the exit code."""
     from observations.formats import read_recording
     from observations.recorded import RecordingError
-    from sumo_scenarios.post import PostError
+    from traffic_anomaly.errors import ServiceError
 
     if not (args.out or args.post):
         return _fail("give -o FILE.jsonl (or '-') and/or --post URL")
@@ -188,11 +189,12 @@ def run(args: argparse.Namespace) -> int:
         return 0
     except FileNotFoundError as e:
         return _fail(f"{e.filename}: {e.strerror}")
-    except (RecordingError, PostError, ValueError, OSError) as e:
+    except (RecordingError, ServiceError, ValueError, OSError) as e:
         where = "on stdout" if to_stdout else f"in {args.out}"
         kept = f"; the {count[0]} observations before it are {where}" if args.out else ""
         _write_labels(args, labels)
-        return _fail(f"{e}{kept}", 1)
+        what = f"{args.post}: {e}" if isinstance(e, ServiceError) else str(e)
+        return _fail(f"{what}{kept}", 1)
     _write_labels(args, labels)
     if not args.quiet:
         agents = len(labels) if labels else None

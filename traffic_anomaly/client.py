@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import asyncio
 import datetime as dt
+import os
 import time
 from collections.abc import Iterable, Mapping
 from types import TracebackType
@@ -33,6 +34,13 @@ from traffic_anomaly.errors import (
 from traffic_anomaly.responses import Agent, Agents, Health, Reward, Scenario, Solve
 
 Observations = Iterable[Observation | Mapping[str, Any]] | Any  # Any: a pandas DataFrame
+TOKEN_ENV = "TAS_API_TOKEN"
+
+
+def token_from_env(token: str | None = None) -> str | None:
+    """``token``, or else the environment's ``TAS_API_TOKEN`` (unset or empty: none): the rule
+    of the posting tools' ``--token``. ``Client`` itself reads no environment."""
+    return token if token is not None else os.environ.get(TOKEN_ENV) or None
 
 
 class _Base:

@@ -229,3 +229,23 @@ def test_a_dataframes_rows_are_posted_as_observations() -> None:
     first, second = json.loads(seen[0].content)["observations"]
     assert first == OBS[0].to_dict()
     assert second == dict(OBS[1].to_dict(), leader_id=None, leader_speed=None, gap=None)
+
+
+def test_the_tools_token_rule(monkeypatch: pytest.MonkeyPatch) -> None:
+    from traffic_anomaly.client import token_from_env
+
+    monkeypatch.delenv("TAS_API_TOKEN", raising=False)
+    assert token_from_env() is None and token_from_env("given") == "given"
+    monkeypatch.setenv("TAS_API_TOKEN", "")
+    assert token_from_env() is None  # empty: none
+    monkeypatch.setenv("TAS_API_TOKEN", "from-env")
+    assert token_from_env() == "from-env" and token_from_env("given") == "given"
+    got: list[str] = []
+
+    def handler(request: httpx.Request) -> httpx.Response:
+        got.append(request.headers.get("Authorization", ""))
+        return httpx.Response(202, json={"accepted": 10})
+
+    with make(handler) as c:  # the client reads no environment
+        c.post_observations(OBS)
+    assert got == [""]
