@@ -372,8 +372,9 @@ def run(
     n_vehicles: int = 60,
 ) -> HighwayRun:
     """``record`` with the roster and the run's bookkeeping (crashes, vehicles on the road)."""
-    if anomaly_kind not in (*KINDS, PAPER_KIND):
-        raise ValueError(f"anomaly_kind must be one of {(*KINDS, PAPER_KIND)}, got {anomaly_kind!r}")
+    kinds = (*KINDS, PAPER_KIND)
+    if anomaly_kind not in kinds:
+        raise ValueError(f"anomaly_kind must be one of {kinds}, got {anomaly_kind!r}")
     if not 0.0 <= anomaly_rate <= 1.0:
         raise ValueError(f"anomaly_rate must be in [0, 1], got {anomaly_rate}")
     if not seconds > 0 or n_vehicles < 1:
