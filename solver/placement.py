@@ -22,7 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy import sparse
 
-from solver.subproblems import BatchResult, BlockSource, Index, SubproblemBatch
+from solver.subproblems import BatchResult, BlockSource, Index, SubproblemBatch, spans
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
@@ -139,16 +139,7 @@ def batch_key(fingerprints: tuple[bytes, ...], blocks: Sequence[int], penalty: f
     return h.digest()
 
 
-def _spans(starts: IntArray, blocks: IntArray) -> tuple[IntArray, IntArray]:
-    """The indices of the ranges ``starts[k]:starts[k+1]`` of ``blocks`` (concatenated), and
-    each one's position in ``blocks``."""
-    lo, n = starts[blocks], np.diff(starts)[blocks]
-    first = np.cumsum(n) - n  # where each block's span begins in the output
-    idx = np.repeat(lo - first, n) + np.arange(int(n.sum()))
-    return idx.astype(np.int64), np.repeat(np.arange(blocks.size), n).astype(np.int64)
-
-
 def block_columns(split: Index, order: IntArray) -> IntArray:
     """The program columns of the blocks ``order``'s columns, concatenated (the order in which
     the batches of ``order`` hold them, artificials left out)."""
-    return split.col_order[_spans(split.col_starts, order)[0]]
+    return split.col_order[spans(split.col_starts, order)[0]]

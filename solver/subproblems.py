@@ -297,12 +297,14 @@ def sub_program(lp: LinearProgram, idx: IntArray) -> LinearProgram:
 
 class BlockSource:
     """A program's ``Index`` and, on demand, batches of its blocks (``batches``): built from a
-    program of just those blocks, so blocks whose batches are held cost nothing."""
+    program of just those blocks (blocks whose batches are held cost nothing), or, for most of
+    the program's blocks, cut from the program itself."""
 
     def __init__(self, lp: LinearProgram, penalty: float) -> None:
         self.lp = lp
         self.penalty = penalty
         self.index = index_of(lp)
+        self._split: Split | None = None
 
     @property
     def fingerprints(self) -> tuple[bytes, ...]:
@@ -313,9 +315,11 @@ class BlockSource:
         if not groups:
             return []
         idx = np.concatenate([np.asarray(g, dtype=np.int64) for g in groups])
-        K = self.lp.layout.K
-        same = idx.size == K and np.array_equal(idx, np.arange(K))
-        split = split_program(self.lp if same else sub_program(self.lp, idx), self.penalty)
+        if 2 * idx.size >= self.lp.layout.K:  # most of the program: cut it whole, once
+            if self._split is None:
+                self._split = split_program(self.lp, self.penalty)
+            return [batch_of_blocks(self._split, np.asarray(g, dtype=np.int64)) for g in groups]
+        split = split_program(sub_program(self.lp, idx), self.penalty)
         out, at = [], 0
         for g in groups:
             out.append(batch_of(split, at, at + len(g)))
@@ -357,6 +361,38 @@ def batch_of(split: Split, k0: int, k1: int) -> SubproblemBatch:
         col_block=blk_cols.astype(np.int64),
         artificial=cols >= nb,
         n_blocks=k1 - k0,
+    )
+
+
+def spans(starts: IntArray, blocks: IntArray) -> tuple[IntArray, IntArray]:
+    """The indices of the ranges ``starts[k]:starts[k+1]`` of ``blocks`` (concatenated), and
+    each one's position in ``blocks``."""
+    lo, n = starts[blocks], np.diff(starts)[blocks]
+    first = np.cumsum(n) - n  # where each block's span begins in the output
+    idx = np.repeat(lo - first, n) + np.arange(int(n.sum()))
+    return idx.astype(np.int64), np.repeat(np.arange(blocks.size), n).astype(np.int64)
+
+
+def batch_of_blocks(split: Split, blocks: IntArray) -> SubproblemBatch:
+    """Blocks ``blocks`` (any order) as one block-diagonal LP, as ``batch_of`` makes of a
+    range (the same batch for ``blocks = arange(k0, k1)``)."""
+    rows, row_block = spans(split.row_starts, blocks)
+    cols, col_block = spans(split.col_starts, blocks)
+    arts, art_block = spans(split.art_starts, blocks)
+    nb = split.n_block_cols
+    allcols = np.concatenate([cols, nb + arts])
+    return SubproblemBatch(
+        c=split.c[allcols],
+        A=sparse.csc_array(split.A[rows][:, allcols]),
+        G=sparse.csr_array(split.G[rows]),
+        row_lower=split.row_lower[rows],
+        row_upper=split.row_upper[rows],
+        col_lower=split.col_lower[allcols],
+        col_upper=split.col_upper[allcols],
+        row_block=row_block,
+        col_block=np.concatenate([col_block, art_block]),
+        artificial=allcols >= nb,
+        n_blocks=int(blocks.size),
     )
 
 

@@ -7,7 +7,14 @@ import numpy as np
 from test_decompose import _pool, _program
 
 from solver.placement import batch_key, block_columns, plan, trim, trim_basis
-from solver.subproblems import BlockSource, SubproblemBatch, batch_of, solve_batch, split_program
+from solver.subproblems import (
+    BlockSource,
+    SubproblemBatch,
+    batch_of,
+    batch_of_blocks,
+    solve_batch,
+    split_program,
+)
 
 
 def _same(a: SubproblemBatch, b: SubproblemBatch) -> None:
@@ -36,6 +43,11 @@ def test_blocks_in_any_order_make_the_batch_of_their_range_and_trim_to_a_subset(
     kept = np.array([True, False, True, True, False, True])
     whole, part = source.batches([blocks.tolist(), blocks[kept].tolist()])
     _same(trim(whole, kept), part)
+    K = lp.layout.K  # most blocks at once: cut from the program itself, the same batches
+    rest = [k for k in range(K) if k not in set(blocks.tolist())]
+    many = source.batches([blocks.tolist(), rest])
+    _same(many[0], whole)
+    _same(many[1], batch_of_blocks(split, np.asarray(rest)))
     cols = block_columns(split, blocks)  # where the batch's own columns sit in the program
     assert cols.size == np.count_nonzero(~whole.artificial)
     y = np.zeros(split.shared.size)
