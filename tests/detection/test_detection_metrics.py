@@ -135,6 +135,8 @@ def test_label_scores_counts_the_labelled_agents_only() -> None:
         "precision": 0.5,
         "recall": 0.5,
         "f1": 0.5,
+        "auc": 0.5,  # a over c and e, b over neither
     }
     none = label_scores(det, {})
     assert none["labelled"] == 0 and none["precision"] is None and none["f1"] is None
+    assert none["auc"] is None
