@@ -9,6 +9,7 @@ policies still merge into one block, the table says how many blocks remain). Per
 - ``one piece (IPM)``: HiGHS's interior point with crossover on the whole program, cold, as
   ``solver.highs`` runs it below 100 blocks (``solver="ipm"``): on the drivers (``cold``), on
   the churned drivers with P held (``warm``'s program) and with P re-estimated (``refresh``'s);
+  from 2000 drivers on only the first (its limit ``--ipm-limit``; it takes many minutes);
 - ``service, threads`` and ``service, Ray``: the service's detector (``warm_start=True``,
   ``solver="auto"``: the decomposition, ``solver.decompose``, from 100 blocks on; the table's
   ``solver`` says which ran), its batches on this process's threads (one per core) or on the
@@ -127,9 +128,10 @@ def child(N: int, method: str, time_limit: float, address: str | None) -> dict[s
     first = pool.inputs(np.arange(len(pool) - 100, len(pool)))  # 100 drivers not among them
     fit(JointIRLDetector(**kw, placement=placement), first)  # imports and first use
     out: dict[str, Any] = {}
-    if method == "ipm":
+    if method == "ipm":  # from 2000 drivers on the cold program only (minutes each)
         one = {**kw, "solver": "ipm", "warm_start": False}
-        for name, inp in (("cold", base), ("warm", held), ("refresh", churned)):
+        programs = (("cold", base), ("warm", held), ("refresh", churned))
+        for name, inp in programs[: 1 if N >= 2000 else 3]:
             out[name] = fit(JointIRLDetector(**one), inp)
     else:
         det = JointIRLDetector(**kw, placement=placement)
