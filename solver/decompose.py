@@ -169,7 +169,7 @@ class BendersSolver:
     SAMPLE_MIN = 10
     KEEP_LAST = 8  # cuts kept per fingerprint beyond the binding ones
     SERIOUS = 0.1  # share of the predicted decrease a new centre must reach
-    SAMPLE_GAP = 0.0  # the sample's own gap (its point only starts the full solve)
+    SAMPLE_GAP = 1e-2  # the sample's own gap: its point only starts the full solve
     TRUST_START = 0.05  # the trust region's first half-width, a share of each y's range
 
     def __init__(
@@ -502,6 +502,8 @@ class BendersSolver:
             run.master.add_cuts(js, aj[js], gj[js], ids)
             if not self._master_step(run, deadline - time.perf_counter()):
                 return
+            if np.isfinite(run.ub) and run.ub - run.lb <= self.gap * max(abs(run.ub), 1.0):
+                return  # the new cuts lifted the bound to the best point: nothing to evaluate
 
     def _prune(self, master: Master, keys: list[bytes]) -> None:
         """Keep, per fingerprint of this program, the cuts binding at the master's optimum and

@@ -108,8 +108,11 @@ class SolveWorker:
         with self._solve_lock:
             snap = self.store.snapshot()
             st = self.state
-            if not force and st.last_solve is not None and snap.version == self._solved_version:
-                return st.last_solve
+            if st.last_solve is not None and snap.version == self._solved_version:
+                if not force:
+                    return st.last_solve
+                if st.last_solve.info is not None and not st.stale:
+                    return self._unchanged(st.last_solve, snap)
             # how long the window's newest data had waited when this solve took it (the loop
             # starts the next solve that much earlier)
             arrived = snap.end_arrived
@@ -126,6 +129,28 @@ class SolveWorker:
             self._solved_version = snap.version  # the loop waits for new data
             self._publish(st.result, summary, True, reason, snap)
             return summary
+
+    def _unchanged(self, last: SolveSummary, snap: StoreSnapshot) -> SolveSummary:
+        """A solve of a window that has not changed since the answer served (the same
+        snapshot version, an optimal solve): that answer stands; nothing is fitted again and
+        nothing republished (the served answer and its bodies are already this window's)."""
+        assert last.info is not None
+        info = dataclasses.replace(
+            last.info,
+            seconds=0.0,
+            iterations=0,
+            warm_start=True,
+            rounds=0,
+            master_seconds=0.0,
+            subproblem_seconds=0.0,
+            transfer_seconds=0.0,
+            retried_batches=0,
+            cached=True,
+        )
+        summary = SolveSummary.of(info, 0.0, snap.n_transitions)
+        if self.metrics is not None:
+            self.metrics.solves.labels(start="warm", status=summary.status).inc()
+        return summary
 
     def _solve(self, snap: StoreSnapshot, agents: AgentData) -> SolveSummary:
         from solver import SolveFailedError

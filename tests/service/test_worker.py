@@ -57,6 +57,21 @@ def test_warm_resolve_matches_a_cold_solve_and_reuses_the_basis(
     assert res is not None and res.solve == warm and res.agent("late") is not None
 
 
+def test_a_window_unchanged_since_its_answer_is_not_solved_again(
+    store: TrajectoryStore, rng: np.random.Generator
+) -> None:
+    worker = SolveWorker(store, _settings(warm_start=True))
+    first = worker.run_once()
+    served, solves = worker.state.result, worker.state.solves
+    again = worker.run_once()  # forced, as POST /v1/solve: nothing came in since
+    assert again.status == "optimal" and again.info is not None and again.info.cached
+    assert again.iterations == 0 and again.objective == first.objective
+    assert worker.state.result is served and worker.state.solves == solves
+    store.add(drive("late", "normal", 150.0, 30, rng))
+    third = worker.run_once()
+    assert third.info is not None and not third.info.cached and third.agents == first.agents + 1
+
+
 def test_the_model_is_held_between_refreshes_and_re_estimated_after(
     store: TrajectoryStore, rng: np.random.Generator
 ) -> None:
