@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy import sparse
 
 from solver.placement import batch_key, plan, trim, trim_basis
 from solver.subproblems import BatchResult, BlockSource, SubproblemBatch, _bounds_at, _cuts, _handle
@@ -100,7 +101,7 @@ class WarmBatch:
         if res.iterations > b.n_blocks:
             return lo, hi
         if self._A is None:
-            self._A = b.A.tocsr()
+            self._A = sparse.csr_array(b.A)
         if self._basic is None:
             status, basic = self.handle._h.getBasicVariables()  # noqa: SLF001 - its own handle
             if int(status) < 0:

@@ -303,7 +303,8 @@ class LPHandle:
     """One LP kept in a ``Highs`` object, for the decomposition (``solver.decompose``): a re-run
     after changed row bounds or added rows hot-starts dual simplex from the kept basis.
 
-    min c^T x s.t. row_lower <= A x <= row_upper, col_lower <= x <= col_upper; ``A`` CSC.
+    min c^T x s.t. row_lower <= A x <= row_upper, col_lower <= x <= col_upper; ``A`` CSC, or
+    CSR (passed row-wise).
     """
 
     def __init__(
@@ -323,7 +324,7 @@ class LPHandle:
             n_col,
             n_row,
             int(A.nnz),
-            1,
+            2 if A.format == "csr" else 1,  # MatrixFormat kRowwise / kColwise
             1,
             0.0,
             np.ascontiguousarray(c, dtype=np.float64),

@@ -112,7 +112,7 @@ def trim(batch: SubproblemBatch, kept: BoolArray) -> SubproblemBatch:
     new_id = np.cumsum(kept) - 1
     return SubproblemBatch(
         c=batch.c[cols],
-        A=sparse.csc_array(batch.A[rows][:, cols]),
+        A=sparse.csr_array(batch.A[rows][:, cols]),
         G=sparse.csr_array(batch.G[rows]),
         row_lower=batch.row_lower[rows],
         row_upper=batch.row_upper[rows],

@@ -85,15 +85,19 @@ class BatchActor:
 
     def solve(
         self, y: FloatArray, keys: list[bytes]
-    ) -> tuple[list[BatchResult], list[bytes], float, float]:
-        """The batches ``keys`` at y: (results, [], seconds solving, CPU seconds); or ([],
-        the keys it does not hold, 0, 0) when some are missing (a restarted actor holds none)."""
+    ) -> tuple[list[BatchResult], list[bytes], float, float, int]:
+        """The batches ``keys`` at y: (results, [], seconds solving, CPU seconds, HiGHS
+        runs); or ([], the keys it does not hold, 0, 0, 0) when some are missing (a restarted
+        actor holds none)."""
         missing = [k for k in keys if k not in self._held]
         if missing:
-            return [], missing, 0.0, 0.0
+            return [], missing, 0.0, 0.0, 0
         t0, c0 = time.perf_counter(), time.process_time()
-        out = [self._held[key].solve(y) for key in keys]
-        return out, [], time.perf_counter() - t0, time.process_time() - c0
+        held = [self._held[key] for key in keys]
+        runs = sum(w.calls for w in held)
+        out = [w.solve(y) for w in held]
+        runs = sum(w.calls for w in held) - runs
+        return out, [], time.perf_counter() - t0, time.process_time() - c0, runs
 
     def bases(self, keys: list[bytes]) -> list[Basis | None]:
         """The last bases of the batches ``keys`` (None for one not held or without)."""
@@ -210,6 +214,8 @@ class RayBatches:
         self._synced = False
         self.transfer_s = 0.0
         self.cpu_s = 0.0  # the actors' CPU seconds solving
+        self.calls = 0  # HiGHS runs on the actors
+        self.skipped = 0  # batch answers without a run
         self.retried = 0
         self.shipped = 0
 
@@ -278,13 +284,17 @@ class RayBatches:
                 self._p.actors[a].solve.remote(y, [self.keys[i] for i in pending[a]]) for a in order
             ]
             again: dict[int, list[int]] = {}
-            for a, (res, missing, seconds, cpu) in zip(order, _get(refs, "a round"), strict=True):
+            for a, (res, missing, seconds, cpu, runs) in zip(
+                order, _get(refs, "a round"), strict=True
+            ):
                 if missing:
                     again[a] = pending[a]
                     self._resend(a, set(missing))
                     continue
                 computing = max(computing, float(seconds))
                 self.cpu_s += float(cpu)
+                self.calls += int(runs)
+                self.skipped += len(res) - int(runs)
                 for i, r in zip(pending[a], res, strict=True):
                     out[i] = r
             if not again:

@@ -42,7 +42,7 @@ class SubproblemBatch:
     """
 
     c: FloatArray
-    A: sparse.csc_array
+    A: sparse.csr_array  # CSR (HiGHS takes it row-wise)
     G: sparse.csr_array
     row_lower: FloatArray
     row_upper: FloatArray
@@ -233,13 +233,25 @@ def _shared_rows(lp: LinearProgram) -> IntArray:
 
 
 def split_program(lp: LinearProgram, penalty: float) -> Split:
-    """Cut ``lp`` into the master's rows and the blocks' subproblems (see ``Split``)."""
+    """Cut ``lp`` into the master's rows and the blocks' subproblems (see ``Split``), from the
+    program's entries (its matrix is not assembled)."""
     K = lp.layout.K
     index = index_of(lp)
     row_fams = {f: s for f, s in lp.rows.starts.items() if f not in SHARED_ROW_FAMILIES}
     row_order, row_starts = _group(row_fams, K)
     col_order, col_starts = index.col_order, index.col_starts
-    Ar = lp.A.tocsr()[row_order]
+    shared = index.shared
+    nr, nb, ns = int(row_order.size), int(col_order.size), int(shared.size)
+    rowpos = np.full(lp.row_lower.size, -1, dtype=np.int64)
+    rowpos[row_order] = np.arange(nr)
+    colpos = np.full(lp.layout.n_cols, -1, dtype=np.int64)
+    colpos[col_order] = np.arange(nb)
+    colpos[shared] = -2 - np.arange(ns)  # shared column j: -2 - j
+    rows, cols, vals = lp.entries
+    r = rowpos[rows]
+    mine = r >= 0  # the block rows' entries (the shared rows are the master's)
+    r, c, v = r[mine], colpos[cols[mine]], vals[mine]
+    own = c >= 0
     weight = lp.weights / lp.weights.sum()  # (K,) w_k / N
     blk_of_col = np.repeat(np.arange(K), np.diff(col_starts))
     blk_of_row = np.repeat(np.arange(K), np.diff(row_starts))
@@ -253,16 +265,24 @@ def split_program(lp: LinearProgram, penalty: float) -> Split:
     el = elastic[row_order]
     r_lo = np.flatnonzero(el & np.isfinite(lo))
     r_hi = np.flatnonzero(el & np.isfinite(hi))
-    art_rows = np.concatenate([r_lo, r_hi])
-    art_col = np.concatenate([2 * blk_of_row[r_lo], 2 * blk_of_row[r_hi] + 1])
-    art_sign = np.concatenate([np.ones(r_lo.size), -np.ones(r_hi.size)])
     n_art = 2 * K
     art_starts = 2 * np.arange(K + 1)
-    A_art = sparse.csr_array((art_sign, (art_rows, art_col)), shape=(row_order.size, n_art))
-    A = sparse.hstack([Ar[:, col_order], A_art], format="csr")
-    c = np.concatenate([lp.c[col_order] / weight[blk_of_col], np.full(n_art, penalty)])
+    A = sparse.csr_array(
+        (
+            np.concatenate([v[own], np.ones(r_lo.size), -np.ones(r_hi.size)]),
+            (
+                np.concatenate([r[own], r_lo, r_hi]),
+                np.concatenate([c[own], nb + 2 * blk_of_row[r_lo], nb + 2 * blk_of_row[r_hi] + 1]),
+            ),
+        ),
+        shape=(nr, nb + n_art),
+    )
+    A.sum_duplicates()  # canonical (sorted) rows; the entries have no duplicates
+    G = sparse.csr_array((v[~own], (r[~own], -2 - c[~own])), shape=(nr, ns))
+    G.sum_duplicates()
+    cost = np.concatenate([lp.c[col_order] / weight[blk_of_col], np.full(n_art, penalty)])
     return Split(
-        shared=index.shared,
+        shared=shared,
         col_order=col_order,
         col_starts=col_starts,
         master_A=index.master_A,
@@ -271,9 +291,9 @@ def split_program(lp: LinearProgram, penalty: float) -> Split:
         fingerprints=index.fingerprints,
         structure=index.structure,
         row_order=row_order,
-        A=sparse.csr_array(A),
-        G=sparse.csr_array(Ar[:, index.shared]),
-        c=c,
+        A=A,
+        G=G,
+        c=cost,
         row_lower=lo,
         row_upper=hi,
         col_lower=np.concatenate([lp.col_lower[col_order], np.zeros(n_art)]),
@@ -329,39 +349,7 @@ class BlockSource:
 
 def batch_of(split: Split, k0: int, k1: int) -> SubproblemBatch:
     """Blocks k0..k1-1 as one block-diagonal LP."""
-    r0, r1 = int(split.row_starts[k0]), int(split.row_starts[k1])
-    nb = split.n_block_cols
-    cols = np.concatenate(
-        [
-            np.arange(split.col_starts[k0], split.col_starts[k1]),
-            nb + np.arange(split.art_starts[k0], split.art_starts[k1]),
-        ]
-    ).astype(np.int64)
-    A = split.A[r0:r1][:, cols]
-    K = split.row_starts.size - 1
-    blk_rows = np.repeat(np.arange(K), np.diff(split.row_starts))[r0:r1] - k0
-    blk_cols = (
-        np.concatenate(
-            [
-                np.repeat(np.arange(k0, k1), np.diff(split.col_starts[k0 : k1 + 1])),
-                np.repeat(np.arange(k0, k1), np.diff(split.art_starts[k0 : k1 + 1])),
-            ]
-        )
-        - k0
-    )
-    return SubproblemBatch(
-        c=split.c[cols],
-        A=sparse.csc_array(A),
-        G=sparse.csr_array(split.G[r0:r1]),
-        row_lower=split.row_lower[r0:r1],
-        row_upper=split.row_upper[r0:r1],
-        col_lower=split.col_lower[cols],
-        col_upper=split.col_upper[cols],
-        row_block=blk_rows.astype(np.int64),
-        col_block=blk_cols.astype(np.int64),
-        artificial=cols >= nb,
-        n_blocks=k1 - k0,
-    )
+    return batch_of_blocks(split, np.arange(k0, k1, dtype=np.int64))
 
 
 def spans(starts: IntArray, blocks: IntArray) -> tuple[IntArray, IntArray]:
@@ -373,18 +361,44 @@ def spans(starts: IntArray, blocks: IntArray) -> tuple[IntArray, IntArray]:
     return idx.astype(np.int64), np.repeat(np.arange(blocks.size), n).astype(np.int64)
 
 
+def _rows_of(M: sparse.csr_array, rows: IntArray) -> tuple[IntArray, IntArray, FloatArray]:
+    """The entries of the CSR rows ``rows`` (in that order): (row pointer, columns, values)."""
+    ptr = M.indptr.astype(np.int64)
+    pos, _ = spans(ptr, rows)
+    n = ptr[rows + 1] - ptr[rows]
+    return np.concatenate([[0], np.cumsum(n)]).astype(np.int64), M.indices[pos], M.data[pos]
+
+
 def batch_of_blocks(split: Split, blocks: IntArray) -> SubproblemBatch:
-    """Blocks ``blocks`` (any order) as one block-diagonal LP, as ``batch_of`` makes of a
-    range (the same batch for ``blocks = arange(k0, k1)``)."""
+    """Blocks ``blocks`` (any order) as one block-diagonal LP (CSR): each block's rows, its
+    columns, then the batch's artificials, in the order of ``blocks``."""
     rows, row_block = spans(split.row_starts, blocks)
     cols, col_block = spans(split.col_starts, blocks)
     arts, art_block = spans(split.art_starts, blocks)
     nb = split.n_block_cols
     allcols = np.concatenate([cols, nb + arts])
+    # a block's rows hold only its own columns and artificials, both contiguous ranges: the
+    # batch's column of a split column is its offset in its block's range plus the block's
+    # place in the batch
+    ncol = np.diff(split.col_starts)[blocks]
+    nart = np.diff(split.art_starts)[blocks]
+    col_base = np.cumsum(ncol) - ncol
+    art_base = int(ncol.sum()) + np.cumsum(nart) - nart
+    ptr, gcol, vals = _rows_of(split.A, rows)
+    blk = np.repeat(row_block, np.diff(ptr))  # the batch's block of each entry
+    k = blocks[blk]
+    local = np.where(
+        gcol < nb,
+        col_base[blk] + gcol - split.col_starts[k],
+        art_base[blk] + gcol - nb - split.art_starts[k],
+    )
+    A = sparse.csr_array((vals, local, ptr), shape=(rows.size, allcols.size))
+    gptr, gc, gv = _rows_of(split.G, rows)
+    G = sparse.csr_array((gv, gc, gptr), shape=(rows.size, split.G.shape[1]))
     return SubproblemBatch(
         c=split.c[allcols],
-        A=sparse.csc_array(split.A[rows][:, allcols]),
-        G=sparse.csr_array(split.G[rows]),
+        A=A,
+        G=G,
         row_lower=split.row_lower[rows],
         row_upper=split.row_upper[rows],
         col_lower=split.col_lower[allcols],
