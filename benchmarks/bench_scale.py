@@ -25,7 +25,8 @@ a burst of load on the machine hits every method), which first fits 100 other dr
 that imports and first use are not counted (the service pays them once, at start). Per fit:
 wall seconds (median, min-max over ``--runs``), the rounds of the decomposition (the sampled
 start's + the full ones), dual simplex pivots, HiGHS runs of subproblem batches, the peak
-resident memory of the child over its sequence (for Ray: the driver, and the largest actor),
+resident memory of the child from the warm-up's end through one detector's cold and warm fits
+(for Ray: the driver, and the largest actor's peak),
 and against the one-piece program of the same drivers: the relative objective gap, the largest
 |R_0 - R_0^IPM| and the flags that differ. Rows go to ``out/bench_scale.json``.
 
@@ -37,9 +38,9 @@ and against the one-piece program of the same drivers: the relative objective ga
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import os
-import resource
 import statistics
 import subprocess
 import sys
@@ -113,6 +114,14 @@ def _peak_mb(pids: list[int]) -> float:
     return best
 
 
+def _reset_peak() -> None:
+    """Start this process's peak resident memory (VmHWM) again from its current size."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        pass
+
+
 def child(N: int, method: str, time_limit: float, address: str | None) -> dict[str, Any]:
     """The sequence of one method at N drivers (module docstring), in this process."""
     pool = load_pool()
@@ -127,6 +136,8 @@ def child(N: int, method: str, time_limit: float, address: str | None) -> dict[s
         placement = connect(address)
     first = pool.inputs(np.arange(len(pool) - 100, len(pool)))  # 100 drivers not among them
     fit(JointIRLDetector(**kw, placement=placement), first)  # imports and first use
+    gc.collect()
+    _reset_peak()
     out: dict[str, Any] = {}
     if method == "ipm":  # from 2000 drivers on the cold program only (minutes each)
         one = {**kw, "solver": "ipm", "warm_start": False}
@@ -134,13 +145,17 @@ def child(N: int, method: str, time_limit: float, address: str | None) -> dict[s
         for name, inp in programs[: 1 if N >= 2000 else 3]:
             out[name] = fit(JointIRLDetector(**one), inp)
     else:
+        _reset_peak()
         det = JointIRLDetector(**kw, placement=placement)
         for name, inp in (("cold", base), ("warm", held), ("unchanged", held)):
             out[name] = fit(det, inp)
+        out["peak_mb"] = _peak_mb([os.getpid()])  # one detector, cold then warm
+        del det
+        gc.collect()
         fresh = JointIRLDetector(**kw, placement=placement)
         fit(fresh, base)
         out["refresh"] = fit(fresh, churned)
-    out["peak_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    out.setdefault("peak_mb", _peak_mb([os.getpid()]))
     if placement is not None:
         out["actor_peak_mb"] = _peak_mb(placement.pids())
         placement.close()
@@ -151,6 +166,8 @@ def child(N: int, method: str, time_limit: float, address: str | None) -> dict[s
 def _run_child(N: int, method: str, args: argparse.Namespace) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "benchmarks.bench_scale", "--child", str(N), method]
     cmd += ["--time-limit", str(args.time_limit)]
+    if args.ipm_limit is not None:
+        cmd += ["--ipm-limit", str(args.ipm_limit)]
     if args.ray:
         cmd += ["--ray", args.ray]
     t0 = time.perf_counter()
