@@ -13,9 +13,13 @@
 
    Per fit: the rounds (the sampled start's, then the full ones), dual simplex pivots, HiGHS
    runs of the subproblem batches and batch answers without a run (a basis that stayed
-   optimal, ``solver.held``), master runs, wall seconds of the fit; and per full round its
-   pivots and how far its best point is from the optimum the fit ends at (the gap closed per
-   round: (upper bound - optimum) / optimum, "-" before the first feasible point).
+   optimal, ``solver.held``), master runs, wall seconds of the fit, its time in the master
+   and in transfer, W (the subproblems' CPU seconds: the work that divides among cores) and S
+   (the fit's wall time less the subproblems' solving time: what does not); and per full
+   round its pivots and how far its best point is from the optimum the fit ends at (the gap
+   closed per round: (upper bound - optimum) / optimum, "-" before the first feasible point).
+   With ``--ray ADDRESS`` the batches run on the actors of that Ray cluster (``local``: one
+   started here). A fit of 100 other drivers first takes the imports and first use.
 
 2. ``--calls``: one batch size after another, the batches of the first 100 blocks of the
    1000-driver program solved cold at the optimum's y, then re-run with nothing changed, then
@@ -23,6 +27,7 @@
    (the fixed cost of a HiGHS call), against the batch size.
 
     python3 -m benchmarks.bench_rounds --sizes 500 1000 5000
+    python3 -m benchmarks.bench_rounds --sizes 5000 --ray local
     python3 -m benchmarks.bench_rounds --calls
 """
 
@@ -66,6 +71,11 @@ def _fit(det: JointIRLDetector, inp: Inputs) -> dict[str, Any]:
         return {**row, "sample": 0, "full": 0, "pivots": 0, "calls": 0, "skipped": 0, "master": 0}
     st, sample = bs.stats, bs.sample_stats
     opt = st.upper
+    # the work that divides among cores (the subproblems' CPU) and what does not: the fit's
+    # wall time less the subproblems' solving time (master, transfer, assembly, scores)
+    solving = s.subproblem_seconds  # the summary's: without the transfer
+    row["W"] = s.subproblem_cpu_seconds
+    row["S"] = wall - solving
     gaps = [(p, (ub - opt) / max(abs(opt), 1.0)) for p, _, ub in st.history]
     return {
         **row,
@@ -76,17 +86,21 @@ def _fit(det: JointIRLDetector, inp: Inputs) -> dict[str, Any]:
         "skipped": st.subproblem_skipped + (sample.subproblem_skipped if sample else 0),
         "master": st.master_calls + (sample.master_calls if sample else 0),
         "per_round": gaps,
+        "master_s": s.master_seconds,
+        "transfer_s": s.transfer_seconds,
     }
 
 
-def rounds(pool: Pool, sizes: list[int]) -> None:
+def rounds(pool: Pool, sizes: list[int], placement: Any = None) -> None:
     print(
         "| drivers | blocks | fit | rounds: sample + full | pivots | HiGHS runs (batches) | "
-        "answered without a run | master runs | wall [s] | per full round: pivots (gap to "
-        "the optimum) |"
+        "answered without a run | master runs | wall [s] | master / transfer [s] | S [s] | "
+        "W [CPU s] | per full round: pivots (gap to the optimum) |"
     )
-    print("|---|---|---|---|---|---|---|---|---|---|")
-    kw = service_kwargs(300.0)
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    kw = {**service_kwargs(300.0), "placement": placement}
+    warm_up = pool.inputs(np.arange(len(pool) - 100, len(pool)))  # imports and first use
+    _fit(JointIRLDetector(**kw), warm_up)
     for N in sizes:
         base, churned = pool.inputs(pool.take(N)), pool.inputs(pool.churn(N, 0.1))
         held = replace(churned, P=base.P)
@@ -101,10 +115,14 @@ def rounds(pool: Pool, sizes: list[int]) -> None:
                 f"{p} ({g:.0e})" if np.isfinite(g) else f"{p} (-)"
                 for p, g in r.get("per_round", [])
             )
+            split = "-"
+            if "master_s" in r:
+                split = f"{r['master_s']:.2f} / {r['transfer_s']:.2f}"
             print(
                 f"| {N} | {r['blocks']} | {name}{' (cached)' if r['cached'] else ''} | "
                 f"{r['sample']} + {r['full']} | {r['pivots']} | {r['calls']} | {r['skipped']} | "
-                f"{r['master']} | {r['wall_s']:.2f} | {per} |",
+                f"{r['master']} | {r['wall_s']:.2f} | {split} | {r.get('S', 0.0):.2f} | "
+                f"{r.get('W', 0.0):.2f} | {per} |",
                 flush=True,
             )
 
@@ -145,11 +163,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", type=int, nargs="*", default=[])
     ap.add_argument("--calls", action="store_true", help="the fixed cost of a HiGHS call")
+    ap.add_argument("--ray", default=None, metavar="ADDRESS", help="the batches on Ray actors")
     args = ap.parse_args()
     pool = load_pool()
+    placement = None
+    if args.ray:
+        from service.solving.cluster import connect
+
+        placement = connect(args.ray)
     print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared)\n")
     if args.sizes:
-        rounds(pool, args.sizes)
+        rounds(pool, args.sizes, placement)
     if args.calls:
         calls(pool)
 

@@ -157,8 +157,11 @@ class BendersSolver:
     program of every ``sample``-th block, weights scaled to the same total: its point starts
     the full solve and its cuts (valid: a cut depends on the block's fingerprint, not on its
     weight) are reused. Measured on the scale pool (``benchmarks/bench_rounds.py``): 500
-    drivers (213 blocks), 14k pivots in all instead of 42k; after a model refresh the last
-    solve's point starts better than a sample (5000 drivers: 30k pivots against 75k).
+    drivers (213 blocks), 19k pivots in all instead of 42k without a sample; every 20th block
+    against every 10th: 1000 drivers 24k pivots and 334 HiGHS runs against 29k and 412, 5000
+    drivers 90k and 1110 against 93k and 1336 (every 32nd or 64th: 119-133k); after a model
+    refresh the last solve's point starts better than a sample (5000 drivers: 30k pivots
+    against 75k).
 
     The rounds are stabilised by a trust region (``_box``, ``_trust``): the master's next
     point stays within ``delta`` times each y's range of the centre, the best point so far
@@ -166,7 +169,7 @@ class BendersSolver:
     prediction: the centre moves, and the region doubles if it bound; else it halves).
     """
 
-    SAMPLE_MIN = 10
+    SAMPLE_MIN = 5  # blocks the sample has at least
     KEEP_LAST = 8  # cuts kept per fingerprint beyond the binding ones
     SERIOUS = 0.1  # share of the predicted decrease a new centre must reach
     SAMPLE_GAP = 1e-2  # the sample's own gap: its point only starts the full solve
@@ -180,7 +183,7 @@ class BendersSolver:
         penalty: float = 1e6,
         max_rounds: int = 500,
         keep_cuts: bool = True,
-        sample: int = 10,
+        sample: int = 20,
         threads: int | None = None,
         placement: Placement | None = None,
     ) -> None:
