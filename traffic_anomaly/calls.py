@@ -39,10 +39,13 @@ def agents(flagged: bool | None, eps: float | None, limit: int | None, offset: i
     return Call("GET", "/v1/agents", _query(flagged=flagged, eps=eps, limit=limit, offset=offset))
 
 
-def agent(agent_id: str, eps: float | None) -> Call:
+def agent(
+    agent_id: str, eps: float | None, source: str | None = None, run: int | None = None
+) -> Call:
     from urllib.parse import quote
 
-    return Call("GET", f"/v1/agents/{quote(agent_id, safe='')}", _query(eps=eps))
+    query = _query(eps=eps, source=source, run=run)
+    return Call("GET", f"/v1/agents/{quote(agent_id, safe='')}", query)
 
 
 def anomalies(eps: float | None) -> Call:

@@ -161,9 +161,18 @@ class Client(_Base):
         re-thresholded; ``limit``/``offset``: a page, the service's default limit 1000)."""
         return Agents.of(self._json(calls.agents(flagged, eps, limit, offset)))
 
-    def agent(self, agent_id: str, *, eps: float | None = None) -> Agent:
-        """``GET /v1/agents/{agent_id}`` (``NotFound`` when it is not in the last solve)."""
-        return Agent.of(self._json(calls.agent(agent_id, eps)))
+    def agent(
+        self,
+        agent_id: str,
+        *,
+        eps: float | None = None,
+        source: str | None = None,
+        run: int | None = None,
+    ) -> Agent:
+        """``GET /v1/agents/{agent_id}`` (``NotFound`` when it is not in the last solve): the
+        window's agent id (``NAME:RUN:ID`` for a named producer's vehicle), or a producer's
+        vehicle id with ``source`` (its newest run in the last solve, or ``run``)."""
+        return Agent.of(self._json(calls.agent(agent_id, eps, source, run)))
 
     def anomalies(self, *, eps: float | None = None) -> Agents:
         """``GET /v1/anomalies``: the flagged agents, largest score first."""
@@ -313,8 +322,15 @@ class AsyncClient(_Base):
     ) -> Agents:
         return Agents.of(await self._json(calls.agents(flagged, eps, limit, offset)))
 
-    async def agent(self, agent_id: str, *, eps: float | None = None) -> Agent:
-        return Agent.of(await self._json(calls.agent(agent_id, eps)))
+    async def agent(
+        self,
+        agent_id: str,
+        *,
+        eps: float | None = None,
+        source: str | None = None,
+        run: int | None = None,
+    ) -> Agent:
+        return Agent.of(await self._json(calls.agent(agent_id, eps, source, run)))
 
     async def anomalies(self, *, eps: float | None = None) -> Agents:
         return Agents.of(await self._json(calls.anomalies(eps)))

@@ -74,6 +74,9 @@ def test_every_method_against_a_live_service(live: Client, short_run: Run) -> No
     assert top.to_dict() == anomalies.agents[0].to_dict()
     assert top.summary is not None and top.summary.startswith("Flagged")
     assert c.agent(top.agent_id, eps=1e9).flagged is False
+    vehicle = top.agent_id.split(":", 2)[2]  # the producer's own id, addressed by its source
+    assert c.agent(vehicle, source="short-run").agent_id == top.agent_id
+    assert c.agent(vehicle, source="short-run", run=1).agent_id == top.agent_id
     with pytest.raises(NotFound, match="HTTP 404: agent 'nobody' is not in the last solve"):
         c.agent("nobody")
 
@@ -89,9 +92,9 @@ def test_every_method_against_a_live_service(live: Client, short_run: Run) -> No
     with pytest.raises(InvalidRequest, match=r"HTTP 422: query.eps: "):
         c.anomalies(eps=-1.0)
 
-    solve = c.solve()
+    solve = c.solve()  # nothing accepted since ``reward``: its answer stands, nothing refitted
     assert solve.status == "optimal" and solve.agents >= len(short_run.labels)
-    assert c.wait_for_solve(after=reward).solved_at > reward.solved_at
+    assert c.wait_for_solve().solved_at >= reward.solved_at  # it holds every accepted batch
     assert 'tas_observations_total{source="http"}' in c.metrics()
 
 
