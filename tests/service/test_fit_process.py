@@ -182,6 +182,8 @@ def test_a_child_killed_between_solves_is_replaced_cold(
         pid = worker.detector.pid
         os.kill(pid, signal.SIGKILL)
         assert _gone(pid)  # dead before the next solve (a death racing the request fails it)
+        # a window that changed (an unchanged one keeps its answer and fits nothing)
+        store.add(drive("later", "normal", 300.0, 30, rng))
         again = worker.run_once()
         assert again.status == "optimal" and not again.warm_start  # a new child starts cold
         assert worker.detector.pid not in (None, pid) and not worker.state.stale
