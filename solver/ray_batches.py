@@ -85,17 +85,17 @@ class BatchActor:
 
     def solve(
         self, y: FloatArray, keys: list[bytes]
-    ) -> tuple[list[BatchResult], list[bytes], float, float, int]:
-        """The batches ``keys`` at y: (results, [], seconds solving, CPU seconds, HiGHS
-        runs); or ([], the keys it does not hold, 0, 0, 0) when some are missing (a restarted
-        actor holds none)."""
+    ) -> tuple[Packed | None, list[bytes], float, float, int]:
+        """The batches ``keys`` at y: (their results packed, [], seconds solving, CPU seconds,
+        HiGHS runs); or (None, the keys it does not hold, 0, 0, 0) when some are missing (a
+        restarted actor holds none)."""
         missing = [k for k in keys if k not in self._held]
         if missing:
-            return [], missing, 0.0, 0.0, 0
+            return None, missing, 0.0, 0.0, 0
         t0, c0 = time.perf_counter(), time.process_time()
         held = [self._held[key] for key in keys]
         runs = sum(w.calls for w in held)
-        out = [w.solve(y) for w in held]
+        out = pack([w.solve(y) for w in held])
         runs = sum(w.calls for w in held) - runs
         return out, [], time.perf_counter() - t0, time.process_time() - c0, runs
 
@@ -106,6 +106,50 @@ class BatchActor:
             got = self._held.get(key)
             out.append(None if got is None else got.basis())
         return out
+
+
+# a round's results of one actor as a few arrays (one pickled object each, not five per batch):
+# statuses, iterations, blocks and columns per batch, then q, g, infeasibility and u of all
+Packed = tuple[
+    tuple[str, ...], IntArray, IntArray, IntArray, FloatArray, FloatArray, FloatArray, FloatArray
+]
+
+
+def pack(results: list[BatchResult]) -> Packed:
+    """Batch results as ``Packed`` (their bases are not carried: a round's have none)."""
+    if not results:
+        none = np.zeros(0)
+        return (
+            (),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            np.zeros(0, np.int64),
+            none,
+            none,
+            none,
+            none,
+        )
+    return (
+        tuple(r.status for r in results),
+        np.array([r.iterations for r in results], dtype=np.int64),
+        np.array([r.q.size for r in results], dtype=np.int64),
+        np.array([r.u.size for r in results], dtype=np.int64),
+        np.concatenate([r.q for r in results]),
+        np.concatenate([r.g for r in results]),
+        np.concatenate([r.infeasibility for r in results]),
+        np.concatenate([r.u for r in results]),
+    )
+
+
+def unpack(packed: Packed) -> list[BatchResult]:
+    """The batch results of ``pack`` (views into its arrays)."""
+    status, its, nq, nu, q, g, infeas, u = packed
+    qa = np.concatenate([[0], np.cumsum(nq)])
+    ua = np.concatenate([[0], np.cumsum(nu)])
+    return [
+        BatchResult(st, q[a:b], g[a:b], infeas[a:b], u[c:d], int(it), None)
+        for st, it, a, b, c, d in zip(status, its, qa[:-1], qa[1:], ua[:-1], ua[1:], strict=True)
+    ]
 
 
 def _get(refs: list[Any], what: str) -> list[Any]:
@@ -284,13 +328,14 @@ class RayBatches:
                 self._p.actors[a].solve.remote(y, [self.keys[i] for i in pending[a]]) for a in order
             ]
             again: dict[int, list[int]] = {}
-            for a, (res, missing, seconds, cpu, runs) in zip(
+            for a, (packed, missing, seconds, cpu, runs) in zip(
                 order, _get(refs, "a round"), strict=True
             ):
-                if missing:
+                if missing or packed is None:
                     again[a] = pending[a]
                     self._resend(a, set(missing))
                     continue
+                res = unpack(packed)
                 computing = max(computing, float(seconds))
                 self.cpu_s += float(cpu)
                 self.calls += int(runs)
