@@ -52,7 +52,7 @@ Changes from the paper, and why:
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import TypedDict
@@ -125,12 +125,15 @@ class ProgramSize(TypedDict):
 class LinearProgram:
     """min c^T x s.t. row_lower <= A x <= row_upper, col_lower <= x <= col_upper.
 
-    ``A`` is assembled when first read (``entries``: its (rows, cols, vals) triplets): the
-    decomposition reads only the blocks it has no batch for, from a program of those blocks
-    (``solver.decompose``), and never needs the whole matrix."""
+    The constraints' entries are made when first read (``entries``: (rows, cols, vals)
+    triplets, ``A``: the matrix; ``family_entries``: one row family's): the decomposition reads
+    only the master's rows and the blocks it has no batch for, from a program of those blocks
+    (``solver.decompose``), and never needs the whole matrix. Sizes, bounds and the number of
+    entries are known without them (``row_frames``)."""
 
     c: FloatArray
-    entries: tuple[IntArray, IntArray, FloatArray] = field(repr=False, compare=False)
+    families: Mapping[str, Callable[[], RowBlock]] = field(repr=False, compare=False)
+    nonzeros: int
     row_lower: FloatArray
     row_upper: FloatArray
     col_lower: FloatArray
@@ -144,6 +147,28 @@ class LinearProgram:
     dropped_rows: int
     P: FloatArray  # (m, n, n) the model the program was built from
     policies: IntArray  # (K, n) the blocks' policies, -1 off the visited states
+
+    def family_entries(self, name: str) -> tuple[IntArray, IntArray, FloatArray]:
+        """The (program rows, columns, values) of the row family ``name``."""
+        if "entries" in self.__dict__:  # made already: the family's rows of them
+            rows, cols, vals = self.entries
+            sl = self.rows.slice(name)
+            take = (rows >= sl.start) & (rows < sl.stop)
+            return rows[take], cols[take], vals[take]
+        blk = self.families[name]()
+        return blk.rows + self.rows.slice(name).start, blk.cols, blk.vals
+
+    @cached_property
+    def entries(self) -> tuple[IntArray, IntArray, FloatArray]:
+        """Every entry of the constraint matrix: (rows, cols, vals), no two in one place."""
+        parts = [(f, fn()) for f, fn in self.families.items()]
+        for f, blk in parts:  # the frames the bounds were made from
+            if blk.n_rows != self.rows.slice(f).stop - self.rows.slice(f).start:
+                raise AssertionError(f"row family {f}: {blk.n_rows} rows, its frame says other")
+        rows = np.concatenate([b.rows + self.rows.slice(f).start for f, b in parts])
+        cols = np.concatenate([b.cols for _, b in parts])
+        vals = np.concatenate([b.vals for _, b in parts])
+        return rows, cols, vals
 
     @cached_property
     def A(self) -> sparse.csc_array:
@@ -165,7 +190,7 @@ class LinearProgram:
             blocks=self.layout.K,
             rows=int(self.row_lower.size),
             cols=self.layout.n_cols,
-            nonzeros=int(self.entries[2].size),
+            nonzeros=self.nonzeros,
             dropped_rows=self.dropped_rows,
         )
 
@@ -197,6 +222,25 @@ def bellman_rows(P: FloatArray, pi: IntArray, layout: VariableLayout, gamma: flo
     return RowBlock(rows, cols, vals, zero, zero.copy(), ent.starts)
 
 
+def _optimality_keep(
+    P: FloatArray, pi: IntArray, layout: VariableLayout, drop_uninformative: bool, tol: float
+) -> tuple[FloatArray, BoolArray, int]:
+    """The table diff[s, p, a, :] = P[p, s] - P[a, s] (n m^2 rows whatever the number of
+    agents), which (entry, action) pairs get an optimality row (E, m), and how many were
+    dropped as uninformative."""
+    ent = layout.entries
+    m = P.shape[0]
+    Ps = P.transpose(1, 0, 2)  # (n, m, n)
+    diff = Ps[:, :, None, :] - Ps[:, None, :, :]  # (n, m, m, n)
+    informative = np.abs(diff).max(axis=3) > tol  # (n, m, m)
+    pe = _entry_policy(pi, ent)
+    other = np.arange(m)[None, :] != pe[:, None]  # (E, m)
+    drop = drop_uninformative and not layout.n_costs
+    keep = other & informative[ent.state, pe, :] if drop else other
+    dropped = int((other & ~informative[ent.state, pe, :]).sum()) if drop else 0
+    return diff, keep, dropped
+
+
 def optimality_rows(
     P: FloatArray,
     pi: IntArray,
@@ -217,16 +261,8 @@ def optimality_rows(
     cannot be told before the solve, so no row is dropped then.
     """
     ent = layout.entries
-    m = P.shape[0]
-    # diff[s, p, a, :] = P[p, s] - P[a, s], only n * m * m rows whatever the number of agents
-    Ps = P.transpose(1, 0, 2)  # (n, m, n)
-    diff = Ps[:, :, None, :] - Ps[:, None, :, :]  # (n, m, m, n)
-    informative = np.abs(diff).max(axis=3) > tol  # (n, m, m)
+    diff, keep, dropped = _optimality_keep(P, pi, layout, drop_uninformative, tol)
     pe = _entry_policy(pi, ent)
-    other = np.arange(m)[None, :] != pe[:, None]  # (E, m)
-    drop = drop_uninformative and not layout.n_costs
-    keep = other & informative[ent.state, pe, :] if drop else other
-    dropped = int((other & ~informative[ent.state, pe, :]).sum()) if drop else 0
     e, a = np.nonzero(keep)  # row-major: rows ordered by entry, hence by block
     n_rows = e.size
     coef = diff[ent.state[e], pe[e], a, :]  # (rows, n)
@@ -456,6 +492,69 @@ def column_bounds(
     return lo, hi
 
 
+@dataclass(frozen=True)
+class RowFrame:
+    """A row family without its entries: bounds, per-block offsets, how many entries."""
+
+    lower: FloatArray
+    upper: FloatArray
+    block_starts: IntArray
+    nonzeros: int
+
+
+def _frame(n_rows: int, lo: float, hi: float, starts: IntArray, nonzeros: int) -> RowFrame:
+    return RowFrame(np.full(n_rows, lo), np.full(n_rows, hi), starts.astype(np.int64), nonzeros)
+
+
+def _bound_nonzeros(
+    P: FloatArray, states: IntArray, actions: IntArray, n_costs: int, mean_cost: bool
+) -> int:
+    """The entries ``_bellman_bound`` makes for these rows: P^a(s)'s nonzeros, V(s)'s own
+    where P^a(s, s) = 0, R_0(s), and the costs' (one, or every action's with ``mean_cost``)."""
+    nz = np.count_nonzero(P, axis=2)[actions, states]
+    alone = P[actions, states, states] == 0
+    per_cost = (n_costs if mean_cost else 1) if n_costs else 0
+    return int(nz.sum() + alone.sum() + states.size * (1 + per_cost))
+
+
+def row_frames(
+    P: FloatArray, pi: IntArray, layout: VariableLayout, opts: ProgramOptions, dwell: bool
+) -> tuple[dict[str, RowFrame], int]:
+    """Every row family's ``RowFrame`` (in the program's order) and the optimality rows
+    dropped as uninformative: what the families of ``build_program`` make, without making
+    their entries (tested against them)."""
+    ent = layout.entries
+    E, K, n, m = ent.size, layout.K, layout.n, P.shape[0]
+    nc = 1 if layout.n_costs else 0
+    pe = _entry_policy(pi, ent)
+    # bellman: R(s), the row of (I - gamma P^pi) (its diagonal never 0), the cost
+    nz_row = np.count_nonzero(P, axis=2)[pe, ent.state] + (P[pe, ent.state, ent.state] == 0)
+    out = {"bellman": _frame(E, 0.0, 0.0, ent.starts, int(E * (1 + nc) + nz_row.sum()))}
+    diff, keep, dropped = _optimality_keep(P, pi, layout, opts.drop_uninformative, opts.tol)
+    e, a = np.nonzero(keep)
+    nz_diff = np.count_nonzero(diff, axis=3)[ent.state[e], pe[e], a]
+    starts = np.concatenate([[0], np.cumsum(np.bincount(ent.block[e], minlength=K))])
+    out["optimality"] = _frame(
+        e.size, 0.0, np.inf, starts, int(nz_diff.sum() + e.size * (2 + 2 * nc))
+    )
+    out["distance_pair"] = _frame(2 * E, -np.inf, 0.0, 2 * ent.starts, 6 * E)
+    sum_nz = E + K if layout.z_per_entry else 2 * K
+    out["distance_sum"] = _frame(K, -np.inf, 0.0, np.arange(K + 1), sum_nz)
+    if opts.unvisited != "free" and opts.form == "partial":
+        k, st = np.nonzero(pi < 0)
+        Pu = P.mean(axis=0, keepdims=True) if opts.unvisited == "mean" else P
+        mu = Pu.shape[0]
+        kk, ss, aa = np.repeat(k, mu), np.repeat(st, mu), np.tile(np.arange(mu), k.size)
+        starts = np.concatenate([[0], np.cumsum(np.bincount(kk, minlength=K))])
+        nz = _bound_nonzeros(Pu, ss, aa, layout.n_costs, opts.unvisited == "mean")
+        out["unvisited"] = _frame(kk.size, 0.0, np.inf, starts, nz)
+    if dwell:
+        ss, aa = np.repeat(np.arange(n), m), np.tile(np.arange(m), n)
+        nz = _bound_nonzeros(P, ss, aa, layout.n_costs, False)
+        out["dwelling"] = _frame(n * m, 0.0, np.inf, np.array([0, n * m]), nz)
+    return out, dropped
+
+
 def build_program(
     P: FloatArray,
     pi: IntArray,
@@ -492,39 +591,40 @@ def build_program(
         n_costs=m if opts.action_cost else 0,
         n_dwell=n if dwell else 0,
     )
-    bell = bellman_rows(P, pi, layout, opts.gamma)
-    opt, dropped = optimality_rows(
-        P,
-        pi,
-        layout,
-        drop_uninformative=opts.drop_uninformative,
-        tol=opts.tol,
-        slack_unit=opts.beta,
-        gamma=opts.gamma,
-    )
-    pair, total = distance_rows(layout)
-    families = {"bellman": bell, "optimality": opt, "distance_pair": pair, "distance_sum": total}
+    gamma = opts.gamma
+    families: dict[str, Callable[[], RowBlock]] = {
+        "bellman": lambda: bellman_rows(P, pi, layout, gamma),
+        "optimality": lambda: optimality_rows(
+            P,
+            pi,
+            layout,
+            drop_uninformative=opts.drop_uninformative,
+            tol=opts.tol,
+            slack_unit=opts.beta,
+            gamma=gamma,
+        )[0],
+        "distance_pair": lambda: distance_rows(layout)[0],
+        "distance_sum": lambda: distance_rows(layout)[1],
+    }
     if opts.unvisited != "free" and opts.form == "partial":
-        families["unvisited"] = unvisited_rows(P, pi, layout, opts.gamma, opts.unvisited)
+        families["unvisited"] = lambda: unvisited_rows(P, pi, layout, gamma, opts.unvisited)
     if dwell:
-        families["dwelling"] = dwelling_rows(P, layout, opts.gamma)
-    offset, starts, parts = 0, {}, []
-    for name, blk in families.items():
-        starts[name] = offset + blk.block_starts
-        parts.append((blk.rows + offset, blk))
-        offset += blk.n_rows
-    rows = np.concatenate([r for r, _ in parts])
-    cols = np.concatenate([b.cols for _, b in parts])
-    vals = np.concatenate([b.vals for _, b in parts])
+        families["dwelling"] = lambda: dwelling_rows(P, layout, gamma)
+    frames, dropped = row_frames(P, pi, layout, opts, dwell)
+    offset, starts = 0, {}
+    for name, fr in frames.items():
+        starts[name] = offset + fr.block_starts
+        offset += fr.lower.size
     lo, hi = column_bounds(layout, visited, opts)
     integrality = np.zeros(layout.n_cols, dtype=np.int32)
     if opts.milp:
         integrality[layout.slice("x")] = 1
     return LinearProgram(
         c=objective(layout, visited, weights, opts, dwelling if dwell else None),
-        entries=(rows, cols, vals),
-        row_lower=np.concatenate([b.lower for _, b in parts]),
-        row_upper=np.concatenate([b.upper for _, b in parts]),
+        families=families,
+        nonzeros=sum(fr.nonzeros for fr in frames.values()),
+        row_lower=np.concatenate([fr.lower for fr in frames.values()]),
+        row_upper=np.concatenate([fr.upper for fr in frames.values()]),
         col_lower=lo,
         col_upper=hi,
         integrality=integrality,

@@ -198,14 +198,13 @@ def index_of(lp: LinearProgram) -> Index:
     shared = _shared_columns(lp)
     col_order, col_starts = _group({f: lay.starts(f) for f in BLOCK_FAMILIES}, K)
     srows = _shared_rows(lp)
-    rows, cols, vals = lp.entries
     first = int(srows[0]) if srows.size else int(lp.row_lower.size)
-    take = rows >= first  # the shared row families come last (``build_program``)
+    parts = [lp.family_entries(f) for f in SHARED_ROW_FAMILIES if f in lp.rows.starts]
+    none = (np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))
+    rows, cols, vals = (np.concatenate(x) for x in zip(*(parts or [none]), strict=True))
     at = np.full(lp.layout.n_cols, -1, dtype=np.int64)
     at[shared] = np.arange(shared.size)
-    As = sparse.csr_array(
-        (vals[take], (rows[take] - first, at[cols[take]])), shape=(srows.size, shared.size)
-    )
+    As = sparse.csr_array((vals, (rows - first, at[cols])), shape=(srows.size, shared.size))
     As.sum_duplicates()
     return Index(
         shared=shared,

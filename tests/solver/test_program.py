@@ -163,3 +163,43 @@ def test_the_bellman_bound_rows_are_v_minus_gamma_p_v_on_the_nonzeros(
     np.testing.assert_array_equal(got[:, W : W + n], want)
     np.testing.assert_array_equal(got[np.arange(40), layout.start("R0") + states], -1.0)
     assert np.count_nonzero(v) == v.size  # no stored zeros
+
+
+@pytest.mark.parametrize(
+    "opts",
+    [
+        ProgramOptions(form="partial", distance="linf", unvisited="all", action_cost=True),
+        ProgramOptions(form="partial", distance="linf", unvisited="mean", action_cost=True),
+        ProgramOptions(form="partial", distance="l1", unvisited="free"),
+        ProgramOptions(form="partial", distance="linf", unvisited="mean", drop_uninformative=False),
+        ProgramOptions(form="full", distance="l1", action_cost=True, dwell_weight=10.0),
+    ],
+    ids=["all-costs", "mean-costs", "l1-free", "mean-keep-all", "full-dwell"],
+)
+def test_the_row_frames_are_the_families_without_their_entries(
+    rng: np.random.Generator, opts: ProgramOptions
+) -> None:
+    """The sizes, bounds, block offsets and number of entries a program knows before its
+    entries are made (``row_frames``) are those of its families' entries."""
+    from solver.program import row_frames
+
+    P = random_model(rng, 4, 7)
+    P[1, 2] = P[0, 2]  # a pair of equal transition rows: uninformative optimality rows
+    P[2, 3, 3] = 0.0  # a state its action leaves for sure (V(s) an entry of its own)
+    P[2, 3] /= P[2, 3].sum()
+    visit = 1.1 if opts.form == "full" else 0.5
+    pis, _ = partial_agents(rng, P, 12, n_anomalous=3, visit_prob=visit)
+    d = np.full(7, 1 / 7) if opts.dwell_weight > 0 else None
+    lp = build_program(P, pis, np.ones(len(pis)), opts, d)
+    frames, dropped = row_frames(P, pis, lp.layout, opts, d is not None)
+    assert list(frames) == list(lp.families) and dropped == lp.dropped_rows
+    for name, make in lp.families.items():
+        blk, fr = make(), frames[name]
+        np.testing.assert_array_equal(blk.lower, fr.lower)
+        np.testing.assert_array_equal(blk.upper, fr.upper)
+        np.testing.assert_array_equal(blk.block_starts, fr.block_starts)
+        assert blk.vals.size == fr.nonzeros, name
+        rows, cols, vals = lp.family_entries(name)
+        assert rows.min() >= lp.rows.slice(name).start and rows.max() < lp.rows.slice(name).stop
+    assert lp.A.nnz == lp.size()["nonzeros"] == lp.entries[2].size  # no entry twice
+    assert lp.A.shape == (lp.row_lower.size, lp.layout.n_cols)
