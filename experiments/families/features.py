@@ -209,18 +209,26 @@ def report(res: dict[str, dict[str, list[tuple[float, float]]]]) -> str:
         lines.append(f"| {f} | " + " | ".join(vals) + " |")
     means = [np.mean(list(mean[n].values()), axis=0) for n in names]
     lines.append("| mean | " + " | ".join(f"{m[0]:.2f} / {m[1]:.2f}" for m in means) + " |")
+    lines.append("")
+    lines.append(leave_one_family_out(mean, list(CANDIDATES), fams))
+    return "\n".join(lines)
+
+
+def leave_one_family_out(
+    mean: dict[str, dict[str, Any]], candidates: list[str], fams: list[str]
+) -> str:
+    """Leave one family out on the mean (AUC, F1) per candidate and family: for each family the
+    candidate with the best mean F1 over the others, its F1 there, and how often each is picked."""
     picks: dict[str, int] = defaultdict(int)
     held = []
     for f in fams:
-        best = max(CANDIDATES, key=lambda n: np.mean([mean[n][g][1] for g in fams if g != f]))
+        best = max(candidates, key=lambda n: np.mean([mean[n][g][1] for g in fams if g != f]))
         picks[best] += 1
         held.append(mean[best][f][1])
-    lines.append("")
-    lines.append(
+    return (
         f"leave one family out ({len(fams)} families): held-out F1 {np.mean(held):.2f}; "
         + ", ".join(f"{n} picked {k}x" for n, k in picks.items())
     )
-    return "\n".join(lines)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -173,17 +173,10 @@ def report(res: dict[str, dict[str, list[tuple[float, float]]]]) -> str:
         lines.append(
             f"| **{label}** | " + " | ".join(f"{m[0]:.2f} / {m[1]:.2f}" for m in ms) + " |"
         )
-    picks: dict[str, int] = defaultdict(int)
-    held = []
-    for f in fams:
-        best = max(names, key=lambda n: np.mean([mean[n][g][1] for g in fams if g != f]))
-        picks[best] += 1
-        held.append(mean[best][f][1])
+    from experiments.families.features import leave_one_family_out
+
     lines.append("")
-    lines.append(
-        f"leave one family out ({len(fams)} families): held-out F1 {np.mean(held):.2f}; "
-        + ", ".join(f"{n} picked {k}x" for n, k in picks.items())
-    )
+    lines.append(leave_one_family_out(mean, names, fams))
     return "\n".join(lines)
 
 
